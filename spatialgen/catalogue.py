@@ -1,0 +1,269 @@
+"""The operation catalogue: Sections 3 and 4 of Funda & Paul (1988), in the
+paper's forms, plus the constructors and conversions around them.
+
+Layouts (every target): HT ``[ox, oy, oz, ax, ay, az, px, py, pz]`` with
+``n = o x a`` recovered; QV ``[s, x, y, z, px, py, pz]``; Quat ``[s, x, y, z]``;
+Mat34 ``[R | p]`` row-major.
+
+``_normalized`` operations renormalize the rotational operator at every call,
+one normalization per call as the paper counts it: ``apply`` and ``inverse``
+normalize their input operator, ``compose`` normalizes its result (so that a
+chain of compositions does not drift). A zero operator has no direction: its
+normalization divides 0 by 0 and every output is NaN, in every target.
+"""
+
+from __future__ import annotations
+
+import sympy as sp
+
+from spatialgen.algebra import Quat, cross, dot, let, normalized, vec3
+from spatialgen.spec import HT, QV, HTView, Mat34, Mat34View, Operation, QVView, Quat4, Scalar
+from spatialgen.spec import Vec3 as V3
+from spatialgen.spec import collect, operation
+
+
+def _ht_normalize(T: HTView) -> HTView:
+    """The five-step procedure of Sec. 4.2.4 (30 mul, 16 add, 2 sqrt)."""
+    n = cross(T.o, T.a)  # 1. n = o x a, the o-a plane taken as right
+    a1 = cross(n, T.o)  # 2. a' = n x o
+    a2 = T.a + a1  # 3. a'' = a + a'
+    o1 = cross(a2, n)  # 4. o' = a'' x n
+    return HTView(vec3(normalized(list(o1))), vec3(normalized(list(a2))), T.p)  # 5.
+
+
+def _ht_apply(T: HTView, v: sp.Matrix) -> sp.Matrix:
+    return T.n * v[0] + T.o * v[1] + T.a * v[2] + T.p
+
+
+def _ht_compose(T: HTView, U: HTView) -> HTView:
+    # Eq. (24): rows x, y, z of [n o a] dotted with o', a', p'; n' is never needed.
+    R = T.R
+    return HTView(R * U.o, R * U.a, R * U.p + T.p)
+
+
+def _ht_inverse(T: HTView) -> HTView:
+    # Eq. (28): the rotation transposes; p becomes -(p.n, p.o, p.a).
+    n = T.n
+    o_new = vec3([n[1], T.o[1], T.a[1]])
+    a_new = vec3([n[2], T.o[2], T.a[2]])
+    return HTView(o_new, a_new, -vec3([dot(T.p, n), dot(T.p, T.o), dot(T.p, T.a)]))
+
+
+def _qv_compose(A: QVView, B: QVView) -> QVView:
+    return QVView(A.q * B.q, A.q.rotate(B.p) + A.p)
+
+
+def _qv_inverse(A: QVView) -> QVView:
+    qi = A.q.conj()
+    return QVView(qi, -qi.rotate(A.p))
+
+
+@operation(section="4.2.1, Eq. (22)")
+def ht_apply(T: HT, v: V3) -> V3:
+    """Transform a point by a homogeneous transform: ``R v + p``, n recovered as o x a."""
+    return _ht_apply(T, v)
+
+
+@operation(section="4.2.2, Eq. (24)")
+def ht_compose(T: HT, U: HT) -> HT:
+    """Compose two homogeneous transforms: ``T U`` (U applied first)."""
+    return _ht_compose(T, U)
+
+
+@operation(section="4.2.3, Eq. (28)")
+def ht_inverse(T: HT) -> HT:
+    """Invert a homogeneous transform: ``[R^T | -R^T p]``."""
+    return _ht_inverse(T)
+
+
+@operation(section="4.2.4, five-step procedure")
+def ht_normalize(T: HT) -> HT:
+    """Renormalize the rotation of a homogeneous transform by the paper's five steps:
+    n = o x a, a' = n x o, a'' = a + a', o' = a'' x n, then o'/|o'| and a''/|a''|.
+    The translation is passed through."""
+    return _ht_normalize(T)
+
+
+@operation(section="4.2.1 and 4.2.4")
+def ht_apply_normalized(T: HT, v: V3) -> V3:
+    """``ht_apply`` after renormalizing the operator T (five-step procedure)."""
+    return _ht_apply(_ht_normalize(T), v)
+
+
+@operation(section="4.2.2 and 4.2.4")
+def ht_compose_normalized(T: HT, U: HT) -> HT:
+    """``ht_compose`` whose result is renormalized (five-step procedure), so a chain
+    of compositions does not drift."""
+    return _ht_normalize(_ht_compose(T, U))
+
+
+@operation(section="4.2.3 and 4.2.4")
+def ht_inverse_normalized(T: HT) -> HT:
+    """``ht_inverse`` of the renormalized operator T (five-step procedure)."""
+    return _ht_inverse(_ht_normalize(T))
+
+
+@operation(section="3.2, Eq. (20)")
+def quat_rotate(q: Quat4, v: V3) -> V3:
+    """Rotate a vector by a unit quaternion: ``v + 2s(u x v) + 2u x (u x v)``."""
+    return q.rotate(v)
+
+
+@operation(section="2, Eq. (6)")
+def quat_mul(q: Quat4, r: Quat4) -> Quat4:
+    """Hamilton product ``q * r``: ``[s s' - u.u', s u' + s' u + u x u']``."""
+    return q * r
+
+
+@operation(section="4.2.4, Eq. (33)")
+def quat_normalize(q: Quat4) -> Quat4:
+    """``q / |q|``: four divisions by one square root."""
+    return q.normalized()
+
+
+@operation(section="4.2.1, Eq. (23)")
+def qv_apply(T: QV, v: V3) -> V3:
+    """Transform a point by a quaternion/vector pair: ``q v q^-1 + p``."""
+    return T.q.rotate(v) + T.p
+
+
+@operation(section="4.2.2, Eq. (26)")
+def qv_compose(A: QV, B: QV) -> QV:
+    """Compose two quaternion/vector pairs: ``(q q', q p' q^-1 + p)`` (B applied first)."""
+    return _qv_compose(A, B)
+
+
+@operation(section="4.2.3, Eq. (31)")
+def qv_inverse(A: QV) -> QV:
+    """Invert a quaternion/vector pair: ``(q^-1, -q^-1 p q)``, q a unit quaternion."""
+    return _qv_inverse(A)
+
+
+@operation(section="4.2.1 and 4.2.4")
+def qv_apply_normalized(T: QV, v: V3) -> V3:
+    """``qv_apply`` after normalizing the operator's quaternion, Eq. (33)."""
+    return QVView(T.q.normalized(), T.p).q.rotate(v) + T.p
+
+
+@operation(section="4.2.2 and 4.2.4")
+def qv_compose_normalized(A: QV, B: QV) -> QV:
+    """``qv_compose`` whose result quaternion is normalized, Eq. (33), so a chain
+    of compositions does not drift."""
+    C = _qv_compose(A, B)
+    return QVView(C.q.normalized(), C.p)
+
+
+@operation(section="4.2.3 and 4.2.4")
+def qv_inverse_normalized(A: QV) -> QV:
+    """``qv_inverse`` of the operator with its quaternion normalized, Eq. (33)."""
+    return _qv_inverse(QVView(A.q.normalized(), A.p))
+
+
+@operation(section="3.1, Eq. (15)")
+def ht_from_axis_angle(k: V3, theta: Scalar) -> HT:
+    """The transform ``Rot(k, theta)`` of Eq. (15), no translation; k a unit axis.
+    Stores columns o and a of the matrix."""
+    S, C = sp.sin(theta), sp.cos(theta)
+    V = 1 - C
+    kx, ky, kz = k
+    o = vec3([ky * kx * V - kz * S, ky * ky * V + C, ky * kz * V + kx * S])
+    a = vec3([kz * kx * V + ky * S, kz * ky * V - kx * S, kz * kz * V + C])
+    return HTView(o, a, vec3([0, 0, 0]))
+
+
+@operation(section="3.2")
+def quat_from_axis_angle(k: V3, theta: Scalar) -> Quat4:
+    """The unit quaternion ``[cos(theta/2), k sin(theta/2)]``; k a unit axis."""
+    half = theta / 2
+    return Quat(sp.cos(half), k * sp.sin(half))
+
+
+def _rotation_from_quat(q: Quat) -> sp.Matrix:
+    s, (x, y, z) = q.s, q.v
+    return sp.Matrix(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - s * z), 2 * (x * z + s * y)],
+            [2 * (x * y + s * z), 1 - 2 * (x * x + z * z), 2 * (y * z - s * x)],
+            [2 * (x * z - s * y), 2 * (y * z + s * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def _quat_from_rotation(R: sp.Matrix) -> Quat:
+    """Shepperd's method, branch-free: take the square root of the largest of
+    4s^2, 4x^2, 4y^2, 4z^2 (never small: it is at least 1), and the other three
+    components from off-diagonal sums divided by it. Correct for every rotation,
+    180 degrees included. The result has a non-negative largest component."""
+    t = [
+        1 + R[0, 0] + R[1, 1] + R[2, 2],
+        1 + R[0, 0] - R[1, 1] - R[2, 2],
+        1 - R[0, 0] + R[1, 1] - R[2, 2],
+        1 - R[0, 0] - R[1, 1] + R[2, 2],
+    ]
+    d_s = [R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]  # 4s*(x, y, z)
+    d_xy, d_xz, d_yz = R[0, 1] + R[1, 0], R[0, 2] + R[2, 0], R[1, 2] + R[2, 1]
+    # Case k: component k is sqrt(t_k)/2, the others are (pair sum)/(2 sqrt(t_k)).
+    cases = [
+        (t[0], (None, d_s[0], d_s[1], d_s[2])),
+        (t[1], (d_s[0], None, d_xy, d_xz)),
+        (t[2], (d_s[1], d_xy, None, d_yz)),
+        (t[3], (d_s[2], d_xz, d_yz, None)),
+    ]
+    c0 = sp.And(t[0] >= t[1], t[0] >= t[2], t[0] >= t[3])
+    c1 = sp.And(t[1] >= t[2], t[1] >= t[3])
+    c2 = t[2] >= t[3]
+    conds = [c0, c1, c2, sp.true]
+    (tmax,) = let([sp.Piecewise(*[(case[0], c) for case, c in zip(cases, conds, strict=True)])])
+    (r,) = let([sp.sqrt(tmax)])
+    (h,) = let([1 / (2 * r)])
+    comps = []
+    for i in range(4):
+        pieces = []
+        for (_, others), c in zip(cases, conds, strict=True):
+            pieces.append((r / 2 if others[i] is None else others[i] * h, c))
+        comps.append(sp.Piecewise(*pieces))
+    return Quat.from_elems(comps)
+
+
+@operation(section="3.2 and 4.1")
+def ht_from_qv(T: QV) -> HT:
+    """The homogeneous transform of a quaternion/vector pair (q a unit quaternion):
+    columns o and a of the rotation matrix of q, and p."""
+    R = _rotation_from_quat(T.q)
+    return HTView(R[:, 1], R[:, 2], T.p)
+
+
+@operation(section="3.2 and 4.1")
+def qv_from_ht(T: HT) -> QV:
+    """The quaternion/vector pair of a homogeneous transform, by Shepperd's method
+    (n recovered as o x a); robust for every rotation, 180 degrees included. Of q
+    and -q it returns the one whose largest component is positive."""
+    return QVView(_quat_from_rotation(T.R), T.p)
+
+
+@operation(section="4.1, Eq. (21)")
+def ht_to_mat34(T: HT) -> Mat34:
+    """The full 3x4 ``[R | p]`` of a stored transform (recovers n = o x a)."""
+    return Mat34View(T.R, T.p)
+
+
+@operation(section="4.1, Eq. (21)")
+def ht_from_mat34(M: Mat34) -> HT:
+    """The stored form (o, a, p) of a full ``[R | p]``: drops n."""
+    return HTView(M.R[:, 1], M.R[:, 2], M.p)
+
+
+@operation(section="3.2 and 4.1")
+def qv_to_mat34(T: QV) -> Mat34:
+    """The full 3x4 ``[R | p]`` of a quaternion/vector pair (q a unit quaternion)."""
+    return Mat34View(_rotation_from_quat(T.q), T.p)
+
+
+@operation(section="3.2 and 4.1")
+def qv_from_mat34(M: Mat34) -> QV:
+    """The quaternion/vector pair of a full ``[R | p]`` by Shepperd's method; robust
+    for every rotation, 180 degrees included."""
+    return QVView(_quat_from_rotation(M.R), M.p)
+
+
+CATALOGUE: dict[str, Operation] = {op.name: op for op in collect(dict(globals()))}

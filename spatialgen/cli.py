@@ -1,0 +1,158 @@
+"""The ``spatialgen`` command: build, check, report, ops.
+
+Bad input (an unknown operation or target, a spec file that is missing, does
+not import or is ill-formed, an unwritable folder) is one line on stderr and
+exit status 2, with nothing written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from spatialgen import pipeline, report
+from spatialgen.cost import CONVENTIONS
+from spatialgen.emit import TARGETS
+from spatialgen.pipeline import BuildConfig, BuildError
+from spatialgen.spec import SpecError
+from spatialgen.verify import VerificationError, verify_user_operations
+
+EXIT_BAD_INPUT = 2
+EXIT_FAILED = 1
+
+
+class UsageError(Exception):
+    """Bad command-line input, reported as one line and exit status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # type: ignore[override]
+        raise UsageError(f"{message} (see `{self.prog} --help`)")
+
+
+def _names(text: str) -> tuple[str, ...]:
+    return tuple(n.strip() for n in text.split(",") if n.strip())
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = _Parser(
+        prog="spatialgen",
+        description="Generate verified, costed kernels for rigid-body transforms "
+        "(homogeneous transforms and quaternion/vector pairs) and compare their "
+        "operation counts with Funda & Paul (1988).",
+    )
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    b = sub.add_parser(
+        "build",
+        help="generate kernels, listings and the paper diff into a folder",
+        description="Compile the catalogue (or a spec file) into Python, Numba and C "
+        "kernels and write them, with ops.md and report.md, into --out. The folder "
+        "is replaced whole, atomically; a failing build leaves it as it was.",
+    )
+    b.add_argument("--out", type=Path, default=Path("generated"),
+                   help="output folder (default: generated)")  # fmt: skip
+    b.add_argument("--targets", type=_names, default=tuple(TARGETS),
+                   help=f"comma-separated targets (default: {','.join(TARGETS)})")  # fmt: skip
+    b.add_argument("--ops", type=_names, default=None,
+                   help="comma-separated operations (default: all)")  # fmt: skip
+    b.add_argument("--spec", type=Path, default=None,
+                   help="a Python file declaring your own operations (see README)")  # fmt: skip
+    b.add_argument("--convention", default="paper", choices=sorted(CONVENTIONS),
+                   help="cost convention to optimize for (default: paper)")  # fmt: skip
+    b.add_argument("--package", default="spatialkernels",
+                   help="name of the Python package and C files (default: spatialkernels)")
+    b.add_argument("--check", action="store_true",
+                   help="write nothing; exit 1 listing the files of --out that are stale")
+    b.add_argument("--cases", type=int, default=2000,
+                   help="random cases per kernel when verifying a --spec file (default 2000)")
+
+    r = sub.add_parser("report", help="print the paper diff",
+                       description="Print the paper's figures beside the derived ones.")
+    r.add_argument("--format", choices=("markdown", "json"), default="markdown")
+
+    o = sub.add_parser("ops", help="list the operations with their counts",
+                       description="List the catalogue (or a spec file) with counts.")
+    o.add_argument("--spec", type=Path, default=None, help="a spec file instead")
+    o.add_argument("--convention", default="paper", choices=sorted(CONVENTIONS))
+    return p
+
+
+def _build(args: argparse.Namespace) -> int:
+    config = BuildConfig(
+        out=args.out,
+        targets=args.targets,
+        ops=args.ops,
+        convention=args.convention,
+        package=args.package,
+        spec=args.spec,
+    )
+    if args.check:
+        stale = pipeline.check(config)
+        if stale:
+            print(f"{len(stale)} stale file(s) in {args.out}; run `spatialgen build`:")
+            for path in stale:
+                print(f"  {path}")
+            return EXIT_FAILED
+        print(f"{args.out} is up to date")
+        return 0
+    start = time.perf_counter()
+    files, kernels = pipeline.generate(config)
+    if config.spec is not None:
+        ops = pipeline.select_operations(config)
+        for line in verify_user_operations(files, config.package, ops, config.targets, args.cases):
+            print(line)
+    pipeline.write_atomically(files, config.out)
+    elapsed = time.perf_counter() - start
+    width = max(len(ck.kernel.name) for ck in kernels)
+    print(f"spatialgen build: {len(kernels)} kernels x {len(config.targets)} targets "
+          f"({', '.join(config.targets)}) -> {config.out}/ ({len(files)} files, "
+          f"{elapsed:.1f} s)")  # fmt: skip
+    print(f"  {'kernel':<{width}}  cost (paper convention)")
+    for ck in kernels:
+        print(f"  {ck.kernel.name:<{width}}  {ck.paper.summary()}")
+    if config.spec is None:
+        cells = report.sequential_cells(pipeline.compile_catalogue())
+        tally = {v: sum(c.verdict == v for c in cells) for v in ("match", "better", "worse")}
+        print(f"paper diff: {len(cells)} cells, {tally['match']} match, {tally['better']} "
+              f"better, {tally['worse']} worse -> {config.out}/report.md")  # fmt: skip
+    return 0
+
+
+def _report(args: argparse.Namespace) -> int:
+    kernels = pipeline.compile_catalogue()
+    if args.format == "json":
+        sys.stdout.write(report.report_json(kernels))
+    else:
+        sys.stdout.write(report.render_report(kernels))
+    return 0
+
+
+def _ops(args: argparse.Namespace) -> int:
+    config = BuildConfig(spec=args.spec, convention=args.convention)
+    kernels = [
+        pipeline.compile_operation(op, args.convention)
+        for op in pipeline.select_operations(config)
+    ]
+    sys.stdout.write(report.catalogue_listing(kernels, args.convention))
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    try:
+        args = _parser().parse_args(argv)
+        command = {"build": _build, "report": _report, "ops": _ops}[args.command]
+        return command(args)
+    except (UsageError, BuildError, SpecError) as exc:
+        print(f"spatialgen: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except VerificationError as exc:
+        print(f"spatialgen: verification failed: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

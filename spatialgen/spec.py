@@ -1,0 +1,354 @@
+"""Declaring an operation: typed inputs and outputs in the shared layouts, and a
+symbolic body.
+
+The catalogue and user spec files use the same declaration::
+
+    from spatialgen.spec import HT, Vec3, operation
+
+    @operation(section="4.2.1, Eq. (22)")
+    def ht_apply(T: HT, v: Vec3) -> Vec3:
+        '''Transform a point: R v + p.'''
+        n = T.n                      # o x a, recovered
+        return n * v[0] + T.o * v[1] + T.a * v[2] + T.p
+
+The decorator turns the function into an :class:`Operation`. Parameters are
+annotated with a :class:`Layout`; the body receives a symbolic *view* of each
+input (``HT`` gives ``.o .a .p .n``, ``QV`` gives ``.q .p``, ``Quat`` is an
+:class:`~spatialgen.algebra.Quat`, vectors are sympy columns) and returns a
+view, a sympy column or a sequence of expressions of the output's size.
+Several outputs are declared with ``outputs={"name": Layout, ...}`` and returned
+as a tuple in that order.
+
+    Operation(name, inputs: (Port...), outputs: (Port...), body, doc, section)
+    Port(name, layout)      Layout(name, size, fields, view)
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import inspect
+import keyword
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import sympy as sp
+
+from spatialgen.algebra import Quat, bindings, cross, vec3
+
+# Names that would not survive as identifiers in every target.
+_RESERVED = frozenset(keyword.kwlist) | {
+    "auto", "break", "case", "char", "const", "continue", "default", "do", "double",
+    "else", "enum", "extern", "float", "for", "goto", "if", "inline", "int", "long",
+    "register", "restrict", "return", "short", "signed", "sizeof", "static", "struct",
+    "switch", "typedef", "union", "unsigned", "void", "volatile", "while", "math",
+    "np", "numba", "jit",
+}  # fmt: skip
+
+
+class SpecError(ValueError):
+    """An ill-formed operation declaration; the message says what to change."""
+
+
+@dataclass(frozen=True)
+class HTView:
+    """A stored homogeneous transform (o, a, p); n = o x a is recovered on use."""
+
+    o: sp.Matrix
+    a: sp.Matrix
+    p: sp.Matrix
+
+    @property
+    def n(self) -> sp.Matrix:
+        """The recovered normal vector n = o x a (6 mul, 3 add, Sec. 4.2.1)."""
+        return cross(self.o, self.a)
+
+    @property
+    def R(self) -> sp.Matrix:  # noqa: N802 - the matrix is called R everywhere
+        """The rotation matrix [n o a] (columns)."""
+        return sp.Matrix.hstack(self.n, self.o, self.a)
+
+    def elems(self) -> list[sp.Expr]:
+        return [*self.o, *self.a, *self.p]
+
+
+@dataclass(frozen=True)
+class QVView:
+    """A quaternion/vector pair (q, p)."""
+
+    q: Quat
+    p: sp.Matrix
+
+    def elems(self) -> list[sp.Expr]:
+        return [*self.q.elems(), *self.p]
+
+
+@dataclass(frozen=True)
+class Mat34View:
+    """A full rigid transform [R | p], 3x4 row-major."""
+
+    R: sp.Matrix  # noqa: N815
+    p: sp.Matrix
+
+    def elems(self) -> list[sp.Expr]:
+        return [e for i in range(3) for e in [*self.R.row(i), self.p[i]]]
+
+
+def _ht_view(e: list[sp.Expr]) -> HTView:
+    return HTView(vec3(e[0:3]), vec3(e[3:6]), vec3(e[6:9]))
+
+
+def _qv_view(e: list[sp.Expr]) -> QVView:
+    return QVView(Quat.from_elems(e[0:4]), vec3(e[4:7]))
+
+
+def _mat34_view(e: list[sp.Expr]) -> Mat34View:
+    rows = [e[4 * i : 4 * i + 3] for i in range(3)]
+    return Mat34View(sp.Matrix(rows), vec3([e[3], e[7], e[11]]))
+
+
+def _column_view(e: list[sp.Expr]) -> sp.Matrix:
+    return sp.Matrix(len(e), 1, e)
+
+
+def _scalar_view(e: list[sp.Expr]) -> sp.Expr:
+    return e[0]
+
+
+@dataclass(frozen=True)
+class Layout:
+    """A flat block of float64 values with a documented element order."""
+
+    name: str
+    size: int
+    fields: str
+    view: Callable[[list[sp.Expr]], Any] = field(compare=False, repr=False)
+
+    def __repr__(self) -> str:
+        return self.name
+
+
+HT = Layout("HT", 9, "[ox, oy, oz, ax, ay, az, px, py, pz]", _ht_view)
+QV = Layout("QV", 7, "[s, x, y, z, px, py, pz]", _qv_view)
+Quat4 = Layout("Quat", 4, "[s, x, y, z]", Quat.from_elems)
+Vec3 = Layout("Vec3", 3, "[x, y, z]", _column_view)
+Mat34 = Layout("Mat34", 12, "[R00, R01, R02, px, R10, R11, R12, py, R20, R21, R22, pz]", _mat34_view)
+Scalar = Layout("Scalar", 1, "[value]", _scalar_view)
+
+
+def Vec(n: int) -> Layout:  # noqa: N802 - reads as a type in annotations
+    """A generic column of ``n`` values."""
+    if n < 1:
+        raise SpecError(f"Vec({n}): a vector needs at least one element")
+    return Layout(f"Vec{n}", n, f"[v0 .. v{n - 1}]", _column_view)
+
+
+@dataclass(frozen=True)
+class Port:
+    """A named argument of a kernel."""
+
+    name: str
+    layout: Layout
+
+
+@dataclass(frozen=True)
+class Traced:
+    """An operation's body evaluated on symbols: the input symbol of each
+    (port, index), the materialized values (``algebra.let``) in order, and the
+    expression of each output (port, index)."""
+
+    inputs: tuple[tuple[sp.Symbol, str, int], ...]
+    bindings: tuple[tuple[sp.Symbol, sp.Expr], ...]
+    outputs: tuple[tuple[str, int, sp.Expr], ...]
+
+
+@dataclass(frozen=True)
+class Operation:
+    """A declared operation: the unit that is lowered, counted and emitted."""
+
+    name: str
+    inputs: tuple[Port, ...]
+    outputs: tuple[Port, ...]
+    body: Callable[..., Any] = field(compare=False, repr=False)
+    doc: str = ""
+    section: str = ""
+    reference: Callable[..., Any] | None = field(default=None, compare=False, repr=False)
+
+    def signature(self) -> str:
+        """``name(T: HT[9], v: Vec3[3]) -> out: Vec3[3]`` for docs and listings."""
+        ins = ", ".join(f"{p.name}: {p.layout.name}[{p.layout.size}]" for p in self.inputs)
+        outs = ", ".join(f"{p.name}: {p.layout.name}[{p.layout.size}]" for p in self.outputs)
+        return f"{self.name}({ins}) -> {outs}"
+
+    def trace(self) -> Traced:
+        """Evaluate the body on fresh symbols and check what it returns."""
+        symbols: list[tuple[sp.Symbol, str, int]] = []
+        views = []
+        for port in self.inputs:
+            elems = [sp.Symbol(f"{port.name}_{i}", real=True) for i in range(port.layout.size)]
+            symbols += [(s, port.name, i) for i, s in enumerate(elems)]
+            views.append(port.layout.view(elems))
+        with bindings() as frame:
+            result = self.body(*views)
+        parts = result if len(self.outputs) > 1 else (result,)
+        if not isinstance(parts, tuple) or len(parts) != len(self.outputs):
+            raise SpecError(
+                f"operation {self.name!r}: the body must return a tuple of "
+                f"{len(self.outputs)} values, one per output"
+            )
+        known = {s for s, _, _ in symbols} | {s for s, _ in frame}
+        outputs: list[tuple[str, int, sp.Expr]] = []
+        for port, part in zip(self.outputs, parts, strict=True):
+            elems = _flatten(part)
+            if len(elems) != port.layout.size:
+                raise SpecError(
+                    f"operation {self.name!r}: output {port.name!r} is declared "
+                    f"{port.layout.name} ({port.layout.size} values) but the body "
+                    f"returned {len(elems)}"
+                )
+            for i, e in enumerate(elems):
+                e = sp.sympify(e)
+                stray = sorted(str(s) for s in e.free_symbols - known)
+                if stray:
+                    raise SpecError(
+                        f"operation {self.name!r}: output {port.name}[{i}] uses "
+                        f"{', '.join(stray)}, which are not inputs; declare them as inputs"
+                    )
+                outputs.append((port.name, i, e))
+        return Traced(tuple(symbols), tuple(frame), tuple(outputs))
+
+
+def _flatten(value: Any) -> list[sp.Expr]:
+    if hasattr(value, "elems"):
+        return list(value.elems())
+    if isinstance(value, sp.MatrixBase):
+        return list(value)
+    if isinstance(value, (list, tuple)):
+        return [e for v in value for e in _flatten(v)]
+    return [value]
+
+
+def _check_identifier(what: str, name: str) -> None:
+    if not name.isidentifier() or not name.isascii() or name in _RESERVED or name.startswith("_"):
+        raise SpecError(
+            f"{what} {name!r} is not usable in every target; use an ASCII identifier "
+            "that is not a Python or C keyword and does not start with '_'"
+        )
+
+
+def operation(
+    *,
+    section: str = "",
+    outputs: dict[str, Layout] | None = None,
+    reference: Callable[..., Any] | None = None,
+) -> Callable[[Callable[..., Any]], Operation]:
+    """Declare an operation from an annotated function.
+
+    Args:
+        section: the paper section and equation the operation reproduces (free text).
+        outputs: named outputs, for an operation with more than one; otherwise the
+            return annotation gives the single output, named ``out``.
+        reference: an optional independent numpy function ``f(*inputs) -> outputs``
+            taking and returning arrays of shape (N, size); verification compares
+            the generated kernels with it.
+    """
+
+    def wrap(func: Callable[..., Any]) -> Operation:
+        name = func.__name__
+        _check_identifier("operation name", name)
+        try:
+            hints = inspect.get_annotations(func, eval_str=True)
+        except Exception as exc:  # a user's annotation that does not evaluate
+            raise SpecError(f"operation {name!r}: its annotations do not evaluate: {exc}") from exc
+        params = list(inspect.signature(func).parameters)
+        if not params:
+            raise SpecError(f"operation {name!r} takes no inputs")
+        ins = []
+        for p in params:
+            layout = hints.get(p)
+            if not isinstance(layout, Layout):
+                raise SpecError(
+                    f"operation {name!r}: parameter {p!r} must be annotated with a layout "
+                    "(HT, QV, Quat4, Vec3, Mat34, Scalar or Vec(n))"
+                )
+            _check_identifier(f"operation {name!r}: parameter", p)
+            ins.append(Port(p, layout))
+        if outputs is None:
+            ret = hints.get("return")
+            if not isinstance(ret, Layout):
+                raise SpecError(
+                    f"operation {name!r}: annotate the return with a layout, "
+                    "or pass outputs={...} to @operation"
+                )
+            outs = [Port("out", ret)]
+        else:
+            outs = [Port(k, v) for k, v in outputs.items()]
+            for port in outs:
+                _check_identifier(f"operation {name!r}: output", port.name)
+                if not isinstance(port.layout, Layout):
+                    raise SpecError(f"operation {name!r}: output {port.name!r} needs a layout")
+        names = [p.name for p in ins + outs]
+        if len(set(names)) != len(names):
+            raise SpecError(f"operation {name!r}: argument names repeat: {', '.join(names)}")
+        return Operation(
+            name=name,
+            inputs=tuple(ins),
+            outputs=tuple(outs),
+            body=func,
+            doc=inspect.cleandoc(func.__doc__ or ""),
+            section=section,
+            reference=reference,
+        )
+
+    return wrap
+
+
+def collect(namespace: dict[str, Any]) -> list[Operation]:
+    """The operations declared in a module namespace, in declaration order."""
+    return [v for v in namespace.values() if isinstance(v, Operation)]
+
+
+def check_unique(ops: Sequence[Operation]) -> None:
+    seen: set[str] = set()
+    for op in ops:
+        if op.name in seen:
+            raise SpecError(f"operation {op.name!r} is declared twice")
+        seen.add(op.name)
+
+
+def load_spec_file(path: Path) -> list[Operation]:
+    """Import a user's spec file and return the operations it declares.
+
+    Raises:
+        SpecError: the file is missing, does not import, or declares nothing.
+    """
+    if not path.is_file():
+        raise SpecError(f"spec file {path} does not exist; give the path of a .py file")
+    module_name = f"spatialgen_user_spec_{path.stem}"
+    loader_spec = importlib.util.spec_from_file_location(module_name, path)
+    if loader_spec is None or loader_spec.loader is None:
+        raise SpecError(f"spec file {path} is not a Python file")
+    module = importlib.util.module_from_spec(loader_spec)
+    sys.modules[module_name] = module  # dataclasses and typing look modules up by name
+    try:
+        loader_spec.loader.exec_module(module)
+    except SpecError as exc:
+        raise SpecError(f"spec file {path}: {exc}") from exc
+    except Exception as exc:  # whatever the user's code raises, reported in one line
+        raise SpecError(
+            f"spec file {path} failed to import: {type(exc).__name__}: {exc}"
+        ) from exc
+    finally:
+        sys.modules.pop(module_name, None)
+    ops = collect(vars(module))
+    if not ops:
+        raise SpecError(
+            f"spec file {path} declares no operation; decorate a function with "
+            "@spatialgen.spec.operation(...)"
+        )
+    check_unique(ops)
+    for op in ops:
+        op.trace()  # an ill-formed body fails here, before anything is generated
+    return ops
