@@ -143,13 +143,16 @@ def report_json(kernels: Mapping[str, CostedKernel]) -> str:
 
 def catalogue_listing(kernels: Sequence[CostedKernel], convention: str) -> str:
     """``ops.md``: every operation of a build with its signature and counts."""
-    rows = [
-        (ck.kernel.name, _signature(ck), ck.kernel.section or "-", ck.paper.summary(),
-         ck.counts.summary())  # fmt: skip
-        for ck in kernels
-    ]
-    return render_template("report", "ops.md.jinja", "<!--", " -->", rows=rows,
-                           convention=convention)  # fmt: skip
+    header = ["Kernel", "Signature", "Paper section", "Cost (paper convention)"]
+    if convention != "paper":
+        header.append(f"Cost ({convention} convention)")
+    rows = []
+    for ck in kernels:
+        row = [f"`{ck.kernel.name}`", _signature(ck), ck.kernel.section or "-", ck.paper.summary()]
+        if convention != "paper":
+            row.append(ck.counts.summary())
+        rows.append(row)
+    return render_template("report", "ops.md.jinja", "<!--", " -->", header=header, rows=rows)
 
 
 def _signature(ck: CostedKernel) -> str:

@@ -1,0 +1,206 @@
+"""The command line: builds, checks, reports, and what bad input gets."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from spatialgen import cli, pipeline
+from spatialgen.pipeline import BuildConfig
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def run(*args: str, cwd: Path | None = None, env: dict[str, str] | None = None):
+    """Run the installed console script as a user would."""
+    return subprocess.run(
+        [sys.executable, "-m", "spatialgen.cli", *args],
+        capture_output=True, text=True, cwd=cwd, env=env, check=False,
+    )  # fmt: skip
+
+
+def snapshot(root: Path) -> dict[str, bytes]:
+    return {
+        p.relative_to(root).as_posix(): p.read_bytes()
+        for p in sorted(root.rglob("*"))
+        if p.is_file() and "__pycache__" not in p.parts
+    }
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("build") / "generated"
+    done = run("build", "--out", str(out))
+    assert done.returncode == 0, done.stderr
+    return out
+
+
+def test_build_writes_every_target_the_listing_and_the_report(built: Path) -> None:
+    files = snapshot(built)
+    for rel in ("python/spatialkernels/__init__.py", "python/spatialkernels/python.py",
+                "python/spatialkernels/numba.py", "c/spatialkernels.h", "c/spatialkernels.c",
+                "ops.md", "report.md"):  # fmt: skip
+        assert rel in files, rel
+
+
+def test_build_is_deterministic_across_hash_seeds(built: Path, tmp_path: Path) -> None:
+    # sympy and dict orders must not leak into the output: another process with
+    # another hash seed writes the same bytes.
+    env = dict(os.environ, PYTHONHASHSEED="12345")
+    done = run("build", "--out", str(tmp_path / "again"), env=env)
+    assert done.returncode == 0, done.stderr
+    assert snapshot(tmp_path / "again") == snapshot(built)
+
+
+def test_committed_generated_folder_is_current() -> None:
+    # The golden set: `spatialgen build` regenerates it; this names what is stale.
+    stale = pipeline.check(BuildConfig(out=REPO / "generated"))
+    assert stale == [], f"stale files in generated/ (run `spatialgen build`): {stale}"
+
+
+def test_check_lists_stale_files_and_exits_1(built: Path, tmp_path: Path) -> None:
+    out = tmp_path / "g"
+    assert run("build", "--out", str(out)).returncode == 0
+    (out / "c" / "spatialkernels.c").write_text("/* edited */\n")
+    (out / "extra.txt").write_text("not ours\n")
+    done = run("build", "--check", "--out", str(out))
+    assert done.returncode == 1
+    assert "c/spatialkernels.c" in done.stdout and "extra.txt" in done.stdout
+    assert run("build", "--out", str(out)).returncode == 0
+    assert run("build", "--check", "--out", str(out)).returncode == 0
+
+
+def test_subset_of_ops_and_targets(tmp_path: Path) -> None:
+    out = tmp_path / "g"
+    done = run("build", "--out", str(out), "--ops", "qv_apply,ht_apply", "--targets", "c")
+    assert done.returncode == 0, done.stderr
+    files = snapshot(out)
+    assert "c/spatialkernels.c" in files and "python/spatialkernels/python.py" not in files
+    source = files["c/spatialkernels.c"].decode()
+    assert "void qv_apply(" in source and "void ht_apply(" in source
+    assert "void qv_compose(" not in source
+
+
+@pytest.mark.parametrize(
+    ("args", "says"),
+    [
+        (("build", "--ops", "no_such_op"), "unknown operation no_such_op"),
+        (("build", "--targets", "fortran"), "unknown target fortran"),
+        (("build", "--spec", "missing_spec.py"), "does not exist"),
+        (("build", "--convention", "cheap"), "invalid choice"),
+        (("schedule-nothing",), "invalid choice"),
+        (("report", "--format", "xml"), "invalid choice"),
+    ],
+)
+def test_bad_input_is_one_line_exit_2_and_writes_nothing(
+    tmp_path: Path, args: tuple[str, ...], says: str
+) -> None:
+    done = run(*args, "--out", str(tmp_path / "out")) if args[0] == "build" else run(*args)
+    assert done.returncode == 2
+    assert says in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1, done.stderr
+    assert "Traceback" not in done.stderr
+    assert not (tmp_path / "out").exists()
+
+
+SPEC_CASES = {
+    "raises.py": ("raise RuntimeError('boom')\n", "failed to import: RuntimeError: boom"),
+    "empty.py": ("x = 1\n", "declares no operation"),
+    "unannotated.py": (
+        "from spatialgen.spec import operation, Vec3\n"
+        "@operation()\ndef f(v) -> Vec3:\n    return v\n",
+        "must be annotated with a layout",
+    ),
+    "wrong_size.py": (
+        "from spatialgen.spec import operation, Vec3, Scalar\n"
+        "@operation()\ndef f(v: Vec3) -> Scalar:\n    return v\n",
+        "declared Scalar (1 values) but the body returned 3",
+    ),
+    "bad_name.py": (
+        "from spatialgen.spec import operation, Vec3\n"
+        "@operation()\ndef f(double: Vec3) -> Vec3:\n    return double\n",
+        "not usable in every target",
+    ),
+}
+
+
+@pytest.mark.parametrize("name", sorted(SPEC_CASES))
+def test_ill_formed_spec_files(tmp_path: Path, name: str) -> None:
+    text, says = SPEC_CASES[name]
+    spec = tmp_path / name
+    spec.write_text(text)
+    done = run("build", "--spec", str(spec), "--out", str(tmp_path / "out"))
+    assert done.returncode == 2, done.stderr
+    assert says in done.stderr
+    assert "Traceback" not in done.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_unwritable_output_folder(tmp_path: Path) -> None:
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    done = run("build", "--out", str(blocker / "generated"))
+    assert done.returncode == 2
+    assert "cannot write" in done.stderr and "Traceback" not in done.stderr
+
+
+def test_refuses_a_folder_it_did_not_write(tmp_path: Path) -> None:
+    (tmp_path / "mine.txt").write_text("keep me\n")
+    done = run("build", "--out", str(tmp_path))
+    assert done.returncode == 2
+    assert (tmp_path / "mine.txt").read_text() == "keep me\n"
+
+
+def test_failed_build_leaves_previous_output_intact(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    out = tmp_path / "g"
+    assert cli.main(["build", "--out", str(out), "--targets", "c"]) == 0
+    before = snapshot(out)
+    assert cli.main(["build", "--out", str(out), "--ops", "nope"]) == 2
+    assert snapshot(out) == before
+
+    calls = {"n": 0}
+    real_write = Path.write_text
+
+    def failing_write(self: Path, *args: object, **kwargs: object) -> int:
+        calls["n"] += 1
+        if calls["n"] == 3:  # fail in the middle of writing the new files
+            raise OSError(28, "No space left on device")
+        return real_write(self, *args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(Path, "write_text", failing_write)
+    assert cli.main(["build", "--out", str(out)]) == 2
+    monkeypatch.undo()
+    assert snapshot(out) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["g"]  # no temporary left
+
+
+@pytest.mark.parametrize("command", [(), ("build",), ("report",), ("ops",)])
+def test_help(command: tuple[str, ...]) -> None:
+    done = run(*command, "--help")
+    assert done.returncode == 0
+    assert "usage: spatialgen" in done.stdout
+
+
+def test_report_json_has_one_object_per_cell() -> None:
+    done = run("report", "--format", "json")
+    assert done.returncode == 0, done.stderr
+    cells = json.loads(done.stdout)
+    keys = {"operation", "representation", "quantity", "paper", "derived", "verdict", "reason"}
+    assert cells and all(keys <= set(c) for c in cells)
+    # 6 summary rows x 2 representations x 3 quantities, + the text figures
+    assert sum(c["table"] == "summary" for c in cells) == 36
+
+
+def test_report_markdown_and_ops_listing() -> None:
+    done = run("report")
+    assert done.returncode == 0 and "Section 4.4" in done.stdout
+    done = run("ops")
+    assert done.returncode == 0
+    assert "`qv_apply`" in done.stdout and "15 mul, 15 add" in done.stdout

@@ -1,0 +1,58 @@
+"""The README's worked example of a user operation, run as written."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def readme_example() -> str:
+    text = (REPO / "README.md").read_text()
+    match = re.search(r"<!-- example-spec.*?-->\n```python\n(.*?)```", text, re.S)
+    assert match, "the README lost its example-spec block"
+    return match.group(1)
+
+
+def spatialgen(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "spatialgen.cli", *args], cwd=cwd,
+                          capture_output=True, text=True, check=False)  # fmt: skip
+
+
+def test_readme_example_builds_verifies_and_runs(tmp_path: Path) -> None:
+    (tmp_path / "my_ops.py").write_text(readme_example())
+    done = spatialgen("build", "--spec", "my_ops.py", "--package", "myops", "--out",
+                      "build/myops", cwd=tmp_path)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "qv_to_frame: verified on 2000 random cases in python, numba, c" in done.stdout
+    assert "15 mul, 15 add" in done.stdout
+    out = tmp_path / "build" / "myops"
+    for rel in ("python/myops/python.py", "python/myops/numba.py", "c/myops.h", "c/myops.c",
+                "ops.md"):  # fmt: skip
+        assert (out / rel).is_file(), rel
+    # The generated package imports from where the README says and computes the
+    # point in T's frame: T rotates by 90 degrees about z and moves by (1, 0, 0).
+    script = (
+        "import math, numpy as np\n"
+        "from myops.numba import qv_to_frame\n"
+        "h = math.sqrt(0.5)\n"
+        "out = np.empty(3)\n"
+        "qv_to_frame(np.array([h, 0, 0, h, 1.0, 0, 0]), np.array([1.0, 1.0, 0]), out)\n"
+        "print((out.round(12) + 0.0).tolist())\n"
+    )
+    run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         env={"PYTHONPATH": str(out / "python")}, check=False)  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.strip() == "[1.0, 0.0, 0.0]"
+
+
+def test_a_wrong_reference_fails_verification_and_writes_nothing(tmp_path: Path) -> None:
+    spec = readme_example().replace('"nji,nj->ni"', '"nij,nj->ni"')  # R instead of R^T
+    (tmp_path / "my_ops.py").write_text(spec)
+    done = spatialgen("build", "--spec", "my_ops.py", "--out", "out", cwd=tmp_path)
+    assert done.returncode == 1
+    assert "verification failed: qv_to_frame" in done.stderr
+    assert not (tmp_path / "out").exists()
