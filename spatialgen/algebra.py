@@ -14,10 +14,11 @@ from __future__ import annotations
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
+from typing import TypeAlias
 
 import sympy as sp
 
-Vec3 = sp.Matrix
+Vec3: TypeAlias = sp.Matrix
 
 # The let-bindings of the operation being traced (a stack: traces do not nest in
 # practice, but a stack keeps an inner trace from writing into an outer one).

@@ -100,7 +100,8 @@ def _build(args: argparse.Namespace) -> int:
         print(f"{args.out} is up to date")
         return 0
     start = time.perf_counter()
-    files, kernels = pipeline.generate(config)
+    result = pipeline.generate(config)
+    files, kernels = result.files, result.kernels
     if config.spec is not None:
         ops = pipeline.select_operations(config)
         for line in verify_user_operations(files, config.package, ops, config.targets, args.cases):
@@ -114,8 +115,8 @@ def _build(args: argparse.Namespace) -> int:
     print(f"  {'kernel':<{width}}  cost (paper convention)")
     for ck in kernels:
         print(f"  {ck.kernel.name:<{width}}  {ck.paper.summary()}")
-    if config.spec is None:
-        cells = report.sequential_cells(pipeline.compile_catalogue())
+    if result.cells:
+        cells = result.cells
         tally = {v: sum(c.verdict == v for c in cells) for v in ("match", "better", "worse")}
         print(f"paper diff: {len(cells)} cells, {tally['match']} match, {tally['better']} "
               f"better, {tally['worse']} worse -> {config.out}/report.md")  # fmt: skip

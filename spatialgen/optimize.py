@@ -156,7 +156,7 @@ def eliminate_dead_code(kernel: Kernel) -> Kernel:
     def arg(a: Operand) -> Operand:
         return rename[a] if isinstance(a, Temp) else a
 
-    body = []
+    body: list[Instr] = []
     for ins in kernel.body:
         if ins.dest in live:
             rename[ins.dest] = Temp(len(body))

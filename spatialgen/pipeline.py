@@ -16,7 +16,6 @@ from __future__ import annotations
 import os
 import shutil
 import tempfile
-from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,7 +24,7 @@ from spatialgen.cost import CONVENTIONS, PAPER
 from spatialgen.emit import TARGETS, CostedKernel, EmitContext
 from spatialgen.lower import lower
 from spatialgen.optimize import optimize
-from spatialgen.report import catalogue_listing, render_report
+from spatialgen.report import Cell, catalogue_listing, render_report, sequential_cells
 from spatialgen.spec import Operation, check_unique, load_spec_file
 
 MARKER = ".spatialgen"  # names the folder as written by spatialgen build
@@ -91,8 +90,17 @@ def check_config(config: BuildConfig) -> None:
         raise BuildError(f"--package {config.package!r} is not a Python identifier")
 
 
-def generate(config: BuildConfig) -> tuple[dict[str, str], list[CostedKernel]]:
-    """All files of a build, in memory, and the kernels they came from."""
+@dataclass(frozen=True)
+class Build:
+    """A build in memory: its files, its kernels, and the paper diff (catalogue builds)."""
+
+    files: dict[str, str]
+    kernels: list[CostedKernel]
+    cells: list[Cell]
+
+
+def generate(config: BuildConfig) -> Build:
+    """All files of a build, in memory, and what they came from."""
     check_config(config)
     ops = select_operations(config)
     check_unique(ops)
@@ -102,12 +110,15 @@ def generate(config: BuildConfig) -> tuple[dict[str, str], list[CostedKernel]]:
     for name in config.targets:
         files.update(TARGETS[name].render(kernels, ctx))
     files["ops.md"] = catalogue_listing(kernels, config.convention)
+    cells: list[Cell] = []
     if config.spec is None:
-        files["report.md"] = render_report(compile_catalogue())
+        catalogue = compile_catalogue()
+        files["report.md"] = render_report(catalogue)
+        cells = sequential_cells(catalogue)
     files[MARKER] = (
         "This folder is written by `spatialgen build`; it replaces the folder whole.\n"
     )
-    return dict(sorted(files.items())), kernels
+    return Build(dict(sorted(files.items())), kernels, cells)
 
 
 def compile_catalogue() -> dict[str, CostedKernel]:
@@ -170,18 +181,6 @@ def write_atomically(files: dict[str, str], out: Path) -> None:
         raise BuildError(f"cannot write {out}: {exc.strerror}; choose another --out") from exc
 
 
-def build(config: BuildConfig) -> list[CostedKernel]:
-    """Generate and write a build; returns the kernels for the summary."""
-    files, kernels = generate(config)
-    write_atomically(files, config.out)
-    return kernels
-
-
 def check(config: BuildConfig) -> list[str]:
     """The stale files of ``config.out`` (empty when it is up to date)."""
-    files, _ = generate(config)
-    return stale_files(files, config.out)
-
-
-def summary_rows(kernels: Sequence[CostedKernel]) -> list[tuple[str, str]]:
-    return [(ck.kernel.name, ck.paper.summary()) for ck in kernels]
+    return stale_files(generate(config).files, config.out)

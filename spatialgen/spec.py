@@ -134,7 +134,9 @@ HT = Layout("HT", 9, "[ox, oy, oz, ax, ay, az, px, py, pz]", _ht_view)
 QV = Layout("QV", 7, "[s, x, y, z, px, py, pz]", _qv_view)
 Quat4 = Layout("Quat", 4, "[s, x, y, z]", Quat.from_elems)
 Vec3 = Layout("Vec3", 3, "[x, y, z]", _column_view)
-Mat34 = Layout("Mat34", 12, "[R00, R01, R02, px, R10, R11, R12, py, R20, R21, R22, pz]", _mat34_view)
+Mat34 = Layout(
+    "Mat34", 12, "[R00, R01, R02, px, R10, R11, R12, py, R20, R21, R22, pz]", _mat34_view
+)
 Scalar = Layout("Scalar", 1, "[value]", _scalar_view)
 
 

@@ -149,7 +149,9 @@ def load_targets(
     return loaded
 
 
-def run_kernel(fn: Kernel, op: Operation, inputs: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+def run_kernel(
+    fn: Kernel, op: Operation, inputs: Mapping[str, np.ndarray]
+) -> dict[str, np.ndarray]:
     """Call a scalar kernel once per case; outputs as (n, size) arrays."""
     n = len(next(iter(inputs.values())))
     outs = {p.name: np.zeros((n, p.layout.size)) for p in op.outputs}

@@ -48,8 +48,11 @@ class KernelView:
 
 
 class Target(Protocol):
-    name: str
-    template_dir: str
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def template_dir(self) -> str: ...
 
     def render(self, kernels: Sequence[CostedKernel], ctx: EmitContext) -> dict[str, str]:
         """Files (path relative to the output folder -> text)."""
