@@ -9,7 +9,9 @@ Mat34 ``[R | p]`` row-major.
 one normalization per call as the paper counts it: ``apply`` and ``inverse``
 normalize their input operator, ``compose`` normalizes its result (so that a
 chain of compositions does not drift). A zero operator has no direction: its
-normalization divides 0 by 0 and every output is NaN, in every target.
+normalization divides 0 by 0 and every output that depends on the normalized
+rotation is NaN, in every target (a translation that does not, such as the p
+that ``ht_normalize`` passes through, stays as it is).
 """
 
 from __future__ import annotations
@@ -17,9 +19,20 @@ from __future__ import annotations
 import sympy as sp
 
 from spatialgen.algebra import Quat, cross, dot, let, normalized, vec3
-from spatialgen.spec import HT, QV, HTView, Mat34, Mat34View, Operation, QVView, Quat4, Scalar
+from spatialgen.spec import (
+    HT,
+    QV,
+    HTView,
+    Mat34,
+    Mat34View,
+    Operation,
+    Quat4,
+    QVView,
+    Scalar,
+    collect,
+    operation,
+)
 from spatialgen.spec import Vec3 as V3
-from spatialgen.spec import collect, operation
 
 
 def _ht_normalize(T: HTView) -> HTView:

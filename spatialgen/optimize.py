@@ -54,11 +54,14 @@ class _Folder:
     def emit(self, op: Op, *args: Operand) -> Scaled:
         if all(isinstance(a, float) for a in args) and op in _FOLD_CONSTANT:
             return self.decompose(float(_FOLD_CONSTANT[op](*args)))
+        # x * 1 and x / 1 are x. ``x`` is an operand of the rebuilt program here,
+        # so only a literal may go back through ``decompose``.
         if op is Op.MUL and 1.0 in args:
             other = args[1] if args[0] == 1.0 else args[0]
-            return self.decompose(other)
+            return self.decompose(other) if isinstance(other, float) else (1.0, other)
         if op is Op.DIV and args[1] == 1.0:
-            return self.decompose(args[0])
+            x = args[0]
+            return self.decompose(x) if isinstance(x, float) else (1.0, x)
         return (1.0, self.b.emit(op, *args))
 
     def add(self, a: Scaled, b: Scaled, negate_b: bool) -> Scaled:
