@@ -1,0 +1,320 @@
+"""The Puma 560 of Section 5 (Funda & Paul 1988): forward kinematics in both
+representations, and inverse kinematics with the wrist solved by quaternions.
+
+The arm is the chain of Eq. (35), T a translation along and R a rotation about
+the named axis of the moving frame::
+
+    T(z,a1) R(z,t1) T(y,a2) R(y,t2) T(z,a3) R(y,t3) T(z,a4) T(z,a5) R(z,t4) R(y,t5) R(z,t6)
+
+With all angles zero the arm stands vertical. The offsets are numbers fixed when
+the operations are generated (:func:`puma_operations`): every subexpression of
+offsets alone is folded to one constant, as footnote 8 of the paper assumes
+("subexpressions involving the constant offsets are precomputed off-line").
+
+    PumaOffsets(a1..a5)  ->  puma_operations(offsets) -> [puma_fk_ht, puma_fk_qv, puma_ik]
+                             ik_component_counts(offsets) -> per-component costs
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, fields
+
+import sympy as sp
+
+from spatialgen.algebra import Quat, let, vec3
+from spatialgen.catalogue import ht_compose, qv_compose
+from spatialgen.cost import PAPER, Convention, Counts
+from spatialgen.lower import lower
+from spatialgen.optimize import optimize
+from spatialgen.spec import (
+    HT,
+    QV,
+    HTView,
+    Layout,
+    Operation,
+    Port,
+    Quat4,
+    QVView,
+    Scalar,
+    Vec,
+    operation,
+)
+
+SECTION = "5, Eqs. (35)-(39)"
+
+WRIST_TOLERANCE = 1e-10
+"""|theta5| (or |theta5 - 180 deg|), in radians, below which the wrist is singular."""
+
+REACH_TOLERANCE = 1e-12
+"""Slack, in m^2, of the reachability tests: rounding on the workspace boundary
+must not flag a pose that FK produced as unreachable."""
+
+
+@dataclass(frozen=True)
+class PumaOffsets:
+    """The translational offsets a1..a5 of Eq. (35), in metres.
+
+    The paper prints no values. The defaults are published Puma 560 dimensions:
+    the link parameters of Lee (Fu, Gonzalez & Lee, *Robotics: Control, Sensing,
+    Vision, and Intelligence*, 1987), shoulder offset d2 = 149.09 mm, upper arm
+    a2 = 431.8 mm, forearm d4 = 433.07 mm, and the shoulder height 672 mm of
+    Corke's elementary-transform Puma 560 (Robotics Toolbox for Python,
+    ``models/ETS/Puma560.py``), whose sequence has the shape of Eq. (35). Lee's
+    forearm offset a3 = -20.32 mm has no place in Eq. (35) and is left out.
+
+    Args:
+        a1: height of the shoulder above the base (along z, before joint 1).
+        a2: shoulder offset (along y, between joints 1 and 2).
+        a3: upper arm, joint 2 to joint 3 (along z).
+        a4: forearm, joint 3 to the wrist centre (along z).
+        a5: a further offset along the forearm to the wrist centre. Only the sum
+            a4 + a5 matters; the default puts the whole forearm in a4.
+    """
+
+    a1: float = 0.672
+    a2: float = 0.14909
+    a3: float = 0.4318
+    a4: float = 0.43307
+    a5: float = 0.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            if not math.isfinite(getattr(self, f.name)):
+                raise ValueError(f"PumaOffsets.{f.name} must be finite")
+        if self.a3 <= 0 or self.a4 + self.a5 <= 0:
+            raise ValueError("PumaOffsets: the upper arm a3 and the forearm a4 + a5 must be > 0")
+
+
+DEFAULT = PumaOffsets()
+
+# Eq. (35) as (kind, axis, offset name or joint index).
+CHAIN: tuple[tuple[str, str, str | int], ...] = (
+    ("T", "z", "a1"), ("R", "z", 0), ("T", "y", "a2"), ("R", "y", 1), ("T", "z", "a3"),
+    ("R", "y", 2), ("T", "z", "a4"), ("T", "z", "a5"), ("R", "z", 3), ("R", "y", 4),
+    ("R", "z", 5),
+)  # fmt: skip
+
+_AXES = {"y": (0, 1, 0), "z": (0, 0, 1)}
+
+
+def _ht_factor(kind: str, axis: str, value: sp.Expr) -> HTView:
+    """One factor of Eq. (35) as a stored transform (o, a, p)."""
+    if kind == "T":
+        return HTView(vec3([0, 1, 0]), vec3([0, 0, 1]), vec3([value * k for k in _AXES[axis]]))
+    c, s = sp.cos(value), sp.sin(value)
+    if axis == "z":
+        return HTView(vec3([-s, c, 0]), vec3([0, 0, 1]), vec3([0, 0, 0]))
+    return HTView(vec3([0, 1, 0]), vec3([s, 0, c]), vec3([0, 0, 0]))  # about y
+
+
+def _qv_factor(kind: str, axis: str, value: sp.Expr) -> QVView:
+    """One factor of Eq. (35) as a quaternion/vector pair."""
+    if kind == "T":
+        return QVView(Quat(sp.Integer(1), vec3([0, 0, 0])), vec3([value * k for k in _AXES[axis]]))
+    half = value / 2
+    return QVView(
+        Quat(sp.cos(half), vec3([sp.sin(half) * k for k in _AXES[axis]])), vec3([0, 0, 0])
+    )
+
+
+def _chain(
+    theta: sp.Matrix,
+    offsets: PumaOffsets,
+    factor: Callable[[str, str, sp.Expr], HTView | QVView],
+    compose: Callable[..., HTView | QVView],
+) -> HTView | QVView:
+    """Eq. (35) composed from the wrist inwards, ``acc = factor * acc``: the left
+    operand of every product is then one sparse factor (the stored form recovers
+    its n = o x a, and the quaternion rotates by it), which is cheaper than
+    composing from the base outwards (HT 56 mul, 28 add; QV 63 mul, 30 add)."""
+    acc: HTView | QVView | None = None
+    for kind, axis, ref in reversed(CHAIN):
+        value = sp.Float(getattr(offsets, ref)) if isinstance(ref, str) else theta[ref]
+        f = factor(kind, axis, value)
+        acc = f if acc is None else compose(f, acc)
+    assert acc is not None
+    return acc
+
+
+def _signed(value: sp.Expr, sign: sp.Expr) -> sp.Expr:
+    """``value`` if ``sign >= 0`` else ``-value``: a select, no multiplication."""
+    return sp.Piecewise((value, sign >= 0), (-value, True))
+
+
+def _ik_components(pose: QVView, config: sp.Matrix, o: PumaOffsets) -> dict[str, list[sp.Expr]]:
+    """The IK solution, component by component (see :func:`puma_operations`)."""
+    px, py, pz = pose.p
+    shoulder, elbow, wrist = config
+    d = o.a4 + o.a5  # joint 3 to the wrist centre
+    # theta1: (px, py) is (X, a2) turned by theta1, so px^2 + py^2 = X^2 + a2^2.
+    (rr,) = let([px**2 + py**2 - o.a2**2])  # X^2
+    (X,) = let([_signed(sp.sqrt(sp.Max(0, rr)), shoulder)])
+    (t1,) = let([sp.atan2(py, px) - sp.atan2(o.a2, X)])
+    # theta2, theta3: the planar arm (X, Z) = a3 (s2, c2) + d (s23, c23).
+    (Z,) = let([pz - o.a1])
+    (K,) = let([rr + Z**2 - (o.a3**2 + d**2)])  # 2 a3 d cos(theta3)
+    (D,) = let([(2 * o.a3 * d) ** 2 - K**2])  # (2 a3 d sin(theta3))^2
+    (S,) = let([_signed(sp.sqrt(sp.Max(0, D)), elbow)])  # 2 a3 d sin(theta3)
+    # atan2(d s3, a3 + d c3), both arguments scaled by 2 a3 > 0.
+    (t2,) = let([sp.atan2(X, Z) - sp.atan2(S, 2 * o.a3**2 + K)])
+    (t3,) = let([sp.atan2(S, K)])
+    # Eq. (36): q4 q5 q6 = q3^-1 q2^-1 q1^-1 Rw; joints 2 and 3 share the y axis.
+    (h1, h23) = let([t1 / 2, (t2 + t3) / 2])
+    c1, s1, c23, s23 = let([sp.cos(h1), sp.sin(h1), sp.cos(h23), sp.sin(h23)])
+    inner = Quat.from_elems(let((Quat(c1, vec3([0, 0, -s1])) * pose.q).elems()))
+    qs, qx, qy, qz = let((Quat(c23, vec3([0, -s23, 0])) * inner).elems())
+    # Eq. (37): cos(t5/2) = +sqrt(s^2 + z^2), sin(t5/2) = wrist * sqrt(x^2 + y^2).
+    (xy2, sz2) = let([qx**2 + qy**2, qs**2 + qz**2])
+    (t5,) = let([2 * sp.atan2(_signed(sp.sqrt(xy2), wrist), sp.sqrt(sz2))])
+    # Eqs. (38)-(39): A = (t4 + t6)/2, B = (t6 - t4)/2; with sin(t5/2) < 0 the
+    # signs of x and y flip, so B = atan2(wrist x, wrist y).
+    (A, B) = let([sp.atan2(qz, qs), sp.atan2(_signed(qx, wrist), _signed(qy, wrist))])
+    # Singular wrists: theta4 = 0, keeping t4 + t6 = 2A (theta5 = 0) or t6 - t4 = 2B (180).
+    tol = (WRIST_TOLERANCE / 2) ** 2
+    near_0, near_180 = xy2 <= tol, sz2 <= tol
+    (A1, B1) = let([sp.Piecewise((B, near_180), (A, True)), sp.Piecewise((A, near_0), (B, True))])
+    reachable = sp.Piecewise((1, sp.And(rr >= -REACH_TOLERANCE, D >= -REACH_TOLERANCE)), (0, True))
+    singular = sp.Piecewise((0, sp.And(xy2 > tol, sz2 > tol)), (1, True))
+    return {
+        "theta1": [t1],
+        "theta2": [t2],
+        "theta3": [t3],
+        "wrist_quat": [qs, qx, qy, qz],
+        "theta5": [t5],
+        "theta4": [A1 - B1],
+        "theta6": [A1 + B1],
+        "flags": [reachable, singular],
+    }
+
+
+def puma_operations(offsets: PumaOffsets = DEFAULT) -> list[Operation]:
+    """The Puma 560 operations with ``offsets`` folded in as constants.
+
+    Args:
+        offsets: the offsets a1..a5 of Eq. (35).
+
+    Returns:
+        ``[puma_fk_ht, puma_fk_qv, puma_ik]``, declared as in the catalogue.
+    """
+
+    @operation(section="5, Eq. (35)")
+    def puma_fk_ht(theta: Vec(6)) -> HT:  # type: ignore[valid-type]
+        """Puma 560 forward kinematics, Eq. (35), as a product of stored homogeneous
+        transforms (Eq. 24), from the wrist inwards; the offsets are constants.
+        The result's position is the wrist centre."""
+        return _chain(theta, offsets, _ht_factor, ht_compose.body)
+
+    @operation(section="5, Eq. (35)")
+    def puma_fk_qv(theta: Vec(6)) -> QV:  # type: ignore[valid-type]
+        """Puma 560 forward kinematics, Eq. (35), as a product of quaternion/vector
+        pairs (Eq. 26), from the wrist inwards; the offsets are constants.
+        The result's position is the wrist centre."""
+        return _chain(theta, offsets, _qv_factor, qv_compose.body)
+
+    @operation(section=SECTION, outputs={"theta": Vec(6), "flags": Vec(2)})
+    def puma_ik(pose: QV, config: Vec(3)) -> tuple[sp.Matrix, sp.Matrix]:  # type: ignore[valid-type]
+        """Puma 560 inverse kinematics: the joint angles of a wrist pose.
+
+        pose is the wrist's orientation quaternion (unit) and the wrist centre.
+        config = [shoulder, elbow, wrist] picks one of the 8 solutions; a value >= 0
+        means +1: shoulder = sign of X = a3 sin t2 + d sin(t2 + t3), the reach of
+        the wrist centre along x after joint 1 (d = a4 + a5); elbow = sign of
+        sin t3; wrist = sign of sin t5 (Eq. 37).
+
+        theta1..theta3 (the paper omits them; derived for Eq. 35): the wrist
+        centre is p = (0, 0, a1) + Rz(t1) (X, a2, Z) with Z = a3 cos t2 + d cos(t2 + t3),
+        so X = +-sqrt(px^2 + py^2 - a2^2), t1 = atan2(py, px) - atan2(a2, X),
+        Z = pz - a1. With K = X^2 + Z^2 - a3^2 - d^2 = 2 a3 d cos t3 and
+        S = +-sqrt((2 a3 d)^2 - K^2) = 2 a3 d sin t3: t3 = atan2(S, K),
+        t2 = atan2(X, Z) - atan2(S, 2 a3^2 + K). theta4..theta6 by Eqs. (36)-(39)
+        with two-argument arctangents: A = atan2(z, s), B = atan2(w x, w y) (w the
+        wrist sign), t4 = A - B, t6 = A + B, t5 = 2 atan2(w |(x, y)|, |(s, z)|).
+        Angles are not wrapped: each is a sum of arctangents, in (-2 pi, 2 pi).
+        The quaternion is taken as unit; the angles do not depend on its norm
+        (every arctangent has two arguments of the same scale), the singular test does.
+
+        flags = [reachable, wrist singular], 1.0 or 0.0. Wrist singular when
+        |t5| or |t5 - 180 deg| is below 1e-10 rad: then t4 = 0 and t6 carries
+        t4 + t6 (t5 = 0) or t6 - t4 (t5 = 180 deg), which the pose fixes.
+        Unreachable (the wrist centre beyond the arm, inside its folded reach, or
+        inside the cylinder of radius a2 about the first axis): the square roots'
+        arguments are clamped at 0, so the outputs are finite: the arm stretched
+        or folded towards the target, X = 0 inside the cylinder."""
+        c = _ik_components(pose, config, offsets)
+        theta = [c["theta1"], c["theta2"], c["theta3"], c["theta4"], c["theta5"], c["theta6"]]
+        return sp.Matrix([e for part in theta for e in part]), sp.Matrix(c["flags"])
+
+    return [puma_fk_ht, puma_fk_qv, puma_ik]
+
+
+# The paper's rows, in its order, each with the IK components it covers.
+IK_ROWS: tuple[tuple[str, str], ...] = (
+    ("theta1", "theta1"),
+    ("theta2", "theta2"),
+    ("theta3", "theta3"),
+    ("wrist quaternion [s, <x, y, z>], Eq. (36)", "wrist_quat"),
+    ("theta4", "theta4"),
+    ("theta5", "theta5"),
+    ("theta6", "theta6"),
+    ("flags (reachable, singular)", "flags"),
+)
+
+# Components are charged in this order: each is charged what it adds to those
+# before it. theta5 precedes theta4 because the singular-wrist test of theta4
+# reuses the sums of squares of theta5, as in the paper's table.
+_CHARGE_ORDER = ("theta1", "theta2", "theta3", "wrist_quat", "theta5", "theta4", "theta6", "flags")
+
+
+def _prefix_operation(names: Sequence[str], offsets: PumaOffsets) -> Operation:
+    """An operation with the inputs of ``puma_ik`` whose outputs are the named components."""
+    layouts: dict[str, Layout] = {"wrist_quat": Quat4, "flags": Vec(2)}
+    outs = tuple(Port(n, layouts.get(n, Scalar)) for n in names)
+
+    def body(pose: QVView, config: sp.Matrix) -> tuple[list[sp.Expr], ...] | list[sp.Expr]:
+        c = _ik_components(pose, config, offsets)
+        parts = tuple(c[n] for n in names)
+        return parts if len(parts) > 1 else parts[0]
+
+    ins = (Port("pose", QV), Port("config", Vec(3)))
+    return Operation(f"puma_ik_{len(names)}", ins, outs, body)
+
+
+def _count(op: Operation, convention: Convention) -> Counts:
+    return convention.count(optimize(lower(op), convention.reciprocal_pays))
+
+
+def ik_component_counts(
+    offsets: PumaOffsets = DEFAULT, convention: Convention = PAPER
+) -> list[tuple[str, Counts]]:
+    """The cost of ``puma_ik`` per component of the paper's table, from the IR.
+
+    Component k is charged the instructions that computing it adds to the
+    components charged before it (order: theta1, theta2, theta3, wrist
+    quaternion, theta5, theta4, theta6, flags): the optimized kernel of the
+    first k components, counted, less that of the first k - 1. The wrist
+    quaternion is no output of ``puma_ik`` and is compiled as one here.
+
+    Args:
+        offsets: the offsets a1..a5 of Eq. (35).
+        convention: the counting convention (the paper's by default).
+
+    Returns:
+        (row label, counts) in the paper's row order, then ("total", counts of
+        the ``puma_ik`` kernel itself), which equals the sum of the rows.
+    """
+    charged: dict[str, Counts] = {}
+    before = Counts()
+    for k in range(1, len(_CHARGE_ORDER) + 1):
+        now = _count(_prefix_operation(_CHARGE_ORDER[:k], offsets), convention)
+        diff = {key: v - before.as_dict()[key] for key, v in now.as_dict().items()}
+        if min(diff.values()) < 0:
+            raise AssertionError(f"{_CHARGE_ORDER[k - 1]}: adding it lowered a count: {diff}")
+        charged[_CHARGE_ORDER[k - 1]] = Counts(**diff)
+        before = now
+    ik = next(op for op in puma_operations(offsets) if op.name == "puma_ik")
+    total = _count(ik, convention)
+    if total != before:
+        raise AssertionError(f"puma_ik costs {total.summary()}, its components {before.summary()}")
+    return [(label, charged[name]) for label, name in IK_ROWS] + [("total", total)]

@@ -1,0 +1,363 @@
+"""The Puma 560 kernels (spatialgen.puma) against an independent numpy model.
+
+The reference multiplies the 4x4 homogeneous matrices of Eq. (35) one factor at
+a time; it shares no code with the sympy specification. The kernels run as the
+pure Python target renders them.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Callable
+
+import numpy as np
+import pytest
+
+from spatialgen.cost import PAPER, Counts
+from spatialgen.emit import TARGETS, CostedKernel, EmitContext
+from spatialgen.lower import lower
+from spatialgen.optimize import optimize
+from spatialgen.puma import DEFAULT, PumaOffsets, ik_component_counts, puma_operations
+
+N = 10_000
+# Joint angles are compared to 1e-7 rad: near the folded elbow (t3 ~ 180 deg) the
+# wrist centre is within a few mm of joint 2 and t2 is ill-conditioned (seen:
+# 4e-10), which the wrist near 180 deg amplifies by 1/cos(t5/2) (seen: 2e-8).
+ANGLE_TOL = 1e-7
+CONFIGS = list(itertools.product((1.0, -1.0), repeat=3))  # (shoulder, elbow, wrist)
+# Every offset non-zero and a4, a5 both used, to check that each is folded in.
+OTHER = PumaOffsets(a1=0.5, a2=-0.2, a3=0.6, a4=0.25, a5=0.15)
+
+Kernel = Callable[..., None]
+
+
+def _render(offsets: PumaOffsets) -> dict[str, Kernel]:
+    kernels = []
+    for op in puma_operations(offsets):
+        k = optimize(lower(op))
+        kernels.append(CostedKernel(k, PAPER.count(k), PAPER.count(k)))
+    files = TARGETS["python"].render(kernels, EmitContext("pumatest", "paper"))
+    namespace: dict[str, object] = {}
+    exec(compile(files["python/pumatest/python.py"], "pumatest/python.py", "exec"), namespace)
+    return {ck.kernel.name: namespace[ck.kernel.name] for ck in kernels}  # type: ignore[misc]
+
+
+@pytest.fixture(scope="module")
+def kernels() -> dict[PumaOffsets, dict[str, Kernel]]:
+    return {DEFAULT: _render(DEFAULT), OTHER: _render(OTHER)}
+
+
+# ---- the independent reference ---------------------------------------------
+
+
+def _translation(axis: int, d: float, n: int) -> np.ndarray:
+    m = np.tile(np.eye(4), (n, 1, 1))
+    m[:, axis, 3] = d
+    return m
+
+
+def _rotation(axis: int, t: np.ndarray) -> np.ndarray:
+    """Right-handed rotation by angles t about axis 1 (y) or 2 (z)."""
+    m = np.tile(np.eye(4), (len(t), 1, 1))
+    c, s = np.cos(t), np.sin(t)
+    i, j = (2, 0) if axis == 1 else (0, 1)  # y: z -> x;  z: x -> y
+    m[:, i, i], m[:, i, j], m[:, j, i], m[:, j, j] = c, -s, s, c
+    return m
+
+
+def fk_reference(theta: np.ndarray, o: PumaOffsets) -> np.ndarray:
+    """Eq. (35) as a product of 4x4 matrices, shape (N, 4, 4)."""
+    n = len(theta)
+    y, z = 1, 2
+    factors = [
+        _translation(z, o.a1, n), _rotation(z, theta[:, 0]), _translation(y, o.a2, n),
+        _rotation(y, theta[:, 1]), _translation(z, o.a3, n), _rotation(y, theta[:, 2]),
+        _translation(z, o.a4, n), _translation(z, o.a5, n), _rotation(z, theta[:, 3]),
+        _rotation(y, theta[:, 4]), _rotation(z, theta[:, 5]),
+    ]  # fmt: skip
+    m = factors[0]
+    for f in factors[1:]:
+        m = m @ f
+    return m
+
+
+def quat_from_matrix(m: np.ndarray) -> np.ndarray:
+    """[s, x, y, z] by the eigenvector of Bar-Itzhack's symmetric 4x4 matrix."""
+    r = m[:, :3, :3]
+    k = np.empty((len(m), 4, 4))
+    k[:, 0, 0] = r[:, 0, 0] - r[:, 1, 1] - r[:, 2, 2]
+    k[:, 1, 1] = r[:, 1, 1] - r[:, 0, 0] - r[:, 2, 2]
+    k[:, 2, 2] = r[:, 2, 2] - r[:, 0, 0] - r[:, 1, 1]
+    k[:, 3, 3] = r[:, 0, 0] + r[:, 1, 1] + r[:, 2, 2]
+    k[:, 0, 1] = k[:, 1, 0] = r[:, 1, 0] + r[:, 0, 1]
+    k[:, 0, 2] = k[:, 2, 0] = r[:, 2, 0] + r[:, 0, 2]
+    k[:, 1, 2] = k[:, 2, 1] = r[:, 2, 1] + r[:, 1, 2]
+    k[:, 0, 3] = k[:, 3, 0] = r[:, 2, 1] - r[:, 1, 2]
+    k[:, 1, 3] = k[:, 3, 1] = r[:, 0, 2] - r[:, 2, 0]
+    k[:, 2, 3] = k[:, 3, 2] = r[:, 1, 0] - r[:, 0, 1]
+    _, vectors = np.linalg.eigh(k)
+    x, y, z, s = np.moveaxis(vectors[:, :, -1], 1, 0)
+    return np.stack([s, x, y, z], axis=1)
+
+
+def matrix_from_quat(q: np.ndarray) -> np.ndarray:
+    s, x, y, z = q.T
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - s * z), 2 * (x * z + s * y)], -1),
+            np.stack([2 * (x * y + s * z), 1 - 2 * (x * x + z * z), 2 * (y * z - s * x)], -1),
+            np.stack([2 * (x * z - s * y), 2 * (y * z + s * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        axis=1,
+    )
+
+
+def pose_of(m: np.ndarray) -> np.ndarray:
+    """The QV input of puma_ik for reference poses m."""
+    return np.concatenate([quat_from_matrix(m), m[:, :3, 3]], axis=1)
+
+
+def configuration(theta: np.ndarray, o: PumaOffsets) -> np.ndarray:
+    """(shoulder, elbow, wrist) signs of joint vectors, as puma_ik defines them."""
+    d = o.a4 + o.a5
+    reach = o.a3 * np.sin(theta[:, 1]) + d * np.sin(theta[:, 1] + theta[:, 2])
+    return np.sign(np.stack([reach, np.sin(theta[:, 2]), np.sin(theta[:, 4])], axis=1))
+
+
+def in_configuration(theta: np.ndarray, config: tuple[float, ...], o: PumaOffsets) -> np.ndarray:
+    """Joint vectors moved into ``config``: the sign of t3 and t5 set, then t2
+    turned by 180 degrees where the shoulder sign is wrong (that negates X)."""
+    t = theta.copy()
+    t[:, 2] = config[1] * np.abs(t[:, 2])
+    t[:, 4] = config[2] * np.abs(t[:, 4])
+    wrong = configuration(t, o)[:, 0] != config[0]
+    t[wrong, 1] = wrap(t[wrong, 1] + np.pi)
+    return t
+
+
+def wrap(angle: np.ndarray) -> np.ndarray:
+    """Angles into [-pi, pi)."""
+    return (angle + np.pi) % (2 * np.pi) - np.pi
+
+
+def random_theta(rng: np.random.Generator, n: int = N) -> np.ndarray:
+    return rng.uniform(-np.pi, np.pi, size=(n, 6))
+
+
+def pose_error(a: np.ndarray, b: np.ndarray) -> float:
+    """Largest difference of the rotation matrices' entries and positions (m)."""
+    return float(np.max(np.abs(a[:, :3, :] - b[:, :3, :])))
+
+
+# ---- running the kernels ---------------------------------------------------
+
+
+def run(kernel: Kernel, sizes: tuple[int, ...], *inputs: np.ndarray) -> list[np.ndarray]:
+    """Call a scalar kernel once per row of the inputs; returns its outputs."""
+    n = len(inputs[0])
+    outs = [np.empty((n, size)) for size in sizes]
+    rows = [x.tolist() for x in inputs]
+    for i in range(n):
+        bufs = [[0.0] * size for size in sizes]
+        kernel(*(r[i] for r in rows), *bufs)
+        for out, buf in zip(outs, bufs, strict=True):
+            out[i] = buf
+    return outs
+
+
+def ik(
+    kernels: dict[str, Kernel], poses: np.ndarray, config: tuple[float, ...]
+) -> list[np.ndarray]:
+    configs = np.tile(np.asarray(config), (len(poses), 1))
+    return run(kernels["puma_ik"], (6, 2), poses, configs)
+
+
+# ---- tests ----------------------------------------------------------------
+
+
+def test_reference_quaternion_conversion() -> None:
+    m = fk_reference(random_theta(np.random.default_rng(0), 1000), DEFAULT)
+    assert np.max(np.abs(matrix_from_quat(quat_from_matrix(m)) - m[:, :3, :3])) < 1e-14
+
+
+@pytest.mark.parametrize("offsets", [DEFAULT, OTHER], ids=["default", "other"])
+def test_forward_chains_match_reference(kernels, offsets: PumaOffsets) -> None:
+    theta = random_theta(np.random.default_rng(1))
+    ref = fk_reference(theta, offsets)
+    (ht,) = run(kernels[offsets]["puma_fk_ht"], (9,), theta)
+    (qv,) = run(kernels[offsets]["puma_fk_qv"], (7,), theta)
+    assert np.max(np.abs(ht[:, 0:3] - ref[:, :3, 1])) < 1e-12  # o
+    assert np.max(np.abs(ht[:, 3:6] - ref[:, :3, 2])) < 1e-12  # a
+    assert np.max(np.abs(ht[:, 6:9] - ref[:, :3, 3])) < 1e-12  # p
+    assert np.max(np.abs(matrix_from_quat(qv[:, :4]) - ref[:, :3, :3])) < 1e-12
+    assert np.max(np.abs(qv[:, 4:7] - ref[:, :3, 3])) < 1e-12
+    # HT and QV chains agree with each other, not only with the reference.
+    o_qv = matrix_from_quat(qv[:, :4])[:, :, 1]
+    assert np.max(np.abs(o_qv - ht[:, 0:3])) < 1e-12
+
+
+@pytest.mark.parametrize("config", CONFIGS, ids=lambda c: "".join("+" if v > 0 else "-" for v in c))
+def test_ik_round_trip_every_configuration(kernels, config: tuple[float, ...]) -> None:
+    """In configuration c: IK(FK(theta)) = theta mod 2 pi for theta in c, and
+    FK(IK(FK(theta))) = FK(theta), the solution being in c, for any theta."""
+    rng = np.random.default_rng(10 + CONFIGS.index(config))
+    k = kernels[DEFAULT]
+    theta = in_configuration(random_theta(rng), config, DEFAULT)
+    ref = fk_reference(theta, DEFAULT)
+    got, flags = ik(k, pose_of(ref), config)
+    assert np.all(flags == [1.0, 0.0])
+    assert np.max(np.abs(wrap(got - theta))) < ANGLE_TOL
+    assert pose_error(fk_reference(got, DEFAULT), ref) < 1e-9
+
+    anywhere = random_theta(rng)  # poses whose own configuration is arbitrary
+    ref = fk_reference(anywhere, DEFAULT)
+    got, flags = ik(k, pose_of(ref), config)
+    assert np.all(flags == [1.0, 0.0])
+    assert pose_error(fk_reference(got, DEFAULT), ref) < 1e-9
+    assert np.all(configuration(got, DEFAULT) == config)
+
+
+def test_ik_round_trip_other_offsets(kernels) -> None:
+    rng = np.random.default_rng(2)
+    for config in CONFIGS:
+        theta = in_configuration(random_theta(rng, 1000), config, OTHER)
+        ref = fk_reference(theta, OTHER)
+        got, flags = ik(kernels[OTHER], pose_of(ref), config)
+        assert np.all(flags == [1.0, 0.0])
+        assert np.max(np.abs(wrap(got - theta))) < ANGLE_TOL
+        assert pose_error(fk_reference(got, OTHER), ref) < 1e-9
+
+
+def _wrist_at(t5: float, offset: np.ndarray, config: tuple[float, ...]) -> np.ndarray:
+    """Joint vectors in ``config`` with theta5 = t5 + |offset| inward, on the
+    wrist's side of the configuration."""
+    theta = in_configuration(random_theta(np.random.default_rng(3), len(offset)), config, DEFAULT)
+    theta[:, 4] = config[2] * (np.abs(offset) if t5 == 0.0 else np.pi - np.abs(offset))
+    return theta
+
+
+def _kept(theta: np.ndarray, t5: float) -> np.ndarray:
+    """What a singular wrist fixes: t4 + t6 at 0 deg, t6 - t4 at 180 deg."""
+    return theta[:, 5] + theta[:, 3] if t5 == 0.0 else theta[:, 5] - theta[:, 3]
+
+
+@pytest.mark.parametrize("t5", [0.0, np.pi], ids=["0deg", "180deg"])
+def test_singular_wrist(kernels, t5: float) -> None:
+    """theta5 at 0 or 180 deg exactly: flagged, theta4 = 0, theta6 carries
+    t4 + t6 (0 deg) or t6 - t4 (180 deg); the pose and theta1..3 are reproduced."""
+    for config in CONFIGS:
+        theta = _wrist_at(t5, np.zeros(1000), config)
+        ref = fk_reference(theta, DEFAULT)
+        got, flags = ik(kernels[DEFAULT], pose_of(ref), config)
+        assert np.all(flags == [1.0, 1.0])
+        assert np.all(got[:, 3] == 0.0)
+        assert np.max(np.abs(wrap(got[:, 5] - _kept(theta, t5)))) < ANGLE_TOL
+        assert np.max(np.abs(wrap(got[:, :3] - theta[:, :3]))) < ANGLE_TOL
+        assert np.max(np.abs(wrap(got[:, 4] - t5))) < 1e-9
+        assert pose_error(fk_reference(got, DEFAULT), ref) < 1e-9
+
+
+@pytest.mark.parametrize("t5", [0.0, np.pi], ids=["0deg", "180deg"])
+def test_near_singular_wrist(kernels, t5: float) -> None:
+    """theta5 within 1e-8 rad of 0 or 180 deg, a tenth of the samples inside the
+    singular band (1e-10): the pose is reproduced, and so are theta1..3, theta5
+    and what the wrist fixes; t4 and t6 apart only where not flagged, and only as
+    well as the small sin or cos of t5/2 allows."""
+    rng = np.random.default_rng(4)
+    for config in CONFIGS:
+        offset = np.concatenate([rng.uniform(0, 1e-10, 200), rng.uniform(0, 1e-8, 1800)])
+        theta = _wrist_at(t5, offset, config)
+        ref = fk_reference(theta, DEFAULT)
+        got, flags = ik(kernels[DEFAULT], pose_of(ref), config)
+        assert np.all(flags[:, 0] == 1.0)
+        assert np.any(flags[:, 1] == 1.0) and np.any(flags[:, 1] == 0.0)
+        assert pose_error(fk_reference(got, DEFAULT), ref) < 1e-9
+        assert np.max(np.abs(wrap(got[:, :3] - theta[:, :3]))) < ANGLE_TOL
+        assert np.max(np.abs(wrap(got[:, 4] - theta[:, 4]))) < 1e-9
+        fixed = _kept(got, t5)
+        assert np.max(np.abs(wrap(fixed - _kept(theta, t5)))) < ANGLE_TOL
+        # Apart, t4 is B - A of Eq. (39), B (or A) the arctangent of two
+        # components of size sin(t5/2) (or cos): their rounding, divided by it.
+        free = flags[:, 1] == 0.0
+        size = np.abs(np.sin(offset[free] / 2))
+        assert np.max(np.abs(wrap(got[free, 3] - theta[free, 3])) * size) < 1e-10
+
+
+def _edge_poses(rng: np.random.Generator, n: int) -> dict[str, np.ndarray]:
+    """Joint vectors whose wrist centre lies on the workspace boundaries."""
+    d = DEFAULT.a4 + DEFAULT.a5
+    a3 = DEFAULT.a3
+    stretched, folded, axis = (random_theta(rng, n) for _ in range(3))
+    stretched[:, 2] = 0.0  # the arm at full reach
+    folded[:, 2] = np.pi  # the arm folded back on itself
+    # X = 0: the wrist centre on the cylinder of radius a2 about the first axis.
+    t3 = axis[:, 2]
+    axis[:, 1] = -np.arctan2(d * np.sin(t3), a3 + d * np.cos(t3))
+    return {"stretched": stretched, "folded": folded, "shoulder": axis}
+
+
+def test_workspace_boundary_is_reachable(kernels) -> None:
+    for name, theta in _edge_poses(np.random.default_rng(5), 1000).items():
+        ref = fk_reference(theta, DEFAULT)
+        for config in CONFIGS:
+            got, flags = ik(kernels[DEFAULT], pose_of(ref), config)
+            assert np.all(flags[:, 0] == 1.0), name
+            assert pose_error(fk_reference(got, DEFAULT), ref) < 1e-9, name
+
+
+def test_unreachable_pose_is_flagged(kernels) -> None:
+    """Beyond the reach, inside the folded reach, inside the shoulder cylinder:
+    flagged, and every output finite."""
+    o = DEFAULT
+    d = o.a4 + o.a5
+    q = [math.cos(0.3), 0.0, math.sin(0.3), 0.0]
+    near = 0.5 * abs(d - o.a3)  # closer to joint 2 than the folded arm reaches
+    poses = np.array(
+        [
+            q + [2.0, 0.0, o.a1],  # beyond a3 + d
+            q + [0.0, o.a2, o.a1 + o.a3 + d + 1e-6],  # straight up, 1 um too far
+            q + [0.5 * o.a2, 0.0, o.a1 + 0.5],  # inside the cylinder of radius a2
+            q + [near, o.a2, o.a1],  # inside the folded reach
+        ]
+    )
+    for config in CONFIGS:
+        got, flags = ik(kernels[o], poses, config)
+        assert np.all(flags[:, 0] == 0.0)
+        assert np.all(np.isfinite(got))
+
+
+def test_component_counts_add_up() -> None:
+    rows = ik_component_counts()
+    *parts, (label, total) = rows
+    assert label == "total"
+    summed = {k: sum(c.as_dict()[k] for _, c in parts) for k in total.as_dict()}
+    assert Counts(**summed) == total
+    ik_op = puma_operations()[2]
+    assert PAPER.count(optimize(lower(ik_op))) == total
+
+
+def test_component_counts() -> None:
+    """The derivation in spatialgen.puma, counted (mul, add, sqrt, trig).
+
+    theta1: px^2 + py^2 - a2^2, sqrt, atan2(py, px) - atan2(a2, X).
+    theta2: (pz - a1)^2 + ... - (a3^2 + d^2) = K, (2 a3 d)^2 - K^2, sqrt,
+        2 a3^2 + K, the difference of two atan2.
+    theta3: atan2(S, K). Quaternion: two half angles (one add t2 + t3), their
+    sin and cos, and two sparse Hamilton products of 8 mul, 4 add each.
+    theta5: x^2 + y^2, s^2 + z^2, two sqrt, one atan2 (doubling free).
+    theta4: atan2 twice and a difference; theta6: a sum.
+    """
+    got = {label: c for label, c in ik_component_counts()}
+    expected = {
+        "theta1": (2, 3, 1, 2),
+        "theta2": (2, 6, 1, 2),
+        "theta3": (0, 0, 0, 1),
+        "wrist quaternion [s, <x, y, z>], Eq. (36)": (16, 9, 0, 4),
+        "theta4": (0, 1, 0, 2),
+        "theta5": (4, 2, 2, 1),
+        "theta6": (0, 1, 0, 0),
+        "flags (reachable, singular)": (0, 0, 0, 0),
+        "total": (24, 22, 4, 12),
+    }
+    assert {k: (c.mul, c.add, c.sqrt, c.trig) for k, c in got.items()} == expected
