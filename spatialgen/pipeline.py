@@ -2,7 +2,8 @@
 
 1. ``spec``      the operations (the catalogue, or a user's spec file)
 2. ``lower``     sympy CSE, then expressions to three-address IR
-3. ``optimize``  fold negation and doubling, number values, dead code
+3. ``optimize``  fold negation and doubling, number values, dead code, then
+                 reassociate sums and products for depth (counts unchanged)
 4. ``cost``      counts read off the optimized IR (paper's convention and the build's)
 5. ``emit``      every target renders its files from the same IR
 6. ``report``    the paper diff (catalogue builds)
@@ -24,6 +25,8 @@ from spatialgen.cost import CONVENTIONS, PAPER
 from spatialgen.emit import TARGETS, CostedKernel, EmitContext
 from spatialgen.lower import lower
 from spatialgen.optimize import optimize
+from spatialgen.puma import puma_operations
+from spatialgen.reassociate import reassociate
 from spatialgen.report import Cell, catalogue_listing, render_report, sequential_cells
 from spatialgen.spec import Operation, check_unique, load_spec_file
 
@@ -48,11 +51,18 @@ class BuildConfig:
     spec: Path | None = None  # a user spec file instead of the catalogue
 
 
+def default_operations() -> dict[str, Operation]:
+    """The catalogue of Secs. 3-4 and the Puma 560 of Sec. 5 (default offsets)."""
+    ops = dict(CATALOGUE)
+    ops.update((op.name, op) for op in puma_operations())
+    return ops
+
+
 def compile_operation(op: Operation, convention: str = "paper") -> CostedKernel:
     """Lower, optimize and count one operation."""
     conv = CONVENTIONS[convention]
     pays = None if conv is PAPER else conv.reciprocal_pays
-    kernel = optimize(lower(op), pays)
+    kernel = reassociate(optimize(lower(op), pays))
     return CostedKernel(kernel, PAPER.count(kernel), conv.count(kernel))
 
 
@@ -62,7 +72,7 @@ def select_operations(config: BuildConfig) -> list[Operation]:
         available = {op.name: op for op in load_spec_file(config.spec)}
         where = str(config.spec)
     else:
-        available = dict(CATALOGUE)
+        available = default_operations()
         where = "the catalogue"
     if config.ops is None:
         return list(available.values())

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from spatialgen.catalogue import CATALOGUE
+from spatialgen.pipeline import default_operations
 from spatialgen.verify import Kernel, c_kernel, compile_c
 
 GENERATED = Path(__file__).resolve().parents[1] / "generated"
@@ -21,11 +21,12 @@ PACKAGE = "spatialkernels"
 TARGETS = ("python", "numba", "c")
 
 KernelTable = dict[str, Kernel]
+OPERATIONS = default_operations()
 
 
 def _module_kernels(target: str) -> KernelTable:
     module = importlib.import_module(f"{PACKAGE}.{target}")
-    return {name: getattr(module, name) for name in CATALOGUE}
+    return {name: getattr(module, name) for name in OPERATIONS}
 
 
 @pytest.fixture(scope="session")
@@ -42,7 +43,7 @@ def numba_kernels() -> KernelTable:
 @pytest.fixture(scope="session")
 def c_kernels(tmp_path_factory: pytest.TempPathFactory) -> KernelTable:
     lib = compile_c(GENERATED / "c", PACKAGE, tmp_path_factory.mktemp("c"))
-    return {name: c_kernel(lib, op) for name, op in CATALOGUE.items()}
+    return {name: c_kernel(lib, op) for name, op in OPERATIONS.items()}
 
 
 @pytest.fixture(params=TARGETS)

@@ -20,7 +20,7 @@ import sympy as sp
 from spatialgen.catalogue import CATALOGUE
 from spatialgen.cost import CLASSES, Counts
 from spatialgen.ir import Op, is_power_of_two
-from spatialgen.pipeline import compile_catalogue, compile_operation
+from spatialgen.pipeline import compile_catalogue, compile_operation, default_operations
 from spatialgen.report import Cell, sequential_cells
 from spatialgen.spec import Operation, Scalar, Vec, Vec3, operation
 
@@ -186,9 +186,10 @@ def test_fma_quat_normalize_is_one_division_and_four_multiplies() -> None:
     # the normalization proper: r = 1/|q| (1 div), then q_i * r (4 mul)
     assert ops.count(Op.DIV) == 1
     assert ops.count(Op.MUL) == 4 + 4  # the four products and the four squares
-    # |q|^2 = s^2 + x^2 + y^2 + z^2: 4 squares, 3 adds; three squares fuse (3 fma), 1 mul
-    # stays; with the 4 mul of the scaling: 5 mul, 1 div, 1 sqrt, 3 fma
-    assert compile_operation(op, "fma").counts == Counts(mul=5, div=1, sqrt=1, fma=3)
+    # |q|^2 = (s^2 + x^2) + (y^2 + z^2), reassociated for depth: 4 squares, 3 adds; each
+    # inner add fuses one square (2 fma), the outer add has no product to take (1 add),
+    # 2 squares stay; with the 4 mul of the scaling: 6 mul, 1 add, 1 div, 1 sqrt, 2 fma
+    assert compile_operation(op, "fma").counts == Counts(mul=6, add=1, div=1, sqrt=1, fma=2)
     # the paper's form, Eq. (33): four divisions, 8 mul, 3 add, 1 sqrt
     assert paper(op) == Counts(mul=8, add=3, sqrt=1)
 
@@ -324,14 +325,17 @@ def test_c_parser_classifies_each_form() -> None:
         count_c_statement("t1 * t2 + t3")
 
 
-def test_c_defines_every_catalogue_kernel() -> None:
-    assert list(c_functions()) == list(CATALOGUE)
-    assert list(stated_costs()) == list(CATALOGUE)
+OPERATIONS = default_operations()
 
 
-@pytest.mark.parametrize("name", list(CATALOGUE))
+def test_c_defines_every_kernel() -> None:
+    assert list(c_functions()) == list(OPERATIONS)
+    assert list(stated_costs()) == list(OPERATIONS)
+
+
+@pytest.mark.parametrize("name", list(OPERATIONS))
 def test_c_operators_match_stated_and_compiled_counts(name: str) -> None:
     from_text = c_text_counts(c_functions()[name])
-    compiled = compile_operation(CATALOGUE[name]).paper.as_dict()
+    compiled = compile_operation(OPERATIONS[name]).paper.as_dict()
     assert from_text == stated_costs()[name], f"{name}: C text vs the header's stated cost"
     assert from_text == compiled, f"{name}: C text vs compile_operation"

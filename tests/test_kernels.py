@@ -18,6 +18,7 @@ import pytest
 import spatialkernels
 
 from spatialgen.catalogue import CATALOGUE
+from spatialgen.pipeline import default_operations
 from spatialgen.references import REFERENCES
 from spatialgen.spec import HT, QV, Layout, Quat4
 from spatialgen.verify import TOLERANCE, Kernel, relative_error, run_kernel, sample_inputs
@@ -80,8 +81,8 @@ def test_every_operation_has_a_reference() -> None:
     assert set(REFERENCES) == set(CATALOGUE)
 
 
-def test_generated_package_lists_the_catalogue() -> None:
-    assert tuple(CATALOGUE) == spatialkernels.KERNELS
+def test_generated_package_lists_every_operation() -> None:
+    assert tuple(default_operations()) == spatialkernels.KERNELS
 
 
 def test_random_cases_are_not_unit_where_normalized() -> None:

@@ -1,8 +1,9 @@
 """The Puma 560 kernels (spatialgen.puma) against an independent numpy model.
 
 The reference multiplies the 4x4 homogeneous matrices of Eq. (35) one factor at
-a time; it shares no code with the sympy specification. The kernels run as the
-pure Python target renders them.
+a time; it shares no code with the sympy specification. The kernels of the
+default offsets are the committed generated ones, in every target; those of a
+second set of offsets are rendered here in pure Python.
 """
 
 from __future__ import annotations
@@ -14,10 +15,9 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
-from spatialgen.cost import PAPER, Counts
-from spatialgen.emit import TARGETS, CostedKernel, EmitContext
-from spatialgen.lower import lower
-from spatialgen.optimize import optimize
+from spatialgen.cost import Counts
+from spatialgen.emit import TARGETS, EmitContext
+from spatialgen.pipeline import compile_operation
 from spatialgen.puma import DEFAULT, PumaOffsets, ik_component_counts, puma_operations
 
 N = 10_000
@@ -33,19 +33,19 @@ Kernel = Callable[..., None]
 
 
 def _render(offsets: PumaOffsets) -> dict[str, Kernel]:
-    kernels = []
-    for op in puma_operations(offsets):
-        k = optimize(lower(op))
-        kernels.append(CostedKernel(k, PAPER.count(k), PAPER.count(k)))
+    kernels = [compile_operation(op) for op in puma_operations(offsets)]
     files = TARGETS["python"].render(kernels, EmitContext("pumatest", "paper"))
     namespace: dict[str, object] = {}
     exec(compile(files["python/pumatest/python.py"], "pumatest/python.py", "exec"), namespace)
     return {ck.kernel.name: namespace[ck.kernel.name] for ck in kernels}  # type: ignore[misc]
 
 
-@pytest.fixture(scope="module")
-def kernels() -> dict[PumaOffsets, dict[str, Kernel]]:
-    return {DEFAULT: _render(DEFAULT), OTHER: _render(OTHER)}
+@pytest.fixture(scope="module", params=("python", "numba", "c"))
+def kernels(request: pytest.FixtureRequest) -> dict[PumaOffsets, dict[str, Kernel]]:
+    """Per target: the generated kernels (default offsets), and the other offsets'."""
+    generated = request.getfixturevalue(f"{request.param}_kernels")
+    names = [op.name for op in puma_operations(DEFAULT)]
+    return {DEFAULT: {n: generated[n] for n in names}, OTHER: _render(OTHER)}
 
 
 # ---- the independent reference ---------------------------------------------
@@ -156,13 +156,10 @@ def pose_error(a: np.ndarray, b: np.ndarray) -> float:
 def run(kernel: Kernel, sizes: tuple[int, ...], *inputs: np.ndarray) -> list[np.ndarray]:
     """Call a scalar kernel once per row of the inputs; returns its outputs."""
     n = len(inputs[0])
-    outs = [np.empty((n, size)) for size in sizes]
-    rows = [x.tolist() for x in inputs]
+    outs = [np.zeros((n, size)) for size in sizes]
+    rows = [np.ascontiguousarray(x, dtype=np.float64) for x in inputs]
     for i in range(n):
-        bufs = [[0.0] * size for size in sizes]
-        kernel(*(r[i] for r in rows), *bufs)
-        for out, buf in zip(outs, bufs, strict=True):
-            out[i] = buf
+        kernel(*(r[i] for r in rows), *(out[i] for out in outs))
     return outs
 
 
@@ -334,7 +331,7 @@ def test_component_counts_add_up() -> None:
     summed = {k: sum(c.as_dict()[k] for _, c in parts) for k in total.as_dict()}
     assert Counts(**summed) == total
     ik_op = puma_operations()[2]
-    assert PAPER.count(optimize(lower(ik_op))) == total
+    assert compile_operation(ik_op).paper == total
 
 
 def test_component_counts() -> None:
