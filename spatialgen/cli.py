@@ -124,11 +124,11 @@ def _build(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
-    kernels = pipeline.compile_catalogue()
+    diff = pipeline.paper_diff()
     if args.format == "json":
-        sys.stdout.write(report.report_json(kernels))
+        sys.stdout.write(report.report_json(diff))
     else:
-        sys.stdout.write(report.render_report(kernels))
+        sys.stdout.write(report.render_report(diff))
     return 0
 
 

@@ -25,9 +25,10 @@ from spatialgen.cost import CONVENTIONS, PAPER
 from spatialgen.emit import TARGETS, CostedKernel, EmitContext
 from spatialgen.lower import lower
 from spatialgen.optimize import optimize
-from spatialgen.puma import puma_operations
+from spatialgen.parallel import parallel_figures
+from spatialgen.puma import ik_component_counts, puma_operations
 from spatialgen.reassociate import reassociate
-from spatialgen.report import Cell, catalogue_listing, render_report, sequential_cells
+from spatialgen.report import Cell, PaperDiff, catalogue_listing, render_report
 from spatialgen.spec import Operation, check_unique, load_spec_file
 
 MARKER = ".spatialgen"  # names the folder as written by spatialgen build
@@ -122,9 +123,9 @@ def generate(config: BuildConfig) -> Build:
     files["ops.md"] = catalogue_listing(kernels, config.convention)
     cells: list[Cell] = []
     if config.spec is None:
-        catalogue = compile_catalogue()
-        files["report.md"] = render_report(catalogue)
-        cells = sequential_cells(catalogue)
+        diff = paper_diff()
+        files["report.md"] = render_report(diff)
+        cells = diff.cells()
     files[MARKER] = (
         "This folder is written by `spatialgen build`; it replaces the folder whole.\n"
     )
@@ -134,6 +135,13 @@ def generate(config: BuildConfig) -> Build:
 def compile_catalogue() -> dict[str, CostedKernel]:
     """Every catalogue operation, compiled under the paper's convention."""
     return {name: compile_operation(op) for name, op in CATALOGUE.items()}
+
+
+def paper_diff() -> PaperDiff:
+    """What the report sets beside the paper: counts, schedules, the Puma IK."""
+    kernels = compile_catalogue()
+    figures = parallel_figures({n: ck.kernel for n, ck in kernels.items()}, CATALOGUE)
+    return PaperDiff(kernels, figures, ik_component_counts())
 
 
 def _existing_files(root: Path) -> dict[str, bytes]:

@@ -1,12 +1,18 @@
 """The paper diff: the paper's figures beside the derived ones, cell by cell.
 
-    paper.toml (the paper's tables)  +  {kernel name: CostedKernel}
-        -> [Cell(table, operation, representation, normalized, quantity,
-                 paper, derived, verdict, reason, kernel)]
-        -> Markdown (report.md) or JSON
+    PaperDiff(kernels, figures, puma_rows, puma_kernels)
+        kernels       {name: CostedKernel}   the catalogue, compiled
+        figures       [parallel.Figure]      the parallel columns, derived
+        puma_rows     [(component, Counts)]  the Puma IK cost, per component
+      -> cells() -> [Cell(table, section, operation, representation, normalized,
+                          quantity, paper, derived, verdict, reason, kernel, ...)]
+      -> Markdown (report.md) or JSON
 
-A cell's verdict is ``match``, ``better`` (fewer operations than the paper) or
-``worse``. Every cell that differs carries a reason from ``reasons.toml``.
+A cell's verdict is ``match``, ``better`` (fewer operations, processors or
+cycles than the paper) or ``worse``. Every cell that differs carries a reason:
+one recorded in ``data/reasons.toml``, or, for a parallel figure the scheduler
+beats, how it does (the schedule, whether it is proved optimal, and the error
+of the schedule run on the simulator).
 """
 
 from __future__ import annotations
@@ -16,51 +22,37 @@ import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from importlib import resources
-from typing import Any
 
+from spatialgen.cost import Counts
 from spatialgen.emit.base import CostedKernel, render_template
+from spatialgen.paper import SUMMARY_KERNELS, TEXT_KERNELS, paper_tables
+from spatialgen.parallel import Figure
 
 SEQUENTIAL = ("mul", "add", "sqrt")
-
-# The catalogue kernel that reproduces each row of the paper's tables.
-SUMMARY_KERNELS: dict[tuple[str, bool, str], str] = {
-    (op, norm, rep): f"{rep.lower()}_{name}{'_normalized' if norm else ''}"
-    for op, name in (
-        ("spatial_transform", "apply"),
-        ("composition", "compose"),
-        ("inverse", "inverse"),
-    )
-    for norm in (False, True)
-    for rep in ("HT", "QV")
-}
-TEXT_KERNELS: dict[str, tuple[str, str]] = {
-    "quaternion rotation of a vector, Eq. (20)": ("QV", "quat_rotate"),
-    "quaternion multiplication, Eq. (6)": ("QV", "quat_mul"),
-    "recover n = o x a of a stored transform": ("HT", "ht_to_mat34"),
-    "rotational matrix normalization, five-step procedure": ("HT", "ht_normalize"),
-    "quaternion normalization, Eq. (33)": ("QV", "quat_normalize"),
-}
+PUMA = ("mul", "add", "sqrt", "trig")
+VERDICTS = ("match", "better", "worse")
 
 
 @dataclass(frozen=True)
 class Cell:
-    table: str  # "summary" (Sec. 4.4) or "text" (figures in the running text)
+    table: str  # "summary" (Sec. 4.4), "text" (running text) or "puma_ik" (Sec. 5)
     section: str
     operation: str
     representation: str
     normalized: bool
-    quantity: str
+    quantity: str  # mul, add, sqrt, trig, procs or cycles
     paper: int
     derived: int
     verdict: str
     reason: str
     kernel: str
-
-
-def paper_tables() -> dict[str, Any]:
-    """The paper's figures (a checked transcription, shipped with the package)."""
-    text = resources.files("spatialgen.data").joinpath("paper.toml").read_text("utf-8")
-    return tomllib.loads(text)
+    # parallel cells only: the exact optimum (critical path), the fewest
+    # processors reaching it, the fused schedule of a normalized operation, and
+    # whether every schedule behind the cell is proved optimal
+    optimum: int | None = None
+    optimum_procs: int | None = None
+    fused_cycles: int | None = None
+    proved: bool | None = None
 
 
 def recorded_reasons() -> dict[tuple[str, str, str, bool, str], str]:
@@ -79,66 +71,115 @@ def _verdict(paper: int, derived: int) -> str:
     return "better" if derived < paper else "worse"
 
 
-def sequential_cells(kernels: Mapping[str, CostedKernel]) -> list[Cell]:
-    """Cells of the Sec. 4.4 sequential columns and of the text figures."""
-    tables = paper_tables()
-    reasons = recorded_reasons()
-    cells: list[Cell] = []
+def _how(f: Figure, quantity: str) -> str:
+    """How a derived parallel figure beats the paper's, as the scheduler found it."""
+    proof = "proved optimal" if f.proved else "not proved optimal"
+    stages = "two stages, cycles added (Sec. 4.3.4); " if f.normalized else ""
+    if quantity == "cycles":
+        text = (f"{stages}the exact schedule on {f.paper_procs} processors takes {f.cycles} "
+                f"cycles ({proof})")  # fmt: skip
+    else:
+        text = (f"{stages}{f.procs} processors already reach "
+                f"{max(f.paper_cycles, f.optimum)} cycles (fewest found by the exact scheduler)")
+    return f"{text}; simulated against the reference: worst relative error {f.simulated:.1e}"
 
-    def add(table: str, section: str, op: str, rep: str, norm: bool, figures: dict[str, int],
-            kernel: str) -> None:  # fmt: skip
-        counts = kernels[kernel].paper.as_dict()
-        for q in SEQUENTIAL:
-            if q not in figures:
-                continue
-            paper, derived = figures[q], counts[q]
+
+@dataclass(frozen=True)
+class PaperDiff:
+    kernels: Mapping[str, CostedKernel]
+    figures: Sequence[Figure]
+    puma_rows: Sequence[tuple[str, Counts]]
+
+    def cells(self) -> list[Cell]:
+        """Every cell: sequential, parallel and Puma, in the paper's order."""
+        reasons = recorded_reasons()
+        tables = paper_tables()
+        cells: list[Cell] = []
+
+        def add(table: str, section: str, op: str, rep: str, norm: bool, quantity: str,
+                paper: int, derived: int, kernel: str, figure: Figure | None = None) -> None:
             verdict = _verdict(paper, derived)
-            reason = "" if verdict == "match" else reasons.get((table, op, rep, norm, q), "")
-            cells.append(Cell(table, section, op, rep, norm, q, paper, derived, verdict, reason,
-                              kernel))  # fmt: skip
+            reason = "" if verdict == "match" else reasons.get((table, op, rep, norm, quantity), "")
+            if figure is not None and verdict == "better" and not reason:
+                reason = _how(figure, quantity)
+            extra = {}
+            if figure is not None:
+                extra = {"optimum": figure.optimum, "optimum_procs": figure.optimum_procs,
+                         "fused_cycles": figure.fused_cycles, "proved": figure.proved}
+            cells.append(Cell(table, section, op, rep, norm, quantity, paper, derived, verdict,
+                              reason, kernel, **extra))  # type: ignore[arg-type]
 
-    for row in tables["summary"]:
-        for rep in ("HT", "QV"):
-            kernel = SUMMARY_KERNELS[(row["operation"], row["normalized"], rep)]
-            add("summary", "4.4", row["operation"], rep, row["normalized"], row[rep.lower()],
-                kernel)  # fmt: skip
-    for row in tables["text"]:
-        if row["what"] in TEXT_KERNELS:
-            rep, kernel = TEXT_KERNELS[row["what"]]
-            add("text", row["section"], row["what"], rep, False, row, kernel)
-    return cells
+        for row in tables["summary"]:
+            for rep in ("HT", "QV"):
+                kernel = SUMMARY_KERNELS[(row["operation"], row["normalized"], rep)]
+                counts = self.kernels[kernel].paper.as_dict()
+                for q in SEQUENTIAL:
+                    add("summary", "4.4", row["operation"], rep, row["normalized"], q,
+                        row[rep.lower()][q], counts[q], kernel)
+        for row in tables["text"]:
+            if "procs" not in row:
+                rep, kernel = TEXT_KERNELS[row["what"]]
+                counts = self.kernels[kernel].paper.as_dict()
+                for q in SEQUENTIAL:
+                    if q in row:
+                        add("text", row["section"], row["what"], rep, False, q, row[q],
+                            counts[q], kernel)
+        for f in self.figures:
+            add(f.table, f.section, f.operation, f.representation, f.normalized, "procs",
+                f.paper_procs, f.procs, f.kernel, f)
+            add(f.table, f.section, f.operation, f.representation, f.normalized, "cycles",
+                f.paper_cycles, f.cycles, f.kernel, f)
+        derived = dict(self.puma_rows)
+        for row in tables["puma_ik"]:
+            counts = derived[row["component"]].as_dict()
+            for q in PUMA:
+                add("puma_ik", "5", row["component"], "QV", False, q, row[q], counts[q],
+                    "puma_ik")
+        return cells
 
 
-def render_report(kernels: Mapping[str, CostedKernel]) -> str:
-    """``report.md``: the paper's Sec. 4.4 table and text figures beside ours."""
-    cells = sequential_cells(kernels)
-    grid: dict[tuple[str, bool], dict[str, str]] = {}
+def _mark(c: Cell) -> str:
+    return str(c.derived) if c.verdict == "match" else f"{c.paper} -> {c.derived} ({c.verdict})"
+
+
+def _grid(cells: Sequence[Cell], quantities: Sequence[str]) -> list[tuple[str, str, list[str]]]:
+    """Rows of the Sec. 4.4 table: (operation, norm, marks for HT then QV)."""
+    marks: dict[tuple[str, bool], dict[tuple[str, str], str]] = {}
     for c in cells:
-        if c.table != "summary":
-            continue
-        mark = str(c.derived) if c.verdict == "match" else f"{c.paper} -> {c.derived} ({c.verdict})"
-        grid.setdefault((c.operation, c.normalized), {})[f"{c.representation}_{c.quantity}"] = mark
-    summary = [
-        (op, "yes" if norm else "-", [marks[f"{r}_{q}"] for r in ("HT", "QV") for q in SEQUENTIAL])
-        for (op, norm), marks in grid.items()
+        if c.table == "summary" and c.quantity in quantities:
+            marks.setdefault((c.operation, c.normalized), {})[c.representation, c.quantity] = (
+                _mark(c)
+            )
+    return [
+        (op, "yes" if norm else "-", [m[r, q] for r in ("HT", "QV") for q in quantities])
+        for (op, norm), m in marks.items()
     ]
-    counts = {v: sum(c.verdict == v for c in cells) for v in ("match", "better", "worse")}
+
+
+def render_report(diff: PaperDiff) -> str:
+    """``report.md``: the paper's tables beside the derived figures."""
+    cells = diff.cells()
+    parallel = [c for c in cells if c.quantity in ("procs", "cycles")]
     return render_template(
         "report",
         "report.md.jinja",
         "<!--",
         " -->",
-        summary=summary,
+        sequential=_grid(cells, SEQUENTIAL),
+        parallel=_grid(cells, ("procs", "cycles")),
         text_cells=[c for c in cells if c.table == "text"],
+        figures=[f for f in diff.figures],
+        puma=[c for c in cells if c.table == "puma_ik"],
         differing=[c for c in cells if c.verdict != "match"],
-        counts=counts,
+        counts={v: sum(c.verdict == v for c in cells) for v in VERDICTS},
+        parallel_count=len(parallel),
         total=len(cells),
     )
 
 
-def report_json(kernels: Mapping[str, CostedKernel]) -> str:
+def report_json(diff: PaperDiff) -> str:
     """The same cells as data: a JSON list of objects."""
-    return json.dumps([asdict(c) for c in sequential_cells(kernels)], indent=2) + "\n"
+    return json.dumps([asdict(c) for c in diff.cells()], indent=2) + "\n"
 
 
 def catalogue_listing(kernels: Sequence[CostedKernel], convention: str) -> str:

@@ -194,8 +194,9 @@ def test_report_json_has_one_object_per_cell() -> None:
     cells = json.loads(done.stdout)
     keys = {"operation", "representation", "quantity", "paper", "derived", "verdict", "reason"}
     assert cells and all(keys <= set(c) for c in cells)
-    # 6 summary rows x 2 representations x 3 quantities, + the text figures
-    assert sum(c["table"] == "summary" for c in cells) == 36
+    # 6 summary rows x 2 representations x (mul, add, sqrt, procs, cycles)
+    assert sum(c["table"] == "summary" for c in cells) == 60
+    assert {c["quantity"] for c in cells} >= {"mul", "add", "sqrt", "procs", "cycles", "trig"}
 
 
 def test_report_markdown_and_ops_listing() -> None:

@@ -20,8 +20,8 @@ import sympy as sp
 from spatialgen.catalogue import CATALOGUE
 from spatialgen.cost import CLASSES, Counts
 from spatialgen.ir import Op, is_power_of_two
-from spatialgen.pipeline import compile_catalogue, compile_operation, default_operations
-from spatialgen.report import Cell, sequential_cells
+from spatialgen.pipeline import compile_operation, default_operations, paper_diff
+from spatialgen.report import Cell
 from spatialgen.spec import Operation, Scalar, Vec, Vec3, operation
 
 C_DIR = Path(__file__).resolve().parents[1] / "generated" / "c"
@@ -199,14 +199,22 @@ def test_fma_quat_normalize_is_one_division_and_four_multiplies() -> None:
 
 @functools.cache
 def catalogue_cells() -> list[Cell]:
-    return sequential_cells(compile_catalogue())
+    return paper_diff().cells()
 
 
-def test_paper_table_cells_cover_summary_and_text() -> None:
+def test_paper_table_cells_cover_every_table() -> None:
     cells = catalogue_cells()
-    # 6 rows x 2 representations x 3 quantities, and the text figures
-    assert sum(c.table == "summary" for c in cells) == 36
-    assert any(c.table == "text" for c in cells)
+    # 6 rows x 2 representations x (mul, add, sqrt, procs, cycles)
+    assert sum(c.table == "summary" for c in cells) == 60
+    # sequential: 15*,12+ / 16*,12+ / 6*,3+ / 30*,16+,2 sqrt / 8*,3+,1 sqrt; parallel: 3 x 2
+    assert sum(c.table == "text" for c in cells) == 2 + 2 + 2 + 3 + 3 + 6
+    # 8 rows of the Puma table x (mul, add, sqrt, trig)
+    assert sum(c.table == "puma_ik" for c in cells) == 32
+
+
+def test_every_differing_cell_has_a_reason() -> None:
+    silent = [c for c in catalogue_cells() if c.verdict != "match" and not c.reason]
+    assert not silent, silent
 
 
 def test_no_paper_cell_is_worse_without_a_reason() -> None:
