@@ -1,4 +1,4 @@
-"""The ``spatialgen`` command: build, check, report, ops.
+"""The ``spatialgen`` command: build, check, report, ops, schedule.
 
 Bad input (an unknown operation or target, a spec file that is missing, does
 not import or is ill-formed, an unwritable folder) is one line on stderr and
@@ -16,7 +16,9 @@ from pathlib import Path
 from spatialgen import pipeline, report
 from spatialgen.cost import CONVENTIONS
 from spatialgen.emit import TARGETS
+from spatialgen.gantt import PlotError, check_plot_path, write_plot
 from spatialgen.pipeline import BuildConfig, BuildError
+from spatialgen.schedule import PROFILES, LatencyProfile, dag, load_profile
 from spatialgen.spec import SpecError
 from spatialgen.verify import VerificationError, verify_user_operations
 
@@ -35,6 +37,17 @@ class _Parser(argparse.ArgumentParser):
 
 def _names(text: str) -> tuple[str, ...]:
     return tuple(n.strip() for n in text.split(",") if n.strip())
+
+
+def _processors(text: str) -> int:
+    """A number of processors: a whole number >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1 or str(value) != text.strip():
+        raise argparse.ArgumentTypeError(f"takes a whole number of processors >= 1, not {text!r}")
+    return value
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -69,6 +82,24 @@ def _parser() -> argparse.ArgumentParser:
                    help="write nothing; exit 1 listing the files of --out that are stale")
     b.add_argument("--cases", type=int, default=2000,
                    help="random cases per kernel when verifying a --spec file (default 2000)")
+    b.add_argument("--procs", type=_processors, default=None,
+                   help="also schedule every kernel on P processors (the paper's P of each "
+                   "operation is always scheduled)")  # fmt: skip
+
+    sc = sub.add_parser(
+        "schedule", help="schedule one operation on P processors",
+        description="Schedule an operation on P processors (the paper's machine by default: "
+        "one add or multiply per processor per cycle) and print the listing in the style of "
+        "the paper's Procedures, with the bounds and whether the schedule is optimal.",
+    )  # fmt: skip
+    sc.add_argument("operation", help="an operation of the catalogue (see `spatialgen ops`)")
+    sc.add_argument("--procs", type=_processors, required=True, help="processors, P >= 1")
+    sc.add_argument("--profile", default="paper",
+                    help=f"latency profile: {' or '.join(PROFILES)}, or a TOML file "
+                    "(see spatialgen.schedule.load_profile)")  # fmt: skip
+    sc.add_argument("--plot", type=Path, default=None,
+                    help="draw a Gantt chart to FILE (.svg; .png needs matplotlib)")
+    sc.add_argument("--json", action="store_true", help="print the schedule as JSON instead")
 
     r = sub.add_parser("report", help="print the paper diff",
                        description="Print the paper's figures beside the derived ones.")
@@ -89,6 +120,7 @@ def _build(args: argparse.Namespace) -> int:
         convention=args.convention,
         package=args.package,
         spec=args.spec,
+        procs=args.procs,
     )
     if args.check:
         stale = pipeline.check(config)
@@ -132,6 +164,46 @@ def _report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _profile(name: str) -> LatencyProfile:
+    if name in PROFILES:
+        return PROFILES[name]
+    if not Path(name).is_file():
+        raise UsageError(
+            f"no latency profile {name!r}: give {' or '.join(PROFILES)}, or a TOML file"
+        )
+    try:
+        return load_profile(name)
+    except ValueError as exc:
+        raise UsageError(f"ill-formed latency profile: {exc}") from exc
+
+
+def _schedule(args: argparse.Namespace) -> int:
+    ops = pipeline.default_operations()
+    if args.operation not in ops:
+        raise UsageError(f"unknown operation {args.operation!r}; `spatialgen ops` lists them")
+    profile = _profile(args.profile)
+    if args.plot is not None:
+        check_plot_path(args.plot)
+    kernel = pipeline.compile_operation(ops[args.operation]).kernel
+    schedule, proved = pipeline.schedule_kernel(kernel, args.procs, profile)
+    if args.json:
+        print(schedule.to_json())
+    else:
+        d = dag(kernel, profile)
+        print(schedule.listing())
+        verdict = "proved optimal" if proved else "a list schedule; the optimum is not proved"
+        print(f"critical path {d.critical_path} cycles; bound max(critical path, work / P) on "
+              f"{args.procs} processors: {d.lower_bound(args.procs)} cycles; this schedule: "
+              f"{schedule.cycles} cycles, {verdict}")  # fmt: skip
+    if args.plot is not None:
+        try:
+            write_plot(schedule, kernel, args.plot)
+        except OSError as exc:
+            raise UsageError(f"cannot write {args.plot}: {exc.strerror}") from exc
+        print(f"Gantt chart -> {args.plot}", file=sys.stderr if args.json else sys.stdout)
+    return 0
+
+
 def _ops(args: argparse.Namespace) -> int:
     config = BuildConfig(spec=args.spec, convention=args.convention)
     kernels = [
@@ -145,14 +217,17 @@ def _ops(args: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = _parser().parse_args(argv)
-        command = {"build": _build, "report": _report, "ops": _ops}[args.command]
-        return command(args)
-    except (UsageError, BuildError, SpecError) as exc:
+        command = {"build": _build, "report": _report, "ops": _ops, "schedule": _schedule}
+        return command[args.command](args)
+    except (UsageError, BuildError, SpecError, PlotError) as exc:
         print(f"spatialgen: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except VerificationError as exc:
         print(f"spatialgen: verification failed: {exc}", file=sys.stderr)
         return EXIT_FAILED
+    except BrokenPipeError:  # the reader (head, less) stopped reading: not an error
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == "__main__":

@@ -39,3 +39,17 @@ def paper_tables() -> dict[str, Any]:
     """The paper's figures, as shipped with the package."""
     text = resources.files("spatialgen.data").joinpath("paper.toml").read_text("utf-8")
     return tomllib.loads(text)
+
+
+def paper_processors() -> dict[str, int]:
+    """The processors the paper schedules each of its kernels on (Secs. 4.3, 4.4)."""
+    tables = paper_tables()
+    procs = {
+        SUMMARY_KERNELS[(row["operation"], row["normalized"], rep)]: row[rep.lower()]["procs"]
+        for row in tables["summary"]
+        for rep in ("HT", "QV")
+    }
+    for row in tables["text"]:
+        if "procs" in row:
+            procs[TEXT_KERNELS[row["what"]][1]] = row["procs"]
+    return procs

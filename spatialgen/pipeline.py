@@ -5,9 +5,11 @@
 3. ``optimize``  fold negation and doubling, number values, dead code, then
                  reassociate sums and products for depth (counts unchanged)
 4. ``cost``      counts read off the optimized IR (paper's convention and the build's)
-5. ``emit``      every target renders its files from the same IR
-6. ``report``    the paper diff (catalogue builds)
-7. ``write``     all files at once, atomically; or ``check`` them against the folder
+5. ``schedule``  each kernel on the paper's processors (and on ``--procs``)
+6. ``emit``      every target renders its files from the same IR, and the
+                 scheduled kernels, listings and JSON from the schedules
+7. ``report``    the paper diff (catalogue builds)
+8. ``write``     all files at once, atomically; or ``check`` them against the folder
 
 Everything up to ``write`` happens in memory, so a failing build writes nothing.
 """
@@ -23,14 +25,25 @@ from pathlib import Path
 from spatialgen.catalogue import CATALOGUE
 from spatialgen.cost import CONVENTIONS, PAPER
 from spatialgen.emit import TARGETS, CostedKernel, EmitContext
+from spatialgen.emit.scheduled import render_scheduled
+from spatialgen.ir import Kernel
 from spatialgen.lower import lower
 from spatialgen.optimize import optimize
+from spatialgen.paper import paper_processors
 from spatialgen.parallel import parallel_figures
 from spatialgen.puma import ik_component_counts, puma_operations
 from spatialgen.reassociate import reassociate
 from spatialgen.report import Cell, PaperDiff, catalogue_listing, render_report
+from spatialgen.schedule import (
+    PAPER_MACHINE,
+    LatencyProfile,
+    Schedule,
+    list_schedule,
+    optimal_schedule,
+)
 from spatialgen.spec import Operation, check_unique, load_spec_file
 
+SCHEDULE_TIME_LIMIT = 10.0  # seconds of branch and bound per schedule
 MARKER = ".spatialgen"  # names the folder as written by spatialgen build
 IGNORED_PARTS = ("__pycache__",)
 IGNORED_SUFFIXES = (".pyc", ".nbi", ".nbc")
@@ -50,6 +63,7 @@ class BuildConfig:
     convention: str = "paper"
     package: str = "spatialkernels"
     spec: Path | None = None  # a user spec file instead of the catalogue
+    procs: int | None = None  # also schedule every kernel on this many processors
 
 
 def default_operations() -> dict[str, Operation]:
@@ -99,6 +113,31 @@ def check_config(config: BuildConfig) -> None:
         )
     if not config.package.isidentifier():
         raise BuildError(f"--package {config.package!r} is not a Python identifier")
+    if config.procs is not None and config.procs < 1:
+        raise BuildError(f"--procs must be a whole number of processors >= 1, not {config.procs}")
+
+
+def schedule_kernel(
+    kernel: Kernel, procs: int, profile: LatencyProfile = PAPER_MACHINE
+) -> tuple[Schedule, bool]:
+    """The exact optimum on ``procs`` processors when it is proved within the time
+    limit, else the list schedule (so that a build never depends on timing).
+    Returns the schedule and whether it is proved optimal."""
+    best = optimal_schedule(kernel, procs, profile, time_limit=SCHEDULE_TIME_LIMIT)
+    if best.proved:
+        return best.schedule, True
+    return list_schedule(kernel, procs, profile), False
+
+
+def _schedules(kernels: list[CostedKernel], config: BuildConfig) -> list[tuple[Kernel, Schedule]]:
+    """Each kernel on the paper's processors (where the paper schedules it) and on
+    ``--procs``."""
+    paper = paper_processors()
+    entries = []
+    for ck in kernels:
+        counts = sorted({p for p in (paper.get(ck.kernel.name), config.procs) if p is not None})
+        entries += [(ck.kernel, schedule_kernel(ck.kernel, p)[0]) for p in counts]
+    return entries
 
 
 @dataclass(frozen=True)
@@ -120,6 +159,7 @@ def generate(config: BuildConfig) -> Build:
     files: dict[str, str] = {}
     for name in config.targets:
         files.update(TARGETS[name].render(kernels, ctx))
+    files.update(render_scheduled(_schedules(kernels, config), ctx, config.targets))
     files["ops.md"] = catalogue_listing(kernels, config.convention)
     cells: list[Cell] = []
     if config.spec is None:

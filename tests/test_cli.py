@@ -205,3 +205,56 @@ def test_report_markdown_and_ops_listing() -> None:
     done = run("ops")
     assert done.returncode == 0
     assert "`qv_apply`" in done.stdout and "15 mul, 15 add" in done.stdout
+
+
+def test_schedule_prints_the_listing_and_draws_the_chart(tmp_path: Path) -> None:
+    plot = tmp_path / "qv_apply.svg"
+    done = run("schedule", "qv_apply", "--procs", "9", "--plot", str(plot))
+    assert done.returncode == 0, done.stderr
+    assert "qv_apply: 9 processors, 5 cycles" in done.stdout
+    assert "proved optimal" in done.stdout
+    assert plot.read_text().startswith("<svg") or "<svg" in plot.read_text()[:200]
+    done = run("schedule", "qv_apply", "--procs", "2", "--json")
+    assert json.loads(done.stdout)["processors"] == 2
+
+
+@pytest.mark.parametrize(
+    ("args", "says"),
+    [
+        (("--procs", "0"), "whole number of processors >= 1"),
+        (("--procs", "-3"), "whole number of processors >= 1"),
+        (("--procs", "2.5"), "whole number of processors >= 1"),
+        (("--procs", "2", "--profile", "fast"), "no latency profile 'fast'"),
+        (("--procs", "2", "--plot", "chart.pdf"), "the formats are .svg and .png"),
+    ],
+)
+def test_schedule_bad_input(tmp_path: Path, args: tuple[str, ...], says: str) -> None:
+    done = run("schedule", "qv_apply", *args, cwd=tmp_path)
+    assert done.returncode == 2 and says in done.stderr and "Traceback" not in done.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_schedule_unknown_operation_and_ill_formed_profile(tmp_path: Path) -> None:
+    done = run("schedule", "no_such_op", "--procs", "2")
+    assert done.returncode == 2 and "unknown operation 'no_such_op'" in done.stderr
+    profile = tmp_path / "slow.toml"
+    profile.write_text('name = "slow"\n[latency]\nadd = 0\n')
+    done = run("schedule", "qv_apply", "--procs", "2", "--profile", str(profile))
+    assert done.returncode == 2 and "ill-formed latency profile" in done.stderr
+    profile.write_text(
+        'name = "slow"\n[latency]\nadd = 2\nmul = 3\ndiv = 9\nsqrt = 9\ntrig = 20\ncmp = 1\n'
+    )
+    done = run("schedule", "qv_apply", "--procs", "2", "--profile", str(profile))
+    assert done.returncode == 0 and "(slow latencies)" in done.stdout
+
+
+def test_build_schedules_on_the_papers_and_the_given_processors(tmp_path: Path) -> None:
+    out = tmp_path / "g"
+    done = run("build", "--out", str(out), "--ops", "qv_apply,ht_from_qv", "--procs", "3")
+    assert done.returncode == 0, done.stderr
+    names = sorted(p.name for p in (out / "schedules").iterdir())
+    assert names == ["ht_from_qv_p3.json", "ht_from_qv_p3.txt", "qv_apply_p3.json",
+                     "qv_apply_p3.txt", "qv_apply_p9.json", "qv_apply_p9.txt"]  # fmt: skip
+    assert "def qv_apply_p9(" in (out / "python/spatialkernels/scheduled.py").read_text()
+    assert "void qv_apply_p3(" in (out / "c/spatialkernels_scheduled.c").read_text()
+    assert run("build", "--out", str(out), "--procs", "0").returncode == 2
