@@ -29,8 +29,8 @@ from spatialgen.ir import (
 )
 from spatialgen.spec import Operation, SpecError
 
-_FUNCTIONS: dict[type, Op] = {sp.sin: Op.SIN, sp.cos: Op.COS, sp.atan2: Op.ATAN2, sp.Abs: Op.ABS}
-_RELATIONS: dict[type, tuple[Op, bool]] = {
+_FUNCTIONS: dict[type[sp.Basic], Op] = {sp.sin: Op.SIN, sp.cos: Op.COS, sp.atan2: Op.ATAN2, sp.Abs: Op.ABS}
+_RELATIONS: dict[type[sp.Basic], tuple[Op, bool]] = {
     sp.StrictGreaterThan: (Op.GT, False),
     sp.GreaterThan: (Op.GE, False),
     sp.StrictLessThan: (Op.GT, True),  # a < b  is  b > a
