@@ -100,8 +100,8 @@ class PaperDiff:
                 paper: int, derived: int, kernel: str, figure: Figure | None = None) -> None:
             verdict = _verdict(paper, derived)
             reason = "" if verdict == "match" else reasons.get((table, op, rep, norm, quantity), "")
-            if figure is not None and verdict == "better" and not reason:
-                reason = _how(figure, quantity)
+            if figure is not None and verdict == "better":
+                reason = "; ".join(r for r in (reason, _how(figure, quantity)) if r)
             extra = {}
             if figure is not None:
                 extra = {"optimum": figure.optimum, "optimum_procs": figure.optimum_procs,
