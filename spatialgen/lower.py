@@ -29,7 +29,12 @@ from spatialgen.ir import (
 )
 from spatialgen.spec import Operation, SpecError
 
-_FUNCTIONS: dict[type[sp.Basic], Op] = {sp.sin: Op.SIN, sp.cos: Op.COS, sp.atan2: Op.ATAN2, sp.Abs: Op.ABS}
+_FUNCTIONS: dict[type[sp.Basic], Op] = {
+    sp.sin: Op.SIN,
+    sp.cos: Op.COS,
+    sp.atan2: Op.ATAN2,
+    sp.Abs: Op.ABS,
+}
 _RELATIONS: dict[type[sp.Basic], tuple[Op, bool]] = {
     sp.StrictGreaterThan: (Op.GT, False),
     sp.GreaterThan: (Op.GE, False),
