@@ -22,7 +22,15 @@ from spatialgen.emit.base import (
     print_scale,
     render_template,
 )
-from spatialgen.ir import Op
+from spatialgen.emit.batch import (
+    F32_SUFFIX,
+    dim_symbol,
+    fresh,
+    gufunc_signature,
+    layout_phrase,
+    public_signature,
+)
+from spatialgen.ir import Op, Operand
 
 
 def _ops(ieee_helpers: bool) -> OpTable:
@@ -45,6 +53,80 @@ def _ops(ieee_helpers: bool) -> OpTable:
         Op.ABS: lambda a: f"abs({a})",
         Op.COPYSIGN: lambda a, b: f"math.copysign({a}, {b})",
     }
+
+
+def _f32_literal(x: float) -> str:
+    return f"_F({float(x)!r})"
+
+
+def _print_scale_f32(x: str, k: float) -> str:
+    return f"-{x}" if k == -1.0 else f"{_f32_literal(k)} * {x}"
+
+
+# Numba's float32 forms: numpy's functions keep float32, literals are float32.
+_OPS_F32: OpTable = {
+    **_ops(ieee_helpers=False),
+    Op.SCALE: _print_scale_f32,
+    Op.SQRT: lambda a: f"np.sqrt({a})",
+    Op.SIN: lambda a: f"np.sin({a})",
+    Op.COS: lambda a: f"np.cos({a})",
+    Op.ATAN2: lambda a, b: f"np.arctan2({a}, {b})",
+    Op.COPYSIGN: lambda a, b: f"np.copysign({a}, {b})",
+}
+
+
+class _F32Printer(Printer):
+    def operand(self, a: Operand) -> str:
+        if isinstance(a, float):
+            return _f32_literal(a)
+        return super().operand(a)
+
+
+@dataclass(frozen=True)
+class GufuncView:
+    """One kernel's batched forms as the batch template lays them out."""
+
+    name: str
+    layout: str  # the gufunc's layout signature, with shape templates
+    public: str  # the signature a user reads: (ht),(vec3)->(vec3)
+    params: str  # the element function's parameters
+    check: str  # the condition under which the core sizes are wrong
+    message: str  # the error then raised
+    templates: list[tuple[str, int]]  # (symbol, size) of each shape template input
+    doc: list[str]
+    f64: list[str]  # the body in float64
+    f32: list[str]  # the body in float32
+
+
+def _gufunc_view(ck: CostedKernel, printer: Printer, printer32: Printer) -> GufuncView:
+    k = ck.kernel
+    layout, missing = gufunc_signature(k)
+    taken = {p.name for p in (*k.inputs, *k.outputs)} | {f"t{i}" for i in range(len(k.body))}
+    shape_params = []
+    for p in missing:
+        name = fresh(f"{dim_symbol(p)}_shape", taken)
+        taken.add(name)
+        shape_params.append(name)
+    params = ", ".join([*(p.name for p in k.inputs), *shape_params, *(p.name for p in k.outputs)])
+    checks = [f"{p.name}.shape[0] != {p.layout.size}" for p in k.inputs]
+    message = f"{k.name}: expected " + "; ".join(layout_phrase(p) for p in k.inputs)
+    bodies = []
+    for pr in (printer, printer32):
+        lines, stores = kernel_lines(k, pr)
+        bodies.append([f"{lhs} = {rhs}" for lhs, rhs, _ in lines] + [
+            f"{lhs} = {rhs}" for lhs, rhs in stores
+        ])
+    doc = [
+        f"{k.name} on arrays: a generalized ufunc {public_signature(k)}.",
+        "",
+        *(f"    {layout_phrase(p)}" for p in (*k.inputs, *k.outputs)),
+        "",
+        f"Cost per element (paper convention): {ck.paper.summary()}.",
+    ]
+    return GufuncView(
+        k.name, layout, public_signature(k), params, " or ".join(checks) or "False",
+        message, [(dim_symbol(p), p.layout.size) for p in missing], doc, *bodies,
+    )  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -85,7 +167,14 @@ class PythonTarget:
             names=[ck.kernel.name for ck in kernels],
             package=ctx.package,
         )
-        return {
+        files = {
             f"python/{ctx.package}/{self.name}.py": text,
             f"python/{ctx.package}/__init__.py": init,
         }
+        if self.numba:
+            gufuncs = [_gufunc_view(ck, printer, _F32Printer(_OPS_F32)) for ck in kernels]
+            files[f"python/{ctx.package}/batch.py"] = render_template(
+                self.template_dir, "batch.py.jinja", "#", kernels=gufuncs, package=ctx.package,
+                f32=F32_SUFFIX,
+            )  # fmt: skip
+        return files
