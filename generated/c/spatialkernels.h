@@ -323,6 +323,74 @@ void qv_to_mat34(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS
  */
 void qv_from_mat34(const double *SPATIALKERNELS_RESTRICT M, double *SPATIALKERNELS_RESTRICT out);
 
+/*
+ * Puma 560 forward kinematics, Eq. (35), as a product of stored homogeneous
+ * transforms (Eq. 24), from the wrist inwards; the offsets are constants.
+ * The result's position is the wrist centre.
+ *
+ * Reproduces Funda & Paul (1988), Sec. 5, Eq. (35).
+ * Cost (paper convention): 43 mul, 20 add, 12 trig.
+ *
+ * Args:
+ *     theta: Vec6, 6 values [v0 .. v5]
+ *     out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
+ */
+void puma_fk_ht(const double *SPATIALKERNELS_RESTRICT theta, double *SPATIALKERNELS_RESTRICT out);
+
+/*
+ * Puma 560 forward kinematics, Eq. (35), as a product of quaternion/vector
+ * pairs (Eq. 26), from the wrist inwards; the offsets are constants.
+ * The result's position is the wrist centre.
+ *
+ * Reproduces Funda & Paul (1988), Sec. 5, Eq. (35).
+ * Cost (paper convention): 54 mul, 28 add, 12 trig.
+ *
+ * Args:
+ *     theta: Vec6, 6 values [v0 .. v5]
+ *     out: QV, 7 values [s, x, y, z, px, py, pz] (written)
+ */
+void puma_fk_qv(const double *SPATIALKERNELS_RESTRICT theta, double *SPATIALKERNELS_RESTRICT out);
+
+/*
+ * Puma 560 inverse kinematics: the joint angles of a wrist pose.
+ *
+ * pose is the wrist's orientation quaternion (unit) and the wrist centre.
+ * config = [shoulder, elbow, wrist] picks one of the 8 solutions; a value >= 0
+ * means +1: shoulder = sign of X = a3 sin t2 + d sin(t2 + t3), the reach of
+ * the wrist centre along x after joint 1 (d = a4 + a5); elbow = sign of
+ * sin t3; wrist = sign of sin t5 (Eq. 37).
+ *
+ * theta1..theta3 (the paper omits them; derived for Eq. 35): the wrist
+ * centre is p = (0, 0, a1) + Rz(t1) (X, a2, Z) with Z = a3 cos t2 + d cos(t2 + t3),
+ * so X = +-sqrt(px^2 + py^2 - a2^2), t1 = atan2(py, px) - atan2(a2, X),
+ * Z = pz - a1. With K = X^2 + Z^2 - a3^2 - d^2 = 2 a3 d cos t3 and
+ * S = +-sqrt((2 a3 d)^2 - K^2) = 2 a3 d sin t3: t3 = atan2(S, K),
+ * t2 = atan2(X, Z) - atan2(S, 2 a3^2 + K). theta4..theta6 by Eqs. (36)-(39)
+ * with two-argument arctangents: A = atan2(z, s), B = atan2(w x, w y) (w the
+ * wrist sign), t4 = A - B, t6 = A + B, t5 = 2 atan2(w |(x, y)|, |(s, z)|).
+ * Angles are not wrapped: each is a sum of arctangents, in (-2 pi, 2 pi).
+ * The quaternion is taken as unit; the angles do not depend on its norm
+ * (every arctangent has two arguments of the same scale), the singular test does.
+ *
+ * flags = [reachable, wrist singular], 1.0 or 0.0. Wrist singular when
+ * |t5| or |t5 - 180 deg| is below 1e-10 rad: then t4 = 0 and t6 carries
+ * t4 + t6 (t5 = 0) or t6 - t4 (t5 = 180 deg), which the pose fixes.
+ * Unreachable (the wrist centre beyond the arm, inside its folded reach, or
+ * inside the cylinder of radius a2 about the first axis): the square roots'
+ * arguments are clamped at 0, so the outputs are finite: the arm stretched
+ * or folded towards the target, X = 0 inside the cylinder.
+ *
+ * Reproduces Funda & Paul (1988), Sec. 5, Eqs. (35)-(39).
+ * Cost (paper convention): 24 mul, 22 add, 4 sqrt, 12 trig, 22 cmp.
+ *
+ * Args:
+ *     pose: QV, 7 values [s, x, y, z, px, py, pz]
+ *     config: Vec3, 3 values [v0 .. v2]
+ *     theta: Vec6, 6 values [v0 .. v5] (written)
+ *     flags: Vec2, 2 values [v0 .. v1] (written)
+ */
+void puma_ik(const double *SPATIALKERNELS_RESTRICT pose, const double *SPATIALKERNELS_RESTRICT config, double *SPATIALKERNELS_RESTRICT theta, double *SPATIALKERNELS_RESTRICT flags);
+
 #ifdef __cplusplus
 }
 #endif

@@ -32,4 +32,7 @@ KERNELS = (
     "ht_from_mat34",
     "qv_to_mat34",
     "qv_from_mat34",
+    "puma_fk_ht",
+    "puma_fk_qv",
+    "puma_ik",
 )
