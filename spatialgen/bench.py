@@ -1,4 +1,4 @@
-"""The benchmark of issue 5: nanoseconds per element of every batched kernel,
+"""The benchmark of the batched kernels: nanoseconds per element of every kernel,
 HT against QV, on the machine at hand.
 
 For each kernel and each N (one that fits in cache, one that does not) it
@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 
 from spatialgen import cbatch
+from spatialgen.pipeline import default_operations
 from spatialgen.spec import HT, QV, Mat34, Operation, Quat4, Scalar
 
 NOISY = 0.10
@@ -789,7 +790,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError:
         print(f"spatialgen bench: --n {args.n!r} is not a list of integers", file=sys.stderr)
         return 2
-    available = cbatch.default_operations()
+    available = default_operations()
     names = args.ops.split(",") if args.ops else list(available)
     unknown = [x for x in names if x not in available]
     if unknown or not ns or min(ns) < 1 or args.repeats < 1:

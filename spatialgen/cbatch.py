@@ -28,18 +28,8 @@ from typing import Any
 
 import numpy as np
 
+from spatialgen.pipeline import default_operations
 from spatialgen.spec import Operation, Port
-
-
-def default_operations() -> dict[str, Operation]:
-    """The operations of a default build (the catalogue, and the Puma where present)."""
-    from spatialgen import pipeline
-
-    if hasattr(pipeline, "default_operations"):
-        return dict(pipeline.default_operations())
-    from spatialgen.catalogue import CATALOGUE
-
-    return dict(CATALOGUE)
 
 GENERATED_C = Path(__file__).resolve().parents[1] / "generated" / "c"
 PACKAGE = "spatialkernels"

@@ -105,6 +105,11 @@ def _parser() -> argparse.ArgumentParser:
                        description="Print the paper's figures beside the derived ones.")
     r.add_argument("--format", choices=("markdown", "json"), default="markdown")
 
+    sub.add_parser(
+        "bench", add_help=False, prefix_chars="\0",
+        help="time the batched kernels against numpy and the copy floor (see `bench --help`)",
+    ).add_argument("args", nargs="*")  # fmt: skip
+
     o = sub.add_parser("ops", help="list the operations with their counts",
                        description="List the catalogue (or a spec file) with counts.")
     o.add_argument("--spec", type=Path, default=None, help="a spec file instead")
@@ -204,6 +209,14 @@ def _schedule(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench(args: argparse.Namespace) -> int:
+    # imported here: the benchmark loads numba and compiles C, which the other
+    # commands do not need
+    from spatialgen import bench
+
+    return bench.main(args.args)
+
+
 def _ops(args: argparse.Namespace) -> int:
     config = BuildConfig(spec=args.spec, convention=args.convention)
     kernels = [
@@ -217,7 +230,8 @@ def _ops(args: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = _parser().parse_args(argv)
-        command = {"build": _build, "report": _report, "ops": _ops, "schedule": _schedule}
+        command = {"build": _build, "report": _report, "ops": _ops, "schedule": _schedule,
+                   "bench": _bench}  # fmt: skip
         return command[args.command](args)
     except (UsageError, BuildError, SpecError, PlotError) as exc:
         print(f"spatialgen: error: {exc}", file=sys.stderr)

@@ -16,10 +16,11 @@ import numpy as np
 import pytest
 
 from spatialgen import bench, cbatch
+from spatialgen.pipeline import default_operations
 from spatialgen.verify import relative_error, run_kernel
 
 GENERATED = Path(__file__).resolve().parents[1] / "generated"
-OPS = cbatch.default_operations()
+OPS = default_operations()
 NAMES = list(OPS)
 CASES = 300
 TOL = {np.float64: 1e-12, np.float32: 2e-5}
