@@ -12,6 +12,8 @@ times, interleaved in the same run so that they share the machine's state:
   (matmul or einsum on (N,4,4) and (N,3,3) arrays, quaternion algebra on columns);
   for the other kernels the independent reference of :mod:`spatialgen.references`;
 * ``scipy``: ``scipy.spatial.transform.Rotation``, where installed (QV kernels);
+* ``store floor``: the same copy by a plain loop of ordinary stores, as a
+  kernel writes its outputs (memcpy's large copies use non-temporal stores);
 * ``floor``: the bandwidth floor, copying the kernel's bytes with its pattern:
   ``memcpy`` of as many bytes as the kernel writes from a buffer as large as
   its inputs, then a read of the rest of that buffer (or a ``memset`` of the
@@ -108,6 +110,30 @@ double sg_time_floor(const void *src, size_t nread, void *dst, size_t nwrite, lo
     for (long c = 0; c < calls; ++c) {
         size_t copied = nread < nwrite ? nread : nwrite;
         memcpy(dst, src, copied);
+        const uint64_t *rest = (const uint64_t *)src + copied / 8;
+        uint64_t x = 0;
+        for (size_t i = 0; i < (nread - copied) / 8; ++i) x ^= rest[i];
+        sg_sink ^= x;
+        if (nwrite > copied) memset((char *)dst + copied, 0, nwrite - copied);
+    }
+    return sg_now() - t0;
+}
+
+/* The same bytes copied by a plain loop of ordinary stores, as a kernel stores its
+   outputs: glibc's memcpy switches to non-temporal stores for large copies, which
+   skip reading the destination into the cache first; a kernel's stores do not. */
+__attribute__((optimize("no-tree-loop-distribute-patterns")))
+static void sg_store_copy(double *restrict dst, const double *restrict src, size_t n)
+{
+    for (size_t i = 0; i < n; ++i) dst[i] = src[i];
+}
+
+double sg_time_store_floor(const void *src, size_t nread, void *dst, size_t nwrite, long calls)
+{
+    double t0 = sg_now();
+    for (long c = 0; c < calls; ++c) {
+        size_t copied = nread < nwrite ? nread : nwrite;
+        sg_store_copy((double *)dst, (const double *)src, copied / 8);
         const uint64_t *rest = (const uint64_t *)src + copied / 8;
         uint64_t x = 0;
         for (size_t i = 0; i < (nread - copied) / 8; ++i) x ^= rest[i];
@@ -492,10 +518,11 @@ class Harness:
             ctypes.c_void_p, ctypes.c_int, ctypes.c_int, ctypes.c_ssize_t,
             ctypes.POINTER(ctypes.c_void_p), ctypes.POINTER(ctypes.c_ssize_t), ctypes.c_long,
         ]  # fmt: skip
-        self.lib.sg_time_floor.restype = ctypes.c_double
-        self.lib.sg_time_floor.argtypes = [
-            ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_long
-        ]
+        for floor in (self.lib.sg_time_floor, self.lib.sg_time_store_floor):
+            floor.restype = ctypes.c_double
+            floor.argtypes = [
+                ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_long
+            ]
 
     def batch_timer(
         self, symbol: str, arrays: Sequence[np.ndarray], nin: int
@@ -514,12 +541,14 @@ class Harness:
 
         return timer
 
-    def floor_timer(self, nread: int, nwrite: int) -> Callable[[int], float]:
+    def floor_timer(self, nread: int, nwrite: int, stores: bool = False) -> Callable[[int], float]:
+        """The copy floor: memcpy, or with ``stores`` a loop of ordinary stores."""
         src = np.ones(max(nread, 8) // 8)
         dst = np.empty(max(nwrite, 8) // 8)
+        copy = self.lib.sg_time_store_floor if stores else self.lib.sg_time_floor
 
         def timer(calls: int) -> float:
-            return self.lib.sg_time_floor(src.ctypes.data, nread, dst.ctypes.data, nwrite, calls)
+            return copy(src.ctypes.data, nread, dst.ctypes.data, nwrite, calls)
 
         return timer
 
@@ -565,6 +594,7 @@ def measure_kernel(
     timers: dict[str, Callable[[int], float]] = {
         "C": harness.batch_timer(f"{op.name}_batch{suffix}", [*ins, *outs], len(ins)),
         "floor": harness.floor_timer(nread, nwrite),
+        "store floor": harness.floor_timer(nread, nwrite, stores=True),
     }
     gufunc = getattr(nb, op.name + suffix)
     out_arg = outs[0] if len(outs) == 1 else tuple(outs)
@@ -603,7 +633,7 @@ def measure_kernel(
 
 # ---- reporting -------------------------------------------------------------------------------
 
-COLUMNS = ("C", "numba", "hand C", "numpy", "scipy", "floor")
+COLUMNS = ("C", "numba", "hand C", "numpy", "scipy", "floor", "store floor")
 
 
 def _fmt(x: float) -> str:
@@ -612,13 +642,15 @@ def _fmt(x: float) -> str:
 
 def table_markdown(rows: Sequence[Row], title: str) -> str:
     head = ["kernel", "N", "B/elem", *(f"{c} ns" for c in COLUMNS),
-            "C/floor", "numba/floor", "C/hand", "numba/C", "numpy/C", "numpy/numba"]  # fmt: skip
+            "C/floor", "numba/floor", "C/store floor", "numba/store floor", "C/hand", "numba/C",
+            "numpy/C", "numpy/numba"]  # fmt: skip
     lines = [f"### {title}", "", "| " + " | ".join(head) + " |",
              "|" + "---|" * len(head)]  # fmt: skip
     for r in rows:
         cells = [f"`{r.kernel}`", f"{r.n:,}", str(r.bytes_per_element)]
         cells += [r.figures[c].text() if c in r.figures else "-" for c in COLUMNS]
         cells += [_fmt(r.ratio("C", "floor")), _fmt(r.ratio("numba", "floor")),
+                  _fmt(r.ratio("C", "store floor")), _fmt(r.ratio("numba", "store floor")),
                   _fmt(r.ratio("C", "hand C")), _fmt(r.ratio("numba", "C")),
                   _fmt(r.ratio("numpy", "C")), _fmt(r.ratio("numpy", "numba"))]  # fmt: skip
         lines.append("| " + " | ".join(cells) + " |")
@@ -634,7 +666,7 @@ def table_markdown(rows: Sequence[Row], title: str) -> str:
 
 def paper_ratio(key: tuple[str, bool]) -> float:
     """The paper's HT/QV ratio of operation counts (mul + add + sqrt) for a summary row."""
-    from spatialgen.report import paper_tables
+    from spatialgen.paper import paper_tables
 
     for row in paper_tables()["summary"]:
         if (row["operation"], row["normalized"]) == key:
@@ -671,7 +703,7 @@ def chart_svg(rows: Sequence[Row]) -> str:
     """Bars of ns/element (log scale) per kernel and N, written by hand."""
     series = [c for c in COLUMNS if any(c in r.figures and r.figures[c].samples for r in rows)]
     colours = {"C": "#1f77b4", "numba": "#ff7f0e", "hand C": "#2ca02c", "numpy": "#d62728",
-               "scipy": "#9467bd", "floor": "#7f7f7f"}  # fmt: skip
+               "scipy": "#9467bd", "floor": "#7f7f7f", "store floor": "#bcbd22"}  # fmt: skip
     values = [r.figures[c].median for r in rows for c in series
               if c in r.figures and r.figures[c].samples]  # fmt: skip
     lo = math.floor(math.log10(max(min(values), 1e-3)))
