@@ -56,6 +56,12 @@ def compile_library(
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:
         raise BuildError("no C compiler (cc or gcc) on PATH")
+    if not (source_dir / f"{package}_batch.c").is_file():
+        # GENERATED_C is the checkout's generated/c, absent from a plain install
+        raise BuildError(
+            f"no {package}_batch.c in {source_dir}: pass source_dir, the c/ folder of a "
+            "build (`spatialgen build --out DIR` writes DIR/c)"
+        )
     out_dir.mkdir(parents=True, exist_ok=True)
     lib = out_dir / f"lib{package}{'_omp' if openmp else ''}.so"
     sources = [str(source_dir / f"{package}.c"), str(source_dir / f"{package}_batch.c"),
