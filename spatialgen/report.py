@@ -168,7 +168,7 @@ def render_report(diff: PaperDiff) -> str:
         sequential=_grid(cells, SEQUENTIAL),
         parallel=_grid(cells, ("procs", "cycles")),
         text_cells=[c for c in cells if c.table == "text"],
-        figures=[f for f in diff.figures],
+        figures=list(diff.figures),
         puma=[c for c in cells if c.table == "puma_ik"],
         differing=[c for c in cells if c.verdict != "match"],
         counts={v: sum(c.verdict == v for c in cells) for v in VERDICTS},

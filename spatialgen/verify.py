@@ -93,7 +93,8 @@ def sample_inputs(op: Operation, n: int, seed: int = 0) -> dict[str, np.ndarray]
     return out
 
 
-def _import_file(path: Path, name: str) -> ModuleType:
+def import_file(path: Path, name: str) -> ModuleType:
+    """Import the module at ``path`` under ``name`` (generated code in a temporary folder)."""
     spec = importlib.util.spec_from_file_location(name, path)
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
@@ -144,7 +145,7 @@ def load_targets(
             loaded[target] = {op.name: c_kernel(lib, op) for op in ops}
         else:
             path = workdir / "python" / package / f"{target}.py"
-            module = _import_file(path, f"_spatialgen_verify_{package}_{target}")
+            module = import_file(path, f"_spatialgen_verify_{package}_{target}")
             loaded[target] = {op.name: getattr(module, op.name) for op in ops}
     return loaded
 

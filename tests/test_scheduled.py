@@ -17,13 +17,11 @@ import json
 import re
 import shutil
 import subprocess
-import sys
 import tomllib
 import xml.etree.ElementTree as ET
 from collections.abc import Callable
 from importlib import resources
 from pathlib import Path
-from types import ModuleType
 
 import numpy as np
 import pytest
@@ -45,7 +43,14 @@ from spatialgen.schedule import (
     min_processors,
 )
 from spatialgen.simulate import simulate
-from spatialgen.verify import TOLERANCE, c_kernel, compile_c, relative_error, run_kernel
+from spatialgen.verify import (
+    TOLERANCE,
+    c_kernel,
+    compile_c,
+    import_file,
+    relative_error,
+    run_kernel,
+)
 from spatialgen.verify import sample_inputs as sample
 
 try:
@@ -101,15 +106,6 @@ def entries() -> list[tuple[Kernel, Schedule]]:
     return [(kernel(n), s) for n in NAMES for s in schedules(n)]
 
 
-def _import(path: Path, name: str) -> ModuleType:
-    spec = importlib.util.spec_from_file_location(name, path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module
-
-
 @pytest.fixture(scope="module")
 def files() -> dict[str, str]:
     return render_scheduled(entries(), EmitContext(PACKAGE, "paper"), TARGETS)
@@ -128,8 +124,8 @@ def built(files: dict[str, str], tmp_path_factory: pytest.TempPathFactory) -> Pa
 @pytest.fixture(scope="module")
 def loaded(built: Path) -> dict[str, Callable[[str], Callable[..., None]]]:
     """Per target: the scheduled kernel of a name, by ``<kernel>_p<P>``."""
-    python = _import(built / "python" / PACKAGE / "scheduled.py", "_sched_python")
-    numba = _import(built / "python" / PACKAGE / "scheduled_numba.py", "_sched_numba")
+    python = import_file(built / "python" / PACKAGE / "scheduled.py", "_sched_python")
+    numba = import_file(built / "python" / PACKAGE / "scheduled_numba.py", "_sched_numba")
     lib = compile_c(built / "c", f"{PACKAGE}_scheduled", built)
 
     def c(name: str) -> Callable[..., None]:
