@@ -149,9 +149,13 @@ def _build(args: argparse.Namespace) -> int:
     print(f"spatialgen build: {len(kernels)} kernels x {len(config.targets)} targets "
           f"({', '.join(config.targets)}) -> {config.out}/ ({len(files)} files, "
           f"{elapsed:.1f} s)")  # fmt: skip
-    print(f"  {'kernel':<{width}}  cost (paper convention)")
-    for ck in kernels:
-        print(f"  {ck.kernel.name:<{width}}  {ck.paper.summary()}")
+    other = config.convention != "paper"
+    column = max([len("cost (paper convention)")] + [len(ck.paper.summary()) for ck in kernels])
+    rows = [("kernel", "cost (paper convention)", f"cost ({config.convention} convention)")]
+    rows += [(ck.kernel.name, ck.paper.summary(), ck.counts.summary()) for ck in kernels]
+    for name, paper, counts in rows:
+        line = f"  {name:<{width}}  {paper:<{column}}  {counts if other else ''}"
+        print(line.rstrip())
     if result.cells:
         cells = result.cells
         tally = {v: sum(c.verdict == v for c in cells) for v in ("match", "better", "worse")}
