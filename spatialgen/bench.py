@@ -102,38 +102,28 @@ double sg_time_batch(sg_fn fn, int nin, int nout, sg_i n, void **p, const sg_i *
     return sg_now() - t0;
 }
 
-/* The bandwidth floor: read `nread` bytes of src and write `nwrite` bytes of dst. */
-static uint64_t sg_sink;
-double sg_time_floor(const void *src, size_t nread, void *dst, size_t nwrite, long calls)
-{
-    double t0 = sg_now();
-    for (long c = 0; c < calls; ++c) {
-        size_t copied = nread < nwrite ? nread : nwrite;
-        memcpy(dst, src, copied);
-        const uint64_t *rest = (const uint64_t *)src + copied / 8;
-        uint64_t x = 0;
-        for (size_t i = 0; i < (nread - copied) / 8; ++i) x ^= rest[i];
-        sg_sink ^= x;
-        if (nwrite > copied) memset((char *)dst + copied, 0, nwrite - copied);
-    }
-    return sg_now() - t0;
-}
-
 /* The same bytes copied by a plain loop of ordinary stores, as a kernel stores its
    outputs: glibc's memcpy switches to non-temporal stores for large copies, which
    skip reading the destination into the cache first; a kernel's stores do not. */
 __attribute__((optimize("no-tree-loop-distribute-patterns")))
-static void sg_store_copy(double *restrict dst, const double *restrict src, size_t n)
+static void sg_store_copy(void *dst, const void *src, size_t nbytes)
 {
-    for (size_t i = 0; i < n; ++i) dst[i] = src[i];
+    double *restrict d = dst;
+    const double *restrict s = src;
+    for (size_t i = 0; i < nbytes / 8; ++i) d[i] = s[i];
 }
 
-double sg_time_store_floor(const void *src, size_t nread, void *dst, size_t nwrite, long calls)
+/* The bandwidth floor: read `nread` bytes of src and write `nwrite` bytes of dst,
+   copying with memcpy or (`stores`) with ordinary stores. */
+static uint64_t sg_sink;
+double sg_time_floor(const void *src, size_t nread, void *dst, size_t nwrite, long calls,
+                     int stores)
 {
     double t0 = sg_now();
     for (long c = 0; c < calls; ++c) {
         size_t copied = nread < nwrite ? nread : nwrite;
-        sg_store_copy((double *)dst, (const double *)src, copied / 8);
+        if (stores) sg_store_copy(dst, src, copied);
+        else memcpy(dst, src, copied);
         const uint64_t *rest = (const uint64_t *)src + copied / 8;
         uint64_t x = 0;
         for (size_t i = 0; i < (nread - copied) / 8; ++i) x ^= rest[i];
@@ -518,11 +508,11 @@ class Harness:
             ctypes.c_void_p, ctypes.c_int, ctypes.c_int, ctypes.c_ssize_t,
             ctypes.POINTER(ctypes.c_void_p), ctypes.POINTER(ctypes.c_ssize_t), ctypes.c_long,
         ]  # fmt: skip
-        for floor in (self.lib.sg_time_floor, self.lib.sg_time_store_floor):
-            floor.restype = ctypes.c_double
-            floor.argtypes = [
-                ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_long
-            ]
+        self.lib.sg_time_floor.restype = ctypes.c_double
+        self.lib.sg_time_floor.argtypes = [
+            ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_long,
+            ctypes.c_int,
+        ]  # fmt: skip
 
     def batch_timer(
         self, symbol: str, arrays: Sequence[np.ndarray], nin: int
@@ -545,10 +535,10 @@ class Harness:
         """The copy floor: memcpy, or with ``stores`` a loop of ordinary stores."""
         src = np.ones(max(nread, 8) // 8)
         dst = np.empty(max(nwrite, 8) // 8)
-        copy = self.lib.sg_time_store_floor if stores else self.lib.sg_time_floor
+        floor = self.lib.sg_time_floor
 
         def timer(calls: int) -> float:
-            return copy(src.ctypes.data, nread, dst.ctypes.data, nwrite, calls)
+            return floor(src.ctypes.data, nread, dst.ctypes.data, nwrite, calls, int(stores))
 
         return timer
 
