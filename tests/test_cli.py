@@ -258,3 +258,12 @@ def test_build_schedules_on_the_papers_and_the_given_processors(tmp_path: Path) 
     assert "def qv_apply_p9(" in (out / "python/spatialkernels/scheduled.py").read_text()
     assert "void qv_apply_p3(" in (out / "c/spatialkernels_scheduled.c").read_text()
     assert run("build", "--out", str(out), "--procs", "0").returncode == 2
+
+
+def test_bench_is_reachable_from_the_command(tmp_path: Path) -> None:
+    done = run("bench", "--n", "32", "--repeats", "1", "--sample-seconds", "0.0001",
+               "--ops", "qv_apply", "--out", str(tmp_path / "bench"))  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "HT/QV" in (tmp_path / "bench" / "bench.md").read_text()
+    done = run("bench", "--ops", "no_such_kernel")
+    assert done.returncode == 2 and "unknown kernel no_such_kernel" in done.stderr
