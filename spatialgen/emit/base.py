@@ -69,29 +69,29 @@ def literal(x: float) -> str:
 
 
 class Printer:
-    """Prints operands and instructions through a per-target op table."""
+    """Prints operands and instructions through a per-target op table, with the
+    target's way of writing a literal (``2.0`` in double, ``2.0f`` in C's float).
 
-    def __init__(self, ops: OpTable) -> None:
+    A ``SCALE`` is printed here, the same for every target: ``-x`` for a
+    negation, ``2.0 * x`` for a doubling (free in the paper's count).
+    """
+
+    def __init__(self, ops: OpTable, literal: Callable[[float], str] = literal) -> None:
         self.ops = ops
+        self.literal = literal
 
     def operand(self, a: Operand) -> str:
         if isinstance(a, Input):
             return f"{a.port}[{a.index}]"
         if isinstance(a, Temp):
             return f"t{a.id}"
-        return literal(a)
+        return self.literal(a)
 
     def instr(self, ins: Instr) -> str:
-        if ins.op is Op.SCALE:  # the factor is a literal, printed as such
-            return self.ops[Op.SCALE](self.operand(ins.args[0]), float(ins.args[1]))  # type: ignore[arg-type]
+        if ins.op is Op.SCALE:
+            x, k = self.operand(ins.args[0]), float(ins.args[1])  # type: ignore[arg-type]
+            return f"-{x}" if k == -1.0 else f"{self.literal(k)} * {x}"
         return self.ops[ins.op](*[self.operand(a) for a in ins.args])
-
-
-def print_scale(x: str, k: float) -> str:
-    """``-x`` for a negation, ``2.0 * x`` for a doubling (free in the paper's count)."""
-    if k == -1.0:
-        return f"-{x}"
-    return f"{literal(k)} * {x}"
 
 
 def doc_lines(ck: CostedKernel, ctx: EmitContext) -> list[str]:

@@ -26,18 +26,16 @@ from spatialgen.emit.base import (
     Printer,
     doc_lines,
     kernel_lines,
-    print_scale,
     render_template,
 )
 from spatialgen.emit.batch import BATCH_SUFFIX, F32_SUFFIX, f32_literal, fresh, port_names
-from spatialgen.ir import Input, Kernel, Op, Operand
+from spatialgen.ir import Input, Kernel, Op
 
 C_OPS: OpTable = {
     Op.ADD: lambda a, b: f"{a} + {b}",
     Op.SUB: lambda a, b: f"{a} - {b}",
     Op.MUL: lambda a, b: f"{a} * {b}",
     Op.DIV: lambda a, b: f"{a} / {b}",
-    Op.SCALE: print_scale,
     Op.SQRT: lambda a: f"sqrt({a})",
     Op.SIN: lambda a: f"sin({a})",
     Op.COS: lambda a: f"cos({a})",
@@ -53,16 +51,9 @@ C_OPS: OpTable = {
 }
 
 
-def _print_scale_f32(x: str, k: float) -> str:
-    if k == -1.0:
-        return f"-{x}"
-    return f"{f32_literal(k)} * {x}"
-
-
 # The float forms: the same operators, libm's float functions, float literals.
 C_OPS_F32: OpTable = {
     **C_OPS,
-    Op.SCALE: _print_scale_f32,
     Op.SQRT: lambda a: f"sqrtf({a})",
     Op.SIN: lambda a: f"sinf({a})",
     Op.COS: lambda a: f"cosf({a})",
@@ -72,15 +63,6 @@ C_OPS_F32: OpTable = {
     Op.ABS: lambda a: f"fabsf({a})",
     Op.COPYSIGN: lambda a, b: f"copysignf({a}, {b})",
 }
-
-
-class F32Printer(Printer):
-    """Prints literals as ``float`` constants, so that no operation widens to double."""
-
-    def operand(self, a: Operand) -> str:
-        if isinstance(a, float):
-            return f32_literal(a)
-        return super().operand(a)
 
 
 @dataclass(frozen=True)
@@ -116,7 +98,7 @@ class CTarget:
     template_dir: str = "c"
 
     def render(self, kernels: Sequence[CostedKernel], ctx: EmitContext) -> dict[str, str]:
-        printer, printer32 = Printer(C_OPS), F32Printer(C_OPS_F32)
+        printer, printer32 = Printer(C_OPS), Printer(C_OPS_F32, literal=f32_literal)
         restrict = f"{ctx.package.upper()}_RESTRICT"
         views, header_views = [], []
         f32_views, f32_header_views = [], []

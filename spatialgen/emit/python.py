@@ -19,7 +19,6 @@ from spatialgen.emit.base import (
     Printer,
     doc_lines,
     kernel_lines,
-    print_scale,
     render_template,
 )
 from spatialgen.emit.batch import (
@@ -30,7 +29,7 @@ from spatialgen.emit.batch import (
     layout_phrase,
     public_signature,
 )
-from spatialgen.ir import Op, Operand
+from spatialgen.ir import Op
 
 
 def _ops(ieee_helpers: bool) -> OpTable:
@@ -39,7 +38,6 @@ def _ops(ieee_helpers: bool) -> OpTable:
         Op.SUB: lambda a, b: f"{a} - {b}",
         Op.MUL: lambda a, b: f"{a} * {b}",
         Op.DIV: (lambda a, b: f"_div({a}, {b})") if ieee_helpers else (lambda a, b: f"{a} / {b}"),
-        Op.SCALE: print_scale,
         Op.SQRT: (lambda a: f"_sqrt({a})") if ieee_helpers else (lambda a: f"math.sqrt({a})"),
         Op.SIN: lambda a: f"math.sin({a})",
         Op.COS: lambda a: f"math.cos({a})",
@@ -59,27 +57,15 @@ def _f32_literal(x: float) -> str:
     return f"_F({float(x)!r})"
 
 
-def _print_scale_f32(x: str, k: float) -> str:
-    return f"-{x}" if k == -1.0 else f"{_f32_literal(k)} * {x}"
-
-
 # Numba's float32 forms: numpy's functions keep float32, literals are float32.
 _OPS_F32: OpTable = {
     **_ops(ieee_helpers=False),
-    Op.SCALE: _print_scale_f32,
     Op.SQRT: lambda a: f"np.sqrt({a})",
     Op.SIN: lambda a: f"np.sin({a})",
     Op.COS: lambda a: f"np.cos({a})",
     Op.ATAN2: lambda a, b: f"np.arctan2({a}, {b})",
     Op.COPYSIGN: lambda a, b: f"np.copysign({a}, {b})",
 }
-
-
-class _F32Printer(Printer):
-    def operand(self, a: Operand) -> str:
-        if isinstance(a, float):
-            return _f32_literal(a)
-        return super().operand(a)
 
 
 @dataclass(frozen=True)
@@ -172,7 +158,8 @@ class PythonTarget:
             f"python/{ctx.package}/__init__.py": init,
         }
         if self.numba:
-            gufuncs = [_gufunc_view(ck, printer, _F32Printer(_OPS_F32)) for ck in kernels]
+            printer32 = Printer(_OPS_F32, literal=_f32_literal)
+            gufuncs = [_gufunc_view(ck, printer, printer32) for ck in kernels]
             files[f"python/{ctx.package}/batch.py"] = render_template(
                 self.template_dir, "batch.py.jinja", "#", kernels=gufuncs, package=ctx.package,
                 f32=F32_SUFFIX,
