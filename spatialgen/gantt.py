@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from xml.sax.saxutils import escape
 
+from spatialgen.errors import UserError
 from spatialgen.ir import Kernel
 from spatialgen.schedule import Dag, Schedule, dag, free_aliases, instr_text, validate
 
@@ -29,7 +30,7 @@ EDGE = "#4a6d8c"
 SUFFIXES = (".svg", ".png")
 
 
-class PlotError(ValueError):
+class PlotError(UserError):
     """A plot that cannot be written: an unknown suffix, or no matplotlib for a .png."""
 
 

@@ -26,6 +26,7 @@ from spatialgen.catalogue import CATALOGUE
 from spatialgen.cost import CONVENTIONS, PAPER
 from spatialgen.emit import TARGETS, CostedKernel, EmitContext
 from spatialgen.emit.scheduled import render_scheduled
+from spatialgen.errors import UserError
 from spatialgen.ir import Kernel
 from spatialgen.lower import lower
 from spatialgen.optimize import optimize
@@ -49,7 +50,7 @@ IGNORED_PARTS = ("__pycache__",)
 IGNORED_SUFFIXES = (".pyc", ".nbi", ".nbc")
 
 
-class BuildError(Exception):
+class BuildError(UserError):
     """A build that cannot go ahead; the message says what to do."""
 
 

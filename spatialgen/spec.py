@@ -37,6 +37,7 @@ from typing import Any
 import sympy as sp
 
 from spatialgen.algebra import Quat, bindings, cross, vec3
+from spatialgen.errors import UserError
 
 # Names that would not survive as identifiers in every target.
 _RESERVED = frozenset(keyword.kwlist) | {
@@ -48,7 +49,7 @@ _RESERVED = frozenset(keyword.kwlist) | {
 }  # fmt: skip
 
 
-class SpecError(ValueError):
+class SpecError(UserError):
     """An ill-formed operation declaration; the message says what to change."""
 
 

@@ -25,16 +25,13 @@ from typing import Any
 
 import numpy as np
 
+from spatialgen.errors import VerificationError
 from spatialgen.spec import HT, QV, Mat34, Operation, Quat4, Scalar, SpecError
 
 TOLERANCE = 1e-12
 C_FLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-shared", "-fPIC")
 
 Kernel = Callable[..., Any]
-
-
-class VerificationError(Exception):
-    """A generated kernel disagrees with its reference."""
 
 
 def random_unit_quaternions(rng: np.random.Generator, n: int) -> np.ndarray:
