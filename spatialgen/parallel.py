@@ -26,6 +26,7 @@ import numpy as np
 from spatialgen.ir import Kernel
 from spatialgen.paper import SUMMARY_KERNELS, TEXT_KERNELS, paper_tables
 from spatialgen.references import REFERENCES
+from spatialgen.samples import sample_inputs
 from spatialgen.schedule import (
     NORMALIZED_STAGES,
     Schedule,
@@ -35,7 +36,7 @@ from spatialgen.schedule import (
 )
 from spatialgen.simulate import simulate
 from spatialgen.spec import Operation
-from spatialgen.verify import relative_error, sample_inputs
+from spatialgen.verify import relative_error
 
 SIMULATED_CASES = 200
 

@@ -24,7 +24,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from spatialgen.verify import rotation_matrices
+from spatialgen.samples import rotation_matrices
 
 Array = np.ndarray
 

@@ -1,7 +1,7 @@
 """Every catalogue kernel, in every target, against its independent numpy reference.
 
 The kernels are those of the committed ``generated/`` folder (see conftest.py).
-Random cases come from :func:`spatialgen.verify.sample_inputs` (a quarter of the
+Random cases come from :func:`spatialgen.samples.sample_inputs` (a quarter of the
 rotations within 1e-7 of the identity, a quarter within 1e-7 of a half turn);
 the operators that a kernel normalizes are first made non-unit, so that the
 normalization has something to repair. Then: exact half turns, where matrix to
@@ -20,8 +20,9 @@ import spatialkernels
 from spatialgen.catalogue import CATALOGUE
 from spatialgen.pipeline import default_operations
 from spatialgen.references import REFERENCES
+from spatialgen.samples import sample_inputs
 from spatialgen.spec import HT, QV, Layout, Quat4
-from spatialgen.verify import TOLERANCE, Kernel, relative_error, run_kernel, sample_inputs
+from spatialgen.verify import TOLERANCE, Kernel, relative_error, run_kernel
 
 CASES = 2000
 KernelTable = dict[str, Kernel]

@@ -34,6 +34,7 @@ from spatialgen.gantt import CRITICAL, PlotError, critical_path, gantt_svg, writ
 from spatialgen.ir import Kernel
 from spatialgen.pipeline import compile_operation
 from spatialgen.reassociate import reassociate
+from spatialgen.samples import sample_inputs as sample
 from spatialgen.schedule import (
     NORMALIZED_STAGES,
     Schedule,
@@ -51,7 +52,6 @@ from spatialgen.verify import (
     relative_error,
     run_kernel,
 )
-from spatialgen.verify import sample_inputs as sample
 
 try:
     from spatialgen.references import REFERENCES
