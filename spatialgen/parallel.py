@@ -7,7 +7,8 @@ cycles on the paper's machine (one add or multiply per processor per cycle).
           procs       the fewest processors that reach the paper's cycles
           optimum     the critical path, and the fewest processors reaching it
           fused       a normalized operation scheduled as one DAG
-          simulated   worst relative error of the schedules run on the simulator
+          (every schedule behind a figure is run on the simulator and must agree
+           with the reference to the tolerance; the error itself is not kept)
 
 A normalized operation is two stages run one after the other (Sec. 4.3.4):
 cycles add, processors take the larger; the fused figures schedule the whole
@@ -23,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from spatialgen.errors import VerificationError
 from spatialgen.ir import Kernel
 from spatialgen.paper import SUMMARY_KERNELS, TEXT_KERNELS, paper_tables
 from spatialgen.references import REFERENCES
@@ -36,7 +38,7 @@ from spatialgen.schedule import (
 )
 from spatialgen.simulate import simulate
 from spatialgen.spec import Operation
-from spatialgen.verify import relative_error
+from spatialgen.verify import TOLERANCE, relative_error
 
 SIMULATED_CASES = 200
 
@@ -61,7 +63,6 @@ class Figure:
     fused_cycles: int | None  # normalized rows: the whole kernel at the paper's P
     fused_optimum: int | None
     fused_optimum_procs: int | None
-    simulated: float  # worst relative error of the simulated schedules
 
 
 @dataclass(frozen=True)
@@ -89,14 +90,26 @@ class _Stages:
         return None
 
 
-def simulation_error(
+def check_simulation(
     schedule: Schedule, kernel: Kernel, op: Operation, cases: int = SIMULATED_CASES
-) -> float:
-    """Run ``schedule`` on the simulator and compare with the numpy reference."""
+) -> None:
+    """Run ``schedule`` on the simulator against the numpy reference.
+
+    Only the verdict is kept: the worst error itself depends on the machine's
+    BLAS and libm, and no measured figure may reach a committed file.
+
+    Raises:
+        VerificationError: an output is off the reference by more than the tolerance.
+    """
     inputs = sample_inputs(op, cases, seed=7)
     got = simulate(schedule, kernel, {k: v.T for k, v in inputs.items()})
     want = REFERENCES[op.name](*[inputs[p.name] for p in op.inputs])
-    return relative_error(np.asarray(got["out"]).T, want)
+    err = relative_error(np.asarray(got["out"]).T, want)
+    if not err <= TOLERANCE:
+        raise VerificationError(
+            f"{kernel.name} scheduled on {schedule.P} processors: simulated relative error "
+            f"{err:.3g} > {TOLERANCE:g} against the reference"
+        )
 
 
 def _figure(
@@ -109,15 +122,16 @@ def _figure(
     widest = max(dag(k).width for k in stages.kernels)
     procs = stages.fewest_processors(max(paper_cycles, optimum), max(widest, paper_procs))
     assert procs is not None  # the widest level always reaches the optimum
-    errors = [simulation_error(s, k, op) for s, k, op in zip(schedules, stages.kernels, ops,
-                                                              strict=True)]  # fmt: skip
+    simulated = [(s, k, op) for s, k, op in zip(schedules, stages.kernels, ops, strict=True)]
     fused_figures: tuple[int | None, int | None, int | None] = (None, None, None)
     if fused is not None and fused_op is not None:
         at_p = optimal_schedule(fused, paper_procs)
         best = min_processors(fused)
         fused_figures = (at_p.schedule.cycles, best.schedule.cycles, best.P)
         proved = proved and at_p.proved and best.proved
-        errors.append(simulation_error(at_p.schedule, fused, fused_op))
+        simulated.append((at_p.schedule, fused, fused_op))
+    for schedule, kernel, op in simulated:
+        check_simulation(schedule, kernel, op)
     return Figure(
         table=str(row["table"]), section=str(row["section"]), operation=str(row["operation"]),
         representation=str(row["representation"]), normalized=bool(row["normalized"]),
@@ -125,7 +139,7 @@ def _figure(
         paper_cycles=paper_cycles, cycles=cycles, procs=procs, optimum=optimum,
         optimum_procs=optimum_procs, proved=proved and opt_proved,
         fused_cycles=fused_figures[0], fused_optimum=fused_figures[1],
-        fused_optimum_procs=fused_figures[2], simulated=max(errors),
+        fused_optimum_procs=fused_figures[2],
     )  # fmt: skip
 
 

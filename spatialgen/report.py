@@ -27,6 +27,7 @@ from spatialgen.cost import Counts
 from spatialgen.emit.base import CostedKernel, render_template
 from spatialgen.paper import SUMMARY_KERNELS, TEXT_KERNELS, paper_tables
 from spatialgen.parallel import Figure
+from spatialgen.verify import TOLERANCE
 
 SEQUENTIAL = ("mul", "add", "sqrt")
 PUMA = ("mul", "add", "sqrt", "trig")
@@ -81,7 +82,7 @@ def _how(f: Figure, quantity: str) -> str:
     else:
         text = (f"{stages}{f.procs} processors already reach "
                 f"{max(f.paper_cycles, f.optimum)} cycles (fewest found by the exact scheduler)")
-    return f"{text}; simulated against the reference: worst relative error {f.simulated:.1e}"
+    return f"{text}; simulated against the reference within {TOLERANCE:g}"
 
 
 @dataclass(frozen=True)
@@ -174,6 +175,7 @@ def render_report(diff: PaperDiff) -> str:
         counts={v: sum(c.verdict == v for c in cells) for v in VERDICTS},
         parallel_count=len(parallel),
         total=len(cells),
+        tolerance=f"{TOLERANCE:g}",
     )
 
 
