@@ -1,8 +1,9 @@
 """The generated C batch kernels from Python: a shared library built from
-``generated/c/<package>.c`` and ``<package>_batch.c``, loaded with ctypes,
-behind wrappers that check every array before the call.
+``<package>.c`` and ``<package>_batch.c`` (installed with ``spatialkernels``, or
+the checkout's generated/c), loaded with ctypes, behind wrappers that check
+every array before the call.
 
-    lib = load()                         # compiles once per flags, in a temp folder
+    lib = load()                         # compiles once per process and flags
     out = lib.ht_apply(T, v)             # T (n, 9) or (9,), v (n, 3) or (3,) float64
     lib.qv_compose_f32(A, B, out=out32)  # float32 forms: the _f32 suffix
 
@@ -19,8 +20,7 @@ from __future__ import annotations
 
 import ctypes
 import functools
-import shutil
-import subprocess
+import importlib.resources
 import tempfile
 from collections.abc import Iterable, Sequence
 from pathlib import Path
@@ -28,9 +28,12 @@ from typing import Any
 
 import numpy as np
 
+from spatialgen import toolchain
+from spatialgen.errors import UserError
 from spatialgen.pipeline import default_operations
 from spatialgen.spec import Operation, Port
 
+# The checkout's generated/c, where a source tree (or an editable install) has it.
 GENERATED_C = Path(__file__).resolve().parents[1] / "generated" / "c"
 PACKAGE = "spatialkernels"
 # Strict and fast: the flags the benchmark's targets are stated for.
@@ -43,35 +46,55 @@ _c_ssize = ctypes.c_ssize_t
 _c_ptr = ctypes.c_void_p
 
 
-class BuildError(RuntimeError):
-    """The C compiler is missing or the generated C does not compile."""
+def generated_c_dir(package: str = PACKAGE) -> Path:
+    """The folder of the committed kernels' C: the ``c/`` data of the installed
+    package ``spatialkernels`` (a plain ``pip install``), else the checkout's generated/c.
+
+    Raises:
+        UserError: neither holds ``<package>_batch.c``.
+    """
+    try:
+        installed = importlib.resources.files(PACKAGE) / "c"
+    except ModuleNotFoundError:
+        installed = None
+    for folder in (installed, GENERATED_C):
+        if isinstance(folder, Path) and (folder / f"{package}_batch.c").is_file():
+            return folder
+    raise UserError(
+        f"the generated C ({package}_batch.c) is neither installed with {PACKAGE} nor in "
+        f"{GENERATED_C}: reinstall spatialgen with `pip install .`, which ships it"
+    )
 
 
 def compile_library(
-    out_dir: Path, source_dir: Path = GENERATED_C, package: str = PACKAGE,
+    out_dir: Path, source_dir: Path | None = None, package: str = PACKAGE,
     flags: Sequence[str] = FLAGS, openmp: bool = False, extra_sources: Iterable[Path] = (),
 ) -> Path:  # fmt: skip
-    """Compile ``<package>.c``, ``<package>_batch.c`` (and ``extra_sources``) into
-    ``out_dir/lib<package>.so``."""
-    cc = shutil.which("cc") or shutil.which("gcc")
-    if cc is None:
-        raise BuildError("no C compiler (cc or gcc) on PATH")
-    if not (source_dir / f"{package}_batch.c").is_file():
-        # GENERATED_C is the checkout's generated/c, absent from a plain install
-        raise BuildError(
-            f"no {package}_batch.c in {source_dir}: pass source_dir, the c/ folder of a "
-            "build (`spatialgen build --out DIR` writes DIR/c)"
+    """Compile ``<package>.c`` and ``<package>_batch.c`` (and ``extra_sources``) into
+    ``out_dir/lib<package>.so`` (``lib<package>_omp.so`` with ``openmp``).
+
+    Args:
+        out_dir: the folder the library is written to.
+        source_dir: the folder of the generated C (default: :func:`generated_c_dir`).
+        package: the build's package name, the stem of its C files.
+        flags: the compiler's flags.
+        openmp: compile the batch loops' OpenMP pragmas (``-fopenmp``).
+        extra_sources: more C files linked into the library (the benchmark's harness).
+
+    Raises:
+        UserError: the C sources are missing, there is no C compiler, or the C does not compile.
+    """
+    if source_dir is None:
+        source_dir = generated_c_dir(package)
+    elif not (source_dir / f"{package}_batch.c").is_file():
+        raise UserError(
+            f"no {package}_batch.c in {source_dir}: pass the c/ folder of a build "
+            "(`spatialgen build --out DIR` writes DIR/c)"
         )
-    out_dir.mkdir(parents=True, exist_ok=True)
-    lib = out_dir / f"lib{package}{'_omp' if openmp else ''}.so"
-    sources = [str(source_dir / f"{package}.c"), str(source_dir / f"{package}_batch.c"),
-               *map(str, extra_sources)]  # fmt: skip
-    cmd = [cc, *flags, *(["-fopenmp"] if openmp else []), "-I", str(source_dir), "-o", str(lib),
-           *sources, "-lm"]  # fmt: skip
-    done = subprocess.run(cmd, capture_output=True, text=True, check=False)
-    if done.returncode != 0:
-        raise BuildError(f"{' '.join(cmd)} failed:\n{done.stderr.strip()}")
-    return lib
+    sources = [source_dir / f"{package}.c", source_dir / f"{package}_batch.c", *extra_sources]
+    name = f"{package}{'_omp' if openmp else ''}"
+    all_flags = [*flags, *(["-fopenmp"] if openmp else [])]
+    return toolchain.compile_shared(sources, out_dir, name, all_flags, include_dirs=[source_dir])
 
 
 def _describe(port: Port, dtype: np.dtype) -> str:
@@ -182,12 +205,12 @@ def _overlap(a: np.ndarray, b: np.ndarray) -> bool:
 
 
 class BatchLibrary:
-    """The batch kernels of one compiled library: ``lib.<kernel>`` (float64) and
-    ``lib.<kernel>_f32`` (float32)."""
+    """The batch kernels of one loaded library: ``lib.<kernel>`` (float64) and
+    ``lib.<kernel>_f32`` (float32); ``source`` names where its C came from."""
 
-    def __init__(self, path: Path, ops: Iterable[Operation]) -> None:
-        self.path = path
-        self.cdll = ctypes.CDLL(str(path))
+    def __init__(self, cdll: ctypes.CDLL, ops: Iterable[Operation], source: str) -> None:
+        self.cdll = cdll
+        self.source = source
         self.kernels: dict[str, CBatchKernel] = {}
         for op in ops:
             for dtype in (np.float64, np.float32):
@@ -198,25 +221,45 @@ class BatchLibrary:
         try:
             return self.__dict__["kernels"][name]
         except KeyError:
-            raise AttributeError(f"no batch kernel {name!r} in {self.__dict__['path']}") from None
+            raise AttributeError(
+                f"no batch kernel {name!r} in the library of {self.__dict__['source']}"
+            ) from None
 
     def __dir__(self) -> list[str]:
         return sorted(set(super().__dir__()) | set(self.kernels))
 
 
 @functools.cache
-def _cached_library(source_dir: Path, package: str, flags: tuple[str, ...], openmp: bool) -> Path:
-    out = Path(tempfile.mkdtemp(prefix="spatialgen-cbatch-"))
-    return compile_library(out, source_dir, package, flags, openmp)
+def _cached_library(
+    source_dir: Path, package: str, flags: tuple[str, ...], openmp: bool
+) -> ctypes.CDLL:
+    # A loaded library stays mapped once its file is gone: the folder need not outlive dlopen.
+    with tempfile.TemporaryDirectory(prefix="spatialgen-cbatch-") as tmp:
+        path = compile_library(Path(tmp), source_dir, package, flags, openmp)
+        return ctypes.CDLL(str(path))
 
 
 def load(
-    ops: Iterable[Operation] | None = None, source_dir: Path = GENERATED_C,
+    ops: Iterable[Operation] | None = None, source_dir: Path | None = None,
     package: str = PACKAGE, flags: Sequence[str] = FLAGS, openmp: bool = False,
 ) -> BatchLibrary:  # fmt: skip
-    """Compile (once per process and flags) and load the batch kernels of
-    ``ops`` (default: those of ``spatialgen build``)."""
+    """Compile (once per process and flags) and load the batch kernels of ``ops``.
+
+    The library is compiled in a temporary folder, removed once it is loaded (or
+    the compile fails).
+
+    Args:
+        ops: the operations whose kernels to wrap (default: those of ``spatialgen build``).
+        source_dir: the folder of the generated C (default: :func:`generated_c_dir`).
+        package: the build's package name, the stem of its C files.
+        flags: the compiler's flags.
+        openmp: compile the batch loops' OpenMP pragmas.
+
+    Raises:
+        UserError: the C sources are missing, there is no C compiler, or the C does not compile.
+    """
     if ops is None:
         ops = default_operations().values()
-    path = _cached_library(Path(source_dir).resolve(), package, tuple(flags), openmp)
-    return BatchLibrary(path, ops)
+    folder = generated_c_dir(package) if source_dir is None else Path(source_dir)
+    cdll = _cached_library(folder.resolve(), package, tuple(flags), openmp)
+    return BatchLibrary(cdll, ops, str(folder))

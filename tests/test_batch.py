@@ -2,24 +2,34 @@
 :mod:`spatialgen.cbatch` and the Numba gufuncs of ``spatialkernels.batch``, in
 float64 and float32, against the numpy references (or, for a kernel without
 one, the scalar kernel); broadcasting, ``out=``, strided operands, bad input;
-the OpenMP and parallel variants; and a smoke run of the benchmark.
+the OpenMP and parallel variants; the C toolchain and the temporary folders of
+:func:`spatialgen.cbatch.load`; and smoke runs of the benchmark, from the
+checkout and from a plain install.
 """
 
 from __future__ import annotations
 
+import ctypes
+import os
 import re
 import shutil
 import subprocess
+import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from spatialgen import bench, cbatch
+from spatialgen import bench, cbatch, toolchain
+from spatialgen.bench.charts import chart_svg
+from spatialgen.errors import UserError
 from spatialgen.pipeline import default_operations
+from spatialgen.samples import sample_inputs
 from spatialgen.verify import relative_error, run_kernel
 
-GENERATED = Path(__file__).resolve().parents[1] / "generated"
+REPO = Path(__file__).resolve().parents[1]
+GENERATED = REPO / "generated"
 OPS = default_operations()
 NAMES = list(OPS)
 CASES = 300
@@ -47,7 +57,10 @@ def nb():  # noqa: ANN201 - the generated module
 
 
 def _inputs(name: str, n: int = CASES, dtype: type = np.float64) -> dict[str, np.ndarray]:
-    return bench.make_inputs(OPS[name], n, dtype)
+    inputs = sample_inputs(OPS[name], n, seed=len(name) + n)
+    if "k" in inputs:  # the axis of *_from_axis_angle must be a unit vector
+        inputs["k"] /= np.linalg.norm(inputs["k"], axis=1, keepdims=True)
+    return {k: v.astype(dtype) for k, v in inputs.items()}
 
 
 def _want(name: str, inputs: dict[str, np.ndarray]) -> list[np.ndarray]:
@@ -159,8 +172,13 @@ def test_one_transform_against_n_points(impl: str, dtype: type, clib, nb) -> Non
         other = next(k for k in x if k != port)
         one = x[port][3]
         tiled = np.ascontiguousarray(np.broadcast_to(one, x[port].shape))
-        full = _call(impl, clib, nb, name + suffix, *(
-            (tiled, x[other]) if port != "v" else (x[other], tiled)))
+        full = _call(
+            impl,
+            clib,
+            nb,
+            name + suffix,
+            *((tiled, x[other]) if port != "v" else (x[other], tiled)),
+        )
         for single in (one, one[None, :]):
             got = _call(impl, clib, nb, name + suffix, single, x[other])
             assert np.array_equal(got, full), (name, impl, single.shape)
@@ -253,6 +271,81 @@ def test_numba_gufuncs_reject_bad_arrays_naming_the_layout(nb) -> None:  # noqa:
         _ = nb.no_such_kernel
 
 
+# ---- the C toolchain and cbatch's temporary folders ------------------------------------------
+
+
+def _compiler() -> str:
+    cc = shutil.which("cc") or shutil.which("gcc")
+    assert cc is not None, "the tests need a C compiler"
+    return cc
+
+
+def test_toolchain_honours_cc_and_says_in_one_line_what_is_missing(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    src = tmp_path / "one.c"
+    src.write_text("#ifndef SG_FROM_CC\n#error $CC was not used\n#endif\nint sg_one(void);\n"
+                   "int sg_one(void) { return 1; }\n")  # fmt: skip
+    monkeypatch.setenv("CC", f"{_compiler()} -DSG_FROM_CC")  # a compiler with words
+    lib = toolchain.compile_shared([src], tmp_path / "out", "one", ("-shared", "-fPIC"))
+    assert lib == tmp_path / "out" / "libone.so" and lib.is_file()
+    monkeypatch.setenv("CC", "no-such-compiler-here")
+    with pytest.raises(UserError, match=r"\$CC is 'no-such-compiler-here'"):
+        toolchain.find_compiler()
+    monkeypatch.delenv("CC")
+    monkeypatch.setenv("PATH", str(tmp_path))  # no cc nor gcc there
+    with pytest.raises(UserError, match="no C compiler: install cc or gcc"):
+        toolchain.find_compiler()
+    monkeypatch.undo()
+    monkeypatch.delenv("CC", raising=False)
+    bad = tmp_path / "bad.c"
+    bad.write_text("int sg_bad(void);\nint sg_bad(void) { return undeclared_name; }\n")
+    with pytest.raises(UserError, match="failed to compile bad.c: .*undeclared_name") as err:
+        toolchain.compile_shared([bad], tmp_path / "out", "bad", ("-shared", "-fPIC"))
+    assert "\n" not in str(err.value)
+
+
+def _tiny_sources(folder: Path, batch: str) -> Path:
+    folder.mkdir()
+    (folder / "spatialkernels.c").write_text(
+        "double sg_one(void);\ndouble sg_one(void) { return 1.0; }\n"
+    )
+    (folder / "spatialkernels_batch.c").write_text(batch)
+    return folder
+
+
+def test_load_leaves_no_temporary_folder_behind(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Neither a load nor a failed compile leaves its folder in the temp directory."""
+    temp = tmp_path / "temp"
+    temp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(temp))
+    flags = ("-std=c99", "-shared", "-fPIC")  # cached per source folder: each is new
+    src = _tiny_sources(
+        tmp_path / "c", "double sg_two(void);\ndouble sg_two(void) { return 2.0; }\n"
+    )
+    before = sorted(temp.iterdir())
+    lib = cbatch.load([], source_dir=src, flags=flags)
+    lib.cdll.sg_two.restype = ctypes.c_double
+    assert lib.cdll.sg_two() == 2.0  # loaded, and still usable once its file is gone
+    assert sorted(temp.iterdir()) == before == []
+    broken = _tiny_sources(tmp_path / "broken", "#error broken on purpose\n")
+    with pytest.raises(UserError, match="broken on purpose"):
+        cbatch.load([], source_dir=broken, flags=flags)
+    assert sorted(temp.iterdir()) == before
+
+
+def test_generated_c_is_found_or_the_message_says_what_to_do(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    assert (cbatch.generated_c_dir() / "spatialkernels_batch.c").is_file()
+    monkeypatch.setattr(cbatch, "GENERATED_C", Path("/nonexistent/generated/c"))
+    monkeypatch.setattr(cbatch, "PACKAGE", "no_such_package_here")
+    with pytest.raises(UserError, match="pip install"):
+        cbatch.generated_c_dir()
+
+
 # ---- threads -------------------------------------------------------------------------------------
 
 
@@ -265,7 +358,7 @@ def test_openmp_and_parallel_variants_agree(tmp_path: Path, nb) -> None:  # noqa
                           nb.ht_from_qv_f32(x["A"].astype(np.float32)))  # fmt: skip
     try:
         lib = cbatch.load(openmp=True)
-    except cbatch.BuildError as exc:
+    except UserError as exc:
         if "fopenmp" in str(exc) or "omp" in str(exc):
             pytest.skip("the C compiler has no OpenMP")
         raise
@@ -298,10 +391,40 @@ def test_bench_smoke_run(tmp_path: Path) -> None:
     text = (tmp_path / "bench.md").read_text()
     assert "C/floor" in text and "HT/QV" in text and "| apply | 0.90 |" in text
     assert (tmp_path / "bench.svg").exists() or (tmp_path / "bench.png").exists()
-    assert bench.chart_svg(rows).startswith("<svg")
+    assert chart_svg(rows).startswith("<svg")
 
 
 def test_bench_main_rejects_bad_arguments(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     assert bench.main(["--ops", "no_such_kernel", "--out", str(tmp_path)]) == 2
     assert "unknown kernel no_such_kernel" in capsys.readouterr().err
     assert bench.main(["--n", "ten", "--out", str(tmp_path)]) == 2
+
+
+def test_bench_runs_from_a_plain_install(tmp_path: Path) -> None:
+    """What ``pip install .`` installs (the packages and their data, built by
+    setuptools from pyproject.toml) runs ``spatialgen bench`` away from the checkout."""
+    tree = tmp_path / "tree"
+    ignore = shutil.ignore_patterns("__pycache__", "*.so")
+    for name in ("pyproject.toml", "README.md"):
+        tree.mkdir(exist_ok=True)
+        shutil.copy(REPO / name, tree / name)
+    for name in ("spatialgen", "templates", "generated"):
+        shutil.copytree(REPO / name, tree / name, ignore=ignore)
+    lib = tmp_path / "site"
+    done = subprocess.run(
+        [sys.executable, "-c", "from setuptools import setup; setup()", "-q", "build_py",
+         "--build-lib", str(lib)],
+        cwd=tree, capture_output=True, text=True, check=False,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert (lib / "spatialkernels" / "c" / "spatialkernels_batch.c").is_file()
+    away = tmp_path / "away"
+    away.mkdir()
+    env = {**os.environ, "PYTHONPATH": str(lib)}  # before the editable install's finder
+    done = subprocess.run(
+        [sys.executable, "-m", "spatialgen.cli", "bench", "--n", "16", "--repeats", "1",
+         "--sample-seconds", "0.0001", "--ops", "qv_inverse", "--out", str(away / "b")],
+        cwd=away, env=env, capture_output=True, text=True, check=False,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "HT/QV" in (away / "b" / "bench.md").read_text()

@@ -1,0 +1,35 @@
+"""The benchmark of the batched kernels: nanoseconds per element of every kernel,
+HT against QV, on the machine at hand.
+
+For each kernel and each N (one that fits in cache, one that does not) it
+times, interleaved in the same run so that they share the machine's state:
+
+* ``C``: the generated ``<kernel>_batch``, timed from C (no Python per call);
+* ``numba``: the generated gufunc ``spatialkernels.batch.<kernel>`` with ``out=``;
+* ``hand C``: a straightforward hand-written C loop, compiled the same way
+  (apply, compose and inverse only);
+* ``numpy``: the fastest of the vectorized numpy codes a user would write
+  (matmul or einsum on (N,4,4) and (N,3,3) arrays, quaternion algebra on columns);
+  for the other kernels the independent reference of :mod:`spatialgen.references`;
+* ``scipy``: ``scipy.spatial.transform.Rotation``, where installed (QV kernels);
+* ``store floor``: the same copy by a plain loop of ordinary stores, as a
+  kernel writes its outputs (memcpy's large copies use non-temporal stores);
+* ``floor``: the bandwidth floor, copying the kernel's bytes with its pattern:
+  ``memcpy`` of as many bytes as the kernel writes from a buffer as large as
+  its inputs, then a read of the rest of that buffer (or a ``memset`` of the
+  rest of the output when it writes more than it reads).
+
+Each figure is the median of ``repeats`` samples; a figure whose samples spread
+(interquartile range over median) by more than ``NOISY`` is flagged ``~``.
+
+    spatialgen bench [--n 1000,1000000] [--repeats 9] [--out DIR] [--ops a,b]
+
+The package by job: ``harness.c`` (the C timers and hand loops) and ``harness``
+(compiling and calling it), ``baselines`` (numpy, scipy, hand C), ``measure``
+(timers, medians), ``tables`` (the markdown report), ``charts``, and
+``command`` (``main(argv)``, the ``spatialgen bench`` command).
+"""
+
+from spatialgen.bench.command import main, run
+
+__all__ = ["main", "run"]

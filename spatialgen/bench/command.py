@@ -1,0 +1,107 @@
+"""The ``spatialgen bench`` command: measure, write the report and the chart.
+
+main(argv) -> exit status        run(ops, ns, repeats, out) -> [Row]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from spatialgen import cbatch
+from spatialgen.bench.charts import write_chart
+from spatialgen.bench.harness import Harness
+from spatialgen.bench.measure import Row, measure_kernel
+from spatialgen.bench.tables import htqv_markdown, table_markdown
+from spatialgen.errors import UserError
+from spatialgen.pipeline import default_operations
+from spatialgen.spec import Operation
+
+DEFAULT_N = (1_000, 1_000_000)
+DESCRIPTION = (
+    "The benchmark of the batched kernels: nanoseconds per element of every kernel, "
+    "HT against QV, on the machine at hand."
+)
+
+
+def run(
+    ops: Sequence[Operation], ns: Sequence[int], repeats: int, out: Path,
+    sample_seconds: float = 0.02, echo: Callable[[str], None] = print,
+) -> list[Row]:  # fmt: skip
+    """Measure ``ops`` at every N and write ``bench.md`` and the chart into ``out``.
+
+    Args:
+        ops: the operations whose kernels are timed.
+        ns: the element counts.
+        repeats: samples per figure (the figure is their median).
+        out: the folder of the report (made if absent).
+        sample_seconds: the minimum duration of one sample.
+        echo: where progress and the report are printed.
+
+    Raises:
+        UserError: the C sources are missing, there is no C compiler, or the C does not compile.
+    """
+    harness = Harness()
+    out.mkdir(parents=True, exist_ok=True)
+    rows: list[Row] = []
+    for n in ns:
+        for op in ops:
+            row = measure_kernel(harness, op, n, repeats, sample_seconds)
+            rows.append(row)
+            echo(f"  {op.name:24s} N={n:<9,} C {row.figures['C'].text():>7} ns  numba "
+                 f"{row.figures['numba'].text():>7} ns  floor {row.figures['floor'].text():>7}"
+                 " ns")  # fmt: skip
+    text = ["# spatialgen benchmark", "",
+            f"Machine: {os.cpu_count()} cores; C flags `{' '.join(cbatch.FLAGS)}`; "
+            f"numpy {np.__version__}; {repeats} samples per figure (median). "
+            "Nanoseconds per element, float64, one thread.", ""]  # fmt: skip
+    for n in ns:
+        text.append(table_markdown([r for r in rows if r.n == n], f"N = {n:,}"))
+    text.append(htqv_markdown(rows))
+    report = "\n".join(text)
+    (out / "bench.md").write_text(report)
+    chart = write_chart(rows, out)
+    echo(report)
+    echo(f"written: {out / 'bench.md'}, {chart}")
+    return rows
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """The ``spatialgen bench`` command; bad input or a missing prerequisite is one
+    line on stderr and exit status 2.
+
+    Args:
+        argv: the arguments after ``bench`` (default: ``sys.argv[1:]``).
+    """
+    parser = argparse.ArgumentParser(prog="spatialgen bench", description=DESCRIPTION)
+    parser.add_argument("--n", default=",".join(map(str, DEFAULT_N)),
+                        help="comma-separated element counts (default: 1000,1000000)")  # fmt: skip
+    parser.add_argument("--repeats", type=int, default=9, help="samples per figure (median)")
+    parser.add_argument("--sample-seconds", type=float, default=0.02,
+                        help="minimum duration of one sample")  # fmt: skip
+    parser.add_argument("--ops", default=None, help="comma-separated kernels (default: all)")
+    parser.add_argument("--out", type=Path, default=Path("bench"), help="folder for the report")
+    args = parser.parse_args(argv)
+    try:
+        ns = [int(x) for x in args.n.split(",") if x]
+    except ValueError:
+        print(f"spatialgen bench: --n {args.n!r} is not a list of integers", file=sys.stderr)
+        return 2
+    available = default_operations()
+    names = args.ops.split(",") if args.ops else list(available)
+    unknown = [x for x in names if x not in available]
+    if unknown or not ns or min(ns) < 1 or args.repeats < 1:
+        what = f"unknown kernel {', '.join(unknown)}" if unknown else "bad --n or --repeats"
+        print(f"spatialgen bench: {what}", file=sys.stderr)
+        return 2
+    try:
+        run([available[x] for x in names], ns, args.repeats, args.out, args.sample_seconds)
+    except UserError as exc:
+        print(f"spatialgen bench: {exc}", file=sys.stderr)
+        return exc.exit_status
+    return 0

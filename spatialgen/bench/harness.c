@@ -1,0 +1,185 @@
+/* The benchmark's C harness, compiled with the generated kernels into one library:
+   timers that call a batch kernel (or copy its bytes, the bandwidth floor) many
+   times from C, so that no Python runs between calls, and straightforward
+   hand-written loops for apply, compose and inverse to set beside the generated ones. */
+#define _POSIX_C_SOURCE 199309L
+#include <stddef.h>
+#include <stdint.h>
+#include <string.h>
+#include <time.h>
+
+typedef ptrdiff_t sg_i;
+typedef void (*sg_fn)(void); /* any function; cast back to its type to call it */
+typedef void (*sg_b11)(sg_i, const void *, sg_i, void *, sg_i);
+typedef void (*sg_b21)(sg_i, const void *, sg_i, const void *, sg_i, void *, sg_i);
+typedef void (*sg_b31)(sg_i, const void *, sg_i, const void *, sg_i, const void *, sg_i,
+                       void *, sg_i);
+typedef void (*sg_b12)(sg_i, const void *, sg_i, void *, sg_i, void *, sg_i);
+typedef void (*sg_b22)(sg_i, const void *, sg_i, const void *, sg_i, void *, sg_i, void *, sg_i);
+
+static double sg_now(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+/* Seconds for `calls` calls of a batch function with `nin` inputs and `nout` outputs. */
+double sg_time_batch(sg_fn fn, int nin, int nout, sg_i n, void **p, const sg_i *s, long calls)
+{
+    double t0 = sg_now();
+    for (long c = 0; c < calls; ++c) {
+        switch (nin * 10 + nout) {
+        case 11: ((sg_b11)fn)(n, p[0], s[0], p[1], s[1]); break;
+        case 21: ((sg_b21)fn)(n, p[0], s[0], p[1], s[1], p[2], s[2]); break;
+        case 31: ((sg_b31)fn)(n, p[0], s[0], p[1], s[1], p[2], s[2], p[3], s[3]); break;
+        case 12: ((sg_b12)fn)(n, p[0], s[0], p[1], s[1], p[2], s[2]); break;
+        case 22: ((sg_b22)fn)(n, p[0], s[0], p[1], s[1], p[2], s[2], p[3], s[3]); break;
+        default: return -1.0;
+        }
+    }
+    return sg_now() - t0;
+}
+
+/* The same bytes copied by a plain loop of ordinary stores, as a kernel stores its
+   outputs: glibc's memcpy switches to non-temporal stores for large copies, which
+   skip reading the destination into the cache first; a kernel's stores do not. */
+__attribute__((optimize("no-tree-loop-distribute-patterns")))
+static void sg_store_copy(void *dst, const void *src, size_t nbytes)
+{
+    double *restrict d = dst;
+    const double *restrict s = src;
+    for (size_t i = 0; i < nbytes / 8; ++i) d[i] = s[i];
+}
+
+/* The bandwidth floor: read `nread` bytes of src and write `nwrite` bytes of dst,
+   copying with memcpy or (`stores`) with ordinary stores. */
+static uint64_t sg_sink;
+double sg_time_floor(const void *src, size_t nread, void *dst, size_t nwrite, long calls,
+                     int stores)
+{
+    double t0 = sg_now();
+    for (long c = 0; c < calls; ++c) {
+        size_t copied = nread < nwrite ? nread : nwrite;
+        if (stores) sg_store_copy(dst, src, copied);
+        else memcpy(dst, src, copied);
+        const uint64_t *rest = (const uint64_t *)src + copied / 8;
+        uint64_t x = 0;
+        for (size_t i = 0; i < (nread - copied) / 8; ++i) x ^= rest[i];
+        sg_sink ^= x;
+        if (nwrite > copied) memset((char *)dst + copied, 0, nwrite - copied);
+    }
+    return sg_now() - t0;
+}
+
+/* ---- straightforward hand-written loops over contiguous (n, size) arrays ---- */
+
+void hand_ht_apply(sg_i n, const double *T, sg_i sT, const double *v, sg_i sv, double *out,
+                   sg_i so)
+{
+    (void)sT; (void)sv; (void)so;
+    for (sg_i i = 0; i < n; ++i) {
+        const double *t = T + 9 * i, *x = v + 3 * i;
+        double *o = out + 3 * i;
+        const double nx = t[1] * t[5] - t[2] * t[4];
+        const double ny = t[2] * t[3] - t[0] * t[5];
+        const double nz = t[0] * t[4] - t[1] * t[3];
+        o[0] = nx * x[0] + t[0] * x[1] + t[3] * x[2] + t[6];
+        o[1] = ny * x[0] + t[1] * x[1] + t[4] * x[2] + t[7];
+        o[2] = nz * x[0] + t[2] * x[1] + t[5] * x[2] + t[8];
+    }
+}
+
+void hand_ht_compose(sg_i n, const double *T, sg_i sT, const double *U, sg_i sU, double *out,
+                     sg_i so)
+{
+    (void)sT; (void)sU; (void)so;
+    for (sg_i i = 0; i < n; ++i) {
+        const double *a = T + 9 * i, *b = U + 9 * i;
+        double *o = out + 9 * i;
+        const double R[3][3] = {
+            {a[1] * a[5] - a[2] * a[4], a[0], a[3]},
+            {a[2] * a[3] - a[0] * a[5], a[1], a[4]},
+            {a[0] * a[4] - a[1] * a[3], a[2], a[5]},
+        };
+        for (int r = 0; r < 3; ++r) {
+            o[r] = R[r][0] * b[0] + R[r][1] * b[1] + R[r][2] * b[2];      /* R o_b */
+            o[3 + r] = R[r][0] * b[3] + R[r][1] * b[4] + R[r][2] * b[5];  /* R a_b */
+            o[6 + r] = R[r][0] * b[6] + R[r][1] * b[7] + R[r][2] * b[8] + a[6 + r];
+        }
+    }
+}
+
+void hand_ht_inverse(sg_i n, const double *T, sg_i sT, double *out, sg_i so)
+{
+    (void)sT; (void)so;
+    for (sg_i i = 0; i < n; ++i) {
+        const double *t = T + 9 * i;
+        double *o = out + 9 * i;
+        const double nx = t[1] * t[5] - t[2] * t[4];
+        const double ny = t[2] * t[3] - t[0] * t[5];
+        const double nz = t[0] * t[4] - t[1] * t[3];
+        /* R^T = [n o a]^T: its o column is (n.y, o.y, a.y), its a column (n.z, o.z, a.z) */
+        o[0] = ny; o[1] = t[1]; o[2] = t[4];
+        o[3] = nz; o[4] = t[2]; o[5] = t[5];
+        o[6] = -(nx * t[6] + ny * t[7] + nz * t[8]);
+        o[7] = -(t[0] * t[6] + t[1] * t[7] + t[2] * t[8]);
+        o[8] = -(t[3] * t[6] + t[4] * t[7] + t[5] * t[8]);
+    }
+}
+
+/* q v q* for a unit q = (s, u): v + 2 s (u x v) + 2 u x (u x v) */
+static void sg_rotate(const double *q, const double *v, double *o)
+{
+    const double cx = q[2] * v[2] - q[3] * v[1];
+    const double cy = q[3] * v[0] - q[1] * v[2];
+    const double cz = q[1] * v[1] - q[2] * v[0];
+    const double dx = q[2] * cz - q[3] * cy;
+    const double dy = q[3] * cx - q[1] * cz;
+    const double dz = q[1] * cy - q[2] * cx;
+    o[0] = v[0] + 2.0 * (q[0] * cx + dx);
+    o[1] = v[1] + 2.0 * (q[0] * cy + dy);
+    o[2] = v[2] + 2.0 * (q[0] * cz + dz);
+}
+
+void hand_qv_apply(sg_i n, const double *T, sg_i sT, const double *v, sg_i sv, double *out,
+                   sg_i so)
+{
+    (void)sT; (void)sv; (void)so;
+    for (sg_i i = 0; i < n; ++i) {
+        const double *t = T + 7 * i;
+        double *o = out + 3 * i;
+        sg_rotate(t, v + 3 * i, o);
+        o[0] += t[4]; o[1] += t[5]; o[2] += t[6];
+    }
+}
+
+void hand_qv_compose(sg_i n, const double *A, sg_i sA, const double *B, sg_i sB, double *out,
+                     sg_i so)
+{
+    (void)sA; (void)sB; (void)so;
+    for (sg_i i = 0; i < n; ++i) {
+        const double *a = A + 7 * i, *b = B + 7 * i;
+        double *o = out + 7 * i;
+        o[0] = a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3];
+        o[1] = a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2];
+        o[2] = a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1];
+        o[3] = a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0];
+        sg_rotate(a, b + 4, o + 4);
+        o[4] += a[4]; o[5] += a[5]; o[6] += a[6];
+    }
+}
+
+void hand_qv_inverse(sg_i n, const double *A, sg_i sA, double *out, sg_i so)
+{
+    (void)sA; (void)so;
+    for (sg_i i = 0; i < n; ++i) {
+        const double *a = A + 7 * i;
+        double *o = out + 7 * i;
+        const double c[4] = {a[0], -a[1], -a[2], -a[3]};
+        double p[3];
+        sg_rotate(c, a + 4, p);
+        o[0] = c[0]; o[1] = c[1]; o[2] = c[2]; o[3] = c[3];
+        o[4] = -p[0]; o[5] = -p[1]; o[6] = -p[2];
+    }
+}
