@@ -23,7 +23,7 @@ from __future__ import annotations
 import heapq
 
 from spatialgen.ir import Instr, Kernel, Op, Operand, Temp, verify
-from spatialgen.schedule import PAPER_MACHINE, LatencyProfile
+from spatialgen.machine import PAPER_MACHINE, LatencyProfile
 
 _FAMILY = {Op.ADD: "add", Op.SUB: "add", Op.MUL: "mul"}
 

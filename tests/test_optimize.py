@@ -2,37 +2,21 @@
 
 from __future__ import annotations
 
-import math
-
+import numpy as np
 import sympy as sp
 
 from spatialgen.algebra import vec3
-from spatialgen.ir import Input, Kernel, Op, Operand, Temp
+from spatialgen.evaluate import evaluate as evaluate_ir
+from spatialgen.ir import Kernel
 from spatialgen.lower import lower
 from spatialgen.optimize import optimize
 from spatialgen.spec import Quat4, Vec3, operation
 
 
 def evaluate(kernel: Kernel, inputs: dict[str, list[float]]) -> list[float]:
-    """A direct interpreter of the IR (a test of the passes, not of the lowering)."""
-    env: dict[Temp, float] = {}
-
-    def val(a: Operand) -> float:
-        if isinstance(a, Input):
-            return inputs[a.port][a.index]
-        return env[a] if isinstance(a, Temp) else a
-
-    fns = {
-        Op.ADD: lambda a, b: a + b,
-        Op.SUB: lambda a, b: a - b,
-        Op.MUL: lambda a, b: a * b,
-        Op.DIV: lambda a, b: a / b,
-        Op.SCALE: lambda a, k: a * k,
-        Op.SQRT: math.sqrt,
-    }
-    for ins in kernel.body:
-        env[ins.dest] = fns[ins.op](*[val(a) for a in ins.args])
-    return [val(a) for _, _, a in kernel.results]
+    """The kernel's outputs, in the order of its results, for one case."""
+    outs = evaluate_ir(kernel, {k: np.array([v]) for k, v in inputs.items()})
+    return [float(outs[port][0, i]) for port, i, _ in kernel.results]
 
 
 def test_multiplying_by_a_power_of_two_literal_keeps_the_value() -> None:

@@ -1,6 +1,6 @@
 """A register machine that runs a :class:`~spatialgen.schedule.Schedule` cycle by cycle.
 
-    inputs {port: array}  --simulate(schedule, kernel)-->  outputs {port: array}
+    inputs {port: array}  --simulate(schedule)-->  outputs {port: array}
         registers: Temp -> (value, cycle it is ready)
         cycle 1..cycles:  each slot reads its operands (refused if not ready),
                           computes on its processor (refused if the processor is
@@ -15,38 +15,16 @@ schedule as it runs it, independently of :func:`~spatialgen.schedule.validate`.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 
 import numpy as np
 
+from spatialgen.evaluate import OPERATIONS
 from spatialgen.ir import Input, Instr, Kernel, Op, Operand, Temp
-from spatialgen.schedule import Schedule, ScheduleError, free_aliases
+from spatialgen.schedule.graph import free_aliases
+from spatialgen.schedule.model import Schedule, ScheduleError
 
 Array = np.ndarray
-
-
-def _select(c: Array, a: Array, b: Array) -> Array:
-    return np.where(c != 0.0, a, b)
-
-
-_EVAL: dict[Op, Callable[..., Array]] = {
-    Op.ADD: np.add,
-    Op.SUB: np.subtract,
-    Op.MUL: np.multiply,
-    Op.DIV: np.divide,
-    Op.SQRT: np.sqrt,
-    Op.SIN: np.sin,
-    Op.COS: np.cos,
-    Op.ATAN2: np.arctan2,
-    Op.GT: lambda a, b: (a > b).astype(np.float64),
-    Op.GE: lambda a, b: (a >= b).astype(np.float64),
-    Op.AND: lambda a, b: ((a != 0.0) & (b != 0.0)).astype(np.float64),
-    Op.SELECT: _select,
-    Op.MAX: np.maximum,
-    Op.MIN: np.minimum,
-    Op.ABS: np.abs,
-    Op.COPYSIGN: np.copysign,
-}
 
 
 def _inputs(kernel: Kernel, inputs: Mapping[str, Array]) -> dict[str, Array]:
@@ -67,12 +45,12 @@ def _inputs(kernel: Kernel, inputs: Mapping[str, Array]) -> dict[str, Array]:
     return values
 
 
-def simulate(schedule: Schedule, kernel: Kernel, inputs: Mapping[str, Array]) -> dict[str, Array]:
-    """Run ``schedule`` on its P processors and return the kernel's outputs.
+def simulate(schedule: Schedule, inputs: Mapping[str, Array]) -> dict[str, Array]:
+    """Run ``schedule`` on its P processors and return its kernel's outputs.
 
     Args:
-        schedule: the schedule to run.
-        kernel: the kernel it schedules (for the free scalings and the outputs).
+        schedule: the schedule to run (its kernel gives the free scalings and the
+            outputs).
         inputs: an array per input port, first axis the port's elements.
 
     Raises:
@@ -82,6 +60,7 @@ def simulate(schedule: Schedule, kernel: Kernel, inputs: Mapping[str, Array]) ->
             output is not ready when the schedule ends.
         ValueError: an input is missing or has the wrong shape.
     """
+    kernel = schedule.kernel
     ports = _inputs(kernel, inputs)
     trailing = next(iter(ports.values())).shape[1:] if ports else ()
     alias = free_aliases(kernel)
@@ -108,9 +87,9 @@ def simulate(schedule: Schedule, kernel: Kernel, inputs: Mapping[str, Array]) ->
         if not 1 <= s.cycle <= schedule.cycles:
             raise ScheduleError(f"t{s.instr.dest.id} is issued in cycle {s.cycle}, outside 1..")
         by_cycle.setdefault(s.cycle, []).append((s.processor, s.instr))
-    for cycle in range(1, schedule.cycles + 1):
+    for cycle in sorted(by_cycle):  # a cycle that issues nothing changes nothing
         busy: set[int] = set()
-        for processor, ins in sorted(by_cycle.get(cycle, []), key=lambda x: x[0]):
+        for processor, ins in sorted(by_cycle[cycle], key=lambda x: x[0]):
             who = f"t{ins.dest.id} on processor {processor}"
             if not 1 <= processor <= schedule.P:
                 raise ScheduleError(f"{who}: there are only processors 1..{schedule.P}")
@@ -122,7 +101,7 @@ def simulate(schedule: Schedule, kernel: Kernel, inputs: Mapping[str, Array]) ->
                 raise ScheduleError(f"{who}: t{ins.dest.id} is computed twice")
             busy.add(processor)
             args = [read(a, cycle, who) for a in ins.args]
-            value = np.asarray(_EVAL[ins.op](*args), dtype=np.float64)
+            value = np.asarray(OPERATIONS[ins.op](*args), dtype=np.float64)
             registers[ins.dest] = (value, cycle + schedule.profile.of(ins.op))
     outputs = {p.name: np.empty((p.layout.size, *trailing)) for p in kernel.outputs}
     for port, i, a in kernel.results:
