@@ -92,6 +92,29 @@ def normalized(elems: Sequence[sp.Expr]) -> list[sp.Expr]:
     return let([e / r for e in elems])
 
 
+def normalized_scaled(
+    elems: Sequence[sp.Expr], nan_with: sp.Expr | None = None, floor: sp.Expr | None = None
+) -> list[sp.Expr]:
+    """Elements divided by their Euclidean norm, correct over the whole range of
+    the precision: the elements are first divided by the largest |element| m, so
+    that no square overflows or underflows; materialized (:func:`let`). n abs and
+    n - 1 max (counted as cmp), 2n mul (divisions), n mul, n - 1 add, 1 sqrt under
+    the paper's convention. A zero, infinite or NaN input gives NaN in every result
+    (0/m or inf/inf is NaN); so does a NaN ``nan_with`` (a component of a unit
+    vector, which is >= -1 unless NaN), and a largest |element| not above ``floor``
+    (rounding noise, no direction), each at 2 cmp more: a comparison and a selection
+    (m = 0 makes every quotient inf or NaN, and then every result NaN)."""
+    # unevaluated: sympy would compare every pair of arguments to simplify (seconds)
+    (m,) = let([sp.Max(*[sp.Abs(e) for e in elems], evaluate=False)])
+    if floor is not None:
+        (m,) = let([sp.Piecewise((m, m > floor), (0, True))])
+    ys = let([e / m for e in elems])
+    (r,) = let([sp.sqrt(norm_squared(ys))])
+    if nan_with is not None:
+        (r,) = let([sp.Piecewise((r, nan_with >= -2), (nan_with, True))])
+    return let([y / r for y in ys])
+
+
 @dataclass(frozen=True)
 class Quat:
     """A quaternion ``[s, <x, y, z>]`` = ``[s, v]`` (paper Eq. 4)."""
@@ -128,3 +151,8 @@ class Quat:
     def normalized(self) -> Quat:
         """``q / |q|``, Eq. (33): 8 mul (4 of them divisions), 3 add, 1 sqrt."""
         return Quat.from_elems(normalized(self.elems()))
+
+    def normalized_scaled(self) -> Quat:
+        """``q / |q|`` over the whole range (:func:`normalized_scaled`): 4 abs, 3 max,
+        12 mul (8 of them divisions), 3 add, 1 sqrt."""
+        return Quat.from_elems(normalized_scaled(self.elems()))

@@ -16,10 +16,13 @@ that ``ht_normalize`` passes through, stays as it is).
 
 from __future__ import annotations
 
+import dataclasses
+
 import sympy as sp
 
-from spatialgen.algebra import Quat, cross, dot, let, normalized, vec3
+from spatialgen.algebra import Quat, cross, dot, let, normalized, normalized_scaled, vec3
 from spatialgen.spec import (
+    EPSILON,
     HT,
     QV,
     HTView,
@@ -42,6 +45,19 @@ def _ht_normalize(T: HTView) -> HTView:
     a2 = T.a + a1  # 3. a'' = a + a'
     o1 = cross(a2, n)  # 4. o' = a'' x n
     return HTView(vec3(normalized(list(o1))), vec3(normalized(list(a2))), T.p)  # 5.
+
+
+def _ht_normalize_scaled(T: HTView) -> HTView:
+    """The five steps on (o, a) divided by their largest |component| m, each result
+    normalized by :func:`~spatialgen.algebra.normalized_scaled`; a' is NaN with o'."""
+    (m,) = let([sp.Max(*[sp.Abs(e) for e in [*T.o, *T.a]])])
+    o = vec3(let([e / m for e in T.o]))
+    a = vec3(let([e / m for e in T.a]))
+    n = cross(o, a)
+    a2 = a + cross(n, o)
+    # o x a below rounding noise (o, a parallel to the precision): no direction
+    o_unit = normalized_scaled(list(cross(a2, n)), floor=1024 * EPSILON)
+    return HTView(vec3(o_unit), vec3(normalized_scaled(list(a2), nan_with=o_unit[0])), T.p)
 
 
 def _ht_apply(T: HTView, v: sp.Matrix) -> sp.Matrix:
@@ -170,6 +186,86 @@ def qv_compose_normalized(A: QV, B: QV) -> QV:
 def qv_inverse_normalized(A: QV) -> QV:
     """``qv_inverse`` of the operator with its quaternion normalized, Eq. (33)."""
     return _qv_inverse(QVView(A.q.normalized(), A.p))
+
+
+# ---- the scaled variants: right over the whole range, NaN where undefined ---------------------
+#
+# The paper-counted kernels square the operator's components, so they are right
+# only where the squares neither overflow nor underflow (see the module doc and
+# README); the variants divide by the largest |component| first. They cost
+# more and are counted (their docs state both costs); the paper's are unchanged.
+
+_HT_SCALING = """The operator (o, a) is first divided by its largest |component| m, so that
+the five steps see it at unit scale, and o'', a'' are each divided by their largest
+|component| before they are squared: right over the whole range of the precision.
+The five steps are not homogeneous (a'' = a + (o x a) x o): where o, a are not
+orthogonal, the error is split as the paper's kernel splits that of (o, a)/m;
+a scaled rotation gives the rotation. A zero, infinite or NaN (o, a), or o
+parallel to a (|o'' x n| at most 1024 eps, eps of the working precision, for the
+operator over m: rounding noise), has no direction: every output that depends on
+the rotation is NaN (a' is made NaN with o', by a comparison and a selection).
+Paper count, beside the paper kernel's: 12 mul more (the divisions by the
+largest |components|), 2 add more, 25 cmp (abs, max, and the two guards)."""
+
+_Q_SCALING = """q is divided by its largest |component| m before it is squared, then by
+the norm of q/m: right over the whole range of the precision. A zero, infinite or
+NaN q gives NaN in every output that depends on it. Paper count, beside the paper
+kernel's: 4 mul more (the divisions by m) and 7 cmp (abs, max)."""
+
+
+@operation(section="4.2.4, five-step procedure (scaled)")
+def ht_normalize_scaled(T: HT) -> HT:
+    return _ht_normalize_scaled(T)
+
+
+@operation(section="4.2.1 and 4.2.4 (scaled)")
+def ht_apply_normalized_scaled(T: HT, v: V3) -> V3:
+    return _ht_apply(_ht_normalize_scaled(T), v)
+
+
+@operation(section="4.2.2 and 4.2.4 (scaled)")
+def ht_compose_normalized_scaled(T: HT, U: HT) -> HT:
+    return _ht_normalize_scaled(_ht_compose(T, U))
+
+
+@operation(section="4.2.3 and 4.2.4 (scaled)")
+def ht_inverse_normalized_scaled(T: HT) -> HT:
+    return _ht_inverse(_ht_normalize_scaled(T))
+
+
+@operation(section="4.2.4, Eq. (33) (scaled)")
+def quat_normalize_scaled(q: Quat4) -> Quat4:
+    return q.normalized_scaled()
+
+
+@operation(section="4.2.1 and 4.2.4 (scaled)")
+def qv_apply_normalized_scaled(T: QV, v: V3) -> V3:
+    return T.q.normalized_scaled().rotate(v) + T.p
+
+
+@operation(section="4.2.2 and 4.2.4 (scaled)")
+def qv_compose_normalized_scaled(A: QV, B: QV) -> QV:
+    C = _qv_compose(A, B)
+    return QVView(C.q.normalized_scaled(), C.p)
+
+
+@operation(section="4.2.3 and 4.2.4 (scaled)")
+def qv_inverse_normalized_scaled(A: QV) -> QV:
+    return _qv_inverse(QVView(A.q.normalized_scaled(), A.p))
+
+
+def _document_scaled() -> None:
+    """Each variant's doc: what it computes (its paper kernel's first line), then how."""
+    for op in (ht_normalize_scaled, ht_apply_normalized_scaled, ht_compose_normalized_scaled,
+               ht_inverse_normalized_scaled, quat_normalize_scaled, qv_apply_normalized_scaled,
+               qv_compose_normalized_scaled, qv_inverse_normalized_scaled):  # fmt: skip
+        base = globals()[op.name.removesuffix("_scaled")]
+        how = _HT_SCALING if op.name.startswith("ht") else _Q_SCALING
+        doc = f"{base.doc}\n\nScaled variant of ``{base.name}``.\n{how}"
+        globals()[op.name] = dataclasses.replace(op, doc=doc)
+
+
+_document_scaled()
 
 
 @operation(section="3.1, Eq. (15)")

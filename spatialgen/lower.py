@@ -18,16 +18,15 @@ import sympy as sp
 
 from spatialgen.ir import (
     BOOLEAN,
-    COMMUTATIVE,
+    Builder,
     Input,
-    Instr,
     Kernel,
     Op,
     Operand,
     Temp,
     is_power_of_two,
 )
-from spatialgen.spec import Operation, SpecError
+from spatialgen.spec import EPSILON, PRECISIONS, Operation, SpecError
 
 _FUNCTIONS: dict[type[sp.Basic], Op] = {
     sp.sin: Op.SIN,
@@ -41,33 +40,6 @@ _RELATIONS: dict[type[sp.Basic], tuple[Op, bool]] = {
     sp.StrictLessThan: (Op.GT, True),  # a < b  is  b > a
     sp.LessThan: (Op.GE, True),
 }
-
-
-def operand_key(a: Operand) -> tuple[int, str, int, float]:
-    """A total order on operands, for canonical commutative operand order."""
-    if isinstance(a, float):
-        return (0, "", 0, a)
-    if isinstance(a, Input):
-        return (1, a.port, a.index, 0.0)
-    return (2, "", a.id, 0.0)
-
-
-class Builder:
-    """Appends instructions, reusing an existing temporary for a repeated (op, args)."""
-
-    def __init__(self) -> None:
-        self.body: list[Instr] = []
-        self._seen: dict[tuple[Op, tuple[Operand, ...]], Temp] = {}
-
-    def emit(self, op: Op, *args: Operand) -> Temp:
-        if op in COMMUTATIVE:
-            args = tuple(sorted(args, key=operand_key))
-        key = (op, args)
-        if key not in self._seen:
-            dest = Temp(len(self.body))
-            self.body.append(Instr(dest, op, args))
-            self._seen[key] = dest
-        return self._seen[key]
 
 
 class _Lowerer:
@@ -206,11 +178,17 @@ def _inline_reciprocals(
     return kept, [e.xreplace(inline) for e in exprs]
 
 
-def lower(op: Operation) -> Kernel:
-    """Trace ``op``, run sympy's CSE and lower to IR (unoptimized)."""
+def lower(op: Operation, precision: str = "float64") -> Kernel:
+    """Trace ``op``, run sympy's CSE and lower to IR (unoptimized), with
+    :data:`~spatialgen.spec.EPSILON` bound to the machine epsilon of ``precision``
+    (a key of :data:`~spatialgen.spec.PRECISIONS`), so that tolerances follow it."""
+    if precision not in PRECISIONS:
+        raise SpecError(f"unknown precision {precision!r}; choose from {', '.join(PRECISIONS)}")
     traced = op.trace()
     symbols: dict[sp.Symbol, Operand] = {s: Input(port, i) for s, port, i in traced.inputs}
-    exprs = [e for _, e in traced.bindings] + [e for _, _, e in traced.outputs]
+    eps = {EPSILON: sp.Float(PRECISIONS[precision])}
+    exprs = [e.xreplace(eps) for _, e in traced.bindings]
+    exprs += [e.xreplace(eps) for _, _, e in traced.outputs]
     replacements, reduced = sp.cse(exprs, order="canonical")
     replacements, reduced = _inline_reciprocals(replacements, list(reduced))
     lw = _Lowerer(op.name, symbols)
@@ -223,4 +201,3 @@ def lower(op: Operation) -> Kernel:
             raise SpecError(f"operation {op.name!r}: output {port}[{i}] is a condition")
     results = tuple((port, i, v) for v, (port, i, _) in zip(values, traced.outputs, strict=True))
     return Kernel(op.name, op.inputs, op.outputs, tuple(lw.b.body), results, op.doc, op.section)
-

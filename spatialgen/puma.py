@@ -29,7 +29,9 @@ from spatialgen.cost import PAPER, Convention, Counts
 from spatialgen.lower import lower
 from spatialgen.optimize import optimize
 from spatialgen.spec import (
+    EPSILON,
     HT,
+    PRECISIONS,
     QV,
     HTView,
     Layout,
@@ -38,18 +40,31 @@ from spatialgen.spec import (
     Quat4,
     QVView,
     Scalar,
+    Signs,
     Vec,
     operation,
 )
 
 SECTION = "5, Eqs. (35)-(39)"
 
-WRIST_TOLERANCE = 1e-10
-"""|theta5| (or |theta5 - 180 deg|), in radians, below which the wrist is singular."""
+WRIST_TOLERANCE: sp.Expr = 16 * sp.sqrt(EPSILON)
+"""|theta5| (or |theta5 - 180 deg|), in radians, below which the wrist is singular:
+16 sqrt(eps) of the working precision (2.4e-7 rad in float64, 5.5e-3 in float32).
+Not a multiple of eps: on the workspace boundaries (arm stretched or folded) the
+square roots of theta2, theta3 turn a rounding of eps into an error of order
+sqrt(eps) in theta2 + theta3, which theta5 inherits (seen: 1.4e-8 rad at the
+home pose, 2.3e-7 with the arm folded)."""
 
-REACH_TOLERANCE = 1e-12
-"""Slack, in m^2, of the reachability tests: rounding on the workspace boundary
+REACH_TOLERANCE: sp.Expr = 4096 * EPSILON
+"""Slack, in m^2, of the reachability tests, 4096 eps of the working precision
+(9.1e-13 m^2 in float64, 4.9e-4 in float32): rounding on the workspace boundary
 must not flag a pose that FK produced as unreachable."""
+
+
+def tolerance(value: sp.Expr, precision: str) -> float:
+    """A tolerance of this module as a number, for ``precision`` (a key of
+    :data:`~spatialgen.spec.PRECISIONS`)."""
+    return float(value.xreplace({EPSILON: sp.Float(PRECISIONS[precision])}))
 
 
 @dataclass(frozen=True)
@@ -214,14 +229,15 @@ def puma_operations(offsets: PumaOffsets = DEFAULT) -> list[Operation]:
         return _chain(theta, offsets, _qv_factor, qv_compose.body)
 
     @operation(section=SECTION, outputs={"theta": Vec(6), "flags": Vec(2)})
-    def puma_ik(pose: QV, config: Vec(3)) -> tuple[sp.Matrix, sp.Matrix]:  # type: ignore[valid-type]
+    def puma_ik(pose: QV, config: Signs(3)) -> tuple[sp.Matrix, sp.Matrix]:  # type: ignore[valid-type]
         """Puma 560 inverse kinematics: the joint angles of a wrist pose.
 
         pose is the wrist's orientation quaternion (unit) and the wrist centre.
-        config = [shoulder, elbow, wrist] picks one of the 8 solutions; a value >= 0
-        means +1: shoulder = sign of X = a3 sin t2 + d sin(t2 + t3), the reach of
-        the wrist centre along x after joint 1 (d = a4 + a5); elbow = sign of
-        sin t3; wrist = sign of sin t5 (Eq. 37).
+        config = [shoulder, elbow, wrist], each +1 or -1, picks one of the 8
+        solutions (the Python forms refuse any other value; C reads >= 0 as +1):
+        shoulder = sign of X = a3 sin t2 + d sin(t2 + t3), the reach of the wrist
+        centre along x after joint 1 (d = a4 + a5); elbow = sign of sin t3;
+        wrist = sign of sin t5 (Eq. 37).
 
         theta1..theta3 (the paper omits them; derived for Eq. 35): the wrist
         centre is p = (0, 0, a1) + Rz(t1) (X, a2, Z) with Z = a3 cos t2 + d cos(t2 + t3),
@@ -236,7 +252,8 @@ def puma_operations(offsets: PumaOffsets = DEFAULT) -> list[Operation]:
         (every arctangent has two arguments of the same scale), the singular test does.
 
         flags = [reachable, wrist singular], 1.0 or 0.0. Wrist singular when
-        |t5| or |t5 - 180 deg| is below 1e-10 rad: then t4 = 0 and t6 carries
+        |t5| or |t5 - 180 deg| is below 16 sqrt(eps) rad (eps of the working precision:
+        2.4e-7 rad in float64, 5.5e-3 in float32): then t4 = 0 and t6 carries
         t4 + t6 (t5 = 0) or t6 - t4 (t5 = 180 deg), which the pose fixes.
         Unreachable (the wrist centre beyond the arm, inside its folded reach, or
         inside the cylinder of radius a2 about the first axis): the square roots'
@@ -277,7 +294,7 @@ def _prefix_operation(names: Sequence[str], offsets: PumaOffsets) -> Operation:
         parts = tuple(c[n] for n in names)
         return parts if len(parts) > 1 else parts[0]
 
-    ins = (Port("pose", QV), Port("config", Vec(3)))
+    ins = (Port("pose", QV), Port("config", Signs(3)))
     return Operation(f"puma_ik_{len(names)}", ins, outs, body)
 
 

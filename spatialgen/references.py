@@ -13,7 +13,10 @@ something:
 * axis-angle goes through Rodrigues' formula;
 * the HT normalization is the paper's five steps (Sec. 4.2.4) with ``np.cross``;
 * a matrix becomes a quaternion by the eigenvector method (Bar-Itzhack 2000):
-  the eigenvector of the largest eigenvalue of a symmetric 4x4 ``K``.
+  the eigenvector of the largest eigenvalue of a symmetric 4x4 ``K``;
+* the scaled variants (``*_scaled``) normalize in numpy's extended precision
+  (``longdouble``, 15 exponent bits on x86-64), where the square of any double
+  neither overflows nor underflows, instead of dividing by a largest component.
 
     REFERENCES: {kernel name: reference function}
 """
@@ -21,9 +24,11 @@ something:
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
+from spatialgen.puma import PumaOffsets
 from spatialgen.samples import rotation_matrices
 
 Array = np.ndarray
@@ -156,6 +161,27 @@ def _five_step(T: Array) -> Array:
     return np.hstack([_unit(o1), _unit(a2), p])  # 5. unit vectors
 
 
+def _unit_wide(x: Array) -> Array:
+    """Rows to unit length in extended precision, rounded back to float64."""
+    w = x.astype(np.longdouble)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return (w / np.sqrt(np.sum(w * w, axis=1, keepdims=True))).astype(np.float64)
+
+
+def _five_step_scaled(T: Array) -> Array:
+    """The five steps on (o, a) over its largest |component|, in extended precision;
+    a' NaN where o' is (o parallel to a: no direction)."""
+    w = T[:, 0:6].astype(np.longdouble)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        w = w / np.max(np.abs(w), axis=1, keepdims=True)
+        o, a = w[:, 0:3], w[:, 3:6]
+        n = np.cross(o, a)
+        a2 = a + np.cross(n, o)
+        o_unit, a_unit = _unit_wide(np.cross(a2, n)), _unit_wide(a2)
+    a_unit[np.isnan(o_unit).any(axis=1)] = np.nan
+    return np.hstack([o_unit, a_unit, T[:, 6:9]])
+
+
 def _qv_matrix(A: Array) -> Array:
     """(N, 4, 4) homogeneous matrices of quaternion/vector pairs (q a unit quaternion)."""
     return _rigid(rotation_matrices(A[:, 0:4]), A[:, 4:7])
@@ -243,6 +269,42 @@ def qv_inverse_normalized(A: Array) -> Array:
     return qv_inverse(_qv_unit(A))
 
 
+def ht_normalize_scaled(T: Array) -> Array:
+    return _five_step_scaled(T)
+
+
+def ht_apply_normalized_scaled(T: Array, v: Array) -> Array:
+    return ht_apply(_five_step_scaled(T), v)
+
+
+def ht_compose_normalized_scaled(T: Array, U: Array) -> Array:
+    return _five_step_scaled(ht_compose(T, U))
+
+
+def ht_inverse_normalized_scaled(T: Array) -> Array:
+    return ht_inverse(_five_step_scaled(T))
+
+
+def quat_normalize_scaled(q: Array) -> Array:
+    return _unit_wide(q)
+
+
+def _qv_unit_wide(A: Array) -> Array:
+    return np.hstack([_unit_wide(A[:, 0:4]), A[:, 4:7]])
+
+
+def qv_apply_normalized_scaled(T: Array, v: Array) -> Array:
+    return qv_apply(_qv_unit_wide(T), v)
+
+
+def qv_compose_normalized_scaled(A: Array, B: Array) -> Array:
+    return _qv_unit_wide(qv_compose(A, B))
+
+
+def qv_inverse_normalized_scaled(A: Array) -> Array:
+    return qv_inverse(_qv_unit_wide(A))
+
+
 def ht_from_axis_angle(k: Array, theta: Array) -> Array:
     """Rodrigues' matrix, stored with no translation (k a unit axis)."""
     R = _rodrigues(k, theta[:, 0])
@@ -288,6 +350,124 @@ REFERENCES: dict[str, Callable[..., Array]] = {
         ht_compose_normalized, ht_inverse_normalized, quat_rotate, quat_mul, quat_normalize,
         qv_apply, qv_compose, qv_inverse, qv_apply_normalized, qv_compose_normalized,
         qv_inverse_normalized, ht_from_axis_angle, quat_from_axis_angle, ht_from_qv, qv_from_ht,
-        ht_to_mat34, ht_from_mat34, qv_to_mat34, qv_from_mat34,
+        ht_to_mat34, ht_from_mat34, qv_to_mat34, qv_from_mat34, ht_normalize_scaled,
+        ht_apply_normalized_scaled, ht_compose_normalized_scaled, ht_inverse_normalized_scaled,
+        quat_normalize_scaled, qv_apply_normalized_scaled, qv_compose_normalized_scaled,
+        qv_inverse_normalized_scaled,
     )
 }  # fmt: skip
+
+
+# ---- the Puma 560 (Sec. 5): properties, since a quaternion's sign and an angle's
+# turn are not fixed by the pose ------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Property:
+    """A check of an operation's outputs where no single right output exists:
+    ``sample(n, rng)`` draws valid inputs, ``error(inputs, outputs)`` gives each
+    case's error, which must stay within ``tolerance[precision]``."""
+
+    sample: Callable[[int, np.random.Generator], dict[str, Array]]
+    error: Callable[[dict[str, Array], dict[str, Array]], Array]
+    tolerance: dict[str, float]
+
+
+def _translation(axis: int, d: float, n: int) -> Array:
+    m = np.tile(np.eye(4), (n, 1, 1))
+    m[:, axis, 3] = d
+    return m
+
+
+def _rotation(axis: int, t: Array) -> Array:
+    """Right-handed rotation by angles t about axis 1 (y) or 2 (z)."""
+    m = np.tile(np.eye(4), (len(t), 1, 1))
+    c, s = np.cos(t), np.sin(t)
+    i, j = (2, 0) if axis == 1 else (0, 1)  # y: z -> x;  z: x -> y
+    m[:, i, i], m[:, i, j], m[:, j, i], m[:, j, j] = c, -s, s, c
+    return m
+
+
+def puma_fk(theta: Array, o: PumaOffsets) -> Array:
+    """Eq. (35) as a product of 4x4 matrices, shape (N, 4, 4)."""
+    n = len(theta)
+    y, z = 1, 2
+    factors = [
+        _translation(z, o.a1, n), _rotation(z, theta[:, 0]), _translation(y, o.a2, n),
+        _rotation(y, theta[:, 1]), _translation(z, o.a3, n), _rotation(y, theta[:, 2]),
+        _translation(z, o.a4, n), _translation(z, o.a5, n), _rotation(z, theta[:, 3]),
+        _rotation(y, theta[:, 4]), _rotation(z, theta[:, 5]),
+    ]  # fmt: skip
+    m = factors[0]
+    for f in factors[1:]:
+        m = m @ f
+    return m
+
+
+def puma_configuration(theta: Array, o: PumaOffsets) -> Array:
+    """(shoulder, elbow, wrist) signs of joint vectors, as puma_ik defines them (+1 at 0)."""
+    d = o.a4 + o.a5
+    reach = o.a3 * np.sin(theta[:, 1]) + d * np.sin(theta[:, 1] + theta[:, 2])
+    return np.where(np.stack([reach, np.sin(theta[:, 2]), np.sin(theta[:, 4])], 1) < 0, -1.0, 1.0)
+
+
+def _theta(n: int, rng: np.random.Generator) -> dict[str, Array]:
+    return {"theta": rng.uniform(-np.pi, np.pi, size=(n, 6))}
+
+
+def _fk_ht_error(o: PumaOffsets) -> Callable[[dict[str, Array], dict[str, Array]], Array]:
+    def error(inputs: dict[str, Array], outputs: dict[str, Array]) -> Array:
+        m = puma_fk(inputs["theta"].astype(np.float64), o)
+        want = np.concatenate([m[:, :3, 1], m[:, :3, 2], m[:, :3, 3]], axis=1)
+        return np.max(np.abs(outputs["out"] - want), axis=1)
+
+    return error
+
+
+def _fk_qv_error(o: PumaOffsets) -> Callable[[dict[str, Array], dict[str, Array]], Array]:
+    def error(inputs: dict[str, Array], outputs: dict[str, Array]) -> Array:
+        m = puma_fk(inputs["theta"].astype(np.float64), o)
+        qv = outputs["out"].astype(np.float64)
+        # rotation_matrices reads the angle and axis of q, whatever its norm: so the norm
+        # is checked on its own
+        unit = np.abs(np.linalg.norm(qv[:, :4], axis=1) - 1.0)
+        rot = np.abs(rotation_matrices(qv[:, :4]) - m[:, :3, :3]).max(axis=(1, 2))
+        return np.maximum.reduce([unit, rot, np.abs(qv[:, 4:] - m[:, :3, 3]).max(axis=1)])
+
+    return error
+
+
+def _ik_sample(o: PumaOffsets) -> Callable[[int, np.random.Generator], dict[str, Array]]:
+    def sample(n: int, rng: np.random.Generator) -> dict[str, Array]:
+        theta = rng.uniform(-np.pi, np.pi, size=(n, 6))
+        m = puma_fk(theta, o)
+        pose = np.concatenate([_quat_from_matrix(m[:, :3, :3]), m[:, :3, 3]], axis=1)
+        return {"pose": pose, "config": puma_configuration(theta, o)}
+
+    return sample
+
+
+def _ik_error(o: PumaOffsets) -> Callable[[dict[str, Array], dict[str, Array]], Array]:
+    """How far the pose of the returned joint angles is from the pose asked for (every
+    pose sampled is reachable, so a reachable flag of 0 is an infinite error)."""
+
+    def error(inputs: dict[str, Array], outputs: dict[str, Array]) -> Array:
+        pose = inputs["pose"].astype(np.float64)
+        m = puma_fk(outputs["theta"].astype(np.float64), o)
+        rot = np.abs(m[:, :3, :3] - rotation_matrices(pose[:, :4])).max(axis=(1, 2))
+        err = np.maximum(rot, np.abs(m[:, :3, 3] - pose[:, 4:]).max(axis=1))
+        return np.where(outputs["flags"][:, 0] == 1.0, err, np.inf)
+
+    return error
+
+
+def puma_properties(o: PumaOffsets) -> dict[str, Property]:
+    """The checks of the Puma kernels built for offsets ``o``: FK against the 4x4
+    chain, IK by the pose its angles reach (in the configuration asked for)."""
+    fk_tol = {"float64": 1e-12, "float32": 2e-5}
+    return {
+        "puma_fk_ht": Property(_theta, _fk_ht_error(o), fk_tol),
+        "puma_fk_qv": Property(_theta, _fk_qv_error(o), fk_tol),
+        # float32: near the folded elbow the IK loses digits (see puma_ik)
+        "puma_ik": Property(_ik_sample(o), _ik_error(o), {"float64": 1e-9, "float32": 5e-2}),
+    }

@@ -40,6 +40,7 @@ PERTURBED: dict[str, tuple[str, ...]] = {
     "qv_compose_normalized": ("B",),
     "qv_inverse_normalized": ("A",),
 }
+PERTURBED |= {f"{name}_scaled": ports for name, ports in PERTURBED.items()}
 
 # A largest-magnitude component is within this of the largest component when
 # it is positive up to a tie (|x| = |y| for a half turn about (1, -1, 0)).

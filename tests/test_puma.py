@@ -14,11 +14,19 @@ from collections.abc import Callable
 
 import numpy as np
 import pytest
+from conftest import import_emitted
 
 from spatialgen.cost import Counts
-from spatialgen.emit import TARGETS, EmitContext
+from spatialgen.emit import EmitContext, Unit, emit
 from spatialgen.pipeline import compile_operation
-from spatialgen.puma import DEFAULT, PumaOffsets, ik_component_counts, puma_operations
+from spatialgen.puma import (
+    DEFAULT,
+    WRIST_TOLERANCE,
+    PumaOffsets,
+    ik_component_counts,
+    puma_operations,
+    tolerance,
+)
 
 N = 10_000
 # Joint angles are compared to 1e-7 rad: near the folded elbow (t3 ~ 180 deg) the
@@ -34,10 +42,10 @@ Kernel = Callable[..., None]
 
 def _render(offsets: PumaOffsets) -> dict[str, Kernel]:
     kernels = [compile_operation(op) for op in puma_operations(offsets)]
-    files = TARGETS["python"].render(kernels, EmitContext("pumatest", "paper"))
-    namespace: dict[str, object] = {}
-    exec(compile(files["python/pumatest/python.py"], "pumatest/python.py", "exec"), namespace)
-    return {ck.kernel.name: namespace[ck.kernel.name] for ck in kernels}  # type: ignore[misc]
+    units = [Unit(ck, ck.kernel) for ck in kernels]
+    files = emit(units, EmitContext("pumatest", "paper"), ["python"]).files
+    module = import_emitted(files, "pumatest", "python")
+    return {ck.kernel.name: getattr(module, ck.kernel.name) for ck in kernels}
 
 
 @pytest.fixture(scope="module", params=("python", "numba", "c"))
@@ -257,19 +265,21 @@ def test_singular_wrist(kernels, t5: float) -> None:
 
 @pytest.mark.parametrize("t5", [0.0, np.pi], ids=["0deg", "180deg"])
 def test_near_singular_wrist(kernels, t5: float) -> None:
-    """theta5 within 1e-8 rad of 0 or 180 deg, a tenth of the samples inside the
-    singular band (1e-10): the pose is reproduced, and so are theta1..3, theta5
+    """theta5 within 100 times the singular band of 0 or 180 deg, a tenth of the
+    samples inside the band: the pose is reproduced (to twice the band where
+    theta4 is set to 0), and so are theta1..3, theta5
     and what the wrist fixes; t4 and t6 apart only where not flagged, and only as
     well as the small sin or cos of t5/2 allows."""
     rng = np.random.default_rng(4)
     for config in CONFIGS:
-        offset = np.concatenate([rng.uniform(0, 1e-10, 200), rng.uniform(0, 1e-8, 1800)])
+        band = tolerance(WRIST_TOLERANCE, "float64")
+        offset = np.concatenate([rng.uniform(0, band, 200), rng.uniform(0, 100 * band, 1800)])
         theta = _wrist_at(t5, offset, config)
         ref = fk_reference(theta, DEFAULT)
         got, flags = ik(kernels[DEFAULT], pose_of(ref), config)
         assert np.all(flags[:, 0] == 1.0)
         assert np.any(flags[:, 1] == 1.0) and np.any(flags[:, 1] == 0.0)
-        assert pose_error(fk_reference(got, DEFAULT), ref) < 1e-9
+        assert pose_error(fk_reference(got, DEFAULT), ref) < 2 * band + 1e-9
         assert np.max(np.abs(wrap(got[:, :3] - theta[:, :3]))) < ANGLE_TOL
         assert np.max(np.abs(wrap(got[:, 4] - theta[:, 4]))) < 1e-9
         fixed = _kept(got, t5)
