@@ -20,7 +20,7 @@ import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 
-from spatialgen.spec import Port
+from spatialgen.layouts import Port
 
 
 class Op(enum.Enum):
@@ -95,6 +95,33 @@ class Kernel:
         self, body: tuple[Instr, ...], results: tuple[tuple[str, int, Operand], ...]
     ) -> Kernel:
         return Kernel(self.name, self.inputs, self.outputs, body, results, self.doc, self.section)
+
+
+def operand_key(a: Operand) -> tuple[int, str, int, float]:
+    """A total order on operands, for canonical commutative operand order."""
+    if isinstance(a, float):
+        return (0, "", 0, a)
+    if isinstance(a, Input):
+        return (1, a.port, a.index, 0.0)
+    return (2, "", a.id, 0.0)
+
+
+class Builder:
+    """Appends instructions, reusing an existing temporary for a repeated (op, args)."""
+
+    def __init__(self) -> None:
+        self.body: list[Instr] = []
+        self._seen: dict[tuple[Op, tuple[Operand, ...]], Temp] = {}
+
+    def emit(self, op: Op, *args: Operand) -> Temp:
+        if op in COMMUTATIVE:
+            args = tuple(sorted(args, key=operand_key))
+        key = (op, args)
+        if key not in self._seen:
+            dest = Temp(len(self.body))
+            self.body.append(Instr(dest, op, args))
+            self._seen[key] = dest
+        return self._seen[key]
 
 
 class IRError(ValueError):

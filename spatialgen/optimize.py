@@ -15,8 +15,17 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
-from spatialgen.ir import Input, Instr, Kernel, Op, Operand, Temp, is_power_of_two, verify
-from spatialgen.lower import Builder
+from spatialgen.ir import (
+    Builder,
+    Input,
+    Instr,
+    Kernel,
+    Op,
+    Operand,
+    Temp,
+    is_power_of_two,
+    verify,
+)
 
 _FOLD_CONSTANT: dict[Op, Callable[..., float]] = {
     Op.ADD: lambda a, b: a + b,

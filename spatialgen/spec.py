@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import importlib.util
 import inspect
-import keyword
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -38,19 +37,32 @@ import sympy as sp
 
 from spatialgen.algebra import Quat, bindings, cross, vec3
 from spatialgen.errors import UserError
-
-# Names that would not survive as identifiers in every target.
-_RESERVED = frozenset(keyword.kwlist) | {
-    "auto", "break", "case", "char", "const", "continue", "default", "do", "double",
-    "else", "enum", "extern", "float", "for", "goto", "if", "inline", "int", "long",
-    "register", "restrict", "return", "short", "signed", "sizeof", "static", "struct",
-    "switch", "typedef", "union", "unsigned", "void", "volatile", "while", "math",
-    "np", "numba", "jit",
-}  # fmt: skip
+from spatialgen.layouts import (  # noqa: F401 - re-exported: a spec imports the layouts from here
+    HT,
+    QV,
+    Layout,
+    Mat34,
+    Port,
+    Quat4,
+    Scalar,
+    Signs,
+    Vec,
+    Vec3,
+)
+from spatialgen.names import reserved_reason
 
 
 class SpecError(UserError):
     """An ill-formed operation declaration; the message says what to change."""
+
+
+EPSILON = sp.Symbol("epsilon", positive=True)
+"""The machine epsilon of the precision an operation is lowered for: a body states
+a tolerance relative to the working precision with it (``64 * EPSILON``), and
+:func:`spatialgen.lower.lower` binds it per precision (``PRECISIONS``)."""
+
+PRECISIONS: dict[str, float] = {"float64": 2.0**-52, "float32": 2.0**-23}
+"""The precisions an operation is lowered for, each with its machine epsilon."""
 
 
 @dataclass(frozen=True)
@@ -118,42 +130,15 @@ def _scalar_view(e: list[sp.Expr]) -> sp.Expr:
     return e[0]
 
 
-@dataclass(frozen=True)
-class Layout:
-    """A flat block of float64 values with a documented element order."""
-
-    name: str
-    size: int
-    fields: str
-    view: Callable[[list[sp.Expr]], Any] = field(compare=False, repr=False)
-
-    def __repr__(self) -> str:
-        return self.name
-
-
-HT = Layout("HT", 9, "[ox, oy, oz, ax, ay, az, px, py, pz]", _ht_view)
-QV = Layout("QV", 7, "[s, x, y, z, px, py, pz]", _qv_view)
-Quat4 = Layout("Quat", 4, "[s, x, y, z]", Quat.from_elems)
-Vec3 = Layout("Vec3", 3, "[x, y, z]", _column_view)
-Mat34 = Layout(
-    "Mat34", 12, "[R00, R01, R02, px, R10, R11, R12, py, R20, R21, R22, pz]", _mat34_view
-)
-Scalar = Layout("Scalar", 1, "[value]", _scalar_view)
-
-
-def Vec(n: int) -> Layout:  # noqa: N802 - reads as a type in annotations
-    """A generic column of ``n`` values."""
-    if n < 1:
-        raise SpecError(f"Vec({n}): a vector needs at least one element")
-    return Layout(f"Vec{n}", n, f"[v0 .. v{n - 1}]", _column_view)
-
-
-@dataclass(frozen=True)
-class Port:
-    """A named argument of a kernel."""
-
-    name: str
-    layout: Layout
+# How the body of an operation sees an input of each kind of layout.
+VIEWS: dict[str, Callable[[list[sp.Expr]], Any]] = {
+    "ht": _ht_view,
+    "qv": _qv_view,
+    "quat": Quat.from_elems,
+    "mat34": _mat34_view,
+    "scalar": _scalar_view,
+    "column": _column_view,
+}
 
 
 @dataclass(frozen=True)
@@ -192,16 +177,23 @@ class Operation:
         for port in self.inputs:
             elems = [sp.Symbol(f"{port.name}_{i}", real=True) for i in range(port.layout.size)]
             symbols += [(s, port.name, i) for i, s in enumerate(elems)]
-            views.append(port.layout.view(elems))
+            views.append(VIEWS[port.layout.kind](elems))
         with bindings() as frame:
-            result = self.body(*views)
+            try:
+                result = self.body(*views)
+            except SpecError:
+                raise
+            except Exception as exc:  # a user's body: its failure is theirs, in one line
+                raise SpecError(
+                    f"operation {self.name!r}: its body raised {type(exc).__name__}: {exc}"
+                ) from exc
         parts = result if len(self.outputs) > 1 else (result,)
         if not isinstance(parts, tuple) or len(parts) != len(self.outputs):
             raise SpecError(
                 f"operation {self.name!r}: the body must return a tuple of "
                 f"{len(self.outputs)} values, one per output"
             )
-        known = {s for s, _, _ in symbols} | {s for s, _ in frame}
+        known = {s for s, _, _ in symbols} | {s for s, _ in frame} | {EPSILON}
         outputs: list[tuple[str, int, sp.Expr]] = []
         for port, part in zip(self.outputs, parts, strict=True):
             elems = _flatten(part)
@@ -234,11 +226,14 @@ def _flatten(value: Any) -> list[sp.Expr]:
 
 
 def _check_identifier(what: str, name: str) -> None:
-    if not name.isidentifier() or not name.isascii() or name in _RESERVED or name.startswith("_"):
+    if not name.isidentifier() or not name.isascii() or name.startswith("_"):
         raise SpecError(
             f"{what} {name!r} is not usable in every target; use an ASCII identifier "
-            "that is not a Python or C keyword and does not start with '_'"
+            "that does not start with '_'"
         )
+    why = reserved_reason(name)
+    if why:
+        raise SpecError(f"{what} {name!r} is {why}; rename it")
 
 
 def operation(
@@ -340,8 +335,11 @@ def load_spec_file(path: Path) -> list[Operation]:
     except SpecError as exc:
         raise SpecError(f"spec file {path}: {exc}") from exc
     except Exception as exc:  # whatever the user's code raises, reported in one line
+        raise SpecError(f"spec file {path} failed to import: {type(exc).__name__}: {exc}") from exc
+    except SystemExit as exc:  # a spec is Python run as setup.py is; it may not end the build
         raise SpecError(
-            f"spec file {path} failed to import: {type(exc).__name__}: {exc}"
+            f"spec file {path} called sys.exit({exc.code!r}) while it was imported; "
+            "a spec declares operations and returns"
         ) from exc
     finally:
         sys.modules.pop(module_name, None)
