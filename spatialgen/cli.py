@@ -1,8 +1,9 @@
-"""The ``spatialgen`` command: build, check, report, ops, schedule.
+"""The ``spatialgen`` command: build, check, report, ops, schedule, bench.
 
-Bad input (an unknown operation or target, a spec file that is missing, does
-not import or is ill-formed, an unwritable folder) is one line on stderr and
-exit status 2, with nothing written.
+The command parses its arguments, calls the pipeline and maps errors to exit
+statuses, nothing more: bad input of any kind (a flag, a spec file, a path, a
+latency profile) is one line on stderr and exit status 2 with nothing written; a
+verification failure is exit status 1; Ctrl-C is exit status 130.
 """
 
 from __future__ import annotations
@@ -13,20 +14,19 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from spatialgen import pipeline, report
+from spatialgen import output, pipeline, report
 from spatialgen.cost import CONVENTIONS
 from spatialgen.emit import TARGETS
-from spatialgen.gantt import PlotError, check_plot_path, write_plot
-from spatialgen.pipeline import BuildConfig, BuildError
+from spatialgen.errors import EXIT_INTERRUPTED, EXIT_USER, SpatialgenError, UserError
+from spatialgen.gantt import check_plot_path, write_plot
+from spatialgen.pipeline import BuildConfig
 from spatialgen.schedule import PROFILES, LatencyProfile, dag, load_profile
-from spatialgen.spec import SpecError
-from spatialgen.verify import VerificationError, verify_user_operations
 
-EXIT_BAD_INPUT = 2
+EXIT_BAD_INPUT = EXIT_USER
 EXIT_FAILED = 1
 
 
-class UsageError(Exception):
+class UsageError(UserError):
     """Bad command-line input, reported as one line and exit status 2."""
 
 
@@ -66,8 +66,8 @@ def _parser() -> argparse.ArgumentParser:
         "kernels and write them, with ops.md and report.md, into --out. The folder "
         "is replaced whole, atomically; a failing build leaves it as it was.",
     )
-    b.add_argument("--out", type=Path, default=Path("generated"),
-                   help="output folder (default: generated)")  # fmt: skip
+    b.add_argument("--out", type=Path, default=None,
+                   help="output folder (default: generated; required with --spec)")  # fmt: skip
     b.add_argument("--targets", type=_names, default=tuple(TARGETS),
                    help=f"comma-separated targets (default: {','.join(TARGETS)})")  # fmt: skip
     b.add_argument("--ops", type=_names, default=None,
@@ -76,12 +76,25 @@ def _parser() -> argparse.ArgumentParser:
                    help="a Python file declaring your own operations (see README)")  # fmt: skip
     b.add_argument("--convention", default="paper", choices=sorted(CONVENTIONS),
                    help="cost convention to optimize for (default: paper)")  # fmt: skip
-    b.add_argument("--package", default="spatialkernels",
-                   help="name of the Python package and C files (default: spatialkernels)")
-    b.add_argument("--check", action="store_true",
-                   help="write nothing; exit 1 listing the files of --out that are stale")
-    b.add_argument("--cases", type=int, default=2000,
-                   help="random cases per kernel when verifying a --spec file (default 2000)")
+    b.add_argument(
+        "--package",
+        default="spatialkernels",
+        help="name of the Python package and C files (default: spatialkernels)",
+    )
+    b.add_argument(
+        "--check",
+        action="store_true",
+        help="write nothing; exit 1 listing the files of --out that are stale",
+    )
+    b.add_argument(
+        "--cases",
+        type=_cases,
+        default=2000,
+        help="random cases per operation in verification (default 2000)",
+    )
+    b.add_argument("--seed", type=int, default=0,
+                   help="seed of the random inputs of verification (default 0); the files "
+                   "written do not depend on it")  # fmt: skip
     b.add_argument("--procs", type=_processors, default=None,
                    help="also schedule every kernel on P processors (the paper's P of each "
                    "operation is always scheduled)")  # fmt: skip
@@ -92,17 +105,32 @@ def _parser() -> argparse.ArgumentParser:
         "one add or multiply per processor per cycle) and print the listing in the style of "
         "the paper's Procedures, with the bounds and whether the schedule is optimal.",
     )  # fmt: skip
-    sc.add_argument("operation", help="an operation of the catalogue (see `spatialgen ops`)")
+    sc.add_argument(
+        "operation", help="an operation of the catalogue or of --spec (see `spatialgen ops`)"
+    )
+    sc.add_argument(
+        "--spec",
+        type=Path,
+        default=None,
+        help="a Python file declaring your own operations (see README)",
+    )
     sc.add_argument("--procs", type=_processors, required=True, help="processors, P >= 1")
     sc.add_argument("--profile", default="paper",
                     help=f"latency profile: {' or '.join(PROFILES)}, or a TOML file "
                     "(see spatialgen.schedule.load_profile)")  # fmt: skip
-    sc.add_argument("--plot", type=Path, default=None,
-                    help="draw a Gantt chart to FILE (.svg; .png needs matplotlib)")
+    sc.add_argument(
+        "--plot",
+        type=Path,
+        default=None,
+        help="draw a Gantt chart to FILE (.svg; .png needs matplotlib)",
+    )
     sc.add_argument("--json", action="store_true", help="print the schedule as JSON instead")
 
-    r = sub.add_parser("report", help="print the paper diff",
-                       description="Print the paper's figures beside the derived ones.")
+    r = sub.add_parser(
+        "report",
+        help="print the paper diff",
+        description="Print the paper's figures beside the derived ones.",
+    )
     r.add_argument("--format", choices=("markdown", "json"), default="markdown")
 
     sub.add_parser(
@@ -110,44 +138,84 @@ def _parser() -> argparse.ArgumentParser:
         help="time the batched kernels against numpy and the copy floor (see `bench --help`)",
     ).add_argument("args", nargs="*")  # fmt: skip
 
-    o = sub.add_parser("ops", help="list the operations with their counts",
-                       description="List the catalogue (or a spec file) with counts.")
+    sub.add_parser(
+        "drift", add_help=False, prefix_chars="\0",
+        help="measure how chains of compositions drift, and how often to renormalize "
+        "(see `drift --help`)",
+    ).add_argument("args", nargs="*")  # fmt: skip
+
+    o = sub.add_parser(
+        "ops",
+        help="list the operations with their counts",
+        description="List the catalogue (or a spec file) with counts.",
+    )
     o.add_argument("--spec", type=Path, default=None, help="a spec file instead")
     o.add_argument("--convention", default="paper", choices=sorted(CONVENTIONS))
     return p
 
 
+def _cases(text: str) -> int:
+    """A number of random cases: a whole number from 1 to the pipeline's maximum."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if not 1 <= value <= pipeline.MAX_CASES or str(value) != text.strip():
+        raise argparse.ArgumentTypeError(
+            f"takes a whole number of cases from 1 to {pipeline.MAX_CASES}, not {text!r}"
+        )
+    return value
+
+
+def _out(args: argparse.Namespace) -> Path:
+    """The output folder: --out, or generated/ for the catalogue (a spec must name one,
+    so that it never replaces the catalogue's folder)."""
+    if args.out is not None:
+        return Path(args.out)
+    if args.spec is not None:
+        raise UsageError("--spec needs --out: name the folder your kernels go to")
+    return Path("generated")
+
+
 def _build(args: argparse.Namespace) -> int:
     config = BuildConfig(
-        out=args.out,
+        out=_out(args),
         targets=args.targets,
         ops=args.ops,
         convention=args.convention,
         package=args.package,
         spec=args.spec,
         procs=args.procs,
+        cases=args.cases,
+        seed=args.seed,
     )
+    keep = [config.spec] if config.spec is not None else []
+    if not args.check:
+        output.check_destination(config.out, keep=keep)  # before any work, and again on write
+    start = time.perf_counter()
+    result = pipeline.build(config)
     if args.check:
-        stale = pipeline.check(config)
+        stale = pipeline.check(result, config)
         if stale:
-            print(f"{len(stale)} stale file(s) in {args.out}; run `spatialgen build`:")
+            print(f"{len(stale)} stale file(s) in {config.out}; run `spatialgen build`:")
             for path in stale:
                 print(f"  {path}")
+            sys.stdout.write(output.diff(result.files, config.out))
             return EXIT_FAILED
-        print(f"{args.out} is up to date")
+        print(f"{config.out} is up to date")
         return 0
-    start = time.perf_counter()
-    result = pipeline.generate(config)
-    files, kernels = result.files, result.kernels
-    if config.spec is not None:
-        ops = pipeline.select_operations(config)
-        for line in verify_user_operations(files, config.package, ops, config.targets, args.cases):
-            print(line)
-    pipeline.write_atomically(files, config.out)
+    pipeline.write(result, config)
     elapsed = time.perf_counter() - start
+    _summary(result, config, elapsed)
+    return 0
+
+
+def _summary(result: pipeline.Build, config: BuildConfig, elapsed: float) -> None:
+    """What a build wrote: counts per kernel, verification, the paper diff's tally."""
+    kernels = result.kernels
     width = max(len(ck.kernel.name) for ck in kernels)
     print(f"spatialgen build: {len(kernels)} kernels x {len(config.targets)} targets "
-          f"({', '.join(config.targets)}) -> {config.out}/ ({len(files)} files, "
+          f"({', '.join(config.targets)}) -> {config.out}/ ({len(result.files)} files, "
           f"{elapsed:.1f} s)")  # fmt: skip
     other = config.convention != "paper"
     column = max([len("cost (paper convention)")] + [len(ck.paper.summary()) for ck in kernels])
@@ -156,16 +224,18 @@ def _build(args: argparse.Namespace) -> int:
     for name, paper, counts in rows:
         line = f"  {name:<{width}}  {paper:<{column}}  {counts if other else ''}"
         print(line.rstrip())
+    print("verification (every function written, loaded from the files as written):")
+    for line in result.verified:
+        print(line)
     if result.cells:
-        cells = result.cells
-        tally = {v: sum(c.verdict == v for c in cells) for v in ("match", "better", "worse")}
-        print(f"paper diff: {len(cells)} cells, {tally['match']} match, {tally['better']} "
-              f"better, {tally['worse']} worse -> {config.out}/report.md")  # fmt: skip
-    return 0
+        counts = report.tally(result.cells)
+        print(f"paper diff: {sum(counts.values())} figures, {counts['match']} match, "
+              f"{counts['better']} better, {counts['worse']} worse (a parallel row counts "
+              f"once) -> {config.out}/report.md")  # fmt: skip
 
 
 def _report(args: argparse.Namespace) -> int:
-    diff = pipeline.paper_diff()
+    diff = pipeline.paper_diff(pipeline.compile_catalogue())
     if args.format == "json":
         sys.stdout.write(report.report_json(diff))
     else:
@@ -187,20 +257,24 @@ def _profile(name: str) -> LatencyProfile:
 
 
 def _schedule(args: argparse.Namespace) -> int:
-    ops = pipeline.default_operations()
+    config = BuildConfig(spec=args.spec)
+    ops = {op.name: op for op in pipeline.select_operations(config)}
     if args.operation not in ops:
-        raise UsageError(f"unknown operation {args.operation!r}; `spatialgen ops` lists them")
+        where = args.spec or "the catalogue"
+        raise UsageError(
+            f"unknown operation {args.operation!r} in {where}; `spatialgen ops` lists them"
+        )
     profile = _profile(args.profile)
     if args.plot is not None:
         check_plot_path(args.plot)
     kernel = pipeline.compile_operation(ops[args.operation]).kernel
-    schedule, proved = pipeline.schedule_kernel(kernel, args.procs, profile)
+    schedule = pipeline.schedule_kernel(kernel, args.procs, profile)
     if args.json:
         print(schedule.to_json())
     else:
         d = dag(kernel, profile)
         print(schedule.listing())
-        verdict = "proved optimal" if proved else "a list schedule; the optimum is not proved"
+        verdict = "proved optimal" if schedule.proved else "the optimum is not proved"
         print(f"critical path {d.critical_path} cycles; bound max(critical path, work / P) on "
               f"{args.procs} processors: {d.lower_bound(args.procs)} cycles; this schedule: "
               f"{schedule.cycles} cycles, {verdict}")  # fmt: skip
@@ -221,11 +295,18 @@ def _bench(args: argparse.Namespace) -> int:
     return bench.main(args.args)
 
 
+def _drift(args: argparse.Namespace) -> int:
+    # imported here: the study compiles kernels with numba, which the other commands
+    # do not need
+    from spatialgen import drift
+
+    return drift.main(args.args)
+
+
 def _ops(args: argparse.Namespace) -> int:
     config = BuildConfig(spec=args.spec, convention=args.convention)
     kernels = [
-        pipeline.compile_operation(op, args.convention)
-        for op in pipeline.select_operations(config)
+        pipeline.compile_operation(op, args.convention) for op in pipeline.select_operations(config)
     ]
     sys.stdout.write(report.catalogue_listing(kernels, args.convention))
     return 0
@@ -235,14 +316,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = _parser().parse_args(argv)
         command = {"build": _build, "report": _report, "ops": _ops, "schedule": _schedule,
-                   "bench": _bench}  # fmt: skip
+                   "bench": _bench, "drift": _drift}  # fmt: skip
         return command[args.command](args)
-    except (UsageError, BuildError, SpecError, PlotError) as exc:
-        print(f"spatialgen: error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except VerificationError as exc:
-        print(f"spatialgen: verification failed: {exc}", file=sys.stderr)
-        return EXIT_FAILED
+    except SpatialgenError as exc:
+        kind = "verification failed" if exc.exit_status == EXIT_FAILED else "error"
+        print(f"spatialgen: {kind}: {exc}", file=sys.stderr)
+        return exc.exit_status
+    except KeyboardInterrupt:
+        print("spatialgen: interrupted; nothing was written", file=sys.stderr)
+        return EXIT_INTERRUPTED
     except BrokenPipeError:  # the reader (head, less) stopped reading: not an error
         sys.stderr.close()
         return 0

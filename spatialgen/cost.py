@@ -150,3 +150,18 @@ FMA = Convention(
     div_weight=4.0,
 )
 CONVENTIONS: dict[str, Convention] = {c.name: c for c in (PAPER, FMA)}
+
+
+@dataclass(frozen=True)
+class CostedKernel:
+    """A kernel with its counts under the paper's convention (stated in its docs)
+    and under the build's convention."""
+
+    kernel: Kernel
+    paper: Counts
+    counts: Counts
+
+
+def costed(kernel: Kernel, convention: str = "paper") -> CostedKernel:
+    """``kernel`` counted under the paper's convention and under ``convention``."""
+    return CostedKernel(kernel, PAPER.count(kernel), CONVENTIONS[convention].count(kernel))

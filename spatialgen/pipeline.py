@@ -1,57 +1,50 @@
-"""The pipeline that ``spatialgen build`` runs, stage by stage:
+"""The build, stage by stage; :func:`build` reads as the list:
 
-1. ``spec``      the operations (the catalogue, or a user's spec file)
-2. ``lower``     sympy CSE, then expressions to three-address IR
-3. ``optimize``  fold negation and doubling, number values, dead code, then
-                 reassociate sums and products for depth (counts unchanged)
-4. ``cost``      counts read off the optimized IR (paper's convention and the build's)
-5. ``schedule``  each kernel on the paper's processors (and on ``--procs``)
-6. ``emit``      every target renders its files from the same IR, and the
-                 scheduled kernels, listings and JSON from the schedules
-7. ``report``    the paper diff (catalogue builds)
-8. ``write``     all files at once, atomically; or ``check`` them against the folder
+1. ``spec``      the operations: the catalogue and the Puma 560, or a user's spec file
+2. ``names``     every name the build would write is free (no clash, no reserved word)
+3. ``compile``   lower (sympy CSE -> IR), optimize (fold, number, dead code,
+                 reassociate for depth), and count, once per operation
+4. ``schedule``  each kernel on the paper's processors and on ``--procs``, once
+5. ``emit``      every target prints every form of every kernel, and the listings
+6. ``verify``    every written function, loaded from the files as written, against
+                 its operation's independent reference
+7. ``report``    ops.md, and the paper diff (catalogue builds), from the build's
+                 kernels and schedules
+8. ``write``     the folder replaced whole, atomically; or ``check``: compared with it
 
-Everything up to ``write`` happens in memory, so a failing build writes nothing.
+Every stage is a function from the previous stage's frozen result to the next;
+nothing is written before stage 8, so a failing build leaves the folder as it was.
 """
 
 from __future__ import annotations
 
-import os
-import shutil
-import tempfile
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 from spatialgen.catalogue import CATALOGUE
-from spatialgen.cost import CONVENTIONS, PAPER
-from spatialgen.emit import TARGETS, CostedKernel, EmitContext
-from spatialgen.emit.scheduled import render_scheduled
+from spatialgen.corrections import CORRECTIONS
+from spatialgen.cost import CONVENTIONS, PAPER, CostedKernel, costed
+from spatialgen.emit import TARGETS, Emission, EmitContext, Unit, emit
+from spatialgen.emit.base import FLOAT32, FLOAT64
 from spatialgen.errors import UserError
 from spatialgen.ir import Kernel
 from spatialgen.lower import lower
+from spatialgen.names import check_names
 from spatialgen.optimize import optimize
+from spatialgen.output import MARKER, stale, write_folder
 from spatialgen.paper import paper_processors
 from spatialgen.parallel import parallel_figures
-from spatialgen.puma import ik_component_counts, puma_operations
+from spatialgen.puma import DEFAULT, ik_component_counts, puma_operations
 from spatialgen.reassociate import reassociate
+from spatialgen.references import REFERENCES, puma_properties
 from spatialgen.report import Cell, PaperDiff, catalogue_listing, render_report
-from spatialgen.schedule import (
-    PAPER_MACHINE,
-    LatencyProfile,
-    Schedule,
-    list_schedule,
-    optimal_schedule,
-)
-from spatialgen.spec import Operation, check_unique, load_spec_file
+from spatialgen.schedule import PAPER_MACHINE, LatencyProfile, Schedule, optimal_schedule
+from spatialgen.scratch import scratch_folder
+from spatialgen.spec import Operation, load_spec_file
+from spatialgen.verify import Reference, verify
 
-SCHEDULE_TIME_LIMIT = 10.0  # seconds of branch and bound per schedule
-MARKER = ".spatialgen"  # names the folder as written by spatialgen build
-IGNORED_PARTS = ("__pycache__",)
-IGNORED_SUFFIXES = (".pyc", ".nbi", ".nbc")
-
-
-class BuildError(UserError):
-    """A build that cannot go ahead; the message says what to do."""
+MAX_CASES = 1_000_000
 
 
 @dataclass(frozen=True)
@@ -65,25 +58,89 @@ class BuildConfig:
     package: str = "spatialkernels"
     spec: Path | None = None  # a user spec file instead of the catalogue
     procs: int | None = None  # also schedule every kernel on this many processors
+    cases: int = 2000  # random cases per operation in verification
+    seed: int = 0  # of the random inputs of verification and simulation
+
+
+@dataclass(frozen=True)
+class Build:
+    """A build in memory: its files, its kernels, what verification said, and the
+    paper diff (catalogue builds)."""
+
+    files: dict[str, str]
+    kernels: list[CostedKernel]
+    verified: list[str]
+    cells: list[Cell]
+
+
+def build(config: BuildConfig) -> Build:
+    """Run every stage once; nothing is written (see :func:`write` and :func:`check`)."""
+    check_config(config)
+    ops = select_operations(config)  # 1
+    check_names(ops, config.package)  # 2
+    kernels = [compile_operation(op, config.convention) for op in ops]  # 3
+    float32 = [compile_operation(op, config.convention, FLOAT32).kernel for op in ops]
+    units = schedule_kernels(kernels, float32, config.procs)  # 4
+    ctx = EmitContext(config.package, config.convention)
+    emission = emit(units, ctx, config.targets)  # 5
+    verified = verify_emission(emission, ops, config)  # 6
+    files = dict(emission.files)
+    files["ops.md"] = catalogue_listing(kernels, config.convention)  # 7
+    cells: list[Cell] = []
+    if config.spec is None and config.ops is None:
+        paper = {ck.kernel.name: ck for ck in kernels} if config.convention == "paper" else (
+            compile_catalogue())  # fmt: skip
+        diff = paper_diff(paper, [s for u in units for s in u.schedules])
+        files["report.md"] = render_report(diff)
+        cells = diff.cells()
+    files[MARKER] = "This folder is written by `spatialgen build`; it replaces the folder whole.\n"
+    return Build(dict(sorted(files.items())), kernels, verified, cells)
+
+
+def write(result: Build, config: BuildConfig) -> None:
+    """Stage 8: replace ``config.out`` by exactly the build's files."""
+    write_folder(result.files, config.out)
+
+
+def check(result: Build, config: BuildConfig) -> list[str]:
+    """Stage 8 without writing: the files of ``config.out`` that differ from the build's."""
+    return stale(result.files, config.out)
+
+
+def check_config(config: BuildConfig) -> None:
+    """Reject a config that cannot build, before any work is done.
+
+    Raises:
+        UserError: what is wrong and what to give instead.
+    """
+    unknown = [t for t in config.targets if t not in TARGETS]
+    if unknown or not config.targets:
+        raise UserError(
+            f"unknown target {', '.join(unknown) or '(none given)'}; "
+            f"choose from {', '.join(TARGETS)}"
+        )
+    if config.ops is not None and not config.ops:
+        raise UserError("--ops names no operation; name one or more, or leave --ops out")
+    if config.convention not in CONVENTIONS:
+        raise UserError(
+            f"unknown cost convention {config.convention!r}; choose from {', '.join(CONVENTIONS)}"
+        )
+    if config.procs is not None and config.procs < 1:
+        raise UserError(f"--procs must be a whole number of processors >= 1, not {config.procs}")
+    if not 1 <= config.cases <= MAX_CASES:
+        raise UserError(f"--cases must be from 1 to {MAX_CASES}, not {config.cases}")
 
 
 def default_operations() -> dict[str, Operation]:
-    """The catalogue of Secs. 3-4 and the Puma 560 of Sec. 5 (default offsets)."""
-    ops = dict(CATALOGUE)
+    """The catalogue of Secs. 3-4, the square-root-free renormalizations, and the
+    Puma 560 of Sec. 5 (default offsets)."""
+    ops = {**CATALOGUE, **CORRECTIONS}
     ops.update((op.name, op) for op in puma_operations())
     return ops
 
 
-def compile_operation(op: Operation, convention: str = "paper") -> CostedKernel:
-    """Lower, optimize and count one operation."""
-    conv = CONVENTIONS[convention]
-    pays = None if conv is PAPER else conv.reciprocal_pays
-    kernel = reassociate(optimize(lower(op), pays))
-    return CostedKernel(kernel, PAPER.count(kernel), conv.count(kernel))
-
-
 def select_operations(config: BuildConfig) -> list[Operation]:
-    """The operations a build covers, validated against the config."""
+    """Stage 1: the operations a build covers, validated against the config."""
     if config.spec is not None:
         available = {op.name: op for op in load_spec_file(config.spec)}
         where = str(config.spec)
@@ -94,152 +151,86 @@ def select_operations(config: BuildConfig) -> list[Operation]:
         return list(available.values())
     unknown = [name for name in config.ops if name not in available]
     if unknown:
-        raise BuildError(
+        raise UserError(
             f"unknown operation {', '.join(unknown)} in {where}; "
             f"`spatialgen ops` lists them (known: {', '.join(available)})"
         )
-    return [available[name] for name in config.ops]
+    return [available[name] for name in dict.fromkeys(config.ops)]
 
 
-def check_config(config: BuildConfig) -> None:
-    unknown = [t for t in config.targets if t not in TARGETS]
-    if unknown or not config.targets:
-        raise BuildError(
-            f"unknown target {', '.join(unknown) or '(none given)'}; "
-            f"choose from {', '.join(TARGETS)}"
-        )
-    if config.convention not in CONVENTIONS:
-        raise BuildError(
-            f"unknown cost convention {config.convention!r}; choose from {', '.join(CONVENTIONS)}"
-        )
-    if not config.package.isidentifier():
-        raise BuildError(f"--package {config.package!r} is not a Python identifier")
-    if config.procs is not None and config.procs < 1:
-        raise BuildError(f"--procs must be a whole number of processors >= 1, not {config.procs}")
+def compile_operation(
+    op: Operation, convention: str = "paper", precision: str = FLOAT64
+) -> CostedKernel:
+    """Stage 3 for one operation: lower (with tolerances of ``precision``), optimize,
+    reassociate for depth, count."""
+    conv = CONVENTIONS[convention]
+    pays = None if conv is PAPER else conv.reciprocal_pays
+    return costed(reassociate(optimize(lower(op, precision), pays)), convention)
 
 
 def schedule_kernel(
     kernel: Kernel, procs: int, profile: LatencyProfile = PAPER_MACHINE
-) -> tuple[Schedule, bool]:
-    """The exact optimum on ``procs`` processors when it is proved within the time
-    limit, else the list schedule (so that a build never depends on timing).
-    Returns the schedule and whether it is proved optimal."""
-    best = optimal_schedule(kernel, procs, profile, time_limit=SCHEDULE_TIME_LIMIT)
-    if best.proved:
-        return best.schedule, True
-    return list_schedule(kernel, procs, profile), False
+) -> Schedule:
+    """The exact optimum on ``procs`` processors where it is proved within the search
+    budget, else the best schedule found (at worst the list schedule), flagged: the
+    budget counts search steps, so the result never depends on the machine's speed."""
+    return optimal_schedule(kernel, procs, profile).schedule
 
 
-def _schedules(kernels: list[CostedKernel], config: BuildConfig) -> list[tuple[Kernel, Schedule]]:
-    """Each kernel on the paper's processors (where the paper schedules it) and on
-    ``--procs``."""
+def schedule_kernels(
+    kernels: Sequence[CostedKernel], float32: Sequence[Kernel], procs: int | None
+) -> list[Unit]:
+    """Stage 4: each kernel on the paper's processors (where the paper schedules it)
+    and on ``procs``; with its float32 kernel, the unit the emitters print."""
     paper = paper_processors()
-    entries = []
-    for ck in kernels:
-        counts = sorted({p for p in (paper.get(ck.kernel.name), config.procs) if p is not None})
-        entries += [(ck.kernel, schedule_kernel(ck.kernel, p)[0]) for p in counts]
-    return entries
+    units = []
+    for ck, k32 in zip(kernels, float32, strict=True):
+        counts = sorted({p for p in (paper.get(ck.kernel.name), procs) if p is not None})
+        schedules = tuple(schedule_kernel(ck.kernel, p) for p in counts)
+        units.append(Unit(ck, k32, schedules))
+    return units
 
 
-@dataclass(frozen=True)
-class Build:
-    """A build in memory: its files, its kernels, and the paper diff (catalogue builds)."""
+def references_of(ops: Sequence[Operation]) -> dict[str, Reference]:
+    """Each operation's independent reference: its own, or the catalogue's (the Puma's
+    are properties of the default offsets, the ones the build compiles).
 
-    files: dict[str, str]
-    kernels: list[CostedKernel]
-    cells: list[Cell]
-
-
-def generate(config: BuildConfig) -> Build:
-    """All files of a build, in memory, and what they came from."""
-    check_config(config)
-    ops = select_operations(config)
-    check_unique(ops)
-    kernels = [compile_operation(op, config.convention) for op in ops]
-    ctx = EmitContext(config.package, config.convention)
-    files: dict[str, str] = {}
-    for name in config.targets:
-        files.update(TARGETS[name].render(kernels, ctx))
-    files.update(render_scheduled(_schedules(kernels, config), ctx, config.targets))
-    files["ops.md"] = catalogue_listing(kernels, config.convention)
-    cells: list[Cell] = []
-    if config.spec is None:
-        diff = paper_diff()
-        files["report.md"] = render_report(diff)
-        cells = diff.cells()
-    files[MARKER] = (
-        "This folder is written by `spatialgen build`; it replaces the folder whole.\n"
-    )
-    return Build(dict(sorted(files.items())), kernels, cells)
-
-
-def compile_catalogue() -> dict[str, CostedKernel]:
-    """Every catalogue operation, compiled under the paper's convention."""
-    return {name: compile_operation(op) for name, op in CATALOGUE.items()}
-
-
-def paper_diff() -> PaperDiff:
-    """What the report sets beside the paper: counts, schedules, the Puma IK."""
-    kernels = compile_catalogue()
-    figures = parallel_figures({n: ck.kernel for n, ck in kernels.items()}, CATALOGUE)
-    return PaperDiff(kernels, figures, ik_component_counts())
-
-
-def _existing_files(root: Path) -> dict[str, bytes]:
-    found: dict[str, bytes] = {}
-    for path in sorted(root.rglob("*")):
-        rel = path.relative_to(root)
-        if path.is_dir() or any(p in IGNORED_PARTS for p in rel.parts):
-            continue
-        if path.suffix in IGNORED_SUFFIXES:
-            continue
-        found[rel.as_posix()] = path.read_bytes()
+    Raises:
+        UserError: an operation has none (a kernel that is not verified is not written).
+    """
+    known: dict[str, Reference] = {**REFERENCES, **puma_properties(DEFAULT)}
+    found: dict[str, Reference] = {}
+    for op in ops:
+        ref = op.reference or known.get(op.name)
+        if ref is None:
+            raise UserError(
+                f"operation {op.name!r} has no reference: give @operation(reference=f), an "
+                "independent numpy function of the inputs, so that its kernels can be verified"
+            )
+        found[op.name] = ref
     return found
 
 
-def stale_files(files: dict[str, str], out: Path) -> list[str]:
-    """Files of ``out`` that differ from ``files``: changed, missing or extra."""
-    have = _existing_files(out) if out.is_dir() else {}
-    stale = [p for p, text in files.items() if have.get(p) != text.encode()]
-    stale += [p for p in have if p not in files]
-    return sorted(stale)
+def verify_emission(emission: Emission, ops: Sequence[Operation], config: BuildConfig) -> list[str]:
+    """Stage 6: put the emitted files in a scratch folder, exactly as they will be
+    written, and verify every function in them."""
+    with scratch_folder(emission.files) as folder:
+        return verify(folder, emission.entries, {op.name: op for op in ops}, references_of(ops),
+                      config.package, config.cases, config.seed)  # fmt: skip
 
 
-def write_atomically(files: dict[str, str], out: Path) -> None:
-    """Replace ``out`` by exactly ``files``: written beside it, then swapped in.
-    A failure before the swap leaves the previous folder as it was."""
-    out = out.resolve()
-    if out.exists() and not out.is_dir():
-        raise BuildError(f"--out {out} is a file; give a folder")
-    if out.is_dir() and any(out.iterdir()) and not (out / MARKER).exists():
-        raise BuildError(
-            f"--out {out} holds files that spatialgen did not write; "
-            "give an empty or new folder (a build replaces its folder whole)"
-        )
-    parent = out.parent
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=parent))
-    except OSError as exc:
-        raise BuildError(f"cannot write to {parent}: {exc.strerror}; choose another --out") from exc
-    try:
-        for rel, text in files.items():
-            path = tmp / rel
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_text(text, encoding="utf-8", newline="\n")
-        os.chmod(tmp, 0o755)
-        old = None
-        if out.exists():
-            old = parent / f".{out.name}.old-{os.getpid()}"
-            out.rename(old)
-        tmp.rename(out)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-    except OSError as exc:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise BuildError(f"cannot write {out}: {exc.strerror}; choose another --out") from exc
+def compile_catalogue() -> dict[str, CostedKernel]:
+    """The catalogue compiled under the paper's convention (what the report counts)."""
+    return {name: compile_operation(op) for name, op in CATALOGUE.items()}
 
 
-def check(config: BuildConfig) -> list[str]:
-    """The stale files of ``config.out`` (empty when it is up to date)."""
-    return stale_files(generate(config).files, config.out)
+def paper_diff(
+    kernels: Mapping[str, CostedKernel], schedules: Sequence[Schedule] = ()
+) -> PaperDiff:
+    """Stage 7: what the report sets beside the paper, from the catalogue's kernels
+    compiled under the paper's convention and the build's schedules (a figure
+    schedules again only what the build has not)."""
+    catalogue = {name: kernels[name] for name in CATALOGUE}
+    known = {(s.kernel_name, s.P): s for s in schedules}
+    figures = parallel_figures({n: ck.kernel for n, ck in catalogue.items()}, CATALOGUE, known)
+    return PaperDiff(catalogue, figures, ik_component_counts())

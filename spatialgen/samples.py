@@ -46,7 +46,8 @@ def sample_inputs(
 ) -> dict[str, np.ndarray]:
     """Random inputs of the right layouts, as C-contiguous ``(n, size)`` arrays of
     ``dtype``: rigid transforms built from random unit quaternions (some near 0
-    and 180 degrees), angles in [-pi, pi], other vectors from N(0, 1)."""
+    and 180 degrees), angles in [-pi, pi], choices (``Signs``) +1 or -1 at random,
+    unit axes for a Vec3 named ``k``, other vectors from N(0, 1)."""
     rng = np.random.default_rng(seed)
     out: dict[str, np.ndarray] = {}
     for port in op.inputs:
@@ -63,8 +64,13 @@ def sample_inputs(
                 out[port.name] = np.hstack([R[:, :, 1], R[:, :, 2], p])
             else:
                 out[port.name] = np.concatenate([R, p[:, :, None]], axis=2).reshape(n, 12)
+        elif layout.signs:
+            out[port.name] = rng.choice([-1.0, 1.0], size=(n, layout.size))
         elif layout == Scalar:
             out[port.name] = rng.uniform(-np.pi, np.pi, size=(n, 1))
         else:
-            out[port.name] = rng.normal(size=(n, layout.size))
+            x = rng.normal(size=(n, layout.size))
+            if port.name == "k" and layout.size == 3:  # the catalogue's rotation axes are unit
+                x /= np.linalg.norm(x, axis=1, keepdims=True)
+            out[port.name] = x
     return {k: np.ascontiguousarray(x, dtype=dtype) for k, x in out.items()}

@@ -1,37 +1,51 @@
-"""Numerical verification of generated kernels against independent references.
+"""Verification of every function a build writes, loaded from the files as written,
+against each operation's independent reference.
 
-    load_targets(files, package, targets) -> {target: {kernel: callable}}
-    run_kernel(fn, op, inputs)      -> {port: (n, size) array}
-    compare(got, want)              -> worst relative error
+    verify(folder, entries, ops, package, cases, seed) -> [one line per operation]
+    run_kernel(fn, op, inputs)   -> {port: (n, size) array}   one case per call
+    relative_error(got, want)    -> max |got - want| / max(1, |want|)
 
-A kernel is called one case at a time with float64 arrays (Python and Numba)
-or through ctypes on a shared library compiled from the generated C with the
-system C compiler. Errors are relative: ``|got - want| / max(1, |want|)``.
+Each :class:`~spatialgen.emit.base.Emitted` names a function, its target, form
+and precision. The Python forms are imported from the written package (under a
+private alias, so an installed package of the same name is not touched); the C
+forms are compiled from the written sources with the strict flags and called
+through ctypes. Float32 forms get float32 inputs and are compared with the
+reference evaluated in float64 on the same (rounded) inputs.
 """
 
 from __future__ import annotations
 
 import ctypes
+import importlib
 import importlib.util
-import shutil
-import subprocess
+import itertools
 import sys
 import tempfile
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 from types import ModuleType
 from typing import Any
 
 import numpy as np
 
-from spatialgen.errors import VerificationError
+from spatialgen.emit.base import FLOAT32, FLOAT64, Emitted
+from spatialgen.errors import UserError, VerificationError
+from spatialgen.references import Property
 from spatialgen.samples import sample_inputs
-from spatialgen.spec import Operation, SpecError
+from spatialgen.spec import Operation
+from spatialgen.toolchain import compile_shared
 
-TOLERANCE = 1e-12
+TOLERANCE = 1e-12  # float64, relative to max(1, |reference|)
+TOLERANCES = {FLOAT64: TOLERANCE, FLOAT32: 2e-5}
+# Cases a pure-Python form is called on at most: it is the slowest by far, and
+# its statements are those of the Numba form, which gets every case.
+PYTHON_CASES = 200
 C_FLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-shared", "-fPIC")
 
 Kernel = Callable[..., Any]
+Reference = Callable[..., Any] | Property
+_aliases = itertools.count()
 
 
 def import_file(path: Path, name: str) -> ModuleType:
@@ -44,60 +58,34 @@ def import_file(path: Path, name: str) -> ModuleType:
     return module
 
 
-def compile_c(source_dir: Path, package: str, workdir: Path) -> ctypes.CDLL:
-    """Compile ``<package>.c`` with the strict flags into a shared library."""
-    cc = shutil.which("cc") or shutil.which("gcc")
-    if cc is None:
-        raise VerificationError("no C compiler (cc or gcc) on PATH to verify the C target")
-    lib = workdir / f"lib{package}.so"
-    cmd = [cc, *C_FLAGS, "-o", str(lib), str(source_dir / f"{package}.c"), "-lm"]
-    done = subprocess.run(cmd, capture_output=True, text=True, check=False)
-    if done.returncode != 0:
-        raise VerificationError(f"the generated C does not compile: {done.stderr.strip()}")
-    return ctypes.CDLL(str(lib))
-
-
-def c_kernel(lib: ctypes.CDLL, op: Operation) -> Kernel:
-    """A Python callable over a C kernel, taking float64 arrays."""
-    fn = getattr(lib, op.name)
-    ptr = ctypes.POINTER(ctypes.c_double)
-    fn.argtypes = [ptr] * (len(op.inputs) + len(op.outputs))
-    fn.restype = None
-
-    def call(*arrays: np.ndarray) -> None:
-        fn(*[a.ctypes.data_as(ptr) for a in arrays])
-
-    return call
-
-
-def load_targets(
-    files: Mapping[str, str], package: str, targets: Iterable[str], ops: Sequence[Operation],
-    workdir: Path,
-) -> dict[str, dict[str, Kernel]]:  # fmt: skip
-    """Write ``files`` under ``workdir`` and load each target's kernels."""
-    for rel, text in files.items():
-        path = workdir / rel
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(text)
-    loaded: dict[str, dict[str, Kernel]] = {}
-    for target in targets:
-        if target == "c":
-            lib = compile_c(workdir / "c", package, workdir)
-            loaded[target] = {op.name: c_kernel(lib, op) for op in ops}
-        else:
-            path = workdir / "python" / package / f"{target}.py"
-            module = import_file(path, f"_spatialgen_verify_{package}_{target}")
-            loaded[target] = {op.name: getattr(module, op.name) for op in ops}
-    return loaded
+@contextmanager
+def package_alias(folder: Path, package: str) -> Iterator[str]:
+    """The package ``folder/python/<package>`` importable under a fresh private name
+    (its relative imports work); its modules are dropped from ``sys.modules`` after."""
+    alias = f"_spatialgen_verify_{next(_aliases)}_{package}"
+    root = folder / "python" / package
+    spec = importlib.util.spec_from_file_location(
+        alias, root / "__init__.py", submodule_search_locations=[str(root)]
+    )
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[alias] = module
+    try:
+        spec.loader.exec_module(module)
+        yield alias
+    finally:
+        for name in [m for m in sys.modules if m == alias or m.startswith(alias + ".")]:
+            del sys.modules[name]
 
 
 def run_kernel(
     fn: Kernel, op: Operation, inputs: Mapping[str, np.ndarray]
 ) -> dict[str, np.ndarray]:
-    """Call a scalar kernel once per case; outputs as (n, size) arrays."""
-    n = len(next(iter(inputs.values())))
-    outs = {p.name: np.zeros((n, p.layout.size)) for p in op.outputs}
-    ins = [np.ascontiguousarray(inputs[p.name], dtype=np.float64) for p in op.inputs]
+    """Call a scalar kernel once per case; outputs as (n, size) arrays of the inputs' dtype."""
+    first = next(iter(inputs.values()))
+    n, dtype = len(first), first.dtype
+    outs = {p.name: np.zeros((n, p.layout.size), dtype=dtype) for p in op.outputs}
+    ins = [np.ascontiguousarray(inputs[p.name], dtype=dtype) for p in op.inputs]
     for i in range(n):
         fn(*[a[i] for a in ins], *[outs[p.name][i] for p in op.outputs])
     return outs
@@ -107,49 +95,210 @@ def relative_error(got: np.ndarray, want: np.ndarray) -> float:
     """max |got - want| / max(1, |want|), NaN anywhere counting as infinite."""
     if got.shape != want.shape:
         raise VerificationError(f"shape {got.shape} where {want.shape} was expected")
-    err = np.abs(got - want) / np.maximum(1.0, np.abs(want))
+    err = np.abs(got.astype(np.float64) - want) / np.maximum(1.0, np.abs(want))
     return float(np.inf) if np.isnan(err).any() else float(err.max(initial=0.0))
 
 
-def verify_user_operations(
-    files: Mapping[str, str], package: str, ops: Sequence[Operation], targets: Sequence[str],
-    cases: int,
-) -> list[str]:  # fmt: skip
-    """Verify a build of user operations in every target against the reference
-    functions the spec supplies; one line per operation.
+def call_reference(
+    op: Operation, reference: Callable[..., Any], inputs: Mapping[str, np.ndarray]
+) -> dict[str, np.ndarray]:
+    """The reference's outputs as float64 (n, size) arrays.
 
     Raises:
-        VerificationError: a kernel disagrees with its reference, or the C fails to build.
+        UserError: the reference raises, or returns the wrong number or shape of outputs.
     """
+    args = [np.asarray(inputs[p.name], dtype=np.float64) for p in op.inputs]
+    try:
+        result = reference(*args)
+    except Exception as exc:  # a user's reference: its failure is theirs, in one line
+        raise UserError(f"the reference of {op.name!r} raised {type(exc).__name__}: {exc}") from exc
+    parts = result if len(op.outputs) > 1 else (result,)
+    if not isinstance(parts, tuple) or len(parts) != len(op.outputs):
+        raise UserError(
+            f"the reference of {op.name!r} must return {len(op.outputs)} array(s), one per output"
+        )
+    n = len(args[0])
+    out = {}
+    for p, part in zip(op.outputs, parts, strict=True):
+        arr = np.asarray(part, dtype=np.float64)
+        if arr.size != n * p.layout.size:
+            raise UserError(
+                f"the reference of {op.name!r} returns {arr.shape} for output {p.name!r}; "
+                f"it must return ({n}, {p.layout.size})"
+            )
+        out[p.name] = arr.reshape(n, p.layout.size)
+    return out
+
+
+class _Loaded:
+    """The written files, loaded once: Python modules by file, the C library."""
+
+    def __init__(self, folder: Path, package: str, alias: str) -> None:
+        self.folder, self.package, self.alias = folder, package, alias
+        self._modules: dict[str, ModuleType] = {}
+        self._lib: ctypes.CDLL | None = None
+
+    def module(self, path: str) -> ModuleType:
+        stem = Path(path).stem
+        if stem not in self._modules:
+            self._modules[stem] = importlib.import_module(f"{self.alias}.{stem}")
+        return self._modules[stem]
+
+    def lib(self, entries: Sequence[Emitted]) -> ctypes.CDLL:
+        if self._lib is None:
+            sources = sorted({self.folder / e.path for e in entries if e.target == "c"})
+            self._lib = load_c(sources, self.package)
+        return self._lib
+
+
+def load_c(sources: Sequence[Path], name: str) -> ctypes.CDLL:
+    """Compile C ``sources`` with the strict flags into a shared library and load it.
+
+    Raises:
+        UserError: no C compiler, or the sources do not compile.
+    """
+    # a fresh path every time: dlopen hands back a library already loaded from the
+    # same path, however the file changed
+    with tempfile.TemporaryDirectory(prefix="spatialgen-c-") as tmp:
+        return ctypes.CDLL(str(compile_shared(sources, Path(tmp), name, C_FLAGS)))
+
+
+def c_kernel(lib: ctypes.CDLL, symbol: str, op: Operation, precision: str = FLOAT64) -> Kernel:
+    """A Python callable over the scalar C function ``symbol`` of ``op``'s arguments."""
+    real = ctypes.c_float if precision == FLOAT32 else ctypes.c_double
+    fn = getattr(lib, symbol)
+    fn.argtypes = [ctypes.POINTER(real)] * (len(op.inputs) + len(op.outputs))
+    fn.restype = None
+    return lambda *arrays: fn(*[a.ctypes.data_as(ctypes.POINTER(real)) for a in arrays])
+
+
+def _c_batch(
+    lib: ctypes.CDLL, e: Emitted, op: Operation, ins: list[np.ndarray]
+) -> list[np.ndarray]:
+    real = ctypes.c_float if e.precision == FLOAT32 else ctypes.c_double
+    fn = getattr(lib, e.symbol)
+    ports = (*op.inputs, *op.outputs)
+    fn.argtypes = [ctypes.c_ssize_t] + [ctypes.POINTER(real), ctypes.c_ssize_t] * len(ports)
+    fn.restype = None
+    n = len(ins[0])
+    outs = [np.zeros((n, p.layout.size), dtype=ins[0].dtype) for p in op.outputs]
+    args: list[Any] = [n]
+    for a in (*ins, *outs):
+        args += [a.ctypes.data_as(ctypes.POINTER(real)), a.shape[1]]
+    fn(*args)
+    return outs
+
+
+def _run(e: Emitted, op: Operation, loaded: _Loaded, entries: Sequence[Emitted],
+         inputs: dict[str, np.ndarray]) -> list[np.ndarray]:  # fmt: skip
+    """The outputs of one written function on ``inputs``."""
+    ins = [inputs[p.name] for p in op.inputs]
+    if e.target == "c":
+        lib = loaded.lib(entries)
+        if e.form == "batch":
+            return _c_batch(lib, e, op, ins)
+        got = run_kernel(c_kernel(lib, e.symbol, op, e.precision), op, inputs)
+    elif e.form.startswith("gufunc"):
+        result = getattr(loaded.module(e.path), e.symbol)(*ins)
+        return list(result) if isinstance(result, tuple) else [result]
+    else:
+        got = run_kernel(getattr(loaded.module(e.path), e.symbol), op, inputs)
+    return [got[p.name] for p in op.outputs]
+
+
+def _describe(e: Emitted) -> str:
+    where = f", scheduled on {e.procs}" if e.procs else ""
+    return f"{e.symbol} ({e.target} {e.form}, {e.precision}{where}, in {e.path})"
+
+
+def verify(
+    folder: Path, entries: Sequence[Emitted], ops: Mapping[str, Operation],
+    references: Mapping[str, Reference], package: str, cases: int, seed: int,
+) -> list[str]:  # fmt: skip
+    """Call every written function on random valid inputs and compare with the reference.
+
+    Args:
+        folder: the written build (the layout ``spatialgen build`` writes).
+        entries: every function the build wrote.
+        ops: the operations, by name.
+        references: the independent reference of each operation that has one.
+        package: the Python package and C stem.
+        cases: random cases per operation.
+        seed: the seed of the random inputs.
+
+    Returns:
+        One line per operation: verified on how many cases in which forms, or why not.
+
+    Raises:
+        VerificationError: a function disagrees with the reference (kernel, form,
+            worst error and the input are named).
+        UserError: a user's reference fails.
+    """
+    by_kernel: dict[str, list[Emitted]] = {}
+    for e in entries:
+        by_kernel.setdefault(e.kernel, []).append(e)
     lines = []
-    with tempfile.TemporaryDirectory() as tmp:
-        loaded = load_targets(files, package, targets, ops, Path(tmp))
-        for op in ops:
-            if op.reference is None:
-                lines.append(f"  {op.name}: no reference given, not verified")
-                continue
-            inputs = sample_inputs(op, cases)
-            want = _call_reference(op, inputs)
-            for target, fns in loaded.items():
-                got = run_kernel(fns[op.name], op, inputs)
-                for port in op.outputs:
-                    err = relative_error(got[port.name], want[port.name])
-                    if not err <= TOLERANCE:
-                        raise VerificationError(
-                            f"{op.name} ({target}) output {port.name}: relative error "
-                            f"{err:.3g} > {TOLERANCE:g} against the reference"
-                        )
-            lines.append(f"  {op.name}: verified on {cases} random cases in {', '.join(targets)}")
+    with ExitStack() as stack:
+        python = any(e.target != "c" for e in entries)  # a C-only build has no package
+        alias = stack.enter_context(package_alias(folder, package)) if python else ""
+        loaded = _Loaded(folder, package, alias)
+        for name, mine in by_kernel.items():
+            op = ops[name]
+            reference = references[name]
+            if isinstance(reference, Property):
+                sample = reference.sample(cases, np.random.default_rng(seed))
+            else:
+                sample = sample_inputs(op, cases, seed=seed)
+            for precision in (FLOAT64, FLOAT32):
+                dtype = np.float32 if precision == FLOAT32 else np.float64
+                inputs = {k: v.astype(dtype) for k, v in sample.items()}
+                want = None if isinstance(reference, Property) else (
+                    call_reference(op, reference, inputs))  # fmt: skip
+                few = {k: v[:PYTHON_CASES] for k, v in inputs.items()}
+                for e in (e for e in mine if e.precision == precision):
+                    use = few if e.target == "python" else inputs
+                    got = _run(e, op, loaded, entries, use)
+                    if isinstance(reference, Property):
+                        _check_property(e, op, reference, got, use)
+                    else:
+                        assert want is not None
+                        _compare(e, op, got, want, use)
+            forms = sorted({f"{e.target} {e.form}" for e in mine})
+            python = f" ({min(cases, PYTHON_CASES)} in pure Python)" if cases > PYTHON_CASES else ""
+            lines.append(f"  {name}: verified on {cases} random cases{python} in {len(mine)} "
+                         f"functions: {', '.join(forms)}")  # fmt: skip
     return lines
 
 
-def _call_reference(op: Operation, inputs: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-    assert op.reference is not None
-    result = op.reference(*[inputs[p.name] for p in op.inputs])
-    parts = result if len(op.outputs) > 1 else (result,)
-    if len(parts) != len(op.outputs):
-        raise SpecError(f"reference of {op.name!r} returns {len(parts)} outputs")
-    return {
-        p.name: np.asarray(part, dtype=np.float64).reshape(-1, p.layout.size)
-        for p, part in zip(op.outputs, parts, strict=True)
-    }
+def _compare(e: Emitted, op: Operation, got: list[np.ndarray], want: Mapping[str, np.ndarray],
+             inputs: Mapping[str, np.ndarray]) -> None:  # fmt: skip
+    tol = TOLERANCES[e.precision]
+    for port, value in zip(op.outputs, got, strict=True):
+        expected = want[port.name][: len(value)]
+        err = relative_error(np.asarray(value).reshape(expected.shape), expected)
+        if err <= tol:
+            continue
+        rows = np.abs(np.asarray(value, dtype=np.float64) - expected) / np.maximum(
+            1.0, np.abs(expected))  # fmt: skip
+        worst = int(np.nanargmax(np.where(np.isnan(rows), np.inf, rows).max(axis=1)))
+        shown = ", ".join(f"{p.name}={np.asarray(inputs[p.name][worst]).tolist()}"
+                          for p in op.inputs)  # fmt: skip
+        raise VerificationError(
+            f"{_describe(e)} output {port.name}: relative error {err:.3g} > {tol:g} against "
+            f"the reference, worst at {shown}"
+        )
+
+
+def _check_property(e: Emitted, op: Operation, prop: Property, got: list[np.ndarray],
+                    inputs: Mapping[str, np.ndarray]) -> None:  # fmt: skip
+    outputs = {p.name: np.asarray(v) for p, v in zip(op.outputs, got, strict=True)}
+    err = prop.error(dict(inputs), outputs)
+    err = np.where(np.isnan(err), np.inf, err)
+    tol = prop.tolerance[e.precision]
+    if err.max(initial=0.0) <= tol:
+        return
+    worst = int(np.argmax(err))
+    shown = ", ".join(f"{p.name}={np.asarray(inputs[p.name][worst]).tolist()}" for p in op.inputs)
+    raise VerificationError(
+        f"{_describe(e)}: error {err[worst]:.3g} > {tol:g} against the reference, at {shown}"
+    )

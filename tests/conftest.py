@@ -3,18 +3,21 @@
 The kernels under test are those of the committed ``generated/`` folder, not a
 fresh build: the Python targets are the installed package ``spatialkernels``
 (``generated/python/spatialkernels``), the C target is ``generated/c`` compiled
-with the strict flags of :func:`spatialgen.verify.compile_c`.
+with the strict flags of :func:`spatialgen.verify.load_c`.
 """
 
 from __future__ import annotations
 
 import importlib
+import tempfile
+from collections.abc import Mapping
 from pathlib import Path
+from types import ModuleType
 
 import pytest
 
 from spatialgen.pipeline import default_operations
-from spatialgen.verify import Kernel, c_kernel, compile_c
+from spatialgen.verify import Kernel, c_kernel, load_c, package_alias
 
 GENERATED = Path(__file__).resolve().parents[1] / "generated"
 PACKAGE = "spatialkernels"
@@ -42,8 +45,8 @@ def numba_kernels() -> KernelTable:
 
 @pytest.fixture(scope="session")
 def c_kernels(tmp_path_factory: pytest.TempPathFactory) -> KernelTable:
-    lib = compile_c(GENERATED / "c", PACKAGE, tmp_path_factory.mktemp("c"))
-    return {name: c_kernel(lib, op) for name, op in OPERATIONS.items()}
+    lib = load_c([GENERATED / "c" / f"{PACKAGE}.c"], PACKAGE)
+    return {name: c_kernel(lib, name, op) for name, op in OPERATIONS.items()}
 
 
 @pytest.fixture(params=TARGETS)
@@ -56,3 +59,15 @@ def target(request: pytest.FixtureRequest) -> str:
 def target_kernels(target: str, request: pytest.FixtureRequest) -> KernelTable:
     """The kernels of ``target``; a target's fixture is only set up when a test needs it."""
     return request.getfixturevalue(f"{target}_kernels")
+
+
+def import_emitted(files: Mapping[str, str], package: str, module: str) -> ModuleType:
+    """The module ``python/<package>/<module>.py`` of emitted ``files``, imported from a
+    temporary folder as part of its package (its relative imports work)."""
+    root = Path(tempfile.mkdtemp(prefix="spatialgen-test-"))
+    for rel, text in files.items():
+        path = root / rel
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text)
+    with package_alias(root, package) as alias:
+        return importlib.import_module(f"{alias}.{module}")

@@ -59,7 +59,8 @@ def test_build_is_deterministic_across_hash_seeds(built: Path, tmp_path: Path) -
 
 def test_committed_generated_folder_is_current() -> None:
     # The golden set: `spatialgen build` regenerates it; this names what is stale.
-    stale = pipeline.check(BuildConfig(out=REPO / "generated"))
+    config = BuildConfig(out=REPO / "generated")
+    stale = pipeline.check(pipeline.build(config), config)
     assert stale == [], f"stale files in generated/ (run `spatialgen build`): {stale}"
 
 
@@ -124,7 +125,7 @@ SPEC_CASES = {
     "bad_name.py": (
         "from spatialgen.spec import operation, Vec3\n"
         "@operation()\ndef f(double: Vec3) -> Vec3:\n    return double\n",
-        "not usable in every target",
+        "parameter 'double' is a C or C++ keyword",
     ),
 }
 
@@ -169,9 +170,10 @@ def test_failed_build_leaves_previous_output_intact(
     real_write = Path.write_text
 
     def failing_write(self: Path, *args: object, **kwargs: object) -> int:
-        calls["n"] += 1
-        if calls["n"] == 3:  # fail in the middle of writing the new files
-            raise OSError(28, "No space left on device")
+        if out.parent in self.parents:  # the output folder, not the verification folder
+            calls["n"] += 1
+            if calls["n"] == 3:  # fail in the middle of writing the new files
+                raise OSError(28, "No space left on device")
         return real_write(self, *args, **kwargs)  # type: ignore[arg-type]
 
     monkeypatch.setattr(Path, "write_text", failing_write)
@@ -267,3 +269,8 @@ def test_bench_is_reachable_from_the_command(tmp_path: Path) -> None:
     assert "HT/QV" in (tmp_path / "bench" / "bench.md").read_text()
     done = run("bench", "--ops", "no_such_kernel")
     assert done.returncode == 2 and "unknown kernel no_such_kernel" in done.stderr
+    # a missing prerequisite is one line and exit 2, not a traceback
+    done = run("bench", "--n", "32", "--ops", "qv_apply", "--out", str(tmp_path / "b2"),
+               env={**os.environ, "CC": "no-such-compiler-here"})  # fmt: skip
+    assert done.returncode == 2 and done.stderr.count("\n") == 1, done.stderr
+    assert "$CC is 'no-such-compiler-here'" in done.stderr

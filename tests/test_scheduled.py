@@ -1,4 +1,4 @@
-"""Scheduled kernels (spatialgen.emit.scheduled) and Gantt charts (spatialgen.gantt).
+"""Scheduled kernels (the scheduled forms of spatialgen.emit) and Gantt charts (spatialgen.gantt).
 
 Every catalogue kernel, reassociated, is scheduled on 1 and 3 processors, on the
 paper's processor count where the paper gives one (Sec. 4.3-4.4), and on the
@@ -10,17 +10,14 @@ the schedule's order, and come with its listing, JSON and chart.
 
 from __future__ import annotations
 
-import dataclasses
 import functools
-import importlib.util
+import importlib
 import json
 import re
 import shutil
 import subprocess
-import tomllib
 import xml.etree.ElementTree as ET
 from collections.abc import Callable
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -28,27 +25,28 @@ import pytest
 
 from spatialgen import gantt
 from spatialgen.catalogue import CATALOGUE
-from spatialgen.emit.base import EmitContext
-from spatialgen.emit.scheduled import render_scheduled, scheduled_name
+from spatialgen.cost import costed
+from spatialgen.emit import EmitContext, Unit, emit
+from spatialgen.emit.body import scheduled_name
 from spatialgen.gantt import CRITICAL, PlotError, critical_path, gantt_svg, write_plot
 from spatialgen.ir import Kernel
+from spatialgen.paper import NORMALIZED_STAGES, paper_processors
 from spatialgen.pipeline import compile_operation
 from spatialgen.reassociate import reassociate
 from spatialgen.samples import sample_inputs as sample
 from spatialgen.schedule import (
-    NORMALIZED_STAGES,
     Schedule,
     ScheduleError,
     dag,
     list_schedule,
     min_processors,
+    simulate,
 )
-from spatialgen.simulate import simulate
 from spatialgen.verify import (
     TOLERANCE,
     c_kernel,
-    compile_c,
-    import_file,
+    load_c,
+    package_alias,
     relative_error,
     run_kernel,
 )
@@ -63,28 +61,7 @@ CASES = 500
 NAMES = list(CATALOGUE)
 TARGETS = ("python", "numba", "c")
 
-# The paper's processor counts (spatialgen/data/paper.toml): the Sec. 4.4 summary
-# rows by operation, then the figures of the running text (Procedure 4, Sec. 4.3.4).
-_SUMMARY = {
-    "spatial_transform": "apply",
-    "composition": "compose",
-    "inverse": "inverse",
-}
-_TEXT_PROCS = {"quat_mul": 16, "ht_normalize": 6, "quat_normalize": 4}
-
-
-def _paper_processors() -> dict[str, int]:
-    procs = dict(_TEXT_PROCS)
-    text = resources.files("spatialgen.data").joinpath("paper.toml").read_text("utf-8")
-    for row in tomllib.loads(text)["summary"]:
-        for rep in ("ht", "qv"):
-            name = f"{rep}_{_SUMMARY[row['operation']]}"
-            name += "_normalized" if row["normalized"] else ""
-            procs[name] = row[rep]["procs"]
-    return procs
-
-
-PAPER_PROCS = _paper_processors()
+PAPER_PROCS = paper_processors()
 
 
 @functools.cache
@@ -96,19 +73,23 @@ def kernel(name: str) -> Kernel:
 def schedules(name: str) -> tuple[Schedule, ...]:
     """The schedules of one kernel, fewest processors first, each P once."""
     k = kernel(name)
-    m = min_processors(k, time_limit=2)
+    m = min_processors(k)
     found = {p: list_schedule(k, p) for p in {1, 3, PAPER_PROCS.get(name, 1)}}
     found[m.P] = m.schedule
     return tuple(found[p] for p in sorted(found))
 
 
-def entries() -> list[tuple[Kernel, Schedule]]:
-    return [(kernel(n), s) for n in NAMES for s in schedules(n)]
+def units(names: list[str] = NAMES) -> list[Unit]:
+    return [Unit(costed(kernel(n)), kernel(n), schedules(n)) for n in names]
+
+
+def render(names: list[str] = NAMES, targets: tuple[str, ...] = TARGETS) -> dict[str, str]:
+    return emit(units(names), EmitContext(PACKAGE, "paper"), targets).files
 
 
 @pytest.fixture(scope="module")
 def files() -> dict[str, str]:
-    return render_scheduled(entries(), EmitContext(PACKAGE, "paper"), TARGETS)
+    return render()
 
 
 @pytest.fixture(scope="module")
@@ -124,13 +105,13 @@ def built(files: dict[str, str], tmp_path_factory: pytest.TempPathFactory) -> Pa
 @pytest.fixture(scope="module")
 def loaded(built: Path) -> dict[str, Callable[[str], Callable[..., None]]]:
     """Per target: the scheduled kernel of a name, by ``<kernel>_p<P>``."""
-    python = import_file(built / "python" / PACKAGE / "scheduled.py", "_sched_python")
-    numba = import_file(built / "python" / PACKAGE / "scheduled_numba.py", "_sched_numba")
-    lib = compile_c(built / "c", f"{PACKAGE}_scheduled", built)
+    with package_alias(built, PACKAGE) as alias:
+        python = importlib.import_module(f"{alias}.scheduled")
+        numba = importlib.import_module(f"{alias}.scheduled_numba")
+    lib = load_c([built / "c" / f"{PACKAGE}_scheduled.c"], f"{PACKAGE}_scheduled")
 
     def c(name: str) -> Callable[..., None]:
-        op = CATALOGUE[name.rsplit("_p", 1)[0]]
-        return c_kernel(lib, dataclasses.replace(op, name=name))
+        return c_kernel(lib, name, CATALOGUE[name.rsplit("_p", 1)[0]])
 
     return {
         "python": lambda name: getattr(python, name),
@@ -168,11 +149,11 @@ def test_scheduled_kernel_matches_reference_and_simulator(
     op, k = CATALOGUE[name], kernel(name)
     inputs, want = cases(name)
     for s in schedules(name):
-        fn = loaded[target](scheduled_name(k, s))
+        fn = loaded[target](scheduled_name(k, s.P))
         got = run_kernel(fn, op, inputs)
-        sim = simulate(s, k, {p: x.T for p, x in inputs.items()})
+        sim = simulate(s, {p: x.T for p, x in inputs.items()})
         for port in op.outputs:
-            where = f"{scheduled_name(k, s)} ({target}) {port.name}"
+            where = f"{scheduled_name(k, s.P)} ({target}) {port.name}"
             assert relative_error(got[port.name], want[port.name]) <= TOLERANCE, where
             assert relative_error(got[port.name], sim[port.name].T) <= TOLERANCE, where
 
@@ -188,7 +169,7 @@ def test_processor_counts_cover_the_paper() -> None:
 # ---- (b) the statements follow the schedule ------------------------------------------------
 
 _CYCLE = re.compile(r"^\s*(#|//) cycle (\d+): (\d+) busy$")
-_ISSUED = re.compile(r"^\s*(?:const (?:double|int) )?(t\d+) = .*  (?:#|//) P(\d+)$")
+_ISSUED = re.compile(r"^\s*(?:const (?:double|int) )?(_t\d+) = .*  (?:#|//) P(\d+)$")
 
 
 def _function(text: str, start: str, end: str) -> list[str]:
@@ -215,15 +196,15 @@ def _blocks(lines: list[str]) -> list[tuple[int, int, list[tuple[str, int]]]]:
 def _expected(s: Schedule) -> list[tuple[int, int, list[tuple[str, int]]]]:
     by_cycle: dict[int, list[tuple[str, int]]] = {c: [] for c in range(1, s.cycles + 1)}
     for slot in sorted(s.slots, key=lambda x: (x.cycle, x.processor)):
-        by_cycle[slot.cycle].append((f"t{slot.instr.dest.id}", slot.processor))
-    return [(c, len(v), v) for c, v in sorted(by_cycle.items())]
+        by_cycle[slot.cycle].append((f"_t{slot.instr.dest.id}", slot.processor))
+    return [(c, len(v), v) for c, v in sorted(by_cycle.items()) if v]  # idle runs: one line
 
 
 @pytest.mark.parametrize("name", NAMES)
 def test_statements_follow_the_schedule(name: str, files: dict[str, str]) -> None:
     k = kernel(name)
     for s in schedules(name):
-        fn = scheduled_name(k, s)
+        fn = scheduled_name(k, s.P)
         for rel, start, end in (
             (f"python/{PACKAGE}/scheduled.py", f"def {fn}(", "def "),
             (f"python/{PACKAGE}/scheduled_numba.py", f"def {fn}(", "@_jit"),
@@ -242,10 +223,10 @@ def test_free_scalings_follow_their_operand(files: dict[str, str]) -> None:
     for line in lines:
         if m := _CYCLE.match(line):
             cycle = int(m[2])
-        elif m := re.match(r"^\s*(t\d+) = (.*)  # (P\d+|free)$", line):
+        elif m := re.match(r"^\s*(_t\d+) = (.*)  # (P\d+|free)$", line):
             computed[m[1]] = cycle
             if m[3] == "free":
-                (operand,) = re.findall(r"t\d+", m[2])
+                (operand,) = re.findall(r"_t\d+", m[2])
                 assert computed[operand] == cycle, line  # printed in the same block
     assert sum("# free" in line for line in lines) == len(s.free) > 0
     assert len(k.body) == len(computed)
@@ -258,7 +239,7 @@ def test_free_scalings_follow_their_operand(files: dict[str, str]) -> None:
 def test_listing_and_json_files(name: str, files: dict[str, str]) -> None:
     k = kernel(name)
     for s in schedules(name):
-        stem = f"schedules/{scheduled_name(k, s)}"
+        stem = f"schedules/{scheduled_name(k, s.P)}"
         listing = files[f"{stem}.txt"]
         assert listing.startswith("# Generated by spatialgen")
         assert s.listing() in listing
@@ -273,11 +254,13 @@ def test_listing_and_json_files(name: str, files: dict[str, str]) -> None:
 def test_files_and_output_are_deterministic(files: dict[str, str]) -> None:
     expected = {f"python/{PACKAGE}/scheduled.py", f"python/{PACKAGE}/scheduled_numba.py"}
     expected |= {f"c/{PACKAGE}_scheduled.h", f"c/{PACKAGE}_scheduled.c"}
-    for k, s in entries():
-        expected |= {f"schedules/{scheduled_name(k, s)}.{ext}" for ext in ("txt", "json")}
-    assert set(files) == expected
-    assert render_scheduled(entries(), EmitContext(PACKAGE, "paper"), TARGETS) == files
-    only_c = render_scheduled(entries()[:2], EmitContext(PACKAGE, "paper"), ["c"])
+    for u in units():
+        k = u.costed.kernel
+        expected |= {f"schedules/{scheduled_name(k, s.P)}.{ext}" for s in u.schedules
+                     for ext in ("txt", "json")}  # fmt: skip
+    assert expected <= set(files)
+    assert render() == files
+    only_c = render(NAMES[:2], ("c",))
     assert not any(p.startswith("python/") for p in only_c)
 
 
@@ -286,10 +269,8 @@ def test_docs_state_schedule_and_paper_counts(files: dict[str, str]) -> None:
     assert "qv_apply as scheduled on 9 processors" in text
     assert "Schedule: P = 9, 5 cycles (paper latencies)" in text
     assert "Cost (paper convention): 15 mul, 15 add." in text
-    assert (
-        'numba.njit(cache=True, error_model="numpy")'
-        in files[f"python/{PACKAGE}/scheduled_numba.py"]
-    )
+    assert "from ._jit import jit as _jit" in files[f"python/{PACKAGE}/scheduled_numba.py"]
+    assert 'numba.njit(cache=True, error_model="numpy")' in files[f"python/{PACKAGE}/_jit.py"]
 
 
 def test_header_compiles_as_cpp(built: Path) -> None:
@@ -309,10 +290,10 @@ def test_mismatched_or_repeated_schedules_are_refused() -> None:
     apply, inverse = kernel("qv_apply"), kernel("qv_inverse")
     ctx = EmitContext(PACKAGE, "paper")
     with pytest.raises(ScheduleError):
-        render_scheduled([(apply, list_schedule(inverse, 2))], ctx, TARGETS)
+        emit([Unit(costed(apply), apply, (list_schedule(inverse, 2),))], ctx, TARGETS)
+    s = list_schedule(apply, 2)
     with pytest.raises(ValueError, match="qv_apply_p2"):
-        s = list_schedule(apply, 2)
-        render_scheduled([(apply, s), (apply, s)], ctx, TARGETS)
+        Unit(costed(apply), apply, (s, s))
 
 
 # ---- (d) Gantt charts --------------------------------------------------------------------

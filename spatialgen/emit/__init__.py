@@ -1,8 +1,30 @@
-"""Emitters: one renderer per target behind one interface (:class:`Target`)."""
+"""Emitters: one renderer per target behind one interface, each printing every
+form of every kernel (scalar, float32, batched, gufunc, scheduled) from the
+target-neutral :class:`~spatialgen.emit.body.Body`.
 
-from spatialgen.emit.base import CostedKernel, EmitContext, Target
+    emit(units, ctx, targets) -> Emission(files, entries)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Protocol
+
+from spatialgen.emit.base import EmitContext, Emitted
 from spatialgen.emit.c import CTarget
+from spatialgen.emit.listings import render_listings
 from spatialgen.emit.python import PythonTarget
+from spatialgen.emit.unit import Emission, Unit
+
+
+class Target(Protocol):
+    @property
+    def name(self) -> str: ...
+
+    def render(self, units: Sequence[Unit], ctx: EmitContext) -> Emission:
+        """The target's files, and every function they define."""
+        ...
+
 
 TARGETS: dict[str, Target] = {
     "python": PythonTarget(numba=False),
@@ -10,4 +32,20 @@ TARGETS: dict[str, Target] = {
     "c": CTarget(),
 }
 
-__all__ = ["TARGETS", "CostedKernel", "EmitContext", "Target"]
+
+def emit(units: Sequence[Unit], ctx: EmitContext, targets: Sequence[str]) -> Emission:
+    """Every file of ``targets`` and the schedule listings, in one Emission.
+
+    Args:
+        units: the compiled operations with their schedules.
+        ctx: the package name and the build's convention.
+        targets: names from :data:`TARGETS`.
+    """
+    out = Emission()
+    for name in targets:
+        out.add(TARGETS[name].render(units, ctx))
+    out.add(render_listings(units))
+    return out
+
+
+__all__ = ["TARGETS", "EmitContext", "Emission", "Emitted", "Target", "Unit", "emit"]

@@ -1,22 +1,31 @@
-"""What every target shares: the interface, the Jinja environment, and the flat
-view model that templates loop over.
+"""What every target shares: the printer of instructions, the printing of a
+:class:`~spatialgen.emit.body.Body` as statements, the documentation every form
+states, the record of each function a build writes, and the Jinja environment.
 
-A target turns the optimized kernels into files. It has a name, a template
-folder, and an expression printer (an op table); templates only lay files out
-from prepared lines (``KernelView``), they hold no logic.
+A target turns bodies into files. Templates only lay files out from prepared
+lines; they hold no logic.
+
+    Printer(op table, literal)  .operand(a) .instr(ins)
+    statements(body, printer, Syntax) -> [str]
+    Emitted(kernel, target, form, precision, symbol, path, procs)
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from importlib import resources
-from typing import Protocol
 
 import jinja2
 
-from spatialgen.cost import Counts
-from spatialgen.ir import BOOLEAN, Input, Instr, Kernel, Op, Operand, Temp
+from spatialgen.cost import CostedKernel
+from spatialgen.emit.body import Assign, Body, Comment, Store
+from spatialgen.ir import BOOLEAN, Input, Instr, Op, Operand, Temp
+
+TEMP_PREFIX = "_t"  # no user name may start with "_", so temporaries cannot collide
+
+FLOAT64 = "float64"
+FLOAT32 = "float32"
 
 
 @dataclass(frozen=True)
@@ -28,35 +37,21 @@ class EmitContext:
 
 
 @dataclass(frozen=True)
-class CostedKernel:
-    """A kernel with its counts under the paper's convention (stated in its docs)
-    and under the build's convention."""
+class Emitted:
+    """One function a build writes, as verification calls it.
 
-    kernel: Kernel
-    paper: Counts
-    counts: Counts
+    ``form`` is ``scalar`` (one element), ``batch`` (C: n elements with strides),
+    ``gufunc`` or ``gufunc_parallel`` (Numba generalized ufuncs) or ``scheduled``
+    (the kernel in the order of a schedule on ``procs`` processors).
+    """
 
-
-@dataclass(frozen=True)
-class KernelView:
-    """The flat, pre-rendered view of one kernel that a template loops over."""
-
-    name: str
-    params: str  # the rendered parameter list
-    doc: list[str]  # lines of the docstring or comment
-    statements: list[str]  # one per instruction, then one per output element
-
-
-class Target(Protocol):
-    @property
-    def name(self) -> str: ...
-
-    @property
-    def template_dir(self) -> str: ...
-
-    def render(self, kernels: Sequence[CostedKernel], ctx: EmitContext) -> dict[str, str]:
-        """Files (path relative to the output folder -> text)."""
-        ...
+    kernel: str
+    target: str
+    form: str
+    precision: str
+    symbol: str
+    path: str
+    procs: int | None = None
 
 
 OpTable = Mapping[Op, Callable[..., str]]
@@ -84,7 +79,7 @@ class Printer:
         if isinstance(a, Input):
             return f"{a.port}[{a.index}]"
         if isinstance(a, Temp):
-            return f"t{a.id}"
+            return f"{TEMP_PREFIX}{a.id}"
         return self.literal(a)
 
     def instr(self, ins: Instr) -> str:
@@ -94,8 +89,40 @@ class Printer:
         return self.ops[ins.op](*[self.operand(a) for a in ins.args])
 
 
+@dataclass(frozen=True)
+class Syntax:
+    """How a target writes a statement: ``assign`` formats ``{kind} {lhs} {rhs}``
+    (``kind`` is ``real`` or ``boolean``), ``comment`` opens a line comment,
+    ``end`` closes a statement, ``unread`` formats an input the body never reads
+    (empty: nothing is written)."""
+
+    assign: str
+    comment: str
+    end: str
+    real: str
+    boolean: str
+    unread: str = ""
+
+
+def statements(body: Body, printer: Printer, syntax: Syntax) -> list[str]:
+    """The body's lines as the target's statements, with each line's note."""
+    out = [syntax.unread.format(name) for name in body.unread] if syntax.unread else []
+    for line in body.lines:
+        if isinstance(line, Comment):
+            out.append(f"{syntax.comment} {line.text}")
+        elif isinstance(line, Assign):
+            kind = syntax.boolean if line.instr.op in BOOLEAN else syntax.real
+            lhs, rhs = printer.operand(line.instr.dest), printer.instr(line.instr)
+            text = syntax.assign.format(kind=kind, lhs=lhs, rhs=rhs) + syntax.end
+            out.append(f"{text}  {syntax.comment} {line.note}" if line.note else text)
+        elif isinstance(line, Store):
+            out.append(f"{line.port}[{line.index}] = {printer.operand(line.value)}{syntax.end}")
+    return out
+
+
 def doc_lines(ck: CostedKernel, ctx: EmitContext) -> list[str]:
-    """The documentation every target states, as plain lines."""
+    """The documentation every form states, as plain lines: the operation's own
+    text, the paper section, the cost, and the arguments with their layouts."""
     k = ck.kernel
     lines = k.doc.splitlines() or [k.name]
     lines.append("")
@@ -113,17 +140,6 @@ def doc_lines(ck: CostedKernel, ctx: EmitContext) -> list[str]:
             f"    {p.name}: {p.layout.name}, {p.layout.size} values {p.layout.fields} (written)"
         )
     return lines
-
-
-def kernel_lines(
-    kernel: Kernel, printer: Printer
-) -> tuple[list[tuple[str, str, bool]], list[tuple[str, str]]]:
-    """(lhs, rhs, is a condition) per instruction, (element, value) per output."""
-    lines = [
-        (printer.operand(ins.dest), printer.instr(ins), ins.op in BOOLEAN) for ins in kernel.body
-    ]
-    stores = [(f"{port}[{i}]", printer.operand(a)) for port, i, a in kernel.results]
-    return lines, stores
 
 
 def jinja_env(target_dir: str) -> jinja2.Environment:

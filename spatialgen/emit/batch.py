@@ -19,7 +19,7 @@ import re
 from collections.abc import Iterable
 
 from spatialgen.ir import Kernel
-from spatialgen.spec import Port
+from spatialgen.layouts import Port
 
 BATCH_SUFFIX = "_batch"
 F32_SUFFIX = "_f32"

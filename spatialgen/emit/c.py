@@ -1,16 +1,15 @@
-"""The C99 target: ``c/<package>.h`` and ``c/<package>.c``, libm only, and the
-float and batched forms in ``c/<package>_batch.h`` and ``c/<package>_batch.c``.
+"""The C99 target, libm only, usable from C++:
 
-Inputs are ``const double *restrict``, outputs ``double *restrict`` (so an
-output must not alias an input), no allocation, one ``const`` local per
-instruction. The header is usable from C++ (``extern "C"``).
+    c/<package>.h, .c                     the scalar kernels, in double
+    c/<package>_batch.h, .c               k_f32 (float), k_batch and k_batch_f32: the scalar
+                                          body looped over n elements, each operand with its
+                                          own element stride (0 broadcasts it), in a loop the
+                                          compiler can vectorize and OpenMP can split
+    c/<package>_scheduled.h, .c           k_p<P>: the kernel in the order of a schedule
 
-Besides each scalar kernel ``k``, the ``_batch`` files hold its batched and float32 forms
-(see :mod:`spatialgen.emit.batch`): ``k_batch`` loops the same body over ``n``
-elements, each operand with its own element stride (0 broadcasts it), in a
-loop that the compiler can vectorize and that OpenMP parallelizes when the file
-is compiled with it (``-fopenmp``); ``k_f32`` and ``k_batch_f32`` are the same
-in ``float``.
+Inputs are ``const double *<PKG>_RESTRICT``, outputs ``double *<PKG>_RESTRICT`` (so an
+output must not alias an input; the header's macro spells ``restrict`` in C and
+``__restrict`` in C++), no allocation, one ``const`` local per instruction.
 """
 
 from __future__ import annotations
@@ -19,17 +18,21 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from spatialgen.emit.base import (
-    CostedKernel,
+    FLOAT32,
+    FLOAT64,
     EmitContext,
-    KernelView,
+    Emitted,
     OpTable,
     Printer,
+    Syntax,
     doc_lines,
-    kernel_lines,
     render_template,
+    statements,
 )
 from spatialgen.emit.batch import BATCH_SUFFIX, F32_SUFFIX, f32_literal, fresh, port_names
-from spatialgen.ir import Input, Kernel, Op
+from spatialgen.emit.body import scheduled, sequential
+from spatialgen.emit.unit import Emission, Unit
+from spatialgen.ir import Kernel, Op
 
 C_OPS: OpTable = {
     Op.ADD: lambda a, b: f"{a} + {b}",
@@ -50,7 +53,6 @@ C_OPS: OpTable = {
     Op.COPYSIGN: lambda a, b: f"copysign({a}, {b})",
 }
 
-
 # The float forms: the same operators, libm's float functions, float literals.
 C_OPS_F32: OpTable = {
     **C_OPS,
@@ -65,81 +67,24 @@ C_OPS_F32: OpTable = {
 }
 
 
+def _syntax(real: str) -> Syntax:
+    return Syntax(assign="const {kind} {lhs} = {rhs}", comment="//", end=";", real=real,
+                  boolean="int", unread="(void){};")  # fmt: skip
+
+
+def _escape_comment(line: str) -> str:
+    """A comment line that cannot close the comment it stands in."""
+    return line.replace("*/", "* /")
+
+
 @dataclass(frozen=True)
-class BatchView:
-    """A batched kernel as the C template lays it out: the loop over ``count``
-    with index ``index``, one pointer per operand bound per element
-    (``bindings``), then the scalar body (``statements``)."""
+class FunctionView:
+    """One C function: its declaration in the header, its definition in the source."""
 
     name: str
-    params: str
+    params: str  # with the restrict macro, as both files spell it
     doc: list[str]
-    count: str
-    index: str
-    bindings: list[str]
     statements: list[str]
-
-
-def _body(k: Kernel, printer: Printer, real: str) -> list[str]:
-    """The scalar body as C statements, in the value type ``real``."""
-    lines, stores = kernel_lines(k, printer)
-    read = {a.port for ins in k.body for a in ins.args if isinstance(a, Input)}
-    read |= {a.port for _, _, a in k.results if isinstance(a, Input)}
-    # an input the kernel never reads would trip -Wunused-parameter
-    statements = [f"(void){p.name};" for p in k.inputs if p.name not in read]
-    statements += [f"const {'int' if cond else real} {lhs} = {rhs};" for lhs, rhs, cond in lines]
-    statements += [f"{lhs} = {rhs};" for lhs, rhs in stores]
-    return statements
-
-
-@dataclass(frozen=True)
-class CTarget:
-    name: str = "c"
-    template_dir: str = "c"
-
-    def render(self, kernels: Sequence[CostedKernel], ctx: EmitContext) -> dict[str, str]:
-        printer, printer32 = Printer(C_OPS), Printer(C_OPS_F32, literal=f32_literal)
-        restrict = f"{ctx.package.upper()}_RESTRICT"
-        views, header_views = [], []
-        f32_views, f32_header_views = [], []
-        batch_views, batch_header_views = [], []
-        for ck in kernels:
-            k = ck.kernel
-            doc = doc_lines(ck, ctx)
-            statements = _body(k, printer, "double")
-            views.append(KernelView(k.name, _params(k, "restrict"), doc, statements))
-            header_views.append(KernelView(k.name, _params(k, restrict), doc, []))
-            name32 = k.name + F32_SUFFIX
-            body32 = _body(k, printer32, "float")
-            f32_views.append(KernelView(name32, _params(k, "restrict", "float"), [], body32))
-            f32_header_views.append(
-                KernelView(name32, _params(k, restrict, "float"), _f32_doc(k), [])
-            )
-            for real, suffix, body in (("double", "", statements), ("float", F32_SUFFIX, body32)):
-                batch_views.append(_batch_view(k, real, suffix, "restrict", body))
-                batch_header_views.append(_batch_view(k, real, suffix, restrict, []))
-        view = {"package": ctx.package, "guard": f"{ctx.package.upper()}_H", "restrict": restrict}
-        batch_view = {
-            **view,
-            "guard": f"{ctx.package.upper()}_BATCH_H",
-            "omp_min": f"{ctx.package.upper()}_OMP_MIN_N",
-        }
-        return {
-            f"c/{ctx.package}.h": render_template(
-                self.template_dir, "kernels.h.jinja", "//", kernels=header_views, **view
-            ),
-            f"c/{ctx.package}.c": render_template(
-                self.template_dir, "kernels.c.jinja", "//", kernels=views, **view
-            ),
-            f"c/{ctx.package}_batch.h": render_template(
-                self.template_dir, "batch.h.jinja", "//", f32_kernels=f32_header_views,
-                batches=batch_header_views, **batch_view,
-            ),  # fmt: skip
-            f"c/{ctx.package}_batch.c": render_template(
-                self.template_dir, "batch.c.jinja", "//", f32_kernels=f32_views,
-                batches=batch_views, **batch_view,
-            ),  # fmt: skip
-        }
 
 
 def _params(k: Kernel, restrict: str, real: str = "double") -> str:
@@ -149,35 +94,91 @@ def _params(k: Kernel, restrict: str, real: str = "double") -> str:
     )
 
 
-def _f32_doc(k: Kernel) -> list[str]:
-    return [f"{k.name} in float: the same operations, float literals and libm's float functions."]
-
-
-def _batch_view(k: Kernel, real: str, suffix: str, restrict: str, body: list[str]) -> BatchView:
-    """``<name>_batch<suffix>(n, X_base, X_stride, ...)``: the header names the
-    pointers after the ports; the definition rebinds the port names per element."""
-    taken = set(port_names(k)) | {f"t{i}" for i in range(len(k.body))}
+def _batch(
+    k: Kernel, real: str, suffix: str, restrict: str, omp_min: str, body: list[str]
+) -> FunctionView:
+    """``<name>_batch<suffix>(n, X, X_stride, ...)``: the scalar body in a loop whose
+    index rebinds each port name to its element."""
+    taken = set(port_names(k))
     count = fresh("n", taken)
-    taken.add(count)
-    index = fresh("i", taken)
-    taken.add(index)
+    index = fresh("i", taken | {count})
+    taken |= {count, index}
     params = [f"ptrdiff_t {count}"]
-    bindings = []
-    header = not body
+    loop = [
+        "#ifdef _OPENMP",
+        f"#pragma omp parallel for schedule(static) if ({count} >= {omp_min})",
+        "#endif",
+        f"for (ptrdiff_t {index} = 0; {index} < {count}; ++{index}) {{",
+    ]
     for p, const in [*((p, "const ") for p in k.inputs), *((p, "") for p in k.outputs)]:
-        base = p.name if header else fresh(f"{p.name}_base", taken)
-        taken.add(base)
-        stride = fresh(f"{p.name}_stride", taken)
-        taken.add(stride)
+        base = fresh(f"{p.name}_base", taken)
+        stride = fresh(f"{p.name}_stride", taken | {base})
+        taken |= {base, stride}
         params.append(f"{const}{real} *{restrict} {base}, ptrdiff_t {stride}")
-        bindings.append(f"{const}{real} *const {p.name} = {base} + {index} * {stride};")
-    name = k.name + BATCH_SUFFIX + suffix
+        loop.append(f"    {const}{real} *const {p.name} = {base} + {index} * {stride};")
     sizes = ", ".join(f"{p.name} {p.layout.size}" for p in (*k.inputs, *k.outputs))
     doc = [
         f"{k.name} on {count} elements{' in float' if real == 'float' else ''}: element "
-        f"{index} of operand X is X + {index} * X_stride,",
+        f"{index} of operand X is X_base + {index} * X_stride,",
         f"a stride counting {real} values (at least the operand's size: {sizes}; 0 broadcasts "
         "an input).",
         "Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.",
     ]
-    return BatchView(name, ", ".join(params), doc, count, index, bindings, body)
+    name = k.name + BATCH_SUFFIX + suffix
+    return FunctionView(name, ", ".join(params), doc, [*loop, *(f"    {s}" for s in body), "}"])
+
+
+@dataclass(frozen=True)
+class CTarget:
+    name: str = "c"
+    template_dir: str = "c"
+
+    def render(self, units: Sequence[Unit], ctx: EmitContext) -> Emission:
+        """The target's files and every function they define."""
+        printer, printer32 = Printer(C_OPS), Printer(C_OPS_F32, literal=f32_literal)
+        macro = ctx.package.upper()
+        restrict, omp_min = f"{macro}_RESTRICT", f"{macro}_OMP_MIN_N"
+        stems = {form: f"{ctx.package}{tail}" for form, tail in
+                 (("scalar", ""), ("batch", "_batch"), ("scheduled", "_scheduled"))}  # fmt: skip
+        functions: dict[str, list[FunctionView]] = {form: [] for form in stems}
+        entries = []
+
+        def add(form: str, unit: Unit, view: FunctionView, precision: str, kind: str = "",
+                procs: int | None = None) -> None:  # fmt: skip
+            functions[form].append(view)
+            entries.append(Emitted(unit.name, self.name, kind or form, precision, view.name,
+                                   f"c/{stems[form]}.c", procs))  # fmt: skip
+
+        for u in units:
+            ck = u.costed
+            k, doc = ck.kernel, [_escape_comment(x) for x in doc_lines(ck, ctx)]
+            body64 = statements(sequential(k), printer, _syntax("double"))
+            body32 = statements(sequential(u.float32), printer32, _syntax("float"))
+            add("scalar", u, FunctionView(k.name, _params(k, restrict), doc, body64), FLOAT64)
+            f32 = f"{k.name} in float: the same operations, float literals and float functions."
+            add("batch", u, FunctionView(k.name + F32_SUFFIX, _params(k, restrict, "float"),
+                                         [f32], body32), FLOAT32, "scalar")  # fmt: skip
+            add("batch", u, _batch(k, "double", "", restrict, omp_min, body64), FLOAT64)
+            add("batch", u, _batch(k, "float", F32_SUFFIX, restrict, omp_min, body32), FLOAT32)
+            for s in u.schedules:
+                body = scheduled(k, s)
+                head = [
+                    f"{k.name} as scheduled on {s.P} processors, {s.cycles} cycles "
+                    f"({s.profile.name} latencies; Funda & Paul 1988, Sec. 4.3).",
+                    "",
+                ]
+                view = FunctionView(body.name, _params(k, restrict), head + doc,
+                                    statements(body, printer, _syntax("double")))  # fmt: skip
+                add("scheduled", u, view, FLOAT64, procs=s.P)
+        files = {}
+        for form, stem in stems.items():
+            view = {"package": ctx.package, "stem": stem, "restrict": restrict,
+                    "guard": f"{stem.upper()}_H", "omp_min": omp_min,
+                    "kernels": functions[form]}  # fmt: skip
+            header = "kernels" if form == "scalar" else form
+            files[f"c/{stem}.h"] = render_template(
+                self.template_dir, f"{header}.h.jinja", "//", **view
+            )
+            source = "batch.c.jinja" if form == "batch" else "source.c.jinja"
+            files[f"c/{stem}.c"] = render_template(self.template_dir, source, "//", **view)
+        return Emission(files, entries)

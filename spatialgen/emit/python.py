@@ -1,25 +1,35 @@
 """The Python targets: pure Python (``math`` only) and Numba (``@njit``).
 
-Both print the same lines; they differ in the module header and decorator, and
-in how a division by zero and the square root of a negative number behave:
-Numba with ``error_model="numpy"`` follows IEEE 754 (NaN, inf) like C, and the
-pure-Python kernels call two small helpers that do the same instead of raising.
+    PythonTarget(numba=False) -> python/<package>/python.py, scheduled.py, _pure.py
+    PythonTarget(numba=True)  -> python/<package>/numba.py, scheduled_numba.py, batch.py,
+                                 _jit.py
+    (both)                    -> python/<package>/__init__.py
+
+Both print the same lines; they differ in the decorator and in how a division by
+zero and the square root of a negative number are written: Numba with
+``error_model="numpy"`` follows IEEE 754 (NaN, inf) like C, and the pure-Python
+kernels call two small helpers that do the same instead of raising. Every
+scalar function checks its arguments before it touches them. The runtime
+helpers are ordinary modules (:mod:`spatialgen.runtime`) copied into the package.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from importlib import resources
 
 from spatialgen.emit.base import (
-    CostedKernel,
+    FLOAT32,
+    FLOAT64,
     EmitContext,
-    KernelView,
+    Emitted,
     OpTable,
     Printer,
+    Syntax,
     doc_lines,
-    kernel_lines,
     render_template,
+    statements,
 )
 from spatialgen.emit.batch import (
     F32_SUFFIX,
@@ -29,7 +39,11 @@ from spatialgen.emit.batch import (
     layout_phrase,
     public_signature,
 )
-from spatialgen.ir import Op
+from spatialgen.emit.body import Body, scheduled, sequential
+from spatialgen.emit.unit import Emission, Unit
+from spatialgen.ir import Kernel, Op
+
+PYTHON_SYNTAX = Syntax(assign="{lhs} = {rhs}", comment="#", end="", real="", boolean="")
 
 
 def _ops(ieee_helpers: bool) -> OpTable:
@@ -68,56 +82,62 @@ _OPS_F32: OpTable = {
 }
 
 
+def _escape_doc(line: str) -> str:
+    """A docstring line that cannot end the docstring or start an escape."""
+    return line.replace("\\", "\\\\").replace('"""', '\\"\\"\\"')
+
+
+def _check(name: str, k: Kernel, what: str) -> list[str]:
+    """The test of every argument of function ``name``, before any element is read or
+    written, and the error that names every argument's layout."""
+    args = [*k.inputs, *k.outputs]
+    typed = " and ".join(f"_vector({p.name})" for p in args)
+    sized = " or ".join(f"len({p.name}) != {p.layout.size}" for p in args)
+    sizes = "; ".join(f"{p.name}: {p.layout.size} {what} ({p.layout.name})" for p in args)
+    message = repr(f"{name}: expected {sizes}")
+    return [f"if not ({typed}) or {sized}:", f"    raise ValueError({message})", *_signs(name, k)]
+
+
+def _signs(name: str, k: Kernel) -> list[str]:
+    """The test of every input whose elements must each be +1 or -1."""
+    lines = []
+    for p in k.inputs:
+        if p.layout.signs:
+            each = " and ".join(f"_sign({p.name}[{i}])" for i in range(p.layout.size))
+            message = repr(f"{name}: each element of {p.name} must be +1.0 or -1.0")
+            lines += [f"if not ({each}):", f"    raise ValueError({message})"]
+    return lines
+
+
+@dataclass(frozen=True)
+class FunctionView:
+    """One function as a template lays it out."""
+
+    name: str
+    params: str
+    doc: list[str]
+    statements: list[str]
+
+
 @dataclass(frozen=True)
 class GufuncView:
-    """One kernel's batched forms as the batch template lays them out."""
+    """One kernel's element functions (float64, float32) and its gufunc layout."""
 
     name: str
     layout: str  # the gufunc's layout signature, with shape templates
     public: str  # the signature a user reads: (ht),(vec3)->(vec3)
-    params: str  # the element function's parameters
-    check: str  # the condition under which the core sizes are wrong
-    message: str  # the error then raised
-    templates: list[tuple[str, int]]  # (symbol, size) of each shape template input
-    doc: list[str]
-    f64: list[str]  # the body in float64
-    f32: list[str]  # the body in float32
+    params: str  # the element functions' parameters
+    templates: list[int]  # size of each shape template input
+    functions: list[FunctionView]
 
 
-def _gufunc_view(ck: CostedKernel, printer: Printer, printer32: Printer) -> GufuncView:
-    k = ck.kernel
-    layout, missing = gufunc_signature(k)
-    taken = {p.name for p in (*k.inputs, *k.outputs)} | {f"t{i}" for i in range(len(k.body))}
-    shape_params = []
-    for p in missing:
-        name = fresh(f"{dim_symbol(p)}_shape", taken)
-        taken.add(name)
-        shape_params.append(name)
-    params = ", ".join([*(p.name for p in k.inputs), *shape_params, *(p.name for p in k.outputs)])
-    checks = [f"{p.name}.shape[0] != {p.layout.size}" for p in k.inputs]
-    message = f"{k.name}: expected " + "; ".join(layout_phrase(p) for p in k.inputs)
-    bodies = []
-    for pr in (printer, printer32):
-        lines, stores = kernel_lines(k, pr)
-        bodies.append([f"{lhs} = {rhs}" for lhs, rhs, _ in lines] + [
-            f"{lhs} = {rhs}" for lhs, rhs in stores
-        ])
-    doc = [
-        f"{k.name} on arrays: a generalized ufunc {public_signature(k)}.",
-        "",
-        *(f"    {layout_phrase(p)}" for p in (*k.inputs, *k.outputs)),
-        "",
-        f"Cost per element (paper convention): {ck.paper.summary()}.",
-    ]
-    return GufuncView(
-        k.name, layout, public_signature(k), params, " or ".join(checks) or "False",
-        message, [(dim_symbol(p), p.layout.size) for p in missing], doc, *bodies,
-    )  # fmt: skip
+def _params(k: Kernel) -> str:
+    return ", ".join(p.name for p in (*k.inputs, *k.outputs))
 
 
 @dataclass(frozen=True)
 class PythonTarget:
-    """``<package>/python.py`` (``numba=False``) or ``<package>/numba.py``."""
+    """``<package>/python.py`` (``numba=False``) or ``<package>/numba.py`` and its forms."""
 
     numba: bool
     template_dir: str = "python"
@@ -126,42 +146,115 @@ class PythonTarget:
     def name(self) -> str:
         return "numba" if self.numba else "python"
 
-    def render(self, kernels: Sequence[CostedKernel], ctx: EmitContext) -> dict[str, str]:
+    def _function(self, body: Body, doc: list[str], printer: Printer, what: str) -> FunctionView:
+        lines = _check(body.name, body.kernel, what) + statements(body, printer, PYTHON_SYNTAX)
+        return FunctionView(body.name, _params(body.kernel), [_escape_doc(x) for x in doc], lines)
+
+    def _module(self, template: str, functions: list[FunctionView], ctx: EmitContext) -> str:
+        return render_template(
+            self.template_dir, template, "#", kernels=functions, numba=self.numba,
+            package=ctx.package,
+        )  # fmt: skip
+
+    def render(self, units: Sequence[Unit], ctx: EmitContext) -> Emission:
+        """The target's files and every function they define."""
+        what = "float64 values" if self.numba else "values"
         printer = Printer(_ops(ieee_helpers=not self.numba))
-        views = []
-        for ck in kernels:
-            k = ck.kernel
-            lines, stores = kernel_lines(k, printer)
-            statements = [f"{lhs} = {rhs}" for lhs, rhs, _ in lines]
-            statements += [f"{lhs} = {rhs}" for lhs, rhs in stores]
-            params = ", ".join(p.name for p in (*k.inputs, *k.outputs))
-            views.append(KernelView(k.name, params, doc_lines(ck, ctx), statements))
-        text = render_template(
-            self.template_dir,
-            "kernels.py.jinja",
-            "#",
-            kernels=views,
-            numba=self.numba,
-            package=ctx.package,
-        )
-        # Both Python targets write the same package __init__, so either alone
-        # gives an importable package.
-        init = render_template(
-            self.template_dir,
-            "__init__.py.jinja",
-            "#",
-            names=[ck.kernel.name for ck in kernels],
-            package=ctx.package,
-        )
+        root = f"python/{ctx.package}"
+        scalar_path = f"{root}/{self.name}.py"
+        sched_path = f"{root}/{'scheduled_numba' if self.numba else 'scheduled'}.py"
+        scalars, timed, entries = [], [], []
+        for u in units:
+            ck = u.costed
+            scalars.append(self._function(sequential(ck.kernel), doc_lines(ck, ctx), printer, what))
+            entries.append(Emitted(u.name, self.name, "scalar", FLOAT64, u.name, scalar_path))
+            for s in u.schedules:
+                body = scheduled(ck.kernel, s)
+                doc = [
+                    *_schedule_doc(ck.kernel, s.P, s.cycles, s.profile.name),
+                    *doc_lines(ck, ctx),
+                ]
+                timed.append(self._function(body, doc, printer, what))
+                entries.append(Emitted(u.name, self.name, "scheduled", FLOAT64, body.name,
+                                       sched_path, s.P))  # fmt: skip
+        runtime = "jit" if self.numba else "pure"
         files = {
-            f"python/{ctx.package}/{self.name}.py": text,
-            f"python/{ctx.package}/__init__.py": init,
+            scalar_path: self._module(f"{self.name}.py.jinja", scalars, ctx),
+            sched_path: self._module(sched_path.rsplit("/", 1)[1] + ".jinja", timed, ctx),
+            f"{root}/_{runtime}.py": _runtime_copy(runtime),
+            f"{root}/__init__.py": render_template(
+                self.template_dir,
+                "__init__.py.jinja",
+                "#",
+                names=[u.name for u in units],
+                package=ctx.package,
+            ),  # fmt: skip
         }
         if self.numba:
-            printer32 = Printer(_OPS_F32, literal=_f32_literal)
-            gufuncs = [_gufunc_view(ck, printer, printer32) for ck in kernels]
-            files[f"python/{ctx.package}/batch.py"] = render_template(
-                self.template_dir, "batch.py.jinja", "#", kernels=gufuncs, package=ctx.package,
-                f32=F32_SUFFIX,
-            )  # fmt: skip
-        return files
+            views = [_gufunc_view(u, ctx) for u in units]
+            files[f"{root}/batch.py"] = render_template(
+                self.template_dir, "batch.py.jinja", "#", kernels=views, package=ctx.package
+            )
+            for u in units:
+                for form, suffix in (("gufunc", ""), ("gufunc_parallel", "_parallel")):
+                    for precision, p in ((FLOAT64, ""), (FLOAT32, F32_SUFFIX)):
+                        symbol = u.name + p + suffix
+                        entries.append(
+                            Emitted(u.name, self.name, form, precision, symbol, f"{root}/batch.py")
+                        )
+        return Emission(files, entries)
+
+
+def _schedule_doc(k: Kernel, procs: int, cycles: int, profile: str) -> list[str]:
+    return [
+        f"{k.name} as scheduled on {procs} processor{'s' if procs != 1 else ''} "
+        "(Funda & Paul 1988, Sec. 4.3).",
+        "",
+        f"Schedule: P = {procs}, {cycles} cycles ({profile} latencies).",
+        f"Same arguments and results as {k.name}: one block per cycle, each statement",
+        "noting its processor; a free scaling follows the block computing its operand.",
+        "",
+    ]
+
+
+def _runtime_copy(module: str) -> str:
+    """The runtime module ``spatialgen/runtime/<module>.py``, as the package's ``_<module>.py``."""
+    text = resources.files("spatialgen.runtime").joinpath(f"{module}.py").read_text("utf-8")
+    return (
+        f"# Copied by spatialgen from spatialgen/runtime/{module}.py.\n"
+        "# Do not edit: change the original and run `spatialgen build`.\n" + text
+    )
+
+
+def _gufunc_view(u: Unit, ctx: EmitContext) -> GufuncView:
+    k = u.costed.kernel
+    layout, missing = gufunc_signature(k)
+    taken = {p.name for p in (*k.inputs, *k.outputs)}
+    shape_params = []
+    for p in missing:
+        name = fresh(f"{dim_symbol(p)}_shape", taken)
+        taken.add(name)
+        shape_params.append(name)
+    params = ", ".join([*(p.name for p in k.inputs), *shape_params, *(p.name for p in k.outputs)])
+    wrong = " or ".join(f"{p.name}.shape[0] != {p.layout.size}" for p in k.inputs) or "False"
+    message = f"{k.name}: expected " + "; ".join(layout_phrase(p) for p in k.inputs)
+    doc = [
+        f"{k.name} on arrays: a generalized ufunc {public_signature(k)}.",
+        "",
+        *(f"    {layout_phrase(p)}" for p in (*k.inputs, *k.outputs)),
+        "",
+        f"Cost per element (paper convention): {u.costed.paper.summary()}.",
+    ]
+    functions = []
+    for kernel, suffix, printer, note in (
+        (k, "", Printer(_ops(ieee_helpers=False)), ""),
+        (u.float32, F32_SUFFIX, Printer(_OPS_F32, literal=_f32_literal), " (float32)"),
+    ):
+        check = [f"if {wrong}:", f"    raise ValueError({(message + note)!r})"]
+        check += _signs(k.name + suffix, k)
+        lines = check + statements(sequential(kernel), printer, PYTHON_SYNTAX)
+        fdoc = doc if not suffix else [f"{k.name}{suffix}: {k.name} in float32 arithmetic."]
+        functions.append(FunctionView(f"_{k.name}{suffix}", params,
+                                      [_escape_doc(x) for x in fdoc], lines))  # fmt: skip
+    return GufuncView(k.name, layout, public_signature(k), params,
+                      [p.layout.size for p in missing], functions)  # fmt: skip
