@@ -2,7 +2,9 @@
 
 The figures are a checked transcription (``data/paper.toml``) of Funda & Paul's
 Sec. 4.4 table, the figures of their running text, and the Puma 560 table of
-Sec. 5.
+Sec. 5. This module is the one table of which kernel answers which row:
+:data:`SUMMARY_KERNELS`, :data:`TEXT_KERNELS`, and the two stages of each
+normalized operation, :data:`NORMALIZED_STAGES`.
 """
 
 from __future__ import annotations
@@ -32,6 +34,18 @@ TEXT_KERNELS: dict[str, tuple[str, str]] = {
     "parallel quaternion composition (rotational part), Procedure 4": ("QV", "quat_mul"),
     "parallel rotational matrix normalization": ("HT", "ht_normalize"),
     "parallel quaternion normalization": ("QV", "quat_normalize"),
+}
+
+# A normalized operation is scheduled as its normalization and its operation run one
+# after the other (Sec. 4.3.4): cycles add, processors take the larger. Apply and
+# inverse normalize their operand first, compose normalizes its result.
+NORMALIZED_STAGES: dict[str, tuple[str, str]] = {
+    "ht_apply_normalized": ("ht_normalize", "ht_apply"),
+    "ht_compose_normalized": ("ht_compose", "ht_normalize"),
+    "ht_inverse_normalized": ("ht_normalize", "ht_inverse"),
+    "qv_apply_normalized": ("quat_normalize", "qv_apply"),
+    "qv_compose_normalized": ("qv_compose", "quat_normalize"),
+    "qv_inverse_normalized": ("quat_normalize", "qv_inverse"),
 }
 
 

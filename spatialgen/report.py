@@ -9,10 +9,15 @@
       -> Markdown (report.md) or JSON
 
 A cell's verdict is ``match``, ``better`` (fewer operations, processors or
-cycles than the paper) or ``worse``. Every cell that differs carries a reason:
-one recorded in ``data/reasons.toml``, or, for a parallel figure the scheduler
-beats, how it does (the schedule, whether it is proved optimal, and the error
-of the schedule run on the simulator).
+cycles than the paper) or ``worse``. A parallel cell's derived figure is one
+coordinate of an achievable (processors, cycles) pair, which the cell names
+(``pair_procs``, ``pair_cycles``): the processors cell is the fewest processors
+that reach the paper's cycles, the cycles cell the optimum on the paper's
+processors, on the fewest processors that reach it. A parallel row, both cells,
+counts once in the tally: better when one of its pairs dominates the paper's,
+a match when its pair is the paper's, worse when none reaches the paper's.
+Every cell that differs carries a reason: one recorded in ``data/reasons.toml``,
+and for a parallel cell how the scheduler finds its pair.
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ from spatialgen.verify import TOLERANCE
 
 SEQUENTIAL = ("mul", "add", "sqrt")
 PUMA = ("mul", "add", "sqrt", "trig")
+PARALLEL = ("procs", "cycles")
 VERDICTS = ("match", "better", "worse")
 
 
@@ -47,13 +53,16 @@ class Cell:
     verdict: str
     reason: str
     kernel: str
-    # parallel cells only: the exact optimum (critical path), the fewest
+    # parallel cells only: the achievable (processors, cycles) pair the derived
+    # figure is a coordinate of, the exact optimum (critical path), the fewest
     # processors reaching it, the fused schedule of a normalized operation, and
     # whether every schedule behind the cell is proved optimal
     optimum: int | None = None
     optimum_procs: int | None = None
     fused_cycles: int | None = None
     proved: bool | None = None
+    pair_procs: int | None = None
+    pair_cycles: int | None = None
 
 
 def recorded_reasons() -> dict[tuple[str, str, str, bool, str], str]:
@@ -72,16 +81,65 @@ def _verdict(paper: int, derived: int) -> str:
     return "better" if derived < paper else "worse"
 
 
+def pair_verdict(paper: tuple[int, int], pair: tuple[int, int], at: int | None = None) -> str:
+    """An achievable (processors, cycles) against the paper's, as a whole (``better``
+    if it dominates the paper's, ``match`` if it is the paper's) or, for ``at`` 0 or 1,
+    by that coordinate alone, the other being at most the paper's.
+
+    Args:
+        paper: the paper's (processors, cycles).
+        pair: an achievable (processors, cycles).
+        at: None for the pair as a whole, or the coordinate a cell states.
+    """
+    if any(p > q for p, q in zip(pair, paper, strict=True)):
+        return "worse"
+    if at is None:
+        return "match" if pair == paper else "better"
+    return _verdict(paper[at], pair[at])
+
+
+def row_verdict(f: Figure) -> str:
+    """A parallel row as a whole: the best verdict of the pairs it states (the best of
+    its two cells' verdicts, as :func:`tally` counts it)."""
+    verdicts = {pair_verdict((f.paper_procs, f.paper_cycles), pc) for pc in f.pairs}
+    return next(v for v in ("better", "match", "worse") if v in verdicts)
+
+
+def pair_text(f: Figure, pair: tuple[int, int]) -> str:
+    """``5 cycles on 9``, or ``the paper's 6 cycles on 6`` where the cycles are the paper's."""
+    procs, cycles = pair
+    text = f"{cycles} cycles on {procs}"
+    return f"the paper's {text}" if cycles == f.paper_cycles else text
+
+
+def row_text(f: Figure) -> str:
+    """A parallel row: its pairs where it matches, else ``paper -> pairs (verdict)``."""
+    pairs = ", or ".join(pair_text(f, pc) for pc in f.pairs)
+    verdict = row_verdict(f)
+    if verdict == "match":
+        return pairs
+    return f"{f.paper_cycles} cycles on {f.paper_procs} -> {pairs} ({verdict})"
+
+
 def _how(f: Figure, quantity: str) -> str:
-    """How a derived parallel figure beats the paper's, as the scheduler found it."""
+    """How the scheduler finds the pair of a parallel cell that differs from the paper."""
     proof = "proved optimal" if f.proved else "not proved optimal"
     stages = "two stages, cycles added (Sec. 4.3.4); " if f.normalized else ""
     if quantity == "cycles":
-        text = (f"{stages}the exact schedule on {f.paper_procs} processors takes {f.cycles} "
-                f"cycles ({proof})")  # fmt: skip
+        text = (f"{stages}{f.cycles} cycles on {f.cycles_procs} processors: the exact "
+                f"schedule on the paper's {f.paper_procs} takes {f.cycles} cycles, and "
+                f"{f.cycles_procs} is the fewest that do")  # fmt: skip
+        cycles, doubled = f.cycles, f.doubled_cycles_procs
     else:
-        text = (f"{stages}{f.procs} processors already reach "
-                f"{max(f.paper_cycles, f.optimum)} cycles (fewest found by the exact scheduler)")
+        reached = "the paper's" if f.procs_cycles == f.paper_cycles else "the optimum,"
+        text = (f"{stages}{f.procs_cycles} cycles on {f.procs} processors: {f.procs} is the "
+                f"fewest that reach {reached} {f.procs_cycles} cycles")  # fmt: skip
+        cycles, doubled = f.paper_cycles, f.doubled_procs
+    text += f" ({proof})"
+    if f.doublings:  # the paper spends slots on its doublings; say what that costs here
+        text += (f"; with the {f.doublings} doublings as operations (the paper's accounting) "
+                 f"{doubled if doubled is not None else 'no number of'} processors reach "
+                 f"{cycles} cycles")  # fmt: skip
     return f"{text}; simulated against the reference within {TOLERANCE:g}"
 
 
@@ -98,17 +156,25 @@ class PaperDiff:
         cells: list[Cell] = []
 
         def add(table: str, section: str, op: str, rep: str, norm: bool, quantity: str,
-                paper: int, derived: int, kernel: str, figure: Figure | None = None) -> None:
+                paper: int, derived: int, kernel: str) -> None:  # fmt: skip
             verdict = _verdict(paper, derived)
             reason = "" if verdict == "match" else reasons.get((table, op, rep, norm, quantity), "")
-            if figure is not None and verdict == "better":
-                reason = "; ".join(r for r in (reason, _how(figure, quantity)) if r)
-            extra = {}
-            if figure is not None:
-                extra = {"optimum": figure.optimum, "optimum_procs": figure.optimum_procs,
-                         "fused_cycles": figure.fused_cycles, "proved": figure.proved}
             cells.append(Cell(table, section, op, rep, norm, quantity, paper, derived, verdict,
-                              reason, kernel, **extra))  # type: ignore[arg-type]
+                              reason, kernel))  # fmt: skip
+
+        def add_parallel(f: Figure, quantity: str, pair: tuple[int, int]) -> None:
+            paper = (f.paper_procs, f.paper_cycles)
+            at = PARALLEL.index(quantity)
+            verdict = pair_verdict(paper, pair, at)
+            key = (f.table, f.operation, f.representation, f.normalized, quantity)
+            reason = "" if verdict == "match" else "; ".join(
+                r for r in (reasons.get(key, ""), _how(f, quantity)) if r)  # fmt: skip
+            cells.append(Cell(
+                f.table, f.section, f.operation, f.representation, f.normalized, quantity,
+                paper[at], pair[at], verdict, reason, f.kernel, optimum=f.optimum,
+                optimum_procs=f.optimum_procs, fused_cycles=f.fused_cycles, proved=f.proved,
+                pair_procs=pair[0], pair_cycles=pair[1],
+            ))  # fmt: skip
 
         for row in tables["summary"]:
             for rep in ("HT", "QV"):
@@ -116,7 +182,7 @@ class PaperDiff:
                 counts = self.kernels[kernel].paper.as_dict()
                 for q in SEQUENTIAL:
                     add("summary", "4.4", row["operation"], rep, row["normalized"], q,
-                        row[rep.lower()][q], counts[q], kernel)
+                        row[rep.lower()][q], counts[q], kernel)  # fmt: skip
         for row in tables["text"]:
             if "procs" not in row:
                 rep, kernel = TEXT_KERNELS[row["what"]]
@@ -124,56 +190,81 @@ class PaperDiff:
                 for q in SEQUENTIAL:
                     if q in row:
                         add("text", row["section"], row["what"], rep, False, q, row[q],
-                            counts[q], kernel)
+                            counts[q], kernel)  # fmt: skip
         for f in self.figures:
-            add(f.table, f.section, f.operation, f.representation, f.normalized, "procs",
-                f.paper_procs, f.procs, f.kernel, f)
-            add(f.table, f.section, f.operation, f.representation, f.normalized, "cycles",
-                f.paper_cycles, f.cycles, f.kernel, f)
+            add_parallel(f, "procs", (f.procs, f.procs_cycles))
+            add_parallel(f, "cycles", (f.cycles_procs, f.cycles))
         derived = dict(self.puma_rows)
         for row in tables["puma_ik"]:
             counts = derived[row["component"]].as_dict()
             for q in PUMA:
-                add("puma_ik", "5", row["component"], "QV", False, q, row[q], counts[q],
-                    "puma_ik")
+                add("puma_ik", "5", row["component"], "QV", False, q, row[q], counts[q], "puma_ik")
         return cells
+
+
+def tally(cells: Sequence[Cell]) -> dict[str, int]:
+    """The verdicts, a parallel row (its processors and cycles cells) counted once: the
+    best of its cells', each the verdict of an achievable pair against the paper's."""
+    rows: dict[tuple[str, str, str, str, bool], str] = {}
+    counts = dict.fromkeys(VERDICTS, 0)
+    for c in cells:
+        if c.quantity not in PARALLEL:
+            counts[c.verdict] += 1
+            continue
+        key = (c.table, c.section, c.operation, c.representation, c.normalized)
+        seen = rows.get(key, "worse")
+        rows[key] = min(seen, c.verdict, key=("better", "match", "worse").index)
+    for verdict in rows.values():
+        counts[verdict] += 1
+    return counts
 
 
 def _mark(c: Cell) -> str:
     return str(c.derived) if c.verdict == "match" else f"{c.paper} -> {c.derived} ({c.verdict})"
 
 
-def _grid(cells: Sequence[Cell], quantities: Sequence[str]) -> list[tuple[str, str, list[str]]]:
-    """Rows of the Sec. 4.4 table: (operation, norm, marks for HT then QV)."""
+def _grid(cells: Sequence[Cell]) -> list[tuple[str, str, list[str]]]:
+    """Sequential rows of the Sec. 4.4 table: (operation, norm, marks for HT then QV)."""
     marks: dict[tuple[str, bool], dict[tuple[str, str], str]] = {}
     for c in cells:
-        if c.table == "summary" and c.quantity in quantities:
-            marks.setdefault((c.operation, c.normalized), {})[c.representation, c.quantity] = (
-                _mark(c)
+        if c.table == "summary" and c.quantity in SEQUENTIAL:
+            marks.setdefault((c.operation, c.normalized), {})[c.representation, c.quantity] = _mark(
+                c
             )
     return [
-        (op, "yes" if norm else "-", [m[r, q] for r in ("HT", "QV") for q in quantities])
+        (op, "yes" if norm else "-", [m[r, q] for r in ("HT", "QV") for q in SEQUENTIAL])
         for (op, norm), m in marks.items()
     ]
+
+
+def _parallel_grid(figures: Sequence[Figure]) -> list[tuple[str, str, list[str]]]:
+    """Parallel rows of the Sec. 4.4 table: (operation, norm, the HT row, the QV row)."""
+    rows: dict[tuple[str, bool], dict[str, str]] = {}
+    for f in figures:
+        if f.table == "summary":
+            rows.setdefault((f.operation, f.normalized), {})[f.representation] = row_text(f)
+    return [(op, "yes" if norm else "-", [m["HT"], m["QV"]]) for (op, norm), m in rows.items()]
 
 
 def render_report(diff: PaperDiff) -> str:
     """``report.md``: the paper's tables beside the derived figures."""
     cells = diff.cells()
-    parallel = [c for c in cells if c.quantity in ("procs", "cycles")]
+    counts = tally(cells)
     return render_template(
         "report",
         "report.md.jinja",
         "<!--",
         " -->",
-        sequential=_grid(cells, SEQUENTIAL),
-        parallel=_grid(cells, ("procs", "cycles")),
+        sequential=_grid(cells),
+        parallel=_parallel_grid(diff.figures),
         text_cells=[c for c in cells if c.table == "text"],
         figures=list(diff.figures),
+        doubled=[f for f in diff.figures if f.doublings],
         puma=[c for c in cells if c.table == "puma_ik"],
         differing=[c for c in cells if c.verdict != "match"],
-        counts={v: sum(c.verdict == v for c in cells) for v in VERDICTS},
-        parallel_count=len(parallel),
+        counts=counts,
+        rows=sum(counts.values()),
+        parallel_rows=len(diff.figures),
         total=len(cells),
         tolerance=f"{TOLERANCE:g}",
     )

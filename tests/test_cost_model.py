@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import re
 from pathlib import Path
@@ -19,9 +20,12 @@ import sympy as sp
 
 from spatialgen.catalogue import CATALOGUE
 from spatialgen.cost import CLASSES, Counts
-from spatialgen.ir import Op, is_power_of_two
-from spatialgen.pipeline import compile_operation, default_operations, paper_diff
-from spatialgen.report import Cell
+from spatialgen.ir import Kernel, Op, is_power_of_two
+from spatialgen.paper import NORMALIZED_STAGES, SUMMARY_KERNELS, paper_processors
+from spatialgen.parallel import Figure, check_simulation, parallel_figures
+from spatialgen.pipeline import compile_catalogue, compile_operation, default_operations, paper_diff
+from spatialgen.report import Cell, PaperDiff, render_report, row_text, row_verdict, tally
+from spatialgen.schedule import Schedule, optimal_schedule, validate
 from spatialgen.spec import Operation, Scalar, Vec, Vec3, operation
 
 C_DIR = Path(__file__).resolve().parents[1] / "generated" / "c"
@@ -198,8 +202,13 @@ def test_fma_quat_normalize_is_one_division_and_four_multiplies() -> None:
 
 
 @functools.cache
+def catalogue_diff() -> PaperDiff:
+    return paper_diff(compile_catalogue())
+
+
+@functools.cache
 def catalogue_cells() -> list[Cell]:
-    return paper_diff().cells()
+    return catalogue_diff().cells()
 
 
 def test_paper_table_cells_cover_every_table() -> None:
@@ -229,16 +238,122 @@ def test_no_paper_cell_is_worse_without_a_reason() -> None:
     )
 
 
+def _stages(f: Figure) -> list[str]:
+    return list(NORMALIZED_STAGES.get(f.kernel, (f.kernel,)))
+
+
+def test_every_stated_pair_is_achieved_by_a_schedule() -> None:
+    """Each (processors, cycles) a parallel row states: the stages scheduled on that
+    many processors, validated and run, take at most that many cycles; one processor
+    fewer does not (the pair's processors are the fewest)."""
+    kernels = {n: ck.kernel for n, ck in compile_catalogue().items()}
+    for f in catalogue_diff().figures:
+        for procs, cycles in f.pairs:
+            total = fewer = 0
+            for name in _stages(f):
+                s = optimal_schedule(kernels[name], procs).schedule
+                validate(s, kernels[name])
+                check_simulation(s, kernels[name], CATALOGUE[name], cases=20)
+                total += s.cycles
+                if procs > 1:
+                    fewer += optimal_schedule(kernels[name], procs - 1).schedule.cycles
+            assert total <= cycles, (f.operation, f.representation, procs, cycles)
+            assert procs == 1 or fewer > cycles, (f.operation, f.representation, procs, cycles)
+
+
+def test_parallel_cells_come_from_the_pairs_of_their_row() -> None:
+    figures = {(f.table, f.operation, f.representation, f.normalized): f
+               for f in catalogue_diff().figures}  # fmt: skip
+    parallel = [c for c in catalogue_cells() if c.quantity in ("procs", "cycles")]
+    assert len(parallel) == 2 * len(figures)
+    for c in parallel:
+        f = figures[c.table, c.operation, c.representation, c.normalized]
+        pair = (c.pair_procs, c.pair_cycles)
+        assert pair in f.pairs
+        assert c.derived == pair[0 if c.quantity == "procs" else 1]
+        assert c.paper == (f.paper_procs if c.quantity == "procs" else f.paper_cycles)
+        assert (c.verdict == "match") == (c.derived == c.paper), c
+        assert c.verdict != "better" or (pair[0] <= f.paper_procs and pair[1] <= f.paper_cycles)
+
+
+def test_the_qv_rows_state_pairs_not_a_mixture() -> None:
+    """5 cycles take 9 processors and 6 processors take 6 cycles: not 5 on 6."""
+    f = next(f for f in catalogue_diff().figures
+             if f.operation == "spatial_transform" and f.representation == "QV"
+             and not f.normalized)  # fmt: skip
+    assert f.pairs == ((9, 5), (6, 6))
+    assert row_text(f) == "6 cycles on 9 -> 5 cycles on 9, or the paper's 6 cycles on 6 (better)"
+    report = render_report(catalogue_diff())
+    assert (
+        "| spatial_transform | - | the paper's 4 cycles on 9 | 6 cycles on 9 -> 5 cycles" in report
+    )
+    assert "9 -> 6 (better) | 6 -> 5 (better)" not in report
+
+
+def test_the_tally_counts_a_parallel_row_once() -> None:
+    diff = catalogue_diff()
+    cells = diff.cells()
+    counts = tally(cells)
+    parallel = sum(c.quantity in ("procs", "cycles") for c in cells)
+    assert sum(counts.values()) == len(cells) - parallel + len(diff.figures)
+    rows = {v: sum(row_verdict(f) == v for f in diff.figures) for v in counts}
+    single = {v: sum(c.verdict == v for c in cells if c.quantity not in ("procs", "cycles"))
+              for v in counts}  # fmt: skip
+    assert counts == {v: single[v] + rows[v] for v in counts}
+    # QV spatial transform: both cells better, one row better; HT composition: fewer
+    # processors at the paper's cycles (better) and the paper's cycles (match): better
+    assert rows["better"] == 6 and rows["worse"] == 0
+    header = f"{sum(counts.values())} figures compared: {counts['match']} match"
+    assert header in render_report(diff)
+
+
+def test_doubling_figures_count_the_doublings_as_the_paper_does() -> None:
+    """QV apply in the paper's 6 cycles needs 7 processors, QV compose in 5 needs 14."""
+    by_row = {(f.operation, f.representation, f.normalized): f for f in catalogue_diff().figures}
+    apply, compose = by_row["spatial_transform", "QV", False], by_row["composition", "QV", False]
+    assert (apply.doublings, apply.doubled_procs, apply.cycles, apply.doubled_cycles_procs) == (
+        4, 7, 5, 9)  # fmt: skip
+    assert (compose.doubled_procs, compose.cycles, compose.doubled_cycles_procs) == (11, 5, 14)
+    for f in by_row.values():
+        if not f.doublings:  # nothing changes: the figures of the free doublings
+            assert (f.doubled_procs, f.doubled_cycles_procs) == (f.procs, f.cycles_procs)
+    assert "| spatial_transform | QV | - | 4 | 9/6 | 7 | 5 | 9 |" in render_report(catalogue_diff())
+
+
+def test_parallel_figures_reuse_the_schedules_given(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A schedule of an equal kernel on P is used; one of another kernel is not."""
+    catalogue = compile_catalogue()
+    kernels = {n: ck.kernel for n, ck in catalogue.items()}
+    procs = paper_processors()
+    given: dict[tuple[str, int], Schedule] = {
+        (n, procs[n]): optimal_schedule(kernels[n], procs[n]).schedule
+        for n in (SUMMARY_KERNELS["spatial_transform", False, "HT"], "ht_normalize")
+    }
+    other = dataclasses.replace(kernels["quat_mul"], doc="another compilation of quat_mul")
+    given["quat_mul", 16] = optimal_schedule(other, 16).schedule
+    calls: list[tuple[str, int]] = []
+
+    def counting(kernel: Kernel, processors: int) -> object:
+        calls.append((kernel.name, processors))
+        return optimal_schedule(kernel, processors)
+
+    monkeypatch.setattr("spatialgen.parallel.optimal_schedule", counting)
+    figures = parallel_figures(kernels, CATALOGUE, given)
+    assert ("ht_apply", 9) not in calls and ("ht_normalize", 6) not in calls
+    assert ("quat_mul", 16) in calls
+    assert figures == catalogue_diff().figures
+
+
 # ---- (c) the operators of the emitted C -------------------------------------------------------
 
 _LIT = r"\(?-?\d[\d.]*(?:e[+-]?\d+)?\)?"
-_OPERAND = rf"(?:[A-Za-z_]\w*\[\d+\]|t\d+|{_LIT})"
+_OPERAND = rf"(?:[A-Za-z_]\w*\[\d+\]|_t\d+|{_LIT})"
 _BINARY = re.compile(rf"^({_OPERAND}) (\+|-|\*|/|>=|>|&&) ({_OPERAND})$")
 _NEGATION = re.compile(rf"^-({_OPERAND})$")
 _FUNCTIONS = "sqrt|sin|cos|atan2|fabs|fmax|fmin|copysign"
 _CALL = re.compile(rf"^({_FUNCTIONS})\({_OPERAND}(?:, {_OPERAND})?\)$")
 _SELECT = re.compile(rf"^{_OPERAND} \? {_OPERAND} : {_OPERAND}$")
-_DEFINE = re.compile(r"^const (?:double|int) t\d+ = (.+);$")
+_DEFINE = re.compile(r"^const (?:double|int) _t\d+ = (.+);$")
 _STORE = re.compile(rf"^[A-Za-z_]\w*\[\d+\] = {_OPERAND};$")
 _UNUSED = re.compile(r"^\(void\)[A-Za-z_]\w*;$")
 _FUNCTION = re.compile(r"^void (\w+)\([^)]*\)\n\{\n(.*?)^\}", re.MULTILINE | re.DOTALL)
@@ -318,19 +433,19 @@ def stated_costs() -> dict[str, dict[str, int]]:
 
 def test_c_parser_classifies_each_form() -> None:
     assert count_c_statement("T[1] * T[5]") == "mul"
-    assert count_c_statement("0.5 * t42") is None
-    assert count_c_statement("(-2.0) * t3") is None
-    assert count_c_statement("3.0 * t3") == "mul"
-    assert count_c_statement("t2 - T[3]") == "add"
-    assert count_c_statement("1.0 / t31") == "mul"
-    assert count_c_statement("-t13") is None
-    assert count_c_statement("sqrt(t30)") == "sqrt"
-    assert count_c_statement("atan2(t1, t2)") == "trig"
-    assert count_c_statement("t8 >= t9") == "cmp"
-    assert count_c_statement("t15 && t16") == "cmp"
-    assert count_c_statement("t10 ? t11 : t5") == "cmp"
+    assert count_c_statement("0.5 * _t42") is None
+    assert count_c_statement("(-2.0) * _t3") is None
+    assert count_c_statement("3.0 * _t3") == "mul"
+    assert count_c_statement("_t2 - T[3]") == "add"
+    assert count_c_statement("1.0 / _t31") == "mul"
+    assert count_c_statement("-_t13") is None
+    assert count_c_statement("sqrt(_t30)") == "sqrt"
+    assert count_c_statement("atan2(_t1, _t2)") == "trig"
+    assert count_c_statement("_t8 >= _t9") == "cmp"
+    assert count_c_statement("_t15 && _t16") == "cmp"
+    assert count_c_statement("_t10 ? _t11 : _t5") == "cmp"
     with pytest.raises(AssertionError):
-        count_c_statement("t1 * t2 + t3")
+        count_c_statement("_t1 * _t2 + _t3")
 
 
 OPERATIONS = default_operations()
