@@ -1,0 +1,68 @@
+"""``spatialgen drift``: run the drift study, print it, and draw it."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import replace
+from pathlib import Path
+
+from spatialgen.errors import UserError
+from spatialgen.gantt import check_plot_path
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="spatialgen drift",
+        description="How often to renormalize: chains of HT and QV compositions (and a 3x3 "
+        "control) in float64 and float32, renormalized every k steps or never, against "
+        "the exact result. Prints the policy table, the counts and the measured figures.",
+    )
+    p.add_argument(
+        "--steps",
+        type=int,
+        default=None,
+        help="steps per chain (default 1000000; 100000 with --quick)",
+    )
+    p.add_argument("--quick", action="store_true", help="the reduced study (100000 steps)")
+    p.add_argument("--seed", type=int, default=13, help="seed of the random steps")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="draw the defect against steps to FILE (.svg; .png needs matplotlib)",
+    )
+    return p  # fmt: skip
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the study; print the section and the measured figures; 0 on success.
+
+    Raises:
+        UserError: a bad flag value or plot path (the caller prints it, exit 2).
+    """
+    # imported here: `--help` should not wait for numba
+    from spatialgen.drift.render import render_markdown, render_measured, write_plot
+    from spatialgen.drift.study import QUICK, StudyConfig, run_study
+
+    args = _parser().parse_args(argv)
+    if args.out is not None:
+        check_plot_path(args.out)
+    base = QUICK if args.quick else StudyConfig()
+    if args.steps is not None and args.steps < 10:
+        raise UserError(f"--steps {args.steps}: a study needs at least 10 steps")
+    config = replace(base, steps=args.steps or base.steps, seed=args.seed)
+    started = time.perf_counter()
+    study = run_study(config)
+    elapsed = time.perf_counter() - started
+    sys.stdout.write(render_markdown(study) + "\n" + render_measured(study))
+    print(f"({config.steps:,} steps per chain, {len(study.series)} chains, {elapsed:.1f} s)")
+    if args.out is not None:
+        try:
+            write_plot(study, args.out)
+        except OSError as exc:
+            raise UserError(f"cannot write {args.out}: {exc.strerror}") from exc
+        print(f"plot -> {args.out}")
+    return 0

@@ -1,0 +1,169 @@
+"""The drift study (issue 13): the reduced study, the stated policy, the corrections,
+and the instability that makes the policy necessary."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from spatialgen.corrections import CORRECTIONS
+from spatialgen.drift import QUICK, Study, main, render_markdown, run_study, write_plot
+from spatialgen.drift.chains import chain, jit_kernel
+from spatialgen.drift.study import NEVER, POLICY, TOLERANCE, Series, StudyConfig
+from spatialgen.drift.theory import fixed_growth, fixed_growth_series, random_growth
+from spatialgen.errors import UserError
+from spatialgen.pipeline import compile_operation
+from spatialgen.samples import sample_inputs
+
+
+@pytest.fixture(scope="module")
+def quick() -> tuple[Study, float]:
+    started = time.perf_counter()
+    study = run_study(QUICK)
+    return study, time.perf_counter() - started
+
+
+def _series(study: Study, rep: str, method: str, period: int, dtype: str, kind: str) -> Series:
+    return next(
+        s
+        for s in study.series
+        if (s.rep, s.method, s.period, s.dtype, s.kind) == (rep, method, period, dtype, kind)
+    )
+
+
+def test_reduced_study_runs_in_a_minute(quick: tuple[Study, float]) -> None:
+    study, seconds = quick
+    assert seconds < 60
+    assert study.config.steps == 100_000
+    text = render_markdown(study)
+    assert "| HT | float64 | paper's | every 10 steps |" in text
+    assert "| `ht_normalize_first_order` | - | 21 mul, 14 add |" in text
+    assert "agrees (within 10%)" in text
+
+
+def test_stated_policy_holds_for_1e5_steps(quick: tuple[Study, float]) -> None:
+    study, _ = quick
+    for (rep, dtype), period in POLICY.items():
+        for method in ("paper", "first-order"):
+            for kind in ("fixed", "random"):
+                s = _series(study, rep, method, period, dtype, kind)
+                assert s.steps[-1] == 100_000
+                assert s.peak[-1] <= TOLERANCE[dtype], (rep, method, dtype, kind)
+                assert s.error[-1] < 1e3 * TOLERANCE[dtype]  # and the rotation stays right
+
+
+def test_measured_policy_is_the_stated_one(quick: tuple[Study, float]) -> None:
+    study, _ = quick
+    for p in study.policies:  # within 1e5 steps, at least as long as over 1e6
+        assert p.period is not None, p
+        assert p.period == NEVER or p.period >= POLICY[p.rep, p.dtype], p
+        if p.rep == "HT" and p.dtype == "float64":  # set by random steps, seen within 1e5
+            assert p.period == POLICY[p.rep, p.dtype], p
+
+
+def test_plain_ht_chain_blows_up(quick: tuple[Study, float]) -> None:
+    study, _ = quick
+    for dtype in TOLERANCE:
+        s = _series(study, "HT", "none", NEVER, dtype, "random")
+        passed = s.steps[np.argmax(s.defect > TOLERANCE[dtype])]
+        assert passed < 80  # 1.32 per step from rounding: 1e-12 after about 30 steps
+        assert s.peak[-1] >= 0.5  # then collapses (|o| -> 0) or overflows
+    qv = _series(study, "QV", "none", NEVER, "float64", "random")
+    r3 = _series(study, "R3", "none", NEVER, "float64", "random")
+    assert qv.peak[-1] < 1e-12 and r3.peak[-1] < 1e-12  # the others do not
+
+
+def test_growth_rate_derived_beside_measured(quick: tuple[Study, float]) -> None:
+    g = quick[0].growth
+    assert 1.30 < g.random_derived < 1.34
+    assert abs(g.random_measured - g.random_derived) < 0.03
+    assert g.left_peak < 1e-12  # X <- S X never recovers its own n
+
+
+def test_fixed_growth_series() -> None:
+    axis = np.array([1.0, 2.0, 3.0])
+    assert fixed_growth_series(axis) == pytest.approx(13 / 28)
+    for phi in (0.01, 0.0137, 0.03):
+        assert (fixed_growth(axis, phi) - 1) / phi**2 == pytest.approx(13 / 28, rel=0.03)
+    assert fixed_growth(np.array([1.0, 0.0, 0.0]), 0.1) == pytest.approx(1.0)  # about n
+    assert random_growth(seed=1, chains=500, steps=120) == pytest.approx(1.32, abs=0.02)
+
+
+def test_corrections_counts() -> None:
+    counts = {name: compile_operation(op).paper for name, op in CORRECTIONS.items()}
+    q, h = counts["quat_normalize_first_order"], counts["ht_normalize_first_order"]
+    assert (q.mul, q.add, q.sqrt, q.div) == (8, 4, 0, 0)
+    assert (h.mul, h.add, h.sqrt, h.div) == (21, 14, 0, 0)
+
+
+@pytest.mark.parametrize("name", sorted(CORRECTIONS))
+def test_corrections_agree_with_references(name: str) -> None:
+    op = CORRECTIONS[name]
+    assert op.reference is not None
+    inputs = sample_inputs(op, 200, seed=3)
+    (arg,) = inputs.values()
+    arg += np.random.default_rng(4).normal(scale=1e-3, size=arg.shape)  # off the unit set
+    want = op.reference(arg)
+    kernel = jit_kernel(name, False)
+    got = np.empty_like(arg)
+    for i in range(len(arg)):
+        kernel(arg[i], got[i])
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-14)
+
+
+def test_corrections_converge_quadratically() -> None:
+    q = np.array([1.0, 2.0, -1.0, 0.5]) / np.sqrt(6.25) * (1 + 1e-4)
+    out = np.empty(4)
+    jit_kernel("quat_normalize_first_order", False)(q, out)
+    e = q @ q - 1
+    assert out @ out - 1 == pytest.approx(-(3 * e**2 - e**3) / 4, rel=1e-6)
+    T = np.array([0.0, 1.0, 1e-4, 0.0, 2e-4, 1.0 + 3e-4, 1.0, 2.0, 3.0])
+    U = np.empty(9)
+    jit_kernel("ht_normalize_first_order", False)(T, U)
+    o, a = U[0:3], U[3:6]
+    assert max(abs(o @ o - 1), abs(a @ a - 1), abs(o @ a)) < 1e-6
+    assert np.array_equal(U[6:], T[6:])
+
+
+def test_chain_kernels_are_the_generated_ones() -> None:
+    import spatialkernels.batch as batch
+    import spatialkernels.numba as generated
+
+    rng = np.random.default_rng(5)
+    for name, size, n_in in (
+        ("ht_compose", 9, 2), ("qv_compose", 7, 2), ("ht_normalize", 9, 1),
+        ("quat_normalize", 4, 1),
+    ):  # fmt: skip
+        args = [rng.normal(size=size) for _ in range(n_in)]
+        mine, theirs = np.empty(size), np.empty(size)
+        jit_kernel(name, False)(*args, mine)
+        getattr(generated, name)(*args, theirs)
+        assert np.array_equal(mine, theirs), name
+        args32 = [a.astype(np.float32) for a in args]
+        mine32 = np.empty(size, dtype=np.float32)
+        jit_kernel(name, True)(*args32, mine32)
+        assert np.array_equal(mine32, getattr(batch, f"{name}_f32")(*args32)), name
+
+
+def test_control_chain_is_compiled() -> None:
+    assert chain("R3", False) is chain("R3", False)
+
+
+def test_plot_and_command(quick: tuple[Study, float], tmp_path: Path) -> None:
+    svg = tmp_path / "drift.svg"
+    write_plot(quick[0], svg)
+    assert svg.read_text().startswith("<svg")
+    with pytest.raises(UserError):
+        write_plot(quick[0], tmp_path / "drift.gif")
+    with pytest.raises(SystemExit) as done:
+        main(["--help"])
+    assert done.value.code == 0
+    with pytest.raises(UserError):
+        main(["--steps", "5"])
+    with pytest.raises(UserError):
+        main(["--out", str(tmp_path / "x.bmp")])
+    with pytest.raises(UserError):
+        StudyConfig(periods=(-1,))
