@@ -57,6 +57,29 @@ class Emitted:
 OpTable = Mapping[Op, Callable[..., str]]
 
 
+def infix(symbol: str) -> Callable[[str, str], str]:
+    """``a <symbol> b``."""
+    return lambda a, b: f"{a} {symbol} {b}"
+
+
+def call(function: str) -> Callable[..., str]:
+    """``function(a, ...)``."""
+    return lambda *args: f"{function}({', '.join(args)})"
+
+
+def op_table(
+    symbols: Mapping[Op, str], functions: Mapping[Op, str]
+) -> dict[Op, Callable[..., str]]:
+    """A target's op table: operators printed infix, the rest as calls."""
+    table = {op: infix(s) for op, s in symbols.items()}
+    table.update({op: call(f) for op, f in functions.items()})
+    return table
+
+
+# The operators C and Python spell alike.
+ARITHMETIC = {Op.ADD: "+", Op.SUB: "-", Op.MUL: "*", Op.GT: ">", Op.GE: ">="}
+
+
 def literal(x: float) -> str:
     """A float literal that reads back to the same double in Python and C."""
     text = repr(float(x))

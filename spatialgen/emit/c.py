@@ -18,6 +18,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from spatialgen.emit.base import (
+    ARITHMETIC,
     FLOAT32,
     FLOAT64,
     EmitContext,
@@ -26,6 +27,7 @@ from spatialgen.emit.base import (
     Printer,
     Syntax,
     doc_lines,
+    op_table,
     render_template,
     statements,
 )
@@ -34,36 +36,17 @@ from spatialgen.emit.body import scheduled, sequential
 from spatialgen.emit.unit import Emission, Unit
 from spatialgen.ir import Kernel, Op
 
-C_OPS: OpTable = {
-    Op.ADD: lambda a, b: f"{a} + {b}",
-    Op.SUB: lambda a, b: f"{a} - {b}",
-    Op.MUL: lambda a, b: f"{a} * {b}",
-    Op.DIV: lambda a, b: f"{a} / {b}",
-    Op.SQRT: lambda a: f"sqrt({a})",
-    Op.SIN: lambda a: f"sin({a})",
-    Op.COS: lambda a: f"cos({a})",
-    Op.ATAN2: lambda a, b: f"atan2({a}, {b})",
-    Op.GT: lambda a, b: f"{a} > {b}",
-    Op.GE: lambda a, b: f"{a} >= {b}",
-    Op.AND: lambda a, b: f"{a} && {b}",
-    Op.SELECT: lambda c, a, b: f"{c} ? {a} : {b}",
-    Op.MAX: lambda a, b: f"fmax({a}, {b})",
-    Op.MIN: lambda a, b: f"fmin({a}, {b})",
-    Op.ABS: lambda a: f"fabs({a})",
-    Op.COPYSIGN: lambda a, b: f"copysign({a}, {b})",
-}
-
+# libm's functions in double; the float forms call the same names suffixed f.
+_LIBM = {
+    Op.SQRT: "sqrt", Op.SIN: "sin", Op.COS: "cos", Op.ATAN2: "atan2", Op.MAX: "fmax",
+    Op.MIN: "fmin", Op.ABS: "fabs", Op.COPYSIGN: "copysign",
+}  # fmt: skip
+_C_EXTRA: OpTable = {Op.SELECT: lambda c, a, b: f"{c} ? {a} : {b}"}
+C_OPS: OpTable = {**op_table({**ARITHMETIC, Op.DIV: "/", Op.AND: "&&"}, _LIBM), **_C_EXTRA}
 # The float forms: the same operators, libm's float functions, float literals.
 C_OPS_F32: OpTable = {
-    **C_OPS,
-    Op.SQRT: lambda a: f"sqrtf({a})",
-    Op.SIN: lambda a: f"sinf({a})",
-    Op.COS: lambda a: f"cosf({a})",
-    Op.ATAN2: lambda a, b: f"atan2f({a}, {b})",
-    Op.MAX: lambda a, b: f"fmaxf({a}, {b})",
-    Op.MIN: lambda a, b: f"fminf({a}, {b})",
-    Op.ABS: lambda a: f"fabsf({a})",
-    Op.COPYSIGN: lambda a, b: f"copysignf({a}, {b})",
+    **op_table({**ARITHMETIC, Op.DIV: "/", Op.AND: "&&"}, {op: f + "f" for op, f in _LIBM.items()}),
+    **_C_EXTRA,
 }
 
 

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from importlib import resources
 
 from spatialgen.emit.base import (
+    ARITHMETIC,
     FLOAT32,
     FLOAT64,
     EmitContext,
@@ -27,7 +28,10 @@ from spatialgen.emit.base import (
     OpTable,
     Printer,
     Syntax,
+    call,
     doc_lines,
+    infix,
+    op_table,
     render_template,
     statements,
 )
@@ -47,24 +51,17 @@ PYTHON_SYNTAX = Syntax(assign="{lhs} = {rhs}", comment="#", end="", real="", boo
 
 
 def _ops(ieee_helpers: bool) -> OpTable:
-    return {
-        Op.ADD: lambda a, b: f"{a} + {b}",
-        Op.SUB: lambda a, b: f"{a} - {b}",
-        Op.MUL: lambda a, b: f"{a} * {b}",
-        Op.DIV: (lambda a, b: f"_div({a}, {b})") if ieee_helpers else (lambda a, b: f"{a} / {b}"),
-        Op.SQRT: (lambda a: f"_sqrt({a})") if ieee_helpers else (lambda a: f"math.sqrt({a})"),
-        Op.SIN: lambda a: f"math.sin({a})",
-        Op.COS: lambda a: f"math.cos({a})",
-        Op.ATAN2: lambda a, b: f"math.atan2({a}, {b})",
-        Op.GT: lambda a, b: f"{a} > {b}",
-        Op.GE: lambda a, b: f"{a} >= {b}",
-        Op.AND: lambda a, b: f"{a} and {b}",
-        Op.SELECT: lambda c, a, b: f"{a} if {c} else {b}",
-        Op.MAX: lambda a, b: f"max({a}, {b})",
-        Op.MIN: lambda a, b: f"min({a}, {b})",
-        Op.ABS: lambda a: f"abs({a})",
-        Op.COPYSIGN: lambda a, b: f"math.copysign({a}, {b})",
-    }
+    """Python's operators and the ``math`` functions; division and square root through
+    the IEEE 754 helpers of the pure-Python target (Numba follows IEEE 754 itself)."""
+    functions = {
+        Op.SIN: "math.sin", Op.COS: "math.cos", Op.ATAN2: "math.atan2", Op.MAX: "max",
+        Op.MIN: "min", Op.ABS: "abs", Op.COPYSIGN: "math.copysign",
+        Op.SQRT: "_sqrt" if ieee_helpers else "math.sqrt",
+    }  # fmt: skip
+    table = op_table({**ARITHMETIC, Op.AND: "and"}, functions)
+    table[Op.DIV] = call("_div") if ieee_helpers else infix("/")
+    table[Op.SELECT] = lambda c, a, b: f"{a} if {c} else {b}"
+    return table
 
 
 def _f32_literal(x: float) -> str:
@@ -74,11 +71,16 @@ def _f32_literal(x: float) -> str:
 # Numba's float32 forms: numpy's functions keep float32, literals are float32.
 _OPS_F32: OpTable = {
     **_ops(ieee_helpers=False),
-    Op.SQRT: lambda a: f"np.sqrt({a})",
-    Op.SIN: lambda a: f"np.sin({a})",
-    Op.COS: lambda a: f"np.cos({a})",
-    Op.ATAN2: lambda a, b: f"np.arctan2({a}, {b})",
-    Op.COPYSIGN: lambda a, b: f"np.copysign({a}, {b})",
+    **op_table(
+        {},
+        {
+            Op.SQRT: "np.sqrt",
+            Op.SIN: "np.sin",
+            Op.COS: "np.cos",
+            Op.ATAN2: "np.arctan2",
+            Op.COPYSIGN: "np.copysign",
+        },
+    ),  # fmt: skip
 }
 
 
