@@ -60,49 +60,29 @@ def _ht_normalize_scaled(T: HTView) -> HTView:
     return HTView(vec3(o_unit), vec3(normalized_scaled(list(a2), nan_with=o_unit[0])), T.p)
 
 
-def _ht_apply(T: HTView, v: sp.Matrix) -> sp.Matrix:
-    return T.n * v[0] + T.o * v[1] + T.a * v[2] + T.p
-
-
-def _ht_compose(T: HTView, U: HTView) -> HTView:
-    # Eq. (24): rows x, y, z of [n o a] dotted with o', a', p'; n' is never needed.
-    R = T.R
-    return HTView(R * U.o, R * U.a, R * U.p + T.p)
-
-
-def _ht_inverse(T: HTView) -> HTView:
-    # Eq. (28): the rotation transposes; p becomes -(p.n, p.o, p.a).
-    n = T.n
-    o_new = vec3([n[1], T.o[1], T.a[1]])
-    a_new = vec3([n[2], T.o[2], T.a[2]])
-    return HTView(o_new, a_new, -vec3([dot(T.p, n), dot(T.p, T.o), dot(T.p, T.a)]))
-
-
-def _qv_compose(A: QVView, B: QVView) -> QVView:
-    return QVView(A.q * B.q, A.q.rotate(B.p) + A.p)
-
-
-def _qv_inverse(A: QVView) -> QVView:
-    qi = A.q.conj()
-    return QVView(qi, -qi.rotate(A.p))
-
-
 @operation(section="4.2.1, Eq. (22)")
 def ht_apply(T: HT, v: V3) -> V3:
     """Transform a point by a homogeneous transform: ``R v + p``, n recovered as o x a."""
-    return _ht_apply(T, v)
+    x, y, z = v
+    return T.n * x + T.o * y + T.a * z + T.p
 
 
 @operation(section="4.2.2, Eq. (24)")
 def ht_compose(T: HT, U: HT) -> HT:
     """Compose two homogeneous transforms: ``T U`` (U applied first)."""
-    return _ht_compose(T, U)
+    # Eq. (24): rows x, y, z of [n o a] dotted with o', a', p'; n' is never needed.
+    R = T.R
+    return HTView(R * U.o, R * U.a, R * U.p + T.p)
 
 
 @operation(section="4.2.3, Eq. (28)")
 def ht_inverse(T: HT) -> HT:
     """Invert a homogeneous transform: ``[R^T | -R^T p]``."""
-    return _ht_inverse(T)
+    # Eq. (28): the rotation transposes; p becomes -(p.n, p.o, p.a).
+    n = T.n
+    o_new = vec3([n[1], T.o[1], T.a[1]])
+    a_new = vec3([n[2], T.o[2], T.a[2]])
+    return HTView(o_new, a_new, -vec3([dot(T.p, n), dot(T.p, T.o), dot(T.p, T.a)]))
 
 
 @operation(section="4.2.4, five-step procedure")
@@ -116,20 +96,20 @@ def ht_normalize(T: HT) -> HT:
 @operation(section="4.2.1 and 4.2.4")
 def ht_apply_normalized(T: HT, v: V3) -> V3:
     """``ht_apply`` after renormalizing the operator T (five-step procedure)."""
-    return _ht_apply(_ht_normalize(T), v)
+    return ht_apply.body(_ht_normalize(T), v)
 
 
 @operation(section="4.2.2 and 4.2.4")
 def ht_compose_normalized(T: HT, U: HT) -> HT:
     """``ht_compose`` whose result is renormalized (five-step procedure), so a chain
     of compositions does not drift."""
-    return _ht_normalize(_ht_compose(T, U))
+    return _ht_normalize(ht_compose.body(T, U))
 
 
 @operation(section="4.2.3 and 4.2.4")
 def ht_inverse_normalized(T: HT) -> HT:
     """``ht_inverse`` of the renormalized operator T (five-step procedure)."""
-    return _ht_inverse(_ht_normalize(T))
+    return ht_inverse.body(_ht_normalize(T))
 
 
 @operation(section="3.2, Eq. (20)")
@@ -159,13 +139,14 @@ def qv_apply(T: QV, v: V3) -> V3:
 @operation(section="4.2.2, Eq. (26)")
 def qv_compose(A: QV, B: QV) -> QV:
     """Compose two quaternion/vector pairs: ``(q q', q p' q^-1 + p)`` (B applied first)."""
-    return _qv_compose(A, B)
+    return QVView(A.q * B.q, A.q.rotate(B.p) + A.p)
 
 
 @operation(section="4.2.3, Eq. (31)")
 def qv_inverse(A: QV) -> QV:
     """Invert a quaternion/vector pair: ``(q^-1, -q^-1 p q)``, q a unit quaternion."""
-    return _qv_inverse(A)
+    qi = A.q.conj()
+    return QVView(qi, -qi.rotate(A.p))
 
 
 @operation(section="4.2.1 and 4.2.4")
@@ -178,14 +159,14 @@ def qv_apply_normalized(T: QV, v: V3) -> V3:
 def qv_compose_normalized(A: QV, B: QV) -> QV:
     """``qv_compose`` whose result quaternion is normalized, Eq. (33), so a chain
     of compositions does not drift."""
-    C = _qv_compose(A, B)
+    C = qv_compose.body(A, B)
     return QVView(C.q.normalized(), C.p)
 
 
 @operation(section="4.2.3 and 4.2.4")
 def qv_inverse_normalized(A: QV) -> QV:
     """``qv_inverse`` of the operator with its quaternion normalized, Eq. (33)."""
-    return _qv_inverse(QVView(A.q.normalized(), A.p))
+    return qv_inverse.body(QVView(A.q.normalized(), A.p))
 
 
 # ---- the scaled variants: right over the whole range, NaN where undefined ---------------------
@@ -220,17 +201,17 @@ def ht_normalize_scaled(T: HT) -> HT:
 
 @operation(section="4.2.1 and 4.2.4 (scaled)")
 def ht_apply_normalized_scaled(T: HT, v: V3) -> V3:
-    return _ht_apply(_ht_normalize_scaled(T), v)
+    return ht_apply.body(_ht_normalize_scaled(T), v)
 
 
 @operation(section="4.2.2 and 4.2.4 (scaled)")
 def ht_compose_normalized_scaled(T: HT, U: HT) -> HT:
-    return _ht_normalize_scaled(_ht_compose(T, U))
+    return _ht_normalize_scaled(ht_compose.body(T, U))
 
 
 @operation(section="4.2.3 and 4.2.4 (scaled)")
 def ht_inverse_normalized_scaled(T: HT) -> HT:
-    return _ht_inverse(_ht_normalize_scaled(T))
+    return ht_inverse.body(_ht_normalize_scaled(T))
 
 
 @operation(section="4.2.4, Eq. (33) (scaled)")
@@ -245,13 +226,13 @@ def qv_apply_normalized_scaled(T: QV, v: V3) -> V3:
 
 @operation(section="4.2.2 and 4.2.4 (scaled)")
 def qv_compose_normalized_scaled(A: QV, B: QV) -> QV:
-    C = _qv_compose(A, B)
+    C = qv_compose.body(A, B)
     return QVView(C.q.normalized_scaled(), C.p)
 
 
 @operation(section="4.2.3 and 4.2.4 (scaled)")
 def qv_inverse_normalized_scaled(A: QV) -> QV:
-    return _qv_inverse(QVView(A.q.normalized_scaled(), A.p))
+    return qv_inverse.body(QVView(A.q.normalized_scaled(), A.p))
 
 
 def _document_scaled() -> None:

@@ -50,6 +50,12 @@ def _processors(text: str) -> int:
     return value
 
 
+def add_plot_option(parser: argparse.ArgumentParser, flag: str, what: str) -> None:
+    """The optional ``flag FILE`` to draw ``what`` to (checked by check_plot_path)."""
+    parser.add_argument(flag, type=Path, default=None,
+                        help=f"draw {what} to FILE (.svg; .png needs matplotlib)")  # fmt: skip
+
+
 def _parser() -> argparse.ArgumentParser:
     p = _Parser(
         prog="spatialgen",
@@ -118,12 +124,7 @@ def _parser() -> argparse.ArgumentParser:
     sc.add_argument("--profile", default="paper",
                     help=f"latency profile: {' or '.join(PROFILES)}, or a TOML file "
                     "(see spatialgen.schedule.load_profile)")  # fmt: skip
-    sc.add_argument(
-        "--plot",
-        type=Path,
-        default=None,
-        help="draw a Gantt chart to FILE (.svg; .png needs matplotlib)",
-    )
+    add_plot_option(sc, "--plot", "a Gantt chart")
     sc.add_argument("--json", action="store_true", help="print the schedule as JSON instead")
 
     r = sub.add_parser(
@@ -228,9 +229,9 @@ def _summary(result: pipeline.Build, config: BuildConfig, elapsed: float) -> Non
     for line in result.verified:
         print(line)
     if result.cells:
-        counts = report.tally(result.cells)
-        print(f"paper diff: {sum(counts.values())} figures, {counts['match']} match, "
-              f"{counts['better']} better, {counts['worse']} worse (a parallel row counts "
+        verdicts = report.tally(result.cells)
+        print(f"paper diff: {sum(verdicts.values())} figures, {verdicts['match']} match, "
+              f"{verdicts['better']} better, {verdicts['worse']} worse (a parallel row counts "
               f"once) -> {config.out}/report.md")  # fmt: skip
 
 

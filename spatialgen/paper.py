@@ -40,12 +40,11 @@ TEXT_KERNELS: dict[str, tuple[str, str]] = {
 # after the other (Sec. 4.3.4): cycles add, processors take the larger. Apply and
 # inverse normalize their operand first, compose normalizes its result.
 NORMALIZED_STAGES: dict[str, tuple[str, str]] = {
-    "ht_apply_normalized": ("ht_normalize", "ht_apply"),
-    "ht_compose_normalized": ("ht_compose", "ht_normalize"),
-    "ht_inverse_normalized": ("ht_normalize", "ht_inverse"),
-    "qv_apply_normalized": ("quat_normalize", "qv_apply"),
-    "qv_compose_normalized": ("qv_compose", "quat_normalize"),
-    "qv_inverse_normalized": ("quat_normalize", "qv_inverse"),
+    f"{rep}_{verb}_normalized": (
+        (f"{rep}_{verb}", normalize) if verb == "compose" else (normalize, f"{rep}_{verb}")
+    )
+    for rep, normalize in (("ht", "ht_normalize"), ("qv", "quat_normalize"))
+    for verb in ("apply", "compose", "inverse")
 }
 
 

@@ -32,6 +32,7 @@ from spatialgen.puma import PumaOffsets
 from spatialgen.samples import rotation_matrices
 
 Array = np.ndarray
+Reference = Callable[..., Array]
 
 
 # ---- building blocks --------------------------------------------------------------------------
@@ -211,18 +212,6 @@ def ht_normalize(T: Array) -> Array:
     return _five_step(T)
 
 
-def ht_apply_normalized(T: Array, v: Array) -> Array:
-    return ht_apply(_five_step(T), v)
-
-
-def ht_compose_normalized(T: Array, U: Array) -> Array:
-    return _five_step(ht_compose(T, U))
-
-
-def ht_inverse_normalized(T: Array) -> Array:
-    return ht_inverse(_five_step(T))
-
-
 def quat_rotate(q: Array, v: Array) -> Array:
     """``q [0, v] conj(q)`` as a 4x4 product."""
     return _sandwich(q, v)
@@ -257,32 +246,8 @@ def _qv_unit(A: Array) -> Array:
     return np.hstack([_unit(A[:, 0:4]), A[:, 4:7]])
 
 
-def qv_apply_normalized(T: Array, v: Array) -> Array:
-    return qv_apply(_qv_unit(T), v)
-
-
-def qv_compose_normalized(A: Array, B: Array) -> Array:
-    return _qv_unit(qv_compose(A, B))
-
-
-def qv_inverse_normalized(A: Array) -> Array:
-    return qv_inverse(_qv_unit(A))
-
-
 def ht_normalize_scaled(T: Array) -> Array:
     return _five_step_scaled(T)
-
-
-def ht_apply_normalized_scaled(T: Array, v: Array) -> Array:
-    return ht_apply(_five_step_scaled(T), v)
-
-
-def ht_compose_normalized_scaled(T: Array, U: Array) -> Array:
-    return _five_step_scaled(ht_compose(T, U))
-
-
-def ht_inverse_normalized_scaled(T: Array) -> Array:
-    return ht_inverse(_five_step_scaled(T))
 
 
 def quat_normalize_scaled(q: Array) -> Array:
@@ -291,18 +256,6 @@ def quat_normalize_scaled(q: Array) -> Array:
 
 def _qv_unit_wide(A: Array) -> Array:
     return np.hstack([_unit_wide(A[:, 0:4]), A[:, 4:7]])
-
-
-def qv_apply_normalized_scaled(T: Array, v: Array) -> Array:
-    return qv_apply(_qv_unit_wide(T), v)
-
-
-def qv_compose_normalized_scaled(A: Array, B: Array) -> Array:
-    return _qv_unit_wide(qv_compose(A, B))
-
-
-def qv_inverse_normalized_scaled(A: Array) -> Array:
-    return qv_inverse(_qv_unit_wide(A))
 
 
 def ht_from_axis_angle(k: Array, theta: Array) -> Array:
@@ -343,18 +296,41 @@ def qv_from_mat34(M: Array) -> Array:
     return np.hstack([_quat_from_matrix(M[:, :, :3]), M[:, :, 3]])
 
 
-REFERENCES: dict[str, Callable[..., Array]] = {
-    f.__name__: f
-    for f in (
-        ht_apply, ht_compose, ht_inverse, ht_normalize, ht_apply_normalized,
-        ht_compose_normalized, ht_inverse_normalized, quat_rotate, quat_mul, quat_normalize,
-        qv_apply, qv_compose, qv_inverse, qv_apply_normalized, qv_compose_normalized,
-        qv_inverse_normalized, ht_from_axis_angle, quat_from_axis_angle, ht_from_qv, qv_from_ht,
-        ht_to_mat34, ht_from_mat34, qv_to_mat34, qv_from_mat34, ht_normalize_scaled,
-        ht_apply_normalized_scaled, ht_compose_normalized_scaled, ht_inverse_normalized_scaled,
-        quat_normalize_scaled, qv_apply_normalized_scaled, qv_compose_normalized_scaled,
-        qv_inverse_normalized_scaled,
-    )
+def _normalized(
+    apply: Reference, compose: Reference, inverse: Reference, normalize: Reference, suffix: str = ""
+) -> dict[str, Reference]:
+    """The ``*_normalized{suffix}`` references of one representation, ``normalize``
+    renormalizing its operator: apply and inverse normalize their operand first,
+    compose normalizes its result."""
+
+    def apply_normalized(T: Array, v: Array) -> Array:
+        return apply(normalize(T), v)
+
+    def compose_normalized(A: Array, B: Array) -> Array:
+        return normalize(compose(A, B))
+
+    def inverse_normalized(A: Array) -> Array:
+        return inverse(normalize(A))
+
+    made: tuple[Reference, ...] = (apply_normalized, compose_normalized, inverse_normalized)
+    return {f"{base.__name__}_normalized{suffix}": f
+            for base, f in zip((apply, compose, inverse), made, strict=True)}  # fmt: skip
+
+
+def _named(*refs: Reference) -> dict[str, Reference]:
+    return {f.__name__: f for f in refs}
+
+
+REFERENCES: dict[str, Reference] = {
+    **_named(ht_apply, ht_compose, ht_inverse, ht_normalize),
+    **_normalized(ht_apply, ht_compose, ht_inverse, _five_step),
+    **_named(quat_rotate, quat_mul, quat_normalize, qv_apply, qv_compose, qv_inverse),
+    **_normalized(qv_apply, qv_compose, qv_inverse, _qv_unit),
+    **_named(ht_from_axis_angle, quat_from_axis_angle, ht_from_qv, qv_from_ht, ht_to_mat34,
+             ht_from_mat34, qv_to_mat34, qv_from_mat34, ht_normalize_scaled),
+    **_normalized(ht_apply, ht_compose, ht_inverse, _five_step_scaled, "_scaled"),
+    **_named(quat_normalize_scaled),
+    **_normalized(qv_apply, qv_compose, qv_inverse, _qv_unit_wide, "_scaled"),
 }  # fmt: skip
 
 

@@ -1,9 +1,10 @@
 """The Puma 560 kernels (spatialgen.puma) against an independent numpy model.
 
-The reference multiplies the 4x4 homogeneous matrices of Eq. (35) one factor at
-a time; it shares no code with the sympy specification. The kernels of the
-default offsets are the committed generated ones, in every target; those of a
-second set of offsets are rendered here in pure Python.
+The reference (spatialgen.references.puma_fk) multiplies the 4x4 homogeneous
+matrices of Eq. (35) one factor at a time; it shares no code with the sympy
+specification. The kernels of the default offsets are the committed generated
+ones, in every target; those of a second set of offsets are rendered here in
+pure Python.
 """
 
 from __future__ import annotations
@@ -18,15 +19,17 @@ from conftest import import_emitted
 
 from spatialgen.cost import Counts
 from spatialgen.emit import EmitContext, Unit, emit
+from spatialgen.ik_costs import ik_component_counts
 from spatialgen.pipeline import compile_operation
 from spatialgen.puma import (
     DEFAULT,
     WRIST_TOLERANCE,
     PumaOffsets,
-    ik_component_counts,
     puma_operations,
     tolerance,
 )
+from spatialgen.references import puma_configuration, puma_fk
+from spatialgen.spec import Operation
 
 N = 10_000
 # Joint angles are compared to 1e-7 rad: near the folded elbow (t3 ~ 180 deg) the
@@ -56,38 +59,7 @@ def kernels(request: pytest.FixtureRequest) -> dict[PumaOffsets, dict[str, Kerne
     return {DEFAULT: {n: generated[n] for n in names}, OTHER: _render(OTHER)}
 
 
-# ---- the independent reference ---------------------------------------------
-
-
-def _translation(axis: int, d: float, n: int) -> np.ndarray:
-    m = np.tile(np.eye(4), (n, 1, 1))
-    m[:, axis, 3] = d
-    return m
-
-
-def _rotation(axis: int, t: np.ndarray) -> np.ndarray:
-    """Right-handed rotation by angles t about axis 1 (y) or 2 (z)."""
-    m = np.tile(np.eye(4), (len(t), 1, 1))
-    c, s = np.cos(t), np.sin(t)
-    i, j = (2, 0) if axis == 1 else (0, 1)  # y: z -> x;  z: x -> y
-    m[:, i, i], m[:, i, j], m[:, j, i], m[:, j, j] = c, -s, s, c
-    return m
-
-
-def fk_reference(theta: np.ndarray, o: PumaOffsets) -> np.ndarray:
-    """Eq. (35) as a product of 4x4 matrices, shape (N, 4, 4)."""
-    n = len(theta)
-    y, z = 1, 2
-    factors = [
-        _translation(z, o.a1, n), _rotation(z, theta[:, 0]), _translation(y, o.a2, n),
-        _rotation(y, theta[:, 1]), _translation(z, o.a3, n), _rotation(y, theta[:, 2]),
-        _translation(z, o.a4, n), _translation(z, o.a5, n), _rotation(z, theta[:, 3]),
-        _rotation(y, theta[:, 4]), _rotation(z, theta[:, 5]),
-    ]  # fmt: skip
-    m = factors[0]
-    for f in factors[1:]:
-        m = m @ f
-    return m
+# ---- the independent reference (puma_fk and puma_configuration imported) --
 
 
 def quat_from_matrix(m: np.ndarray) -> np.ndarray:
@@ -126,20 +98,13 @@ def pose_of(m: np.ndarray) -> np.ndarray:
     return np.concatenate([quat_from_matrix(m), m[:, :3, 3]], axis=1)
 
 
-def configuration(theta: np.ndarray, o: PumaOffsets) -> np.ndarray:
-    """(shoulder, elbow, wrist) signs of joint vectors, as puma_ik defines them."""
-    d = o.a4 + o.a5
-    reach = o.a3 * np.sin(theta[:, 1]) + d * np.sin(theta[:, 1] + theta[:, 2])
-    return np.sign(np.stack([reach, np.sin(theta[:, 2]), np.sin(theta[:, 4])], axis=1))
-
-
 def in_configuration(theta: np.ndarray, config: tuple[float, ...], o: PumaOffsets) -> np.ndarray:
     """Joint vectors moved into ``config``: the sign of t3 and t5 set, then t2
     turned by 180 degrees where the shoulder sign is wrong (that negates X)."""
     t = theta.copy()
     t[:, 2] = config[1] * np.abs(t[:, 2])
     t[:, 4] = config[2] * np.abs(t[:, 4])
-    wrong = configuration(t, o)[:, 0] != config[0]
+    wrong = puma_configuration(t, o)[:, 0] != config[0]
     t[wrong, 1] = wrap(t[wrong, 1] + np.pi)
     return t
 
@@ -182,14 +147,14 @@ def ik(
 
 
 def test_reference_quaternion_conversion() -> None:
-    m = fk_reference(random_theta(np.random.default_rng(0), 1000), DEFAULT)
+    m = puma_fk(random_theta(np.random.default_rng(0), 1000), DEFAULT)
     assert np.max(np.abs(matrix_from_quat(quat_from_matrix(m)) - m[:, :3, :3])) < 1e-14
 
 
 @pytest.mark.parametrize("offsets", [DEFAULT, OTHER], ids=["default", "other"])
 def test_forward_chains_match_reference(kernels, offsets: PumaOffsets) -> None:
     theta = random_theta(np.random.default_rng(1))
-    ref = fk_reference(theta, offsets)
+    ref = puma_fk(theta, offsets)
     (ht,) = run(kernels[offsets]["puma_fk_ht"], (9,), theta)
     (qv,) = run(kernels[offsets]["puma_fk_qv"], (7,), theta)
     assert np.max(np.abs(ht[:, 0:3] - ref[:, :3, 1])) < 1e-12  # o
@@ -209,29 +174,29 @@ def test_ik_round_trip_every_configuration(kernels, config: tuple[float, ...]) -
     rng = np.random.default_rng(10 + CONFIGS.index(config))
     k = kernels[DEFAULT]
     theta = in_configuration(random_theta(rng), config, DEFAULT)
-    ref = fk_reference(theta, DEFAULT)
+    ref = puma_fk(theta, DEFAULT)
     got, flags = ik(k, pose_of(ref), config)
     assert np.all(flags == [1.0, 0.0])
     assert np.max(np.abs(wrap(got - theta))) < ANGLE_TOL
-    assert pose_error(fk_reference(got, DEFAULT), ref) < 1e-9
+    assert pose_error(puma_fk(got, DEFAULT), ref) < 1e-9
 
     anywhere = random_theta(rng)  # poses whose own configuration is arbitrary
-    ref = fk_reference(anywhere, DEFAULT)
+    ref = puma_fk(anywhere, DEFAULT)
     got, flags = ik(k, pose_of(ref), config)
     assert np.all(flags == [1.0, 0.0])
-    assert pose_error(fk_reference(got, DEFAULT), ref) < 1e-9
-    assert np.all(configuration(got, DEFAULT) == config)
+    assert pose_error(puma_fk(got, DEFAULT), ref) < 1e-9
+    assert np.all(puma_configuration(got, DEFAULT) == config)
 
 
 def test_ik_round_trip_other_offsets(kernels) -> None:
     rng = np.random.default_rng(2)
     for config in CONFIGS:
         theta = in_configuration(random_theta(rng, 1000), config, OTHER)
-        ref = fk_reference(theta, OTHER)
+        ref = puma_fk(theta, OTHER)
         got, flags = ik(kernels[OTHER], pose_of(ref), config)
         assert np.all(flags == [1.0, 0.0])
         assert np.max(np.abs(wrap(got - theta))) < ANGLE_TOL
-        assert pose_error(fk_reference(got, OTHER), ref) < 1e-9
+        assert pose_error(puma_fk(got, OTHER), ref) < 1e-9
 
 
 def _wrist_at(t5: float, offset: np.ndarray, config: tuple[float, ...]) -> np.ndarray:
@@ -253,14 +218,14 @@ def test_singular_wrist(kernels, t5: float) -> None:
     t4 + t6 (0 deg) or t6 - t4 (180 deg); the pose and theta1..3 are reproduced."""
     for config in CONFIGS:
         theta = _wrist_at(t5, np.zeros(1000), config)
-        ref = fk_reference(theta, DEFAULT)
+        ref = puma_fk(theta, DEFAULT)
         got, flags = ik(kernels[DEFAULT], pose_of(ref), config)
         assert np.all(flags == [1.0, 1.0])
         assert np.all(got[:, 3] == 0.0)
         assert np.max(np.abs(wrap(got[:, 5] - _kept(theta, t5)))) < ANGLE_TOL
         assert np.max(np.abs(wrap(got[:, :3] - theta[:, :3]))) < ANGLE_TOL
         assert np.max(np.abs(wrap(got[:, 4] - t5))) < 1e-9
-        assert pose_error(fk_reference(got, DEFAULT), ref) < 1e-9
+        assert pose_error(puma_fk(got, DEFAULT), ref) < 1e-9
 
 
 @pytest.mark.parametrize("t5", [0.0, np.pi], ids=["0deg", "180deg"])
@@ -275,11 +240,11 @@ def test_near_singular_wrist(kernels, t5: float) -> None:
         band = tolerance(WRIST_TOLERANCE, "float64")
         offset = np.concatenate([rng.uniform(0, band, 200), rng.uniform(0, 100 * band, 1800)])
         theta = _wrist_at(t5, offset, config)
-        ref = fk_reference(theta, DEFAULT)
+        ref = puma_fk(theta, DEFAULT)
         got, flags = ik(kernels[DEFAULT], pose_of(ref), config)
         assert np.all(flags[:, 0] == 1.0)
         assert np.any(flags[:, 1] == 1.0) and np.any(flags[:, 1] == 0.0)
-        assert pose_error(fk_reference(got, DEFAULT), ref) < 2 * band + 1e-9
+        assert pose_error(puma_fk(got, DEFAULT), ref) < 2 * band + 1e-9
         assert np.max(np.abs(wrap(got[:, :3] - theta[:, :3]))) < ANGLE_TOL
         assert np.max(np.abs(wrap(got[:, 4] - theta[:, 4]))) < 1e-9
         fixed = _kept(got, t5)
@@ -306,11 +271,11 @@ def _edge_poses(rng: np.random.Generator, n: int) -> dict[str, np.ndarray]:
 
 def test_workspace_boundary_is_reachable(kernels) -> None:
     for name, theta in _edge_poses(np.random.default_rng(5), 1000).items():
-        ref = fk_reference(theta, DEFAULT)
+        ref = puma_fk(theta, DEFAULT)
         for config in CONFIGS:
             got, flags = ik(kernels[DEFAULT], pose_of(ref), config)
             assert np.all(flags[:, 0] == 1.0), name
-            assert pose_error(fk_reference(got, DEFAULT), ref) < 1e-9, name
+            assert pose_error(puma_fk(got, DEFAULT), ref) < 1e-9, name
 
 
 def test_unreachable_pose_is_flagged(kernels) -> None:
@@ -334,8 +299,12 @@ def test_unreachable_pose_is_flagged(kernels) -> None:
         assert np.all(np.isfinite(got))
 
 
+def _paper_counts(op: Operation) -> Counts:
+    return compile_operation(op).paper
+
+
 def test_component_counts_add_up() -> None:
-    rows = ik_component_counts()
+    rows = ik_component_counts(_paper_counts)
     *parts, (label, total) = rows
     assert label == "total"
     summed = {k: sum(c.as_dict()[k] for _, c in parts) for k in total.as_dict()}
@@ -355,7 +324,7 @@ def test_component_counts() -> None:
     theta5: x^2 + y^2, s^2 + z^2, two sqrt, one atan2 (doubling free).
     theta4: atan2 twice and a difference; theta6: a sum.
     """
-    got = {label: c for label, c in ik_component_counts()}
+    got = {label: c for label, c in ik_component_counts(_paper_counts)}
     expected = {
         "theta1": (2, 3, 1, 2),
         "theta2": (2, 6, 1, 2),

@@ -64,6 +64,47 @@ def _ht_mats(inputs: dict[str, np.ndarray]) -> tuple[np.ndarray, ...]:
     return tuple(_homogeneous(inputs[k]) for k in inputs if inputs[k].shape[1] == 9)
 
 
+def _values(x: dict[str, np.ndarray]) -> list[np.ndarray]:
+    return list(x.values())
+
+
+def _star(fn: Callable[..., Any], args: Sequence[Any]) -> Any:
+    return fn(*args)
+
+
+def _unit_rows(q: np.ndarray) -> np.ndarray:
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def _qv_apply_cols(T: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return _rotate_cols(T, v) + T[:, 4:]
+
+
+def _qv_apply_matrix(T: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return _rotate_matrix(T, v) + T[:, 4:]
+
+
+def _qv_compose_cols(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    return np.hstack([_quat_mul_cols(A, B), _rotate_cols(A, B[:, 4:]) + A[:, 4:]])
+
+
+def _qv_inverse_cols(A: np.ndarray) -> np.ndarray:
+    c = A[:, :4] * np.array([1.0, -1.0, -1.0, -1.0])
+    return np.hstack([c, -_rotate_cols(c, A[:, 4:])])
+
+
+# kernel -> [(label, a numpy function of the kernel's input arrays, in order)]
+_COLUMNWISE: dict[str, list[tuple[str, Callable[..., np.ndarray]]]] = {
+    "qv_apply": [("quaternion algebra (cross)", _qv_apply_cols),
+                 ("via (N,3,3) matrix", _qv_apply_matrix)],
+    "qv_compose": [("quaternion algebra (cross)", _qv_compose_cols)],
+    "qv_inverse": [("quaternion algebra (cross)", _qv_inverse_cols)],
+    "quat_mul": [("quaternion algebra", _quat_mul_cols)],
+    "quat_rotate": [("quaternion algebra (cross)", _rotate_cols)],
+    "quat_normalize": [("q / norm", _unit_rows)],
+}  # fmt: skip
+
+
 def numpy_baselines(name: str) -> list[Baseline]:
     """Vectorized numpy codes for ``name``; [] where there are none but the reference."""
     b: list[Baseline] = []
@@ -138,63 +179,8 @@ def numpy_baselines(name: str) -> list[Baseline]:
 
         b.append(Baseline("transpose + einsum (N,4,4)", setup_inv, run_inv))
         b.append(Baseline("np.linalg.inv (N,4,4)", setup_inv, lambda d: np.linalg.inv(d[0])))
-    elif name == "qv_apply":
-        ident = lambda x: (x["T"], x["v"])  # noqa: E731
-        b.append(
-            Baseline(
-                "quaternion algebra (cross)",
-                ident,
-                lambda d: _rotate_cols(d[0], d[1]) + d[0][:, 4:],
-            )
-        )
-        b.append(
-            Baseline(
-                "via (N,3,3) matrix", ident, lambda d: _rotate_matrix(d[0], d[1]) + d[0][:, 4:]
-            )
-        )
-    elif name == "qv_compose":
-        ident = lambda x: (x["A"], x["B"])  # noqa: E731
-        b.append(
-            Baseline(
-                "quaternion algebra (cross)",
-                ident,
-                lambda d: np.hstack(
-                    [_quat_mul_cols(d[0], d[1]), _rotate_cols(d[0], d[1][:, 4:]) + d[0][:, 4:]]
-                ),
-            )
-        )
-    elif name == "qv_inverse":
-        ident1: Callable[[Any], Any] = lambda x: (x["A"],)  # noqa: E731
-
-        def run_qinv(d: Any) -> Any:
-            c = d[0][:, :4] * np.array([1.0, -1.0, -1.0, -1.0])
-            return np.hstack([c, -_rotate_cols(c, d[0][:, 4:])])
-
-        b.append(Baseline("quaternion algebra (cross)", ident1, run_qinv))
-    elif name == "quat_mul":
-        b.append(
-            Baseline(
-                "quaternion algebra",
-                lambda x: (x["q"], x["r"]),
-                lambda d: _quat_mul_cols(d[0], d[1]),
-            )
-        )
-    elif name == "quat_rotate":
-        b.append(
-            Baseline(
-                "quaternion algebra (cross)",
-                lambda x: (x["q"], x["v"]),
-                lambda d: _rotate_cols(d[0], d[1]),
-            )
-        )
-    elif name == "quat_normalize":
-        b.append(
-            Baseline(
-                "q / norm",
-                lambda x: (x["q"],),
-                lambda d: d[0] / np.linalg.norm(d[0], axis=1, keepdims=True),
-            )
-        )
+    for label, fn in _COLUMNWISE.get(name, ()):
+        b.append(Baseline(label, _values, functools.partial(_star, fn)))
     return b
 
 
@@ -242,14 +228,6 @@ def scipy_baselines(name: str) -> list[Baseline]:
                                     x["T"][:, 6:], x["v"]),
                          lambda d: d[0].apply(d[2]) + d[1])]  # fmt: skip
     return []
-
-
-def _values(x: dict[str, np.ndarray]) -> list[np.ndarray]:
-    return list(x.values())
-
-
-def _star(fn: Callable[..., Any], args: Sequence[Any]) -> Any:
-    return fn(*args)
 
 
 def baselines(name: str) -> dict[str, list[Baseline]]:

@@ -72,60 +72,52 @@ double sg_time_floor(const void *src, size_t nread, void *dst, size_t nwrite, lo
     return sg_now() - t0;
 }
 
-/* ---- straightforward hand-written loops over contiguous (n, size) arrays ---- */
+/* ---- straightforward hand-written loops over contiguous (n, size) arrays ----
+   Each sg_<kernel> maps one element; hand_<kernel> at the end loops it over n. */
 
-void hand_ht_apply(sg_i n, const double *T, sg_i sT, const double *v, sg_i sv, double *out,
-                   sg_i so)
+/* n = o x a of a stored transform t = (o, a, p) */
+static void sg_normal(const double *t, double *nrm)
 {
-    (void)sT; (void)sv; (void)so;
-    for (sg_i i = 0; i < n; ++i) {
-        const double *t = T + 9 * i, *x = v + 3 * i;
-        double *o = out + 3 * i;
-        const double nx = t[1] * t[5] - t[2] * t[4];
-        const double ny = t[2] * t[3] - t[0] * t[5];
-        const double nz = t[0] * t[4] - t[1] * t[3];
-        o[0] = nx * x[0] + t[0] * x[1] + t[3] * x[2] + t[6];
-        o[1] = ny * x[0] + t[1] * x[1] + t[4] * x[2] + t[7];
-        o[2] = nz * x[0] + t[2] * x[1] + t[5] * x[2] + t[8];
+    nrm[0] = t[1] * t[5] - t[2] * t[4];
+    nrm[1] = t[2] * t[3] - t[0] * t[5];
+    nrm[2] = t[0] * t[4] - t[1] * t[3];
+}
+
+static void sg_ht_apply(const double *t, const double *x, double *o)
+{
+    double nv[3];
+    sg_normal(t, nv);
+    o[0] = nv[0] * x[0] + t[0] * x[1] + t[3] * x[2] + t[6];
+    o[1] = nv[1] * x[0] + t[1] * x[1] + t[4] * x[2] + t[7];
+    o[2] = nv[2] * x[0] + t[2] * x[1] + t[5] * x[2] + t[8];
+}
+
+static void sg_ht_compose(const double *a, const double *b, double *o)
+{
+    double nv[3];
+    sg_normal(a, nv);
+    const double R[3][3] = {
+        {nv[0], a[0], a[3]},
+        {nv[1], a[1], a[4]},
+        {nv[2], a[2], a[5]},
+    };
+    for (int r = 0; r < 3; ++r) {
+        o[r] = R[r][0] * b[0] + R[r][1] * b[1] + R[r][2] * b[2];      /* R o_b */
+        o[3 + r] = R[r][0] * b[3] + R[r][1] * b[4] + R[r][2] * b[5];  /* R a_b */
+        o[6 + r] = R[r][0] * b[6] + R[r][1] * b[7] + R[r][2] * b[8] + a[6 + r];
     }
 }
 
-void hand_ht_compose(sg_i n, const double *T, sg_i sT, const double *U, sg_i sU, double *out,
-                     sg_i so)
+static void sg_ht_inverse(const double *t, double *o)
 {
-    (void)sT; (void)sU; (void)so;
-    for (sg_i i = 0; i < n; ++i) {
-        const double *a = T + 9 * i, *b = U + 9 * i;
-        double *o = out + 9 * i;
-        const double R[3][3] = {
-            {a[1] * a[5] - a[2] * a[4], a[0], a[3]},
-            {a[2] * a[3] - a[0] * a[5], a[1], a[4]},
-            {a[0] * a[4] - a[1] * a[3], a[2], a[5]},
-        };
-        for (int r = 0; r < 3; ++r) {
-            o[r] = R[r][0] * b[0] + R[r][1] * b[1] + R[r][2] * b[2];      /* R o_b */
-            o[3 + r] = R[r][0] * b[3] + R[r][1] * b[4] + R[r][2] * b[5];  /* R a_b */
-            o[6 + r] = R[r][0] * b[6] + R[r][1] * b[7] + R[r][2] * b[8] + a[6 + r];
-        }
-    }
-}
-
-void hand_ht_inverse(sg_i n, const double *T, sg_i sT, double *out, sg_i so)
-{
-    (void)sT; (void)so;
-    for (sg_i i = 0; i < n; ++i) {
-        const double *t = T + 9 * i;
-        double *o = out + 9 * i;
-        const double nx = t[1] * t[5] - t[2] * t[4];
-        const double ny = t[2] * t[3] - t[0] * t[5];
-        const double nz = t[0] * t[4] - t[1] * t[3];
-        /* R^T = [n o a]^T: its o column is (n.y, o.y, a.y), its a column (n.z, o.z, a.z) */
-        o[0] = ny; o[1] = t[1]; o[2] = t[4];
-        o[3] = nz; o[4] = t[2]; o[5] = t[5];
-        o[6] = -(nx * t[6] + ny * t[7] + nz * t[8]);
-        o[7] = -(t[0] * t[6] + t[1] * t[7] + t[2] * t[8]);
-        o[8] = -(t[3] * t[6] + t[4] * t[7] + t[5] * t[8]);
-    }
+    double nv[3];
+    sg_normal(t, nv);
+    /* R^T = [n o a]^T: its o column is (n.y, o.y, a.y), its a column (n.z, o.z, a.z) */
+    o[0] = nv[1]; o[1] = t[1]; o[2] = t[4];
+    o[3] = nv[2]; o[4] = t[2]; o[5] = t[5];
+    o[6] = -(nv[0] * t[6] + nv[1] * t[7] + nv[2] * t[8]);
+    o[7] = -(t[0] * t[6] + t[1] * t[7] + t[2] * t[8]);
+    o[8] = -(t[3] * t[6] + t[4] * t[7] + t[5] * t[8]);
 }
 
 /* q v q* for a unit q = (s, u): v + 2 s (u x v) + 2 u x (u x v) */
@@ -142,44 +134,45 @@ static void sg_rotate(const double *q, const double *v, double *o)
     o[2] = v[2] + 2.0 * (q[0] * cz + dz);
 }
 
-void hand_qv_apply(sg_i n, const double *T, sg_i sT, const double *v, sg_i sv, double *out,
-                   sg_i so)
+static void sg_qv_apply(const double *t, const double *x, double *o)
 {
-    (void)sT; (void)sv; (void)so;
-    for (sg_i i = 0; i < n; ++i) {
-        const double *t = T + 7 * i;
-        double *o = out + 3 * i;
-        sg_rotate(t, v + 3 * i, o);
-        o[0] += t[4]; o[1] += t[5]; o[2] += t[6];
-    }
+    sg_rotate(t, x, o);
+    o[0] += t[4]; o[1] += t[5]; o[2] += t[6];
 }
 
-void hand_qv_compose(sg_i n, const double *A, sg_i sA, const double *B, sg_i sB, double *out,
-                     sg_i so)
+static void sg_qv_compose(const double *a, const double *b, double *o)
 {
-    (void)sA; (void)sB; (void)so;
-    for (sg_i i = 0; i < n; ++i) {
-        const double *a = A + 7 * i, *b = B + 7 * i;
-        double *o = out + 7 * i;
-        o[0] = a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3];
-        o[1] = a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2];
-        o[2] = a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1];
-        o[3] = a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0];
-        sg_rotate(a, b + 4, o + 4);
-        o[4] += a[4]; o[5] += a[5]; o[6] += a[6];
-    }
+    o[0] = a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3];
+    o[1] = a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2];
+    o[2] = a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1];
+    o[3] = a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0];
+    sg_rotate(a, b + 4, o + 4);
+    o[4] += a[4]; o[5] += a[5]; o[6] += a[6];
 }
 
-void hand_qv_inverse(sg_i n, const double *A, sg_i sA, double *out, sg_i so)
+static void sg_qv_inverse(const double *a, double *o)
 {
-    (void)sA; (void)so;
-    for (sg_i i = 0; i < n; ++i) {
-        const double *a = A + 7 * i;
-        double *o = out + 7 * i;
-        const double c[4] = {a[0], -a[1], -a[2], -a[3]};
-        double p[3];
-        sg_rotate(c, a + 4, p);
-        o[0] = c[0]; o[1] = c[1]; o[2] = c[2]; o[3] = c[3];
-        o[4] = -p[0]; o[5] = -p[1]; o[6] = -p[2];
-    }
+    const double c[4] = {a[0], -a[1], -a[2], -a[3]};
+    double p[3];
+    sg_rotate(c, a + 4, p);
+    o[0] = c[0]; o[1] = c[1]; o[2] = c[2]; o[3] = c[3];
+    o[4] = -p[0]; o[5] = -p[1]; o[6] = -p[2];
 }
+
+/* hand_<kernel>: sg_<kernel> over n elements of na (nb) doubles in, no out; the
+   arrays are contiguous, so the strides go unused. */
+#define SG_HAND1(k, na, no)                                                                    \
+    void hand_##k(sg_i n, const double *a, sg_i sa, double *o, sg_i so)                        \
+    { (void)sa; (void)so; for (sg_i i = 0; i < n; ++i) sg_##k(a + (na) * i, o + (no) * i); }
+#define SG_HAND2(k, na, nb, no)                                                                \
+    void hand_##k(sg_i n, const double *a, sg_i sa, const double *b, sg_i sb, double *o,       \
+                  sg_i so)                                                                     \
+    { (void)sa; (void)sb; (void)so;                                                            \
+      for (sg_i i = 0; i < n; ++i) sg_##k(a + (na) * i, b + (nb) * i, o + (no) * i); }
+
+SG_HAND2(ht_apply, 9, 3, 3)
+SG_HAND2(ht_compose, 9, 9, 9)
+SG_HAND1(ht_inverse, 9, 9)
+SG_HAND2(qv_apply, 7, 3, 3)
+SG_HAND2(qv_compose, 7, 7, 7)
+SG_HAND1(qv_inverse, 7, 7)

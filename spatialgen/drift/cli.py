@@ -7,8 +7,8 @@ import sys
 import time
 from collections.abc import Sequence
 from dataclasses import replace
-from pathlib import Path
 
+from spatialgen.cli import add_plot_option
 from spatialgen.errors import UserError
 from spatialgen.gantt import check_plot_path
 
@@ -28,13 +28,8 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--quick", action="store_true", help="the reduced study (100000 steps)")
     p.add_argument("--seed", type=int, default=13, help="seed of the random steps")
-    p.add_argument(
-        "--out",
-        type=Path,
-        default=None,
-        help="draw the defect against steps to FILE (.svg; .png needs matplotlib)",
-    )
-    return p  # fmt: skip
+    add_plot_option(p, "--out", "the defect against steps")
+    return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
