@@ -28,6 +28,7 @@ from spatialgen.cost import CONVENTIONS, PAPER, CostedKernel, costed
 from spatialgen.emit import TARGETS, Emission, EmitContext, Unit, emit
 from spatialgen.emit.base import FLOAT32, FLOAT64
 from spatialgen.errors import UserError
+from spatialgen.ik_costs import ik_component_counts
 from spatialgen.ir import Kernel
 from spatialgen.lower import lower
 from spatialgen.names import check_names
@@ -35,7 +36,7 @@ from spatialgen.optimize import optimize
 from spatialgen.output import MARKER, stale, write_folder
 from spatialgen.paper import paper_processors
 from spatialgen.parallel import parallel_figures
-from spatialgen.puma import DEFAULT, ik_component_counts, puma_operations
+from spatialgen.puma import DEFAULT, puma_operations
 from spatialgen.reassociate import reassociate
 from spatialgen.references import REFERENCES, puma_properties
 from spatialgen.report import Cell, PaperDiff, catalogue_listing, render_report
@@ -220,8 +221,9 @@ def verify_emission(emission: Emission, ops: Sequence[Operation], config: BuildC
 
 
 def compile_catalogue() -> dict[str, CostedKernel]:
-    """The catalogue compiled under the paper's convention (what the report counts)."""
-    return {name: compile_operation(op) for name, op in CATALOGUE.items()}
+    """The catalogue and the renormalizations compiled under the paper's convention
+    (what the report counts)."""
+    return {name: compile_operation(op) for name, op in {**CATALOGUE, **CORRECTIONS}.items()}
 
 
 def paper_diff(
@@ -233,4 +235,17 @@ def paper_diff(
     catalogue = {name: kernels[name] for name in CATALOGUE}
     known = {(s.kernel_name, s.P): s for s in schedules}
     figures = parallel_figures({n: ck.kernel for n, ck in catalogue.items()}, CATALOGUE, known)
-    return PaperDiff(catalogue, figures, ik_component_counts())
+    puma = ik_component_counts(lambda op: compile_operation(op).paper)
+    return PaperDiff(catalogue, figures, puma, variants_of(kernels))
+
+
+def variants_of(kernels: Mapping[str, CostedKernel]) -> list[tuple[CostedKernel, CostedKernel]]:
+    """(variant, the paper-counted kernel it stands in for): ``k_scaled`` for ``k``,
+    ``k_first_order`` for ``k``."""
+    pairs = []
+    for name, ck in kernels.items():
+        for suffix in ("_scaled", "_first_order"):
+            base = name.removesuffix(suffix)
+            if base != name and base in kernels:
+                pairs.append((ck, kernels[base]))
+    return pairs

@@ -12,7 +12,7 @@ offsets alone is folded to one constant, as footnote 8 of the paper assumes
 ("subexpressions involving the constant offsets are precomputed off-line").
 
     PumaOffsets(a1..a5)  ->  puma_operations(offsets) -> [puma_fk_ht, puma_fk_qv, puma_ik]
-                             ik_component_counts(offsets) -> per-component costs
+                             prefix_operation(names, offsets) -> the IK's first components
 """
 
 from __future__ import annotations
@@ -25,9 +25,6 @@ import sympy as sp
 
 from spatialgen.algebra import Quat, let, vec3
 from spatialgen.catalogue import ht_compose, qv_compose
-from spatialgen.cost import PAPER, Convention, Counts
-from spatialgen.lower import lower
-from spatialgen.optimize import optimize
 from spatialgen.spec import (
     EPSILON,
     HT,
@@ -281,10 +278,10 @@ IK_ROWS: tuple[tuple[str, str], ...] = (
 # Components are charged in this order: each is charged what it adds to those
 # before it. theta5 precedes theta4 because the singular-wrist test of theta4
 # reuses the sums of squares of theta5, as in the paper's table.
-_CHARGE_ORDER = ("theta1", "theta2", "theta3", "wrist_quat", "theta5", "theta4", "theta6", "flags")
+CHARGE_ORDER = ("theta1", "theta2", "theta3", "wrist_quat", "theta5", "theta4", "theta6", "flags")
 
 
-def _prefix_operation(names: Sequence[str], offsets: PumaOffsets) -> Operation:
+def prefix_operation(names: Sequence[str], offsets: PumaOffsets) -> Operation:
     """An operation with the inputs of ``puma_ik`` whose outputs are the named components."""
     layouts: dict[str, Layout] = {"wrist_quat": Quat4, "flags": Vec(2)}
     outs = tuple(Port(n, layouts.get(n, Scalar)) for n in names)
@@ -296,42 +293,3 @@ def _prefix_operation(names: Sequence[str], offsets: PumaOffsets) -> Operation:
 
     ins = (Port("pose", QV), Port("config", Signs(3)))
     return Operation(f"puma_ik_{len(names)}", ins, outs, body)
-
-
-def _count(op: Operation, convention: Convention) -> Counts:
-    return convention.count(optimize(lower(op), convention.reciprocal_pays))
-
-
-def ik_component_counts(
-    offsets: PumaOffsets = DEFAULT, convention: Convention = PAPER
-) -> list[tuple[str, Counts]]:
-    """The cost of ``puma_ik`` per component of the paper's table, from the IR.
-
-    Component k is charged the instructions that computing it adds to the
-    components charged before it (order: theta1, theta2, theta3, wrist
-    quaternion, theta5, theta4, theta6, flags): the optimized kernel of the
-    first k components, counted, less that of the first k - 1. The wrist
-    quaternion is no output of ``puma_ik`` and is compiled as one here.
-
-    Args:
-        offsets: the offsets a1..a5 of Eq. (35).
-        convention: the counting convention (the paper's by default).
-
-    Returns:
-        (row label, counts) in the paper's row order, then ("total", counts of
-        the ``puma_ik`` kernel itself), which equals the sum of the rows.
-    """
-    charged: dict[str, Counts] = {}
-    before = Counts()
-    for k in range(1, len(_CHARGE_ORDER) + 1):
-        now = _count(_prefix_operation(_CHARGE_ORDER[:k], offsets), convention)
-        diff = {key: v - before.as_dict()[key] for key, v in now.as_dict().items()}
-        if min(diff.values()) < 0:
-            raise AssertionError(f"{_CHARGE_ORDER[k - 1]}: adding it lowered a count: {diff}")
-        charged[_CHARGE_ORDER[k - 1]] = Counts(**diff)
-        before = now
-    ik = next(op for op in puma_operations(offsets) if op.name == "puma_ik")
-    total = _count(ik, convention)
-    if total != before:
-        raise AssertionError(f"puma_ik costs {total.summary()}, its components {before.summary()}")
-    return [(label, charged[name]) for label, name in IK_ROWS] + [("total", total)]

@@ -148,6 +148,7 @@ class PaperDiff:
     kernels: Mapping[str, CostedKernel]
     figures: Sequence[Figure]
     puma_rows: Sequence[tuple[str, Counts]]
+    variants: Sequence[tuple[CostedKernel, CostedKernel]] = ()  # (variant, paper kernel)
 
     def cells(self) -> list[Cell]:
         """Every cell: sequential, parallel and Puma, in the paper's order."""
@@ -267,6 +268,8 @@ def render_report(diff: PaperDiff) -> str:
         parallel_rows=len(diff.figures),
         total=len(cells),
         tolerance=f"{TOLERANCE:g}",
+        variants=[(v.kernel.name, v.paper.summary(), b.kernel.name, b.paper.summary())
+                  for v, b in diff.variants],  # fmt: skip
     )
 
 
