@@ -72,7 +72,9 @@ def evaluate(
     with np.errstate(all="ignore"):
         for ins in kernel.body:
             env[ins.dest] = OPERATIONS[ins.op](*[value(a) for a in ins.args]).astype(dtype)
-        outs = {p.name: np.zeros((n, p.layout.size), dtype) for p in kernel.outputs}
+        outs: dict[str, Array] = {
+            p.name: np.zeros((n, p.layout.size), dtype) for p in kernel.outputs
+        }
         for port, i, a in kernel.results:
             outs[port][:, i] = value(a)
     return outs

@@ -264,8 +264,8 @@ def verify(
                         assert want is not None
                         _compare(e, op, got, want, use)
             forms = sorted({f"{e.target} {e.form}" for e in mine})
-            python = f" ({min(cases, PYTHON_CASES)} in pure Python)" if cases > PYTHON_CASES else ""
-            lines.append(f"  {name}: verified on {cases} random cases{python} in {len(mine)} "
+            fewer = f" ({min(cases, PYTHON_CASES)} in pure Python)" if cases > PYTHON_CASES else ""
+            lines.append(f"  {name}: verified on {cases} random cases{fewer} in {len(mine)} "
                          f"functions: {', '.join(forms)}")  # fmt: skip
     return lines
 

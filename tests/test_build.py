@@ -97,8 +97,9 @@ def test_every_written_function_is_verified(tmp_path: Path) -> None:
     result = pipeline.build(BuildConfig(out=tmp_path / "g", cases=50))
     text = "\n".join(result.verified)
     assert "not verified" not in text
-    for form in ("c batch", "c scalar", "c scheduled", "numba gufunc", "numba gufunc_parallel",
-                 "numba scalar", "numba scheduled", "python scalar", "python scheduled"):  # fmt: skip
+    forms = ("c batch", "c scalar", "c scheduled", "numba gufunc", "numba gufunc_parallel",
+             "numba scalar", "numba scheduled", "python scalar", "python scheduled")  # fmt: skip
+    for form in forms:
         assert form in text, form
     assert len(result.verified) == len(result.kernels)
 
@@ -246,16 +247,27 @@ def test_out_dot_is_refused(tmp_path: Path) -> None:
 
 
 BAD_SPECS = {
-    "body_raises": ("from spatialgen.spec import Vec3, operation\n"
-                    "@operation(reference=lambda v: v)\ndef f(v: Vec3) -> Vec3:\n"
-                    "    return 1 / 0\n", 2, "its body raised ZeroDivisionError"),  # fmt: skip
-    "reference_raises": ("from spatialgen.spec import Vec3, operation\n"
-                         "def ref(v):\n    raise KeyError('x')\n"
-                         "@operation(reference=ref)\ndef f(v: Vec3) -> Vec3:\n    return v * 2\n",
-                         2, "the reference of 'f' raised KeyError"),  # fmt: skip
-    "reference_shape": ("from spatialgen.spec import Vec3, operation\n"
-                        "@operation(reference=lambda v: v[:, :2])\ndef f(v: Vec3) -> Vec3:\n"
-                        "    return v * 2\n", 2, "it must return (2000, 3)"),  # fmt: skip
+    "body_raises": (
+        "from spatialgen.spec import Vec3, operation\n"
+        "@operation(reference=lambda v: v)\ndef f(v: Vec3) -> Vec3:\n"
+        "    return 1 / 0\n",
+        2,
+        "its body raised ZeroDivisionError",
+    ),  # fmt: skip
+    "reference_raises": (
+        "from spatialgen.spec import Vec3, operation\n"
+        "def ref(v):\n    raise KeyError('x')\n"
+        "@operation(reference=ref)\ndef f(v: Vec3) -> Vec3:\n    return v * 2\n",
+        2,
+        "the reference of 'f' raised KeyError",
+    ),  # fmt: skip
+    "reference_shape": (
+        "from spatialgen.spec import Vec3, operation\n"
+        "@operation(reference=lambda v: v[:, :2])\ndef f(v: Vec3) -> Vec3:\n"
+        "    return v * 2\n",
+        2,
+        "it must return (2000, 3)",
+    ),  # fmt: skip
     "exits": ("import sys\nsys.exit(0)\n", 2, "called sys.exit(0)"),
     "interrupted": ("raise KeyboardInterrupt\n", 130, "interrupted"),
 }
@@ -269,9 +281,11 @@ def test_a_failing_spec_is_one_line_and_writes_nothing(
     text, status, says = BAD_SPECS[name]
     spec = tmp_path / "ops.py"
     spec.write_text(text)
-    args = {"build": ("build", "--spec", str(spec), "--out", str(tmp_path / "o")),
-            "ops": ("ops", "--spec", str(spec)),
-            "schedule": ("schedule", "f", "--procs", "2", "--spec", str(spec))}[command]  # fmt: skip
+    args = {
+        "build": ("build", "--spec", str(spec), "--out", str(tmp_path / "o")),
+        "ops": ("ops", "--spec", str(spec)),
+        "schedule": ("schedule", "f", "--procs", "2", "--spec", str(spec)),
+    }[command]
     done = run(*args)
     if command != "build" and "reference" in name:  # ops and schedule call no reference
         assert done.returncode == 0, done.stderr
@@ -362,3 +376,25 @@ def test_pure_python_refuses_a_boolean_config() -> None:
 def test_user_errors_are_user_errors() -> None:
     with pytest.raises(UserError):
         pipeline.check_config(BuildConfig(cases=0))
+
+
+@pytest.mark.parametrize(
+    "stem", ["spatialkernels", "spatialkernels_batch", "spatialkernels_scheduled"]
+)
+@pytest.mark.parametrize("language", ["c99", "c++17"])
+def test_generated_sources_compile_as_c99_and_as_cpp(
+    stem: str, language: str, tmp_path: Path
+) -> None:
+    """``restrict`` only through the header's macro: the sources build beside C++ code."""
+    import shutil
+
+    compiler = shutil.which("g++" if language == "c++17" else "cc")
+    if compiler is None:  # pragma: no cover - CI has both
+        pytest.skip(f"no compiler for {language}")
+    c_dir = REPO / "generated" / "c"
+    lang = ["-x", "c++"] if language == "c++17" else []
+    flags = [f"-std={language}", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-c", *lang]
+    done = subprocess.run([compiler, *flags, "-I", str(c_dir), str(c_dir / f"{stem}.c"),
+                           "-o", str(tmp_path / "x.o")], capture_output=True, text=True,
+                          check=False)  # fmt: skip
+    assert done.returncode == 0, done.stderr

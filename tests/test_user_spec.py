@@ -27,7 +27,8 @@ def test_readme_example_builds_verifies_and_runs(tmp_path: Path) -> None:
     done = spatialgen("build", "--spec", "my_ops.py", "--package", "myops", "--out",
                       "build/myops", cwd=tmp_path)  # fmt: skip
     assert done.returncode == 0, done.stderr
-    assert "qv_to_frame: verified on 2000 random cases (200 in pure Python) in 10 functions" in done.stdout
+    says = "qv_to_frame: verified on 2000 random cases (200 in pure Python) in 10 functions"
+    assert says in done.stdout, done.stdout
     assert "15 mul, 15 add" in done.stdout
     out = tmp_path / "build" / "myops"
     for rel in ("python/myops/python.py", "python/myops/numba.py", "c/myops.h", "c/myops.c",
@@ -56,3 +57,26 @@ def test_a_wrong_reference_fails_verification_and_writes_nothing(tmp_path: Path)
     assert done.returncode == 1
     assert "verification failed: qv_to_frame" in done.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_readme_c_example_compiles_and_runs(tmp_path: Path) -> None:
+    """Every C snippet of the README compiles as written (C99, strict) and runs."""
+    import shutil
+
+    blocks = re.findall(r"```c\n(.*?)```", (REPO / "README.md").read_text(), re.S)
+    assert blocks, "the README lost its C example"
+    cc = shutil.which("cc") or shutil.which("gcc")
+    assert cc is not None, "the tests need a C compiler"
+    for i, block in enumerate(blocks):
+        source = tmp_path / f"app{i}.c"
+        source.write_text(block)
+        exe = tmp_path / f"app{i}"
+        flags = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Wpedantic", "-Werror"]
+        c_dir = REPO / "generated" / "c"
+        done = subprocess.run([cc, *flags, "-I", str(c_dir), str(source),
+                               str(c_dir / "spatialkernels.c"), "-o", str(exe), "-lm"],
+                              capture_output=True, text=True, check=False)  # fmt: skip
+        assert done.returncode == 0, done.stderr
+        run = subprocess.run([str(exe)], capture_output=True, text=True, check=False)
+        assert run.returncode == 0, run.stderr
+        assert [float(x) for x in run.stdout.split()] == [1.5403, 2.84147, 3.0]  # %g, 6 digits

@@ -155,13 +155,14 @@ class CTarget:
                 add("scheduled", u, view, FLOAT64, procs=s.P)
         files = {}
         for form, stem in stems.items():
-            view = {"package": ctx.package, "stem": stem, "restrict": restrict,
-                    "guard": f"{stem.upper()}_H", "omp_min": omp_min,
-                    "kernels": functions[form]}  # fmt: skip
+            layout: dict[str, object] = {
+                "package": ctx.package, "stem": stem, "restrict": restrict,
+                "guard": f"{stem.upper()}_H", "omp_min": omp_min, "kernels": functions[form],
+            }  # fmt: skip
             header = "kernels" if form == "scalar" else form
-            files[f"c/{stem}.h"] = render_template(
-                self.template_dir, f"{header}.h.jinja", "//", **view
-            )
-            source = "batch.c.jinja" if form == "batch" else "source.c.jinja"
-            files[f"c/{stem}.c"] = render_template(self.template_dir, source, "//", **view)
+            source = "batch" if form == "batch" else "source"
+            for ext, template in (("h", f"{header}.h.jinja"), ("c", f"{source}.c.jinja")):
+                files[f"c/{stem}.{ext}"] = render_template(
+                    self.template_dir, template, "//", "", **layout
+                )
         return Emission(files, entries)

@@ -2,6 +2,9 @@
 check of an argument's type (decided when Numba compiles, so it costs nothing at
 run time), and the lazy construction of the generalized ufuncs of ``batch``."""
 
+from collections.abc import Callable, Mapping
+from typing import Any
+
 import numba
 import numpy as np
 from numba import types
@@ -21,20 +24,20 @@ VARIANTS = {
 }
 
 
-def vector(x):
+def vector(x: Any) -> bool:
     """Whether ``x`` is a one-dimensional float64 array (in Python: always; under
     Numba the answer is a constant of the argument's type)."""
     return True
 
 
 @overload(vector)
-def _vector(x):
+def _vector(x):  # type: ignore[no-untyped-def] # numba: the typing and the lambdas' names must agree
     ok = isinstance(x, types.Array) and x.ndim == 1 and x.dtype == types.float64
     return (lambda x: True) if ok else (lambda x: False)
 
 
 @jit
-def sign(x):
+def sign(x: float) -> bool:
     """Whether ``x`` is exactly +1 or -1 (the arrays are float, so no boolean)."""
     return x == 1.0 or x == -1.0
 
@@ -43,21 +46,25 @@ class BatchKernel:
     """A gufunc whose output layouts no input has, called as if it had none:
     the shape templates Numba needs are supplied here."""
 
-    def __init__(self, name, signature, gufunc, templates, doc):
+    def __init__(
+        self, name: str, signature: str, gufunc: Any, templates: tuple[Any, ...], doc: str | None
+    ) -> None:
         self.__name__ = name
         self.__doc__ = doc
         self.signature = signature
         self.gufunc = gufunc
         self._templates = templates
 
-    def __call__(self, *args, **kwargs):
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
         return self.gufunc(*args, *self._templates, **kwargs)
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         return f"<batch kernel {self.__name__} {self.signature}>"
 
 
-def build(kernels, keep, name, dtype, parallel):
+def build(
+    kernels: Mapping[str, Any], keep: list[Any], name: str, dtype: str, parallel: bool
+) -> Any:
     """The gufunc of kernel ``name`` in ``dtype`` ("f64" or "f32").
 
     Args:
@@ -86,13 +93,15 @@ def build(kernels, keep, name, dtype, parallel):
     )
 
 
-def lazy_namespace(module_globals, kernels):
+def lazy_namespace(
+    module_globals: dict[str, Any], kernels: Mapping[str, Any]
+) -> tuple[list[str], Callable[[str], Any], Callable[[], list[str]]]:
     """``__all__``, ``__getattr__`` and ``__dir__`` for a module of gufuncs built
     (and cached on disk) the first time each is used."""
-    keep = []
+    keep: list[Any] = []
     names = [name + suffix for name in kernels for suffix in VARIANTS]
 
-    def __getattr__(attr):  # noqa: N807 - the module attribute hook
+    def __getattr__(attr: str) -> Any:  # noqa: N807 - the module attribute hook
         for suffix in sorted(VARIANTS, key=len, reverse=True):
             name = attr[: len(attr) - len(suffix)] if suffix else attr
             if attr.endswith(suffix) and name in kernels:
@@ -101,7 +110,7 @@ def lazy_namespace(module_globals, kernels):
                 return kernel
         raise AttributeError(f"module {module_globals['__name__']!r} has no attribute {attr!r}")
 
-    def __dir__():  # noqa: N807 - the module attribute hook
+    def __dir__() -> list[str]:  # noqa: N807 - the module attribute hook
         return sorted(set(module_globals) | set(names))
 
     return names, __getattr__, __dir__

@@ -3,9 +3,10 @@ root (NaN or inf, as in C and Numba, instead of an exception) and the check of
 an argument before any element of it is touched."""
 
 import math
+from typing import Any
 
 
-def div(a, b):
+def div(a: float, b: float) -> float:
     """a / b with IEEE 754 semantics: a zero divisor gives inf or NaN, not an error."""
     if b != 0.0:
         return a / b
@@ -14,12 +15,12 @@ def div(a, b):
     return math.copysign(math.inf, a) * math.copysign(1.0, b)
 
 
-def sqrt(a):
+def sqrt(a: float) -> float:
     """math.sqrt, but NaN for a negative argument, as in C."""
     return math.sqrt(a) if a >= 0.0 else math.nan
 
 
-def vector(x):
+def vector(x: Any) -> bool:
     """Whether ``x`` can hold a kernel's values: a sequence, or a one-dimensional
     array of floating-point values (an integer array would truncate what is written)."""
     dtype = getattr(x, "dtype", None)
@@ -28,6 +29,6 @@ def vector(x):
     return dtype.kind == "f" and getattr(x, "ndim", 1) == 1
 
 
-def sign(x):
+def sign(x: Any) -> bool:
     """Whether ``x`` is exactly +1 or -1 (a boolean is not: ``True == 1.0``)."""
     return not isinstance(x, bool) and (x == 1.0 or x == -1.0)
