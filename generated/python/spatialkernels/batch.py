@@ -10,47 +10,29 @@ Each kernel ``k`` of ``spatialkernels.numba`` has four batched forms here, built
 
 They broadcast like numpy ufuncs (one transform against N points, N against N,
 any leading dimensions), take ``out=``, and work with ``dask.array.apply_gufunc``
-(give it ``k.signature``). They are numpy ufunc objects (``np.ufunc``). The last axis of each operand is its layout, as in
-the scalar kernels; its name in the signature is the layout's:
-``ht_apply.signature == "(ht),(vec3)->(vec3)"``. A last axis of the wrong
-size raises ValueError naming the layout expected. Divisions follow IEEE 754
-(a zero operator gives NaN), as in the scalar kernels.
+(give it ``k.signature``). They are numpy ufunc objects (``np.ufunc``). The last
+axis of each operand is its layout, as in the scalar kernels; its name in the
+signature is the layout's: ``ht_apply.signature == "(ht),(vec3)->(vec3)"``. A
+last axis of the wrong size raises ValueError naming the layout expected.
+Divisions follow IEEE 754 (a zero operator gives NaN), as in the scalar kernels.
 
 Each element is the scalar kernel's body, unchanged: the cost per element is
 the one its docstring states.
 
 A kernel whose output layout is none of its inputs' (``ht_from_qv``: QV in,
-HT out) is a :class:`BatchKernel`, a thin wrapper over a gufunc that takes one
-shape template per such output (Numba requires every output dimension to be
-named by an input); it allocates, broadcasts and takes ``out=`` the same way.
+HT out) is a ``BatchKernel``, a thin wrapper over a gufunc that takes one shape
+template per such output (Numba requires every output dimension to be named by
+an input); it allocates, broadcasts and takes ``out=`` the same way.
 """
 
 import math
 
-import numba
 import numpy as np
 
+from ._jit import lazy_namespace
+from ._jit import sign as _sign
+
 _F = np.float32
-_COMPILED = []
-_TYPES = {"f64": "float64", "f32": "float32"}
-
-
-class BatchKernel:
-    """A gufunc whose output layouts no input has, called as if it had none:
-    the shape templates are supplied here."""
-
-    def __init__(self, name, signature, gufunc, templates, doc):
-        self.__name__ = name
-        self.__doc__ = doc
-        self.signature = signature
-        self.gufunc = gufunc
-        self._templates = templates
-
-    def __call__(self, *args, **kwargs):
-        return self.gufunc(*args, *self._templates, **kwargs)
-
-    def __repr__(self):
-        return f"<spatialkernels.batch kernel {self.__name__} {self.signature}>"
 
 
 def _ht_apply(T, v, out):
@@ -64,73 +46,75 @@ def _ht_apply(T, v, out):
     Cost per element (paper convention): 15 mul, 12 add.
     """
     if T.shape[0] != 9 or v.shape[0] != 3:
-        raise ValueError("ht_apply: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]; v: (..., 3) Vec3 [x, y, z]")
-    t0 = T[0] * v[1]
-    t1 = T[3] * v[2]
-    t2 = T[1] * T[5]
-    t3 = T[2] * T[4]
-    t4 = t2 - t3
-    t5 = v[0] * t4
-    t6 = T[6] + t1
-    t7 = t0 + t6
-    t8 = t5 + t7
-    t9 = T[1] * v[1]
-    t10 = T[4] * v[2]
-    t11 = T[2] * T[3]
-    t12 = T[0] * T[5]
-    t13 = t11 - t12
-    t14 = v[0] * t13
-    t15 = T[7] + t10
-    t16 = t9 + t15
-    t17 = t14 + t16
-    t18 = T[2] * v[1]
-    t19 = T[5] * v[2]
-    t20 = T[0] * T[4]
-    t21 = T[1] * T[3]
-    t22 = t20 - t21
-    t23 = v[0] * t22
-    t24 = T[8] + t19
-    t25 = t18 + t24
-    t26 = t23 + t25
-    out[0] = t8
-    out[1] = t17
-    out[2] = t26
+        raise ValueError('ht_apply: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]; v: (..., 3) Vec3 [x, y, z]')
+    _t0 = T[0] * v[1]
+    _t1 = T[3] * v[2]
+    _t2 = T[1] * T[5]
+    _t3 = T[2] * T[4]
+    _t4 = _t2 - _t3
+    _t5 = v[0] * _t4
+    _t6 = T[6] + _t1
+    _t7 = _t0 + _t6
+    _t8 = _t5 + _t7
+    _t9 = T[1] * v[1]
+    _t10 = T[4] * v[2]
+    _t11 = T[2] * T[3]
+    _t12 = T[0] * T[5]
+    _t13 = _t11 - _t12
+    _t14 = v[0] * _t13
+    _t15 = T[7] + _t10
+    _t16 = _t9 + _t15
+    _t17 = _t14 + _t16
+    _t18 = T[2] * v[1]
+    _t19 = T[5] * v[2]
+    _t20 = T[0] * T[4]
+    _t21 = T[1] * T[3]
+    _t22 = _t20 - _t21
+    _t23 = v[0] * _t22
+    _t24 = T[8] + _t19
+    _t25 = _t18 + _t24
+    _t26 = _t23 + _t25
+    out[0] = _t8
+    out[1] = _t17
+    out[2] = _t26
 
 
 def _ht_apply_f32(T, v, out):
-    """ht_apply_f32: ht_apply in float32 arithmetic."""
+    """
+    ht_apply_f32: ht_apply in float32 arithmetic.
+    """
     if T.shape[0] != 9 or v.shape[0] != 3:
-        raise ValueError("ht_apply: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]; v: (..., 3) Vec3 [x, y, z] (float32)")
-    t0 = T[0] * v[1]
-    t1 = T[3] * v[2]
-    t2 = T[1] * T[5]
-    t3 = T[2] * T[4]
-    t4 = t2 - t3
-    t5 = v[0] * t4
-    t6 = T[6] + t1
-    t7 = t0 + t6
-    t8 = t5 + t7
-    t9 = T[1] * v[1]
-    t10 = T[4] * v[2]
-    t11 = T[2] * T[3]
-    t12 = T[0] * T[5]
-    t13 = t11 - t12
-    t14 = v[0] * t13
-    t15 = T[7] + t10
-    t16 = t9 + t15
-    t17 = t14 + t16
-    t18 = T[2] * v[1]
-    t19 = T[5] * v[2]
-    t20 = T[0] * T[4]
-    t21 = T[1] * T[3]
-    t22 = t20 - t21
-    t23 = v[0] * t22
-    t24 = T[8] + t19
-    t25 = t18 + t24
-    t26 = t23 + t25
-    out[0] = t8
-    out[1] = t17
-    out[2] = t26
+        raise ValueError('ht_apply: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]; v: (..., 3) Vec3 [x, y, z] (float32)')
+    _t0 = T[0] * v[1]
+    _t1 = T[3] * v[2]
+    _t2 = T[1] * T[5]
+    _t3 = T[2] * T[4]
+    _t4 = _t2 - _t3
+    _t5 = v[0] * _t4
+    _t6 = T[6] + _t1
+    _t7 = _t0 + _t6
+    _t8 = _t5 + _t7
+    _t9 = T[1] * v[1]
+    _t10 = T[4] * v[2]
+    _t11 = T[2] * T[3]
+    _t12 = T[0] * T[5]
+    _t13 = _t11 - _t12
+    _t14 = v[0] * _t13
+    _t15 = T[7] + _t10
+    _t16 = _t9 + _t15
+    _t17 = _t14 + _t16
+    _t18 = T[2] * v[1]
+    _t19 = T[5] * v[2]
+    _t20 = T[0] * T[4]
+    _t21 = T[1] * T[3]
+    _t22 = _t20 - _t21
+    _t23 = v[0] * _t22
+    _t24 = T[8] + _t19
+    _t25 = _t18 + _t24
+    _t26 = _t23 + _t25
+    out[0] = _t8
+    out[1] = _t17
+    out[2] = _t26
 
 
 def _ht_compose(T, U, out):
@@ -144,145 +128,147 @@ def _ht_compose(T, U, out):
     Cost per element (paper convention): 33 mul, 24 add.
     """
     if T.shape[0] != 9 or U.shape[0] != 9:
-        raise ValueError("ht_compose: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]; U: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]")
-    t0 = T[1] * T[5]
-    t1 = T[2] * T[4]
-    t2 = t0 - t1
-    t3 = U[0] * t2
-    t4 = T[0] * U[1]
-    t5 = T[3] * U[2]
-    t6 = t5 + t4
-    t7 = t6 + t3
-    t8 = T[2] * T[3]
-    t9 = T[0] * T[5]
-    t10 = t8 - t9
-    t11 = U[0] * t10
-    t12 = T[1] * U[1]
-    t13 = T[4] * U[2]
-    t14 = t13 + t12
-    t15 = t14 + t11
-    t16 = T[0] * T[4]
-    t17 = T[1] * T[3]
-    t18 = t16 - t17
-    t19 = U[0] * t18
-    t20 = T[2] * U[1]
-    t21 = T[5] * U[2]
-    t22 = t21 + t20
-    t23 = t22 + t19
-    t24 = U[3] * t2
-    t25 = T[0] * U[4]
-    t26 = T[3] * U[5]
-    t27 = t26 + t25
-    t28 = t27 + t24
-    t29 = U[3] * t10
-    t30 = T[1] * U[4]
-    t31 = T[4] * U[5]
-    t32 = t31 + t30
-    t33 = t32 + t29
-    t34 = U[3] * t18
-    t35 = T[2] * U[4]
-    t36 = T[5] * U[5]
-    t37 = t36 + t35
-    t38 = t37 + t34
-    t39 = U[6] * t2
-    t40 = T[0] * U[7]
-    t41 = T[3] * U[8]
-    t42 = T[6] + t41
-    t43 = t40 + t42
-    t44 = t39 + t43
-    t45 = U[6] * t10
-    t46 = T[1] * U[7]
-    t47 = T[4] * U[8]
-    t48 = T[7] + t47
-    t49 = t46 + t48
-    t50 = t45 + t49
-    t51 = U[6] * t18
-    t52 = T[2] * U[7]
-    t53 = T[5] * U[8]
-    t54 = T[8] + t53
-    t55 = t52 + t54
-    t56 = t51 + t55
-    out[0] = t7
-    out[1] = t15
-    out[2] = t23
-    out[3] = t28
-    out[4] = t33
-    out[5] = t38
-    out[6] = t44
-    out[7] = t50
-    out[8] = t56
+        raise ValueError('ht_compose: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]; U: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]')
+    _t0 = T[1] * T[5]
+    _t1 = T[2] * T[4]
+    _t2 = _t0 - _t1
+    _t3 = U[0] * _t2
+    _t4 = T[0] * U[1]
+    _t5 = T[3] * U[2]
+    _t6 = _t5 + _t4
+    _t7 = _t6 + _t3
+    _t8 = T[2] * T[3]
+    _t9 = T[0] * T[5]
+    _t10 = _t8 - _t9
+    _t11 = U[0] * _t10
+    _t12 = T[1] * U[1]
+    _t13 = T[4] * U[2]
+    _t14 = _t13 + _t12
+    _t15 = _t14 + _t11
+    _t16 = T[0] * T[4]
+    _t17 = T[1] * T[3]
+    _t18 = _t16 - _t17
+    _t19 = U[0] * _t18
+    _t20 = T[2] * U[1]
+    _t21 = T[5] * U[2]
+    _t22 = _t21 + _t20
+    _t23 = _t22 + _t19
+    _t24 = U[3] * _t2
+    _t25 = T[0] * U[4]
+    _t26 = T[3] * U[5]
+    _t27 = _t26 + _t25
+    _t28 = _t27 + _t24
+    _t29 = U[3] * _t10
+    _t30 = T[1] * U[4]
+    _t31 = T[4] * U[5]
+    _t32 = _t31 + _t30
+    _t33 = _t32 + _t29
+    _t34 = U[3] * _t18
+    _t35 = T[2] * U[4]
+    _t36 = T[5] * U[5]
+    _t37 = _t36 + _t35
+    _t38 = _t37 + _t34
+    _t39 = U[6] * _t2
+    _t40 = T[0] * U[7]
+    _t41 = T[3] * U[8]
+    _t42 = T[6] + _t41
+    _t43 = _t40 + _t42
+    _t44 = _t39 + _t43
+    _t45 = U[6] * _t10
+    _t46 = T[1] * U[7]
+    _t47 = T[4] * U[8]
+    _t48 = T[7] + _t47
+    _t49 = _t46 + _t48
+    _t50 = _t45 + _t49
+    _t51 = U[6] * _t18
+    _t52 = T[2] * U[7]
+    _t53 = T[5] * U[8]
+    _t54 = T[8] + _t53
+    _t55 = _t52 + _t54
+    _t56 = _t51 + _t55
+    out[0] = _t7
+    out[1] = _t15
+    out[2] = _t23
+    out[3] = _t28
+    out[4] = _t33
+    out[5] = _t38
+    out[6] = _t44
+    out[7] = _t50
+    out[8] = _t56
 
 
 def _ht_compose_f32(T, U, out):
-    """ht_compose_f32: ht_compose in float32 arithmetic."""
+    """
+    ht_compose_f32: ht_compose in float32 arithmetic.
+    """
     if T.shape[0] != 9 or U.shape[0] != 9:
-        raise ValueError("ht_compose: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]; U: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz] (float32)")
-    t0 = T[1] * T[5]
-    t1 = T[2] * T[4]
-    t2 = t0 - t1
-    t3 = U[0] * t2
-    t4 = T[0] * U[1]
-    t5 = T[3] * U[2]
-    t6 = t5 + t4
-    t7 = t6 + t3
-    t8 = T[2] * T[3]
-    t9 = T[0] * T[5]
-    t10 = t8 - t9
-    t11 = U[0] * t10
-    t12 = T[1] * U[1]
-    t13 = T[4] * U[2]
-    t14 = t13 + t12
-    t15 = t14 + t11
-    t16 = T[0] * T[4]
-    t17 = T[1] * T[3]
-    t18 = t16 - t17
-    t19 = U[0] * t18
-    t20 = T[2] * U[1]
-    t21 = T[5] * U[2]
-    t22 = t21 + t20
-    t23 = t22 + t19
-    t24 = U[3] * t2
-    t25 = T[0] * U[4]
-    t26 = T[3] * U[5]
-    t27 = t26 + t25
-    t28 = t27 + t24
-    t29 = U[3] * t10
-    t30 = T[1] * U[4]
-    t31 = T[4] * U[5]
-    t32 = t31 + t30
-    t33 = t32 + t29
-    t34 = U[3] * t18
-    t35 = T[2] * U[4]
-    t36 = T[5] * U[5]
-    t37 = t36 + t35
-    t38 = t37 + t34
-    t39 = U[6] * t2
-    t40 = T[0] * U[7]
-    t41 = T[3] * U[8]
-    t42 = T[6] + t41
-    t43 = t40 + t42
-    t44 = t39 + t43
-    t45 = U[6] * t10
-    t46 = T[1] * U[7]
-    t47 = T[4] * U[8]
-    t48 = T[7] + t47
-    t49 = t46 + t48
-    t50 = t45 + t49
-    t51 = U[6] * t18
-    t52 = T[2] * U[7]
-    t53 = T[5] * U[8]
-    t54 = T[8] + t53
-    t55 = t52 + t54
-    t56 = t51 + t55
-    out[0] = t7
-    out[1] = t15
-    out[2] = t23
-    out[3] = t28
-    out[4] = t33
-    out[5] = t38
-    out[6] = t44
-    out[7] = t50
-    out[8] = t56
+        raise ValueError('ht_compose: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]; U: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz] (float32)')
+    _t0 = T[1] * T[5]
+    _t1 = T[2] * T[4]
+    _t2 = _t0 - _t1
+    _t3 = U[0] * _t2
+    _t4 = T[0] * U[1]
+    _t5 = T[3] * U[2]
+    _t6 = _t5 + _t4
+    _t7 = _t6 + _t3
+    _t8 = T[2] * T[3]
+    _t9 = T[0] * T[5]
+    _t10 = _t8 - _t9
+    _t11 = U[0] * _t10
+    _t12 = T[1] * U[1]
+    _t13 = T[4] * U[2]
+    _t14 = _t13 + _t12
+    _t15 = _t14 + _t11
+    _t16 = T[0] * T[4]
+    _t17 = T[1] * T[3]
+    _t18 = _t16 - _t17
+    _t19 = U[0] * _t18
+    _t20 = T[2] * U[1]
+    _t21 = T[5] * U[2]
+    _t22 = _t21 + _t20
+    _t23 = _t22 + _t19
+    _t24 = U[3] * _t2
+    _t25 = T[0] * U[4]
+    _t26 = T[3] * U[5]
+    _t27 = _t26 + _t25
+    _t28 = _t27 + _t24
+    _t29 = U[3] * _t10
+    _t30 = T[1] * U[4]
+    _t31 = T[4] * U[5]
+    _t32 = _t31 + _t30
+    _t33 = _t32 + _t29
+    _t34 = U[3] * _t18
+    _t35 = T[2] * U[4]
+    _t36 = T[5] * U[5]
+    _t37 = _t36 + _t35
+    _t38 = _t37 + _t34
+    _t39 = U[6] * _t2
+    _t40 = T[0] * U[7]
+    _t41 = T[3] * U[8]
+    _t42 = T[6] + _t41
+    _t43 = _t40 + _t42
+    _t44 = _t39 + _t43
+    _t45 = U[6] * _t10
+    _t46 = T[1] * U[7]
+    _t47 = T[4] * U[8]
+    _t48 = T[7] + _t47
+    _t49 = _t46 + _t48
+    _t50 = _t45 + _t49
+    _t51 = U[6] * _t18
+    _t52 = T[2] * U[7]
+    _t53 = T[5] * U[8]
+    _t54 = T[8] + _t53
+    _t55 = _t52 + _t54
+    _t56 = _t51 + _t55
+    out[0] = _t7
+    out[1] = _t15
+    out[2] = _t23
+    out[3] = _t28
+    out[4] = _t33
+    out[5] = _t38
+    out[6] = _t44
+    out[7] = _t50
+    out[8] = _t56
 
 
 def _ht_inverse(T, out):
@@ -295,85 +281,87 @@ def _ht_inverse(T, out):
     Cost per element (paper convention): 15 mul, 9 add.
     """
     if T.shape[0] != 9:
-        raise ValueError("ht_inverse: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]")
-    t0 = T[2] * T[3]
-    t1 = T[0] * T[5]
-    t2 = t0 - t1
-    t3 = T[0] * T[4]
-    t4 = T[1] * T[3]
-    t5 = t3 - t4
-    t6 = T[7] * t2
-    t7 = T[8] * t5
-    t8 = T[1] * T[5]
-    t9 = T[2] * T[4]
-    t10 = t8 - t9
-    t11 = T[6] * t10
-    t12 = t11 + t6
-    t13 = t7 + t12
-    t14 = T[0] * T[6]
-    t15 = T[1] * T[7]
-    t16 = T[2] * T[8]
-    t17 = t16 + t14
-    t18 = t15 + t17
-    t19 = T[3] * T[6]
-    t20 = T[4] * T[7]
-    t21 = T[5] * T[8]
-    t22 = t21 + t19
-    t23 = t20 + t22
-    t24 = -t13
-    t25 = -t18
-    t26 = -t23
-    out[0] = t2
+        raise ValueError('ht_inverse: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]')
+    _t0 = T[2] * T[3]
+    _t1 = T[0] * T[5]
+    _t2 = _t0 - _t1
+    _t3 = T[0] * T[4]
+    _t4 = T[1] * T[3]
+    _t5 = _t3 - _t4
+    _t6 = T[7] * _t2
+    _t7 = T[8] * _t5
+    _t8 = T[1] * T[5]
+    _t9 = T[2] * T[4]
+    _t10 = _t8 - _t9
+    _t11 = T[6] * _t10
+    _t12 = _t11 + _t6
+    _t13 = _t7 + _t12
+    _t14 = T[0] * T[6]
+    _t15 = T[1] * T[7]
+    _t16 = T[2] * T[8]
+    _t17 = _t16 + _t14
+    _t18 = _t15 + _t17
+    _t19 = T[3] * T[6]
+    _t20 = T[4] * T[7]
+    _t21 = T[5] * T[8]
+    _t22 = _t21 + _t19
+    _t23 = _t20 + _t22
+    _t24 = -_t13
+    _t25 = -_t18
+    _t26 = -_t23
+    out[0] = _t2
     out[1] = T[1]
     out[2] = T[4]
-    out[3] = t5
+    out[3] = _t5
     out[4] = T[2]
     out[5] = T[5]
-    out[6] = t24
-    out[7] = t25
-    out[8] = t26
+    out[6] = _t24
+    out[7] = _t25
+    out[8] = _t26
 
 
 def _ht_inverse_f32(T, out):
-    """ht_inverse_f32: ht_inverse in float32 arithmetic."""
+    """
+    ht_inverse_f32: ht_inverse in float32 arithmetic.
+    """
     if T.shape[0] != 9:
-        raise ValueError("ht_inverse: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz] (float32)")
-    t0 = T[2] * T[3]
-    t1 = T[0] * T[5]
-    t2 = t0 - t1
-    t3 = T[0] * T[4]
-    t4 = T[1] * T[3]
-    t5 = t3 - t4
-    t6 = T[7] * t2
-    t7 = T[8] * t5
-    t8 = T[1] * T[5]
-    t9 = T[2] * T[4]
-    t10 = t8 - t9
-    t11 = T[6] * t10
-    t12 = t11 + t6
-    t13 = t7 + t12
-    t14 = T[0] * T[6]
-    t15 = T[1] * T[7]
-    t16 = T[2] * T[8]
-    t17 = t16 + t14
-    t18 = t15 + t17
-    t19 = T[3] * T[6]
-    t20 = T[4] * T[7]
-    t21 = T[5] * T[8]
-    t22 = t21 + t19
-    t23 = t20 + t22
-    t24 = -t13
-    t25 = -t18
-    t26 = -t23
-    out[0] = t2
+        raise ValueError('ht_inverse: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz] (float32)')
+    _t0 = T[2] * T[3]
+    _t1 = T[0] * T[5]
+    _t2 = _t0 - _t1
+    _t3 = T[0] * T[4]
+    _t4 = T[1] * T[3]
+    _t5 = _t3 - _t4
+    _t6 = T[7] * _t2
+    _t7 = T[8] * _t5
+    _t8 = T[1] * T[5]
+    _t9 = T[2] * T[4]
+    _t10 = _t8 - _t9
+    _t11 = T[6] * _t10
+    _t12 = _t11 + _t6
+    _t13 = _t7 + _t12
+    _t14 = T[0] * T[6]
+    _t15 = T[1] * T[7]
+    _t16 = T[2] * T[8]
+    _t17 = _t16 + _t14
+    _t18 = _t15 + _t17
+    _t19 = T[3] * T[6]
+    _t20 = T[4] * T[7]
+    _t21 = T[5] * T[8]
+    _t22 = _t21 + _t19
+    _t23 = _t20 + _t22
+    _t24 = -_t13
+    _t25 = -_t18
+    _t26 = -_t23
+    out[0] = _t2
     out[1] = T[1]
     out[2] = T[4]
-    out[3] = t5
+    out[3] = _t5
     out[4] = T[2]
     out[5] = T[5]
-    out[6] = t24
-    out[7] = t25
-    out[8] = t26
+    out[6] = _t24
+    out[7] = _t25
+    out[8] = _t26
 
 
 def _ht_normalize(T, out):
@@ -386,124 +374,126 @@ def _ht_normalize(T, out):
     Cost per element (paper convention): 30 mul, 16 add, 2 sqrt.
     """
     if T.shape[0] != 9:
-        raise ValueError("ht_normalize: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]")
-    t0 = T[0] * T[4]
-    t1 = T[1] * T[3]
-    t2 = t0 - t1
-    t3 = T[0] * t2
-    t4 = T[1] * T[5]
-    t5 = T[2] * T[4]
-    t6 = t4 - t5
-    t7 = T[2] * t6
-    t8 = T[4] + t3
-    t9 = t8 - t7
-    t10 = t2 * t9
-    t11 = T[2] * T[3]
-    t12 = T[0] * T[5]
-    t13 = t11 - t12
-    t14 = T[1] * t6
-    t15 = T[0] * t13
-    t16 = T[5] + t14
-    t17 = t16 - t15
-    t18 = t13 * t17
-    t19 = t10 - t18
-    t20 = t19 * t19
-    t21 = t6 * t17
-    t22 = T[2] * t13
-    t23 = T[1] * t2
-    t24 = T[3] + t22
-    t25 = t24 - t23
-    t26 = t2 * t25
-    t27 = t21 - t26
-    t28 = t27 * t27
-    t29 = t13 * t25
-    t30 = t6 * t9
-    t31 = t29 - t30
-    t32 = t31 * t31
-    t33 = t32 + t20
-    t34 = t28 + t33
-    t35 = math.sqrt(t34)
-    t36 = t19 / t35
-    t37 = t27 / t35
-    t38 = t31 / t35
-    t39 = t9 * t9
-    t40 = t17 * t17
-    t41 = t25 * t25
-    t42 = t41 + t39
-    t43 = t40 + t42
-    t44 = math.sqrt(t43)
-    t45 = t25 / t44
-    t46 = t9 / t44
-    t47 = t17 / t44
-    out[0] = t36
-    out[1] = t37
-    out[2] = t38
-    out[3] = t45
-    out[4] = t46
-    out[5] = t47
+        raise ValueError('ht_normalize: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]')
+    _t0 = T[0] * T[4]
+    _t1 = T[1] * T[3]
+    _t2 = _t0 - _t1
+    _t3 = T[0] * _t2
+    _t4 = T[1] * T[5]
+    _t5 = T[2] * T[4]
+    _t6 = _t4 - _t5
+    _t7 = T[2] * _t6
+    _t8 = T[4] + _t3
+    _t9 = _t8 - _t7
+    _t10 = _t2 * _t9
+    _t11 = T[2] * T[3]
+    _t12 = T[0] * T[5]
+    _t13 = _t11 - _t12
+    _t14 = T[1] * _t6
+    _t15 = T[0] * _t13
+    _t16 = T[5] + _t14
+    _t17 = _t16 - _t15
+    _t18 = _t13 * _t17
+    _t19 = _t10 - _t18
+    _t20 = _t19 * _t19
+    _t21 = _t6 * _t17
+    _t22 = T[2] * _t13
+    _t23 = T[1] * _t2
+    _t24 = T[3] + _t22
+    _t25 = _t24 - _t23
+    _t26 = _t2 * _t25
+    _t27 = _t21 - _t26
+    _t28 = _t27 * _t27
+    _t29 = _t13 * _t25
+    _t30 = _t6 * _t9
+    _t31 = _t29 - _t30
+    _t32 = _t31 * _t31
+    _t33 = _t32 + _t20
+    _t34 = _t28 + _t33
+    _t35 = math.sqrt(_t34)
+    _t36 = _t19 / _t35
+    _t37 = _t27 / _t35
+    _t38 = _t31 / _t35
+    _t39 = _t9 * _t9
+    _t40 = _t17 * _t17
+    _t41 = _t25 * _t25
+    _t42 = _t41 + _t39
+    _t43 = _t40 + _t42
+    _t44 = math.sqrt(_t43)
+    _t45 = _t25 / _t44
+    _t46 = _t9 / _t44
+    _t47 = _t17 / _t44
+    out[0] = _t36
+    out[1] = _t37
+    out[2] = _t38
+    out[3] = _t45
+    out[4] = _t46
+    out[5] = _t47
     out[6] = T[6]
     out[7] = T[7]
     out[8] = T[8]
 
 
 def _ht_normalize_f32(T, out):
-    """ht_normalize_f32: ht_normalize in float32 arithmetic."""
+    """
+    ht_normalize_f32: ht_normalize in float32 arithmetic.
+    """
     if T.shape[0] != 9:
-        raise ValueError("ht_normalize: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz] (float32)")
-    t0 = T[0] * T[4]
-    t1 = T[1] * T[3]
-    t2 = t0 - t1
-    t3 = T[0] * t2
-    t4 = T[1] * T[5]
-    t5 = T[2] * T[4]
-    t6 = t4 - t5
-    t7 = T[2] * t6
-    t8 = T[4] + t3
-    t9 = t8 - t7
-    t10 = t2 * t9
-    t11 = T[2] * T[3]
-    t12 = T[0] * T[5]
-    t13 = t11 - t12
-    t14 = T[1] * t6
-    t15 = T[0] * t13
-    t16 = T[5] + t14
-    t17 = t16 - t15
-    t18 = t13 * t17
-    t19 = t10 - t18
-    t20 = t19 * t19
-    t21 = t6 * t17
-    t22 = T[2] * t13
-    t23 = T[1] * t2
-    t24 = T[3] + t22
-    t25 = t24 - t23
-    t26 = t2 * t25
-    t27 = t21 - t26
-    t28 = t27 * t27
-    t29 = t13 * t25
-    t30 = t6 * t9
-    t31 = t29 - t30
-    t32 = t31 * t31
-    t33 = t32 + t20
-    t34 = t28 + t33
-    t35 = np.sqrt(t34)
-    t36 = t19 / t35
-    t37 = t27 / t35
-    t38 = t31 / t35
-    t39 = t9 * t9
-    t40 = t17 * t17
-    t41 = t25 * t25
-    t42 = t41 + t39
-    t43 = t40 + t42
-    t44 = np.sqrt(t43)
-    t45 = t25 / t44
-    t46 = t9 / t44
-    t47 = t17 / t44
-    out[0] = t36
-    out[1] = t37
-    out[2] = t38
-    out[3] = t45
-    out[4] = t46
-    out[5] = t47
+        raise ValueError('ht_normalize: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz] (float32)')
+    _t0 = T[0] * T[4]
+    _t1 = T[1] * T[3]
+    _t2 = _t0 - _t1
+    _t3 = T[0] * _t2
+    _t4 = T[1] * T[5]
+    _t5 = T[2] * T[4]
+    _t6 = _t4 - _t5
+    _t7 = T[2] * _t6
+    _t8 = T[4] + _t3
+    _t9 = _t8 - _t7
+    _t10 = _t2 * _t9
+    _t11 = T[2] * T[3]
+    _t12 = T[0] * T[5]
+    _t13 = _t11 - _t12
+    _t14 = T[1] * _t6
+    _t15 = T[0] * _t13
+    _t16 = T[5] + _t14
+    _t17 = _t16 - _t15
+    _t18 = _t13 * _t17
+    _t19 = _t10 - _t18
+    _t20 = _t19 * _t19
+    _t21 = _t6 * _t17
+    _t22 = T[2] * _t13
+    _t23 = T[1] * _t2
+    _t24 = T[3] + _t22
+    _t25 = _t24 - _t23
+    _t26 = _t2 * _t25
+    _t27 = _t21 - _t26
+    _t28 = _t27 * _t27
+    _t29 = _t13 * _t25
+    _t30 = _t6 * _t9
+    _t31 = _t29 - _t30
+    _t32 = _t31 * _t31
+    _t33 = _t32 + _t20
+    _t34 = _t28 + _t33
+    _t35 = np.sqrt(_t34)
+    _t36 = _t19 / _t35
+    _t37 = _t27 / _t35
+    _t38 = _t31 / _t35
+    _t39 = _t9 * _t9
+    _t40 = _t17 * _t17
+    _t41 = _t25 * _t25
+    _t42 = _t41 + _t39
+    _t43 = _t40 + _t42
+    _t44 = np.sqrt(_t43)
+    _t45 = _t25 / _t44
+    _t46 = _t9 / _t44
+    _t47 = _t17 / _t44
+    out[0] = _t36
+    out[1] = _t37
+    out[2] = _t38
+    out[3] = _t45
+    out[4] = _t46
+    out[5] = _t47
     out[6] = T[6]
     out[7] = T[7]
     out[8] = T[8]
@@ -520,169 +510,171 @@ def _ht_apply_normalized(T, v, out):
     Cost per element (paper convention): 45 mul, 28 add, 2 sqrt.
     """
     if T.shape[0] != 9 or v.shape[0] != 3:
-        raise ValueError("ht_apply_normalized: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]; v: (..., 3) Vec3 [x, y, z]")
-    t0 = T[0] * T[4]
-    t1 = T[1] * T[3]
-    t2 = t0 - t1
-    t3 = T[0] * t2
-    t4 = T[1] * T[5]
-    t5 = T[2] * T[4]
-    t6 = t4 - t5
-    t7 = T[2] * t6
-    t8 = T[4] + t3
-    t9 = t8 - t7
-    t10 = t2 * t9
-    t11 = T[2] * T[3]
-    t12 = T[0] * T[5]
-    t13 = t11 - t12
-    t14 = T[1] * t6
-    t15 = T[0] * t13
-    t16 = T[5] + t14
-    t17 = t16 - t15
-    t18 = t13 * t17
-    t19 = t10 - t18
-    t20 = t19 * t19
-    t21 = t6 * t17
-    t22 = T[2] * t13
-    t23 = T[1] * t2
-    t24 = T[3] + t22
-    t25 = t24 - t23
-    t26 = t2 * t25
-    t27 = t21 - t26
-    t28 = t27 * t27
-    t29 = t13 * t25
-    t30 = t6 * t9
-    t31 = t29 - t30
-    t32 = t31 * t31
-    t33 = t32 + t20
-    t34 = t28 + t33
-    t35 = math.sqrt(t34)
-    t36 = t19 / t35
-    t37 = v[1] * t36
-    t38 = t9 * t9
-    t39 = t17 * t17
-    t40 = t25 * t25
-    t41 = t40 + t38
-    t42 = t39 + t41
-    t43 = math.sqrt(t42)
-    t44 = t25 / t43
-    t45 = v[2] * t44
-    t46 = t27 / t35
-    t47 = t17 / t43
-    t48 = t47 * t46
-    t49 = t31 / t35
-    t50 = t9 / t43
-    t51 = t50 * t49
-    t52 = t48 - t51
-    t53 = v[0] * t52
-    t54 = T[6] + t45
-    t55 = t54 + t37
-    t56 = t55 + t53
-    t57 = v[1] * t46
-    t58 = v[2] * t50
-    t59 = t44 * t49
-    t60 = t47 * t36
-    t61 = t59 - t60
-    t62 = v[0] * t61
-    t63 = T[7] + t58
-    t64 = t63 + t57
-    t65 = t64 + t62
-    t66 = v[1] * t49
-    t67 = v[2] * t47
-    t68 = t50 * t36
-    t69 = t44 * t46
-    t70 = t68 - t69
-    t71 = v[0] * t70
-    t72 = T[8] + t67
-    t73 = t72 + t66
-    t74 = t73 + t71
-    out[0] = t56
-    out[1] = t65
-    out[2] = t74
+        raise ValueError('ht_apply_normalized: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]; v: (..., 3) Vec3 [x, y, z]')
+    _t0 = T[0] * T[4]
+    _t1 = T[1] * T[3]
+    _t2 = _t0 - _t1
+    _t3 = T[0] * _t2
+    _t4 = T[1] * T[5]
+    _t5 = T[2] * T[4]
+    _t6 = _t4 - _t5
+    _t7 = T[2] * _t6
+    _t8 = T[4] + _t3
+    _t9 = _t8 - _t7
+    _t10 = _t2 * _t9
+    _t11 = T[2] * T[3]
+    _t12 = T[0] * T[5]
+    _t13 = _t11 - _t12
+    _t14 = T[1] * _t6
+    _t15 = T[0] * _t13
+    _t16 = T[5] + _t14
+    _t17 = _t16 - _t15
+    _t18 = _t13 * _t17
+    _t19 = _t10 - _t18
+    _t20 = _t19 * _t19
+    _t21 = _t6 * _t17
+    _t22 = T[2] * _t13
+    _t23 = T[1] * _t2
+    _t24 = T[3] + _t22
+    _t25 = _t24 - _t23
+    _t26 = _t2 * _t25
+    _t27 = _t21 - _t26
+    _t28 = _t27 * _t27
+    _t29 = _t13 * _t25
+    _t30 = _t6 * _t9
+    _t31 = _t29 - _t30
+    _t32 = _t31 * _t31
+    _t33 = _t32 + _t20
+    _t34 = _t28 + _t33
+    _t35 = math.sqrt(_t34)
+    _t36 = _t19 / _t35
+    _t37 = v[1] * _t36
+    _t38 = _t9 * _t9
+    _t39 = _t17 * _t17
+    _t40 = _t25 * _t25
+    _t41 = _t40 + _t38
+    _t42 = _t39 + _t41
+    _t43 = math.sqrt(_t42)
+    _t44 = _t25 / _t43
+    _t45 = v[2] * _t44
+    _t46 = _t27 / _t35
+    _t47 = _t17 / _t43
+    _t48 = _t47 * _t46
+    _t49 = _t31 / _t35
+    _t50 = _t9 / _t43
+    _t51 = _t50 * _t49
+    _t52 = _t48 - _t51
+    _t53 = v[0] * _t52
+    _t54 = T[6] + _t45
+    _t55 = _t54 + _t37
+    _t56 = _t55 + _t53
+    _t57 = v[1] * _t46
+    _t58 = v[2] * _t50
+    _t59 = _t44 * _t49
+    _t60 = _t47 * _t36
+    _t61 = _t59 - _t60
+    _t62 = v[0] * _t61
+    _t63 = T[7] + _t58
+    _t64 = _t63 + _t57
+    _t65 = _t64 + _t62
+    _t66 = v[1] * _t49
+    _t67 = v[2] * _t47
+    _t68 = _t50 * _t36
+    _t69 = _t44 * _t46
+    _t70 = _t68 - _t69
+    _t71 = v[0] * _t70
+    _t72 = T[8] + _t67
+    _t73 = _t72 + _t66
+    _t74 = _t73 + _t71
+    out[0] = _t56
+    out[1] = _t65
+    out[2] = _t74
 
 
 def _ht_apply_normalized_f32(T, v, out):
-    """ht_apply_normalized_f32: ht_apply_normalized in float32 arithmetic."""
+    """
+    ht_apply_normalized_f32: ht_apply_normalized in float32 arithmetic.
+    """
     if T.shape[0] != 9 or v.shape[0] != 3:
-        raise ValueError("ht_apply_normalized: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]; v: (..., 3) Vec3 [x, y, z] (float32)")
-    t0 = T[0] * T[4]
-    t1 = T[1] * T[3]
-    t2 = t0 - t1
-    t3 = T[0] * t2
-    t4 = T[1] * T[5]
-    t5 = T[2] * T[4]
-    t6 = t4 - t5
-    t7 = T[2] * t6
-    t8 = T[4] + t3
-    t9 = t8 - t7
-    t10 = t2 * t9
-    t11 = T[2] * T[3]
-    t12 = T[0] * T[5]
-    t13 = t11 - t12
-    t14 = T[1] * t6
-    t15 = T[0] * t13
-    t16 = T[5] + t14
-    t17 = t16 - t15
-    t18 = t13 * t17
-    t19 = t10 - t18
-    t20 = t19 * t19
-    t21 = t6 * t17
-    t22 = T[2] * t13
-    t23 = T[1] * t2
-    t24 = T[3] + t22
-    t25 = t24 - t23
-    t26 = t2 * t25
-    t27 = t21 - t26
-    t28 = t27 * t27
-    t29 = t13 * t25
-    t30 = t6 * t9
-    t31 = t29 - t30
-    t32 = t31 * t31
-    t33 = t32 + t20
-    t34 = t28 + t33
-    t35 = np.sqrt(t34)
-    t36 = t19 / t35
-    t37 = v[1] * t36
-    t38 = t9 * t9
-    t39 = t17 * t17
-    t40 = t25 * t25
-    t41 = t40 + t38
-    t42 = t39 + t41
-    t43 = np.sqrt(t42)
-    t44 = t25 / t43
-    t45 = v[2] * t44
-    t46 = t27 / t35
-    t47 = t17 / t43
-    t48 = t47 * t46
-    t49 = t31 / t35
-    t50 = t9 / t43
-    t51 = t50 * t49
-    t52 = t48 - t51
-    t53 = v[0] * t52
-    t54 = T[6] + t45
-    t55 = t54 + t37
-    t56 = t55 + t53
-    t57 = v[1] * t46
-    t58 = v[2] * t50
-    t59 = t44 * t49
-    t60 = t47 * t36
-    t61 = t59 - t60
-    t62 = v[0] * t61
-    t63 = T[7] + t58
-    t64 = t63 + t57
-    t65 = t64 + t62
-    t66 = v[1] * t49
-    t67 = v[2] * t47
-    t68 = t50 * t36
-    t69 = t44 * t46
-    t70 = t68 - t69
-    t71 = v[0] * t70
-    t72 = T[8] + t67
-    t73 = t72 + t66
-    t74 = t73 + t71
-    out[0] = t56
-    out[1] = t65
-    out[2] = t74
+        raise ValueError('ht_apply_normalized: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]; v: (..., 3) Vec3 [x, y, z] (float32)')
+    _t0 = T[0] * T[4]
+    _t1 = T[1] * T[3]
+    _t2 = _t0 - _t1
+    _t3 = T[0] * _t2
+    _t4 = T[1] * T[5]
+    _t5 = T[2] * T[4]
+    _t6 = _t4 - _t5
+    _t7 = T[2] * _t6
+    _t8 = T[4] + _t3
+    _t9 = _t8 - _t7
+    _t10 = _t2 * _t9
+    _t11 = T[2] * T[3]
+    _t12 = T[0] * T[5]
+    _t13 = _t11 - _t12
+    _t14 = T[1] * _t6
+    _t15 = T[0] * _t13
+    _t16 = T[5] + _t14
+    _t17 = _t16 - _t15
+    _t18 = _t13 * _t17
+    _t19 = _t10 - _t18
+    _t20 = _t19 * _t19
+    _t21 = _t6 * _t17
+    _t22 = T[2] * _t13
+    _t23 = T[1] * _t2
+    _t24 = T[3] + _t22
+    _t25 = _t24 - _t23
+    _t26 = _t2 * _t25
+    _t27 = _t21 - _t26
+    _t28 = _t27 * _t27
+    _t29 = _t13 * _t25
+    _t30 = _t6 * _t9
+    _t31 = _t29 - _t30
+    _t32 = _t31 * _t31
+    _t33 = _t32 + _t20
+    _t34 = _t28 + _t33
+    _t35 = np.sqrt(_t34)
+    _t36 = _t19 / _t35
+    _t37 = v[1] * _t36
+    _t38 = _t9 * _t9
+    _t39 = _t17 * _t17
+    _t40 = _t25 * _t25
+    _t41 = _t40 + _t38
+    _t42 = _t39 + _t41
+    _t43 = np.sqrt(_t42)
+    _t44 = _t25 / _t43
+    _t45 = v[2] * _t44
+    _t46 = _t27 / _t35
+    _t47 = _t17 / _t43
+    _t48 = _t47 * _t46
+    _t49 = _t31 / _t35
+    _t50 = _t9 / _t43
+    _t51 = _t50 * _t49
+    _t52 = _t48 - _t51
+    _t53 = v[0] * _t52
+    _t54 = T[6] + _t45
+    _t55 = _t54 + _t37
+    _t56 = _t55 + _t53
+    _t57 = v[1] * _t46
+    _t58 = v[2] * _t50
+    _t59 = _t44 * _t49
+    _t60 = _t47 * _t36
+    _t61 = _t59 - _t60
+    _t62 = v[0] * _t61
+    _t63 = T[7] + _t58
+    _t64 = _t63 + _t57
+    _t65 = _t64 + _t62
+    _t66 = v[1] * _t49
+    _t67 = v[2] * _t47
+    _t68 = _t50 * _t36
+    _t69 = _t44 * _t46
+    _t70 = _t68 - _t69
+    _t71 = v[0] * _t70
+    _t72 = T[8] + _t67
+    _t73 = _t72 + _t66
+    _t74 = _t73 + _t71
+    out[0] = _t56
+    out[1] = _t65
+    out[2] = _t74
 
 
 def _ht_compose_normalized(T, U, out):
@@ -696,241 +688,243 @@ def _ht_compose_normalized(T, U, out):
     Cost per element (paper convention): 63 mul, 40 add, 2 sqrt.
     """
     if T.shape[0] != 9 or U.shape[0] != 9:
-        raise ValueError("ht_compose_normalized: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]; U: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]")
-    t0 = T[2] * T[3]
-    t1 = T[0] * T[5]
-    t2 = t0 - t1
-    t3 = U[3] * t2
-    t4 = T[1] * U[4]
-    t5 = T[4] * U[5]
-    t6 = t5 + t4
-    t7 = t6 + t3
-    t8 = T[1] * T[5]
-    t9 = T[2] * T[4]
-    t10 = t8 - t9
-    t11 = U[0] * t10
-    t12 = T[0] * U[1]
-    t13 = T[3] * U[2]
-    t14 = t13 + t12
-    t15 = t14 + t11
-    t16 = t7 * t15
-    t17 = U[3] * t10
-    t18 = T[0] * U[4]
-    t19 = T[3] * U[5]
-    t20 = t19 + t18
-    t21 = t20 + t17
-    t22 = U[0] * t2
-    t23 = T[1] * U[1]
-    t24 = T[4] * U[2]
-    t25 = t24 + t23
-    t26 = t25 + t22
-    t27 = t21 * t26
-    t28 = t16 - t27
-    t29 = t15 * t28
-    t30 = T[0] * T[4]
-    t31 = T[1] * T[3]
-    t32 = t30 - t31
-    t33 = U[3] * t32
-    t34 = T[2] * U[4]
-    t35 = T[5] * U[5]
-    t36 = t35 + t34
-    t37 = t36 + t33
-    t38 = t26 * t37
-    t39 = U[0] * t32
-    t40 = T[2] * U[1]
-    t41 = T[5] * U[2]
-    t42 = t41 + t40
-    t43 = t42 + t39
-    t44 = t7 * t43
-    t45 = t38 - t44
-    t46 = t43 * t45
-    t47 = t7 + t29
-    t48 = t47 - t46
-    t49 = t28 * t48
-    t50 = t21 * t43
-    t51 = t15 * t37
-    t52 = t50 - t51
-    t53 = t26 * t45
-    t54 = t15 * t52
-    t55 = t37 + t53
-    t56 = t55 - t54
-    t57 = t52 * t56
-    t58 = t49 - t57
-    t59 = t58 * t58
-    t60 = t45 * t56
-    t61 = t43 * t52
-    t62 = t26 * t28
-    t63 = t21 + t61
-    t64 = t63 - t62
-    t65 = t28 * t64
-    t66 = t60 - t65
-    t67 = t66 * t66
-    t68 = t52 * t64
-    t69 = t45 * t48
-    t70 = t68 - t69
-    t71 = t70 * t70
-    t72 = t71 + t59
-    t73 = t67 + t72
-    t74 = math.sqrt(t73)
-    t75 = t58 / t74
-    t76 = t66 / t74
-    t77 = t70 / t74
-    t78 = t48 * t48
-    t79 = t56 * t56
-    t80 = t64 * t64
-    t81 = t80 + t78
-    t82 = t79 + t81
-    t83 = math.sqrt(t82)
-    t84 = t64 / t83
-    t85 = t48 / t83
-    t86 = t56 / t83
-    t87 = U[6] * t10
-    t88 = T[0] * U[7]
-    t89 = T[3] * U[8]
-    t90 = T[6] + t89
-    t91 = t88 + t90
-    t92 = t87 + t91
-    t93 = U[6] * t2
-    t94 = T[1] * U[7]
-    t95 = T[4] * U[8]
-    t96 = T[7] + t95
-    t97 = t94 + t96
-    t98 = t93 + t97
-    t99 = U[6] * t32
-    t100 = T[2] * U[7]
-    t101 = T[5] * U[8]
-    t102 = T[8] + t101
-    t103 = t100 + t102
-    t104 = t99 + t103
-    out[0] = t75
-    out[1] = t76
-    out[2] = t77
-    out[3] = t84
-    out[4] = t85
-    out[5] = t86
-    out[6] = t92
-    out[7] = t98
-    out[8] = t104
+        raise ValueError('ht_compose_normalized: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]; U: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]')
+    _t0 = T[2] * T[3]
+    _t1 = T[0] * T[5]
+    _t2 = _t0 - _t1
+    _t3 = U[3] * _t2
+    _t4 = T[1] * U[4]
+    _t5 = T[4] * U[5]
+    _t6 = _t5 + _t4
+    _t7 = _t6 + _t3
+    _t8 = T[1] * T[5]
+    _t9 = T[2] * T[4]
+    _t10 = _t8 - _t9
+    _t11 = U[0] * _t10
+    _t12 = T[0] * U[1]
+    _t13 = T[3] * U[2]
+    _t14 = _t13 + _t12
+    _t15 = _t14 + _t11
+    _t16 = _t7 * _t15
+    _t17 = U[3] * _t10
+    _t18 = T[0] * U[4]
+    _t19 = T[3] * U[5]
+    _t20 = _t19 + _t18
+    _t21 = _t20 + _t17
+    _t22 = U[0] * _t2
+    _t23 = T[1] * U[1]
+    _t24 = T[4] * U[2]
+    _t25 = _t24 + _t23
+    _t26 = _t25 + _t22
+    _t27 = _t21 * _t26
+    _t28 = _t16 - _t27
+    _t29 = _t15 * _t28
+    _t30 = T[0] * T[4]
+    _t31 = T[1] * T[3]
+    _t32 = _t30 - _t31
+    _t33 = U[3] * _t32
+    _t34 = T[2] * U[4]
+    _t35 = T[5] * U[5]
+    _t36 = _t35 + _t34
+    _t37 = _t36 + _t33
+    _t38 = _t26 * _t37
+    _t39 = U[0] * _t32
+    _t40 = T[2] * U[1]
+    _t41 = T[5] * U[2]
+    _t42 = _t41 + _t40
+    _t43 = _t42 + _t39
+    _t44 = _t7 * _t43
+    _t45 = _t38 - _t44
+    _t46 = _t43 * _t45
+    _t47 = _t7 + _t29
+    _t48 = _t47 - _t46
+    _t49 = _t28 * _t48
+    _t50 = _t21 * _t43
+    _t51 = _t15 * _t37
+    _t52 = _t50 - _t51
+    _t53 = _t26 * _t45
+    _t54 = _t15 * _t52
+    _t55 = _t37 + _t53
+    _t56 = _t55 - _t54
+    _t57 = _t52 * _t56
+    _t58 = _t49 - _t57
+    _t59 = _t58 * _t58
+    _t60 = _t45 * _t56
+    _t61 = _t43 * _t52
+    _t62 = _t26 * _t28
+    _t63 = _t21 + _t61
+    _t64 = _t63 - _t62
+    _t65 = _t28 * _t64
+    _t66 = _t60 - _t65
+    _t67 = _t66 * _t66
+    _t68 = _t52 * _t64
+    _t69 = _t45 * _t48
+    _t70 = _t68 - _t69
+    _t71 = _t70 * _t70
+    _t72 = _t71 + _t59
+    _t73 = _t67 + _t72
+    _t74 = math.sqrt(_t73)
+    _t75 = _t58 / _t74
+    _t76 = _t66 / _t74
+    _t77 = _t70 / _t74
+    _t78 = _t48 * _t48
+    _t79 = _t56 * _t56
+    _t80 = _t64 * _t64
+    _t81 = _t80 + _t78
+    _t82 = _t79 + _t81
+    _t83 = math.sqrt(_t82)
+    _t84 = _t64 / _t83
+    _t85 = _t48 / _t83
+    _t86 = _t56 / _t83
+    _t87 = U[6] * _t10
+    _t88 = T[0] * U[7]
+    _t89 = T[3] * U[8]
+    _t90 = T[6] + _t89
+    _t91 = _t88 + _t90
+    _t92 = _t87 + _t91
+    _t93 = U[6] * _t2
+    _t94 = T[1] * U[7]
+    _t95 = T[4] * U[8]
+    _t96 = T[7] + _t95
+    _t97 = _t94 + _t96
+    _t98 = _t93 + _t97
+    _t99 = U[6] * _t32
+    _t100 = T[2] * U[7]
+    _t101 = T[5] * U[8]
+    _t102 = T[8] + _t101
+    _t103 = _t100 + _t102
+    _t104 = _t99 + _t103
+    out[0] = _t75
+    out[1] = _t76
+    out[2] = _t77
+    out[3] = _t84
+    out[4] = _t85
+    out[5] = _t86
+    out[6] = _t92
+    out[7] = _t98
+    out[8] = _t104
 
 
 def _ht_compose_normalized_f32(T, U, out):
-    """ht_compose_normalized_f32: ht_compose_normalized in float32 arithmetic."""
+    """
+    ht_compose_normalized_f32: ht_compose_normalized in float32 arithmetic.
+    """
     if T.shape[0] != 9 or U.shape[0] != 9:
-        raise ValueError("ht_compose_normalized: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]; U: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz] (float32)")
-    t0 = T[2] * T[3]
-    t1 = T[0] * T[5]
-    t2 = t0 - t1
-    t3 = U[3] * t2
-    t4 = T[1] * U[4]
-    t5 = T[4] * U[5]
-    t6 = t5 + t4
-    t7 = t6 + t3
-    t8 = T[1] * T[5]
-    t9 = T[2] * T[4]
-    t10 = t8 - t9
-    t11 = U[0] * t10
-    t12 = T[0] * U[1]
-    t13 = T[3] * U[2]
-    t14 = t13 + t12
-    t15 = t14 + t11
-    t16 = t7 * t15
-    t17 = U[3] * t10
-    t18 = T[0] * U[4]
-    t19 = T[3] * U[5]
-    t20 = t19 + t18
-    t21 = t20 + t17
-    t22 = U[0] * t2
-    t23 = T[1] * U[1]
-    t24 = T[4] * U[2]
-    t25 = t24 + t23
-    t26 = t25 + t22
-    t27 = t21 * t26
-    t28 = t16 - t27
-    t29 = t15 * t28
-    t30 = T[0] * T[4]
-    t31 = T[1] * T[3]
-    t32 = t30 - t31
-    t33 = U[3] * t32
-    t34 = T[2] * U[4]
-    t35 = T[5] * U[5]
-    t36 = t35 + t34
-    t37 = t36 + t33
-    t38 = t26 * t37
-    t39 = U[0] * t32
-    t40 = T[2] * U[1]
-    t41 = T[5] * U[2]
-    t42 = t41 + t40
-    t43 = t42 + t39
-    t44 = t7 * t43
-    t45 = t38 - t44
-    t46 = t43 * t45
-    t47 = t7 + t29
-    t48 = t47 - t46
-    t49 = t28 * t48
-    t50 = t21 * t43
-    t51 = t15 * t37
-    t52 = t50 - t51
-    t53 = t26 * t45
-    t54 = t15 * t52
-    t55 = t37 + t53
-    t56 = t55 - t54
-    t57 = t52 * t56
-    t58 = t49 - t57
-    t59 = t58 * t58
-    t60 = t45 * t56
-    t61 = t43 * t52
-    t62 = t26 * t28
-    t63 = t21 + t61
-    t64 = t63 - t62
-    t65 = t28 * t64
-    t66 = t60 - t65
-    t67 = t66 * t66
-    t68 = t52 * t64
-    t69 = t45 * t48
-    t70 = t68 - t69
-    t71 = t70 * t70
-    t72 = t71 + t59
-    t73 = t67 + t72
-    t74 = np.sqrt(t73)
-    t75 = t58 / t74
-    t76 = t66 / t74
-    t77 = t70 / t74
-    t78 = t48 * t48
-    t79 = t56 * t56
-    t80 = t64 * t64
-    t81 = t80 + t78
-    t82 = t79 + t81
-    t83 = np.sqrt(t82)
-    t84 = t64 / t83
-    t85 = t48 / t83
-    t86 = t56 / t83
-    t87 = U[6] * t10
-    t88 = T[0] * U[7]
-    t89 = T[3] * U[8]
-    t90 = T[6] + t89
-    t91 = t88 + t90
-    t92 = t87 + t91
-    t93 = U[6] * t2
-    t94 = T[1] * U[7]
-    t95 = T[4] * U[8]
-    t96 = T[7] + t95
-    t97 = t94 + t96
-    t98 = t93 + t97
-    t99 = U[6] * t32
-    t100 = T[2] * U[7]
-    t101 = T[5] * U[8]
-    t102 = T[8] + t101
-    t103 = t100 + t102
-    t104 = t99 + t103
-    out[0] = t75
-    out[1] = t76
-    out[2] = t77
-    out[3] = t84
-    out[4] = t85
-    out[5] = t86
-    out[6] = t92
-    out[7] = t98
-    out[8] = t104
+        raise ValueError('ht_compose_normalized: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]; U: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz] (float32)')
+    _t0 = T[2] * T[3]
+    _t1 = T[0] * T[5]
+    _t2 = _t0 - _t1
+    _t3 = U[3] * _t2
+    _t4 = T[1] * U[4]
+    _t5 = T[4] * U[5]
+    _t6 = _t5 + _t4
+    _t7 = _t6 + _t3
+    _t8 = T[1] * T[5]
+    _t9 = T[2] * T[4]
+    _t10 = _t8 - _t9
+    _t11 = U[0] * _t10
+    _t12 = T[0] * U[1]
+    _t13 = T[3] * U[2]
+    _t14 = _t13 + _t12
+    _t15 = _t14 + _t11
+    _t16 = _t7 * _t15
+    _t17 = U[3] * _t10
+    _t18 = T[0] * U[4]
+    _t19 = T[3] * U[5]
+    _t20 = _t19 + _t18
+    _t21 = _t20 + _t17
+    _t22 = U[0] * _t2
+    _t23 = T[1] * U[1]
+    _t24 = T[4] * U[2]
+    _t25 = _t24 + _t23
+    _t26 = _t25 + _t22
+    _t27 = _t21 * _t26
+    _t28 = _t16 - _t27
+    _t29 = _t15 * _t28
+    _t30 = T[0] * T[4]
+    _t31 = T[1] * T[3]
+    _t32 = _t30 - _t31
+    _t33 = U[3] * _t32
+    _t34 = T[2] * U[4]
+    _t35 = T[5] * U[5]
+    _t36 = _t35 + _t34
+    _t37 = _t36 + _t33
+    _t38 = _t26 * _t37
+    _t39 = U[0] * _t32
+    _t40 = T[2] * U[1]
+    _t41 = T[5] * U[2]
+    _t42 = _t41 + _t40
+    _t43 = _t42 + _t39
+    _t44 = _t7 * _t43
+    _t45 = _t38 - _t44
+    _t46 = _t43 * _t45
+    _t47 = _t7 + _t29
+    _t48 = _t47 - _t46
+    _t49 = _t28 * _t48
+    _t50 = _t21 * _t43
+    _t51 = _t15 * _t37
+    _t52 = _t50 - _t51
+    _t53 = _t26 * _t45
+    _t54 = _t15 * _t52
+    _t55 = _t37 + _t53
+    _t56 = _t55 - _t54
+    _t57 = _t52 * _t56
+    _t58 = _t49 - _t57
+    _t59 = _t58 * _t58
+    _t60 = _t45 * _t56
+    _t61 = _t43 * _t52
+    _t62 = _t26 * _t28
+    _t63 = _t21 + _t61
+    _t64 = _t63 - _t62
+    _t65 = _t28 * _t64
+    _t66 = _t60 - _t65
+    _t67 = _t66 * _t66
+    _t68 = _t52 * _t64
+    _t69 = _t45 * _t48
+    _t70 = _t68 - _t69
+    _t71 = _t70 * _t70
+    _t72 = _t71 + _t59
+    _t73 = _t67 + _t72
+    _t74 = np.sqrt(_t73)
+    _t75 = _t58 / _t74
+    _t76 = _t66 / _t74
+    _t77 = _t70 / _t74
+    _t78 = _t48 * _t48
+    _t79 = _t56 * _t56
+    _t80 = _t64 * _t64
+    _t81 = _t80 + _t78
+    _t82 = _t79 + _t81
+    _t83 = np.sqrt(_t82)
+    _t84 = _t64 / _t83
+    _t85 = _t48 / _t83
+    _t86 = _t56 / _t83
+    _t87 = U[6] * _t10
+    _t88 = T[0] * U[7]
+    _t89 = T[3] * U[8]
+    _t90 = T[6] + _t89
+    _t91 = _t88 + _t90
+    _t92 = _t87 + _t91
+    _t93 = U[6] * _t2
+    _t94 = T[1] * U[7]
+    _t95 = T[4] * U[8]
+    _t96 = T[7] + _t95
+    _t97 = _t94 + _t96
+    _t98 = _t93 + _t97
+    _t99 = U[6] * _t32
+    _t100 = T[2] * U[7]
+    _t101 = T[5] * U[8]
+    _t102 = T[8] + _t101
+    _t103 = _t100 + _t102
+    _t104 = _t99 + _t103
+    out[0] = _t75
+    out[1] = _t76
+    out[2] = _t77
+    out[3] = _t84
+    out[4] = _t85
+    out[5] = _t86
+    out[6] = _t92
+    out[7] = _t98
+    out[8] = _t104
 
 
 def _ht_inverse_normalized(T, out):
@@ -943,181 +937,183 @@ def _ht_inverse_normalized(T, out):
     Cost per element (paper convention): 45 mul, 25 add, 2 sqrt.
     """
     if T.shape[0] != 9:
-        raise ValueError("ht_inverse_normalized: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]")
-    t0 = T[2] * T[3]
-    t1 = T[0] * T[5]
-    t2 = t0 - t1
-    t3 = T[2] * t2
-    t4 = T[0] * T[4]
-    t5 = T[1] * T[3]
-    t6 = t4 - t5
-    t7 = T[1] * t6
-    t8 = T[3] + t3
-    t9 = t8 - t7
-    t10 = t2 * t9
-    t11 = T[1] * T[5]
-    t12 = T[2] * T[4]
-    t13 = t11 - t12
-    t14 = T[0] * t6
-    t15 = T[2] * t13
-    t16 = T[4] + t14
-    t17 = t16 - t15
-    t18 = t13 * t17
-    t19 = t10 - t18
-    t20 = t6 * t17
-    t21 = T[1] * t13
-    t22 = T[0] * t2
-    t23 = T[5] + t21
-    t24 = t23 - t22
-    t25 = t2 * t24
-    t26 = t20 - t25
-    t27 = t26 * t26
-    t28 = t13 * t24
-    t29 = t6 * t9
-    t30 = t28 - t29
-    t31 = t30 * t30
-    t32 = t19 * t19
-    t33 = t32 + t27
-    t34 = t31 + t33
-    t35 = math.sqrt(t34)
-    t36 = t19 / t35
-    t37 = t17 * t17
-    t38 = t24 * t24
-    t39 = t9 * t9
-    t40 = t39 + t37
-    t41 = t38 + t40
-    t42 = math.sqrt(t41)
-    t43 = t9 / t42
-    t44 = t43 * t36
-    t45 = t26 / t35
-    t46 = t24 / t42
-    t47 = t46 * t45
-    t48 = t44 - t47
-    t49 = t30 / t35
-    t50 = t17 / t42
-    t51 = t50 * t45
-    t52 = t43 * t49
-    t53 = t51 - t52
-    t54 = T[7] * t48
-    t55 = T[8] * t53
-    t56 = t46 * t49
-    t57 = t50 * t36
-    t58 = t56 - t57
-    t59 = T[6] * t58
-    t60 = t59 + t54
-    t61 = t55 + t60
-    t62 = T[6] * t45
-    t63 = T[7] * t49
-    t64 = T[8] * t36
-    t65 = t64 + t62
-    t66 = t63 + t65
-    t67 = T[6] * t43
-    t68 = T[7] * t50
-    t69 = T[8] * t46
-    t70 = t69 + t67
-    t71 = t68 + t70
-    t72 = -t61
-    t73 = -t66
-    t74 = -t71
-    out[0] = t48
-    out[1] = t49
-    out[2] = t50
-    out[3] = t53
-    out[4] = t36
-    out[5] = t46
-    out[6] = t72
-    out[7] = t73
-    out[8] = t74
+        raise ValueError('ht_inverse_normalized: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]')
+    _t0 = T[2] * T[3]
+    _t1 = T[0] * T[5]
+    _t2 = _t0 - _t1
+    _t3 = T[2] * _t2
+    _t4 = T[0] * T[4]
+    _t5 = T[1] * T[3]
+    _t6 = _t4 - _t5
+    _t7 = T[1] * _t6
+    _t8 = T[3] + _t3
+    _t9 = _t8 - _t7
+    _t10 = _t2 * _t9
+    _t11 = T[1] * T[5]
+    _t12 = T[2] * T[4]
+    _t13 = _t11 - _t12
+    _t14 = T[0] * _t6
+    _t15 = T[2] * _t13
+    _t16 = T[4] + _t14
+    _t17 = _t16 - _t15
+    _t18 = _t13 * _t17
+    _t19 = _t10 - _t18
+    _t20 = _t6 * _t17
+    _t21 = T[1] * _t13
+    _t22 = T[0] * _t2
+    _t23 = T[5] + _t21
+    _t24 = _t23 - _t22
+    _t25 = _t2 * _t24
+    _t26 = _t20 - _t25
+    _t27 = _t26 * _t26
+    _t28 = _t13 * _t24
+    _t29 = _t6 * _t9
+    _t30 = _t28 - _t29
+    _t31 = _t30 * _t30
+    _t32 = _t19 * _t19
+    _t33 = _t32 + _t27
+    _t34 = _t31 + _t33
+    _t35 = math.sqrt(_t34)
+    _t36 = _t19 / _t35
+    _t37 = _t17 * _t17
+    _t38 = _t24 * _t24
+    _t39 = _t9 * _t9
+    _t40 = _t39 + _t37
+    _t41 = _t38 + _t40
+    _t42 = math.sqrt(_t41)
+    _t43 = _t9 / _t42
+    _t44 = _t43 * _t36
+    _t45 = _t26 / _t35
+    _t46 = _t24 / _t42
+    _t47 = _t46 * _t45
+    _t48 = _t44 - _t47
+    _t49 = _t30 / _t35
+    _t50 = _t17 / _t42
+    _t51 = _t50 * _t45
+    _t52 = _t43 * _t49
+    _t53 = _t51 - _t52
+    _t54 = T[7] * _t48
+    _t55 = T[8] * _t53
+    _t56 = _t46 * _t49
+    _t57 = _t50 * _t36
+    _t58 = _t56 - _t57
+    _t59 = T[6] * _t58
+    _t60 = _t59 + _t54
+    _t61 = _t55 + _t60
+    _t62 = T[6] * _t45
+    _t63 = T[7] * _t49
+    _t64 = T[8] * _t36
+    _t65 = _t64 + _t62
+    _t66 = _t63 + _t65
+    _t67 = T[6] * _t43
+    _t68 = T[7] * _t50
+    _t69 = T[8] * _t46
+    _t70 = _t69 + _t67
+    _t71 = _t68 + _t70
+    _t72 = -_t61
+    _t73 = -_t66
+    _t74 = -_t71
+    out[0] = _t48
+    out[1] = _t49
+    out[2] = _t50
+    out[3] = _t53
+    out[4] = _t36
+    out[5] = _t46
+    out[6] = _t72
+    out[7] = _t73
+    out[8] = _t74
 
 
 def _ht_inverse_normalized_f32(T, out):
-    """ht_inverse_normalized_f32: ht_inverse_normalized in float32 arithmetic."""
+    """
+    ht_inverse_normalized_f32: ht_inverse_normalized in float32 arithmetic.
+    """
     if T.shape[0] != 9:
-        raise ValueError("ht_inverse_normalized: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz] (float32)")
-    t0 = T[2] * T[3]
-    t1 = T[0] * T[5]
-    t2 = t0 - t1
-    t3 = T[2] * t2
-    t4 = T[0] * T[4]
-    t5 = T[1] * T[3]
-    t6 = t4 - t5
-    t7 = T[1] * t6
-    t8 = T[3] + t3
-    t9 = t8 - t7
-    t10 = t2 * t9
-    t11 = T[1] * T[5]
-    t12 = T[2] * T[4]
-    t13 = t11 - t12
-    t14 = T[0] * t6
-    t15 = T[2] * t13
-    t16 = T[4] + t14
-    t17 = t16 - t15
-    t18 = t13 * t17
-    t19 = t10 - t18
-    t20 = t6 * t17
-    t21 = T[1] * t13
-    t22 = T[0] * t2
-    t23 = T[5] + t21
-    t24 = t23 - t22
-    t25 = t2 * t24
-    t26 = t20 - t25
-    t27 = t26 * t26
-    t28 = t13 * t24
-    t29 = t6 * t9
-    t30 = t28 - t29
-    t31 = t30 * t30
-    t32 = t19 * t19
-    t33 = t32 + t27
-    t34 = t31 + t33
-    t35 = np.sqrt(t34)
-    t36 = t19 / t35
-    t37 = t17 * t17
-    t38 = t24 * t24
-    t39 = t9 * t9
-    t40 = t39 + t37
-    t41 = t38 + t40
-    t42 = np.sqrt(t41)
-    t43 = t9 / t42
-    t44 = t43 * t36
-    t45 = t26 / t35
-    t46 = t24 / t42
-    t47 = t46 * t45
-    t48 = t44 - t47
-    t49 = t30 / t35
-    t50 = t17 / t42
-    t51 = t50 * t45
-    t52 = t43 * t49
-    t53 = t51 - t52
-    t54 = T[7] * t48
-    t55 = T[8] * t53
-    t56 = t46 * t49
-    t57 = t50 * t36
-    t58 = t56 - t57
-    t59 = T[6] * t58
-    t60 = t59 + t54
-    t61 = t55 + t60
-    t62 = T[6] * t45
-    t63 = T[7] * t49
-    t64 = T[8] * t36
-    t65 = t64 + t62
-    t66 = t63 + t65
-    t67 = T[6] * t43
-    t68 = T[7] * t50
-    t69 = T[8] * t46
-    t70 = t69 + t67
-    t71 = t68 + t70
-    t72 = -t61
-    t73 = -t66
-    t74 = -t71
-    out[0] = t48
-    out[1] = t49
-    out[2] = t50
-    out[3] = t53
-    out[4] = t36
-    out[5] = t46
-    out[6] = t72
-    out[7] = t73
-    out[8] = t74
+        raise ValueError('ht_inverse_normalized: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz] (float32)')
+    _t0 = T[2] * T[3]
+    _t1 = T[0] * T[5]
+    _t2 = _t0 - _t1
+    _t3 = T[2] * _t2
+    _t4 = T[0] * T[4]
+    _t5 = T[1] * T[3]
+    _t6 = _t4 - _t5
+    _t7 = T[1] * _t6
+    _t8 = T[3] + _t3
+    _t9 = _t8 - _t7
+    _t10 = _t2 * _t9
+    _t11 = T[1] * T[5]
+    _t12 = T[2] * T[4]
+    _t13 = _t11 - _t12
+    _t14 = T[0] * _t6
+    _t15 = T[2] * _t13
+    _t16 = T[4] + _t14
+    _t17 = _t16 - _t15
+    _t18 = _t13 * _t17
+    _t19 = _t10 - _t18
+    _t20 = _t6 * _t17
+    _t21 = T[1] * _t13
+    _t22 = T[0] * _t2
+    _t23 = T[5] + _t21
+    _t24 = _t23 - _t22
+    _t25 = _t2 * _t24
+    _t26 = _t20 - _t25
+    _t27 = _t26 * _t26
+    _t28 = _t13 * _t24
+    _t29 = _t6 * _t9
+    _t30 = _t28 - _t29
+    _t31 = _t30 * _t30
+    _t32 = _t19 * _t19
+    _t33 = _t32 + _t27
+    _t34 = _t31 + _t33
+    _t35 = np.sqrt(_t34)
+    _t36 = _t19 / _t35
+    _t37 = _t17 * _t17
+    _t38 = _t24 * _t24
+    _t39 = _t9 * _t9
+    _t40 = _t39 + _t37
+    _t41 = _t38 + _t40
+    _t42 = np.sqrt(_t41)
+    _t43 = _t9 / _t42
+    _t44 = _t43 * _t36
+    _t45 = _t26 / _t35
+    _t46 = _t24 / _t42
+    _t47 = _t46 * _t45
+    _t48 = _t44 - _t47
+    _t49 = _t30 / _t35
+    _t50 = _t17 / _t42
+    _t51 = _t50 * _t45
+    _t52 = _t43 * _t49
+    _t53 = _t51 - _t52
+    _t54 = T[7] * _t48
+    _t55 = T[8] * _t53
+    _t56 = _t46 * _t49
+    _t57 = _t50 * _t36
+    _t58 = _t56 - _t57
+    _t59 = T[6] * _t58
+    _t60 = _t59 + _t54
+    _t61 = _t55 + _t60
+    _t62 = T[6] * _t45
+    _t63 = T[7] * _t49
+    _t64 = T[8] * _t36
+    _t65 = _t64 + _t62
+    _t66 = _t63 + _t65
+    _t67 = T[6] * _t43
+    _t68 = T[7] * _t50
+    _t69 = T[8] * _t46
+    _t70 = _t69 + _t67
+    _t71 = _t68 + _t70
+    _t72 = -_t61
+    _t73 = -_t66
+    _t74 = -_t71
+    out[0] = _t48
+    out[1] = _t49
+    out[2] = _t50
+    out[3] = _t53
+    out[4] = _t36
+    out[5] = _t46
+    out[6] = _t72
+    out[7] = _t73
+    out[8] = _t74
 
 
 def _quat_rotate(q, v, out):
@@ -1131,91 +1127,93 @@ def _quat_rotate(q, v, out):
     Cost per element (paper convention): 15 mul, 12 add.
     """
     if q.shape[0] != 4 or v.shape[0] != 3:
-        raise ValueError("quat_rotate: expected q: (..., 4) Quat [s, x, y, z]; v: (..., 3) Vec3 [x, y, z]")
-    t0 = q[3] * v[1]
-    t1 = q[2] * v[2]
-    t2 = t1 - t0
-    t3 = q[0] * t2
-    t4 = q[2] * v[0]
-    t5 = q[1] * v[1]
-    t6 = t5 - t4
-    t7 = q[2] * t6
-    t8 = q[1] * v[2]
-    t9 = q[3] * v[0]
-    t10 = t9 - t8
-    t11 = q[3] * t10
-    t12 = 2.0 * t3
-    t13 = 2.0 * t7
-    t14 = 2.0 * t11
-    t15 = v[0] + t12
-    t16 = t13 - t14
-    t17 = t15 + t16
-    t18 = q[3] * t2
-    t19 = q[0] * t10
-    t20 = q[1] * t6
-    t21 = 2.0 * t18
-    t22 = 2.0 * t19
-    t23 = 2.0 * t20
-    t24 = v[1] + t21
-    t25 = t22 - t23
-    t26 = t24 + t25
-    t27 = q[0] * t6
-    t28 = q[1] * t10
-    t29 = q[2] * t2
-    t30 = 2.0 * t27
-    t31 = 2.0 * t28
-    t32 = 2.0 * t29
-    t33 = v[2] + t30
-    t34 = t31 - t32
-    t35 = t33 + t34
-    out[0] = t17
-    out[1] = t26
-    out[2] = t35
+        raise ValueError('quat_rotate: expected q: (..., 4) Quat [s, x, y, z]; v: (..., 3) Vec3 [x, y, z]')
+    _t0 = q[3] * v[1]
+    _t1 = q[2] * v[2]
+    _t2 = _t1 - _t0
+    _t3 = q[0] * _t2
+    _t4 = q[2] * v[0]
+    _t5 = q[1] * v[1]
+    _t6 = _t5 - _t4
+    _t7 = q[2] * _t6
+    _t8 = q[1] * v[2]
+    _t9 = q[3] * v[0]
+    _t10 = _t9 - _t8
+    _t11 = q[3] * _t10
+    _t12 = 2.0 * _t3
+    _t13 = 2.0 * _t7
+    _t14 = 2.0 * _t11
+    _t15 = v[0] + _t12
+    _t16 = _t13 - _t14
+    _t17 = _t15 + _t16
+    _t18 = q[3] * _t2
+    _t19 = q[0] * _t10
+    _t20 = q[1] * _t6
+    _t21 = 2.0 * _t18
+    _t22 = 2.0 * _t19
+    _t23 = 2.0 * _t20
+    _t24 = v[1] + _t21
+    _t25 = _t22 - _t23
+    _t26 = _t24 + _t25
+    _t27 = q[0] * _t6
+    _t28 = q[1] * _t10
+    _t29 = q[2] * _t2
+    _t30 = 2.0 * _t27
+    _t31 = 2.0 * _t28
+    _t32 = 2.0 * _t29
+    _t33 = v[2] + _t30
+    _t34 = _t31 - _t32
+    _t35 = _t33 + _t34
+    out[0] = _t17
+    out[1] = _t26
+    out[2] = _t35
 
 
 def _quat_rotate_f32(q, v, out):
-    """quat_rotate_f32: quat_rotate in float32 arithmetic."""
+    """
+    quat_rotate_f32: quat_rotate in float32 arithmetic.
+    """
     if q.shape[0] != 4 or v.shape[0] != 3:
-        raise ValueError("quat_rotate: expected q: (..., 4) Quat [s, x, y, z]; v: (..., 3) Vec3 [x, y, z] (float32)")
-    t0 = q[3] * v[1]
-    t1 = q[2] * v[2]
-    t2 = t1 - t0
-    t3 = q[0] * t2
-    t4 = q[2] * v[0]
-    t5 = q[1] * v[1]
-    t6 = t5 - t4
-    t7 = q[2] * t6
-    t8 = q[1] * v[2]
-    t9 = q[3] * v[0]
-    t10 = t9 - t8
-    t11 = q[3] * t10
-    t12 = _F(2.0) * t3
-    t13 = _F(2.0) * t7
-    t14 = _F(2.0) * t11
-    t15 = v[0] + t12
-    t16 = t13 - t14
-    t17 = t15 + t16
-    t18 = q[3] * t2
-    t19 = q[0] * t10
-    t20 = q[1] * t6
-    t21 = _F(2.0) * t18
-    t22 = _F(2.0) * t19
-    t23 = _F(2.0) * t20
-    t24 = v[1] + t21
-    t25 = t22 - t23
-    t26 = t24 + t25
-    t27 = q[0] * t6
-    t28 = q[1] * t10
-    t29 = q[2] * t2
-    t30 = _F(2.0) * t27
-    t31 = _F(2.0) * t28
-    t32 = _F(2.0) * t29
-    t33 = v[2] + t30
-    t34 = t31 - t32
-    t35 = t33 + t34
-    out[0] = t17
-    out[1] = t26
-    out[2] = t35
+        raise ValueError('quat_rotate: expected q: (..., 4) Quat [s, x, y, z]; v: (..., 3) Vec3 [x, y, z] (float32)')
+    _t0 = q[3] * v[1]
+    _t1 = q[2] * v[2]
+    _t2 = _t1 - _t0
+    _t3 = q[0] * _t2
+    _t4 = q[2] * v[0]
+    _t5 = q[1] * v[1]
+    _t6 = _t5 - _t4
+    _t7 = q[2] * _t6
+    _t8 = q[1] * v[2]
+    _t9 = q[3] * v[0]
+    _t10 = _t9 - _t8
+    _t11 = q[3] * _t10
+    _t12 = _F(2.0) * _t3
+    _t13 = _F(2.0) * _t7
+    _t14 = _F(2.0) * _t11
+    _t15 = v[0] + _t12
+    _t16 = _t13 - _t14
+    _t17 = _t15 + _t16
+    _t18 = q[3] * _t2
+    _t19 = q[0] * _t10
+    _t20 = q[1] * _t6
+    _t21 = _F(2.0) * _t18
+    _t22 = _F(2.0) * _t19
+    _t23 = _F(2.0) * _t20
+    _t24 = v[1] + _t21
+    _t25 = _t22 - _t23
+    _t26 = _t24 + _t25
+    _t27 = q[0] * _t6
+    _t28 = q[1] * _t10
+    _t29 = q[2] * _t2
+    _t30 = _F(2.0) * _t27
+    _t31 = _F(2.0) * _t28
+    _t32 = _F(2.0) * _t29
+    _t33 = v[2] + _t30
+    _t34 = _t31 - _t32
+    _t35 = _t33 + _t34
+    out[0] = _t17
+    out[1] = _t26
+    out[2] = _t35
 
 
 def _quat_mul(q, r, out):
@@ -1229,77 +1227,79 @@ def _quat_mul(q, r, out):
     Cost per element (paper convention): 16 mul, 12 add.
     """
     if q.shape[0] != 4 or r.shape[0] != 4:
-        raise ValueError("quat_mul: expected q: (..., 4) Quat [s, x, y, z]; r: (..., 4) Quat [s, x, y, z]")
-    t0 = q[0] * r[0]
-    t1 = q[1] * r[1]
-    t2 = q[2] * r[2]
-    t3 = q[3] * r[3]
-    t4 = t0 - t1
-    t5 = t2 + t3
-    t6 = t4 - t5
-    t7 = q[0] * r[1]
-    t8 = q[1] * r[0]
-    t9 = q[2] * r[3]
-    t10 = q[3] * r[2]
-    t11 = t9 + t7
-    t12 = t8 - t10
-    t13 = t11 + t12
-    t14 = q[0] * r[2]
-    t15 = q[2] * r[0]
-    t16 = q[3] * r[1]
-    t17 = q[1] * r[3]
-    t18 = t16 + t14
-    t19 = t15 - t17
-    t20 = t18 + t19
-    t21 = q[0] * r[3]
-    t22 = q[1] * r[2]
-    t23 = q[3] * r[0]
-    t24 = q[2] * r[1]
-    t25 = t23 + t21
-    t26 = t22 - t24
-    t27 = t25 + t26
-    out[0] = t6
-    out[1] = t13
-    out[2] = t20
-    out[3] = t27
+        raise ValueError('quat_mul: expected q: (..., 4) Quat [s, x, y, z]; r: (..., 4) Quat [s, x, y, z]')
+    _t0 = q[0] * r[0]
+    _t1 = q[1] * r[1]
+    _t2 = q[2] * r[2]
+    _t3 = q[3] * r[3]
+    _t4 = _t0 - _t1
+    _t5 = _t2 + _t3
+    _t6 = _t4 - _t5
+    _t7 = q[0] * r[1]
+    _t8 = q[1] * r[0]
+    _t9 = q[2] * r[3]
+    _t10 = q[3] * r[2]
+    _t11 = _t9 + _t7
+    _t12 = _t8 - _t10
+    _t13 = _t11 + _t12
+    _t14 = q[0] * r[2]
+    _t15 = q[2] * r[0]
+    _t16 = q[3] * r[1]
+    _t17 = q[1] * r[3]
+    _t18 = _t16 + _t14
+    _t19 = _t15 - _t17
+    _t20 = _t18 + _t19
+    _t21 = q[0] * r[3]
+    _t22 = q[1] * r[2]
+    _t23 = q[3] * r[0]
+    _t24 = q[2] * r[1]
+    _t25 = _t23 + _t21
+    _t26 = _t22 - _t24
+    _t27 = _t25 + _t26
+    out[0] = _t6
+    out[1] = _t13
+    out[2] = _t20
+    out[3] = _t27
 
 
 def _quat_mul_f32(q, r, out):
-    """quat_mul_f32: quat_mul in float32 arithmetic."""
+    """
+    quat_mul_f32: quat_mul in float32 arithmetic.
+    """
     if q.shape[0] != 4 or r.shape[0] != 4:
-        raise ValueError("quat_mul: expected q: (..., 4) Quat [s, x, y, z]; r: (..., 4) Quat [s, x, y, z] (float32)")
-    t0 = q[0] * r[0]
-    t1 = q[1] * r[1]
-    t2 = q[2] * r[2]
-    t3 = q[3] * r[3]
-    t4 = t0 - t1
-    t5 = t2 + t3
-    t6 = t4 - t5
-    t7 = q[0] * r[1]
-    t8 = q[1] * r[0]
-    t9 = q[2] * r[3]
-    t10 = q[3] * r[2]
-    t11 = t9 + t7
-    t12 = t8 - t10
-    t13 = t11 + t12
-    t14 = q[0] * r[2]
-    t15 = q[2] * r[0]
-    t16 = q[3] * r[1]
-    t17 = q[1] * r[3]
-    t18 = t16 + t14
-    t19 = t15 - t17
-    t20 = t18 + t19
-    t21 = q[0] * r[3]
-    t22 = q[1] * r[2]
-    t23 = q[3] * r[0]
-    t24 = q[2] * r[1]
-    t25 = t23 + t21
-    t26 = t22 - t24
-    t27 = t25 + t26
-    out[0] = t6
-    out[1] = t13
-    out[2] = t20
-    out[3] = t27
+        raise ValueError('quat_mul: expected q: (..., 4) Quat [s, x, y, z]; r: (..., 4) Quat [s, x, y, z] (float32)')
+    _t0 = q[0] * r[0]
+    _t1 = q[1] * r[1]
+    _t2 = q[2] * r[2]
+    _t3 = q[3] * r[3]
+    _t4 = _t0 - _t1
+    _t5 = _t2 + _t3
+    _t6 = _t4 - _t5
+    _t7 = q[0] * r[1]
+    _t8 = q[1] * r[0]
+    _t9 = q[2] * r[3]
+    _t10 = q[3] * r[2]
+    _t11 = _t9 + _t7
+    _t12 = _t8 - _t10
+    _t13 = _t11 + _t12
+    _t14 = q[0] * r[2]
+    _t15 = q[2] * r[0]
+    _t16 = q[3] * r[1]
+    _t17 = q[1] * r[3]
+    _t18 = _t16 + _t14
+    _t19 = _t15 - _t17
+    _t20 = _t18 + _t19
+    _t21 = q[0] * r[3]
+    _t22 = q[1] * r[2]
+    _t23 = q[3] * r[0]
+    _t24 = q[2] * r[1]
+    _t25 = _t23 + _t21
+    _t26 = _t22 - _t24
+    _t27 = _t25 + _t26
+    out[0] = _t6
+    out[1] = _t13
+    out[2] = _t20
+    out[3] = _t27
 
 
 def _quat_normalize(q, out):
@@ -1312,45 +1312,47 @@ def _quat_normalize(q, out):
     Cost per element (paper convention): 8 mul, 3 add, 1 sqrt.
     """
     if q.shape[0] != 4:
-        raise ValueError("quat_normalize: expected q: (..., 4) Quat [s, x, y, z]")
-    t0 = q[0] * q[0]
-    t1 = q[1] * q[1]
-    t2 = q[2] * q[2]
-    t3 = q[3] * q[3]
-    t4 = t3 + t2
-    t5 = t0 + t1
-    t6 = t4 + t5
-    t7 = math.sqrt(t6)
-    t8 = q[0] / t7
-    t9 = q[1] / t7
-    t10 = q[2] / t7
-    t11 = q[3] / t7
-    out[0] = t8
-    out[1] = t9
-    out[2] = t10
-    out[3] = t11
+        raise ValueError('quat_normalize: expected q: (..., 4) Quat [s, x, y, z]')
+    _t0 = q[0] * q[0]
+    _t1 = q[1] * q[1]
+    _t2 = q[2] * q[2]
+    _t3 = q[3] * q[3]
+    _t4 = _t3 + _t2
+    _t5 = _t0 + _t1
+    _t6 = _t4 + _t5
+    _t7 = math.sqrt(_t6)
+    _t8 = q[0] / _t7
+    _t9 = q[1] / _t7
+    _t10 = q[2] / _t7
+    _t11 = q[3] / _t7
+    out[0] = _t8
+    out[1] = _t9
+    out[2] = _t10
+    out[3] = _t11
 
 
 def _quat_normalize_f32(q, out):
-    """quat_normalize_f32: quat_normalize in float32 arithmetic."""
+    """
+    quat_normalize_f32: quat_normalize in float32 arithmetic.
+    """
     if q.shape[0] != 4:
-        raise ValueError("quat_normalize: expected q: (..., 4) Quat [s, x, y, z] (float32)")
-    t0 = q[0] * q[0]
-    t1 = q[1] * q[1]
-    t2 = q[2] * q[2]
-    t3 = q[3] * q[3]
-    t4 = t3 + t2
-    t5 = t0 + t1
-    t6 = t4 + t5
-    t7 = np.sqrt(t6)
-    t8 = q[0] / t7
-    t9 = q[1] / t7
-    t10 = q[2] / t7
-    t11 = q[3] / t7
-    out[0] = t8
-    out[1] = t9
-    out[2] = t10
-    out[3] = t11
+        raise ValueError('quat_normalize: expected q: (..., 4) Quat [s, x, y, z] (float32)')
+    _t0 = q[0] * q[0]
+    _t1 = q[1] * q[1]
+    _t2 = q[2] * q[2]
+    _t3 = q[3] * q[3]
+    _t4 = _t3 + _t2
+    _t5 = _t0 + _t1
+    _t6 = _t4 + _t5
+    _t7 = np.sqrt(_t6)
+    _t8 = q[0] / _t7
+    _t9 = q[1] / _t7
+    _t10 = q[2] / _t7
+    _t11 = q[3] / _t7
+    out[0] = _t8
+    out[1] = _t9
+    out[2] = _t10
+    out[3] = _t11
 
 
 def _qv_apply(T, v, out):
@@ -1364,97 +1366,99 @@ def _qv_apply(T, v, out):
     Cost per element (paper convention): 15 mul, 15 add.
     """
     if T.shape[0] != 7 or v.shape[0] != 3:
-        raise ValueError("qv_apply: expected T: (..., 7) QV [s, x, y, z, px, py, pz]; v: (..., 3) Vec3 [x, y, z]")
-    t0 = T[3] * v[1]
-    t1 = T[2] * v[2]
-    t2 = t1 - t0
-    t3 = T[0] * t2
-    t4 = T[2] * v[0]
-    t5 = T[1] * v[1]
-    t6 = t5 - t4
-    t7 = T[2] * t6
-    t8 = T[1] * v[2]
-    t9 = T[3] * v[0]
-    t10 = t9 - t8
-    t11 = T[3] * t10
-    t12 = 2.0 * t3
-    t13 = 2.0 * t7
-    t14 = 2.0 * t11
-    t15 = T[4] + v[0]
-    t16 = t15 + t12
-    t17 = t13 - t14
-    t18 = t16 + t17
-    t19 = T[3] * t2
-    t20 = T[0] * t10
-    t21 = T[1] * t6
-    t22 = 2.0 * t19
-    t23 = 2.0 * t20
-    t24 = 2.0 * t21
-    t25 = T[5] + v[1]
-    t26 = t25 + t22
-    t27 = t23 - t24
-    t28 = t26 + t27
-    t29 = T[0] * t6
-    t30 = T[1] * t10
-    t31 = T[2] * t2
-    t32 = 2.0 * t29
-    t33 = 2.0 * t30
-    t34 = 2.0 * t31
-    t35 = T[6] + v[2]
-    t36 = t35 + t32
-    t37 = t33 - t34
-    t38 = t36 + t37
-    out[0] = t18
-    out[1] = t28
-    out[2] = t38
+        raise ValueError('qv_apply: expected T: (..., 7) QV [s, x, y, z, px, py, pz]; v: (..., 3) Vec3 [x, y, z]')
+    _t0 = T[3] * v[1]
+    _t1 = T[2] * v[2]
+    _t2 = _t1 - _t0
+    _t3 = T[0] * _t2
+    _t4 = T[2] * v[0]
+    _t5 = T[1] * v[1]
+    _t6 = _t5 - _t4
+    _t7 = T[2] * _t6
+    _t8 = T[1] * v[2]
+    _t9 = T[3] * v[0]
+    _t10 = _t9 - _t8
+    _t11 = T[3] * _t10
+    _t12 = 2.0 * _t3
+    _t13 = 2.0 * _t7
+    _t14 = 2.0 * _t11
+    _t15 = T[4] + v[0]
+    _t16 = _t15 + _t12
+    _t17 = _t13 - _t14
+    _t18 = _t16 + _t17
+    _t19 = T[3] * _t2
+    _t20 = T[0] * _t10
+    _t21 = T[1] * _t6
+    _t22 = 2.0 * _t19
+    _t23 = 2.0 * _t20
+    _t24 = 2.0 * _t21
+    _t25 = T[5] + v[1]
+    _t26 = _t25 + _t22
+    _t27 = _t23 - _t24
+    _t28 = _t26 + _t27
+    _t29 = T[0] * _t6
+    _t30 = T[1] * _t10
+    _t31 = T[2] * _t2
+    _t32 = 2.0 * _t29
+    _t33 = 2.0 * _t30
+    _t34 = 2.0 * _t31
+    _t35 = T[6] + v[2]
+    _t36 = _t35 + _t32
+    _t37 = _t33 - _t34
+    _t38 = _t36 + _t37
+    out[0] = _t18
+    out[1] = _t28
+    out[2] = _t38
 
 
 def _qv_apply_f32(T, v, out):
-    """qv_apply_f32: qv_apply in float32 arithmetic."""
+    """
+    qv_apply_f32: qv_apply in float32 arithmetic.
+    """
     if T.shape[0] != 7 or v.shape[0] != 3:
-        raise ValueError("qv_apply: expected T: (..., 7) QV [s, x, y, z, px, py, pz]; v: (..., 3) Vec3 [x, y, z] (float32)")
-    t0 = T[3] * v[1]
-    t1 = T[2] * v[2]
-    t2 = t1 - t0
-    t3 = T[0] * t2
-    t4 = T[2] * v[0]
-    t5 = T[1] * v[1]
-    t6 = t5 - t4
-    t7 = T[2] * t6
-    t8 = T[1] * v[2]
-    t9 = T[3] * v[0]
-    t10 = t9 - t8
-    t11 = T[3] * t10
-    t12 = _F(2.0) * t3
-    t13 = _F(2.0) * t7
-    t14 = _F(2.0) * t11
-    t15 = T[4] + v[0]
-    t16 = t15 + t12
-    t17 = t13 - t14
-    t18 = t16 + t17
-    t19 = T[3] * t2
-    t20 = T[0] * t10
-    t21 = T[1] * t6
-    t22 = _F(2.0) * t19
-    t23 = _F(2.0) * t20
-    t24 = _F(2.0) * t21
-    t25 = T[5] + v[1]
-    t26 = t25 + t22
-    t27 = t23 - t24
-    t28 = t26 + t27
-    t29 = T[0] * t6
-    t30 = T[1] * t10
-    t31 = T[2] * t2
-    t32 = _F(2.0) * t29
-    t33 = _F(2.0) * t30
-    t34 = _F(2.0) * t31
-    t35 = T[6] + v[2]
-    t36 = t35 + t32
-    t37 = t33 - t34
-    t38 = t36 + t37
-    out[0] = t18
-    out[1] = t28
-    out[2] = t38
+        raise ValueError('qv_apply: expected T: (..., 7) QV [s, x, y, z, px, py, pz]; v: (..., 3) Vec3 [x, y, z] (float32)')
+    _t0 = T[3] * v[1]
+    _t1 = T[2] * v[2]
+    _t2 = _t1 - _t0
+    _t3 = T[0] * _t2
+    _t4 = T[2] * v[0]
+    _t5 = T[1] * v[1]
+    _t6 = _t5 - _t4
+    _t7 = T[2] * _t6
+    _t8 = T[1] * v[2]
+    _t9 = T[3] * v[0]
+    _t10 = _t9 - _t8
+    _t11 = T[3] * _t10
+    _t12 = _F(2.0) * _t3
+    _t13 = _F(2.0) * _t7
+    _t14 = _F(2.0) * _t11
+    _t15 = T[4] + v[0]
+    _t16 = _t15 + _t12
+    _t17 = _t13 - _t14
+    _t18 = _t16 + _t17
+    _t19 = T[3] * _t2
+    _t20 = T[0] * _t10
+    _t21 = T[1] * _t6
+    _t22 = _F(2.0) * _t19
+    _t23 = _F(2.0) * _t20
+    _t24 = _F(2.0) * _t21
+    _t25 = T[5] + v[1]
+    _t26 = _t25 + _t22
+    _t27 = _t23 - _t24
+    _t28 = _t26 + _t27
+    _t29 = T[0] * _t6
+    _t30 = T[1] * _t10
+    _t31 = T[2] * _t2
+    _t32 = _F(2.0) * _t29
+    _t33 = _F(2.0) * _t30
+    _t34 = _F(2.0) * _t31
+    _t35 = T[6] + v[2]
+    _t36 = _t35 + _t32
+    _t37 = _t33 - _t34
+    _t38 = _t36 + _t37
+    out[0] = _t18
+    out[1] = _t28
+    out[2] = _t38
 
 
 def _qv_compose(A, B, out):
@@ -1468,161 +1472,163 @@ def _qv_compose(A, B, out):
     Cost per element (paper convention): 31 mul, 27 add.
     """
     if A.shape[0] != 7 or B.shape[0] != 7:
-        raise ValueError("qv_compose: expected A: (..., 7) QV [s, x, y, z, px, py, pz]; B: (..., 7) QV [s, x, y, z, px, py, pz]")
-    t0 = A[0] * B[0]
-    t1 = A[1] * B[1]
-    t2 = A[2] * B[2]
-    t3 = A[3] * B[3]
-    t4 = t0 - t1
-    t5 = t2 + t3
-    t6 = t4 - t5
-    t7 = A[0] * B[1]
-    t8 = A[1] * B[0]
-    t9 = A[2] * B[3]
-    t10 = A[3] * B[2]
-    t11 = t9 + t7
-    t12 = t8 - t10
-    t13 = t11 + t12
-    t14 = A[0] * B[2]
-    t15 = A[2] * B[0]
-    t16 = A[3] * B[1]
-    t17 = A[1] * B[3]
-    t18 = t16 + t14
-    t19 = t15 - t17
-    t20 = t18 + t19
-    t21 = A[0] * B[3]
-    t22 = A[1] * B[2]
-    t23 = A[3] * B[0]
-    t24 = A[2] * B[1]
-    t25 = t23 + t21
-    t26 = t22 - t24
-    t27 = t25 + t26
-    t28 = A[3] * B[5]
-    t29 = A[2] * B[6]
-    t30 = t29 - t28
-    t31 = A[0] * t30
-    t32 = A[2] * B[4]
-    t33 = A[1] * B[5]
-    t34 = t33 - t32
-    t35 = A[2] * t34
-    t36 = A[1] * B[6]
-    t37 = A[3] * B[4]
-    t38 = t37 - t36
-    t39 = A[3] * t38
-    t40 = 2.0 * t31
-    t41 = 2.0 * t35
-    t42 = 2.0 * t39
-    t43 = A[4] + B[4]
-    t44 = t43 + t40
-    t45 = t41 - t42
-    t46 = t44 + t45
-    t47 = A[3] * t30
-    t48 = A[0] * t38
-    t49 = A[1] * t34
-    t50 = 2.0 * t47
-    t51 = 2.0 * t48
-    t52 = 2.0 * t49
-    t53 = A[5] + B[5]
-    t54 = t53 + t50
-    t55 = t51 - t52
-    t56 = t54 + t55
-    t57 = A[0] * t34
-    t58 = A[1] * t38
-    t59 = A[2] * t30
-    t60 = 2.0 * t57
-    t61 = 2.0 * t58
-    t62 = 2.0 * t59
-    t63 = A[6] + B[6]
-    t64 = t63 + t60
-    t65 = t61 - t62
-    t66 = t64 + t65
-    out[0] = t6
-    out[1] = t13
-    out[2] = t20
-    out[3] = t27
-    out[4] = t46
-    out[5] = t56
-    out[6] = t66
+        raise ValueError('qv_compose: expected A: (..., 7) QV [s, x, y, z, px, py, pz]; B: (..., 7) QV [s, x, y, z, px, py, pz]')
+    _t0 = A[0] * B[0]
+    _t1 = A[1] * B[1]
+    _t2 = A[2] * B[2]
+    _t3 = A[3] * B[3]
+    _t4 = _t0 - _t1
+    _t5 = _t2 + _t3
+    _t6 = _t4 - _t5
+    _t7 = A[0] * B[1]
+    _t8 = A[1] * B[0]
+    _t9 = A[2] * B[3]
+    _t10 = A[3] * B[2]
+    _t11 = _t9 + _t7
+    _t12 = _t8 - _t10
+    _t13 = _t11 + _t12
+    _t14 = A[0] * B[2]
+    _t15 = A[2] * B[0]
+    _t16 = A[3] * B[1]
+    _t17 = A[1] * B[3]
+    _t18 = _t16 + _t14
+    _t19 = _t15 - _t17
+    _t20 = _t18 + _t19
+    _t21 = A[0] * B[3]
+    _t22 = A[1] * B[2]
+    _t23 = A[3] * B[0]
+    _t24 = A[2] * B[1]
+    _t25 = _t23 + _t21
+    _t26 = _t22 - _t24
+    _t27 = _t25 + _t26
+    _t28 = A[3] * B[5]
+    _t29 = A[2] * B[6]
+    _t30 = _t29 - _t28
+    _t31 = A[0] * _t30
+    _t32 = A[2] * B[4]
+    _t33 = A[1] * B[5]
+    _t34 = _t33 - _t32
+    _t35 = A[2] * _t34
+    _t36 = A[1] * B[6]
+    _t37 = A[3] * B[4]
+    _t38 = _t37 - _t36
+    _t39 = A[3] * _t38
+    _t40 = 2.0 * _t31
+    _t41 = 2.0 * _t35
+    _t42 = 2.0 * _t39
+    _t43 = A[4] + B[4]
+    _t44 = _t43 + _t40
+    _t45 = _t41 - _t42
+    _t46 = _t44 + _t45
+    _t47 = A[3] * _t30
+    _t48 = A[0] * _t38
+    _t49 = A[1] * _t34
+    _t50 = 2.0 * _t47
+    _t51 = 2.0 * _t48
+    _t52 = 2.0 * _t49
+    _t53 = A[5] + B[5]
+    _t54 = _t53 + _t50
+    _t55 = _t51 - _t52
+    _t56 = _t54 + _t55
+    _t57 = A[0] * _t34
+    _t58 = A[1] * _t38
+    _t59 = A[2] * _t30
+    _t60 = 2.0 * _t57
+    _t61 = 2.0 * _t58
+    _t62 = 2.0 * _t59
+    _t63 = A[6] + B[6]
+    _t64 = _t63 + _t60
+    _t65 = _t61 - _t62
+    _t66 = _t64 + _t65
+    out[0] = _t6
+    out[1] = _t13
+    out[2] = _t20
+    out[3] = _t27
+    out[4] = _t46
+    out[5] = _t56
+    out[6] = _t66
 
 
 def _qv_compose_f32(A, B, out):
-    """qv_compose_f32: qv_compose in float32 arithmetic."""
+    """
+    qv_compose_f32: qv_compose in float32 arithmetic.
+    """
     if A.shape[0] != 7 or B.shape[0] != 7:
-        raise ValueError("qv_compose: expected A: (..., 7) QV [s, x, y, z, px, py, pz]; B: (..., 7) QV [s, x, y, z, px, py, pz] (float32)")
-    t0 = A[0] * B[0]
-    t1 = A[1] * B[1]
-    t2 = A[2] * B[2]
-    t3 = A[3] * B[3]
-    t4 = t0 - t1
-    t5 = t2 + t3
-    t6 = t4 - t5
-    t7 = A[0] * B[1]
-    t8 = A[1] * B[0]
-    t9 = A[2] * B[3]
-    t10 = A[3] * B[2]
-    t11 = t9 + t7
-    t12 = t8 - t10
-    t13 = t11 + t12
-    t14 = A[0] * B[2]
-    t15 = A[2] * B[0]
-    t16 = A[3] * B[1]
-    t17 = A[1] * B[3]
-    t18 = t16 + t14
-    t19 = t15 - t17
-    t20 = t18 + t19
-    t21 = A[0] * B[3]
-    t22 = A[1] * B[2]
-    t23 = A[3] * B[0]
-    t24 = A[2] * B[1]
-    t25 = t23 + t21
-    t26 = t22 - t24
-    t27 = t25 + t26
-    t28 = A[3] * B[5]
-    t29 = A[2] * B[6]
-    t30 = t29 - t28
-    t31 = A[0] * t30
-    t32 = A[2] * B[4]
-    t33 = A[1] * B[5]
-    t34 = t33 - t32
-    t35 = A[2] * t34
-    t36 = A[1] * B[6]
-    t37 = A[3] * B[4]
-    t38 = t37 - t36
-    t39 = A[3] * t38
-    t40 = _F(2.0) * t31
-    t41 = _F(2.0) * t35
-    t42 = _F(2.0) * t39
-    t43 = A[4] + B[4]
-    t44 = t43 + t40
-    t45 = t41 - t42
-    t46 = t44 + t45
-    t47 = A[3] * t30
-    t48 = A[0] * t38
-    t49 = A[1] * t34
-    t50 = _F(2.0) * t47
-    t51 = _F(2.0) * t48
-    t52 = _F(2.0) * t49
-    t53 = A[5] + B[5]
-    t54 = t53 + t50
-    t55 = t51 - t52
-    t56 = t54 + t55
-    t57 = A[0] * t34
-    t58 = A[1] * t38
-    t59 = A[2] * t30
-    t60 = _F(2.0) * t57
-    t61 = _F(2.0) * t58
-    t62 = _F(2.0) * t59
-    t63 = A[6] + B[6]
-    t64 = t63 + t60
-    t65 = t61 - t62
-    t66 = t64 + t65
-    out[0] = t6
-    out[1] = t13
-    out[2] = t20
-    out[3] = t27
-    out[4] = t46
-    out[5] = t56
-    out[6] = t66
+        raise ValueError('qv_compose: expected A: (..., 7) QV [s, x, y, z, px, py, pz]; B: (..., 7) QV [s, x, y, z, px, py, pz] (float32)')
+    _t0 = A[0] * B[0]
+    _t1 = A[1] * B[1]
+    _t2 = A[2] * B[2]
+    _t3 = A[3] * B[3]
+    _t4 = _t0 - _t1
+    _t5 = _t2 + _t3
+    _t6 = _t4 - _t5
+    _t7 = A[0] * B[1]
+    _t8 = A[1] * B[0]
+    _t9 = A[2] * B[3]
+    _t10 = A[3] * B[2]
+    _t11 = _t9 + _t7
+    _t12 = _t8 - _t10
+    _t13 = _t11 + _t12
+    _t14 = A[0] * B[2]
+    _t15 = A[2] * B[0]
+    _t16 = A[3] * B[1]
+    _t17 = A[1] * B[3]
+    _t18 = _t16 + _t14
+    _t19 = _t15 - _t17
+    _t20 = _t18 + _t19
+    _t21 = A[0] * B[3]
+    _t22 = A[1] * B[2]
+    _t23 = A[3] * B[0]
+    _t24 = A[2] * B[1]
+    _t25 = _t23 + _t21
+    _t26 = _t22 - _t24
+    _t27 = _t25 + _t26
+    _t28 = A[3] * B[5]
+    _t29 = A[2] * B[6]
+    _t30 = _t29 - _t28
+    _t31 = A[0] * _t30
+    _t32 = A[2] * B[4]
+    _t33 = A[1] * B[5]
+    _t34 = _t33 - _t32
+    _t35 = A[2] * _t34
+    _t36 = A[1] * B[6]
+    _t37 = A[3] * B[4]
+    _t38 = _t37 - _t36
+    _t39 = A[3] * _t38
+    _t40 = _F(2.0) * _t31
+    _t41 = _F(2.0) * _t35
+    _t42 = _F(2.0) * _t39
+    _t43 = A[4] + B[4]
+    _t44 = _t43 + _t40
+    _t45 = _t41 - _t42
+    _t46 = _t44 + _t45
+    _t47 = A[3] * _t30
+    _t48 = A[0] * _t38
+    _t49 = A[1] * _t34
+    _t50 = _F(2.0) * _t47
+    _t51 = _F(2.0) * _t48
+    _t52 = _F(2.0) * _t49
+    _t53 = A[5] + B[5]
+    _t54 = _t53 + _t50
+    _t55 = _t51 - _t52
+    _t56 = _t54 + _t55
+    _t57 = A[0] * _t34
+    _t58 = A[1] * _t38
+    _t59 = A[2] * _t30
+    _t60 = _F(2.0) * _t57
+    _t61 = _F(2.0) * _t58
+    _t62 = _F(2.0) * _t59
+    _t63 = A[6] + B[6]
+    _t64 = _t63 + _t60
+    _t65 = _t61 - _t62
+    _t66 = _t64 + _t65
+    out[0] = _t6
+    out[1] = _t13
+    out[2] = _t20
+    out[3] = _t27
+    out[4] = _t46
+    out[5] = _t56
+    out[6] = _t66
 
 
 def _qv_inverse(A, out):
@@ -1635,105 +1641,107 @@ def _qv_inverse(A, out):
     Cost per element (paper convention): 15 mul, 12 add.
     """
     if A.shape[0] != 7:
-        raise ValueError("qv_inverse: expected A: (..., 7) QV [s, x, y, z, px, py, pz]")
-    t0 = A[3] * A[5]
-    t1 = A[2] * A[6]
-    t2 = t0 - t1
-    t3 = A[0] * t2
-    t4 = A[1] * A[6]
-    t5 = A[3] * A[4]
-    t6 = t4 - t5
-    t7 = A[3] * t6
-    t8 = A[2] * A[4]
-    t9 = A[1] * A[5]
-    t10 = t8 - t9
-    t11 = A[2] * t10
-    t12 = 2.0 * t3
-    t13 = 2.0 * t7
-    t14 = 2.0 * t11
-    t15 = t14 - A[4]
-    t16 = t12 + t13
-    t17 = t15 - t16
-    t18 = A[0] * t6
-    t19 = A[1] * t10
-    t20 = A[3] * t2
-    t21 = 2.0 * t18
-    t22 = 2.0 * t19
-    t23 = 2.0 * t20
-    t24 = t23 - A[5]
-    t25 = t21 + t22
-    t26 = t24 - t25
-    t27 = A[0] * t10
-    t28 = A[2] * t2
-    t29 = A[1] * t6
-    t30 = 2.0 * t27
-    t31 = 2.0 * t28
-    t32 = 2.0 * t29
-    t33 = t32 - A[6]
-    t34 = t30 + t31
-    t35 = t33 - t34
-    t36 = -A[1]
-    t37 = -A[2]
-    t38 = -A[3]
+        raise ValueError('qv_inverse: expected A: (..., 7) QV [s, x, y, z, px, py, pz]')
+    _t0 = A[3] * A[5]
+    _t1 = A[2] * A[6]
+    _t2 = _t0 - _t1
+    _t3 = A[0] * _t2
+    _t4 = A[1] * A[6]
+    _t5 = A[3] * A[4]
+    _t6 = _t4 - _t5
+    _t7 = A[3] * _t6
+    _t8 = A[2] * A[4]
+    _t9 = A[1] * A[5]
+    _t10 = _t8 - _t9
+    _t11 = A[2] * _t10
+    _t12 = 2.0 * _t3
+    _t13 = 2.0 * _t7
+    _t14 = 2.0 * _t11
+    _t15 = _t14 - A[4]
+    _t16 = _t12 + _t13
+    _t17 = _t15 - _t16
+    _t18 = A[0] * _t6
+    _t19 = A[1] * _t10
+    _t20 = A[3] * _t2
+    _t21 = 2.0 * _t18
+    _t22 = 2.0 * _t19
+    _t23 = 2.0 * _t20
+    _t24 = _t23 - A[5]
+    _t25 = _t21 + _t22
+    _t26 = _t24 - _t25
+    _t27 = A[0] * _t10
+    _t28 = A[2] * _t2
+    _t29 = A[1] * _t6
+    _t30 = 2.0 * _t27
+    _t31 = 2.0 * _t28
+    _t32 = 2.0 * _t29
+    _t33 = _t32 - A[6]
+    _t34 = _t30 + _t31
+    _t35 = _t33 - _t34
+    _t36 = -A[1]
+    _t37 = -A[2]
+    _t38 = -A[3]
     out[0] = A[0]
-    out[1] = t36
-    out[2] = t37
-    out[3] = t38
-    out[4] = t17
-    out[5] = t26
-    out[6] = t35
+    out[1] = _t36
+    out[2] = _t37
+    out[3] = _t38
+    out[4] = _t17
+    out[5] = _t26
+    out[6] = _t35
 
 
 def _qv_inverse_f32(A, out):
-    """qv_inverse_f32: qv_inverse in float32 arithmetic."""
+    """
+    qv_inverse_f32: qv_inverse in float32 arithmetic.
+    """
     if A.shape[0] != 7:
-        raise ValueError("qv_inverse: expected A: (..., 7) QV [s, x, y, z, px, py, pz] (float32)")
-    t0 = A[3] * A[5]
-    t1 = A[2] * A[6]
-    t2 = t0 - t1
-    t3 = A[0] * t2
-    t4 = A[1] * A[6]
-    t5 = A[3] * A[4]
-    t6 = t4 - t5
-    t7 = A[3] * t6
-    t8 = A[2] * A[4]
-    t9 = A[1] * A[5]
-    t10 = t8 - t9
-    t11 = A[2] * t10
-    t12 = _F(2.0) * t3
-    t13 = _F(2.0) * t7
-    t14 = _F(2.0) * t11
-    t15 = t14 - A[4]
-    t16 = t12 + t13
-    t17 = t15 - t16
-    t18 = A[0] * t6
-    t19 = A[1] * t10
-    t20 = A[3] * t2
-    t21 = _F(2.0) * t18
-    t22 = _F(2.0) * t19
-    t23 = _F(2.0) * t20
-    t24 = t23 - A[5]
-    t25 = t21 + t22
-    t26 = t24 - t25
-    t27 = A[0] * t10
-    t28 = A[2] * t2
-    t29 = A[1] * t6
-    t30 = _F(2.0) * t27
-    t31 = _F(2.0) * t28
-    t32 = _F(2.0) * t29
-    t33 = t32 - A[6]
-    t34 = t30 + t31
-    t35 = t33 - t34
-    t36 = -A[1]
-    t37 = -A[2]
-    t38 = -A[3]
+        raise ValueError('qv_inverse: expected A: (..., 7) QV [s, x, y, z, px, py, pz] (float32)')
+    _t0 = A[3] * A[5]
+    _t1 = A[2] * A[6]
+    _t2 = _t0 - _t1
+    _t3 = A[0] * _t2
+    _t4 = A[1] * A[6]
+    _t5 = A[3] * A[4]
+    _t6 = _t4 - _t5
+    _t7 = A[3] * _t6
+    _t8 = A[2] * A[4]
+    _t9 = A[1] * A[5]
+    _t10 = _t8 - _t9
+    _t11 = A[2] * _t10
+    _t12 = _F(2.0) * _t3
+    _t13 = _F(2.0) * _t7
+    _t14 = _F(2.0) * _t11
+    _t15 = _t14 - A[4]
+    _t16 = _t12 + _t13
+    _t17 = _t15 - _t16
+    _t18 = A[0] * _t6
+    _t19 = A[1] * _t10
+    _t20 = A[3] * _t2
+    _t21 = _F(2.0) * _t18
+    _t22 = _F(2.0) * _t19
+    _t23 = _F(2.0) * _t20
+    _t24 = _t23 - A[5]
+    _t25 = _t21 + _t22
+    _t26 = _t24 - _t25
+    _t27 = A[0] * _t10
+    _t28 = A[2] * _t2
+    _t29 = A[1] * _t6
+    _t30 = _F(2.0) * _t27
+    _t31 = _F(2.0) * _t28
+    _t32 = _F(2.0) * _t29
+    _t33 = _t32 - A[6]
+    _t34 = _t30 + _t31
+    _t35 = _t33 - _t34
+    _t36 = -A[1]
+    _t37 = -A[2]
+    _t38 = -A[3]
     out[0] = A[0]
-    out[1] = t36
-    out[2] = t37
-    out[3] = t38
-    out[4] = t17
-    out[5] = t26
-    out[6] = t35
+    out[1] = _t36
+    out[2] = _t37
+    out[3] = _t38
+    out[4] = _t17
+    out[5] = _t26
+    out[6] = _t35
 
 
 def _qv_apply_normalized(T, v, out):
@@ -1747,121 +1755,123 @@ def _qv_apply_normalized(T, v, out):
     Cost per element (paper convention): 23 mul, 18 add, 1 sqrt.
     """
     if T.shape[0] != 7 or v.shape[0] != 3:
-        raise ValueError("qv_apply_normalized: expected T: (..., 7) QV [s, x, y, z, px, py, pz]; v: (..., 3) Vec3 [x, y, z]")
-    t0 = T[0] * T[0]
-    t1 = T[1] * T[1]
-    t2 = T[2] * T[2]
-    t3 = T[3] * T[3]
-    t4 = t3 + t2
-    t5 = t0 + t1
-    t6 = t4 + t5
-    t7 = math.sqrt(t6)
-    t8 = T[3] / t7
-    t9 = v[1] * t8
-    t10 = T[2] / t7
-    t11 = v[2] * t10
-    t12 = t11 - t9
-    t13 = T[0] / t7
-    t14 = t13 * t12
-    t15 = v[0] * t10
-    t16 = T[1] / t7
-    t17 = v[1] * t16
-    t18 = t17 - t15
-    t19 = t10 * t18
-    t20 = v[2] * t16
-    t21 = v[0] * t8
-    t22 = t21 - t20
-    t23 = t8 * t22
-    t24 = 2.0 * t14
-    t25 = 2.0 * t19
-    t26 = 2.0 * t23
-    t27 = T[4] + v[0]
-    t28 = t27 + t24
-    t29 = t25 - t26
-    t30 = t28 + t29
-    t31 = t8 * t12
-    t32 = t13 * t22
-    t33 = t16 * t18
-    t34 = 2.0 * t31
-    t35 = 2.0 * t32
-    t36 = 2.0 * t33
-    t37 = T[5] + v[1]
-    t38 = t37 + t34
-    t39 = t35 - t36
-    t40 = t38 + t39
-    t41 = t13 * t18
-    t42 = t16 * t22
-    t43 = t10 * t12
-    t44 = 2.0 * t41
-    t45 = 2.0 * t42
-    t46 = 2.0 * t43
-    t47 = T[6] + v[2]
-    t48 = t47 + t44
-    t49 = t45 - t46
-    t50 = t48 + t49
-    out[0] = t30
-    out[1] = t40
-    out[2] = t50
+        raise ValueError('qv_apply_normalized: expected T: (..., 7) QV [s, x, y, z, px, py, pz]; v: (..., 3) Vec3 [x, y, z]')
+    _t0 = T[0] * T[0]
+    _t1 = T[1] * T[1]
+    _t2 = T[2] * T[2]
+    _t3 = T[3] * T[3]
+    _t4 = _t3 + _t2
+    _t5 = _t0 + _t1
+    _t6 = _t4 + _t5
+    _t7 = math.sqrt(_t6)
+    _t8 = T[3] / _t7
+    _t9 = v[1] * _t8
+    _t10 = T[2] / _t7
+    _t11 = v[2] * _t10
+    _t12 = _t11 - _t9
+    _t13 = T[0] / _t7
+    _t14 = _t13 * _t12
+    _t15 = v[0] * _t10
+    _t16 = T[1] / _t7
+    _t17 = v[1] * _t16
+    _t18 = _t17 - _t15
+    _t19 = _t10 * _t18
+    _t20 = v[2] * _t16
+    _t21 = v[0] * _t8
+    _t22 = _t21 - _t20
+    _t23 = _t8 * _t22
+    _t24 = 2.0 * _t14
+    _t25 = 2.0 * _t19
+    _t26 = 2.0 * _t23
+    _t27 = T[4] + v[0]
+    _t28 = _t27 + _t24
+    _t29 = _t25 - _t26
+    _t30 = _t28 + _t29
+    _t31 = _t8 * _t12
+    _t32 = _t13 * _t22
+    _t33 = _t16 * _t18
+    _t34 = 2.0 * _t31
+    _t35 = 2.0 * _t32
+    _t36 = 2.0 * _t33
+    _t37 = T[5] + v[1]
+    _t38 = _t37 + _t34
+    _t39 = _t35 - _t36
+    _t40 = _t38 + _t39
+    _t41 = _t13 * _t18
+    _t42 = _t16 * _t22
+    _t43 = _t10 * _t12
+    _t44 = 2.0 * _t41
+    _t45 = 2.0 * _t42
+    _t46 = 2.0 * _t43
+    _t47 = T[6] + v[2]
+    _t48 = _t47 + _t44
+    _t49 = _t45 - _t46
+    _t50 = _t48 + _t49
+    out[0] = _t30
+    out[1] = _t40
+    out[2] = _t50
 
 
 def _qv_apply_normalized_f32(T, v, out):
-    """qv_apply_normalized_f32: qv_apply_normalized in float32 arithmetic."""
+    """
+    qv_apply_normalized_f32: qv_apply_normalized in float32 arithmetic.
+    """
     if T.shape[0] != 7 or v.shape[0] != 3:
-        raise ValueError("qv_apply_normalized: expected T: (..., 7) QV [s, x, y, z, px, py, pz]; v: (..., 3) Vec3 [x, y, z] (float32)")
-    t0 = T[0] * T[0]
-    t1 = T[1] * T[1]
-    t2 = T[2] * T[2]
-    t3 = T[3] * T[3]
-    t4 = t3 + t2
-    t5 = t0 + t1
-    t6 = t4 + t5
-    t7 = np.sqrt(t6)
-    t8 = T[3] / t7
-    t9 = v[1] * t8
-    t10 = T[2] / t7
-    t11 = v[2] * t10
-    t12 = t11 - t9
-    t13 = T[0] / t7
-    t14 = t13 * t12
-    t15 = v[0] * t10
-    t16 = T[1] / t7
-    t17 = v[1] * t16
-    t18 = t17 - t15
-    t19 = t10 * t18
-    t20 = v[2] * t16
-    t21 = v[0] * t8
-    t22 = t21 - t20
-    t23 = t8 * t22
-    t24 = _F(2.0) * t14
-    t25 = _F(2.0) * t19
-    t26 = _F(2.0) * t23
-    t27 = T[4] + v[0]
-    t28 = t27 + t24
-    t29 = t25 - t26
-    t30 = t28 + t29
-    t31 = t8 * t12
-    t32 = t13 * t22
-    t33 = t16 * t18
-    t34 = _F(2.0) * t31
-    t35 = _F(2.0) * t32
-    t36 = _F(2.0) * t33
-    t37 = T[5] + v[1]
-    t38 = t37 + t34
-    t39 = t35 - t36
-    t40 = t38 + t39
-    t41 = t13 * t18
-    t42 = t16 * t22
-    t43 = t10 * t12
-    t44 = _F(2.0) * t41
-    t45 = _F(2.0) * t42
-    t46 = _F(2.0) * t43
-    t47 = T[6] + v[2]
-    t48 = t47 + t44
-    t49 = t45 - t46
-    t50 = t48 + t49
-    out[0] = t30
-    out[1] = t40
-    out[2] = t50
+        raise ValueError('qv_apply_normalized: expected T: (..., 7) QV [s, x, y, z, px, py, pz]; v: (..., 3) Vec3 [x, y, z] (float32)')
+    _t0 = T[0] * T[0]
+    _t1 = T[1] * T[1]
+    _t2 = T[2] * T[2]
+    _t3 = T[3] * T[3]
+    _t4 = _t3 + _t2
+    _t5 = _t0 + _t1
+    _t6 = _t4 + _t5
+    _t7 = np.sqrt(_t6)
+    _t8 = T[3] / _t7
+    _t9 = v[1] * _t8
+    _t10 = T[2] / _t7
+    _t11 = v[2] * _t10
+    _t12 = _t11 - _t9
+    _t13 = T[0] / _t7
+    _t14 = _t13 * _t12
+    _t15 = v[0] * _t10
+    _t16 = T[1] / _t7
+    _t17 = v[1] * _t16
+    _t18 = _t17 - _t15
+    _t19 = _t10 * _t18
+    _t20 = v[2] * _t16
+    _t21 = v[0] * _t8
+    _t22 = _t21 - _t20
+    _t23 = _t8 * _t22
+    _t24 = _F(2.0) * _t14
+    _t25 = _F(2.0) * _t19
+    _t26 = _F(2.0) * _t23
+    _t27 = T[4] + v[0]
+    _t28 = _t27 + _t24
+    _t29 = _t25 - _t26
+    _t30 = _t28 + _t29
+    _t31 = _t8 * _t12
+    _t32 = _t13 * _t22
+    _t33 = _t16 * _t18
+    _t34 = _F(2.0) * _t31
+    _t35 = _F(2.0) * _t32
+    _t36 = _F(2.0) * _t33
+    _t37 = T[5] + v[1]
+    _t38 = _t37 + _t34
+    _t39 = _t35 - _t36
+    _t40 = _t38 + _t39
+    _t41 = _t13 * _t18
+    _t42 = _t16 * _t22
+    _t43 = _t10 * _t12
+    _t44 = _F(2.0) * _t41
+    _t45 = _F(2.0) * _t42
+    _t46 = _F(2.0) * _t43
+    _t47 = T[6] + v[2]
+    _t48 = _t47 + _t44
+    _t49 = _t45 - _t46
+    _t50 = _t48 + _t49
+    out[0] = _t30
+    out[1] = _t40
+    out[2] = _t50
 
 
 def _qv_compose_normalized(A, B, out):
@@ -1875,185 +1885,187 @@ def _qv_compose_normalized(A, B, out):
     Cost per element (paper convention): 39 mul, 30 add, 1 sqrt.
     """
     if A.shape[0] != 7 or B.shape[0] != 7:
-        raise ValueError("qv_compose_normalized: expected A: (..., 7) QV [s, x, y, z, px, py, pz]; B: (..., 7) QV [s, x, y, z, px, py, pz]")
-    t0 = A[0] * B[0]
-    t1 = A[1] * B[1]
-    t2 = A[2] * B[2]
-    t3 = A[3] * B[3]
-    t4 = t0 - t1
-    t5 = t2 + t3
-    t6 = t4 - t5
-    t7 = t6 * t6
-    t8 = A[0] * B[1]
-    t9 = A[1] * B[0]
-    t10 = A[2] * B[3]
-    t11 = A[3] * B[2]
-    t12 = t10 + t8
-    t13 = t9 - t11
-    t14 = t12 + t13
-    t15 = t14 * t14
-    t16 = A[0] * B[2]
-    t17 = A[2] * B[0]
-    t18 = A[3] * B[1]
-    t19 = A[1] * B[3]
-    t20 = t18 + t16
-    t21 = t17 - t19
-    t22 = t20 + t21
-    t23 = t22 * t22
-    t24 = A[0] * B[3]
-    t25 = A[1] * B[2]
-    t26 = A[3] * B[0]
-    t27 = A[2] * B[1]
-    t28 = t26 + t24
-    t29 = t25 - t27
-    t30 = t28 + t29
-    t31 = t30 * t30
-    t32 = t31 + t23
-    t33 = t7 + t15
-    t34 = t32 + t33
-    t35 = math.sqrt(t34)
-    t36 = t6 / t35
-    t37 = t14 / t35
-    t38 = t22 / t35
-    t39 = t30 / t35
-    t40 = A[3] * B[5]
-    t41 = A[2] * B[6]
-    t42 = t41 - t40
-    t43 = A[0] * t42
-    t44 = A[2] * B[4]
-    t45 = A[1] * B[5]
-    t46 = t45 - t44
-    t47 = A[2] * t46
-    t48 = A[1] * B[6]
-    t49 = A[3] * B[4]
-    t50 = t49 - t48
-    t51 = A[3] * t50
-    t52 = 2.0 * t43
-    t53 = 2.0 * t47
-    t54 = 2.0 * t51
-    t55 = A[4] + B[4]
-    t56 = t55 + t52
-    t57 = t53 - t54
-    t58 = t56 + t57
-    t59 = A[3] * t42
-    t60 = A[0] * t50
-    t61 = A[1] * t46
-    t62 = 2.0 * t59
-    t63 = 2.0 * t60
-    t64 = 2.0 * t61
-    t65 = A[5] + B[5]
-    t66 = t65 + t62
-    t67 = t63 - t64
-    t68 = t66 + t67
-    t69 = A[0] * t46
-    t70 = A[1] * t50
-    t71 = A[2] * t42
-    t72 = 2.0 * t69
-    t73 = 2.0 * t70
-    t74 = 2.0 * t71
-    t75 = A[6] + B[6]
-    t76 = t75 + t72
-    t77 = t73 - t74
-    t78 = t76 + t77
-    out[0] = t36
-    out[1] = t37
-    out[2] = t38
-    out[3] = t39
-    out[4] = t58
-    out[5] = t68
-    out[6] = t78
+        raise ValueError('qv_compose_normalized: expected A: (..., 7) QV [s, x, y, z, px, py, pz]; B: (..., 7) QV [s, x, y, z, px, py, pz]')
+    _t0 = A[0] * B[0]
+    _t1 = A[1] * B[1]
+    _t2 = A[2] * B[2]
+    _t3 = A[3] * B[3]
+    _t4 = _t0 - _t1
+    _t5 = _t2 + _t3
+    _t6 = _t4 - _t5
+    _t7 = _t6 * _t6
+    _t8 = A[0] * B[1]
+    _t9 = A[1] * B[0]
+    _t10 = A[2] * B[3]
+    _t11 = A[3] * B[2]
+    _t12 = _t10 + _t8
+    _t13 = _t9 - _t11
+    _t14 = _t12 + _t13
+    _t15 = _t14 * _t14
+    _t16 = A[0] * B[2]
+    _t17 = A[2] * B[0]
+    _t18 = A[3] * B[1]
+    _t19 = A[1] * B[3]
+    _t20 = _t18 + _t16
+    _t21 = _t17 - _t19
+    _t22 = _t20 + _t21
+    _t23 = _t22 * _t22
+    _t24 = A[0] * B[3]
+    _t25 = A[1] * B[2]
+    _t26 = A[3] * B[0]
+    _t27 = A[2] * B[1]
+    _t28 = _t26 + _t24
+    _t29 = _t25 - _t27
+    _t30 = _t28 + _t29
+    _t31 = _t30 * _t30
+    _t32 = _t31 + _t23
+    _t33 = _t7 + _t15
+    _t34 = _t32 + _t33
+    _t35 = math.sqrt(_t34)
+    _t36 = _t6 / _t35
+    _t37 = _t14 / _t35
+    _t38 = _t22 / _t35
+    _t39 = _t30 / _t35
+    _t40 = A[3] * B[5]
+    _t41 = A[2] * B[6]
+    _t42 = _t41 - _t40
+    _t43 = A[0] * _t42
+    _t44 = A[2] * B[4]
+    _t45 = A[1] * B[5]
+    _t46 = _t45 - _t44
+    _t47 = A[2] * _t46
+    _t48 = A[1] * B[6]
+    _t49 = A[3] * B[4]
+    _t50 = _t49 - _t48
+    _t51 = A[3] * _t50
+    _t52 = 2.0 * _t43
+    _t53 = 2.0 * _t47
+    _t54 = 2.0 * _t51
+    _t55 = A[4] + B[4]
+    _t56 = _t55 + _t52
+    _t57 = _t53 - _t54
+    _t58 = _t56 + _t57
+    _t59 = A[3] * _t42
+    _t60 = A[0] * _t50
+    _t61 = A[1] * _t46
+    _t62 = 2.0 * _t59
+    _t63 = 2.0 * _t60
+    _t64 = 2.0 * _t61
+    _t65 = A[5] + B[5]
+    _t66 = _t65 + _t62
+    _t67 = _t63 - _t64
+    _t68 = _t66 + _t67
+    _t69 = A[0] * _t46
+    _t70 = A[1] * _t50
+    _t71 = A[2] * _t42
+    _t72 = 2.0 * _t69
+    _t73 = 2.0 * _t70
+    _t74 = 2.0 * _t71
+    _t75 = A[6] + B[6]
+    _t76 = _t75 + _t72
+    _t77 = _t73 - _t74
+    _t78 = _t76 + _t77
+    out[0] = _t36
+    out[1] = _t37
+    out[2] = _t38
+    out[3] = _t39
+    out[4] = _t58
+    out[5] = _t68
+    out[6] = _t78
 
 
 def _qv_compose_normalized_f32(A, B, out):
-    """qv_compose_normalized_f32: qv_compose_normalized in float32 arithmetic."""
+    """
+    qv_compose_normalized_f32: qv_compose_normalized in float32 arithmetic.
+    """
     if A.shape[0] != 7 or B.shape[0] != 7:
-        raise ValueError("qv_compose_normalized: expected A: (..., 7) QV [s, x, y, z, px, py, pz]; B: (..., 7) QV [s, x, y, z, px, py, pz] (float32)")
-    t0 = A[0] * B[0]
-    t1 = A[1] * B[1]
-    t2 = A[2] * B[2]
-    t3 = A[3] * B[3]
-    t4 = t0 - t1
-    t5 = t2 + t3
-    t6 = t4 - t5
-    t7 = t6 * t6
-    t8 = A[0] * B[1]
-    t9 = A[1] * B[0]
-    t10 = A[2] * B[3]
-    t11 = A[3] * B[2]
-    t12 = t10 + t8
-    t13 = t9 - t11
-    t14 = t12 + t13
-    t15 = t14 * t14
-    t16 = A[0] * B[2]
-    t17 = A[2] * B[0]
-    t18 = A[3] * B[1]
-    t19 = A[1] * B[3]
-    t20 = t18 + t16
-    t21 = t17 - t19
-    t22 = t20 + t21
-    t23 = t22 * t22
-    t24 = A[0] * B[3]
-    t25 = A[1] * B[2]
-    t26 = A[3] * B[0]
-    t27 = A[2] * B[1]
-    t28 = t26 + t24
-    t29 = t25 - t27
-    t30 = t28 + t29
-    t31 = t30 * t30
-    t32 = t31 + t23
-    t33 = t7 + t15
-    t34 = t32 + t33
-    t35 = np.sqrt(t34)
-    t36 = t6 / t35
-    t37 = t14 / t35
-    t38 = t22 / t35
-    t39 = t30 / t35
-    t40 = A[3] * B[5]
-    t41 = A[2] * B[6]
-    t42 = t41 - t40
-    t43 = A[0] * t42
-    t44 = A[2] * B[4]
-    t45 = A[1] * B[5]
-    t46 = t45 - t44
-    t47 = A[2] * t46
-    t48 = A[1] * B[6]
-    t49 = A[3] * B[4]
-    t50 = t49 - t48
-    t51 = A[3] * t50
-    t52 = _F(2.0) * t43
-    t53 = _F(2.0) * t47
-    t54 = _F(2.0) * t51
-    t55 = A[4] + B[4]
-    t56 = t55 + t52
-    t57 = t53 - t54
-    t58 = t56 + t57
-    t59 = A[3] * t42
-    t60 = A[0] * t50
-    t61 = A[1] * t46
-    t62 = _F(2.0) * t59
-    t63 = _F(2.0) * t60
-    t64 = _F(2.0) * t61
-    t65 = A[5] + B[5]
-    t66 = t65 + t62
-    t67 = t63 - t64
-    t68 = t66 + t67
-    t69 = A[0] * t46
-    t70 = A[1] * t50
-    t71 = A[2] * t42
-    t72 = _F(2.0) * t69
-    t73 = _F(2.0) * t70
-    t74 = _F(2.0) * t71
-    t75 = A[6] + B[6]
-    t76 = t75 + t72
-    t77 = t73 - t74
-    t78 = t76 + t77
-    out[0] = t36
-    out[1] = t37
-    out[2] = t38
-    out[3] = t39
-    out[4] = t58
-    out[5] = t68
-    out[6] = t78
+        raise ValueError('qv_compose_normalized: expected A: (..., 7) QV [s, x, y, z, px, py, pz]; B: (..., 7) QV [s, x, y, z, px, py, pz] (float32)')
+    _t0 = A[0] * B[0]
+    _t1 = A[1] * B[1]
+    _t2 = A[2] * B[2]
+    _t3 = A[3] * B[3]
+    _t4 = _t0 - _t1
+    _t5 = _t2 + _t3
+    _t6 = _t4 - _t5
+    _t7 = _t6 * _t6
+    _t8 = A[0] * B[1]
+    _t9 = A[1] * B[0]
+    _t10 = A[2] * B[3]
+    _t11 = A[3] * B[2]
+    _t12 = _t10 + _t8
+    _t13 = _t9 - _t11
+    _t14 = _t12 + _t13
+    _t15 = _t14 * _t14
+    _t16 = A[0] * B[2]
+    _t17 = A[2] * B[0]
+    _t18 = A[3] * B[1]
+    _t19 = A[1] * B[3]
+    _t20 = _t18 + _t16
+    _t21 = _t17 - _t19
+    _t22 = _t20 + _t21
+    _t23 = _t22 * _t22
+    _t24 = A[0] * B[3]
+    _t25 = A[1] * B[2]
+    _t26 = A[3] * B[0]
+    _t27 = A[2] * B[1]
+    _t28 = _t26 + _t24
+    _t29 = _t25 - _t27
+    _t30 = _t28 + _t29
+    _t31 = _t30 * _t30
+    _t32 = _t31 + _t23
+    _t33 = _t7 + _t15
+    _t34 = _t32 + _t33
+    _t35 = np.sqrt(_t34)
+    _t36 = _t6 / _t35
+    _t37 = _t14 / _t35
+    _t38 = _t22 / _t35
+    _t39 = _t30 / _t35
+    _t40 = A[3] * B[5]
+    _t41 = A[2] * B[6]
+    _t42 = _t41 - _t40
+    _t43 = A[0] * _t42
+    _t44 = A[2] * B[4]
+    _t45 = A[1] * B[5]
+    _t46 = _t45 - _t44
+    _t47 = A[2] * _t46
+    _t48 = A[1] * B[6]
+    _t49 = A[3] * B[4]
+    _t50 = _t49 - _t48
+    _t51 = A[3] * _t50
+    _t52 = _F(2.0) * _t43
+    _t53 = _F(2.0) * _t47
+    _t54 = _F(2.0) * _t51
+    _t55 = A[4] + B[4]
+    _t56 = _t55 + _t52
+    _t57 = _t53 - _t54
+    _t58 = _t56 + _t57
+    _t59 = A[3] * _t42
+    _t60 = A[0] * _t50
+    _t61 = A[1] * _t46
+    _t62 = _F(2.0) * _t59
+    _t63 = _F(2.0) * _t60
+    _t64 = _F(2.0) * _t61
+    _t65 = A[5] + B[5]
+    _t66 = _t65 + _t62
+    _t67 = _t63 - _t64
+    _t68 = _t66 + _t67
+    _t69 = A[0] * _t46
+    _t70 = A[1] * _t50
+    _t71 = A[2] * _t42
+    _t72 = _F(2.0) * _t69
+    _t73 = _F(2.0) * _t70
+    _t74 = _F(2.0) * _t71
+    _t75 = A[6] + B[6]
+    _t76 = _t75 + _t72
+    _t77 = _t73 - _t74
+    _t78 = _t76 + _t77
+    out[0] = _t36
+    out[1] = _t37
+    out[2] = _t38
+    out[3] = _t39
+    out[4] = _t58
+    out[5] = _t68
+    out[6] = _t78
 
 
 def _qv_inverse_normalized(A, out):
@@ -2066,129 +2078,1803 @@ def _qv_inverse_normalized(A, out):
     Cost per element (paper convention): 23 mul, 15 add, 1 sqrt.
     """
     if A.shape[0] != 7:
-        raise ValueError("qv_inverse_normalized: expected A: (..., 7) QV [s, x, y, z, px, py, pz]")
-    t0 = A[0] * A[0]
-    t1 = A[1] * A[1]
-    t2 = A[2] * A[2]
-    t3 = A[3] * A[3]
-    t4 = t3 + t2
-    t5 = t0 + t1
-    t6 = t4 + t5
-    t7 = math.sqrt(t6)
-    t8 = A[0] / t7
-    t9 = A[1] / t7
-    t10 = A[2] / t7
-    t11 = A[3] / t7
-    t12 = A[5] * t11
-    t13 = A[6] * t10
-    t14 = t12 - t13
-    t15 = t8 * t14
-    t16 = A[6] * t9
-    t17 = A[4] * t11
-    t18 = t16 - t17
-    t19 = t11 * t18
-    t20 = A[4] * t10
-    t21 = A[5] * t9
-    t22 = t20 - t21
-    t23 = t10 * t22
-    t24 = 2.0 * t15
-    t25 = 2.0 * t19
-    t26 = 2.0 * t23
-    t27 = t26 - A[4]
-    t28 = t24 + t25
-    t29 = t27 - t28
-    t30 = t8 * t18
-    t31 = t9 * t22
-    t32 = t11 * t14
-    t33 = 2.0 * t30
-    t34 = 2.0 * t31
-    t35 = 2.0 * t32
-    t36 = t35 - A[5]
-    t37 = t33 + t34
-    t38 = t36 - t37
-    t39 = t8 * t22
-    t40 = t10 * t14
-    t41 = t9 * t18
-    t42 = 2.0 * t39
-    t43 = 2.0 * t40
-    t44 = 2.0 * t41
-    t45 = t44 - A[6]
-    t46 = t42 + t43
-    t47 = t45 - t46
-    t48 = -t9
-    t49 = -t10
-    t50 = -t11
-    out[0] = t8
-    out[1] = t48
-    out[2] = t49
-    out[3] = t50
-    out[4] = t29
-    out[5] = t38
-    out[6] = t47
+        raise ValueError('qv_inverse_normalized: expected A: (..., 7) QV [s, x, y, z, px, py, pz]')
+    _t0 = A[0] * A[0]
+    _t1 = A[1] * A[1]
+    _t2 = A[2] * A[2]
+    _t3 = A[3] * A[3]
+    _t4 = _t3 + _t2
+    _t5 = _t0 + _t1
+    _t6 = _t4 + _t5
+    _t7 = math.sqrt(_t6)
+    _t8 = A[0] / _t7
+    _t9 = A[1] / _t7
+    _t10 = A[2] / _t7
+    _t11 = A[3] / _t7
+    _t12 = A[5] * _t11
+    _t13 = A[6] * _t10
+    _t14 = _t12 - _t13
+    _t15 = _t8 * _t14
+    _t16 = A[6] * _t9
+    _t17 = A[4] * _t11
+    _t18 = _t16 - _t17
+    _t19 = _t11 * _t18
+    _t20 = A[4] * _t10
+    _t21 = A[5] * _t9
+    _t22 = _t20 - _t21
+    _t23 = _t10 * _t22
+    _t24 = 2.0 * _t15
+    _t25 = 2.0 * _t19
+    _t26 = 2.0 * _t23
+    _t27 = _t26 - A[4]
+    _t28 = _t24 + _t25
+    _t29 = _t27 - _t28
+    _t30 = _t8 * _t18
+    _t31 = _t9 * _t22
+    _t32 = _t11 * _t14
+    _t33 = 2.0 * _t30
+    _t34 = 2.0 * _t31
+    _t35 = 2.0 * _t32
+    _t36 = _t35 - A[5]
+    _t37 = _t33 + _t34
+    _t38 = _t36 - _t37
+    _t39 = _t8 * _t22
+    _t40 = _t10 * _t14
+    _t41 = _t9 * _t18
+    _t42 = 2.0 * _t39
+    _t43 = 2.0 * _t40
+    _t44 = 2.0 * _t41
+    _t45 = _t44 - A[6]
+    _t46 = _t42 + _t43
+    _t47 = _t45 - _t46
+    _t48 = -_t9
+    _t49 = -_t10
+    _t50 = -_t11
+    out[0] = _t8
+    out[1] = _t48
+    out[2] = _t49
+    out[3] = _t50
+    out[4] = _t29
+    out[5] = _t38
+    out[6] = _t47
 
 
 def _qv_inverse_normalized_f32(A, out):
-    """qv_inverse_normalized_f32: qv_inverse_normalized in float32 arithmetic."""
+    """
+    qv_inverse_normalized_f32: qv_inverse_normalized in float32 arithmetic.
+    """
     if A.shape[0] != 7:
-        raise ValueError("qv_inverse_normalized: expected A: (..., 7) QV [s, x, y, z, px, py, pz] (float32)")
-    t0 = A[0] * A[0]
-    t1 = A[1] * A[1]
-    t2 = A[2] * A[2]
-    t3 = A[3] * A[3]
-    t4 = t3 + t2
-    t5 = t0 + t1
-    t6 = t4 + t5
-    t7 = np.sqrt(t6)
-    t8 = A[0] / t7
-    t9 = A[1] / t7
-    t10 = A[2] / t7
-    t11 = A[3] / t7
-    t12 = A[5] * t11
-    t13 = A[6] * t10
-    t14 = t12 - t13
-    t15 = t8 * t14
-    t16 = A[6] * t9
-    t17 = A[4] * t11
-    t18 = t16 - t17
-    t19 = t11 * t18
-    t20 = A[4] * t10
-    t21 = A[5] * t9
-    t22 = t20 - t21
-    t23 = t10 * t22
-    t24 = _F(2.0) * t15
-    t25 = _F(2.0) * t19
-    t26 = _F(2.0) * t23
-    t27 = t26 - A[4]
-    t28 = t24 + t25
-    t29 = t27 - t28
-    t30 = t8 * t18
-    t31 = t9 * t22
-    t32 = t11 * t14
-    t33 = _F(2.0) * t30
-    t34 = _F(2.0) * t31
-    t35 = _F(2.0) * t32
-    t36 = t35 - A[5]
-    t37 = t33 + t34
-    t38 = t36 - t37
-    t39 = t8 * t22
-    t40 = t10 * t14
-    t41 = t9 * t18
-    t42 = _F(2.0) * t39
-    t43 = _F(2.0) * t40
-    t44 = _F(2.0) * t41
-    t45 = t44 - A[6]
-    t46 = t42 + t43
-    t47 = t45 - t46
-    t48 = -t9
-    t49 = -t10
-    t50 = -t11
-    out[0] = t8
-    out[1] = t48
-    out[2] = t49
-    out[3] = t50
-    out[4] = t29
-    out[5] = t38
-    out[6] = t47
+        raise ValueError('qv_inverse_normalized: expected A: (..., 7) QV [s, x, y, z, px, py, pz] (float32)')
+    _t0 = A[0] * A[0]
+    _t1 = A[1] * A[1]
+    _t2 = A[2] * A[2]
+    _t3 = A[3] * A[3]
+    _t4 = _t3 + _t2
+    _t5 = _t0 + _t1
+    _t6 = _t4 + _t5
+    _t7 = np.sqrt(_t6)
+    _t8 = A[0] / _t7
+    _t9 = A[1] / _t7
+    _t10 = A[2] / _t7
+    _t11 = A[3] / _t7
+    _t12 = A[5] * _t11
+    _t13 = A[6] * _t10
+    _t14 = _t12 - _t13
+    _t15 = _t8 * _t14
+    _t16 = A[6] * _t9
+    _t17 = A[4] * _t11
+    _t18 = _t16 - _t17
+    _t19 = _t11 * _t18
+    _t20 = A[4] * _t10
+    _t21 = A[5] * _t9
+    _t22 = _t20 - _t21
+    _t23 = _t10 * _t22
+    _t24 = _F(2.0) * _t15
+    _t25 = _F(2.0) * _t19
+    _t26 = _F(2.0) * _t23
+    _t27 = _t26 - A[4]
+    _t28 = _t24 + _t25
+    _t29 = _t27 - _t28
+    _t30 = _t8 * _t18
+    _t31 = _t9 * _t22
+    _t32 = _t11 * _t14
+    _t33 = _F(2.0) * _t30
+    _t34 = _F(2.0) * _t31
+    _t35 = _F(2.0) * _t32
+    _t36 = _t35 - A[5]
+    _t37 = _t33 + _t34
+    _t38 = _t36 - _t37
+    _t39 = _t8 * _t22
+    _t40 = _t10 * _t14
+    _t41 = _t9 * _t18
+    _t42 = _F(2.0) * _t39
+    _t43 = _F(2.0) * _t40
+    _t44 = _F(2.0) * _t41
+    _t45 = _t44 - A[6]
+    _t46 = _t42 + _t43
+    _t47 = _t45 - _t46
+    _t48 = -_t9
+    _t49 = -_t10
+    _t50 = -_t11
+    out[0] = _t8
+    out[1] = _t48
+    out[2] = _t49
+    out[3] = _t50
+    out[4] = _t29
+    out[5] = _t38
+    out[6] = _t47
+
+
+def _ht_normalize_scaled(T, out):
+    """
+    ht_normalize_scaled on arrays: a generalized ufunc (ht)->(ht).
+
+        T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]
+        out: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]
+
+    Cost per element (paper convention): 42 mul, 18 add, 2 sqrt, 25 cmp.
+    """
+    if T.shape[0] != 9:
+        raise ValueError('ht_normalize_scaled: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]')
+    _t0 = abs(T[0])
+    _t1 = abs(T[1])
+    _t2 = abs(T[2])
+    _t3 = abs(T[3])
+    _t4 = abs(T[4])
+    _t5 = abs(T[5])
+    _t6 = max(_t0, _t1)
+    _t7 = max(_t2, _t6)
+    _t8 = max(_t3, _t7)
+    _t9 = max(_t4, _t8)
+    _t10 = max(_t5, _t9)
+    _t11 = T[0] / _t10
+    _t12 = T[4] / _t10
+    _t13 = _t11 * _t12
+    _t14 = T[1] / _t10
+    _t15 = T[3] / _t10
+    _t16 = _t14 * _t15
+    _t17 = _t13 - _t16
+    _t18 = _t11 * _t17
+    _t19 = T[5] / _t10
+    _t20 = _t14 * _t19
+    _t21 = T[2] / _t10
+    _t22 = _t12 * _t21
+    _t23 = _t20 - _t22
+    _t24 = _t21 * _t23
+    _t25 = _t12 + _t18
+    _t26 = _t25 - _t24
+    _t27 = _t17 * _t26
+    _t28 = _t11 * _t19
+    _t29 = _t15 * _t21
+    _t30 = _t28 - _t29
+    _t31 = _t14 * _t23
+    _t32 = _t11 * _t30
+    _t33 = _t19 + _t32
+    _t34 = _t31 + _t33
+    _t35 = _t30 * _t34
+    _t36 = _t27 + _t35
+    _t37 = _t23 * _t34
+    _t38 = _t14 * _t17
+    _t39 = _t21 * _t30
+    _t40 = _t15 - _t38
+    _t41 = _t40 - _t39
+    _t42 = _t17 * _t41
+    _t43 = _t37 - _t42
+    _t44 = abs(_t43)
+    _t45 = _t30 * _t41
+    _t46 = _t23 * _t26
+    _t47 = _t45 + _t46
+    _t48 = abs(_t47)
+    _t49 = abs(_t36)
+    _t50 = max(_t44, _t48)
+    _t51 = max(_t49, _t50)
+    _t52 = _t51 > 2.2737367544323206e-13
+    _t53 = _t51 if _t52 else 0.0
+    _t54 = _t36 / _t53
+    _t55 = _t43 / _t53
+    _t56 = _t55 * _t55
+    _t57 = _t47 / _t53
+    _t58 = _t57 * _t57
+    _t59 = _t54 * _t54
+    _t60 = _t59 + _t56
+    _t61 = _t58 + _t60
+    _t62 = math.sqrt(_t61)
+    _t63 = _t54 / _t62
+    _t64 = _t55 / _t62
+    _t65 = _t57 / _t62
+    _t66 = abs(_t26)
+    _t67 = abs(_t34)
+    _t68 = _t39 - _t15
+    _t69 = _t38 + _t68
+    _t70 = abs(_t69)
+    _t71 = max(_t66, _t67)
+    _t72 = max(_t70, _t71)
+    _t73 = _t41 / _t72
+    _t74 = _t63 >= (-2.0)
+    _t75 = _t73 * _t73
+    _t76 = _t26 / _t72
+    _t77 = _t76 * _t76
+    _t78 = _t34 / _t72
+    _t79 = _t78 * _t78
+    _t80 = _t79 + _t75
+    _t81 = _t77 + _t80
+    _t82 = math.sqrt(_t81)
+    _t83 = _t82 if _t74 else _t63
+    _t84 = _t73 / _t83
+    _t85 = _t76 / _t83
+    _t86 = _t78 / _t83
+    _t87 = -_t65
+    out[0] = _t63
+    out[1] = _t64
+    out[2] = _t87
+    out[3] = _t84
+    out[4] = _t85
+    out[5] = _t86
+    out[6] = T[6]
+    out[7] = T[7]
+    out[8] = T[8]
+
+
+def _ht_normalize_scaled_f32(T, out):
+    """
+    ht_normalize_scaled_f32: ht_normalize_scaled in float32 arithmetic.
+    """
+    if T.shape[0] != 9:
+        raise ValueError('ht_normalize_scaled: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz] (float32)')
+    _t0 = abs(T[0])
+    _t1 = abs(T[1])
+    _t2 = abs(T[2])
+    _t3 = abs(T[3])
+    _t4 = abs(T[4])
+    _t5 = abs(T[5])
+    _t6 = max(_t0, _t1)
+    _t7 = max(_t2, _t6)
+    _t8 = max(_t3, _t7)
+    _t9 = max(_t4, _t8)
+    _t10 = max(_t5, _t9)
+    _t11 = T[0] / _t10
+    _t12 = T[4] / _t10
+    _t13 = _t11 * _t12
+    _t14 = T[1] / _t10
+    _t15 = T[3] / _t10
+    _t16 = _t14 * _t15
+    _t17 = _t13 - _t16
+    _t18 = _t11 * _t17
+    _t19 = T[5] / _t10
+    _t20 = _t14 * _t19
+    _t21 = T[2] / _t10
+    _t22 = _t12 * _t21
+    _t23 = _t20 - _t22
+    _t24 = _t21 * _t23
+    _t25 = _t12 + _t18
+    _t26 = _t25 - _t24
+    _t27 = _t17 * _t26
+    _t28 = _t11 * _t19
+    _t29 = _t15 * _t21
+    _t30 = _t28 - _t29
+    _t31 = _t14 * _t23
+    _t32 = _t11 * _t30
+    _t33 = _t19 + _t32
+    _t34 = _t31 + _t33
+    _t35 = _t30 * _t34
+    _t36 = _t27 + _t35
+    _t37 = _t23 * _t34
+    _t38 = _t14 * _t17
+    _t39 = _t21 * _t30
+    _t40 = _t15 - _t38
+    _t41 = _t40 - _t39
+    _t42 = _t17 * _t41
+    _t43 = _t37 - _t42
+    _t44 = abs(_t43)
+    _t45 = _t30 * _t41
+    _t46 = _t23 * _t26
+    _t47 = _t45 + _t46
+    _t48 = abs(_t47)
+    _t49 = abs(_t36)
+    _t50 = max(_t44, _t48)
+    _t51 = max(_t49, _t50)
+    _t52 = _t51 > _F(0.0001220703125)
+    _t53 = _t51 if _t52 else _F(0.0)
+    _t54 = _t36 / _t53
+    _t55 = _t43 / _t53
+    _t56 = _t55 * _t55
+    _t57 = _t47 / _t53
+    _t58 = _t57 * _t57
+    _t59 = _t54 * _t54
+    _t60 = _t59 + _t56
+    _t61 = _t58 + _t60
+    _t62 = np.sqrt(_t61)
+    _t63 = _t54 / _t62
+    _t64 = _t55 / _t62
+    _t65 = _t57 / _t62
+    _t66 = abs(_t26)
+    _t67 = abs(_t34)
+    _t68 = _t39 - _t15
+    _t69 = _t38 + _t68
+    _t70 = abs(_t69)
+    _t71 = max(_t66, _t67)
+    _t72 = max(_t70, _t71)
+    _t73 = _t41 / _t72
+    _t74 = _t63 >= _F(-2.0)
+    _t75 = _t73 * _t73
+    _t76 = _t26 / _t72
+    _t77 = _t76 * _t76
+    _t78 = _t34 / _t72
+    _t79 = _t78 * _t78
+    _t80 = _t79 + _t75
+    _t81 = _t77 + _t80
+    _t82 = np.sqrt(_t81)
+    _t83 = _t82 if _t74 else _t63
+    _t84 = _t73 / _t83
+    _t85 = _t76 / _t83
+    _t86 = _t78 / _t83
+    _t87 = -_t65
+    out[0] = _t63
+    out[1] = _t64
+    out[2] = _t87
+    out[3] = _t84
+    out[4] = _t85
+    out[5] = _t86
+    out[6] = T[6]
+    out[7] = T[7]
+    out[8] = T[8]
+
+
+def _ht_apply_normalized_scaled(T, v, out):
+    """
+    ht_apply_normalized_scaled on arrays: a generalized ufunc (ht),(vec3)->(vec3).
+
+        T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]
+        v: (..., 3) Vec3 [x, y, z]
+        out: (..., 3) Vec3 [x, y, z]
+
+    Cost per element (paper convention): 57 mul, 30 add, 2 sqrt, 25 cmp.
+    """
+    if T.shape[0] != 9 or v.shape[0] != 3:
+        raise ValueError('ht_apply_normalized_scaled: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]; v: (..., 3) Vec3 [x, y, z]')
+    _t0 = abs(T[0])
+    _t1 = abs(T[1])
+    _t2 = abs(T[2])
+    _t3 = abs(T[3])
+    _t4 = abs(T[4])
+    _t5 = abs(T[5])
+    _t6 = max(_t0, _t1)
+    _t7 = max(_t2, _t6)
+    _t8 = max(_t3, _t7)
+    _t9 = max(_t4, _t8)
+    _t10 = max(_t5, _t9)
+    _t11 = T[0] / _t10
+    _t12 = T[4] / _t10
+    _t13 = _t11 * _t12
+    _t14 = T[1] / _t10
+    _t15 = T[3] / _t10
+    _t16 = _t14 * _t15
+    _t17 = _t13 - _t16
+    _t18 = _t11 * _t17
+    _t19 = T[5] / _t10
+    _t20 = _t14 * _t19
+    _t21 = T[2] / _t10
+    _t22 = _t12 * _t21
+    _t23 = _t20 - _t22
+    _t24 = _t21 * _t23
+    _t25 = _t12 + _t18
+    _t26 = _t25 - _t24
+    _t27 = _t17 * _t26
+    _t28 = _t11 * _t19
+    _t29 = _t15 * _t21
+    _t30 = _t28 - _t29
+    _t31 = _t14 * _t23
+    _t32 = _t11 * _t30
+    _t33 = _t19 + _t32
+    _t34 = _t31 + _t33
+    _t35 = _t30 * _t34
+    _t36 = _t27 + _t35
+    _t37 = _t23 * _t34
+    _t38 = _t14 * _t17
+    _t39 = _t21 * _t30
+    _t40 = _t15 - _t38
+    _t41 = _t40 - _t39
+    _t42 = _t17 * _t41
+    _t43 = _t37 - _t42
+    _t44 = abs(_t43)
+    _t45 = _t30 * _t41
+    _t46 = _t23 * _t26
+    _t47 = _t45 + _t46
+    _t48 = abs(_t47)
+    _t49 = abs(_t36)
+    _t50 = max(_t44, _t48)
+    _t51 = max(_t49, _t50)
+    _t52 = _t51 > 2.2737367544323206e-13
+    _t53 = _t51 if _t52 else 0.0
+    _t54 = _t36 / _t53
+    _t55 = _t43 / _t53
+    _t56 = _t55 * _t55
+    _t57 = _t47 / _t53
+    _t58 = _t57 * _t57
+    _t59 = _t54 * _t54
+    _t60 = _t59 + _t56
+    _t61 = _t58 + _t60
+    _t62 = math.sqrt(_t61)
+    _t63 = _t54 / _t62
+    _t64 = v[1] * _t63
+    _t65 = abs(_t26)
+    _t66 = abs(_t34)
+    _t67 = _t39 - _t15
+    _t68 = _t38 + _t67
+    _t69 = abs(_t68)
+    _t70 = max(_t65, _t66)
+    _t71 = max(_t69, _t70)
+    _t72 = _t41 / _t71
+    _t73 = _t63 >= (-2.0)
+    _t74 = _t72 * _t72
+    _t75 = _t26 / _t71
+    _t76 = _t75 * _t75
+    _t77 = _t34 / _t71
+    _t78 = _t77 * _t77
+    _t79 = _t78 + _t74
+    _t80 = _t76 + _t79
+    _t81 = math.sqrt(_t80)
+    _t82 = _t81 if _t73 else _t63
+    _t83 = _t72 / _t82
+    _t84 = v[2] * _t83
+    _t85 = _t55 / _t62
+    _t86 = _t77 / _t82
+    _t87 = _t85 * _t86
+    _t88 = _t57 / _t62
+    _t89 = _t75 / _t82
+    _t90 = _t88 * _t89
+    _t91 = _t87 + _t90
+    _t92 = v[0] * _t91
+    _t93 = T[6] + _t64
+    _t94 = _t93 + _t84
+    _t95 = _t94 + _t92
+    _t96 = v[1] * _t85
+    _t97 = v[2] * _t89
+    _t98 = _t88 * _t83
+    _t99 = _t63 * _t86
+    _t100 = _t98 + _t99
+    _t101 = v[0] * _t100
+    _t102 = T[7] + _t96
+    _t103 = _t102 + _t97
+    _t104 = _t103 - _t101
+    _t105 = v[1] * _t88
+    _t106 = v[2] * _t86
+    _t107 = _t63 * _t89
+    _t108 = _t85 * _t83
+    _t109 = _t107 - _t108
+    _t110 = v[0] * _t109
+    _t111 = T[8] - _t105
+    _t112 = _t111 + _t106
+    _t113 = _t112 + _t110
+    out[0] = _t95
+    out[1] = _t104
+    out[2] = _t113
+
+
+def _ht_apply_normalized_scaled_f32(T, v, out):
+    """
+    ht_apply_normalized_scaled_f32: ht_apply_normalized_scaled in float32 arithmetic.
+    """
+    if T.shape[0] != 9 or v.shape[0] != 3:
+        raise ValueError('ht_apply_normalized_scaled: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]; v: (..., 3) Vec3 [x, y, z] (float32)')
+    _t0 = abs(T[0])
+    _t1 = abs(T[1])
+    _t2 = abs(T[2])
+    _t3 = abs(T[3])
+    _t4 = abs(T[4])
+    _t5 = abs(T[5])
+    _t6 = max(_t0, _t1)
+    _t7 = max(_t2, _t6)
+    _t8 = max(_t3, _t7)
+    _t9 = max(_t4, _t8)
+    _t10 = max(_t5, _t9)
+    _t11 = T[0] / _t10
+    _t12 = T[4] / _t10
+    _t13 = _t11 * _t12
+    _t14 = T[1] / _t10
+    _t15 = T[3] / _t10
+    _t16 = _t14 * _t15
+    _t17 = _t13 - _t16
+    _t18 = _t11 * _t17
+    _t19 = T[5] / _t10
+    _t20 = _t14 * _t19
+    _t21 = T[2] / _t10
+    _t22 = _t12 * _t21
+    _t23 = _t20 - _t22
+    _t24 = _t21 * _t23
+    _t25 = _t12 + _t18
+    _t26 = _t25 - _t24
+    _t27 = _t17 * _t26
+    _t28 = _t11 * _t19
+    _t29 = _t15 * _t21
+    _t30 = _t28 - _t29
+    _t31 = _t14 * _t23
+    _t32 = _t11 * _t30
+    _t33 = _t19 + _t32
+    _t34 = _t31 + _t33
+    _t35 = _t30 * _t34
+    _t36 = _t27 + _t35
+    _t37 = _t23 * _t34
+    _t38 = _t14 * _t17
+    _t39 = _t21 * _t30
+    _t40 = _t15 - _t38
+    _t41 = _t40 - _t39
+    _t42 = _t17 * _t41
+    _t43 = _t37 - _t42
+    _t44 = abs(_t43)
+    _t45 = _t30 * _t41
+    _t46 = _t23 * _t26
+    _t47 = _t45 + _t46
+    _t48 = abs(_t47)
+    _t49 = abs(_t36)
+    _t50 = max(_t44, _t48)
+    _t51 = max(_t49, _t50)
+    _t52 = _t51 > _F(0.0001220703125)
+    _t53 = _t51 if _t52 else _F(0.0)
+    _t54 = _t36 / _t53
+    _t55 = _t43 / _t53
+    _t56 = _t55 * _t55
+    _t57 = _t47 / _t53
+    _t58 = _t57 * _t57
+    _t59 = _t54 * _t54
+    _t60 = _t59 + _t56
+    _t61 = _t58 + _t60
+    _t62 = np.sqrt(_t61)
+    _t63 = _t54 / _t62
+    _t64 = v[1] * _t63
+    _t65 = abs(_t26)
+    _t66 = abs(_t34)
+    _t67 = _t39 - _t15
+    _t68 = _t38 + _t67
+    _t69 = abs(_t68)
+    _t70 = max(_t65, _t66)
+    _t71 = max(_t69, _t70)
+    _t72 = _t41 / _t71
+    _t73 = _t63 >= _F(-2.0)
+    _t74 = _t72 * _t72
+    _t75 = _t26 / _t71
+    _t76 = _t75 * _t75
+    _t77 = _t34 / _t71
+    _t78 = _t77 * _t77
+    _t79 = _t78 + _t74
+    _t80 = _t76 + _t79
+    _t81 = np.sqrt(_t80)
+    _t82 = _t81 if _t73 else _t63
+    _t83 = _t72 / _t82
+    _t84 = v[2] * _t83
+    _t85 = _t55 / _t62
+    _t86 = _t77 / _t82
+    _t87 = _t85 * _t86
+    _t88 = _t57 / _t62
+    _t89 = _t75 / _t82
+    _t90 = _t88 * _t89
+    _t91 = _t87 + _t90
+    _t92 = v[0] * _t91
+    _t93 = T[6] + _t64
+    _t94 = _t93 + _t84
+    _t95 = _t94 + _t92
+    _t96 = v[1] * _t85
+    _t97 = v[2] * _t89
+    _t98 = _t88 * _t83
+    _t99 = _t63 * _t86
+    _t100 = _t98 + _t99
+    _t101 = v[0] * _t100
+    _t102 = T[7] + _t96
+    _t103 = _t102 + _t97
+    _t104 = _t103 - _t101
+    _t105 = v[1] * _t88
+    _t106 = v[2] * _t86
+    _t107 = _t63 * _t89
+    _t108 = _t85 * _t83
+    _t109 = _t107 - _t108
+    _t110 = v[0] * _t109
+    _t111 = T[8] - _t105
+    _t112 = _t111 + _t106
+    _t113 = _t112 + _t110
+    out[0] = _t95
+    out[1] = _t104
+    out[2] = _t113
+
+
+def _ht_compose_normalized_scaled(T, U, out):
+    """
+    ht_compose_normalized_scaled on arrays: a generalized ufunc (ht),(ht)->(ht).
+
+        T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]
+        U: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]
+        out: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]
+
+    Cost per element (paper convention): 75 mul, 42 add, 2 sqrt, 25 cmp.
+    """
+    if T.shape[0] != 9 or U.shape[0] != 9:
+        raise ValueError('ht_compose_normalized_scaled: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]; U: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]')
+    _t0 = T[1] * T[5]
+    _t1 = T[2] * T[4]
+    _t2 = _t0 - _t1
+    _t3 = U[0] * _t2
+    _t4 = T[0] * U[1]
+    _t5 = T[3] * U[2]
+    _t6 = _t5 + _t4
+    _t7 = _t6 + _t3
+    _t8 = abs(_t7)
+    _t9 = U[3] * _t2
+    _t10 = T[0] * U[4]
+    _t11 = T[3] * U[5]
+    _t12 = _t11 + _t10
+    _t13 = _t12 + _t9
+    _t14 = abs(_t13)
+    _t15 = T[2] * T[3]
+    _t16 = T[0] * T[5]
+    _t17 = _t15 - _t16
+    _t18 = U[0] * _t17
+    _t19 = T[1] * U[1]
+    _t20 = T[4] * U[2]
+    _t21 = _t20 + _t19
+    _t22 = _t21 + _t18
+    _t23 = abs(_t22)
+    _t24 = U[3] * _t17
+    _t25 = T[1] * U[4]
+    _t26 = T[4] * U[5]
+    _t27 = _t26 + _t25
+    _t28 = _t27 + _t24
+    _t29 = abs(_t28)
+    _t30 = T[0] * T[4]
+    _t31 = T[1] * T[3]
+    _t32 = _t30 - _t31
+    _t33 = U[0] * _t32
+    _t34 = T[2] * U[1]
+    _t35 = T[5] * U[2]
+    _t36 = _t35 + _t34
+    _t37 = _t36 + _t33
+    _t38 = abs(_t37)
+    _t39 = U[3] * _t32
+    _t40 = T[2] * U[4]
+    _t41 = T[5] * U[5]
+    _t42 = _t41 + _t40
+    _t43 = _t42 + _t39
+    _t44 = abs(_t43)
+    _t45 = max(_t8, _t14)
+    _t46 = max(_t23, _t45)
+    _t47 = max(_t29, _t46)
+    _t48 = max(_t38, _t47)
+    _t49 = max(_t44, _t48)
+    _t50 = _t7 / _t49
+    _t51 = _t28 / _t49
+    _t52 = _t50 * _t51
+    _t53 = _t22 / _t49
+    _t54 = _t13 / _t49
+    _t55 = _t53 * _t54
+    _t56 = _t52 - _t55
+    _t57 = _t50 * _t56
+    _t58 = _t43 / _t49
+    _t59 = _t53 * _t58
+    _t60 = _t37 / _t49
+    _t61 = _t51 * _t60
+    _t62 = _t59 - _t61
+    _t63 = _t60 * _t62
+    _t64 = _t51 + _t57
+    _t65 = _t64 - _t63
+    _t66 = _t56 * _t65
+    _t67 = _t50 * _t58
+    _t68 = _t54 * _t60
+    _t69 = _t67 - _t68
+    _t70 = _t53 * _t62
+    _t71 = _t50 * _t69
+    _t72 = _t58 + _t71
+    _t73 = _t70 + _t72
+    _t74 = _t69 * _t73
+    _t75 = _t66 + _t74
+    _t76 = abs(_t75)
+    _t77 = _t62 * _t73
+    _t78 = _t53 * _t56
+    _t79 = _t60 * _t69
+    _t80 = _t54 - _t78
+    _t81 = _t80 - _t79
+    _t82 = _t56 * _t81
+    _t83 = _t77 - _t82
+    _t84 = abs(_t83)
+    _t85 = _t69 * _t81
+    _t86 = _t62 * _t65
+    _t87 = _t85 + _t86
+    _t88 = abs(_t87)
+    _t89 = max(_t76, _t84)
+    _t90 = max(_t88, _t89)
+    _t91 = _t90 > 2.2737367544323206e-13
+    _t92 = _t90 if _t91 else 0.0
+    _t93 = _t75 / _t92
+    _t94 = _t83 / _t92
+    _t95 = _t94 * _t94
+    _t96 = _t87 / _t92
+    _t97 = _t96 * _t96
+    _t98 = _t93 * _t93
+    _t99 = _t98 + _t95
+    _t100 = _t97 + _t99
+    _t101 = math.sqrt(_t100)
+    _t102 = _t93 / _t101
+    _t103 = _t94 / _t101
+    _t104 = _t96 / _t101
+    _t105 = abs(_t65)
+    _t106 = abs(_t73)
+    _t107 = _t79 - _t54
+    _t108 = _t78 + _t107
+    _t109 = abs(_t108)
+    _t110 = max(_t105, _t106)
+    _t111 = max(_t109, _t110)
+    _t112 = _t81 / _t111
+    _t113 = _t102 >= (-2.0)
+    _t114 = _t112 * _t112
+    _t115 = _t65 / _t111
+    _t116 = _t115 * _t115
+    _t117 = _t73 / _t111
+    _t118 = _t117 * _t117
+    _t119 = _t118 + _t114
+    _t120 = _t116 + _t119
+    _t121 = math.sqrt(_t120)
+    _t122 = _t121 if _t113 else _t102
+    _t123 = _t112 / _t122
+    _t124 = _t115 / _t122
+    _t125 = _t117 / _t122
+    _t126 = U[6] * _t2
+    _t127 = T[0] * U[7]
+    _t128 = T[3] * U[8]
+    _t129 = T[6] + _t128
+    _t130 = _t127 + _t129
+    _t131 = _t126 + _t130
+    _t132 = U[6] * _t17
+    _t133 = T[1] * U[7]
+    _t134 = T[4] * U[8]
+    _t135 = T[7] + _t134
+    _t136 = _t133 + _t135
+    _t137 = _t132 + _t136
+    _t138 = U[6] * _t32
+    _t139 = T[2] * U[7]
+    _t140 = T[5] * U[8]
+    _t141 = T[8] + _t140
+    _t142 = _t139 + _t141
+    _t143 = _t138 + _t142
+    _t144 = -_t104
+    out[0] = _t102
+    out[1] = _t103
+    out[2] = _t144
+    out[3] = _t123
+    out[4] = _t124
+    out[5] = _t125
+    out[6] = _t131
+    out[7] = _t137
+    out[8] = _t143
+
+
+def _ht_compose_normalized_scaled_f32(T, U, out):
+    """
+    ht_compose_normalized_scaled_f32: ht_compose_normalized_scaled in float32 arithmetic.
+    """
+    if T.shape[0] != 9 or U.shape[0] != 9:
+        raise ValueError('ht_compose_normalized_scaled: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]; U: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz] (float32)')
+    _t0 = T[1] * T[5]
+    _t1 = T[2] * T[4]
+    _t2 = _t0 - _t1
+    _t3 = U[0] * _t2
+    _t4 = T[0] * U[1]
+    _t5 = T[3] * U[2]
+    _t6 = _t5 + _t4
+    _t7 = _t6 + _t3
+    _t8 = abs(_t7)
+    _t9 = U[3] * _t2
+    _t10 = T[0] * U[4]
+    _t11 = T[3] * U[5]
+    _t12 = _t11 + _t10
+    _t13 = _t12 + _t9
+    _t14 = abs(_t13)
+    _t15 = T[2] * T[3]
+    _t16 = T[0] * T[5]
+    _t17 = _t15 - _t16
+    _t18 = U[0] * _t17
+    _t19 = T[1] * U[1]
+    _t20 = T[4] * U[2]
+    _t21 = _t20 + _t19
+    _t22 = _t21 + _t18
+    _t23 = abs(_t22)
+    _t24 = U[3] * _t17
+    _t25 = T[1] * U[4]
+    _t26 = T[4] * U[5]
+    _t27 = _t26 + _t25
+    _t28 = _t27 + _t24
+    _t29 = abs(_t28)
+    _t30 = T[0] * T[4]
+    _t31 = T[1] * T[3]
+    _t32 = _t30 - _t31
+    _t33 = U[0] * _t32
+    _t34 = T[2] * U[1]
+    _t35 = T[5] * U[2]
+    _t36 = _t35 + _t34
+    _t37 = _t36 + _t33
+    _t38 = abs(_t37)
+    _t39 = U[3] * _t32
+    _t40 = T[2] * U[4]
+    _t41 = T[5] * U[5]
+    _t42 = _t41 + _t40
+    _t43 = _t42 + _t39
+    _t44 = abs(_t43)
+    _t45 = max(_t8, _t14)
+    _t46 = max(_t23, _t45)
+    _t47 = max(_t29, _t46)
+    _t48 = max(_t38, _t47)
+    _t49 = max(_t44, _t48)
+    _t50 = _t7 / _t49
+    _t51 = _t28 / _t49
+    _t52 = _t50 * _t51
+    _t53 = _t22 / _t49
+    _t54 = _t13 / _t49
+    _t55 = _t53 * _t54
+    _t56 = _t52 - _t55
+    _t57 = _t50 * _t56
+    _t58 = _t43 / _t49
+    _t59 = _t53 * _t58
+    _t60 = _t37 / _t49
+    _t61 = _t51 * _t60
+    _t62 = _t59 - _t61
+    _t63 = _t60 * _t62
+    _t64 = _t51 + _t57
+    _t65 = _t64 - _t63
+    _t66 = _t56 * _t65
+    _t67 = _t50 * _t58
+    _t68 = _t54 * _t60
+    _t69 = _t67 - _t68
+    _t70 = _t53 * _t62
+    _t71 = _t50 * _t69
+    _t72 = _t58 + _t71
+    _t73 = _t70 + _t72
+    _t74 = _t69 * _t73
+    _t75 = _t66 + _t74
+    _t76 = abs(_t75)
+    _t77 = _t62 * _t73
+    _t78 = _t53 * _t56
+    _t79 = _t60 * _t69
+    _t80 = _t54 - _t78
+    _t81 = _t80 - _t79
+    _t82 = _t56 * _t81
+    _t83 = _t77 - _t82
+    _t84 = abs(_t83)
+    _t85 = _t69 * _t81
+    _t86 = _t62 * _t65
+    _t87 = _t85 + _t86
+    _t88 = abs(_t87)
+    _t89 = max(_t76, _t84)
+    _t90 = max(_t88, _t89)
+    _t91 = _t90 > _F(0.0001220703125)
+    _t92 = _t90 if _t91 else _F(0.0)
+    _t93 = _t75 / _t92
+    _t94 = _t83 / _t92
+    _t95 = _t94 * _t94
+    _t96 = _t87 / _t92
+    _t97 = _t96 * _t96
+    _t98 = _t93 * _t93
+    _t99 = _t98 + _t95
+    _t100 = _t97 + _t99
+    _t101 = np.sqrt(_t100)
+    _t102 = _t93 / _t101
+    _t103 = _t94 / _t101
+    _t104 = _t96 / _t101
+    _t105 = abs(_t65)
+    _t106 = abs(_t73)
+    _t107 = _t79 - _t54
+    _t108 = _t78 + _t107
+    _t109 = abs(_t108)
+    _t110 = max(_t105, _t106)
+    _t111 = max(_t109, _t110)
+    _t112 = _t81 / _t111
+    _t113 = _t102 >= _F(-2.0)
+    _t114 = _t112 * _t112
+    _t115 = _t65 / _t111
+    _t116 = _t115 * _t115
+    _t117 = _t73 / _t111
+    _t118 = _t117 * _t117
+    _t119 = _t118 + _t114
+    _t120 = _t116 + _t119
+    _t121 = np.sqrt(_t120)
+    _t122 = _t121 if _t113 else _t102
+    _t123 = _t112 / _t122
+    _t124 = _t115 / _t122
+    _t125 = _t117 / _t122
+    _t126 = U[6] * _t2
+    _t127 = T[0] * U[7]
+    _t128 = T[3] * U[8]
+    _t129 = T[6] + _t128
+    _t130 = _t127 + _t129
+    _t131 = _t126 + _t130
+    _t132 = U[6] * _t17
+    _t133 = T[1] * U[7]
+    _t134 = T[4] * U[8]
+    _t135 = T[7] + _t134
+    _t136 = _t133 + _t135
+    _t137 = _t132 + _t136
+    _t138 = U[6] * _t32
+    _t139 = T[2] * U[7]
+    _t140 = T[5] * U[8]
+    _t141 = T[8] + _t140
+    _t142 = _t139 + _t141
+    _t143 = _t138 + _t142
+    _t144 = -_t104
+    out[0] = _t102
+    out[1] = _t103
+    out[2] = _t144
+    out[3] = _t123
+    out[4] = _t124
+    out[5] = _t125
+    out[6] = _t131
+    out[7] = _t137
+    out[8] = _t143
+
+
+def _ht_inverse_normalized_scaled(T, out):
+    """
+    ht_inverse_normalized_scaled on arrays: a generalized ufunc (ht)->(ht).
+
+        T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]
+        out: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]
+
+    Cost per element (paper convention): 57 mul, 27 add, 2 sqrt, 25 cmp.
+    """
+    if T.shape[0] != 9:
+        raise ValueError('ht_inverse_normalized_scaled: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]')
+    _t0 = abs(T[0])
+    _t1 = abs(T[1])
+    _t2 = abs(T[2])
+    _t3 = abs(T[3])
+    _t4 = abs(T[4])
+    _t5 = abs(T[5])
+    _t6 = max(_t0, _t1)
+    _t7 = max(_t2, _t6)
+    _t8 = max(_t3, _t7)
+    _t9 = max(_t4, _t8)
+    _t10 = max(_t5, _t9)
+    _t11 = T[0] / _t10
+    _t12 = T[5] / _t10
+    _t13 = _t11 * _t12
+    _t14 = T[2] / _t10
+    _t15 = T[3] / _t10
+    _t16 = _t14 * _t15
+    _t17 = _t13 - _t16
+    _t18 = T[4] / _t10
+    _t19 = _t11 * _t18
+    _t20 = T[1] / _t10
+    _t21 = _t15 * _t20
+    _t22 = _t19 - _t21
+    _t23 = _t20 * _t22
+    _t24 = _t14 * _t17
+    _t25 = _t15 - _t23
+    _t26 = _t25 - _t24
+    _t27 = _t17 * _t26
+    _t28 = _t12 * _t20
+    _t29 = _t14 * _t18
+    _t30 = _t28 - _t29
+    _t31 = _t11 * _t22
+    _t32 = _t14 * _t30
+    _t33 = _t18 + _t31
+    _t34 = _t33 - _t32
+    _t35 = _t30 * _t34
+    _t36 = _t27 + _t35
+    _t37 = _t20 * _t30
+    _t38 = _t11 * _t17
+    _t39 = _t12 + _t38
+    _t40 = _t37 + _t39
+    _t41 = _t30 * _t40
+    _t42 = _t22 * _t26
+    _t43 = _t41 - _t42
+    _t44 = abs(_t43)
+    _t45 = abs(_t36)
+    _t46 = _t22 * _t34
+    _t47 = _t17 * _t40
+    _t48 = _t46 + _t47
+    _t49 = abs(_t48)
+    _t50 = max(_t44, _t45)
+    _t51 = max(_t49, _t50)
+    _t52 = _t51 > 2.2737367544323206e-13
+    _t53 = _t51 if _t52 else 0.0
+    _t54 = _t36 / _t53
+    _t55 = _t43 / _t53
+    _t56 = _t55 * _t55
+    _t57 = _t54 * _t54
+    _t58 = _t48 / _t53
+    _t59 = _t58 * _t58
+    _t60 = _t59 + _t56
+    _t61 = _t57 + _t60
+    _t62 = math.sqrt(_t61)
+    _t63 = _t54 / _t62
+    _t64 = abs(_t34)
+    _t65 = abs(_t40)
+    _t66 = _t24 - _t15
+    _t67 = _t23 + _t66
+    _t68 = abs(_t67)
+    _t69 = max(_t64, _t65)
+    _t70 = max(_t68, _t69)
+    _t71 = _t26 / _t70
+    _t72 = _t58 / _t62
+    _t73 = _t72 >= (-2.0)
+    _t74 = _t71 * _t71
+    _t75 = _t34 / _t70
+    _t76 = _t75 * _t75
+    _t77 = _t40 / _t70
+    _t78 = _t77 * _t77
+    _t79 = _t78 + _t74
+    _t80 = _t76 + _t79
+    _t81 = math.sqrt(_t80)
+    _t82 = _t81 if _t73 else _t72
+    _t83 = _t71 / _t82
+    _t84 = _t63 * _t83
+    _t85 = _t77 / _t82
+    _t86 = _t72 * _t85
+    _t87 = _t84 + _t86
+    _t88 = _t55 / _t62
+    _t89 = _t75 / _t82
+    _t90 = _t72 * _t89
+    _t91 = _t88 * _t83
+    _t92 = _t90 - _t91
+    _t93 = T[7] * _t87
+    _t94 = T[8] * _t92
+    _t95 = _t88 * _t85
+    _t96 = _t63 * _t89
+    _t97 = _t95 + _t96
+    _t98 = T[6] * _t97
+    _t99 = _t93 - _t94
+    _t100 = _t99 - _t98
+    _t101 = T[6] * _t72
+    _t102 = T[7] * _t88
+    _t103 = T[8] * _t63
+    _t104 = _t103 - _t101
+    _t105 = _t104 - _t102
+    _t106 = T[6] * _t83
+    _t107 = T[7] * _t89
+    _t108 = T[8] * _t85
+    _t109 = _t108 + _t106
+    _t110 = _t107 + _t109
+    _t111 = -_t87
+    _t112 = -_t63
+    _t113 = -_t110
+    out[0] = _t111
+    out[1] = _t88
+    out[2] = _t89
+    out[3] = _t92
+    out[4] = _t112
+    out[5] = _t85
+    out[6] = _t100
+    out[7] = _t105
+    out[8] = _t113
+
+
+def _ht_inverse_normalized_scaled_f32(T, out):
+    """
+    ht_inverse_normalized_scaled_f32: ht_inverse_normalized_scaled in float32 arithmetic.
+    """
+    if T.shape[0] != 9:
+        raise ValueError('ht_inverse_normalized_scaled: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz] (float32)')
+    _t0 = abs(T[0])
+    _t1 = abs(T[1])
+    _t2 = abs(T[2])
+    _t3 = abs(T[3])
+    _t4 = abs(T[4])
+    _t5 = abs(T[5])
+    _t6 = max(_t0, _t1)
+    _t7 = max(_t2, _t6)
+    _t8 = max(_t3, _t7)
+    _t9 = max(_t4, _t8)
+    _t10 = max(_t5, _t9)
+    _t11 = T[0] / _t10
+    _t12 = T[5] / _t10
+    _t13 = _t11 * _t12
+    _t14 = T[2] / _t10
+    _t15 = T[3] / _t10
+    _t16 = _t14 * _t15
+    _t17 = _t13 - _t16
+    _t18 = T[4] / _t10
+    _t19 = _t11 * _t18
+    _t20 = T[1] / _t10
+    _t21 = _t15 * _t20
+    _t22 = _t19 - _t21
+    _t23 = _t20 * _t22
+    _t24 = _t14 * _t17
+    _t25 = _t15 - _t23
+    _t26 = _t25 - _t24
+    _t27 = _t17 * _t26
+    _t28 = _t12 * _t20
+    _t29 = _t14 * _t18
+    _t30 = _t28 - _t29
+    _t31 = _t11 * _t22
+    _t32 = _t14 * _t30
+    _t33 = _t18 + _t31
+    _t34 = _t33 - _t32
+    _t35 = _t30 * _t34
+    _t36 = _t27 + _t35
+    _t37 = _t20 * _t30
+    _t38 = _t11 * _t17
+    _t39 = _t12 + _t38
+    _t40 = _t37 + _t39
+    _t41 = _t30 * _t40
+    _t42 = _t22 * _t26
+    _t43 = _t41 - _t42
+    _t44 = abs(_t43)
+    _t45 = abs(_t36)
+    _t46 = _t22 * _t34
+    _t47 = _t17 * _t40
+    _t48 = _t46 + _t47
+    _t49 = abs(_t48)
+    _t50 = max(_t44, _t45)
+    _t51 = max(_t49, _t50)
+    _t52 = _t51 > _F(0.0001220703125)
+    _t53 = _t51 if _t52 else _F(0.0)
+    _t54 = _t36 / _t53
+    _t55 = _t43 / _t53
+    _t56 = _t55 * _t55
+    _t57 = _t54 * _t54
+    _t58 = _t48 / _t53
+    _t59 = _t58 * _t58
+    _t60 = _t59 + _t56
+    _t61 = _t57 + _t60
+    _t62 = np.sqrt(_t61)
+    _t63 = _t54 / _t62
+    _t64 = abs(_t34)
+    _t65 = abs(_t40)
+    _t66 = _t24 - _t15
+    _t67 = _t23 + _t66
+    _t68 = abs(_t67)
+    _t69 = max(_t64, _t65)
+    _t70 = max(_t68, _t69)
+    _t71 = _t26 / _t70
+    _t72 = _t58 / _t62
+    _t73 = _t72 >= _F(-2.0)
+    _t74 = _t71 * _t71
+    _t75 = _t34 / _t70
+    _t76 = _t75 * _t75
+    _t77 = _t40 / _t70
+    _t78 = _t77 * _t77
+    _t79 = _t78 + _t74
+    _t80 = _t76 + _t79
+    _t81 = np.sqrt(_t80)
+    _t82 = _t81 if _t73 else _t72
+    _t83 = _t71 / _t82
+    _t84 = _t63 * _t83
+    _t85 = _t77 / _t82
+    _t86 = _t72 * _t85
+    _t87 = _t84 + _t86
+    _t88 = _t55 / _t62
+    _t89 = _t75 / _t82
+    _t90 = _t72 * _t89
+    _t91 = _t88 * _t83
+    _t92 = _t90 - _t91
+    _t93 = T[7] * _t87
+    _t94 = T[8] * _t92
+    _t95 = _t88 * _t85
+    _t96 = _t63 * _t89
+    _t97 = _t95 + _t96
+    _t98 = T[6] * _t97
+    _t99 = _t93 - _t94
+    _t100 = _t99 - _t98
+    _t101 = T[6] * _t72
+    _t102 = T[7] * _t88
+    _t103 = T[8] * _t63
+    _t104 = _t103 - _t101
+    _t105 = _t104 - _t102
+    _t106 = T[6] * _t83
+    _t107 = T[7] * _t89
+    _t108 = T[8] * _t85
+    _t109 = _t108 + _t106
+    _t110 = _t107 + _t109
+    _t111 = -_t87
+    _t112 = -_t63
+    _t113 = -_t110
+    out[0] = _t111
+    out[1] = _t88
+    out[2] = _t89
+    out[3] = _t92
+    out[4] = _t112
+    out[5] = _t85
+    out[6] = _t100
+    out[7] = _t105
+    out[8] = _t113
+
+
+def _quat_normalize_scaled(q, out):
+    """
+    quat_normalize_scaled on arrays: a generalized ufunc (quat)->(quat).
+
+        q: (..., 4) Quat [s, x, y, z]
+        out: (..., 4) Quat [s, x, y, z]
+
+    Cost per element (paper convention): 12 mul, 3 add, 1 sqrt, 7 cmp.
+    """
+    if q.shape[0] != 4:
+        raise ValueError('quat_normalize_scaled: expected q: (..., 4) Quat [s, x, y, z]')
+    _t0 = abs(q[0])
+    _t1 = abs(q[1])
+    _t2 = abs(q[2])
+    _t3 = abs(q[3])
+    _t4 = max(_t0, _t1)
+    _t5 = max(_t2, _t4)
+    _t6 = max(_t3, _t5)
+    _t7 = q[0] / _t6
+    _t8 = _t7 * _t7
+    _t9 = q[1] / _t6
+    _t10 = _t9 * _t9
+    _t11 = q[2] / _t6
+    _t12 = _t11 * _t11
+    _t13 = q[3] / _t6
+    _t14 = _t13 * _t13
+    _t15 = _t14 + _t12
+    _t16 = _t8 + _t10
+    _t17 = _t15 + _t16
+    _t18 = math.sqrt(_t17)
+    _t19 = _t7 / _t18
+    _t20 = _t9 / _t18
+    _t21 = _t11 / _t18
+    _t22 = _t13 / _t18
+    out[0] = _t19
+    out[1] = _t20
+    out[2] = _t21
+    out[3] = _t22
+
+
+def _quat_normalize_scaled_f32(q, out):
+    """
+    quat_normalize_scaled_f32: quat_normalize_scaled in float32 arithmetic.
+    """
+    if q.shape[0] != 4:
+        raise ValueError('quat_normalize_scaled: expected q: (..., 4) Quat [s, x, y, z] (float32)')
+    _t0 = abs(q[0])
+    _t1 = abs(q[1])
+    _t2 = abs(q[2])
+    _t3 = abs(q[3])
+    _t4 = max(_t0, _t1)
+    _t5 = max(_t2, _t4)
+    _t6 = max(_t3, _t5)
+    _t7 = q[0] / _t6
+    _t8 = _t7 * _t7
+    _t9 = q[1] / _t6
+    _t10 = _t9 * _t9
+    _t11 = q[2] / _t6
+    _t12 = _t11 * _t11
+    _t13 = q[3] / _t6
+    _t14 = _t13 * _t13
+    _t15 = _t14 + _t12
+    _t16 = _t8 + _t10
+    _t17 = _t15 + _t16
+    _t18 = np.sqrt(_t17)
+    _t19 = _t7 / _t18
+    _t20 = _t9 / _t18
+    _t21 = _t11 / _t18
+    _t22 = _t13 / _t18
+    out[0] = _t19
+    out[1] = _t20
+    out[2] = _t21
+    out[3] = _t22
+
+
+def _qv_apply_normalized_scaled(T, v, out):
+    """
+    qv_apply_normalized_scaled on arrays: a generalized ufunc (qv),(vec3)->(vec3).
+
+        T: (..., 7) QV [s, x, y, z, px, py, pz]
+        v: (..., 3) Vec3 [x, y, z]
+        out: (..., 3) Vec3 [x, y, z]
+
+    Cost per element (paper convention): 27 mul, 18 add, 1 sqrt, 7 cmp.
+    """
+    if T.shape[0] != 7 or v.shape[0] != 3:
+        raise ValueError('qv_apply_normalized_scaled: expected T: (..., 7) QV [s, x, y, z, px, py, pz]; v: (..., 3) Vec3 [x, y, z]')
+    _t0 = abs(T[0])
+    _t1 = abs(T[1])
+    _t2 = abs(T[2])
+    _t3 = abs(T[3])
+    _t4 = max(_t0, _t1)
+    _t5 = max(_t2, _t4)
+    _t6 = max(_t3, _t5)
+    _t7 = T[3] / _t6
+    _t8 = T[0] / _t6
+    _t9 = _t8 * _t8
+    _t10 = T[1] / _t6
+    _t11 = _t10 * _t10
+    _t12 = T[2] / _t6
+    _t13 = _t12 * _t12
+    _t14 = _t7 * _t7
+    _t15 = _t14 + _t13
+    _t16 = _t9 + _t11
+    _t17 = _t15 + _t16
+    _t18 = math.sqrt(_t17)
+    _t19 = _t7 / _t18
+    _t20 = v[1] * _t19
+    _t21 = _t12 / _t18
+    _t22 = v[2] * _t21
+    _t23 = _t22 - _t20
+    _t24 = _t8 / _t18
+    _t25 = _t24 * _t23
+    _t26 = v[0] * _t21
+    _t27 = _t10 / _t18
+    _t28 = v[1] * _t27
+    _t29 = _t28 - _t26
+    _t30 = _t21 * _t29
+    _t31 = v[2] * _t27
+    _t32 = v[0] * _t19
+    _t33 = _t32 - _t31
+    _t34 = _t19 * _t33
+    _t35 = 2.0 * _t25
+    _t36 = 2.0 * _t30
+    _t37 = 2.0 * _t34
+    _t38 = T[4] + v[0]
+    _t39 = _t38 + _t35
+    _t40 = _t36 - _t37
+    _t41 = _t39 + _t40
+    _t42 = _t19 * _t23
+    _t43 = _t24 * _t33
+    _t44 = _t27 * _t29
+    _t45 = 2.0 * _t42
+    _t46 = 2.0 * _t43
+    _t47 = 2.0 * _t44
+    _t48 = T[5] + v[1]
+    _t49 = _t48 + _t45
+    _t50 = _t46 - _t47
+    _t51 = _t49 + _t50
+    _t52 = _t24 * _t29
+    _t53 = _t27 * _t33
+    _t54 = _t21 * _t23
+    _t55 = 2.0 * _t52
+    _t56 = 2.0 * _t53
+    _t57 = 2.0 * _t54
+    _t58 = T[6] + v[2]
+    _t59 = _t58 + _t55
+    _t60 = _t56 - _t57
+    _t61 = _t59 + _t60
+    out[0] = _t41
+    out[1] = _t51
+    out[2] = _t61
+
+
+def _qv_apply_normalized_scaled_f32(T, v, out):
+    """
+    qv_apply_normalized_scaled_f32: qv_apply_normalized_scaled in float32 arithmetic.
+    """
+    if T.shape[0] != 7 or v.shape[0] != 3:
+        raise ValueError('qv_apply_normalized_scaled: expected T: (..., 7) QV [s, x, y, z, px, py, pz]; v: (..., 3) Vec3 [x, y, z] (float32)')
+    _t0 = abs(T[0])
+    _t1 = abs(T[1])
+    _t2 = abs(T[2])
+    _t3 = abs(T[3])
+    _t4 = max(_t0, _t1)
+    _t5 = max(_t2, _t4)
+    _t6 = max(_t3, _t5)
+    _t7 = T[3] / _t6
+    _t8 = T[0] / _t6
+    _t9 = _t8 * _t8
+    _t10 = T[1] / _t6
+    _t11 = _t10 * _t10
+    _t12 = T[2] / _t6
+    _t13 = _t12 * _t12
+    _t14 = _t7 * _t7
+    _t15 = _t14 + _t13
+    _t16 = _t9 + _t11
+    _t17 = _t15 + _t16
+    _t18 = np.sqrt(_t17)
+    _t19 = _t7 / _t18
+    _t20 = v[1] * _t19
+    _t21 = _t12 / _t18
+    _t22 = v[2] * _t21
+    _t23 = _t22 - _t20
+    _t24 = _t8 / _t18
+    _t25 = _t24 * _t23
+    _t26 = v[0] * _t21
+    _t27 = _t10 / _t18
+    _t28 = v[1] * _t27
+    _t29 = _t28 - _t26
+    _t30 = _t21 * _t29
+    _t31 = v[2] * _t27
+    _t32 = v[0] * _t19
+    _t33 = _t32 - _t31
+    _t34 = _t19 * _t33
+    _t35 = _F(2.0) * _t25
+    _t36 = _F(2.0) * _t30
+    _t37 = _F(2.0) * _t34
+    _t38 = T[4] + v[0]
+    _t39 = _t38 + _t35
+    _t40 = _t36 - _t37
+    _t41 = _t39 + _t40
+    _t42 = _t19 * _t23
+    _t43 = _t24 * _t33
+    _t44 = _t27 * _t29
+    _t45 = _F(2.0) * _t42
+    _t46 = _F(2.0) * _t43
+    _t47 = _F(2.0) * _t44
+    _t48 = T[5] + v[1]
+    _t49 = _t48 + _t45
+    _t50 = _t46 - _t47
+    _t51 = _t49 + _t50
+    _t52 = _t24 * _t29
+    _t53 = _t27 * _t33
+    _t54 = _t21 * _t23
+    _t55 = _F(2.0) * _t52
+    _t56 = _F(2.0) * _t53
+    _t57 = _F(2.0) * _t54
+    _t58 = T[6] + v[2]
+    _t59 = _t58 + _t55
+    _t60 = _t56 - _t57
+    _t61 = _t59 + _t60
+    out[0] = _t41
+    out[1] = _t51
+    out[2] = _t61
+
+
+def _qv_compose_normalized_scaled(A, B, out):
+    """
+    qv_compose_normalized_scaled on arrays: a generalized ufunc (qv),(qv)->(qv).
+
+        A: (..., 7) QV [s, x, y, z, px, py, pz]
+        B: (..., 7) QV [s, x, y, z, px, py, pz]
+        out: (..., 7) QV [s, x, y, z, px, py, pz]
+
+    Cost per element (paper convention): 43 mul, 30 add, 1 sqrt, 7 cmp.
+    """
+    if A.shape[0] != 7 or B.shape[0] != 7:
+        raise ValueError('qv_compose_normalized_scaled: expected A: (..., 7) QV [s, x, y, z, px, py, pz]; B: (..., 7) QV [s, x, y, z, px, py, pz]')
+    _t0 = A[1] * B[1]
+    _t1 = A[2] * B[2]
+    _t2 = A[3] * B[3]
+    _t3 = A[0] * B[0]
+    _t4 = _t2 + _t0
+    _t5 = _t1 - _t3
+    _t6 = _t4 + _t5
+    _t7 = abs(_t6)
+    _t8 = A[0] * B[1]
+    _t9 = A[1] * B[0]
+    _t10 = A[2] * B[3]
+    _t11 = A[3] * B[2]
+    _t12 = _t10 + _t8
+    _t13 = _t9 - _t11
+    _t14 = _t12 + _t13
+    _t15 = abs(_t14)
+    _t16 = A[0] * B[2]
+    _t17 = A[2] * B[0]
+    _t18 = A[3] * B[1]
+    _t19 = A[1] * B[3]
+    _t20 = _t18 + _t16
+    _t21 = _t17 - _t19
+    _t22 = _t20 + _t21
+    _t23 = abs(_t22)
+    _t24 = A[0] * B[3]
+    _t25 = A[1] * B[2]
+    _t26 = A[3] * B[0]
+    _t27 = A[2] * B[1]
+    _t28 = _t26 + _t24
+    _t29 = _t25 - _t27
+    _t30 = _t28 + _t29
+    _t31 = abs(_t30)
+    _t32 = max(_t7, _t15)
+    _t33 = max(_t23, _t32)
+    _t34 = max(_t31, _t33)
+    _t35 = _t6 / _t34
+    _t36 = _t35 * _t35
+    _t37 = _t14 / _t34
+    _t38 = _t37 * _t37
+    _t39 = _t22 / _t34
+    _t40 = _t39 * _t39
+    _t41 = _t30 / _t34
+    _t42 = _t41 * _t41
+    _t43 = _t42 + _t40
+    _t44 = _t36 + _t38
+    _t45 = _t43 + _t44
+    _t46 = math.sqrt(_t45)
+    _t47 = _t35 / _t46
+    _t48 = _t37 / _t46
+    _t49 = _t39 / _t46
+    _t50 = _t41 / _t46
+    _t51 = A[3] * B[5]
+    _t52 = A[2] * B[6]
+    _t53 = _t52 - _t51
+    _t54 = A[0] * _t53
+    _t55 = A[2] * B[4]
+    _t56 = A[1] * B[5]
+    _t57 = _t56 - _t55
+    _t58 = A[2] * _t57
+    _t59 = A[1] * B[6]
+    _t60 = A[3] * B[4]
+    _t61 = _t60 - _t59
+    _t62 = A[3] * _t61
+    _t63 = 2.0 * _t54
+    _t64 = 2.0 * _t58
+    _t65 = 2.0 * _t62
+    _t66 = A[4] + B[4]
+    _t67 = _t66 + _t63
+    _t68 = _t64 - _t65
+    _t69 = _t67 + _t68
+    _t70 = A[3] * _t53
+    _t71 = A[0] * _t61
+    _t72 = A[1] * _t57
+    _t73 = 2.0 * _t70
+    _t74 = 2.0 * _t71
+    _t75 = 2.0 * _t72
+    _t76 = A[5] + B[5]
+    _t77 = _t76 + _t73
+    _t78 = _t74 - _t75
+    _t79 = _t77 + _t78
+    _t80 = A[0] * _t57
+    _t81 = A[1] * _t61
+    _t82 = A[2] * _t53
+    _t83 = 2.0 * _t80
+    _t84 = 2.0 * _t81
+    _t85 = 2.0 * _t82
+    _t86 = A[6] + B[6]
+    _t87 = _t86 + _t83
+    _t88 = _t84 - _t85
+    _t89 = _t87 + _t88
+    _t90 = -_t47
+    out[0] = _t90
+    out[1] = _t48
+    out[2] = _t49
+    out[3] = _t50
+    out[4] = _t69
+    out[5] = _t79
+    out[6] = _t89
+
+
+def _qv_compose_normalized_scaled_f32(A, B, out):
+    """
+    qv_compose_normalized_scaled_f32: qv_compose_normalized_scaled in float32 arithmetic.
+    """
+    if A.shape[0] != 7 or B.shape[0] != 7:
+        raise ValueError('qv_compose_normalized_scaled: expected A: (..., 7) QV [s, x, y, z, px, py, pz]; B: (..., 7) QV [s, x, y, z, px, py, pz] (float32)')
+    _t0 = A[1] * B[1]
+    _t1 = A[2] * B[2]
+    _t2 = A[3] * B[3]
+    _t3 = A[0] * B[0]
+    _t4 = _t2 + _t0
+    _t5 = _t1 - _t3
+    _t6 = _t4 + _t5
+    _t7 = abs(_t6)
+    _t8 = A[0] * B[1]
+    _t9 = A[1] * B[0]
+    _t10 = A[2] * B[3]
+    _t11 = A[3] * B[2]
+    _t12 = _t10 + _t8
+    _t13 = _t9 - _t11
+    _t14 = _t12 + _t13
+    _t15 = abs(_t14)
+    _t16 = A[0] * B[2]
+    _t17 = A[2] * B[0]
+    _t18 = A[3] * B[1]
+    _t19 = A[1] * B[3]
+    _t20 = _t18 + _t16
+    _t21 = _t17 - _t19
+    _t22 = _t20 + _t21
+    _t23 = abs(_t22)
+    _t24 = A[0] * B[3]
+    _t25 = A[1] * B[2]
+    _t26 = A[3] * B[0]
+    _t27 = A[2] * B[1]
+    _t28 = _t26 + _t24
+    _t29 = _t25 - _t27
+    _t30 = _t28 + _t29
+    _t31 = abs(_t30)
+    _t32 = max(_t7, _t15)
+    _t33 = max(_t23, _t32)
+    _t34 = max(_t31, _t33)
+    _t35 = _t6 / _t34
+    _t36 = _t35 * _t35
+    _t37 = _t14 / _t34
+    _t38 = _t37 * _t37
+    _t39 = _t22 / _t34
+    _t40 = _t39 * _t39
+    _t41 = _t30 / _t34
+    _t42 = _t41 * _t41
+    _t43 = _t42 + _t40
+    _t44 = _t36 + _t38
+    _t45 = _t43 + _t44
+    _t46 = np.sqrt(_t45)
+    _t47 = _t35 / _t46
+    _t48 = _t37 / _t46
+    _t49 = _t39 / _t46
+    _t50 = _t41 / _t46
+    _t51 = A[3] * B[5]
+    _t52 = A[2] * B[6]
+    _t53 = _t52 - _t51
+    _t54 = A[0] * _t53
+    _t55 = A[2] * B[4]
+    _t56 = A[1] * B[5]
+    _t57 = _t56 - _t55
+    _t58 = A[2] * _t57
+    _t59 = A[1] * B[6]
+    _t60 = A[3] * B[4]
+    _t61 = _t60 - _t59
+    _t62 = A[3] * _t61
+    _t63 = _F(2.0) * _t54
+    _t64 = _F(2.0) * _t58
+    _t65 = _F(2.0) * _t62
+    _t66 = A[4] + B[4]
+    _t67 = _t66 + _t63
+    _t68 = _t64 - _t65
+    _t69 = _t67 + _t68
+    _t70 = A[3] * _t53
+    _t71 = A[0] * _t61
+    _t72 = A[1] * _t57
+    _t73 = _F(2.0) * _t70
+    _t74 = _F(2.0) * _t71
+    _t75 = _F(2.0) * _t72
+    _t76 = A[5] + B[5]
+    _t77 = _t76 + _t73
+    _t78 = _t74 - _t75
+    _t79 = _t77 + _t78
+    _t80 = A[0] * _t57
+    _t81 = A[1] * _t61
+    _t82 = A[2] * _t53
+    _t83 = _F(2.0) * _t80
+    _t84 = _F(2.0) * _t81
+    _t85 = _F(2.0) * _t82
+    _t86 = A[6] + B[6]
+    _t87 = _t86 + _t83
+    _t88 = _t84 - _t85
+    _t89 = _t87 + _t88
+    _t90 = -_t47
+    out[0] = _t90
+    out[1] = _t48
+    out[2] = _t49
+    out[3] = _t50
+    out[4] = _t69
+    out[5] = _t79
+    out[6] = _t89
+
+
+def _qv_inverse_normalized_scaled(A, out):
+    """
+    qv_inverse_normalized_scaled on arrays: a generalized ufunc (qv)->(qv).
+
+        A: (..., 7) QV [s, x, y, z, px, py, pz]
+        out: (..., 7) QV [s, x, y, z, px, py, pz]
+
+    Cost per element (paper convention): 27 mul, 15 add, 1 sqrt, 7 cmp.
+    """
+    if A.shape[0] != 7:
+        raise ValueError('qv_inverse_normalized_scaled: expected A: (..., 7) QV [s, x, y, z, px, py, pz]')
+    _t0 = abs(A[0])
+    _t1 = abs(A[1])
+    _t2 = abs(A[2])
+    _t3 = abs(A[3])
+    _t4 = max(_t0, _t1)
+    _t5 = max(_t2, _t4)
+    _t6 = max(_t3, _t5)
+    _t7 = A[0] / _t6
+    _t8 = _t7 * _t7
+    _t9 = A[1] / _t6
+    _t10 = _t9 * _t9
+    _t11 = A[2] / _t6
+    _t12 = _t11 * _t11
+    _t13 = A[3] / _t6
+    _t14 = _t13 * _t13
+    _t15 = _t14 + _t12
+    _t16 = _t8 + _t10
+    _t17 = _t15 + _t16
+    _t18 = math.sqrt(_t17)
+    _t19 = _t7 / _t18
+    _t20 = _t9 / _t18
+    _t21 = _t11 / _t18
+    _t22 = _t13 / _t18
+    _t23 = A[5] * _t22
+    _t24 = A[6] * _t21
+    _t25 = _t23 - _t24
+    _t26 = _t19 * _t25
+    _t27 = A[6] * _t20
+    _t28 = A[4] * _t22
+    _t29 = _t27 - _t28
+    _t30 = _t22 * _t29
+    _t31 = A[4] * _t21
+    _t32 = A[5] * _t20
+    _t33 = _t31 - _t32
+    _t34 = _t21 * _t33
+    _t35 = 2.0 * _t26
+    _t36 = 2.0 * _t30
+    _t37 = 2.0 * _t34
+    _t38 = _t37 - A[4]
+    _t39 = _t35 + _t36
+    _t40 = _t38 - _t39
+    _t41 = _t19 * _t29
+    _t42 = _t20 * _t33
+    _t43 = _t22 * _t25
+    _t44 = 2.0 * _t41
+    _t45 = 2.0 * _t42
+    _t46 = 2.0 * _t43
+    _t47 = _t46 - A[5]
+    _t48 = _t44 + _t45
+    _t49 = _t47 - _t48
+    _t50 = _t19 * _t33
+    _t51 = _t21 * _t25
+    _t52 = _t20 * _t29
+    _t53 = 2.0 * _t50
+    _t54 = 2.0 * _t51
+    _t55 = 2.0 * _t52
+    _t56 = _t55 - A[6]
+    _t57 = _t53 + _t54
+    _t58 = _t56 - _t57
+    _t59 = -_t20
+    _t60 = -_t21
+    _t61 = -_t22
+    out[0] = _t19
+    out[1] = _t59
+    out[2] = _t60
+    out[3] = _t61
+    out[4] = _t40
+    out[5] = _t49
+    out[6] = _t58
+
+
+def _qv_inverse_normalized_scaled_f32(A, out):
+    """
+    qv_inverse_normalized_scaled_f32: qv_inverse_normalized_scaled in float32 arithmetic.
+    """
+    if A.shape[0] != 7:
+        raise ValueError('qv_inverse_normalized_scaled: expected A: (..., 7) QV [s, x, y, z, px, py, pz] (float32)')
+    _t0 = abs(A[0])
+    _t1 = abs(A[1])
+    _t2 = abs(A[2])
+    _t3 = abs(A[3])
+    _t4 = max(_t0, _t1)
+    _t5 = max(_t2, _t4)
+    _t6 = max(_t3, _t5)
+    _t7 = A[0] / _t6
+    _t8 = _t7 * _t7
+    _t9 = A[1] / _t6
+    _t10 = _t9 * _t9
+    _t11 = A[2] / _t6
+    _t12 = _t11 * _t11
+    _t13 = A[3] / _t6
+    _t14 = _t13 * _t13
+    _t15 = _t14 + _t12
+    _t16 = _t8 + _t10
+    _t17 = _t15 + _t16
+    _t18 = np.sqrt(_t17)
+    _t19 = _t7 / _t18
+    _t20 = _t9 / _t18
+    _t21 = _t11 / _t18
+    _t22 = _t13 / _t18
+    _t23 = A[5] * _t22
+    _t24 = A[6] * _t21
+    _t25 = _t23 - _t24
+    _t26 = _t19 * _t25
+    _t27 = A[6] * _t20
+    _t28 = A[4] * _t22
+    _t29 = _t27 - _t28
+    _t30 = _t22 * _t29
+    _t31 = A[4] * _t21
+    _t32 = A[5] * _t20
+    _t33 = _t31 - _t32
+    _t34 = _t21 * _t33
+    _t35 = _F(2.0) * _t26
+    _t36 = _F(2.0) * _t30
+    _t37 = _F(2.0) * _t34
+    _t38 = _t37 - A[4]
+    _t39 = _t35 + _t36
+    _t40 = _t38 - _t39
+    _t41 = _t19 * _t29
+    _t42 = _t20 * _t33
+    _t43 = _t22 * _t25
+    _t44 = _F(2.0) * _t41
+    _t45 = _F(2.0) * _t42
+    _t46 = _F(2.0) * _t43
+    _t47 = _t46 - A[5]
+    _t48 = _t44 + _t45
+    _t49 = _t47 - _t48
+    _t50 = _t19 * _t33
+    _t51 = _t21 * _t25
+    _t52 = _t20 * _t29
+    _t53 = _F(2.0) * _t50
+    _t54 = _F(2.0) * _t51
+    _t55 = _F(2.0) * _t52
+    _t56 = _t55 - A[6]
+    _t57 = _t53 + _t54
+    _t58 = _t56 - _t57
+    _t59 = -_t20
+    _t60 = -_t21
+    _t61 = -_t22
+    out[0] = _t19
+    out[1] = _t59
+    out[2] = _t60
+    out[3] = _t61
+    out[4] = _t40
+    out[5] = _t49
+    out[6] = _t58
 
 
 def _ht_from_axis_angle(k, theta, ht_shape, out):
@@ -2202,70 +3888,72 @@ def _ht_from_axis_angle(k, theta, ht_shape, out):
     Cost per element (paper convention): 12 mul, 7 add, 2 trig.
     """
     if k.shape[0] != 3 or theta.shape[0] != 1:
-        raise ValueError("ht_from_axis_angle: expected k: (..., 3) Vec3 [x, y, z]; theta: (..., 1) Scalar [value]")
-    t0 = math.cos(theta[0])
-    t1 = 1.0 - t0
-    t2 = k[1] * t1
-    t3 = k[0] * t2
-    t4 = math.sin(theta[0])
-    t5 = k[2] * t4
-    t6 = t3 - t5
-    t7 = k[1] * k[1]
-    t8 = t7 * t1
-    t9 = t0 + t8
-    t10 = k[0] * t4
-    t11 = k[2] * t2
-    t12 = t10 + t11
-    t13 = k[1] * t4
-    t14 = k[2] * k[0]
-    t15 = t14 * t1
-    t16 = t13 + t15
-    t17 = t11 - t10
-    t18 = k[2] * k[2]
-    t19 = t18 * t1
-    t20 = t0 + t19
-    out[0] = t6
-    out[1] = t9
-    out[2] = t12
-    out[3] = t16
-    out[4] = t17
-    out[5] = t20
+        raise ValueError('ht_from_axis_angle: expected k: (..., 3) Vec3 [x, y, z]; theta: (..., 1) Scalar [value]')
+    _t0 = math.cos(theta[0])
+    _t1 = 1.0 - _t0
+    _t2 = k[1] * _t1
+    _t3 = k[0] * _t2
+    _t4 = math.sin(theta[0])
+    _t5 = k[2] * _t4
+    _t6 = _t3 - _t5
+    _t7 = k[1] * k[1]
+    _t8 = _t7 * _t1
+    _t9 = _t0 + _t8
+    _t10 = k[0] * _t4
+    _t11 = k[2] * _t2
+    _t12 = _t10 + _t11
+    _t13 = k[1] * _t4
+    _t14 = k[2] * k[0]
+    _t15 = _t14 * _t1
+    _t16 = _t13 + _t15
+    _t17 = _t11 - _t10
+    _t18 = k[2] * k[2]
+    _t19 = _t18 * _t1
+    _t20 = _t0 + _t19
+    out[0] = _t6
+    out[1] = _t9
+    out[2] = _t12
+    out[3] = _t16
+    out[4] = _t17
+    out[5] = _t20
     out[6] = 0.0
     out[7] = 0.0
     out[8] = 0.0
 
 
 def _ht_from_axis_angle_f32(k, theta, ht_shape, out):
-    """ht_from_axis_angle_f32: ht_from_axis_angle in float32 arithmetic."""
+    """
+    ht_from_axis_angle_f32: ht_from_axis_angle in float32 arithmetic.
+    """
     if k.shape[0] != 3 or theta.shape[0] != 1:
-        raise ValueError("ht_from_axis_angle: expected k: (..., 3) Vec3 [x, y, z]; theta: (..., 1) Scalar [value] (float32)")
-    t0 = np.cos(theta[0])
-    t1 = _F(1.0) - t0
-    t2 = k[1] * t1
-    t3 = k[0] * t2
-    t4 = np.sin(theta[0])
-    t5 = k[2] * t4
-    t6 = t3 - t5
-    t7 = k[1] * k[1]
-    t8 = t7 * t1
-    t9 = t0 + t8
-    t10 = k[0] * t4
-    t11 = k[2] * t2
-    t12 = t10 + t11
-    t13 = k[1] * t4
-    t14 = k[2] * k[0]
-    t15 = t14 * t1
-    t16 = t13 + t15
-    t17 = t11 - t10
-    t18 = k[2] * k[2]
-    t19 = t18 * t1
-    t20 = t0 + t19
-    out[0] = t6
-    out[1] = t9
-    out[2] = t12
-    out[3] = t16
-    out[4] = t17
-    out[5] = t20
+        raise ValueError('ht_from_axis_angle: expected k: (..., 3) Vec3 [x, y, z]; theta: (..., 1) Scalar [value] (float32)')
+    _t0 = np.cos(theta[0])
+    _t1 = _F(1.0) - _t0
+    _t2 = k[1] * _t1
+    _t3 = k[0] * _t2
+    _t4 = np.sin(theta[0])
+    _t5 = k[2] * _t4
+    _t6 = _t3 - _t5
+    _t7 = k[1] * k[1]
+    _t8 = _t7 * _t1
+    _t9 = _t0 + _t8
+    _t10 = k[0] * _t4
+    _t11 = k[2] * _t2
+    _t12 = _t10 + _t11
+    _t13 = k[1] * _t4
+    _t14 = k[2] * k[0]
+    _t15 = _t14 * _t1
+    _t16 = _t13 + _t15
+    _t17 = _t11 - _t10
+    _t18 = k[2] * k[2]
+    _t19 = _t18 * _t1
+    _t20 = _t0 + _t19
+    out[0] = _t6
+    out[1] = _t9
+    out[2] = _t12
+    out[3] = _t16
+    out[4] = _t17
+    out[5] = _t20
     out[6] = _F(0.0)
     out[7] = _F(0.0)
     out[8] = _F(0.0)
@@ -2282,33 +3970,35 @@ def _quat_from_axis_angle(k, theta, quat_shape, out):
     Cost per element (paper convention): 3 mul, 2 trig.
     """
     if k.shape[0] != 3 or theta.shape[0] != 1:
-        raise ValueError("quat_from_axis_angle: expected k: (..., 3) Vec3 [x, y, z]; theta: (..., 1) Scalar [value]")
-    t0 = 0.5 * theta[0]
-    t1 = math.cos(t0)
-    t2 = math.sin(t0)
-    t3 = k[0] * t2
-    t4 = k[1] * t2
-    t5 = k[2] * t2
-    out[0] = t1
-    out[1] = t3
-    out[2] = t4
-    out[3] = t5
+        raise ValueError('quat_from_axis_angle: expected k: (..., 3) Vec3 [x, y, z]; theta: (..., 1) Scalar [value]')
+    _t0 = 0.5 * theta[0]
+    _t1 = math.cos(_t0)
+    _t2 = math.sin(_t0)
+    _t3 = k[0] * _t2
+    _t4 = k[1] * _t2
+    _t5 = k[2] * _t2
+    out[0] = _t1
+    out[1] = _t3
+    out[2] = _t4
+    out[3] = _t5
 
 
 def _quat_from_axis_angle_f32(k, theta, quat_shape, out):
-    """quat_from_axis_angle_f32: quat_from_axis_angle in float32 arithmetic."""
+    """
+    quat_from_axis_angle_f32: quat_from_axis_angle in float32 arithmetic.
+    """
     if k.shape[0] != 3 or theta.shape[0] != 1:
-        raise ValueError("quat_from_axis_angle: expected k: (..., 3) Vec3 [x, y, z]; theta: (..., 1) Scalar [value] (float32)")
-    t0 = _F(0.5) * theta[0]
-    t1 = np.cos(t0)
-    t2 = np.sin(t0)
-    t3 = k[0] * t2
-    t4 = k[1] * t2
-    t5 = k[2] * t2
-    out[0] = t1
-    out[1] = t3
-    out[2] = t4
-    out[3] = t5
+        raise ValueError('quat_from_axis_angle: expected k: (..., 3) Vec3 [x, y, z]; theta: (..., 1) Scalar [value] (float32)')
+    _t0 = _F(0.5) * theta[0]
+    _t1 = np.cos(_t0)
+    _t2 = np.sin(_t0)
+    _t3 = k[0] * _t2
+    _t4 = k[1] * _t2
+    _t5 = k[2] * _t2
+    out[0] = _t1
+    out[1] = _t3
+    out[2] = _t4
+    out[3] = _t5
 
 
 def _ht_from_qv(T, ht_shape, out):
@@ -2321,78 +4011,80 @@ def _ht_from_qv(T, ht_shape, out):
     Cost per element (paper convention): 9 mul, 7 add.
     """
     if T.shape[0] != 7:
-        raise ValueError("ht_from_qv: expected T: (..., 7) QV [s, x, y, z, px, py, pz]")
-    t0 = T[0] * T[3]
-    t1 = T[1] * T[2]
-    t2 = t1 - t0
-    t3 = T[1] * T[1]
-    t4 = 2.0 * t3
-    t5 = t4 - 1.0
-    t6 = T[3] * T[3]
-    t7 = 2.0 * t6
-    t8 = t7 + t5
-    t9 = T[0] * T[1]
-    t10 = T[2] * T[3]
-    t11 = t9 + t10
-    t12 = T[0] * T[2]
-    t13 = T[1] * T[3]
-    t14 = t12 + t13
-    t15 = t10 - t9
-    t16 = T[2] * T[2]
-    t17 = 2.0 * t16
-    t18 = t17 + t5
-    t19 = 2.0 * t2
-    t20 = -t8
-    t21 = 2.0 * t11
-    t22 = 2.0 * t14
-    t23 = 2.0 * t15
-    t24 = -t18
-    out[0] = t19
-    out[1] = t20
-    out[2] = t21
-    out[3] = t22
-    out[4] = t23
-    out[5] = t24
+        raise ValueError('ht_from_qv: expected T: (..., 7) QV [s, x, y, z, px, py, pz]')
+    _t0 = T[0] * T[3]
+    _t1 = T[1] * T[2]
+    _t2 = _t1 - _t0
+    _t3 = T[1] * T[1]
+    _t4 = 2.0 * _t3
+    _t5 = _t4 - 1.0
+    _t6 = T[3] * T[3]
+    _t7 = 2.0 * _t6
+    _t8 = _t7 + _t5
+    _t9 = T[0] * T[1]
+    _t10 = T[2] * T[3]
+    _t11 = _t9 + _t10
+    _t12 = T[0] * T[2]
+    _t13 = T[1] * T[3]
+    _t14 = _t12 + _t13
+    _t15 = _t10 - _t9
+    _t16 = T[2] * T[2]
+    _t17 = 2.0 * _t16
+    _t18 = _t17 + _t5
+    _t19 = 2.0 * _t2
+    _t20 = -_t8
+    _t21 = 2.0 * _t11
+    _t22 = 2.0 * _t14
+    _t23 = 2.0 * _t15
+    _t24 = -_t18
+    out[0] = _t19
+    out[1] = _t20
+    out[2] = _t21
+    out[3] = _t22
+    out[4] = _t23
+    out[5] = _t24
     out[6] = T[4]
     out[7] = T[5]
     out[8] = T[6]
 
 
 def _ht_from_qv_f32(T, ht_shape, out):
-    """ht_from_qv_f32: ht_from_qv in float32 arithmetic."""
+    """
+    ht_from_qv_f32: ht_from_qv in float32 arithmetic.
+    """
     if T.shape[0] != 7:
-        raise ValueError("ht_from_qv: expected T: (..., 7) QV [s, x, y, z, px, py, pz] (float32)")
-    t0 = T[0] * T[3]
-    t1 = T[1] * T[2]
-    t2 = t1 - t0
-    t3 = T[1] * T[1]
-    t4 = _F(2.0) * t3
-    t5 = t4 - _F(1.0)
-    t6 = T[3] * T[3]
-    t7 = _F(2.0) * t6
-    t8 = t7 + t5
-    t9 = T[0] * T[1]
-    t10 = T[2] * T[3]
-    t11 = t9 + t10
-    t12 = T[0] * T[2]
-    t13 = T[1] * T[3]
-    t14 = t12 + t13
-    t15 = t10 - t9
-    t16 = T[2] * T[2]
-    t17 = _F(2.0) * t16
-    t18 = t17 + t5
-    t19 = _F(2.0) * t2
-    t20 = -t8
-    t21 = _F(2.0) * t11
-    t22 = _F(2.0) * t14
-    t23 = _F(2.0) * t15
-    t24 = -t18
-    out[0] = t19
-    out[1] = t20
-    out[2] = t21
-    out[3] = t22
-    out[4] = t23
-    out[5] = t24
+        raise ValueError('ht_from_qv: expected T: (..., 7) QV [s, x, y, z, px, py, pz] (float32)')
+    _t0 = T[0] * T[3]
+    _t1 = T[1] * T[2]
+    _t2 = _t1 - _t0
+    _t3 = T[1] * T[1]
+    _t4 = _F(2.0) * _t3
+    _t5 = _t4 - _F(1.0)
+    _t6 = T[3] * T[3]
+    _t7 = _F(2.0) * _t6
+    _t8 = _t7 + _t5
+    _t9 = T[0] * T[1]
+    _t10 = T[2] * T[3]
+    _t11 = _t9 + _t10
+    _t12 = T[0] * T[2]
+    _t13 = T[1] * T[3]
+    _t14 = _t12 + _t13
+    _t15 = _t10 - _t9
+    _t16 = T[2] * T[2]
+    _t17 = _F(2.0) * _t16
+    _t18 = _t17 + _t5
+    _t19 = _F(2.0) * _t2
+    _t20 = -_t8
+    _t21 = _F(2.0) * _t11
+    _t22 = _F(2.0) * _t14
+    _t23 = _F(2.0) * _t15
+    _t24 = -_t18
+    out[0] = _t19
+    out[1] = _t20
+    out[2] = _t21
+    out[3] = _t22
+    out[4] = _t23
+    out[5] = _t24
     out[6] = T[4]
     out[7] = T[5]
     out[8] = T[6]
@@ -2408,168 +4100,170 @@ def _qv_from_ht(T, qv_shape, out):
     Cost per element (paper convention): 13 mul, 24 add, 1 sqrt, 24 cmp.
     """
     if T.shape[0] != 9:
-        raise ValueError("qv_from_ht: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]")
-    t0 = T[2] * T[4]
-    t1 = T[1] * T[5]
-    t2 = t0 - t1
-    t3 = 1.0 + t2
-    t4 = T[5] - T[1]
-    t5 = t4 + t3
-    t6 = t1 - t0
-    t7 = T[1] - T[5]
-    t8 = t7 + t6
-    t9 = t4 + t6
-    t10 = t8 >= t9
-    t11 = t7 + t3
-    t12 = t11 if t10 else t5
-    t13 = T[1] + T[5]
-    t14 = t13 + t2
-    t15 = t8 >= t14
-    t16 = t9 >= t14
-    t17 = t15 and t16
-    t18 = 1.0 - t14
-    t19 = t18 if t17 else t12
-    t20 = t13 + t6
-    t21 = -t20
-    t22 = t14 >= t21
-    t23 = -t8
-    t24 = t20 >= t23
-    t25 = -t9
-    t26 = t20 >= t25
-    t27 = t22 and t24
-    t28 = t26 and t27
-    t29 = 1.0 + t20
-    t30 = t29 if t28 else t19
-    t31 = math.sqrt(t30)
-    t32 = 1.0 / t31
-    t33 = T[0] * T[5]
-    t34 = T[2] * T[3]
-    t35 = t34 - T[0]
-    t36 = t35 - t33
-    t37 = t36 * t32
-    t38 = T[1] * T[3]
-    t39 = T[0] * T[4]
-    t40 = T[3] + t38
-    t41 = t40 - t39
-    t42 = t41 * t32
-    t43 = 0.5 * t42
-    t44 = 0.5 * t37
-    t45 = t43 if t10 else t44
-    t46 = T[2] - T[4]
-    t47 = t46 * t32
-    t48 = 0.5 * t47
-    t49 = t48 if t17 else t45
-    t50 = 0.5 * t31
-    t51 = t50 if t28 else t49
-    t52 = T[3] + t39
-    t53 = t52 - t38
-    t54 = t53 * t32
-    t55 = T[0] + t34
-    t56 = t55 - t33
-    t57 = t56 * t32
-    t58 = 0.5 * t57
-    t59 = 0.5 * t54
-    t60 = t58 if t10 else t59
-    t61 = t50 if t17 else t60
-    t62 = t48 if t28 else t61
-    t63 = T[2] + T[4]
-    t64 = t63 * t32
-    t65 = 0.5 * t64
-    t66 = t50 if t10 else t65
-    t67 = t58 if t17 else t66
-    t68 = t43 if t28 else t67
-    t69 = t65 if t10 else t50
-    t70 = t59 if t17 else t69
-    t71 = t44 if t28 else t70
-    out[0] = t51
-    out[1] = t62
-    out[2] = t68
-    out[3] = t71
+        raise ValueError('qv_from_ht: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]')
+    _t0 = T[2] * T[4]
+    _t1 = T[1] * T[5]
+    _t2 = _t0 - _t1
+    _t3 = 1.0 + _t2
+    _t4 = T[5] - T[1]
+    _t5 = _t4 + _t3
+    _t6 = _t1 - _t0
+    _t7 = T[1] - T[5]
+    _t8 = _t7 + _t6
+    _t9 = _t4 + _t6
+    _t10 = _t8 >= _t9
+    _t11 = _t7 + _t3
+    _t12 = _t11 if _t10 else _t5
+    _t13 = T[1] + T[5]
+    _t14 = _t13 + _t2
+    _t15 = _t8 >= _t14
+    _t16 = _t9 >= _t14
+    _t17 = _t15 and _t16
+    _t18 = 1.0 - _t14
+    _t19 = _t18 if _t17 else _t12
+    _t20 = _t13 + _t6
+    _t21 = -_t20
+    _t22 = _t14 >= _t21
+    _t23 = -_t8
+    _t24 = _t20 >= _t23
+    _t25 = -_t9
+    _t26 = _t20 >= _t25
+    _t27 = _t22 and _t24
+    _t28 = _t26 and _t27
+    _t29 = 1.0 + _t20
+    _t30 = _t29 if _t28 else _t19
+    _t31 = math.sqrt(_t30)
+    _t32 = 1.0 / _t31
+    _t33 = T[0] * T[5]
+    _t34 = T[2] * T[3]
+    _t35 = _t34 - T[0]
+    _t36 = _t35 - _t33
+    _t37 = _t36 * _t32
+    _t38 = T[1] * T[3]
+    _t39 = T[0] * T[4]
+    _t40 = T[3] + _t38
+    _t41 = _t40 - _t39
+    _t42 = _t41 * _t32
+    _t43 = 0.5 * _t42
+    _t44 = 0.5 * _t37
+    _t45 = _t43 if _t10 else _t44
+    _t46 = T[2] - T[4]
+    _t47 = _t46 * _t32
+    _t48 = 0.5 * _t47
+    _t49 = _t48 if _t17 else _t45
+    _t50 = 0.5 * _t31
+    _t51 = _t50 if _t28 else _t49
+    _t52 = T[3] + _t39
+    _t53 = _t52 - _t38
+    _t54 = _t53 * _t32
+    _t55 = T[0] + _t34
+    _t56 = _t55 - _t33
+    _t57 = _t56 * _t32
+    _t58 = 0.5 * _t57
+    _t59 = 0.5 * _t54
+    _t60 = _t58 if _t10 else _t59
+    _t61 = _t50 if _t17 else _t60
+    _t62 = _t48 if _t28 else _t61
+    _t63 = T[2] + T[4]
+    _t64 = _t63 * _t32
+    _t65 = 0.5 * _t64
+    _t66 = _t50 if _t10 else _t65
+    _t67 = _t58 if _t17 else _t66
+    _t68 = _t43 if _t28 else _t67
+    _t69 = _t65 if _t10 else _t50
+    _t70 = _t59 if _t17 else _t69
+    _t71 = _t44 if _t28 else _t70
+    out[0] = _t51
+    out[1] = _t62
+    out[2] = _t68
+    out[3] = _t71
     out[4] = T[6]
     out[5] = T[7]
     out[6] = T[8]
 
 
 def _qv_from_ht_f32(T, qv_shape, out):
-    """qv_from_ht_f32: qv_from_ht in float32 arithmetic."""
+    """
+    qv_from_ht_f32: qv_from_ht in float32 arithmetic.
+    """
     if T.shape[0] != 9:
-        raise ValueError("qv_from_ht: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz] (float32)")
-    t0 = T[2] * T[4]
-    t1 = T[1] * T[5]
-    t2 = t0 - t1
-    t3 = _F(1.0) + t2
-    t4 = T[5] - T[1]
-    t5 = t4 + t3
-    t6 = t1 - t0
-    t7 = T[1] - T[5]
-    t8 = t7 + t6
-    t9 = t4 + t6
-    t10 = t8 >= t9
-    t11 = t7 + t3
-    t12 = t11 if t10 else t5
-    t13 = T[1] + T[5]
-    t14 = t13 + t2
-    t15 = t8 >= t14
-    t16 = t9 >= t14
-    t17 = t15 and t16
-    t18 = _F(1.0) - t14
-    t19 = t18 if t17 else t12
-    t20 = t13 + t6
-    t21 = -t20
-    t22 = t14 >= t21
-    t23 = -t8
-    t24 = t20 >= t23
-    t25 = -t9
-    t26 = t20 >= t25
-    t27 = t22 and t24
-    t28 = t26 and t27
-    t29 = _F(1.0) + t20
-    t30 = t29 if t28 else t19
-    t31 = np.sqrt(t30)
-    t32 = _F(1.0) / t31
-    t33 = T[0] * T[5]
-    t34 = T[2] * T[3]
-    t35 = t34 - T[0]
-    t36 = t35 - t33
-    t37 = t36 * t32
-    t38 = T[1] * T[3]
-    t39 = T[0] * T[4]
-    t40 = T[3] + t38
-    t41 = t40 - t39
-    t42 = t41 * t32
-    t43 = _F(0.5) * t42
-    t44 = _F(0.5) * t37
-    t45 = t43 if t10 else t44
-    t46 = T[2] - T[4]
-    t47 = t46 * t32
-    t48 = _F(0.5) * t47
-    t49 = t48 if t17 else t45
-    t50 = _F(0.5) * t31
-    t51 = t50 if t28 else t49
-    t52 = T[3] + t39
-    t53 = t52 - t38
-    t54 = t53 * t32
-    t55 = T[0] + t34
-    t56 = t55 - t33
-    t57 = t56 * t32
-    t58 = _F(0.5) * t57
-    t59 = _F(0.5) * t54
-    t60 = t58 if t10 else t59
-    t61 = t50 if t17 else t60
-    t62 = t48 if t28 else t61
-    t63 = T[2] + T[4]
-    t64 = t63 * t32
-    t65 = _F(0.5) * t64
-    t66 = t50 if t10 else t65
-    t67 = t58 if t17 else t66
-    t68 = t43 if t28 else t67
-    t69 = t65 if t10 else t50
-    t70 = t59 if t17 else t69
-    t71 = t44 if t28 else t70
-    out[0] = t51
-    out[1] = t62
-    out[2] = t68
-    out[3] = t71
+        raise ValueError('qv_from_ht: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz] (float32)')
+    _t0 = T[2] * T[4]
+    _t1 = T[1] * T[5]
+    _t2 = _t0 - _t1
+    _t3 = _F(1.0) + _t2
+    _t4 = T[5] - T[1]
+    _t5 = _t4 + _t3
+    _t6 = _t1 - _t0
+    _t7 = T[1] - T[5]
+    _t8 = _t7 + _t6
+    _t9 = _t4 + _t6
+    _t10 = _t8 >= _t9
+    _t11 = _t7 + _t3
+    _t12 = _t11 if _t10 else _t5
+    _t13 = T[1] + T[5]
+    _t14 = _t13 + _t2
+    _t15 = _t8 >= _t14
+    _t16 = _t9 >= _t14
+    _t17 = _t15 and _t16
+    _t18 = _F(1.0) - _t14
+    _t19 = _t18 if _t17 else _t12
+    _t20 = _t13 + _t6
+    _t21 = -_t20
+    _t22 = _t14 >= _t21
+    _t23 = -_t8
+    _t24 = _t20 >= _t23
+    _t25 = -_t9
+    _t26 = _t20 >= _t25
+    _t27 = _t22 and _t24
+    _t28 = _t26 and _t27
+    _t29 = _F(1.0) + _t20
+    _t30 = _t29 if _t28 else _t19
+    _t31 = np.sqrt(_t30)
+    _t32 = _F(1.0) / _t31
+    _t33 = T[0] * T[5]
+    _t34 = T[2] * T[3]
+    _t35 = _t34 - T[0]
+    _t36 = _t35 - _t33
+    _t37 = _t36 * _t32
+    _t38 = T[1] * T[3]
+    _t39 = T[0] * T[4]
+    _t40 = T[3] + _t38
+    _t41 = _t40 - _t39
+    _t42 = _t41 * _t32
+    _t43 = _F(0.5) * _t42
+    _t44 = _F(0.5) * _t37
+    _t45 = _t43 if _t10 else _t44
+    _t46 = T[2] - T[4]
+    _t47 = _t46 * _t32
+    _t48 = _F(0.5) * _t47
+    _t49 = _t48 if _t17 else _t45
+    _t50 = _F(0.5) * _t31
+    _t51 = _t50 if _t28 else _t49
+    _t52 = T[3] + _t39
+    _t53 = _t52 - _t38
+    _t54 = _t53 * _t32
+    _t55 = T[0] + _t34
+    _t56 = _t55 - _t33
+    _t57 = _t56 * _t32
+    _t58 = _F(0.5) * _t57
+    _t59 = _F(0.5) * _t54
+    _t60 = _t58 if _t10 else _t59
+    _t61 = _t50 if _t17 else _t60
+    _t62 = _t48 if _t28 else _t61
+    _t63 = T[2] + T[4]
+    _t64 = _t63 * _t32
+    _t65 = _F(0.5) * _t64
+    _t66 = _t50 if _t10 else _t65
+    _t67 = _t58 if _t17 else _t66
+    _t68 = _t43 if _t28 else _t67
+    _t69 = _t65 if _t10 else _t50
+    _t70 = _t59 if _t17 else _t69
+    _t71 = _t44 if _t28 else _t70
+    out[0] = _t51
+    out[1] = _t62
+    out[2] = _t68
+    out[3] = _t71
     out[4] = T[6]
     out[5] = T[7]
     out[6] = T[8]
@@ -2585,52 +4279,54 @@ def _ht_to_mat34(T, mat34_shape, out):
     Cost per element (paper convention): 6 mul, 3 add.
     """
     if T.shape[0] != 9:
-        raise ValueError("ht_to_mat34: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]")
-    t0 = T[1] * T[5]
-    t1 = T[2] * T[4]
-    t2 = t0 - t1
-    t3 = T[2] * T[3]
-    t4 = T[0] * T[5]
-    t5 = t3 - t4
-    t6 = T[0] * T[4]
-    t7 = T[1] * T[3]
-    t8 = t6 - t7
-    out[0] = t2
+        raise ValueError('ht_to_mat34: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]')
+    _t0 = T[1] * T[5]
+    _t1 = T[2] * T[4]
+    _t2 = _t0 - _t1
+    _t3 = T[2] * T[3]
+    _t4 = T[0] * T[5]
+    _t5 = _t3 - _t4
+    _t6 = T[0] * T[4]
+    _t7 = T[1] * T[3]
+    _t8 = _t6 - _t7
+    out[0] = _t2
     out[1] = T[0]
     out[2] = T[3]
     out[3] = T[6]
-    out[4] = t5
+    out[4] = _t5
     out[5] = T[1]
     out[6] = T[4]
     out[7] = T[7]
-    out[8] = t8
+    out[8] = _t8
     out[9] = T[2]
     out[10] = T[5]
     out[11] = T[8]
 
 
 def _ht_to_mat34_f32(T, mat34_shape, out):
-    """ht_to_mat34_f32: ht_to_mat34 in float32 arithmetic."""
+    """
+    ht_to_mat34_f32: ht_to_mat34 in float32 arithmetic.
+    """
     if T.shape[0] != 9:
-        raise ValueError("ht_to_mat34: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz] (float32)")
-    t0 = T[1] * T[5]
-    t1 = T[2] * T[4]
-    t2 = t0 - t1
-    t3 = T[2] * T[3]
-    t4 = T[0] * T[5]
-    t5 = t3 - t4
-    t6 = T[0] * T[4]
-    t7 = T[1] * T[3]
-    t8 = t6 - t7
-    out[0] = t2
+        raise ValueError('ht_to_mat34: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz] (float32)')
+    _t0 = T[1] * T[5]
+    _t1 = T[2] * T[4]
+    _t2 = _t0 - _t1
+    _t3 = T[2] * T[3]
+    _t4 = T[0] * T[5]
+    _t5 = _t3 - _t4
+    _t6 = T[0] * T[4]
+    _t7 = T[1] * T[3]
+    _t8 = _t6 - _t7
+    out[0] = _t2
     out[1] = T[0]
     out[2] = T[3]
     out[3] = T[6]
-    out[4] = t5
+    out[4] = _t5
     out[5] = T[1]
     out[6] = T[4]
     out[7] = T[7]
-    out[8] = t8
+    out[8] = _t8
     out[9] = T[2]
     out[10] = T[5]
     out[11] = T[8]
@@ -2646,7 +4342,7 @@ def _ht_from_mat34(M, ht_shape, out):
     Cost per element (paper convention): 0 ops.
     """
     if M.shape[0] != 12:
-        raise ValueError("ht_from_mat34: expected M: (..., 12) Mat34 [R00, R01, R02, px, R10, R11, R12, py, R20, R21, R22, pz]")
+        raise ValueError('ht_from_mat34: expected M: (..., 12) Mat34 [R00, R01, R02, px, R10, R11, R12, py, R20, R21, R22, pz]')
     out[0] = M[1]
     out[1] = M[5]
     out[2] = M[9]
@@ -2659,9 +4355,11 @@ def _ht_from_mat34(M, ht_shape, out):
 
 
 def _ht_from_mat34_f32(M, ht_shape, out):
-    """ht_from_mat34_f32: ht_from_mat34 in float32 arithmetic."""
+    """
+    ht_from_mat34_f32: ht_from_mat34 in float32 arithmetic.
+    """
     if M.shape[0] != 12:
-        raise ValueError("ht_from_mat34: expected M: (..., 12) Mat34 [R00, R01, R02, px, R10, R11, R12, py, R20, R21, R22, pz] (float32)")
+        raise ValueError('ht_from_mat34: expected M: (..., 12) Mat34 [R00, R01, R02, px, R10, R11, R12, py, R20, R21, R22, pz] (float32)')
     out[0] = M[1]
     out[1] = M[5]
     out[2] = M[9]
@@ -2683,98 +4381,100 @@ def _qv_to_mat34(T, mat34_shape, out):
     Cost per element (paper convention): 9 mul, 11 add.
     """
     if T.shape[0] != 7:
-        raise ValueError("qv_to_mat34: expected T: (..., 7) QV [s, x, y, z, px, py, pz]")
-    t0 = T[2] * T[2]
-    t1 = T[3] * T[3]
-    t2 = 2.0 * t1
-    t3 = t2 - 1.0
-    t4 = 2.0 * t0
-    t5 = t4 + t3
-    t6 = T[0] * T[3]
-    t7 = T[1] * T[2]
-    t8 = t7 - t6
-    t9 = T[0] * T[2]
-    t10 = T[1] * T[3]
-    t11 = t9 + t10
-    t12 = t6 + t7
-    t13 = T[1] * T[1]
-    t14 = 2.0 * t13
-    t15 = t14 + t3
-    t16 = T[0] * T[1]
-    t17 = T[2] * T[3]
-    t18 = t17 - t16
-    t19 = t10 - t9
-    t20 = t16 + t17
-    t21 = 1.0 - t4
-    t22 = t21 - t14
-    t23 = -t5
-    t24 = 2.0 * t8
-    t25 = 2.0 * t11
-    t26 = 2.0 * t12
-    t27 = -t15
-    t28 = 2.0 * t18
-    t29 = 2.0 * t19
-    t30 = 2.0 * t20
-    out[0] = t23
-    out[1] = t24
-    out[2] = t25
+        raise ValueError('qv_to_mat34: expected T: (..., 7) QV [s, x, y, z, px, py, pz]')
+    _t0 = T[2] * T[2]
+    _t1 = T[3] * T[3]
+    _t2 = 2.0 * _t1
+    _t3 = _t2 - 1.0
+    _t4 = 2.0 * _t0
+    _t5 = _t4 + _t3
+    _t6 = T[0] * T[3]
+    _t7 = T[1] * T[2]
+    _t8 = _t7 - _t6
+    _t9 = T[0] * T[2]
+    _t10 = T[1] * T[3]
+    _t11 = _t9 + _t10
+    _t12 = _t6 + _t7
+    _t13 = T[1] * T[1]
+    _t14 = 2.0 * _t13
+    _t15 = _t14 + _t3
+    _t16 = T[0] * T[1]
+    _t17 = T[2] * T[3]
+    _t18 = _t17 - _t16
+    _t19 = _t10 - _t9
+    _t20 = _t16 + _t17
+    _t21 = 1.0 - _t4
+    _t22 = _t21 - _t14
+    _t23 = -_t5
+    _t24 = 2.0 * _t8
+    _t25 = 2.0 * _t11
+    _t26 = 2.0 * _t12
+    _t27 = -_t15
+    _t28 = 2.0 * _t18
+    _t29 = 2.0 * _t19
+    _t30 = 2.0 * _t20
+    out[0] = _t23
+    out[1] = _t24
+    out[2] = _t25
     out[3] = T[4]
-    out[4] = t26
-    out[5] = t27
-    out[6] = t28
+    out[4] = _t26
+    out[5] = _t27
+    out[6] = _t28
     out[7] = T[5]
-    out[8] = t29
-    out[9] = t30
-    out[10] = t22
+    out[8] = _t29
+    out[9] = _t30
+    out[10] = _t22
     out[11] = T[6]
 
 
 def _qv_to_mat34_f32(T, mat34_shape, out):
-    """qv_to_mat34_f32: qv_to_mat34 in float32 arithmetic."""
+    """
+    qv_to_mat34_f32: qv_to_mat34 in float32 arithmetic.
+    """
     if T.shape[0] != 7:
-        raise ValueError("qv_to_mat34: expected T: (..., 7) QV [s, x, y, z, px, py, pz] (float32)")
-    t0 = T[2] * T[2]
-    t1 = T[3] * T[3]
-    t2 = _F(2.0) * t1
-    t3 = t2 - _F(1.0)
-    t4 = _F(2.0) * t0
-    t5 = t4 + t3
-    t6 = T[0] * T[3]
-    t7 = T[1] * T[2]
-    t8 = t7 - t6
-    t9 = T[0] * T[2]
-    t10 = T[1] * T[3]
-    t11 = t9 + t10
-    t12 = t6 + t7
-    t13 = T[1] * T[1]
-    t14 = _F(2.0) * t13
-    t15 = t14 + t3
-    t16 = T[0] * T[1]
-    t17 = T[2] * T[3]
-    t18 = t17 - t16
-    t19 = t10 - t9
-    t20 = t16 + t17
-    t21 = _F(1.0) - t4
-    t22 = t21 - t14
-    t23 = -t5
-    t24 = _F(2.0) * t8
-    t25 = _F(2.0) * t11
-    t26 = _F(2.0) * t12
-    t27 = -t15
-    t28 = _F(2.0) * t18
-    t29 = _F(2.0) * t19
-    t30 = _F(2.0) * t20
-    out[0] = t23
-    out[1] = t24
-    out[2] = t25
+        raise ValueError('qv_to_mat34: expected T: (..., 7) QV [s, x, y, z, px, py, pz] (float32)')
+    _t0 = T[2] * T[2]
+    _t1 = T[3] * T[3]
+    _t2 = _F(2.0) * _t1
+    _t3 = _t2 - _F(1.0)
+    _t4 = _F(2.0) * _t0
+    _t5 = _t4 + _t3
+    _t6 = T[0] * T[3]
+    _t7 = T[1] * T[2]
+    _t8 = _t7 - _t6
+    _t9 = T[0] * T[2]
+    _t10 = T[1] * T[3]
+    _t11 = _t9 + _t10
+    _t12 = _t6 + _t7
+    _t13 = T[1] * T[1]
+    _t14 = _F(2.0) * _t13
+    _t15 = _t14 + _t3
+    _t16 = T[0] * T[1]
+    _t17 = T[2] * T[3]
+    _t18 = _t17 - _t16
+    _t19 = _t10 - _t9
+    _t20 = _t16 + _t17
+    _t21 = _F(1.0) - _t4
+    _t22 = _t21 - _t14
+    _t23 = -_t5
+    _t24 = _F(2.0) * _t8
+    _t25 = _F(2.0) * _t11
+    _t26 = _F(2.0) * _t12
+    _t27 = -_t15
+    _t28 = _F(2.0) * _t18
+    _t29 = _F(2.0) * _t19
+    _t30 = _F(2.0) * _t20
+    out[0] = _t23
+    out[1] = _t24
+    out[2] = _t25
     out[3] = T[4]
-    out[4] = t26
-    out[5] = t27
-    out[6] = t28
+    out[4] = _t26
+    out[5] = _t27
+    out[6] = _t28
     out[7] = T[5]
-    out[8] = t29
-    out[9] = t30
-    out[10] = t22
+    out[8] = _t29
+    out[9] = _t30
+    out[10] = _t22
     out[11] = T[6]
 
 
@@ -2788,147 +4488,343 @@ def _qv_from_mat34(M, qv_shape, out):
     Cost per element (paper convention): 7 mul, 18 add, 1 sqrt, 24 cmp.
     """
     if M.shape[0] != 12:
-        raise ValueError("qv_from_mat34: expected M: (..., 12) Mat34 [R00, R01, R02, px, R10, R11, R12, py, R20, R21, R22, pz]")
-    t0 = M[0] - M[10]
-    t1 = M[5] + t0
-    t2 = 1.0 - t1
-    t3 = M[0] + M[10]
-    t4 = t3 - M[5]
-    t5 = t1 >= t4
-    t6 = 1.0 - t4
-    t7 = t6 if t5 else t2
-    t8 = M[5] + M[10]
-    t9 = t8 - M[0]
-    t10 = t4 >= t9
-    t11 = t1 >= t9
-    t12 = t10 and t11
-    t13 = 1.0 - M[5]
-    t14 = t0 + t13
-    t15 = t14 if t12 else t7
-    t16 = M[5] + t3
-    t17 = -t4
-    t18 = t16 >= t17
-    t19 = -t1
-    t20 = t16 >= t19
-    t21 = -t9
-    t22 = t16 >= t21
-    t23 = t18 and t20
-    t24 = t22 and t23
-    t25 = 1.0 + t16
-    t26 = t25 if t24 else t15
-    t27 = math.sqrt(t26)
-    t28 = 1.0 / t27
-    t29 = M[4] - M[1]
-    t30 = t29 * t28
-    t31 = M[2] - M[8]
-    t32 = t31 * t28
-    t33 = 0.5 * t32
-    t34 = 0.5 * t30
-    t35 = t33 if t5 else t34
-    t36 = M[9] - M[6]
-    t37 = t36 * t28
-    t38 = 0.5 * t37
-    t39 = t38 if t12 else t35
-    t40 = 0.5 * t27
-    t41 = t40 if t24 else t39
-    t42 = M[2] + M[8]
-    t43 = t42 * t28
-    t44 = M[1] + M[4]
-    t45 = t44 * t28
-    t46 = 0.5 * t45
-    t47 = 0.5 * t43
-    t48 = t46 if t5 else t47
-    t49 = t40 if t12 else t48
-    t50 = t38 if t24 else t49
-    t51 = M[6] + M[9]
-    t52 = t51 * t28
-    t53 = 0.5 * t52
-    t54 = t40 if t5 else t53
-    t55 = t46 if t12 else t54
-    t56 = t33 if t24 else t55
-    t57 = t53 if t5 else t40
-    t58 = t47 if t12 else t57
-    t59 = t34 if t24 else t58
-    out[0] = t41
-    out[1] = t50
-    out[2] = t56
-    out[3] = t59
+        raise ValueError('qv_from_mat34: expected M: (..., 12) Mat34 [R00, R01, R02, px, R10, R11, R12, py, R20, R21, R22, pz]')
+    _t0 = M[0] - M[10]
+    _t1 = M[5] + _t0
+    _t2 = 1.0 - _t1
+    _t3 = M[0] + M[10]
+    _t4 = _t3 - M[5]
+    _t5 = _t1 >= _t4
+    _t6 = 1.0 - _t4
+    _t7 = _t6 if _t5 else _t2
+    _t8 = M[5] + M[10]
+    _t9 = _t8 - M[0]
+    _t10 = _t4 >= _t9
+    _t11 = _t1 >= _t9
+    _t12 = _t10 and _t11
+    _t13 = 1.0 - M[5]
+    _t14 = _t0 + _t13
+    _t15 = _t14 if _t12 else _t7
+    _t16 = M[5] + _t3
+    _t17 = -_t4
+    _t18 = _t16 >= _t17
+    _t19 = -_t1
+    _t20 = _t16 >= _t19
+    _t21 = -_t9
+    _t22 = _t16 >= _t21
+    _t23 = _t18 and _t20
+    _t24 = _t22 and _t23
+    _t25 = 1.0 + _t16
+    _t26 = _t25 if _t24 else _t15
+    _t27 = math.sqrt(_t26)
+    _t28 = 1.0 / _t27
+    _t29 = M[4] - M[1]
+    _t30 = _t29 * _t28
+    _t31 = M[2] - M[8]
+    _t32 = _t31 * _t28
+    _t33 = 0.5 * _t32
+    _t34 = 0.5 * _t30
+    _t35 = _t33 if _t5 else _t34
+    _t36 = M[9] - M[6]
+    _t37 = _t36 * _t28
+    _t38 = 0.5 * _t37
+    _t39 = _t38 if _t12 else _t35
+    _t40 = 0.5 * _t27
+    _t41 = _t40 if _t24 else _t39
+    _t42 = M[2] + M[8]
+    _t43 = _t42 * _t28
+    _t44 = M[1] + M[4]
+    _t45 = _t44 * _t28
+    _t46 = 0.5 * _t45
+    _t47 = 0.5 * _t43
+    _t48 = _t46 if _t5 else _t47
+    _t49 = _t40 if _t12 else _t48
+    _t50 = _t38 if _t24 else _t49
+    _t51 = M[6] + M[9]
+    _t52 = _t51 * _t28
+    _t53 = 0.5 * _t52
+    _t54 = _t40 if _t5 else _t53
+    _t55 = _t46 if _t12 else _t54
+    _t56 = _t33 if _t24 else _t55
+    _t57 = _t53 if _t5 else _t40
+    _t58 = _t47 if _t12 else _t57
+    _t59 = _t34 if _t24 else _t58
+    out[0] = _t41
+    out[1] = _t50
+    out[2] = _t56
+    out[3] = _t59
     out[4] = M[3]
     out[5] = M[7]
     out[6] = M[11]
 
 
 def _qv_from_mat34_f32(M, qv_shape, out):
-    """qv_from_mat34_f32: qv_from_mat34 in float32 arithmetic."""
+    """
+    qv_from_mat34_f32: qv_from_mat34 in float32 arithmetic.
+    """
     if M.shape[0] != 12:
-        raise ValueError("qv_from_mat34: expected M: (..., 12) Mat34 [R00, R01, R02, px, R10, R11, R12, py, R20, R21, R22, pz] (float32)")
-    t0 = M[0] - M[10]
-    t1 = M[5] + t0
-    t2 = _F(1.0) - t1
-    t3 = M[0] + M[10]
-    t4 = t3 - M[5]
-    t5 = t1 >= t4
-    t6 = _F(1.0) - t4
-    t7 = t6 if t5 else t2
-    t8 = M[5] + M[10]
-    t9 = t8 - M[0]
-    t10 = t4 >= t9
-    t11 = t1 >= t9
-    t12 = t10 and t11
-    t13 = _F(1.0) - M[5]
-    t14 = t0 + t13
-    t15 = t14 if t12 else t7
-    t16 = M[5] + t3
-    t17 = -t4
-    t18 = t16 >= t17
-    t19 = -t1
-    t20 = t16 >= t19
-    t21 = -t9
-    t22 = t16 >= t21
-    t23 = t18 and t20
-    t24 = t22 and t23
-    t25 = _F(1.0) + t16
-    t26 = t25 if t24 else t15
-    t27 = np.sqrt(t26)
-    t28 = _F(1.0) / t27
-    t29 = M[4] - M[1]
-    t30 = t29 * t28
-    t31 = M[2] - M[8]
-    t32 = t31 * t28
-    t33 = _F(0.5) * t32
-    t34 = _F(0.5) * t30
-    t35 = t33 if t5 else t34
-    t36 = M[9] - M[6]
-    t37 = t36 * t28
-    t38 = _F(0.5) * t37
-    t39 = t38 if t12 else t35
-    t40 = _F(0.5) * t27
-    t41 = t40 if t24 else t39
-    t42 = M[2] + M[8]
-    t43 = t42 * t28
-    t44 = M[1] + M[4]
-    t45 = t44 * t28
-    t46 = _F(0.5) * t45
-    t47 = _F(0.5) * t43
-    t48 = t46 if t5 else t47
-    t49 = t40 if t12 else t48
-    t50 = t38 if t24 else t49
-    t51 = M[6] + M[9]
-    t52 = t51 * t28
-    t53 = _F(0.5) * t52
-    t54 = t40 if t5 else t53
-    t55 = t46 if t12 else t54
-    t56 = t33 if t24 else t55
-    t57 = t53 if t5 else t40
-    t58 = t47 if t12 else t57
-    t59 = t34 if t24 else t58
-    out[0] = t41
-    out[1] = t50
-    out[2] = t56
-    out[3] = t59
+        raise ValueError('qv_from_mat34: expected M: (..., 12) Mat34 [R00, R01, R02, px, R10, R11, R12, py, R20, R21, R22, pz] (float32)')
+    _t0 = M[0] - M[10]
+    _t1 = M[5] + _t0
+    _t2 = _F(1.0) - _t1
+    _t3 = M[0] + M[10]
+    _t4 = _t3 - M[5]
+    _t5 = _t1 >= _t4
+    _t6 = _F(1.0) - _t4
+    _t7 = _t6 if _t5 else _t2
+    _t8 = M[5] + M[10]
+    _t9 = _t8 - M[0]
+    _t10 = _t4 >= _t9
+    _t11 = _t1 >= _t9
+    _t12 = _t10 and _t11
+    _t13 = _F(1.0) - M[5]
+    _t14 = _t0 + _t13
+    _t15 = _t14 if _t12 else _t7
+    _t16 = M[5] + _t3
+    _t17 = -_t4
+    _t18 = _t16 >= _t17
+    _t19 = -_t1
+    _t20 = _t16 >= _t19
+    _t21 = -_t9
+    _t22 = _t16 >= _t21
+    _t23 = _t18 and _t20
+    _t24 = _t22 and _t23
+    _t25 = _F(1.0) + _t16
+    _t26 = _t25 if _t24 else _t15
+    _t27 = np.sqrt(_t26)
+    _t28 = _F(1.0) / _t27
+    _t29 = M[4] - M[1]
+    _t30 = _t29 * _t28
+    _t31 = M[2] - M[8]
+    _t32 = _t31 * _t28
+    _t33 = _F(0.5) * _t32
+    _t34 = _F(0.5) * _t30
+    _t35 = _t33 if _t5 else _t34
+    _t36 = M[9] - M[6]
+    _t37 = _t36 * _t28
+    _t38 = _F(0.5) * _t37
+    _t39 = _t38 if _t12 else _t35
+    _t40 = _F(0.5) * _t27
+    _t41 = _t40 if _t24 else _t39
+    _t42 = M[2] + M[8]
+    _t43 = _t42 * _t28
+    _t44 = M[1] + M[4]
+    _t45 = _t44 * _t28
+    _t46 = _F(0.5) * _t45
+    _t47 = _F(0.5) * _t43
+    _t48 = _t46 if _t5 else _t47
+    _t49 = _t40 if _t12 else _t48
+    _t50 = _t38 if _t24 else _t49
+    _t51 = M[6] + M[9]
+    _t52 = _t51 * _t28
+    _t53 = _F(0.5) * _t52
+    _t54 = _t40 if _t5 else _t53
+    _t55 = _t46 if _t12 else _t54
+    _t56 = _t33 if _t24 else _t55
+    _t57 = _t53 if _t5 else _t40
+    _t58 = _t47 if _t12 else _t57
+    _t59 = _t34 if _t24 else _t58
+    out[0] = _t41
+    out[1] = _t50
+    out[2] = _t56
+    out[3] = _t59
     out[4] = M[3]
     out[5] = M[7]
     out[6] = M[11]
+
+
+def _quat_normalize_first_order(q, out):
+    """
+    quat_normalize_first_order on arrays: a generalized ufunc (quat)->(quat).
+
+        q: (..., 4) Quat [s, x, y, z]
+        out: (..., 4) Quat [s, x, y, z]
+
+    Cost per element (paper convention): 8 mul, 4 add.
+    """
+    if q.shape[0] != 4:
+        raise ValueError('quat_normalize_first_order: expected q: (..., 4) Quat [s, x, y, z]')
+    _t0 = q[0] * q[0]
+    _t1 = q[1] * q[1]
+    _t2 = q[2] * q[2]
+    _t3 = q[3] * q[3]
+    _t4 = 0.5 * _t0
+    _t5 = 0.5 * _t1
+    _t6 = 0.5 * _t2
+    _t7 = 0.5 * _t3
+    _t8 = 1.5 - _t4
+    _t9 = _t5 + _t6
+    _t10 = _t8 - _t7
+    _t11 = _t10 - _t9
+    _t12 = q[0] * _t11
+    _t13 = q[1] * _t11
+    _t14 = q[2] * _t11
+    _t15 = q[3] * _t11
+    out[0] = _t12
+    out[1] = _t13
+    out[2] = _t14
+    out[3] = _t15
+
+
+def _quat_normalize_first_order_f32(q, out):
+    """
+    quat_normalize_first_order_f32: quat_normalize_first_order in float32 arithmetic.
+    """
+    if q.shape[0] != 4:
+        raise ValueError('quat_normalize_first_order: expected q: (..., 4) Quat [s, x, y, z] (float32)')
+    _t0 = q[0] * q[0]
+    _t1 = q[1] * q[1]
+    _t2 = q[2] * q[2]
+    _t3 = q[3] * q[3]
+    _t4 = _F(0.5) * _t0
+    _t5 = _F(0.5) * _t1
+    _t6 = _F(0.5) * _t2
+    _t7 = _F(0.5) * _t3
+    _t8 = _F(1.5) - _t4
+    _t9 = _t5 + _t6
+    _t10 = _t8 - _t7
+    _t11 = _t10 - _t9
+    _t12 = q[0] * _t11
+    _t13 = q[1] * _t11
+    _t14 = q[2] * _t11
+    _t15 = q[3] * _t11
+    out[0] = _t12
+    out[1] = _t13
+    out[2] = _t14
+    out[3] = _t15
+
+
+def _ht_normalize_first_order(T, out):
+    """
+    ht_normalize_first_order on arrays: a generalized ufunc (ht)->(ht).
+
+        T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]
+        out: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]
+
+    Cost per element (paper convention): 21 mul, 14 add.
+    """
+    if T.shape[0] != 9:
+        raise ValueError('ht_normalize_first_order: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz]')
+    _t0 = T[0] * T[0]
+    _t1 = T[1] * T[1]
+    _t2 = T[2] * T[2]
+    _t3 = 0.5 * _t0
+    _t4 = 0.5 * _t1
+    _t5 = 0.5 * _t2
+    _t6 = 1.5 - _t3
+    _t7 = _t4 + _t5
+    _t8 = _t6 - _t7
+    _t9 = T[0] * _t8
+    _t10 = T[0] * T[3]
+    _t11 = T[1] * T[4]
+    _t12 = T[2] * T[5]
+    _t13 = _t12 + _t10
+    _t14 = _t11 + _t13
+    _t15 = T[3] * _t14
+    _t16 = 0.5 * _t15
+    _t17 = _t9 - _t16
+    _t18 = T[1] * _t8
+    _t19 = T[4] * _t14
+    _t20 = 0.5 * _t19
+    _t21 = _t18 - _t20
+    _t22 = T[2] * _t8
+    _t23 = T[5] * _t14
+    _t24 = 0.5 * _t23
+    _t25 = _t22 - _t24
+    _t26 = T[3] * T[3]
+    _t27 = T[4] * T[4]
+    _t28 = T[5] * T[5]
+    _t29 = 0.5 * _t26
+    _t30 = 0.5 * _t27
+    _t31 = 0.5 * _t28
+    _t32 = 1.5 - _t29
+    _t33 = _t30 + _t31
+    _t34 = _t32 - _t33
+    _t35 = T[3] * _t34
+    _t36 = T[0] * _t14
+    _t37 = 0.5 * _t36
+    _t38 = _t35 - _t37
+    _t39 = T[4] * _t34
+    _t40 = T[1] * _t14
+    _t41 = 0.5 * _t40
+    _t42 = _t39 - _t41
+    _t43 = T[5] * _t34
+    _t44 = T[2] * _t14
+    _t45 = 0.5 * _t44
+    _t46 = _t43 - _t45
+    out[0] = _t17
+    out[1] = _t21
+    out[2] = _t25
+    out[3] = _t38
+    out[4] = _t42
+    out[5] = _t46
+    out[6] = T[6]
+    out[7] = T[7]
+    out[8] = T[8]
+
+
+def _ht_normalize_first_order_f32(T, out):
+    """
+    ht_normalize_first_order_f32: ht_normalize_first_order in float32 arithmetic.
+    """
+    if T.shape[0] != 9:
+        raise ValueError('ht_normalize_first_order: expected T: (..., 9) HT [ox, oy, oz, ax, ay, az, px, py, pz] (float32)')
+    _t0 = T[0] * T[0]
+    _t1 = T[1] * T[1]
+    _t2 = T[2] * T[2]
+    _t3 = _F(0.5) * _t0
+    _t4 = _F(0.5) * _t1
+    _t5 = _F(0.5) * _t2
+    _t6 = _F(1.5) - _t3
+    _t7 = _t4 + _t5
+    _t8 = _t6 - _t7
+    _t9 = T[0] * _t8
+    _t10 = T[0] * T[3]
+    _t11 = T[1] * T[4]
+    _t12 = T[2] * T[5]
+    _t13 = _t12 + _t10
+    _t14 = _t11 + _t13
+    _t15 = T[3] * _t14
+    _t16 = _F(0.5) * _t15
+    _t17 = _t9 - _t16
+    _t18 = T[1] * _t8
+    _t19 = T[4] * _t14
+    _t20 = _F(0.5) * _t19
+    _t21 = _t18 - _t20
+    _t22 = T[2] * _t8
+    _t23 = T[5] * _t14
+    _t24 = _F(0.5) * _t23
+    _t25 = _t22 - _t24
+    _t26 = T[3] * T[3]
+    _t27 = T[4] * T[4]
+    _t28 = T[5] * T[5]
+    _t29 = _F(0.5) * _t26
+    _t30 = _F(0.5) * _t27
+    _t31 = _F(0.5) * _t28
+    _t32 = _F(1.5) - _t29
+    _t33 = _t30 + _t31
+    _t34 = _t32 - _t33
+    _t35 = T[3] * _t34
+    _t36 = T[0] * _t14
+    _t37 = _F(0.5) * _t36
+    _t38 = _t35 - _t37
+    _t39 = T[4] * _t34
+    _t40 = T[1] * _t14
+    _t41 = _F(0.5) * _t40
+    _t42 = _t39 - _t41
+    _t43 = T[5] * _t34
+    _t44 = T[2] * _t14
+    _t45 = _F(0.5) * _t44
+    _t46 = _t43 - _t45
+    out[0] = _t17
+    out[1] = _t21
+    out[2] = _t25
+    out[3] = _t38
+    out[4] = _t42
+    out[5] = _t46
+    out[6] = T[6]
+    out[7] = T[7]
+    out[8] = T[8]
 
 
 def _puma_fk_ht(theta, ht_shape, out):
@@ -2941,181 +4837,183 @@ def _puma_fk_ht(theta, ht_shape, out):
     Cost per element (paper convention): 43 mul, 20 add, 12 trig.
     """
     if theta.shape[0] != 6:
-        raise ValueError("puma_fk_ht: expected theta: (..., 6) Vec6 [v0 .. v5]")
-    t0 = math.cos(theta[2])
-    t1 = math.cos(theta[3])
-    t2 = math.cos(theta[4])
-    t3 = math.sin(theta[5])
-    t4 = t2 * t3
-    t5 = t1 * t4
-    t6 = math.cos(theta[5])
-    t7 = math.sin(theta[3])
-    t8 = t6 * t7
-    t9 = t8 + t5
-    t10 = t0 * t9
-    t11 = math.sin(theta[2])
-    t12 = math.sin(theta[4])
-    t13 = t3 * t11
-    t14 = t12 * t13
-    t15 = t14 - t10
-    t16 = math.cos(theta[1])
-    t17 = t16 * t15
-    t18 = math.sin(theta[1])
-    t19 = t11 * t9
-    t20 = t3 * t0
-    t21 = t12 * t20
-    t22 = t21 + t19
-    t23 = t18 * t22
-    t24 = t17 + t23
-    t25 = math.cos(theta[0])
-    t26 = t25 * t24
-    t27 = math.sin(theta[0])
-    t28 = t1 * t6
-    t29 = t7 * t4
-    t30 = t28 - t29
-    t31 = t27 * t30
-    t32 = t26 - t31
-    t33 = t27 * t24
-    t34 = t25 * t30
-    t35 = t34 + t33
-    t36 = t16 * t22
-    t37 = t18 * t15
-    t38 = t36 - t37
-    t39 = t0 * t2
-    t40 = t1 * t12
-    t41 = t11 * t40
-    t42 = t39 - t41
-    t43 = t18 * t42
-    t44 = t2 * t11
-    t45 = t0 * t40
-    t46 = t44 + t45
-    t47 = t16 * t46
-    t48 = t43 + t47
-    t49 = t25 * t48
-    t50 = t7 * t12
-    t51 = t27 * t50
-    t52 = t49 - t51
-    t53 = t27 * t48
-    t54 = t25 * t50
-    t55 = t54 + t53
-    t56 = t16 * t42
-    t57 = t18 * t46
-    t58 = t56 - t57
-    t59 = 0.14909 * t27
-    t60 = 0.43307 * t0
-    t61 = 0.4318 + t60
-    t62 = t18 * t61
-    t63 = 0.43307 * t11
-    t64 = t16 * t63
-    t65 = t64 + t62
-    t66 = t25 * t65
-    t67 = t66 - t59
-    t68 = 0.14909 * t25
-    t69 = t27 * t65
-    t70 = t68 + t69
-    t71 = t16 * t61
-    t72 = t18 * t63
-    t73 = 0.672 - t72
-    t74 = t71 + t73
-    out[0] = t32
-    out[1] = t35
-    out[2] = t38
-    out[3] = t52
-    out[4] = t55
-    out[5] = t58
-    out[6] = t67
-    out[7] = t70
-    out[8] = t74
+        raise ValueError('puma_fk_ht: expected theta: (..., 6) Vec6 [v0 .. v5]')
+    _t0 = math.cos(theta[2])
+    _t1 = math.cos(theta[3])
+    _t2 = math.cos(theta[4])
+    _t3 = math.sin(theta[5])
+    _t4 = _t2 * _t3
+    _t5 = _t1 * _t4
+    _t6 = math.cos(theta[5])
+    _t7 = math.sin(theta[3])
+    _t8 = _t6 * _t7
+    _t9 = _t8 + _t5
+    _t10 = _t0 * _t9
+    _t11 = math.sin(theta[2])
+    _t12 = math.sin(theta[4])
+    _t13 = _t3 * _t11
+    _t14 = _t12 * _t13
+    _t15 = _t14 - _t10
+    _t16 = math.cos(theta[1])
+    _t17 = _t16 * _t15
+    _t18 = math.sin(theta[1])
+    _t19 = _t11 * _t9
+    _t20 = _t3 * _t0
+    _t21 = _t12 * _t20
+    _t22 = _t21 + _t19
+    _t23 = _t18 * _t22
+    _t24 = _t17 + _t23
+    _t25 = math.cos(theta[0])
+    _t26 = _t25 * _t24
+    _t27 = math.sin(theta[0])
+    _t28 = _t1 * _t6
+    _t29 = _t7 * _t4
+    _t30 = _t28 - _t29
+    _t31 = _t27 * _t30
+    _t32 = _t26 - _t31
+    _t33 = _t27 * _t24
+    _t34 = _t25 * _t30
+    _t35 = _t34 + _t33
+    _t36 = _t16 * _t22
+    _t37 = _t18 * _t15
+    _t38 = _t36 - _t37
+    _t39 = _t0 * _t2
+    _t40 = _t1 * _t12
+    _t41 = _t11 * _t40
+    _t42 = _t39 - _t41
+    _t43 = _t18 * _t42
+    _t44 = _t2 * _t11
+    _t45 = _t0 * _t40
+    _t46 = _t44 + _t45
+    _t47 = _t16 * _t46
+    _t48 = _t43 + _t47
+    _t49 = _t25 * _t48
+    _t50 = _t7 * _t12
+    _t51 = _t27 * _t50
+    _t52 = _t49 - _t51
+    _t53 = _t27 * _t48
+    _t54 = _t25 * _t50
+    _t55 = _t54 + _t53
+    _t56 = _t16 * _t42
+    _t57 = _t18 * _t46
+    _t58 = _t56 - _t57
+    _t59 = 0.14909 * _t27
+    _t60 = 0.43307 * _t0
+    _t61 = 0.4318 + _t60
+    _t62 = _t18 * _t61
+    _t63 = 0.43307 * _t11
+    _t64 = _t16 * _t63
+    _t65 = _t64 + _t62
+    _t66 = _t25 * _t65
+    _t67 = _t66 - _t59
+    _t68 = 0.14909 * _t25
+    _t69 = _t27 * _t65
+    _t70 = _t68 + _t69
+    _t71 = _t16 * _t61
+    _t72 = _t18 * _t63
+    _t73 = 0.672 - _t72
+    _t74 = _t71 + _t73
+    out[0] = _t32
+    out[1] = _t35
+    out[2] = _t38
+    out[3] = _t52
+    out[4] = _t55
+    out[5] = _t58
+    out[6] = _t67
+    out[7] = _t70
+    out[8] = _t74
 
 
 def _puma_fk_ht_f32(theta, ht_shape, out):
-    """puma_fk_ht_f32: puma_fk_ht in float32 arithmetic."""
+    """
+    puma_fk_ht_f32: puma_fk_ht in float32 arithmetic.
+    """
     if theta.shape[0] != 6:
-        raise ValueError("puma_fk_ht: expected theta: (..., 6) Vec6 [v0 .. v5] (float32)")
-    t0 = np.cos(theta[2])
-    t1 = np.cos(theta[3])
-    t2 = np.cos(theta[4])
-    t3 = np.sin(theta[5])
-    t4 = t2 * t3
-    t5 = t1 * t4
-    t6 = np.cos(theta[5])
-    t7 = np.sin(theta[3])
-    t8 = t6 * t7
-    t9 = t8 + t5
-    t10 = t0 * t9
-    t11 = np.sin(theta[2])
-    t12 = np.sin(theta[4])
-    t13 = t3 * t11
-    t14 = t12 * t13
-    t15 = t14 - t10
-    t16 = np.cos(theta[1])
-    t17 = t16 * t15
-    t18 = np.sin(theta[1])
-    t19 = t11 * t9
-    t20 = t3 * t0
-    t21 = t12 * t20
-    t22 = t21 + t19
-    t23 = t18 * t22
-    t24 = t17 + t23
-    t25 = np.cos(theta[0])
-    t26 = t25 * t24
-    t27 = np.sin(theta[0])
-    t28 = t1 * t6
-    t29 = t7 * t4
-    t30 = t28 - t29
-    t31 = t27 * t30
-    t32 = t26 - t31
-    t33 = t27 * t24
-    t34 = t25 * t30
-    t35 = t34 + t33
-    t36 = t16 * t22
-    t37 = t18 * t15
-    t38 = t36 - t37
-    t39 = t0 * t2
-    t40 = t1 * t12
-    t41 = t11 * t40
-    t42 = t39 - t41
-    t43 = t18 * t42
-    t44 = t2 * t11
-    t45 = t0 * t40
-    t46 = t44 + t45
-    t47 = t16 * t46
-    t48 = t43 + t47
-    t49 = t25 * t48
-    t50 = t7 * t12
-    t51 = t27 * t50
-    t52 = t49 - t51
-    t53 = t27 * t48
-    t54 = t25 * t50
-    t55 = t54 + t53
-    t56 = t16 * t42
-    t57 = t18 * t46
-    t58 = t56 - t57
-    t59 = _F(0.14909) * t27
-    t60 = _F(0.43307) * t0
-    t61 = _F(0.4318) + t60
-    t62 = t18 * t61
-    t63 = _F(0.43307) * t11
-    t64 = t16 * t63
-    t65 = t64 + t62
-    t66 = t25 * t65
-    t67 = t66 - t59
-    t68 = _F(0.14909) * t25
-    t69 = t27 * t65
-    t70 = t68 + t69
-    t71 = t16 * t61
-    t72 = t18 * t63
-    t73 = _F(0.672) - t72
-    t74 = t71 + t73
-    out[0] = t32
-    out[1] = t35
-    out[2] = t38
-    out[3] = t52
-    out[4] = t55
-    out[5] = t58
-    out[6] = t67
-    out[7] = t70
-    out[8] = t74
+        raise ValueError('puma_fk_ht: expected theta: (..., 6) Vec6 [v0 .. v5] (float32)')
+    _t0 = np.cos(theta[2])
+    _t1 = np.cos(theta[3])
+    _t2 = np.cos(theta[4])
+    _t3 = np.sin(theta[5])
+    _t4 = _t2 * _t3
+    _t5 = _t1 * _t4
+    _t6 = np.cos(theta[5])
+    _t7 = np.sin(theta[3])
+    _t8 = _t6 * _t7
+    _t9 = _t8 + _t5
+    _t10 = _t0 * _t9
+    _t11 = np.sin(theta[2])
+    _t12 = np.sin(theta[4])
+    _t13 = _t3 * _t11
+    _t14 = _t12 * _t13
+    _t15 = _t14 - _t10
+    _t16 = np.cos(theta[1])
+    _t17 = _t16 * _t15
+    _t18 = np.sin(theta[1])
+    _t19 = _t11 * _t9
+    _t20 = _t3 * _t0
+    _t21 = _t12 * _t20
+    _t22 = _t21 + _t19
+    _t23 = _t18 * _t22
+    _t24 = _t17 + _t23
+    _t25 = np.cos(theta[0])
+    _t26 = _t25 * _t24
+    _t27 = np.sin(theta[0])
+    _t28 = _t1 * _t6
+    _t29 = _t7 * _t4
+    _t30 = _t28 - _t29
+    _t31 = _t27 * _t30
+    _t32 = _t26 - _t31
+    _t33 = _t27 * _t24
+    _t34 = _t25 * _t30
+    _t35 = _t34 + _t33
+    _t36 = _t16 * _t22
+    _t37 = _t18 * _t15
+    _t38 = _t36 - _t37
+    _t39 = _t0 * _t2
+    _t40 = _t1 * _t12
+    _t41 = _t11 * _t40
+    _t42 = _t39 - _t41
+    _t43 = _t18 * _t42
+    _t44 = _t2 * _t11
+    _t45 = _t0 * _t40
+    _t46 = _t44 + _t45
+    _t47 = _t16 * _t46
+    _t48 = _t43 + _t47
+    _t49 = _t25 * _t48
+    _t50 = _t7 * _t12
+    _t51 = _t27 * _t50
+    _t52 = _t49 - _t51
+    _t53 = _t27 * _t48
+    _t54 = _t25 * _t50
+    _t55 = _t54 + _t53
+    _t56 = _t16 * _t42
+    _t57 = _t18 * _t46
+    _t58 = _t56 - _t57
+    _t59 = _F(0.14909) * _t27
+    _t60 = _F(0.43307) * _t0
+    _t61 = _F(0.4318) + _t60
+    _t62 = _t18 * _t61
+    _t63 = _F(0.43307) * _t11
+    _t64 = _t16 * _t63
+    _t65 = _t64 + _t62
+    _t66 = _t25 * _t65
+    _t67 = _t66 - _t59
+    _t68 = _F(0.14909) * _t25
+    _t69 = _t27 * _t65
+    _t70 = _t68 + _t69
+    _t71 = _t16 * _t61
+    _t72 = _t18 * _t63
+    _t73 = _F(0.672) - _t72
+    _t74 = _t71 + _t73
+    out[0] = _t32
+    out[1] = _t35
+    out[2] = _t38
+    out[3] = _t52
+    out[4] = _t55
+    out[5] = _t58
+    out[6] = _t67
+    out[7] = _t70
+    out[8] = _t74
 
 
 def _puma_fk_qv(theta, qv_shape, out):
@@ -3128,456 +5026,464 @@ def _puma_fk_qv(theta, qv_shape, out):
     Cost per element (paper convention): 54 mul, 28 add, 12 trig.
     """
     if theta.shape[0] != 6:
-        raise ValueError("puma_fk_qv: expected theta: (..., 6) Vec6 [v0 .. v5]")
-    t0 = 0.5 * theta[0]
-    t1 = math.cos(t0)
-    t2 = 0.5 * theta[2]
-    t3 = math.cos(t2)
-    t4 = 0.5 * theta[5]
-    t5 = math.sin(t4)
-    t6 = 0.5 * theta[3]
-    t7 = math.sin(t6)
-    t8 = t5 * t7
-    t9 = 0.5 * theta[4]
-    t10 = math.cos(t9)
-    t11 = t10 * t8
-    t12 = math.cos(t6)
-    t13 = math.cos(t4)
-    t14 = t12 * t13
-    t15 = t10 * t14
-    t16 = t15 - t11
-    t17 = t3 * t16
-    t18 = math.sin(t9)
-    t19 = t18 * t8
-    t20 = t18 * t14
-    t21 = t19 + t20
-    t22 = math.sin(t2)
-    t23 = t22 * t21
-    t24 = t17 - t23
-    t25 = 0.5 * theta[1]
-    t26 = math.cos(t25)
-    t27 = t26 * t24
-    t28 = math.sin(t25)
-    t29 = t3 * t21
-    t30 = t22 * t16
-    t31 = t29 + t30
-    t32 = t28 * t31
-    t33 = t27 - t32
-    t34 = t1 * t33
-    t35 = math.sin(t0)
-    t36 = t7 * t13
-    t37 = t10 * t36
-    t38 = t5 * t12
-    t39 = t10 * t38
-    t40 = t37 + t39
-    t41 = t3 * t40
-    t42 = t18 * t36
-    t43 = t18 * t38
-    t44 = t43 - t42
-    t45 = t22 * t44
-    t46 = t41 - t45
-    t47 = t26 * t46
-    t48 = t3 * t44
-    t49 = t22 * t40
-    t50 = t48 + t49
-    t51 = t28 * t50
-    t52 = t47 - t51
-    t53 = t35 * t52
-    t54 = t34 - t53
-    t55 = t28 * t46
-    t56 = t26 * t50
-    t57 = t55 + t56
-    t58 = t1 * t57
-    t59 = t28 * t24
-    t60 = t26 * t31
-    t61 = t59 + t60
-    t62 = t35 * t61
-    t63 = t58 - t62
-    t64 = t1 * t61
-    t65 = t35 * t57
-    t66 = t64 + t65
-    t67 = t1 * t52
-    t68 = t35 * t33
-    t69 = t67 + t68
-    t70 = t28 * t28
-    t71 = 1.73228 * t3
-    t72 = t22 * t71
-    t73 = t70 * t72
-    t74 = t1 * t35
-    t75 = 0.29818 * t74
-    t76 = t35 * t35
-    t77 = 0.86614 * t22
-    t78 = t22 * t77
-    t79 = 0.86487 - t78
-    t80 = t26 * t28
-    t81 = t80 * t79
-    t82 = 2.0 * t73
-    t83 = 4.0 * t81
-    t84 = t72 - t82
-    t85 = t83 + t84
-    t86 = t76 * t85
-    t87 = 0.86614 * t22
-    t88 = t3 * t87
-    t89 = 2.0 * t81
-    t90 = t88 - t75
-    t91 = t90 - t73
-    t92 = t89 + t91
-    t93 = t92 - t86
-    t94 = 0.29818 * t76
-    t95 = t74 * t85
-    t96 = 0.14909 - t94
-    t97 = t96 + t95
-    t98 = t70 * t79
-    t99 = t80 * t72
-    t100 = 2.0 * t98
-    t101 = 1.53687 - t78
-    t102 = t101 - t99
-    t103 = t102 - t100
-    out[0] = t54
-    out[1] = t63
-    out[2] = t66
-    out[3] = t69
-    out[4] = t93
-    out[5] = t97
-    out[6] = t103
+        raise ValueError('puma_fk_qv: expected theta: (..., 6) Vec6 [v0 .. v5]')
+    _t0 = 0.5 * theta[0]
+    _t1 = math.cos(_t0)
+    _t2 = 0.5 * theta[2]
+    _t3 = math.cos(_t2)
+    _t4 = 0.5 * theta[5]
+    _t5 = math.sin(_t4)
+    _t6 = 0.5 * theta[3]
+    _t7 = math.sin(_t6)
+    _t8 = _t5 * _t7
+    _t9 = 0.5 * theta[4]
+    _t10 = math.cos(_t9)
+    _t11 = _t10 * _t8
+    _t12 = math.cos(_t6)
+    _t13 = math.cos(_t4)
+    _t14 = _t12 * _t13
+    _t15 = _t10 * _t14
+    _t16 = _t15 - _t11
+    _t17 = _t3 * _t16
+    _t18 = math.sin(_t9)
+    _t19 = _t18 * _t8
+    _t20 = _t18 * _t14
+    _t21 = _t19 + _t20
+    _t22 = math.sin(_t2)
+    _t23 = _t22 * _t21
+    _t24 = _t17 - _t23
+    _t25 = 0.5 * theta[1]
+    _t26 = math.cos(_t25)
+    _t27 = _t26 * _t24
+    _t28 = math.sin(_t25)
+    _t29 = _t3 * _t21
+    _t30 = _t22 * _t16
+    _t31 = _t29 + _t30
+    _t32 = _t28 * _t31
+    _t33 = _t27 - _t32
+    _t34 = _t1 * _t33
+    _t35 = math.sin(_t0)
+    _t36 = _t7 * _t13
+    _t37 = _t10 * _t36
+    _t38 = _t5 * _t12
+    _t39 = _t10 * _t38
+    _t40 = _t37 + _t39
+    _t41 = _t3 * _t40
+    _t42 = _t18 * _t36
+    _t43 = _t18 * _t38
+    _t44 = _t43 - _t42
+    _t45 = _t22 * _t44
+    _t46 = _t41 - _t45
+    _t47 = _t26 * _t46
+    _t48 = _t3 * _t44
+    _t49 = _t22 * _t40
+    _t50 = _t48 + _t49
+    _t51 = _t28 * _t50
+    _t52 = _t47 - _t51
+    _t53 = _t35 * _t52
+    _t54 = _t34 - _t53
+    _t55 = _t28 * _t46
+    _t56 = _t26 * _t50
+    _t57 = _t55 + _t56
+    _t58 = _t1 * _t57
+    _t59 = _t28 * _t24
+    _t60 = _t26 * _t31
+    _t61 = _t59 + _t60
+    _t62 = _t35 * _t61
+    _t63 = _t58 - _t62
+    _t64 = _t1 * _t61
+    _t65 = _t35 * _t57
+    _t66 = _t64 + _t65
+    _t67 = _t1 * _t52
+    _t68 = _t35 * _t33
+    _t69 = _t67 + _t68
+    _t70 = _t28 * _t28
+    _t71 = 1.73228 * _t3
+    _t72 = _t22 * _t71
+    _t73 = _t70 * _t72
+    _t74 = _t1 * _t35
+    _t75 = 0.29818 * _t74
+    _t76 = _t35 * _t35
+    _t77 = 0.86614 * _t22
+    _t78 = _t22 * _t77
+    _t79 = 0.86487 - _t78
+    _t80 = _t26 * _t28
+    _t81 = _t80 * _t79
+    _t82 = 2.0 * _t73
+    _t83 = 4.0 * _t81
+    _t84 = _t72 - _t82
+    _t85 = _t83 + _t84
+    _t86 = _t76 * _t85
+    _t87 = 0.86614 * _t22
+    _t88 = _t3 * _t87
+    _t89 = 2.0 * _t81
+    _t90 = _t88 - _t75
+    _t91 = _t90 - _t73
+    _t92 = _t89 + _t91
+    _t93 = _t92 - _t86
+    _t94 = 0.29818 * _t76
+    _t95 = _t74 * _t85
+    _t96 = 0.14909 - _t94
+    _t97 = _t96 + _t95
+    _t98 = _t70 * _t79
+    _t99 = _t80 * _t72
+    _t100 = 2.0 * _t98
+    _t101 = 1.53687 - _t78
+    _t102 = _t101 - _t99
+    _t103 = _t102 - _t100
+    out[0] = _t54
+    out[1] = _t63
+    out[2] = _t66
+    out[3] = _t69
+    out[4] = _t93
+    out[5] = _t97
+    out[6] = _t103
 
 
 def _puma_fk_qv_f32(theta, qv_shape, out):
-    """puma_fk_qv_f32: puma_fk_qv in float32 arithmetic."""
+    """
+    puma_fk_qv_f32: puma_fk_qv in float32 arithmetic.
+    """
     if theta.shape[0] != 6:
-        raise ValueError("puma_fk_qv: expected theta: (..., 6) Vec6 [v0 .. v5] (float32)")
-    t0 = _F(0.5) * theta[0]
-    t1 = np.cos(t0)
-    t2 = _F(0.5) * theta[2]
-    t3 = np.cos(t2)
-    t4 = _F(0.5) * theta[5]
-    t5 = np.sin(t4)
-    t6 = _F(0.5) * theta[3]
-    t7 = np.sin(t6)
-    t8 = t5 * t7
-    t9 = _F(0.5) * theta[4]
-    t10 = np.cos(t9)
-    t11 = t10 * t8
-    t12 = np.cos(t6)
-    t13 = np.cos(t4)
-    t14 = t12 * t13
-    t15 = t10 * t14
-    t16 = t15 - t11
-    t17 = t3 * t16
-    t18 = np.sin(t9)
-    t19 = t18 * t8
-    t20 = t18 * t14
-    t21 = t19 + t20
-    t22 = np.sin(t2)
-    t23 = t22 * t21
-    t24 = t17 - t23
-    t25 = _F(0.5) * theta[1]
-    t26 = np.cos(t25)
-    t27 = t26 * t24
-    t28 = np.sin(t25)
-    t29 = t3 * t21
-    t30 = t22 * t16
-    t31 = t29 + t30
-    t32 = t28 * t31
-    t33 = t27 - t32
-    t34 = t1 * t33
-    t35 = np.sin(t0)
-    t36 = t7 * t13
-    t37 = t10 * t36
-    t38 = t5 * t12
-    t39 = t10 * t38
-    t40 = t37 + t39
-    t41 = t3 * t40
-    t42 = t18 * t36
-    t43 = t18 * t38
-    t44 = t43 - t42
-    t45 = t22 * t44
-    t46 = t41 - t45
-    t47 = t26 * t46
-    t48 = t3 * t44
-    t49 = t22 * t40
-    t50 = t48 + t49
-    t51 = t28 * t50
-    t52 = t47 - t51
-    t53 = t35 * t52
-    t54 = t34 - t53
-    t55 = t28 * t46
-    t56 = t26 * t50
-    t57 = t55 + t56
-    t58 = t1 * t57
-    t59 = t28 * t24
-    t60 = t26 * t31
-    t61 = t59 + t60
-    t62 = t35 * t61
-    t63 = t58 - t62
-    t64 = t1 * t61
-    t65 = t35 * t57
-    t66 = t64 + t65
-    t67 = t1 * t52
-    t68 = t35 * t33
-    t69 = t67 + t68
-    t70 = t28 * t28
-    t71 = _F(1.73228) * t3
-    t72 = t22 * t71
-    t73 = t70 * t72
-    t74 = t1 * t35
-    t75 = _F(0.29818) * t74
-    t76 = t35 * t35
-    t77 = _F(0.86614) * t22
-    t78 = t22 * t77
-    t79 = _F(0.86487) - t78
-    t80 = t26 * t28
-    t81 = t80 * t79
-    t82 = _F(2.0) * t73
-    t83 = _F(4.0) * t81
-    t84 = t72 - t82
-    t85 = t83 + t84
-    t86 = t76 * t85
-    t87 = _F(0.86614) * t22
-    t88 = t3 * t87
-    t89 = _F(2.0) * t81
-    t90 = t88 - t75
-    t91 = t90 - t73
-    t92 = t89 + t91
-    t93 = t92 - t86
-    t94 = _F(0.29818) * t76
-    t95 = t74 * t85
-    t96 = _F(0.14909) - t94
-    t97 = t96 + t95
-    t98 = t70 * t79
-    t99 = t80 * t72
-    t100 = _F(2.0) * t98
-    t101 = _F(1.53687) - t78
-    t102 = t101 - t99
-    t103 = t102 - t100
-    out[0] = t54
-    out[1] = t63
-    out[2] = t66
-    out[3] = t69
-    out[4] = t93
-    out[5] = t97
-    out[6] = t103
+        raise ValueError('puma_fk_qv: expected theta: (..., 6) Vec6 [v0 .. v5] (float32)')
+    _t0 = _F(0.5) * theta[0]
+    _t1 = np.cos(_t0)
+    _t2 = _F(0.5) * theta[2]
+    _t3 = np.cos(_t2)
+    _t4 = _F(0.5) * theta[5]
+    _t5 = np.sin(_t4)
+    _t6 = _F(0.5) * theta[3]
+    _t7 = np.sin(_t6)
+    _t8 = _t5 * _t7
+    _t9 = _F(0.5) * theta[4]
+    _t10 = np.cos(_t9)
+    _t11 = _t10 * _t8
+    _t12 = np.cos(_t6)
+    _t13 = np.cos(_t4)
+    _t14 = _t12 * _t13
+    _t15 = _t10 * _t14
+    _t16 = _t15 - _t11
+    _t17 = _t3 * _t16
+    _t18 = np.sin(_t9)
+    _t19 = _t18 * _t8
+    _t20 = _t18 * _t14
+    _t21 = _t19 + _t20
+    _t22 = np.sin(_t2)
+    _t23 = _t22 * _t21
+    _t24 = _t17 - _t23
+    _t25 = _F(0.5) * theta[1]
+    _t26 = np.cos(_t25)
+    _t27 = _t26 * _t24
+    _t28 = np.sin(_t25)
+    _t29 = _t3 * _t21
+    _t30 = _t22 * _t16
+    _t31 = _t29 + _t30
+    _t32 = _t28 * _t31
+    _t33 = _t27 - _t32
+    _t34 = _t1 * _t33
+    _t35 = np.sin(_t0)
+    _t36 = _t7 * _t13
+    _t37 = _t10 * _t36
+    _t38 = _t5 * _t12
+    _t39 = _t10 * _t38
+    _t40 = _t37 + _t39
+    _t41 = _t3 * _t40
+    _t42 = _t18 * _t36
+    _t43 = _t18 * _t38
+    _t44 = _t43 - _t42
+    _t45 = _t22 * _t44
+    _t46 = _t41 - _t45
+    _t47 = _t26 * _t46
+    _t48 = _t3 * _t44
+    _t49 = _t22 * _t40
+    _t50 = _t48 + _t49
+    _t51 = _t28 * _t50
+    _t52 = _t47 - _t51
+    _t53 = _t35 * _t52
+    _t54 = _t34 - _t53
+    _t55 = _t28 * _t46
+    _t56 = _t26 * _t50
+    _t57 = _t55 + _t56
+    _t58 = _t1 * _t57
+    _t59 = _t28 * _t24
+    _t60 = _t26 * _t31
+    _t61 = _t59 + _t60
+    _t62 = _t35 * _t61
+    _t63 = _t58 - _t62
+    _t64 = _t1 * _t61
+    _t65 = _t35 * _t57
+    _t66 = _t64 + _t65
+    _t67 = _t1 * _t52
+    _t68 = _t35 * _t33
+    _t69 = _t67 + _t68
+    _t70 = _t28 * _t28
+    _t71 = _F(1.73228) * _t3
+    _t72 = _t22 * _t71
+    _t73 = _t70 * _t72
+    _t74 = _t1 * _t35
+    _t75 = _F(0.29818) * _t74
+    _t76 = _t35 * _t35
+    _t77 = _F(0.86614) * _t22
+    _t78 = _t22 * _t77
+    _t79 = _F(0.86487) - _t78
+    _t80 = _t26 * _t28
+    _t81 = _t80 * _t79
+    _t82 = _F(2.0) * _t73
+    _t83 = _F(4.0) * _t81
+    _t84 = _t72 - _t82
+    _t85 = _t83 + _t84
+    _t86 = _t76 * _t85
+    _t87 = _F(0.86614) * _t22
+    _t88 = _t3 * _t87
+    _t89 = _F(2.0) * _t81
+    _t90 = _t88 - _t75
+    _t91 = _t90 - _t73
+    _t92 = _t89 + _t91
+    _t93 = _t92 - _t86
+    _t94 = _F(0.29818) * _t76
+    _t95 = _t74 * _t85
+    _t96 = _F(0.14909) - _t94
+    _t97 = _t96 + _t95
+    _t98 = _t70 * _t79
+    _t99 = _t80 * _t72
+    _t100 = _F(2.0) * _t98
+    _t101 = _F(1.53687) - _t78
+    _t102 = _t101 - _t99
+    _t103 = _t102 - _t100
+    out[0] = _t54
+    out[1] = _t63
+    out[2] = _t66
+    out[3] = _t69
+    out[4] = _t93
+    out[5] = _t97
+    out[6] = _t103
 
 
 def _puma_ik(pose, config, vec6_shape, vec2_shape, theta, flags):
     """
-    puma_ik on arrays: a generalized ufunc (qv),(vec3)->(vec6),(vec2).
+    puma_ik on arrays: a generalized ufunc (qv),(signs3)->(vec6),(vec2).
 
         pose: (..., 7) QV [s, x, y, z, px, py, pz]
-        config: (..., 3) Vec3 [v0 .. v2]
+        config: (..., 3) Signs3 [c0 .. c2], each +1 or -1
         theta: (..., 6) Vec6 [v0 .. v5]
         flags: (..., 2) Vec2 [v0 .. v1]
 
     Cost per element (paper convention): 24 mul, 22 add, 4 sqrt, 12 trig, 22 cmp.
     """
     if pose.shape[0] != 7 or config.shape[0] != 3:
-        raise ValueError("puma_ik: expected pose: (..., 7) QV [s, x, y, z, px, py, pz]; config: (..., 3) Vec3 [v0 .. v2]")
-    t0 = pose[4] * pose[4]
-    t1 = pose[5] * pose[5]
-    t2 = t1 - 0.0222278281
-    t3 = t0 + t2
-    t4 = max(0.0, t3)
-    t5 = math.sqrt(t4)
-    t6 = config[0] >= 0.0
-    t7 = -t5
-    t8 = t5 if t6 else t7
-    t9 = math.atan2(0.14909, t8)
-    t10 = math.atan2(pose[5], pose[4])
-    t11 = t10 - t9
-    t12 = pose[6] - 0.672
-    t13 = t12 * t12
-    t14 = t13 - 0.37400086490000006
-    t15 = t3 + t14
-    t16 = t15 * t15
-    t17 = 0.1398754404965595 - t16
-    t18 = max(0.0, t17)
-    t19 = math.sqrt(t18)
-    t20 = config[1] >= 0.0
-    t21 = -t19
-    t22 = t19 if t20 else t21
-    t23 = 0.37290248000000004 + t15
-    t24 = math.atan2(t22, t23)
-    t25 = math.atan2(t8, t12)
-    t26 = t25 - t24
-    t27 = math.atan2(t22, t15)
-    t28 = t27 + t26
-    t29 = 0.5 * t28
-    t30 = math.cos(t29)
-    t31 = 0.5 * t11
-    t32 = math.cos(t31)
-    t33 = pose[3] * t32
-    t34 = math.sin(t31)
-    t35 = pose[0] * t34
-    t36 = t33 - t35
-    t37 = t36 * t30
-    t38 = math.sin(t29)
-    t39 = pose[1] * t32
-    t40 = pose[2] * t34
-    t41 = t39 + t40
-    t42 = t41 * t38
-    t43 = t37 + t42
-    t44 = pose[0] * t32
-    t45 = pose[3] * t34
-    t46 = t44 + t45
-    t47 = t46 * t30
-    t48 = pose[2] * t32
-    t49 = pose[1] * t34
-    t50 = t48 - t49
-    t51 = t50 * t38
-    t52 = t47 + t51
-    t53 = math.atan2(t43, t52)
-    t54 = t52 * t52
-    t55 = t43 * t43
-    t56 = t54 + t55
-    t57 = 2.5000000000000002e-21 >= t56
-    t58 = t41 * t30
-    t59 = t36 * t38
-    t60 = t58 - t59
-    t61 = config[2] >= 0.0
-    t62 = -t60
-    t63 = t60 if t61 else t62
-    t64 = t50 * t30
-    t65 = t46 * t38
-    t66 = t64 - t65
-    t67 = -t66
-    t68 = t66 if t61 else t67
-    t69 = math.atan2(t63, t68)
-    t70 = t69 if t57 else t53
-    t71 = t60 * t60
-    t72 = t66 * t66
-    t73 = t71 + t72
-    t74 = 2.5000000000000002e-21 >= t73
-    t75 = t53 if t74 else t69
-    t76 = t70 - t75
-    t77 = math.sqrt(t73)
-    t78 = -t77
-    t79 = t77 if t61 else t78
-    t80 = math.sqrt(t56)
-    t81 = math.atan2(t79, t80)
-    t82 = t70 + t75
-    t83 = t3 >= (-1e-12)
-    t84 = t17 >= (-1e-12)
-    t85 = t83 and t84
-    t86 = 1.0 if t85 else 0.0
-    t87 = t73 > 2.5000000000000002e-21
-    t88 = t56 > 2.5000000000000002e-21
-    t89 = t87 and t88
-    t90 = 0.0 if t89 else 1.0
-    t91 = 2.0 * t81
-    theta[0] = t11
-    theta[1] = t26
-    theta[2] = t27
-    theta[3] = t76
-    theta[4] = t91
-    theta[5] = t82
-    flags[0] = t86
-    flags[1] = t90
+        raise ValueError('puma_ik: expected pose: (..., 7) QV [s, x, y, z, px, py, pz]; config: (..., 3) Signs3 [c0 .. c2], each +1 or -1')
+    if not (_sign(config[0]) and _sign(config[1]) and _sign(config[2])):
+        raise ValueError('puma_ik: each element of config must be +1.0 or -1.0')
+    _t0 = pose[4] * pose[4]
+    _t1 = pose[5] * pose[5]
+    _t2 = _t1 - 0.0222278281
+    _t3 = _t0 + _t2
+    _t4 = max(0.0, _t3)
+    _t5 = math.sqrt(_t4)
+    _t6 = config[0] >= 0.0
+    _t7 = -_t5
+    _t8 = _t5 if _t6 else _t7
+    _t9 = math.atan2(0.14909, _t8)
+    _t10 = math.atan2(pose[5], pose[4])
+    _t11 = _t10 - _t9
+    _t12 = pose[6] - 0.672
+    _t13 = _t12 * _t12
+    _t14 = _t13 - 0.37400086490000006
+    _t15 = _t3 + _t14
+    _t16 = _t15 * _t15
+    _t17 = 0.1398754404965595 - _t16
+    _t18 = max(0.0, _t17)
+    _t19 = math.sqrt(_t18)
+    _t20 = config[1] >= 0.0
+    _t21 = -_t19
+    _t22 = _t19 if _t20 else _t21
+    _t23 = 0.37290248000000004 + _t15
+    _t24 = math.atan2(_t22, _t23)
+    _t25 = math.atan2(_t8, _t12)
+    _t26 = _t25 - _t24
+    _t27 = math.atan2(_t22, _t15)
+    _t28 = _t27 + _t26
+    _t29 = 0.5 * _t28
+    _t30 = math.cos(_t29)
+    _t31 = 0.5 * _t11
+    _t32 = math.cos(_t31)
+    _t33 = pose[3] * _t32
+    _t34 = math.sin(_t31)
+    _t35 = pose[0] * _t34
+    _t36 = _t33 - _t35
+    _t37 = _t36 * _t30
+    _t38 = math.sin(_t29)
+    _t39 = pose[1] * _t32
+    _t40 = pose[2] * _t34
+    _t41 = _t39 + _t40
+    _t42 = _t41 * _t38
+    _t43 = _t37 + _t42
+    _t44 = pose[0] * _t32
+    _t45 = pose[3] * _t34
+    _t46 = _t44 + _t45
+    _t47 = _t46 * _t30
+    _t48 = pose[2] * _t32
+    _t49 = pose[1] * _t34
+    _t50 = _t48 - _t49
+    _t51 = _t50 * _t38
+    _t52 = _t47 + _t51
+    _t53 = math.atan2(_t43, _t52)
+    _t54 = _t52 * _t52
+    _t55 = _t43 * _t43
+    _t56 = _t54 + _t55
+    _t57 = 1.4210854715202004e-14 >= _t56
+    _t58 = _t41 * _t30
+    _t59 = _t36 * _t38
+    _t60 = _t58 - _t59
+    _t61 = config[2] >= 0.0
+    _t62 = -_t60
+    _t63 = _t60 if _t61 else _t62
+    _t64 = _t50 * _t30
+    _t65 = _t46 * _t38
+    _t66 = _t64 - _t65
+    _t67 = -_t66
+    _t68 = _t66 if _t61 else _t67
+    _t69 = math.atan2(_t63, _t68)
+    _t70 = _t69 if _t57 else _t53
+    _t71 = _t60 * _t60
+    _t72 = _t66 * _t66
+    _t73 = _t71 + _t72
+    _t74 = 1.4210854715202004e-14 >= _t73
+    _t75 = _t53 if _t74 else _t69
+    _t76 = _t70 - _t75
+    _t77 = math.sqrt(_t73)
+    _t78 = -_t77
+    _t79 = _t77 if _t61 else _t78
+    _t80 = math.sqrt(_t56)
+    _t81 = math.atan2(_t79, _t80)
+    _t82 = _t70 + _t75
+    _t83 = _t3 >= (-9.094947017729282e-13)
+    _t84 = _t17 >= (-9.094947017729282e-13)
+    _t85 = _t83 and _t84
+    _t86 = 1.0 if _t85 else 0.0
+    _t87 = _t73 > 1.4210854715202004e-14
+    _t88 = _t56 > 1.4210854715202004e-14
+    _t89 = _t87 and _t88
+    _t90 = 0.0 if _t89 else 1.0
+    _t91 = 2.0 * _t81
+    theta[0] = _t11
+    theta[1] = _t26
+    theta[2] = _t27
+    theta[3] = _t76
+    theta[4] = _t91
+    theta[5] = _t82
+    flags[0] = _t86
+    flags[1] = _t90
 
 
 def _puma_ik_f32(pose, config, vec6_shape, vec2_shape, theta, flags):
-    """puma_ik_f32: puma_ik in float32 arithmetic."""
+    """
+    puma_ik_f32: puma_ik in float32 arithmetic.
+    """
     if pose.shape[0] != 7 or config.shape[0] != 3:
-        raise ValueError("puma_ik: expected pose: (..., 7) QV [s, x, y, z, px, py, pz]; config: (..., 3) Vec3 [v0 .. v2] (float32)")
-    t0 = pose[4] * pose[4]
-    t1 = pose[5] * pose[5]
-    t2 = t1 - _F(0.0222278281)
-    t3 = t0 + t2
-    t4 = max(_F(0.0), t3)
-    t5 = np.sqrt(t4)
-    t6 = config[0] >= _F(0.0)
-    t7 = -t5
-    t8 = t5 if t6 else t7
-    t9 = np.arctan2(_F(0.14909), t8)
-    t10 = np.arctan2(pose[5], pose[4])
-    t11 = t10 - t9
-    t12 = pose[6] - _F(0.672)
-    t13 = t12 * t12
-    t14 = t13 - _F(0.37400086490000006)
-    t15 = t3 + t14
-    t16 = t15 * t15
-    t17 = _F(0.1398754404965595) - t16
-    t18 = max(_F(0.0), t17)
-    t19 = np.sqrt(t18)
-    t20 = config[1] >= _F(0.0)
-    t21 = -t19
-    t22 = t19 if t20 else t21
-    t23 = _F(0.37290248000000004) + t15
-    t24 = np.arctan2(t22, t23)
-    t25 = np.arctan2(t8, t12)
-    t26 = t25 - t24
-    t27 = np.arctan2(t22, t15)
-    t28 = t27 + t26
-    t29 = _F(0.5) * t28
-    t30 = np.cos(t29)
-    t31 = _F(0.5) * t11
-    t32 = np.cos(t31)
-    t33 = pose[3] * t32
-    t34 = np.sin(t31)
-    t35 = pose[0] * t34
-    t36 = t33 - t35
-    t37 = t36 * t30
-    t38 = np.sin(t29)
-    t39 = pose[1] * t32
-    t40 = pose[2] * t34
-    t41 = t39 + t40
-    t42 = t41 * t38
-    t43 = t37 + t42
-    t44 = pose[0] * t32
-    t45 = pose[3] * t34
-    t46 = t44 + t45
-    t47 = t46 * t30
-    t48 = pose[2] * t32
-    t49 = pose[1] * t34
-    t50 = t48 - t49
-    t51 = t50 * t38
-    t52 = t47 + t51
-    t53 = np.arctan2(t43, t52)
-    t54 = t52 * t52
-    t55 = t43 * t43
-    t56 = t54 + t55
-    t57 = _F(2.5000000000000002e-21) >= t56
-    t58 = t41 * t30
-    t59 = t36 * t38
-    t60 = t58 - t59
-    t61 = config[2] >= _F(0.0)
-    t62 = -t60
-    t63 = t60 if t61 else t62
-    t64 = t50 * t30
-    t65 = t46 * t38
-    t66 = t64 - t65
-    t67 = -t66
-    t68 = t66 if t61 else t67
-    t69 = np.arctan2(t63, t68)
-    t70 = t69 if t57 else t53
-    t71 = t60 * t60
-    t72 = t66 * t66
-    t73 = t71 + t72
-    t74 = _F(2.5000000000000002e-21) >= t73
-    t75 = t53 if t74 else t69
-    t76 = t70 - t75
-    t77 = np.sqrt(t73)
-    t78 = -t77
-    t79 = t77 if t61 else t78
-    t80 = np.sqrt(t56)
-    t81 = np.arctan2(t79, t80)
-    t82 = t70 + t75
-    t83 = t3 >= _F(-1e-12)
-    t84 = t17 >= _F(-1e-12)
-    t85 = t83 and t84
-    t86 = _F(1.0) if t85 else _F(0.0)
-    t87 = t73 > _F(2.5000000000000002e-21)
-    t88 = t56 > _F(2.5000000000000002e-21)
-    t89 = t87 and t88
-    t90 = _F(0.0) if t89 else _F(1.0)
-    t91 = _F(2.0) * t81
-    theta[0] = t11
-    theta[1] = t26
-    theta[2] = t27
-    theta[3] = t76
-    theta[4] = t91
-    theta[5] = t82
-    flags[0] = t86
-    flags[1] = t90
+        raise ValueError('puma_ik: expected pose: (..., 7) QV [s, x, y, z, px, py, pz]; config: (..., 3) Signs3 [c0 .. c2], each +1 or -1 (float32)')
+    if not (_sign(config[0]) and _sign(config[1]) and _sign(config[2])):
+        raise ValueError('puma_ik_f32: each element of config must be +1.0 or -1.0')
+    _t0 = pose[4] * pose[4]
+    _t1 = pose[5] * pose[5]
+    _t2 = _t1 - _F(0.0222278281)
+    _t3 = _t0 + _t2
+    _t4 = max(_F(0.0), _t3)
+    _t5 = np.sqrt(_t4)
+    _t6 = config[0] >= _F(0.0)
+    _t7 = -_t5
+    _t8 = _t5 if _t6 else _t7
+    _t9 = np.arctan2(_F(0.14909), _t8)
+    _t10 = np.arctan2(pose[5], pose[4])
+    _t11 = _t10 - _t9
+    _t12 = pose[6] - _F(0.672)
+    _t13 = _t12 * _t12
+    _t14 = _t13 - _F(0.37400086490000006)
+    _t15 = _t3 + _t14
+    _t16 = _t15 * _t15
+    _t17 = _F(0.1398754404965595) - _t16
+    _t18 = max(_F(0.0), _t17)
+    _t19 = np.sqrt(_t18)
+    _t20 = config[1] >= _F(0.0)
+    _t21 = -_t19
+    _t22 = _t19 if _t20 else _t21
+    _t23 = _F(0.37290248000000004) + _t15
+    _t24 = np.arctan2(_t22, _t23)
+    _t25 = np.arctan2(_t8, _t12)
+    _t26 = _t25 - _t24
+    _t27 = np.arctan2(_t22, _t15)
+    _t28 = _t27 + _t26
+    _t29 = _F(0.5) * _t28
+    _t30 = np.cos(_t29)
+    _t31 = _F(0.5) * _t11
+    _t32 = np.cos(_t31)
+    _t33 = pose[3] * _t32
+    _t34 = np.sin(_t31)
+    _t35 = pose[0] * _t34
+    _t36 = _t33 - _t35
+    _t37 = _t36 * _t30
+    _t38 = np.sin(_t29)
+    _t39 = pose[1] * _t32
+    _t40 = pose[2] * _t34
+    _t41 = _t39 + _t40
+    _t42 = _t41 * _t38
+    _t43 = _t37 + _t42
+    _t44 = pose[0] * _t32
+    _t45 = pose[3] * _t34
+    _t46 = _t44 + _t45
+    _t47 = _t46 * _t30
+    _t48 = pose[2] * _t32
+    _t49 = pose[1] * _t34
+    _t50 = _t48 - _t49
+    _t51 = _t50 * _t38
+    _t52 = _t47 + _t51
+    _t53 = np.arctan2(_t43, _t52)
+    _t54 = _t52 * _t52
+    _t55 = _t43 * _t43
+    _t56 = _t54 + _t55
+    _t57 = _F(7.62939453125e-06) >= _t56
+    _t58 = _t41 * _t30
+    _t59 = _t36 * _t38
+    _t60 = _t58 - _t59
+    _t61 = config[2] >= _F(0.0)
+    _t62 = -_t60
+    _t63 = _t60 if _t61 else _t62
+    _t64 = _t50 * _t30
+    _t65 = _t46 * _t38
+    _t66 = _t64 - _t65
+    _t67 = -_t66
+    _t68 = _t66 if _t61 else _t67
+    _t69 = np.arctan2(_t63, _t68)
+    _t70 = _t69 if _t57 else _t53
+    _t71 = _t60 * _t60
+    _t72 = _t66 * _t66
+    _t73 = _t71 + _t72
+    _t74 = _F(7.62939453125e-06) >= _t73
+    _t75 = _t53 if _t74 else _t69
+    _t76 = _t70 - _t75
+    _t77 = np.sqrt(_t73)
+    _t78 = -_t77
+    _t79 = _t77 if _t61 else _t78
+    _t80 = np.sqrt(_t56)
+    _t81 = np.arctan2(_t79, _t80)
+    _t82 = _t70 + _t75
+    _t83 = _t3 >= _F(-0.00048828125)
+    _t84 = _t17 >= _F(-0.00048828125)
+    _t85 = _t83 and _t84
+    _t86 = _F(1.0) if _t85 else _F(0.0)
+    _t87 = _t73 > _F(7.62939453125e-06)
+    _t88 = _t56 > _F(7.62939453125e-06)
+    _t89 = _t87 and _t88
+    _t90 = _F(0.0) if _t89 else _F(1.0)
+    _t91 = _F(2.0) * _t81
+    theta[0] = _t11
+    theta[1] = _t26
+    theta[2] = _t27
+    theta[3] = _t76
+    theta[4] = _t91
+    theta[5] = _t82
+    flags[0] = _t86
+    flags[1] = _t90
 
 
 # name -> (gufunc layout, public signature, float64 and float32 element functions,
@@ -3599,6 +5505,14 @@ _KERNELS = {
     "qv_apply_normalized": ("(qv),(vec3)->(vec3)", "(qv),(vec3)->(vec3)", _qv_apply_normalized, _qv_apply_normalized_f32, ()),
     "qv_compose_normalized": ("(qv),(qv)->(qv)", "(qv),(qv)->(qv)", _qv_compose_normalized, _qv_compose_normalized_f32, ()),
     "qv_inverse_normalized": ("(qv)->(qv)", "(qv)->(qv)", _qv_inverse_normalized, _qv_inverse_normalized_f32, ()),
+    "ht_normalize_scaled": ("(ht)->(ht)", "(ht)->(ht)", _ht_normalize_scaled, _ht_normalize_scaled_f32, ()),
+    "ht_apply_normalized_scaled": ("(ht),(vec3)->(vec3)", "(ht),(vec3)->(vec3)", _ht_apply_normalized_scaled, _ht_apply_normalized_scaled_f32, ()),
+    "ht_compose_normalized_scaled": ("(ht),(ht)->(ht)", "(ht),(ht)->(ht)", _ht_compose_normalized_scaled, _ht_compose_normalized_scaled_f32, ()),
+    "ht_inverse_normalized_scaled": ("(ht)->(ht)", "(ht)->(ht)", _ht_inverse_normalized_scaled, _ht_inverse_normalized_scaled_f32, ()),
+    "quat_normalize_scaled": ("(quat)->(quat)", "(quat)->(quat)", _quat_normalize_scaled, _quat_normalize_scaled_f32, ()),
+    "qv_apply_normalized_scaled": ("(qv),(vec3)->(vec3)", "(qv),(vec3)->(vec3)", _qv_apply_normalized_scaled, _qv_apply_normalized_scaled_f32, ()),
+    "qv_compose_normalized_scaled": ("(qv),(qv)->(qv)", "(qv),(qv)->(qv)", _qv_compose_normalized_scaled, _qv_compose_normalized_scaled_f32, ()),
+    "qv_inverse_normalized_scaled": ("(qv)->(qv)", "(qv)->(qv)", _qv_inverse_normalized_scaled, _qv_inverse_normalized_scaled_f32, ()),
     "ht_from_axis_angle": ("(vec3),(scalar),(ht)->(ht)", "(vec3),(scalar)->(ht)", _ht_from_axis_angle, _ht_from_axis_angle_f32, (9,)),
     "quat_from_axis_angle": ("(vec3),(scalar),(quat)->(quat)", "(vec3),(scalar)->(quat)", _quat_from_axis_angle, _quat_from_axis_angle_f32, (4,)),
     "ht_from_qv": ("(qv),(ht)->(ht)", "(qv)->(ht)", _ht_from_qv, _ht_from_qv_f32, (9,)),
@@ -3607,50 +5521,11 @@ _KERNELS = {
     "ht_from_mat34": ("(mat34),(ht)->(ht)", "(mat34)->(ht)", _ht_from_mat34, _ht_from_mat34_f32, (9,)),
     "qv_to_mat34": ("(qv),(mat34)->(mat34)", "(qv)->(mat34)", _qv_to_mat34, _qv_to_mat34_f32, (12,)),
     "qv_from_mat34": ("(mat34),(qv)->(qv)", "(mat34)->(qv)", _qv_from_mat34, _qv_from_mat34_f32, (7,)),
+    "quat_normalize_first_order": ("(quat)->(quat)", "(quat)->(quat)", _quat_normalize_first_order, _quat_normalize_first_order_f32, ()),
+    "ht_normalize_first_order": ("(ht)->(ht)", "(ht)->(ht)", _ht_normalize_first_order, _ht_normalize_first_order_f32, ()),
     "puma_fk_ht": ("(vec6),(ht)->(ht)", "(vec6)->(ht)", _puma_fk_ht, _puma_fk_ht_f32, (9,)),
     "puma_fk_qv": ("(vec6),(qv)->(qv)", "(vec6)->(qv)", _puma_fk_qv, _puma_fk_qv_f32, (7,)),
-    "puma_ik": ("(qv),(vec3),(vec6),(vec2)->(vec6),(vec2)", "(qv),(vec3)->(vec6),(vec2)", _puma_ik, _puma_ik_f32, (6,2,)),
+    "puma_ik": ("(qv),(signs3),(vec6),(vec2)->(vec6),(vec2)", "(qv),(signs3)->(vec6),(vec2)", _puma_ik, _puma_ik_f32, (6,2,)),
 }
 
-_VARIANTS = {
-    "": ("f64", False),
-    "_f32": ("f32", False),
-    "_parallel": ("f64", True),
-    "_f32_parallel": ("f32", True),
-}
-
-__all__ = [name + suffix for name in _KERNELS for suffix in _VARIANTS]
-
-
-def _build(name, dtype, parallel):
-    layout, public, f64, f32, templates = _KERNELS[name]
-    nargs = layout.count("(")
-    signature = f"void({', '.join([_TYPES[dtype] + '[:]'] * nargs)})"
-    compiled = numba.guvectorize(
-        [signature], layout, nopython=True, cache=True, target="parallel" if parallel else "cpu"
-    )(f64 if dtype == "f64" else f32)
-    # numpy's gufunc itself, without Numba's Python-level wrapper (1.4 us less per call);
-    # the wrapper, which owns the machine code, is kept alive here.
-    _COMPILED.append(compiled)
-    gufunc = getattr(compiled, "ufunc", compiled)
-    if not templates:
-        return gufunc
-    shapes = tuple(np.zeros(size, dtype=_TYPES[dtype]) for size in templates)
-    suffix = "" if dtype == "f64" else "_f32"
-    return BatchKernel(
-        name + suffix + ("_parallel" if parallel else ""), public, gufunc, shapes, f64.__doc__
-    )
-
-
-def __getattr__(attr):
-    for suffix in sorted(_VARIANTS, key=len, reverse=True):
-        name = attr[: len(attr) - len(suffix)] if suffix else attr
-        if attr.endswith(suffix) and name in _KERNELS:
-            kernel = _build(name, *_VARIANTS[suffix])
-            globals()[attr] = kernel
-            return kernel
-    raise AttributeError(f"module {__name__!r} has no attribute {attr!r}")
-
-
-def __dir__():
-    return sorted(set(globals()) | set(__all__))
+__all__, __getattr__, __dir__ = lazy_namespace(globals(), _KERNELS)
