@@ -17,6 +17,9 @@ that ``ht_normalize`` passes through, stays as it is).
 from __future__ import annotations
 
 import dataclasses
+import inspect
+from collections.abc import Callable
+from typing import Any
 
 import sympy as sp
 
@@ -50,7 +53,8 @@ def _ht_normalize(T: HTView) -> HTView:
 def _ht_normalize_scaled(T: HTView) -> HTView:
     """The five steps on (o, a) divided by their largest |component| m, each result
     normalized by :func:`~spatialgen.algebra.normalized_scaled`; a' is NaN with o'."""
-    (m,) = let([sp.Max(*[sp.Abs(e) for e in [*T.o, *T.a]])])
+    # unevaluated: sympy would compare every pair of arguments to simplify (seconds)
+    (m,) = let([sp.Max(*[sp.Abs(e) for e in [*T.o, *T.a]], evaluate=False)])
     o = vec3(let([e / m for e in T.o]))
     a = vec3(let([e / m for e in T.a]))
     n = cross(o, a)
@@ -58,6 +62,68 @@ def _ht_normalize_scaled(T: HTView) -> HTView:
     # o x a below rounding noise (o, a parallel to the precision): no direction
     o_unit = normalized_scaled(list(cross(a2, n)), floor=1024 * EPSILON)
     return HTView(vec3(o_unit), vec3(normalized_scaled(list(a2), nan_with=o_unit[0])), T.p)
+
+
+_DOCS = {
+    "ht_apply": "``ht_apply`` after renormalizing the operator T (five-step procedure).",
+    "ht_compose": "``ht_compose`` whose result is renormalized (five-step procedure), so a "
+    "chain\nof compositions does not drift.",
+    "ht_inverse": "``ht_inverse`` of the renormalized operator T (five-step procedure).",
+    "qv_apply": "``qv_apply`` after normalizing the operator's quaternion, Eq. (33).",
+    "qv_compose": "``qv_compose`` whose result quaternion is normalized, Eq. (33), so a "
+    "chain\nof compositions does not drift.",
+    "qv_inverse": "``qv_inverse`` of the operator with its quaternion normalized, Eq. (33).",
+}
+_SECTIONS = {"apply": "4.2.1 and 4.2.4", "compose": "4.2.2 and 4.2.4", "inverse": "4.2.3 and 4.2.4"}
+# the arguments of each operation, as its plain form names them
+_PARAMS = {("ht", "compose"): ("T", "U"), ("qv", "compose"): ("A", "B"),
+           ("ht", "inverse"): ("T",), ("qv", "inverse"): ("A",)}  # fmt: skip
+
+
+def _with_one_normalization(
+    rep: str, verb: str, normalize: Callable[[Any], Any], suffix: str
+) -> Operation:
+    """``<rep>_<verb>_normalized<suffix>``: the plain operation with one renormalization
+    per call by ``normalize``; apply and inverse normalize their operator, compose
+    its result (so that a chain of compositions does not drift)."""
+    plain: Operation = globals()[f"{rep}_{verb}"]
+    layout = plain.inputs[0].layout
+    bodies: dict[str, Callable[..., Any]] = {
+        "apply": lambda X, v: plain.body(normalize(X), v),
+        "compose": lambda X, Y: normalize(plain.body(X, Y)),
+        "inverse": lambda X: plain.body(normalize(X)),
+    }
+    body = bodies[verb]
+    names = _PARAMS.get((rep, verb), ("T", "v"))
+    annotations = [layout, V3][: len(names)] if verb == "apply" else [layout] * len(names)
+    body.__signature__ = inspect.Signature(  # type: ignore[attr-defined]
+        [inspect.Parameter(n, inspect.Parameter.POSITIONAL_OR_KEYWORD) for n in names]
+    )
+    body.__annotations__ = {**dict(zip(names, annotations, strict=True)),
+                            "return": plain.outputs[0].layout}  # fmt: skip
+    body.__name__ = f"{rep}_{verb}_normalized{suffix}"
+    body.__doc__ = _DOCS[f"{rep}_{verb}"]
+    note = " (scaled)" if suffix else ""
+    return operation(section=_SECTIONS[verb] + note)(body)
+
+
+def _qv_normalizer(normalize: Callable[[Quat], Quat]) -> Callable[[QVView], QVView]:
+    return lambda A: QVView(normalize(A.q), A.p)
+
+
+_NORMALIZERS: dict[tuple[str, str], Callable[[Any], Any]] = {
+    ("ht", ""): _ht_normalize,
+    ("ht", "_scaled"): _ht_normalize_scaled,
+    ("qv", ""): _qv_normalizer(Quat.normalized),
+    ("qv", "_scaled"): _qv_normalizer(Quat.normalized_scaled),
+}
+
+
+def _declare_normalized(rep: str, suffix: str = "") -> None:
+    """Declare apply, compose and inverse with one normalization each, in this order."""
+    for verb in ("apply", "compose", "inverse"):
+        op = _with_one_normalization(rep, verb, _NORMALIZERS[rep, suffix], suffix)
+        globals()[op.name] = op
 
 
 @operation(section="4.2.1, Eq. (22)")
@@ -93,23 +159,7 @@ def ht_normalize(T: HT) -> HT:
     return _ht_normalize(T)
 
 
-@operation(section="4.2.1 and 4.2.4")
-def ht_apply_normalized(T: HT, v: V3) -> V3:
-    """``ht_apply`` after renormalizing the operator T (five-step procedure)."""
-    return ht_apply.body(_ht_normalize(T), v)
-
-
-@operation(section="4.2.2 and 4.2.4")
-def ht_compose_normalized(T: HT, U: HT) -> HT:
-    """``ht_compose`` whose result is renormalized (five-step procedure), so a chain
-    of compositions does not drift."""
-    return _ht_normalize(ht_compose.body(T, U))
-
-
-@operation(section="4.2.3 and 4.2.4")
-def ht_inverse_normalized(T: HT) -> HT:
-    """``ht_inverse`` of the renormalized operator T (five-step procedure)."""
-    return ht_inverse.body(_ht_normalize(T))
+_declare_normalized("ht")
 
 
 @operation(section="3.2, Eq. (20)")
@@ -149,24 +199,7 @@ def qv_inverse(A: QV) -> QV:
     return QVView(qi, -qi.rotate(A.p))
 
 
-@operation(section="4.2.1 and 4.2.4")
-def qv_apply_normalized(T: QV, v: V3) -> V3:
-    """``qv_apply`` after normalizing the operator's quaternion, Eq. (33)."""
-    return QVView(T.q.normalized(), T.p).q.rotate(v) + T.p
-
-
-@operation(section="4.2.2 and 4.2.4")
-def qv_compose_normalized(A: QV, B: QV) -> QV:
-    """``qv_compose`` whose result quaternion is normalized, Eq. (33), so a chain
-    of compositions does not drift."""
-    C = qv_compose.body(A, B)
-    return QVView(C.q.normalized(), C.p)
-
-
-@operation(section="4.2.3 and 4.2.4")
-def qv_inverse_normalized(A: QV) -> QV:
-    """``qv_inverse`` of the operator with its quaternion normalized, Eq. (33)."""
-    return qv_inverse.body(QVView(A.q.normalized(), A.p))
+_declare_normalized("qv")
 
 
 # ---- the scaled variants: right over the whole range, NaN where undefined ---------------------
@@ -199,19 +232,7 @@ def ht_normalize_scaled(T: HT) -> HT:
     return _ht_normalize_scaled(T)
 
 
-@operation(section="4.2.1 and 4.2.4 (scaled)")
-def ht_apply_normalized_scaled(T: HT, v: V3) -> V3:
-    return ht_apply.body(_ht_normalize_scaled(T), v)
-
-
-@operation(section="4.2.2 and 4.2.4 (scaled)")
-def ht_compose_normalized_scaled(T: HT, U: HT) -> HT:
-    return _ht_normalize_scaled(ht_compose.body(T, U))
-
-
-@operation(section="4.2.3 and 4.2.4 (scaled)")
-def ht_inverse_normalized_scaled(T: HT) -> HT:
-    return ht_inverse.body(_ht_normalize_scaled(T))
+_declare_normalized("ht", "_scaled")
 
 
 @operation(section="4.2.4, Eq. (33) (scaled)")
@@ -219,27 +240,15 @@ def quat_normalize_scaled(q: Quat4) -> Quat4:
     return q.normalized_scaled()
 
 
-@operation(section="4.2.1 and 4.2.4 (scaled)")
-def qv_apply_normalized_scaled(T: QV, v: V3) -> V3:
-    return T.q.normalized_scaled().rotate(v) + T.p
-
-
-@operation(section="4.2.2 and 4.2.4 (scaled)")
-def qv_compose_normalized_scaled(A: QV, B: QV) -> QV:
-    C = qv_compose.body(A, B)
-    return QVView(C.q.normalized_scaled(), C.p)
-
-
-@operation(section="4.2.3 and 4.2.4 (scaled)")
-def qv_inverse_normalized_scaled(A: QV) -> QV:
-    return qv_inverse.body(QVView(A.q.normalized_scaled(), A.p))
+_declare_normalized("qv", "_scaled")
 
 
 def _document_scaled() -> None:
     """Each variant's doc: what it computes (its paper kernel's first line), then how."""
-    for op in (ht_normalize_scaled, ht_apply_normalized_scaled, ht_compose_normalized_scaled,
-               ht_inverse_normalized_scaled, quat_normalize_scaled, qv_apply_normalized_scaled,
-               qv_compose_normalized_scaled, qv_inverse_normalized_scaled):  # fmt: skip
+    for name in [
+        n for n, v in globals().items() if isinstance(v, Operation) and n.endswith("_scaled")
+    ]:
+        op = globals()[name]
         base = globals()[op.name.removesuffix("_scaled")]
         how = _HT_SCALING if op.name.startswith("ht") else _Q_SCALING
         doc = f"{base.doc}\n\nScaled variant of ``{base.name}``.\n{how}"

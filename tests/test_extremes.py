@@ -21,15 +21,15 @@ from spatialgen.evaluate import evaluate as evaluate_ir
 from spatialgen.ir import Kernel
 from spatialgen.lower import lower
 from spatialgen.optimize import optimize
-from spatialgen.puma import REACH_TOLERANCE, WRIST_TOLERANCE, puma_operations, tolerance
+from spatialgen.puma import DEFAULT, REACH_TOLERANCE, WRIST_TOLERANCE, puma_operations, tolerance
 from spatialgen.reassociate import reassociate
-from spatialgen.references import REFERENCES
+from spatialgen.references import REFERENCES, puma_fk
 from spatialgen.samples import sample_inputs
 from spatialgen.spec import PRECISIONS, SpecError
 from spatialgen.verify import relative_error
 
 sys.path.insert(0, str(Path(__file__).parent))
-from test_puma import CONFIGS, fk_reference, in_configuration, pose_of, random_theta  # noqa: E402
+from test_puma import CONFIGS, in_configuration, pose_of, random_theta  # noqa: E402
 
 Array = np.ndarray
 SCALED = [name for name in CATALOGUE if name.endswith("_scaled")]
@@ -179,7 +179,7 @@ def test_paper_kernels_keep_a_of_a_parallel_operator() -> None:
 
 
 def _ik(precision: str, theta: Array, config: tuple[float, ...]) -> tuple[Array, Array]:
-    pose = pose_of(fk_reference(theta, puma_operations.__defaults__[0]))  # type: ignore[index]
+    pose = pose_of(puma_fk(theta, DEFAULT))
     got = evaluate(
         compiled("puma_ik", precision),
         {"pose": pose.astype(precision), "config": np.tile(config, (len(theta), 1))},
