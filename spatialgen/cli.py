@@ -14,7 +14,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from spatialgen import output, pipeline, report
+from spatialgen import __version__, output, pipeline, report
 from spatialgen.cost import CONVENTIONS
 from spatialgen.emit import TARGETS
 from spatialgen.errors import EXIT_INTERRUPTED, EXIT_USER, SpatialgenError, UserError
@@ -63,6 +63,7 @@ def _parser() -> argparse.ArgumentParser:
         "(homogeneous transforms and quaternion/vector pairs) and compare their "
         "operation counts with Funda & Paul (1988).",
     )
+    p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     b = sub.add_parser(
