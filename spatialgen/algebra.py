@@ -137,10 +137,12 @@ class Quat:
 
     def __mul__(self, other: Quat) -> Quat:
         """Hamilton product, Eq. (6): ``[s s' - v.v', s v' + s' v + v x v']``.
-        16 mul, 12 add."""
+        16 mul, 12 add. Materialized (:func:`let`) while an operation is traced."""
         s = self.s * other.s - dot(self.v, other.v)
         v = self.s * other.v + other.s * self.v + cross(self.v, other.v)
-        return Quat(s, v)
+        # materialized while traced: a chain of products stays linear in size
+        # (each product refers to its operands' symbols, not their trees)
+        return Quat.from_elems(let([s, *v]))
 
     def rotate(self, p: Vec3) -> Vec3:
         """``q * p * q^-1`` for a unit quaternion, Eq. (20):

@@ -1,0 +1,337 @@
+"""The catalogue written a second time, as a user writes it from the definitions:
+rotation by two Hamilton products ``q (0, v) q*`` or by the matrix ``R(q)``, inverses
+by conjugates and transposes, HT composition as 3x3 matrix products with
+``n = o x a``, normalization by dividing by the norm, and no ``algebra.let``.
+
+Each operation has the name of the catalogue operation it computes and is checked
+against that operation's independent reference; ``*_by_matrix`` writes the same
+rotation through ``R(q)``. :data:`FACTS` declares which inputs are unit.
+:func:`natural_section` renders the report's section "from natural
+specifications": each cell's count as written, after :func:`spatialgen.rewrite.rewrite`,
+and the paper's, SymForce's and wrenfold's figures.
+
+    NAIVE {name: Operation}      FACTS {name: (Unit, ...)}
+    natural_rows() -> [NaturalRow]      natural_section(rows) -> markdown
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import sympy as sp
+
+from spatialgen.algebra import Quat, vec3
+from spatialgen.cost import Counts
+from spatialgen.paper import SUMMARY_KERNELS, TEXT_KERNELS, paper_tables
+from spatialgen.rewrite import Rewritten, Unit, rewrite, unit
+from spatialgen.spec import (
+    HT,
+    QV,
+    HTView,
+    Mat34,
+    Operation,
+    Quat4,
+    QVView,
+    Scalar,
+    collect,
+    operation,
+)
+from spatialgen.spec import Vec3 as V3
+
+
+def _pure(v: sp.Matrix) -> Quat:
+    return Quat(sp.Integer(0), v)
+
+
+def _sandwich(q: Quat, v: sp.Matrix) -> sp.Matrix:
+    """``q (0, v) q*``: two Hamilton products; the vector part."""
+    return (q * _pure(v) * q.conj()).v
+
+
+def _matrix(q: Quat) -> sp.Matrix:
+    """``R(q)``: its columns are the basis vectors rotated by ``q (0, e) q*``."""
+    return sp.Matrix.hstack(*[_sandwich(q, sp.eye(3)[:, i]) for i in range(3)])
+
+
+def _unit_q(q: Quat) -> Quat:
+    norm = sp.sqrt(q.s**2 + q.v.dot(q.v))
+    return Quat(q.s / norm, q.v / norm)
+
+
+def _unit_v(v: sp.Matrix) -> sp.Matrix:
+    return v / sp.sqrt(v.dot(v))
+
+
+def _frame(T: HTView) -> sp.Matrix:
+    o, a = T.o, T.a
+    return sp.Matrix.hstack(o.cross(a), o, a)
+
+
+def _five_steps(T: HTView) -> HTView:
+    """Sec. 4.2.4 as a user writes it: n = o x a, a'' = a + n x o, o' = a'' x n."""
+    n = T.o.cross(T.a)
+    a2 = T.a + n.cross(T.o)
+    o1 = a2.cross(n)
+    return HTView(_unit_v(o1), _unit_v(a2), T.p)
+
+
+def _ht_apply(T: HTView, v: sp.Matrix) -> sp.Matrix:
+    return _frame(T) * v + T.p
+
+
+def _ht_compose(T: HTView, U: HTView) -> HTView:
+    R = _frame(T) * _frame(U)
+    return HTView(R[:, 1], R[:, 2], _frame(T) * U.p + T.p)
+
+
+def _ht_inverse(T: HTView) -> HTView:
+    Rt = _frame(T).T
+    return HTView(Rt[:, 1], Rt[:, 2], -Rt * T.p)
+
+
+def _qv_apply(T: QVView, v: sp.Matrix) -> sp.Matrix:
+    return _sandwich(T.q, v) + T.p
+
+
+def _qv_compose(A: QVView, B: QVView) -> QVView:
+    return QVView(A.q * B.q, _sandwich(A.q, B.p) + A.p)
+
+
+def _qv_inverse(A: QVView) -> QVView:
+    qi = A.q.conj()
+    return QVView(qi, -_sandwich(qi, A.p))
+
+
+def _qv_unit(A: QVView) -> QVView:
+    return QVView(_unit_q(A.q), A.p)
+
+
+@operation(section="4.2.1")
+def ht_apply(T: HT, v: V3) -> V3:
+    return _ht_apply(T, v)
+
+
+@operation(section="4.2.2")
+def ht_compose(T: HT, U: HT) -> HT:
+    return _ht_compose(T, U)
+
+
+@operation(section="4.2.3")
+def ht_inverse(T: HT) -> HT:
+    return _ht_inverse(T)
+
+
+@operation(section="4.2.4")
+def ht_normalize(T: HT) -> HT:
+    return _five_steps(T)
+
+
+@operation(section="4.2.1 and 4.2.4")
+def ht_apply_normalized(T: HT, v: V3) -> V3:
+    return _ht_apply(_five_steps(T), v)
+
+
+@operation(section="4.2.2 and 4.2.4")
+def ht_compose_normalized(T: HT, U: HT) -> HT:
+    return _five_steps(_ht_compose(T, U))
+
+
+@operation(section="4.2.3 and 4.2.4")
+def ht_inverse_normalized(T: HT) -> HT:
+    return _ht_inverse(_five_steps(T))
+
+
+@operation(section="3.2")
+def quat_rotate(q: Quat4, v: V3) -> V3:
+    return _sandwich(q, v)
+
+
+@operation(section="3.2")
+def quat_rotate_by_matrix(q: Quat4, v: V3) -> V3:
+    return _matrix(q) * v
+
+
+@operation(section="2")
+def quat_mul(q: Quat4, r: Quat4) -> Quat4:
+    return q * r
+
+
+@operation(section="4.2.4")
+def quat_normalize(q: Quat4) -> Quat4:
+    return _unit_q(q)
+
+
+@operation(section="4.2.1")
+def qv_apply(T: QV, v: V3) -> V3:
+    return _qv_apply(T, v)
+
+
+@operation(section="4.2.1")
+def qv_apply_by_matrix(T: QV, v: V3) -> V3:
+    return _matrix(T.q) * v + T.p
+
+
+@operation(section="4.2.2")
+def qv_compose(A: QV, B: QV) -> QV:
+    return _qv_compose(A, B)
+
+
+@operation(section="4.2.3")
+def qv_inverse(A: QV) -> QV:
+    return _qv_inverse(A)
+
+
+@operation(section="4.2.1 and 4.2.4")
+def qv_apply_normalized(T: QV, v: V3) -> V3:
+    return _qv_apply(_qv_unit(T), v)
+
+
+@operation(section="4.2.2 and 4.2.4")
+def qv_compose_normalized(A: QV, B: QV) -> QV:
+    return _qv_unit(_qv_compose(A, B))
+
+
+@operation(section="4.2.3 and 4.2.4")
+def qv_inverse_normalized(A: QV) -> QV:
+    return _qv_inverse(_qv_unit(A))
+
+
+@operation(section="3.1")
+def ht_from_axis_angle(k: V3, theta: Scalar) -> HT:
+    """Rodrigues: ``R = I + sin(t) K + (1 - cos(t)) K^2``, K the cross-product matrix."""
+    kx, ky, kz = k
+    K = sp.Matrix([[0, -kz, ky], [kz, 0, -kx], [-ky, kx, 0]])
+    R = sp.eye(3) + sp.sin(theta) * K + (1 - sp.cos(theta)) * K * K
+    return HTView(R[:, 1], R[:, 2], vec3([0, 0, 0]))
+
+
+@operation(section="3.2")
+def quat_from_axis_angle(k: V3, theta: Scalar) -> Quat4:
+    return Quat(sp.cos(theta / 2), k * sp.sin(theta / 2))
+
+
+@operation(section="3.2 and 4.1")
+def ht_from_qv(T: QV) -> HT:
+    R = _matrix(T.q)
+    return HTView(R[:, 1], R[:, 2], T.p)
+
+
+@operation(section="4.1")
+def ht_to_mat34(T: HT) -> Mat34:
+    return [e for i in range(3) for e in [*_frame(T).row(i), T.p[i]]]
+
+
+@operation(section="3.2 and 4.1")
+def qv_to_mat34(T: QV) -> Mat34:
+    R = _matrix(T.q)
+    return [e for i in range(3) for e in [*R.row(i), T.p[i]]]
+
+
+NAIVE: dict[str, Operation] = {op.name: op for op in collect(dict(globals()))}
+"""Every naive operation, by the name of the catalogue operation it computes
+(``*_by_matrix``: the same as the name without the suffix)."""
+
+_UNIT: dict[str, tuple[str, ...]] = {
+    "quat_rotate": ("q",),
+    "quat_rotate_by_matrix": ("q",),
+    "qv_apply": ("T",),
+    "qv_apply_by_matrix": ("T",),
+    "qv_compose": ("A", "B"),
+    "qv_inverse": ("A",),
+    "qv_compose_normalized": ("A", "B"),  # composed, then normalized: the inputs are unit
+    "ht_from_qv": ("T",),
+    "qv_to_mat34": ("T",),
+    "ht_from_axis_angle": ("k",),
+}
+FACTS: dict[str, tuple[Unit, ...]] = {
+    name: unit(NAIVE[name], *ports) for name, ports in _UNIT.items()
+}
+"""The declared facts: which inputs are unit (the catalogue's documented domain)."""
+
+
+def catalogue_name(name: str) -> str:
+    """The catalogue operation (and reference) a naive operation computes."""
+    return name.removesuffix("_by_matrix")
+
+
+# SymForce 0.12 and wrenfold 0.5 on the same natural forms (mul, add), measured
+# on the project's inputs (issue 11).
+OTHERS: dict[str, dict[str, tuple[int, int]]] = {
+    "quat_rotate": {"SymForce 0.12": (18, 17), "wrenfold 0.5": (24, 17)},
+    "qv_compose": {"SymForce 0.12": (34, 32), "wrenfold 0.5": (40, 32)},
+}
+
+
+@dataclass(frozen=True)
+class NaturalRow:
+    name: str
+    before: Counts
+    after: Counts
+    paper: tuple[int, int] | None
+    form: str
+
+
+def paper_figures() -> dict[str, tuple[int, int]]:
+    """The paper's (mul, add) by kernel: the summary table and the running text."""
+    tables = paper_tables()
+    found: dict[str, tuple[int, int]] = {}
+    for row in tables["summary"]:
+        for rep in ("HT", "QV"):
+            cell = row[rep.lower()]
+            found[SUMMARY_KERNELS[row["operation"], row["normalized"], rep]] = (
+                cell["mul"], cell["add"])  # fmt: skip
+    for row in tables["text"]:
+        kernel = TEXT_KERNELS.get(row["what"])
+        if kernel and "mul" in row:
+            found.setdefault(kernel[1], (row["mul"], row["add"]))
+    return found
+
+
+def natural_rows(
+    run: Callable[[Operation, tuple[Unit, ...]], Rewritten] = rewrite,
+) -> list[NaturalRow]:
+    """Each naive operation: its count as written and after the rewrite stage."""
+    paper = paper_figures()
+    rows = []
+    for name, op in NAIVE.items():
+        done = run(op, FACTS.get(name, ()))
+        rows.append(NaturalRow(name, done.before, done.after, paper.get(catalogue_name(name)),
+                               done.form))  # fmt: skip
+    return rows
+
+
+def _pair(c: Counts) -> str:
+    extra = [f"{v} {k}" for k, v in c.as_dict().items() if v and k not in ("mul", "add")]
+    return f"{c.mul}/{c.add}" + (f" + {', '.join(extra)}" if extra else "")
+
+
+def natural_section(rows: list[NaturalRow]) -> str:
+    """The report section "from natural specifications" (markdown)."""
+    lines = [
+        "## From natural specifications",
+        "",
+        "Each operation written as a user writes it (`spatialgen.naive`), counted as "
+        "written and after the rewrite stage (reduction modulo the declared unit "
+        "constraints, kernel extraction); mul/add under the paper's convention.",
+        "",
+        "| operation | as written | after | paper | SymForce 0.12 | wrenfold 0.5 | verdict |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        base = catalogue_name(r.name)
+        others = OTHERS.get(r.name, {})
+        fig = [f"{m}/{a}" if (m, a) != (0, 0) else "" for m, a in [others.get(k, (0, 0)) for k in
+               ("SymForce 0.12", "wrenfold 0.5")]]  # fmt: skip
+        if r.paper is None:
+            paper, verdict = "", "no paper figure"
+        else:
+            paper = f"{r.paper[0]}/{r.paper[1]}"
+            ops, ref = r.after.mul + r.after.add, sum(r.paper)
+            at_most = r.after.mul <= r.paper[0] and r.after.add <= r.paper[1]
+            verdict = ("below the paper" if at_most and ops < ref else "the paper's"
+                       if at_most else "above the paper")  # fmt: skip
+        name = r.name if base == r.name else f"{r.name} ({base})"
+        lines.append(f"| `{name}` | {_pair(r.before)} | {_pair(r.after)} | {paper} | "
+                     f"{fig[0]} | {fig[1]} | {verdict} |")  # fmt: skip
+    return "\n".join(lines) + "\n"
