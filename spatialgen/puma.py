@@ -6,25 +6,30 @@ the named axis of the moving frame::
 
     T(z,a1) R(z,t1) T(y,a2) R(y,t2) T(z,a3) R(y,t3) T(z,a4) T(z,a5) R(z,t4) R(y,t5) R(z,t6)
 
-With all angles zero the arm stands vertical. The offsets are numbers fixed when
-the operations are generated (:func:`puma_operations`): every subexpression of
-offsets alone is folded to one constant, as footnote 8 of the paper assumes
-("subexpressions involving the constant offsets are precomputed off-line").
+With all angles zero the arm stands vertical. A :class:`~spatialgen.geometry.Geometry`
+extends the chain by a forearm offset T(x,b) after R(y,t3) (the arm as built has
+one) and maps the user's joint angles q to the chain's, t_i = zero_i + direction_i q_i.
+The geometry is fixed when the operations are generated (:func:`puma_operations`):
+every subexpression of its numbers alone is folded to one constant, as footnote 8
+of the paper assumes ("subexpressions involving the constant offsets are
+precomputed off-line").
 
-    PumaOffsets(a1..a5)  ->  puma_operations(offsets) -> [puma_fk_ht, puma_fk_qv, puma_ik]
-                             prefix_operation(names, offsets) -> the IK's first components
+    load_geometry(name or file) -> puma_operations(geometry) -> [puma_fk_ht, puma_fk_qv, puma_ik]
+                                   prefix_operation(names, geometry) -> the IK's first components
 """
 
 from __future__ import annotations
 
 import math
+import textwrap
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, fields
+from typing import Any
 
 import sympy as sp
 
 from spatialgen.algebra import Quat, let, vec3
 from spatialgen.catalogue import ht_compose, qv_compose
+from spatialgen.geometry import PAPER, Geometry
 from spatialgen.spec import (
     EPSILON,
     HT,
@@ -64,51 +69,16 @@ def tolerance(value: sp.Expr, precision: str) -> float:
     return float(value.xreplace({EPSILON: sp.Float(PRECISIONS[precision])}))
 
 
-@dataclass(frozen=True)
-class PumaOffsets:
-    """The translational offsets a1..a5 of Eq. (35), in metres.
+DEFAULT = PAPER
 
-    The paper prints no values. The defaults are published Puma 560 dimensions:
-    the link parameters of Lee (Fu, Gonzalez & Lee, *Robotics: Control, Sensing,
-    Vision, and Intelligence*, 1987), shoulder offset d2 = 149.09 mm, upper arm
-    a2 = 431.8 mm, forearm d4 = 433.07 mm, and the shoulder height 672 mm of
-    Corke's elementary-transform Puma 560 (Robotics Toolbox for Python,
-    ``models/ETS/Puma560.py``), whose sequence has the shape of Eq. (35). Lee's
-    forearm offset a3 = -20.32 mm has no place in Eq. (35) and is left out.
-
-    Args:
-        a1: height of the shoulder above the base (along z, before joint 1).
-        a2: shoulder offset (along y, between joints 1 and 2).
-        a3: upper arm, joint 2 to joint 3 (along z).
-        a4: forearm, joint 3 to the wrist centre (along z).
-        a5: a further offset along the forearm to the wrist centre. Only the sum
-            a4 + a5 matters; the default puts the whole forearm in a4.
-    """
-
-    a1: float = 0.672
-    a2: float = 0.14909
-    a3: float = 0.4318
-    a4: float = 0.43307
-    a5: float = 0.0
-
-    def __post_init__(self) -> None:
-        for f in fields(self):
-            if not math.isfinite(getattr(self, f.name)):
-                raise ValueError(f"PumaOffsets.{f.name} must be finite")
-        if self.a3 <= 0 or self.a4 + self.a5 <= 0:
-            raise ValueError("PumaOffsets: the upper arm a3 and the forearm a4 + a5 must be > 0")
-
-
-DEFAULT = PumaOffsets()
-
-# Eq. (35) as (kind, axis, offset name or joint index).
+# Eq. (35) as (kind, axis, offset name or joint index), with the forearm offset b.
 CHAIN: tuple[tuple[str, str, str | int], ...] = (
     ("T", "z", "a1"), ("R", "z", 0), ("T", "y", "a2"), ("R", "y", 1), ("T", "z", "a3"),
-    ("R", "y", 2), ("T", "z", "a4"), ("T", "z", "a5"), ("R", "z", 3), ("R", "y", 4),
-    ("R", "z", 5),
+    ("R", "y", 2), ("T", "x", "b"), ("T", "z", "a4"), ("T", "z", "a5"), ("R", "z", 3),
+    ("R", "y", 4), ("R", "z", 5),
 )  # fmt: skip
 
-_AXES = {"y": (0, 1, 0), "z": (0, 0, 1)}
+_AXES = {"x": (1, 0, 0), "y": (0, 1, 0), "z": (0, 0, 1)}
 
 
 def _ht_factor(kind: str, axis: str, value: sp.Expr) -> HTView:
@@ -133,17 +103,23 @@ def _qv_factor(kind: str, axis: str, value: sp.Expr) -> QVView:
 
 def _chain(
     theta: sp.Matrix,
-    offsets: PumaOffsets,
+    g: Geometry,
     factor: Callable[[str, str, sp.Expr], HTView | QVView],
     compose: Callable[..., HTView | QVView],
 ) -> HTView | QVView:
     """Eq. (35) composed from the wrist inwards, ``acc = factor * acc``: the left
     operand of every product is then one sparse factor (the stored form recovers
     its n = o x a, and the quaternion rotates by it), which is cheaper than
-    composing from the base outwards (HT 56 mul, 28 add; QV 63 mul, 30 add)."""
+    composing from the base outwards (HT 56 mul, 28 add; QV 63 mul, 30 add).
+    The forearm offset b, which Eq. (35) lacks, is a factor only where non-zero."""
     acc: HTView | QVView | None = None
     for kind, axis, ref in reversed(CHAIN):
-        value = sp.Float(getattr(offsets, ref)) if isinstance(ref, str) else theta[ref]
+        if ref == "b" and g.b == 0:
+            continue
+        if isinstance(ref, str):
+            value = sp.Float(getattr(g, ref))
+        else:
+            value = g.zero_rad(ref) + g.direction[ref] * theta[ref]
         f = factor(kind, axis, value)
         acc = f if acc is None else compose(f, acc)
     assert acc is not None
@@ -155,25 +131,32 @@ def _signed(value: sp.Expr, sign: sp.Expr) -> sp.Expr:
     return sp.Piecewise((value, sign >= 0), (-value, True))
 
 
-def _ik_components(pose: QVView, config: sp.Matrix, o: PumaOffsets) -> dict[str, list[sp.Expr]]:
+def _joint(g: Geometry, i: int, t: sp.Expr, plus: float = 0.0) -> sp.Expr:
+    """The user's angle q_i where ``t`` is the chain's t_i + ``plus``: one constant."""
+    shift = float(g.zero_rad(i)) + plus
+    return g.direction[i] * (t - shift if shift else t)
+
+
+def _ik_components(pose: QVView, config: sp.Matrix, o: Geometry) -> dict[str, list[sp.Expr]]:
     """The IK solution, component by component (see :func:`puma_operations`)."""
     px, py, pz = pose.p
     shoulder, elbow, wrist = config
-    d = o.a4 + o.a5  # joint 3 to the wrist centre
+    # Joint 3 to the wrist centre: (b, a4 + a5), of length d at gamma from the z axis.
+    d, gamma = math.hypot(o.b, o.a4 + o.a5), math.atan2(o.b, o.a4 + o.a5)
     # theta1: (px, py) is (X, a2) turned by theta1, so px^2 + py^2 = X^2 + a2^2.
     (rr,) = let([px**2 + py**2 - o.a2**2])  # X^2
     (X,) = let([_signed(sp.sqrt(sp.Max(0, rr)), shoulder)])
     (t1,) = let([sp.atan2(py, px) - sp.atan2(o.a2, X)])
-    # theta2, theta3: the planar arm (X, Z) = a3 (s2, c2) + d (s23, c23).
+    # theta2, theta3: the planar arm (X, Z) = a3 (s2, c2) + d (s, c)(t2 + t3 + gamma).
     (Z,) = let([pz - o.a1])
-    (K,) = let([rr + Z**2 - (o.a3**2 + d**2)])  # 2 a3 d cos(theta3)
-    (D,) = let([(2 * o.a3 * d) ** 2 - K**2])  # (2 a3 d sin(theta3))^2
-    (S,) = let([_signed(sp.sqrt(sp.Max(0, D)), elbow)])  # 2 a3 d sin(theta3)
-    # atan2(d s3, a3 + d c3), both arguments scaled by 2 a3 > 0.
+    (K,) = let([rr + Z**2 - (o.a3**2 + d**2)])  # 2 a3 d cos(theta3 + gamma)
+    (D,) = let([(2 * o.a3 * d) ** 2 - K**2])  # (2 a3 d sin(theta3 + gamma))^2
+    (S,) = let([_signed(sp.sqrt(sp.Max(0, D)), elbow)])  # 2 a3 d sin(theta3 + gamma)
+    # atan2(d s3, a3 + d c3) (s3, c3 of theta3 + gamma), both arguments scaled by 2 a3 > 0.
     (t2,) = let([sp.atan2(X, Z) - sp.atan2(S, 2 * o.a3**2 + K)])
-    (t3,) = let([sp.atan2(S, K)])
+    (t3,) = let([sp.atan2(S, K)])  # theta3 + gamma
     # Eq. (36): q4 q5 q6 = q3^-1 q2^-1 q1^-1 Rw; joints 2 and 3 share the y axis.
-    (h1, h23) = let([t1 / 2, (t2 + t3) / 2])
+    (h1, h23) = let([t1 / 2, (t2 + t3 - gamma) / 2])
     c1, s1, c23, s23 = let([sp.cos(h1), sp.sin(h1), sp.cos(h23), sp.sin(h23)])
     inner = Quat.from_elems(let((Quat(c1, vec3([0, 0, -s1])) * pose.q).elems()))
     qs, qx, qy, qz = let((Quat(c23, vec3([0, -s23, 0])) * inner).elems())
@@ -190,42 +173,72 @@ def _ik_components(pose: QVView, config: sp.Matrix, o: PumaOffsets) -> dict[str,
     reachable = sp.Piecewise((1, sp.And(rr >= -REACH_TOLERANCE, D >= -REACH_TOLERANCE)), (0, True))
     singular = sp.Piecewise((0, sp.And(xy2 > tol, sz2 > tol)), (1, True))
     return {
-        "theta1": [t1],
-        "theta2": [t2],
-        "theta3": [t3],
+        "theta1": [_joint(o, 0, t1)],
+        "theta2": [_joint(o, 1, t2)],
+        "theta3": [_joint(o, 2, t3, gamma)],
         "wrist_quat": [qs, qx, qy, qz],
-        "theta5": [t5],
-        "theta4": [A1 - B1],
-        "theta6": [A1 + B1],
+        "theta5": [_joint(o, 4, t5)],
+        "theta4": [_joint(o, 3, A1 - B1)],
+        "theta6": [_joint(o, 5, A1 + B1)],
         "flags": [reachable, singular],
     }
 
 
-def puma_operations(offsets: PumaOffsets = DEFAULT) -> list[Operation]:
-    """The Puma 560 operations with ``offsets`` folded in as constants.
+_FK_NOTE = " The chain is Eq. (35) with T(x,b) after R(y,t3); theta is q."
+_IK_NOTE = (
+    " With the forearm offset b, joint 3 to the wrist centre is (b, a4 + a5), of"
+    " length d = |(b, a4 + a5)| at gamma = atan2(b, a4 + a5) from the z axis, and"
+    " t3 + gamma stands for t3 above (elbow = sign of sin(t3 + gamma)); the angles"
+    " returned are the user's q."
+)
+
+
+def _built_for(g: Geometry, note: str) -> Callable[[Callable[..., object]], Callable[..., object]]:
+    """Appends the geometry to a kernel's docstring (the paper's kernels keep theirs)."""
+
+    def add(fn: Callable[..., object]) -> Callable[..., object]:
+        if g != PAPER:
+            text = textwrap.fill(f"Built for {g.summary()}.{note}", 80, initial_indent=" " * 8,
+                                 subsequent_indent=" " * 8)  # fmt: skip
+            fn.__doc__ = f"{fn.__doc__}\n\n{text}"
+        return fn
+
+    return add
+
+
+def _forward(geometry: Geometry, rep: str, product: str) -> Operation:
+    """``puma_fk_<rep>``: the chain of Eq. (35) as a product of ``rep`` factors."""
+    factor: Callable[[str, str, Any], HTView | QVView] = _ht_factor if rep == "ht" else _qv_factor
+    layout, compose = (HT, ht_compose) if rep == "ht" else (QV, qv_compose)
+
+    def forward(theta: sp.Matrix) -> object:
+        return _chain(theta, geometry, factor, compose.body)
+
+    forward.__name__ = f"puma_fk_{rep}"
+    forward.__annotations__ = {"theta": Vec(6), "return": layout}
+    forward.__doc__ = (
+        f"Puma 560 forward kinematics, Eq. (35), as a product of {product}, from the "
+        "wrist inwards; the offsets are constants.\n"
+        "        The result's position is the wrist centre."
+    )
+    return operation(section="5, Eq. (35)")(_built_for(geometry, _FK_NOTE)(forward))
+
+
+def puma_operations(geometry: Geometry = DEFAULT) -> list[Operation]:
+    """The Puma 560 operations with ``geometry`` folded in as constants.
 
     Args:
-        offsets: the offsets a1..a5 of Eq. (35).
+        geometry: the arm's lengths and joint conventions (see :mod:`spatialgen.geometry`).
 
     Returns:
         ``[puma_fk_ht, puma_fk_qv, puma_ik]``, declared as in the catalogue.
     """
 
-    @operation(section="5, Eq. (35)")
-    def puma_fk_ht(theta: Vec(6)) -> HT:  # type: ignore[valid-type]
-        """Puma 560 forward kinematics, Eq. (35), as a product of stored homogeneous
-        transforms (Eq. 24), from the wrist inwards; the offsets are constants.
-        The result's position is the wrist centre."""
-        return _chain(theta, offsets, _ht_factor, ht_compose.body)
-
-    @operation(section="5, Eq. (35)")
-    def puma_fk_qv(theta: Vec(6)) -> QV:  # type: ignore[valid-type]
-        """Puma 560 forward kinematics, Eq. (35), as a product of quaternion/vector
-        pairs (Eq. 26), from the wrist inwards; the offsets are constants.
-        The result's position is the wrist centre."""
-        return _chain(theta, offsets, _qv_factor, qv_compose.body)
+    puma_fk_ht = _forward(geometry, "ht", "stored homogeneous\n        transforms (Eq. 24)")
+    puma_fk_qv = _forward(geometry, "qv", "quaternion/vector\n        pairs (Eq. 26)")
 
     @operation(section=SECTION, outputs={"theta": Vec(6), "flags": Vec(2)})
+    @_built_for(geometry, _IK_NOTE)
     def puma_ik(pose: QV, config: Signs(3)) -> tuple[sp.Matrix, sp.Matrix]:  # type: ignore[valid-type]
         """Puma 560 inverse kinematics: the joint angles of a wrist pose.
 
@@ -256,7 +269,7 @@ def puma_operations(offsets: PumaOffsets = DEFAULT) -> list[Operation]:
         inside the cylinder of radius a2 about the first axis): the square roots'
         arguments are clamped at 0, so the outputs are finite: the arm stretched
         or folded towards the target, X = 0 inside the cylinder."""
-        c = _ik_components(pose, config, offsets)
+        c = _ik_components(pose, config, geometry)
         theta = [c["theta1"], c["theta2"], c["theta3"], c["theta4"], c["theta5"], c["theta6"]]
         return sp.Matrix([e for part in theta for e in part]), sp.Matrix(c["flags"])
 
@@ -281,13 +294,13 @@ IK_ROWS: tuple[tuple[str, str], ...] = (
 CHARGE_ORDER = ("theta1", "theta2", "theta3", "wrist_quat", "theta5", "theta4", "theta6", "flags")
 
 
-def prefix_operation(names: Sequence[str], offsets: PumaOffsets) -> Operation:
+def prefix_operation(names: Sequence[str], geometry: Geometry) -> Operation:
     """An operation with the inputs of ``puma_ik`` whose outputs are the named components."""
     layouts: dict[str, Layout] = {"wrist_quat": Quat4, "flags": Vec(2)}
     outs = tuple(Port(n, layouts.get(n, Scalar)) for n in names)
 
     def body(pose: QVView, config: sp.Matrix) -> tuple[list[sp.Expr], ...] | list[sp.Expr]:
-        c = _ik_components(pose, config, offsets)
+        c = _ik_components(pose, config, geometry)
         parts = tuple(c[n] for n in names)
         return parts if len(parts) > 1 else parts[0]
 

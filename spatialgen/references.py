@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from spatialgen.puma import PumaOffsets
+from spatialgen.geometry import Geometry
 from spatialgen.samples import rotation_matrices
 
 Array = np.ndarray
@@ -364,15 +364,21 @@ def _rotation(axis: int, t: Array) -> Array:
     return m
 
 
-def puma_fk(theta: Array, o: PumaOffsets) -> Array:
-    """Eq. (35) as a product of 4x4 matrices, shape (N, 4, 4)."""
-    n = len(theta)
-    y, z = 1, 2
+def chain_angles(q: Array, o: Geometry) -> Array:
+    """The angles of Eq. (35) of the user's joint angles q, (N, 6)."""
+    return np.radians(np.asarray(o.zero)) + np.asarray(o.direction) * q
+
+
+def puma_fk(q: Array, o: Geometry) -> Array:
+    """Eq. (35) with the forearm offset b as a product of 4x4 matrices, shape (N, 4, 4)."""
+    n = len(q)
+    theta = chain_angles(q, o)
+    x, y, z = 0, 1, 2
     factors = [
         _translation(z, o.a1, n), _rotation(z, theta[:, 0]), _translation(y, o.a2, n),
         _rotation(y, theta[:, 1]), _translation(z, o.a3, n), _rotation(y, theta[:, 2]),
-        _translation(z, o.a4, n), _translation(z, o.a5, n), _rotation(z, theta[:, 3]),
-        _rotation(y, theta[:, 4]), _rotation(z, theta[:, 5]),
+        _translation(x, o.b, n), _translation(z, o.a4, n), _translation(z, o.a5, n),
+        _rotation(z, theta[:, 3]), _rotation(y, theta[:, 4]), _rotation(z, theta[:, 5]),
     ]  # fmt: skip
     m = factors[0]
     for f in factors[1:]:
@@ -380,18 +386,21 @@ def puma_fk(theta: Array, o: PumaOffsets) -> Array:
     return m
 
 
-def puma_configuration(theta: Array, o: PumaOffsets) -> Array:
+def puma_configuration(q: Array, o: Geometry) -> Array:
     """(shoulder, elbow, wrist) signs of joint vectors, as puma_ik defines them (+1 at 0)."""
+    theta = chain_angles(q, o)
+    t2, t23 = theta[:, 1], theta[:, 1] + theta[:, 2]
     d = o.a4 + o.a5
-    reach = o.a3 * np.sin(theta[:, 1]) + d * np.sin(theta[:, 1] + theta[:, 2])
-    return np.where(np.stack([reach, np.sin(theta[:, 2]), np.sin(theta[:, 4])], 1) < 0, -1.0, 1.0)
+    reach = o.a3 * np.sin(t2) + o.b * np.cos(t23) + d * np.sin(t23)
+    elbow = np.sin(theta[:, 2] + np.arctan2(o.b, d))
+    return np.where(np.stack([reach, elbow, np.sin(theta[:, 4])], 1) < 0, -1.0, 1.0)
 
 
 def _theta(n: int, rng: np.random.Generator) -> dict[str, Array]:
     return {"theta": rng.uniform(-np.pi, np.pi, size=(n, 6))}
 
 
-def _fk_ht_error(o: PumaOffsets) -> Callable[[dict[str, Array], dict[str, Array]], Array]:
+def _fk_ht_error(o: Geometry) -> Callable[[dict[str, Array], dict[str, Array]], Array]:
     def error(inputs: dict[str, Array], outputs: dict[str, Array]) -> Array:
         m = puma_fk(inputs["theta"].astype(np.float64), o)
         want = np.concatenate([m[:, :3, 1], m[:, :3, 2], m[:, :3, 3]], axis=1)
@@ -400,7 +409,7 @@ def _fk_ht_error(o: PumaOffsets) -> Callable[[dict[str, Array], dict[str, Array]
     return error
 
 
-def _fk_qv_error(o: PumaOffsets) -> Callable[[dict[str, Array], dict[str, Array]], Array]:
+def _fk_qv_error(o: Geometry) -> Callable[[dict[str, Array], dict[str, Array]], Array]:
     def error(inputs: dict[str, Array], outputs: dict[str, Array]) -> Array:
         m = puma_fk(inputs["theta"].astype(np.float64), o)
         qv = outputs["out"].astype(np.float64)
@@ -413,7 +422,7 @@ def _fk_qv_error(o: PumaOffsets) -> Callable[[dict[str, Array], dict[str, Array]
     return error
 
 
-def _ik_sample(o: PumaOffsets) -> Callable[[int, np.random.Generator], dict[str, Array]]:
+def _ik_sample(o: Geometry) -> Callable[[int, np.random.Generator], dict[str, Array]]:
     def sample(n: int, rng: np.random.Generator) -> dict[str, Array]:
         theta = rng.uniform(-np.pi, np.pi, size=(n, 6))
         m = puma_fk(theta, o)
@@ -423,7 +432,7 @@ def _ik_sample(o: PumaOffsets) -> Callable[[int, np.random.Generator], dict[str,
     return sample
 
 
-def _ik_error(o: PumaOffsets) -> Callable[[dict[str, Array], dict[str, Array]], Array]:
+def _ik_error(o: Geometry) -> Callable[[dict[str, Array], dict[str, Array]], Array]:
     """How far the pose of the returned joint angles is from the pose asked for (every
     pose sampled is reachable, so a reachable flag of 0 is an infinite error)."""
 
@@ -437,8 +446,8 @@ def _ik_error(o: PumaOffsets) -> Callable[[dict[str, Array], dict[str, Array]], 
     return error
 
 
-def puma_properties(o: PumaOffsets) -> dict[str, Property]:
-    """The checks of the Puma kernels built for offsets ``o``: FK against the 4x4
+def puma_properties(o: Geometry) -> dict[str, Property]:
+    """The checks of the Puma kernels built for geometry ``o``: FK against the 4x4
     chain, IK by the pose its angles reach (in the configuration asked for)."""
     fk_tol = {"float64": 1e-12, "float32": 2e-5}
     return {

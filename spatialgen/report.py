@@ -30,6 +30,7 @@ from importlib import resources
 
 from spatialgen.cost import Counts
 from spatialgen.emit.base import CostedKernel, render_template
+from spatialgen.ik_costs import ARM_PROCESSORS, ArmIK
 from spatialgen.paper import SUMMARY_KERNELS, TEXT_KERNELS, paper_tables
 from spatialgen.parallel import Figure
 from spatialgen.verify import TOLERANCE
@@ -149,6 +150,7 @@ class PaperDiff:
     figures: Sequence[Figure]
     puma_rows: Sequence[tuple[str, Counts]]
     variants: Sequence[tuple[CostedKernel, CostedKernel]] = ()  # (variant, paper kernel)
+    arms: Sequence[ArmIK] = ()  # puma_ik per geometry, beside the paper's table
 
     def cells(self) -> list[Cell]:
         """Every cell: sequential, parallel and Puma, in the paper's order."""
@@ -247,6 +249,16 @@ def _parallel_grid(figures: Sequence[Figure]) -> list[tuple[str, str, list[str]]
     return [(op, "yes" if norm else "-", [m["HT"], m["QV"]]) for (op, norm), m in rows.items()]
 
 
+def _arm_tables(arms: Sequence[ArmIK]) -> dict[str, object]:
+    """The IK of each geometry: cost rows (component, a cell per geometry) and
+    schedule rows (P, cycles per geometry, * where not proved optimal)."""
+    costs = [(label, [dict(a.rows)[label].summary() for a in arms]) for label, _ in arms[0].rows]
+    cycles = [(p, [f"{s.cycles}{'' if s.proved else '*'}" for a in arms for s in a.schedules
+                   if p == s.P]) for p in ARM_PROCESSORS]  # fmt: skip
+    return {"arm_names": [a.geometry.name for a in arms], "arm_costs": costs, "arm_cycles": cycles,
+            "arm_geometries": [a.geometry.summary() for a in arms]}  # fmt: skip
+
+
 def render_report(diff: PaperDiff) -> str:
     """``report.md``: the paper's tables beside the derived figures."""
     cells = diff.cells()
@@ -268,6 +280,7 @@ def render_report(diff: PaperDiff) -> str:
         parallel_rows=len(diff.figures),
         total=len(cells),
         tolerance=f"{TOLERANCE:g}",
+        **(_arm_tables(diff.arms) if diff.arms else {"arm_names": []}),
         variants=[(v.kernel.name, v.paper.summary(), b.kernel.name, b.paper.summary())
                   for v, b in diff.variants],  # fmt: skip
     )

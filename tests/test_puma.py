@@ -19,12 +19,12 @@ from conftest import import_emitted
 
 from spatialgen.cost import Counts
 from spatialgen.emit import EmitContext, Unit, emit
+from spatialgen.geometry import Geometry
 from spatialgen.ik_costs import ik_component_counts
 from spatialgen.pipeline import compile_operation
 from spatialgen.puma import (
     DEFAULT,
     WRIST_TOLERANCE,
-    PumaOffsets,
     puma_operations,
     tolerance,
 )
@@ -38,12 +38,12 @@ N = 10_000
 ANGLE_TOL = 1e-7
 CONFIGS = list(itertools.product((1.0, -1.0), repeat=3))  # (shoulder, elbow, wrist)
 # Every offset non-zero and a4, a5 both used, to check that each is folded in.
-OTHER = PumaOffsets(a1=0.5, a2=-0.2, a3=0.6, a4=0.25, a5=0.15)
+OTHER = Geometry("other", "test", a1=0.5, a2=-0.2, a3=0.6, a4=0.25, a5=0.15)
 
 Kernel = Callable[..., None]
 
 
-def _render(offsets: PumaOffsets) -> dict[str, Kernel]:
+def _render(offsets: Geometry) -> dict[str, Kernel]:
     kernels = [compile_operation(op) for op in puma_operations(offsets)]
     units = [Unit(ck, ck.kernel) for ck in kernels]
     files = emit(units, EmitContext("pumatest", "paper"), ["python"]).files
@@ -52,7 +52,7 @@ def _render(offsets: PumaOffsets) -> dict[str, Kernel]:
 
 
 @pytest.fixture(scope="module", params=("python", "numba", "c"))
-def kernels(request: pytest.FixtureRequest) -> dict[PumaOffsets, dict[str, Kernel]]:
+def kernels(request: pytest.FixtureRequest) -> dict[Geometry, dict[str, Kernel]]:
     """Per target: the generated kernels (default offsets), and the other offsets'."""
     generated = request.getfixturevalue(f"{request.param}_kernels")
     names = [op.name for op in puma_operations(DEFAULT)]
@@ -98,7 +98,7 @@ def pose_of(m: np.ndarray) -> np.ndarray:
     return np.concatenate([quat_from_matrix(m), m[:, :3, 3]], axis=1)
 
 
-def in_configuration(theta: np.ndarray, config: tuple[float, ...], o: PumaOffsets) -> np.ndarray:
+def in_configuration(theta: np.ndarray, config: tuple[float, ...], o: Geometry) -> np.ndarray:
     """Joint vectors moved into ``config``: the sign of t3 and t5 set, then t2
     turned by 180 degrees where the shoulder sign is wrong (that negates X)."""
     t = theta.copy()
@@ -152,7 +152,7 @@ def test_reference_quaternion_conversion() -> None:
 
 
 @pytest.mark.parametrize("offsets", [DEFAULT, OTHER], ids=["default", "other"])
-def test_forward_chains_match_reference(kernels, offsets: PumaOffsets) -> None:
+def test_forward_chains_match_reference(kernels, offsets: Geometry) -> None:
     theta = random_theta(np.random.default_rng(1))
     ref = puma_fk(theta, offsets)
     (ht,) = run(kernels[offsets]["puma_fk_ht"], (9,), theta)
