@@ -1,8 +1,5 @@
 """spatialgen: verified, costed kernels for rigid-body transforms (see README.md)."""
 
-from importlib.metadata import PackageNotFoundError, version
-
-try:
-    __version__ = version("spatialgen")
-except PackageNotFoundError:  # run from a checkout that is not installed
-    __version__ = "0+unknown"
+# The one place the version is written: pyproject reads it, and the generated package
+# states it, so a build's output does not depend on how spatialgen was installed.
+__version__ = "0.1.0"

@@ -3,7 +3,7 @@
 the checkout's generated/c), loaded with ctypes, behind wrappers that check
 every array before the call.
 
-    lib = load()                         # compiles once per process and flags
+    lib = load()                         # the installed library, or compiled once per process
     out = lib.ht_apply(T, v)             # T (n, 9) or (9,), v (n, 3) or (3,) float64
     lib.qv_compose_f32(A, B, out=out32)  # float32 forms: the _f32 suffix
 
@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import ctypes
 import functools
+import importlib.machinery
 import importlib.resources
 import tempfile
 from collections.abc import Iterable, Sequence
@@ -66,6 +67,20 @@ def generated_c_dir(package: str = PACKAGE) -> Path:
     )
 
 
+def installed_library() -> Path | None:
+    """The batch library a plain install (a wheel) compiled into ``spatialkernels``;
+    None in a checkout or an editable install, which compile their C at run time."""
+    try:
+        root = importlib.resources.files(PACKAGE)
+    except ModuleNotFoundError:
+        return None
+    for suffix in importlib.machinery.EXTENSION_SUFFIXES:
+        path = root / f"_cbatch{suffix}"
+        if isinstance(path, Path) and path.is_file():
+            return path
+    return None
+
+
 def compile_library(
     out_dir: Path, source_dir: Path | None = None, package: str = PACKAGE,
     flags: Sequence[str] = FLAGS, openmp: bool = False, extra_sources: Iterable[Path] = (),
@@ -108,12 +123,12 @@ def _describe(port: Port, dtype: np.dtype) -> str:
 class CBatchKernel:
     """One C batch function, called with numpy arrays; see the module doc."""
 
-    def __init__(self, lib: ctypes.CDLL, op: Operation, dtype: type) -> None:
+    def __init__(self, lib: ctypes.CDLL, op: Operation, dtype: type, prefix: str) -> None:
         self.op = op
         self.dtype = np.dtype(dtype)
         suffix = "_f32" if self.dtype == np.float32 else ""
         self.__name__ = op.name + suffix
-        self.raw = getattr(lib, f"{op.name}_batch{suffix}")
+        self.raw = getattr(lib, f"{prefix}{op.name}_batch{suffix}")
         nports = len(op.inputs) + len(op.outputs)
         self.raw.argtypes = [_c_ssize] + [_c_ptr, _c_ssize] * nports
         self.raw.restype = None
@@ -206,15 +221,18 @@ def _overlap(a: np.ndarray, b: np.ndarray) -> bool:
 
 class BatchLibrary:
     """The batch kernels of one loaded library: ``lib.<kernel>`` (float64) and
-    ``lib.<kernel>_f32`` (float32); ``source`` names where its C came from."""
+    ``lib.<kernel>_f32`` (float32); ``source`` names where its C came from, whose
+    symbols start with ``prefix``."""
 
-    def __init__(self, cdll: ctypes.CDLL, ops: Iterable[Operation], source: str) -> None:
+    def __init__(
+        self, cdll: ctypes.CDLL, ops: Iterable[Operation], source: str, prefix: str
+    ) -> None:
         self.cdll = cdll
         self.source = source
         self.kernels: dict[str, CBatchKernel] = {}
         for op in ops:
             for dtype in (np.float64, np.float32):
-                k = CBatchKernel(self.cdll, op, dtype)
+                k = CBatchKernel(self.cdll, op, dtype, prefix)
                 self.kernels[k.__name__] = k
 
     def __getattr__(self, name: str) -> CBatchKernel:
@@ -241,25 +259,42 @@ def _cached_library(
 
 def load(
     ops: Iterable[Operation] | None = None, source_dir: Path | None = None,
-    package: str = PACKAGE, flags: Sequence[str] = FLAGS, openmp: bool = False,
+    package: str = PACKAGE, flags: Sequence[str] | None = None, openmp: bool = False,
+    prefix: str | None = None,
 ) -> BatchLibrary:  # fmt: skip
-    """Compile (once per process and flags) and load the batch kernels of ``ops``.
-
-    The library is compiled in a temporary folder, removed once it is loaded (or
-    the compile fails).
+    """Load the batch kernels of ``ops``: the library installed with the package
+    (:func:`installed_library`) when nothing else is asked for, with no compiler and
+    nothing written; else compiled (once per process and flags) in a temporary
+    folder, removed once it is loaded (or the compile fails).
 
     Args:
         ops: the operations whose kernels to wrap (default: those of ``spatialgen build``).
         source_dir: the folder of the generated C (default: :func:`generated_c_dir`).
         package: the build's package name, the stem of its C files.
-        flags: the compiler's flags.
+        flags: the compiler's flags (default :data:`FLAGS`; given, the C is compiled).
         openmp: compile the batch loops' OpenMP pragmas.
+        prefix: what the C symbols start with (the build's ``--c-prefix``; default
+            the package's name and ``_``).
 
     Raises:
         UserError: the C sources are missing, there is no C compiler, or the C does not compile.
     """
     if ops is None:
         ops = default_operations().values()
+    symbols = f"{package}_" if prefix is None else prefix
+    installed = installed_library()
+    if installed is not None and (source_dir, package, flags, openmp) == (
+        None,
+        PACKAGE,
+        None,
+        False,
+    ):
+        return BatchLibrary(_installed(installed), ops, str(installed), symbols)
     folder = generated_c_dir(package) if source_dir is None else Path(source_dir)
-    cdll = _cached_library(folder.resolve(), package, tuple(flags), openmp)
-    return BatchLibrary(cdll, ops, str(folder))
+    cdll = _cached_library(folder.resolve(), package, tuple(flags or FLAGS), openmp)
+    return BatchLibrary(cdll, ops, str(folder), symbols)
+
+
+@functools.cache
+def _installed(path: Path) -> ctypes.CDLL:
+    return ctypes.CDLL(str(path))

@@ -88,6 +88,12 @@ def _parser() -> argparse.ArgumentParser:
         default="spatialkernels",
         help="name of the Python package and C files (default: spatialkernels)",
     )
+    b.add_argument("--geometry", default="paper",
+                   help="the Puma's arm: a preset (paper, puma560) or a TOML file "
+                   "(default: paper, Eq. 35)")  # fmt: skip
+    b.add_argument("--c-prefix", default=None,
+                   help="what every exported C symbol starts with, so that the kernels "
+                   "link beside code of your own (default: the package's name and _)")  # fmt: skip
     b.add_argument(
         "--check",
         action="store_true",
@@ -134,6 +140,9 @@ def _parser() -> argparse.ArgumentParser:
         description="Print the paper's figures beside the derived ones.",
     )
     r.add_argument("--format", choices=("markdown", "json"), default="markdown")
+    r.add_argument("--natural", action="store_true",
+                   help="also compile the naive catalogue (every operation written from "
+                   "the definitions) through the rewrite stage and print its section")  # fmt: skip
 
     sub.add_parser(
         "bench", add_help=False, prefix_chars="\0",
@@ -188,6 +197,8 @@ def _build(args: argparse.Namespace) -> int:
         package=args.package,
         spec=args.spec,
         procs=args.procs,
+        c_prefix=args.c_prefix,
+        geometry=args.geometry,
         cases=args.cases,
         seed=args.seed,
     )
@@ -242,6 +253,11 @@ def _report(args: argparse.Namespace) -> int:
         sys.stdout.write(report.report_json(diff))
     else:
         sys.stdout.write(report.render_report(diff))
+    if args.natural:
+        # imported here: the rewrite stage is not part of a build yet (see README)
+        from spatialgen.naive import natural_rows, natural_section
+
+        sys.stdout.write("\n" + natural_section(natural_rows()))
     return 0
 
 

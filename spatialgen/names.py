@@ -76,17 +76,23 @@ def generated_names(op: str) -> tuple[str, ...]:
     return (op, *(op + s for s in SUFFIXES))
 
 
-def check_names(ops: Sequence[Operation], package: str) -> None:
+def check_names(ops: Sequence[Operation], package: str, c_prefix: str | None = None) -> None:
     """Every name a build would write is free, or a one-line UserError names both sides.
 
     Args:
         ops: the operations of the build.
         package: the Python package and C file stem.
+        c_prefix: what every exported C symbol starts with (None: ``<package>_``).
 
     Raises:
         UserError: a name is reserved, or two names of the build would coincide.
     """
     check_package(package)
+    if c_prefix is not None and not (c_prefix == "" or (c_prefix + "x").isidentifier()):
+        raise UserError(
+            f"--c-prefix {c_prefix!r} cannot start a C name: give letters, digits and '_', "
+            "not starting with a digit"
+        )
     owner: dict[str, str] = {}
     for op in ops:
         why = reserved_reason(op.name)

@@ -28,7 +28,9 @@ from spatialgen.cost import CONVENTIONS, PAPER, CostedKernel, costed
 from spatialgen.emit import TARGETS, Emission, EmitContext, Unit, emit
 from spatialgen.emit.base import FLOAT32, FLOAT64
 from spatialgen.errors import UserError
-from spatialgen.ik_costs import ik_component_counts
+from spatialgen.geometry import PAPER as PAPER_ARM
+from spatialgen.geometry import Geometry, load_geometry
+from spatialgen.ik_costs import arm_ik, ik_component_counts
 from spatialgen.ir import Kernel
 from spatialgen.lower import lower
 from spatialgen.names import check_names
@@ -36,7 +38,7 @@ from spatialgen.optimize import optimize
 from spatialgen.output import MARKER, stale, write_folder
 from spatialgen.paper import paper_processors
 from spatialgen.parallel import parallel_figures
-from spatialgen.puma import DEFAULT, puma_operations
+from spatialgen.puma import puma_operations
 from spatialgen.reassociate import reassociate
 from spatialgen.references import REFERENCES, puma_properties
 from spatialgen.report import Cell, PaperDiff, catalogue_listing, render_report
@@ -59,6 +61,8 @@ class BuildConfig:
     package: str = "spatialkernels"
     spec: Path | None = None  # a user spec file instead of the catalogue
     procs: int | None = None  # also schedule every kernel on this many processors
+    c_prefix: str | None = None  # what every C symbol starts with; None: "<package>_"
+    geometry: str = "paper"  # the Puma's arm: a preset (spatialgen.geometry.PRESETS) or TOML
     cases: int = 2000  # random cases per operation in verification
     seed: int = 0  # of the random inputs of verification and simulation
 
@@ -78,11 +82,11 @@ def build(config: BuildConfig) -> Build:
     """Run every stage once; nothing is written (see :func:`write` and :func:`check`)."""
     check_config(config)
     ops = select_operations(config)  # 1
-    check_names(ops, config.package)  # 2
+    check_names(ops, config.package, config.c_prefix)  # 2
     kernels = [compile_operation(op, config.convention) for op in ops]  # 3
     float32 = [compile_operation(op, config.convention, FLOAT32).kernel for op in ops]
     units = schedule_kernels(kernels, float32, config.procs)  # 4
-    ctx = EmitContext(config.package, config.convention)
+    ctx = EmitContext(config.package, config.convention, c_prefix=config.c_prefix)
     emission = emit(units, ctx, config.targets)  # 5
     verified = verify_emission(emission, ops, config)  # 6
     files = dict(emission.files)
@@ -132,11 +136,11 @@ def check_config(config: BuildConfig) -> None:
         raise UserError(f"--cases must be from 1 to {MAX_CASES}, not {config.cases}")
 
 
-def default_operations() -> dict[str, Operation]:
+def default_operations(geometry: Geometry = PAPER_ARM) -> dict[str, Operation]:
     """The catalogue of Secs. 3-4, the square-root-free renormalizations, and the
-    Puma 560 of Sec. 5 (default offsets)."""
+    Puma 560 of Sec. 5 built for ``geometry``."""
     ops = {**CATALOGUE, **CORRECTIONS}
-    ops.update((op.name, op) for op in puma_operations())
+    ops.update((op.name, op) for op in puma_operations(geometry))
     return ops
 
 
@@ -146,7 +150,7 @@ def select_operations(config: BuildConfig) -> list[Operation]:
         available = {op.name: op for op in load_spec_file(config.spec)}
         where = str(config.spec)
     else:
-        available = default_operations()
+        available = default_operations(load_geometry(config.geometry))
         where = "the catalogue"
     if config.ops is None:
         return list(available.values())
@@ -192,14 +196,16 @@ def schedule_kernels(
     return units
 
 
-def references_of(ops: Sequence[Operation]) -> dict[str, Reference]:
+def references_of(
+    ops: Sequence[Operation], geometry: Geometry = PAPER_ARM
+) -> dict[str, Reference]:
     """Each operation's independent reference: its own, or the catalogue's (the Puma's
-    are properties of the default offsets, the ones the build compiles).
+    are properties of the arm the build compiles them for).
 
     Raises:
         UserError: an operation has none (a kernel that is not verified is not written).
     """
-    known: dict[str, Reference] = {**REFERENCES, **puma_properties(DEFAULT)}
+    known: dict[str, Reference] = {**REFERENCES, **puma_properties(geometry)}
     found: dict[str, Reference] = {}
     for op in ops:
         ref = op.reference or known.get(op.name)
@@ -216,7 +222,8 @@ def verify_emission(emission: Emission, ops: Sequence[Operation], config: BuildC
     """Stage 6: put the emitted files in a scratch folder, exactly as they will be
     written, and verify every function in them."""
     with scratch_folder(emission.files) as folder:
-        return verify(folder, emission.entries, {op.name: op for op in ops}, references_of(ops),
+        refs = references_of(ops, load_geometry(config.geometry))
+        return verify(folder, emission.entries, {op.name: op for op in ops}, refs,
                       config.package, config.cases, config.seed)  # fmt: skip
 
 
@@ -236,7 +243,9 @@ def paper_diff(
     known = {(s.kernel_name, s.P): s for s in schedules}
     figures = parallel_figures({n: ck.kernel for n, ck in catalogue.items()}, CATALOGUE, known)
     puma = ik_component_counts(lambda op: compile_operation(op).paper)
-    return PaperDiff(catalogue, figures, puma, variants_of(kernels))
+    arms = [arm_ik(g, compile_operation, schedule_kernel)
+            for g in (PAPER_ARM, load_geometry("puma560"))]  # fmt: skip
+    return PaperDiff(catalogue, figures, puma, variants_of(kernels), arms)
 
 
 def variants_of(kernels: Mapping[str, CostedKernel]) -> list[tuple[CostedKernel, CostedKernel]]:

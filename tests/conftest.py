@@ -46,7 +46,7 @@ def numba_kernels() -> KernelTable:
 @pytest.fixture(scope="session")
 def c_kernels(tmp_path_factory: pytest.TempPathFactory) -> KernelTable:
     lib = load_c([GENERATED / "c" / f"{PACKAGE}.c"], PACKAGE)
-    return {name: c_kernel(lib, name, op) for name, op in OPERATIONS.items()}
+    return {name: c_kernel(lib, f"{PACKAGE}_{name}", op) for name, op in OPERATIONS.items()}
 
 
 @pytest.fixture(params=TARGETS)

@@ -134,13 +134,13 @@ def test_c_batch_body_is_the_counted_scalar_body() -> None:
     funcs = _c_functions((GENERATED / "c" / "spatialkernels.c").read_text())
     funcs.update(_c_functions((GENERATED / "c" / "spatialkernels_batch.c").read_text()))
     for name, op in OPS.items():
-        scalar = funcs[name]
-        batch = funcs[f"{name}_batch"]
+        scalar = funcs[f"spatialkernels_{name}"]
+        batch = funcs[f"spatialkernels_{name}_batch"]
         nports = len(op.inputs) + len(op.outputs)
         start = next(i for i, line in enumerate(batch) if line.startswith("for ("))
         body = batch[start + 1 + nports : -1]
         assert body == scalar, name
-        f32 = [re.sub(r"\bfloat\b", "double", s) for s in funcs[f"{name}_f32"]]
+        f32 = [re.sub(r"\bfloat\b", "double", s) for s in funcs[f"spatialkernels_{name}_f32"]]
         assert len(f32) == len(scalar), name
         assert [s.split(" = ")[0] for s in f32] == [s.split(" = ")[0] for s in scalar], name
 
@@ -263,8 +263,9 @@ def test_numba_gufuncs_reject_bad_arrays_naming_the_layout(nb) -> None:  # noqa:
         nb.ht_from_qv(np.ones((3, 6)))
     with pytest.raises(ValueError):  # numpy: the loop dimensions do not broadcast
         nb.ht_apply(T, v[:5])
-    with pytest.raises(TypeError):  # float64 does not safely cast to float32
-        nb.ht_apply_f32(T, v)
+    with pytest.raises(TypeError, match="ht_apply"):  # no loop for complex numbers
+        nb.ht_apply(T.astype(complex), v)
+    assert nb.ht_apply_f32(T, v).dtype == np.float32  # computes in float32 from float64
     with pytest.raises(ValueError):
         nb.ht_apply(T, v, out=np.empty((8, 4)))
     with pytest.raises(AttributeError):

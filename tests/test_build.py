@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import numpy as np
@@ -109,9 +110,9 @@ def test_every_written_function_is_verified(tmp_path: Path) -> None:
     [
         ("python/spatialkernels/python.py", "def dot(", "python scalar"),
         ("python/spatialkernels/batch.py", "def _dot_f32(", "numba gufunc"),
-        ("c/spatialkernels_batch.c", "void dot_batch_f32(", "c batch"),
-        ("c/spatialkernels_batch.c", "void dot_f32(", "c scalar"),
-        ("c/spatialkernels.c", "void dot(", "c scalar"),
+        ("c/spatialkernels_batch.c", "void spatialkernels_dot_batch_f32(", "c batch"),
+        ("c/spatialkernels_batch.c", "void spatialkernels_dot_f32(", "c scalar"),
+        ("c/spatialkernels.c", "void spatialkernels_dot(", "c scalar"),
     ],
 )
 def test_a_wrong_form_fails_verification_naming_it(
@@ -295,21 +296,33 @@ def test_a_failing_spec_is_one_line_and_writes_nothing(
 
 
 def test_ctrl_c_during_a_build_is_exit_130_and_writes_nothing(tmp_path: Path) -> None:
-    spec = write_spec(tmp_path / "ops.py")
+    """Ctrl-C while the build verifies (the reference announces itself, then waits):
+    one line, exit 130, nothing written."""
+    marker = tmp_path / "verifying"
+    spec = tmp_path / "ops.py"
+    spec.write_text(
+        "import pathlib, time\n"
+        "from spatialgen.spec import Vec3, operation\n"
+        "def ref(v):\n"
+        f"    pathlib.Path({str(marker)!r}).write_text('')\n"
+        "    time.sleep(60)\n"
+        "    return v * 2\n"
+        "@operation(reference=ref)\ndef twice(v: Vec3) -> Vec3:\n    return v * 2\n"
+    )
     out = tmp_path / "o"
     proc = subprocess.Popen([sys.executable, "-m", "spatialgen.cli", "build", "--spec", str(spec),
                              "--out", str(out)], stderr=subprocess.PIPE, text=True)  # fmt: skip
-    import time
-
-    time.sleep(2.0)  # inside lowering or verification
+    deadline = time.monotonic() + 300
+    while not marker.exists():
+        assert proc.poll() is None, proc.communicate()[1]
+        assert time.monotonic() < deadline, "the build never reached verification"
+        time.sleep(0.1)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
-    if proc.returncode == 0:  # pragma: no cover - the build beat the signal
-        pytest.skip("the build finished before the interrupt")
     assert proc.returncode == 130, err
-    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
     assert not out.exists()
-    assert [p.name for p in tmp_path.iterdir()] == ["ops.py"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ops.py", "verifying"]
 
 
 @pytest.mark.parametrize(

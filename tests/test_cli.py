@@ -83,8 +83,8 @@ def test_subset_of_ops_and_targets(tmp_path: Path) -> None:
     files = snapshot(out)
     assert "c/spatialkernels.c" in files and "python/spatialkernels/python.py" not in files
     source = files["c/spatialkernels.c"].decode()
-    assert "void qv_apply(" in source and "void ht_apply(" in source
-    assert "void qv_compose(" not in source
+    assert "void spatialkernels_qv_apply(" in source and "void spatialkernels_ht_apply(" in source
+    assert "void spatialkernels_qv_compose(" not in source
 
 
 @pytest.mark.parametrize(
@@ -258,7 +258,7 @@ def test_build_schedules_on_the_papers_and_the_given_processors(tmp_path: Path) 
     assert names == ["ht_from_qv_p3.json", "ht_from_qv_p3.txt", "qv_apply_p3.json",
                      "qv_apply_p3.txt", "qv_apply_p9.json", "qv_apply_p9.txt"]  # fmt: skip
     assert "def qv_apply_p9(" in (out / "python/spatialkernels/scheduled.py").read_text()
-    assert "void qv_apply_p3(" in (out / "c/spatialkernels_scheduled.c").read_text()
+    assert "void spatialkernels_qv_apply_p3(" in (out / "c/spatialkernels_scheduled.c").read_text()
     assert run("build", "--out", str(out), "--procs", "0").returncode == 2
 
 

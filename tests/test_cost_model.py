@@ -29,6 +29,7 @@ from spatialgen.schedule import Schedule, optimal_schedule, validate
 from spatialgen.spec import Operation, Scalar, Vec, Vec3, operation
 
 C_DIR = Path(__file__).resolve().parents[1] / "generated" / "c"
+C_PREFIX = "spatialkernels_"  # every exported C symbol carries the package's prefix
 
 
 def paper(op: Operation) -> Counts:
@@ -390,7 +391,7 @@ def c_functions() -> dict[str, list[str]]:
     """The statements of each function of the generated C, by name, in file order."""
     text = (C_DIR / "spatialkernels.c").read_text()
     return {
-        name: [line.strip() for line in body.splitlines() if line.strip()]
+        name.removeprefix(C_PREFIX): [line.strip() for line in body.splitlines() if line.strip()]
         for name, body in _FUNCTION.findall(text)
     }
 
@@ -427,7 +428,7 @@ def stated_costs() -> dict[str, dict[str, int]]:
     for comment, name in _DECLARATION.findall(text):
         m = _STATED.search(comment)
         assert m, f"{name}: the header states no paper-convention cost"
-        out[name] = parse_summary(m.group(1))
+        out[name.removeprefix(C_PREFIX)] = parse_summary(m.group(1))
     return out
 
 

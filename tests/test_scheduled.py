@@ -111,7 +111,7 @@ def loaded(built: Path) -> dict[str, Callable[[str], Callable[..., None]]]:
     lib = load_c([built / "c" / f"{PACKAGE}_scheduled.c"], f"{PACKAGE}_scheduled")
 
     def c(name: str) -> Callable[..., None]:
-        return c_kernel(lib, name, CATALOGUE[name.rsplit("_p", 1)[0]])
+        return c_kernel(lib, f"{PACKAGE}_{name}", CATALOGUE[name.rsplit("_p", 1)[0]])
 
     return {
         "python": lambda name: getattr(python, name),
@@ -208,7 +208,7 @@ def test_statements_follow_the_schedule(name: str, files: dict[str, str]) -> Non
         for rel, start, end in (
             (f"python/{PACKAGE}/scheduled.py", f"def {fn}(", "def "),
             (f"python/{PACKAGE}/scheduled_numba.py", f"def {fn}(", "@_jit"),
-            (f"c/{PACKAGE}_scheduled.c", f"void {fn}(", "}"),
+            (f"c/{PACKAGE}_scheduled.c", f"void {PACKAGE}_{fn}(", "}"),
         ):
             got = _blocks(_function(files[rel], start, end))
             assert got == _expected(s), f"{fn} in {rel}"

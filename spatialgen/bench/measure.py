@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from spatialgen import cbatch
 from spatialgen.bench.baselines import HAND, baselines
 from spatialgen.bench.harness import Harness
 from spatialgen.samples import sample_inputs
@@ -97,8 +98,9 @@ def measure_kernel(
     suffix = "_f32" if dtype == np.float32 else ""
     nread = sum(a.nbytes for a in ins)
     nwrite = sum(a.nbytes for a in outs)
+    symbol = f"{cbatch.PACKAGE}_{op.name}_batch{suffix}"
     timers: dict[str, Callable[[int], float]] = {
-        "C": harness.batch_timer(f"{op.name}_batch{suffix}", [*ins, *outs], len(ins)),
+        "C": harness.batch_timer(symbol, [*ins, *outs], len(ins)),
         "floor": harness.floor_timer(nread, nwrite),
         "store floor": harness.floor_timer(nread, nwrite, stores=True),
     }

@@ -13,11 +13,12 @@ lines; they hold no logic.
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import resources
 
 import jinja2
 
+import spatialgen
 from spatialgen.cost import CostedKernel
 from spatialgen.emit.body import Assign, Body, Comment, Store
 from spatialgen.ir import BOOLEAN, Input, Instr, Op, Operand, Temp
@@ -34,6 +35,15 @@ class EmitContext:
 
     package: str  # Python package and C file stem, e.g. "spatialkernels"
     convention: str  # name of the cost convention the kernels were optimized for
+    # What every exported C symbol starts with, so that the kernels link beside a
+    # user's own quat_mul; None: the package's name and "_" (spatialkernels_quat_mul).
+    c_prefix: str | None = None
+    # the generated package's __version__: spatialgen's, a source (no timestamp: output is pure)
+    version: str = field(default_factory=lambda: spatialgen.__version__)
+
+    def c_symbol(self, name: str) -> str:
+        """The exported C name of the function ``name``."""
+        return (f"{self.package}_" if self.c_prefix is None else self.c_prefix) + name
 
 
 @dataclass(frozen=True)

@@ -7,6 +7,9 @@
                                           compiler can vectorize and OpenMP can split
     c/<package>_scheduled.h, .c           k_p<P>: the kernel in the order of a schedule
 
+Every exported name carries the build's C prefix (``ctx.c_symbol``; by default the
+package's name: ``spatialkernels_qv_apply``), so the kernels link beside other code.
+
 Inputs are ``const double *<PKG>_RESTRICT``, outputs ``double *<PKG>_RESTRICT`` (so an
 output must not alias an input; the header's macro spells ``restrict`` in C and
 ``__restrict`` in C++), no allocation, one ``const`` local per instruction.
@@ -17,10 +20,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from spatialgen.emit import base
 from spatialgen.emit.base import (
     ARITHMETIC,
-    FLOAT32,
-    FLOAT64,
     EmitContext,
     Emitted,
     OpTable,
@@ -78,7 +80,7 @@ def _params(k: Kernel, restrict: str, real: str = "double") -> str:
 
 
 def _batch(
-    k: Kernel, real: str, suffix: str, restrict: str, omp_min: str, body: list[str]
+    k: Kernel, name: str, real: str, restrict: str, omp_min: str, body: list[str]
 ) -> FunctionView:
     """``<name>_batch<suffix>(n, X, X_stride, ...)``: the scalar body in a loop whose
     index rebinds each port name to its element."""
@@ -107,7 +109,6 @@ def _batch(
         "an input).",
         "Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.",
     ]
-    name = k.name + BATCH_SUFFIX + suffix
     return FunctionView(name, ", ".join(params), doc, [*loop, *(f"    {s}" for s in body), "}"])
 
 
@@ -137,12 +138,15 @@ class CTarget:
             k, doc = ck.kernel, [_escape_comment(x) for x in doc_lines(ck, ctx)]
             body64 = statements(sequential(k), printer, _syntax("double"))
             body32 = statements(sequential(u.float32), printer32, _syntax("float"))
-            add("scalar", u, FunctionView(k.name, _params(k, restrict), doc, body64), FLOAT64)
-            f32 = f"{k.name} in float: the same operations, float literals and float functions."
-            add("batch", u, FunctionView(k.name + F32_SUFFIX, _params(k, restrict, "float"),
-                                         [f32], body32), FLOAT32, "scalar")  # fmt: skip
-            add("batch", u, _batch(k, "double", "", restrict, omp_min, body64), FLOAT64)
-            add("batch", u, _batch(k, "float", F32_SUFFIX, restrict, omp_min, body32), FLOAT32)
+            name = ctx.c_symbol(k.name)
+            add("scalar", u, FunctionView(name, _params(k, restrict), doc, body64), base.FLOAT64)
+            f32 = f"{name} in float: the same operations, float literals and float functions."
+            add("batch", u, FunctionView(name + F32_SUFFIX, _params(k, restrict, "float"),
+                                         [f32], body32), base.FLOAT32, "scalar")  # fmt: skip
+            batch = name + BATCH_SUFFIX
+            add("batch", u, _batch(k, batch, "double", restrict, omp_min, body64), base.FLOAT64)
+            add("batch", u, _batch(k, batch + F32_SUFFIX, "float", restrict, omp_min, body32),
+                base.FLOAT32)  # fmt: skip
             for s in u.schedules:
                 body = scheduled(k, s)
                 head = [
@@ -150,14 +154,15 @@ class CTarget:
                     f"({s.profile.name} latencies; Funda & Paul 1988, Sec. 4.3).",
                     "",
                 ]
-                view = FunctionView(body.name, _params(k, restrict), head + doc,
+                view = FunctionView(ctx.c_symbol(body.name), _params(k, restrict), head + doc,
                                     statements(body, printer, _syntax("double")))  # fmt: skip
-                add("scheduled", u, view, FLOAT64, procs=s.P)
+                add("scheduled", u, view, base.FLOAT64, procs=s.P)
         files = {}
         for form, stem in stems.items():
             layout: dict[str, object] = {
                 "package": ctx.package, "stem": stem, "restrict": restrict,
                 "guard": f"{stem.upper()}_H", "omp_min": omp_min, "kernels": functions[form],
+                "prefix": ctx.c_symbol(""),
             }  # fmt: skip
             header = "kernels" if form == "scalar" else form
             source = "batch" if form == "batch" else "source"

@@ -47,6 +47,9 @@ from spatialgen.emit.body import Body, scheduled, sequential
 from spatialgen.emit.unit import Emission, Unit
 from spatialgen.ir import Kernel, Op
 
+# The kernels poses.py converts with: it is written when the build has them.
+POSE_KERNELS = {"qv_from_mat34", "ht_from_mat34", "qv_to_mat34", "ht_to_mat34"}
+
 PYTHON_SYNTAX = Syntax(assign="{lhs} = {rhs}", comment="#", end="", real="", boolean="")
 
 
@@ -190,8 +193,12 @@ class PythonTarget:
                 "#",
                 names=[u.name for u in units],
                 package=ctx.package,
+                version=ctx.version,
             ),  # fmt: skip
+            f"{root}/py.typed": "",  # PEP 561: the package states its own types
         }
+        if self.numba and {u.name for u in units} >= POSE_KERNELS:
+            files[f"{root}/poses.py"] = _runtime_copy("poses")
         if self.numba:
             views = [_gufunc_view(u, ctx) for u in units]
             files[f"{root}/batch.py"] = render_template(
@@ -220,7 +227,8 @@ def _schedule_doc(k: Kernel, procs: int, cycles: int, profile: str) -> list[str]
 
 
 def _runtime_copy(module: str) -> str:
-    """The runtime module ``spatialgen/runtime/<module>.py``, as the package's ``_<module>.py``."""
+    """The runtime module ``spatialgen/runtime/<module>.py``, copied into the package
+    (as ``_<module>.py``, or ``poses.py``, the one users import)."""
     text = resources.files("spatialgen.runtime").joinpath(f"{module}.py").read_text("utf-8")
     return (
         f"# Copied by spatialgen from spatialgen/runtime/{module}.py.\n"
