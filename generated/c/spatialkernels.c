@@ -5,7 +5,7 @@
 
 #include <math.h>
 
-void ht_apply(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_ht_apply(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out)
 {
     const double _t0 = T[0] * v[1];
     const double _t1 = T[3] * v[2];
@@ -39,7 +39,7 @@ void ht_apply(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERN
     out[2] = _t26;
 }
 
-void ht_compose(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT U, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_ht_compose(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT U, double *SPATIALKERNELS_RESTRICT out)
 {
     const double _t0 = T[1] * T[5];
     const double _t1 = T[2] * T[4];
@@ -109,7 +109,7 @@ void ht_compose(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKE
     out[8] = _t56;
 }
 
-void ht_inverse(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_ht_inverse(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out)
 {
     const double _t0 = T[2] * T[3];
     const double _t1 = T[0] * T[5];
@@ -149,7 +149,7 @@ void ht_inverse(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_
     out[8] = _t26;
 }
 
-void ht_normalize(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_ht_normalize(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out)
 {
     const double _t0 = T[0] * T[4];
     const double _t1 = T[1] * T[3];
@@ -210,7 +210,7 @@ void ht_normalize(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNEL
     out[8] = T[8];
 }
 
-void ht_apply_normalized(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_ht_apply_normalized(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out)
 {
     const double _t0 = T[0] * T[4];
     const double _t1 = T[1] * T[3];
@@ -292,7 +292,7 @@ void ht_apply_normalized(const double *SPATIALKERNELS_RESTRICT T, const double *
     out[2] = _t74;
 }
 
-void ht_compose_normalized(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT U, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_ht_compose_normalized(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT U, double *SPATIALKERNELS_RESTRICT out)
 {
     const double _t0 = T[2] * T[3];
     const double _t1 = T[0] * T[5];
@@ -410,7 +410,7 @@ void ht_compose_normalized(const double *SPATIALKERNELS_RESTRICT T, const double
     out[8] = _t104;
 }
 
-void ht_inverse_normalized(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_ht_inverse_normalized(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out)
 {
     const double _t0 = T[2] * T[3];
     const double _t1 = T[0] * T[5];
@@ -498,7 +498,7 @@ void ht_inverse_normalized(const double *SPATIALKERNELS_RESTRICT T, double *SPAT
     out[8] = _t74;
 }
 
-void quat_rotate(const double *SPATIALKERNELS_RESTRICT q, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_quat_rotate(const double *SPATIALKERNELS_RESTRICT q, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out)
 {
     const double _t0 = q[3] * v[1];
     const double _t1 = q[2] * v[2];
@@ -541,7 +541,7 @@ void quat_rotate(const double *SPATIALKERNELS_RESTRICT q, const double *SPATIALK
     out[2] = _t35;
 }
 
-void quat_mul(const double *SPATIALKERNELS_RESTRICT q, const double *SPATIALKERNELS_RESTRICT r, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_quat_mul(const double *SPATIALKERNELS_RESTRICT q, const double *SPATIALKERNELS_RESTRICT r, double *SPATIALKERNELS_RESTRICT out)
 {
     const double _t0 = q[0] * r[0];
     const double _t1 = q[1] * r[1];
@@ -577,7 +577,7 @@ void quat_mul(const double *SPATIALKERNELS_RESTRICT q, const double *SPATIALKERN
     out[3] = _t27;
 }
 
-void quat_normalize(const double *SPATIALKERNELS_RESTRICT q, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_quat_normalize(const double *SPATIALKERNELS_RESTRICT q, double *SPATIALKERNELS_RESTRICT out)
 {
     const double _t0 = q[0] * q[0];
     const double _t1 = q[1] * q[1];
@@ -597,7 +597,7 @@ void quat_normalize(const double *SPATIALKERNELS_RESTRICT q, double *SPATIALKERN
     out[3] = _t11;
 }
 
-void qv_apply(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_qv_apply(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out)
 {
     const double _t0 = T[3] * v[1];
     const double _t1 = T[2] * v[2];
@@ -643,7 +643,7 @@ void qv_apply(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERN
     out[2] = _t38;
 }
 
-void qv_compose(const double *SPATIALKERNELS_RESTRICT A, const double *SPATIALKERNELS_RESTRICT B, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_qv_compose(const double *SPATIALKERNELS_RESTRICT A, const double *SPATIALKERNELS_RESTRICT B, double *SPATIALKERNELS_RESTRICT out)
 {
     const double _t0 = A[0] * B[0];
     const double _t1 = A[1] * B[1];
@@ -721,7 +721,7 @@ void qv_compose(const double *SPATIALKERNELS_RESTRICT A, const double *SPATIALKE
     out[6] = _t66;
 }
 
-void qv_inverse(const double *SPATIALKERNELS_RESTRICT A, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_qv_inverse(const double *SPATIALKERNELS_RESTRICT A, double *SPATIALKERNELS_RESTRICT out)
 {
     const double _t0 = A[3] * A[5];
     const double _t1 = A[2] * A[6];
@@ -771,7 +771,7 @@ void qv_inverse(const double *SPATIALKERNELS_RESTRICT A, double *SPATIALKERNELS_
     out[6] = _t35;
 }
 
-void qv_apply_normalized(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_qv_apply_normalized(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out)
 {
     const double _t0 = T[0] * T[0];
     const double _t1 = T[1] * T[1];
@@ -829,7 +829,7 @@ void qv_apply_normalized(const double *SPATIALKERNELS_RESTRICT T, const double *
     out[2] = _t50;
 }
 
-void qv_compose_normalized(const double *SPATIALKERNELS_RESTRICT A, const double *SPATIALKERNELS_RESTRICT B, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_qv_compose_normalized(const double *SPATIALKERNELS_RESTRICT A, const double *SPATIALKERNELS_RESTRICT B, double *SPATIALKERNELS_RESTRICT out)
 {
     const double _t0 = A[0] * B[0];
     const double _t1 = A[1] * B[1];
@@ -919,7 +919,7 @@ void qv_compose_normalized(const double *SPATIALKERNELS_RESTRICT A, const double
     out[6] = _t78;
 }
 
-void qv_inverse_normalized(const double *SPATIALKERNELS_RESTRICT A, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_qv_inverse_normalized(const double *SPATIALKERNELS_RESTRICT A, double *SPATIALKERNELS_RESTRICT out)
 {
     const double _t0 = A[0] * A[0];
     const double _t1 = A[1] * A[1];
@@ -981,7 +981,7 @@ void qv_inverse_normalized(const double *SPATIALKERNELS_RESTRICT A, double *SPAT
     out[6] = _t47;
 }
 
-void ht_normalize_scaled(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_ht_normalize_scaled(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out)
 {
     const double _t0 = fabs(T[0]);
     const double _t1 = fabs(T[1]);
@@ -1082,7 +1082,7 @@ void ht_normalize_scaled(const double *SPATIALKERNELS_RESTRICT T, double *SPATIA
     out[8] = T[8];
 }
 
-void ht_apply_normalized_scaled(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_ht_apply_normalized_scaled(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out)
 {
     const double _t0 = fabs(T[0]);
     const double _t1 = fabs(T[1]);
@@ -1203,7 +1203,7 @@ void ht_apply_normalized_scaled(const double *SPATIALKERNELS_RESTRICT T, const d
     out[2] = _t113;
 }
 
-void ht_compose_normalized_scaled(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT U, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_ht_compose_normalized_scaled(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT U, double *SPATIALKERNELS_RESTRICT out)
 {
     const double _t0 = T[1] * T[5];
     const double _t1 = T[2] * T[4];
@@ -1361,7 +1361,7 @@ void ht_compose_normalized_scaled(const double *SPATIALKERNELS_RESTRICT T, const
     out[8] = _t143;
 }
 
-void ht_inverse_normalized_scaled(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_ht_inverse_normalized_scaled(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out)
 {
     const double _t0 = fabs(T[0]);
     const double _t1 = fabs(T[1]);
@@ -1488,7 +1488,7 @@ void ht_inverse_normalized_scaled(const double *SPATIALKERNELS_RESTRICT T, doubl
     out[8] = _t113;
 }
 
-void quat_normalize_scaled(const double *SPATIALKERNELS_RESTRICT q, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_quat_normalize_scaled(const double *SPATIALKERNELS_RESTRICT q, double *SPATIALKERNELS_RESTRICT out)
 {
     const double _t0 = fabs(q[0]);
     const double _t1 = fabs(q[1]);
@@ -1519,7 +1519,7 @@ void quat_normalize_scaled(const double *SPATIALKERNELS_RESTRICT q, double *SPAT
     out[3] = _t22;
 }
 
-void qv_apply_normalized_scaled(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_qv_apply_normalized_scaled(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out)
 {
     const double _t0 = fabs(T[0]);
     const double _t1 = fabs(T[1]);
@@ -1588,15 +1588,15 @@ void qv_apply_normalized_scaled(const double *SPATIALKERNELS_RESTRICT T, const d
     out[2] = _t61;
 }
 
-void qv_compose_normalized_scaled(const double *SPATIALKERNELS_RESTRICT A, const double *SPATIALKERNELS_RESTRICT B, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_qv_compose_normalized_scaled(const double *SPATIALKERNELS_RESTRICT A, const double *SPATIALKERNELS_RESTRICT B, double *SPATIALKERNELS_RESTRICT out)
 {
-    const double _t0 = A[1] * B[1];
-    const double _t1 = A[2] * B[2];
-    const double _t2 = A[3] * B[3];
-    const double _t3 = A[0] * B[0];
-    const double _t4 = _t2 + _t0;
-    const double _t5 = _t1 - _t3;
-    const double _t6 = _t4 + _t5;
+    const double _t0 = A[0] * B[0];
+    const double _t1 = A[1] * B[1];
+    const double _t2 = A[2] * B[2];
+    const double _t3 = A[3] * B[3];
+    const double _t4 = _t0 - _t1;
+    const double _t5 = _t2 + _t3;
+    const double _t6 = _t4 - _t5;
     const double _t7 = fabs(_t6);
     const double _t8 = A[0] * B[1];
     const double _t9 = A[1] * B[0];
@@ -1680,8 +1680,7 @@ void qv_compose_normalized_scaled(const double *SPATIALKERNELS_RESTRICT A, const
     const double _t87 = _t86 + _t83;
     const double _t88 = _t84 - _t85;
     const double _t89 = _t87 + _t88;
-    const double _t90 = -_t47;
-    out[0] = _t90;
+    out[0] = _t47;
     out[1] = _t48;
     out[2] = _t49;
     out[3] = _t50;
@@ -1690,7 +1689,7 @@ void qv_compose_normalized_scaled(const double *SPATIALKERNELS_RESTRICT A, const
     out[6] = _t89;
 }
 
-void qv_inverse_normalized_scaled(const double *SPATIALKERNELS_RESTRICT A, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_qv_inverse_normalized_scaled(const double *SPATIALKERNELS_RESTRICT A, double *SPATIALKERNELS_RESTRICT out)
 {
     const double _t0 = fabs(A[0]);
     const double _t1 = fabs(A[1]);
@@ -1763,7 +1762,7 @@ void qv_inverse_normalized_scaled(const double *SPATIALKERNELS_RESTRICT A, doubl
     out[6] = _t58;
 }
 
-void ht_from_axis_angle(const double *SPATIALKERNELS_RESTRICT k, const double *SPATIALKERNELS_RESTRICT theta, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_ht_from_axis_angle(const double *SPATIALKERNELS_RESTRICT k, const double *SPATIALKERNELS_RESTRICT theta, double *SPATIALKERNELS_RESTRICT out)
 {
     const double _t0 = cos(theta[0]);
     const double _t1 = 1.0 - _t0;
@@ -1797,7 +1796,7 @@ void ht_from_axis_angle(const double *SPATIALKERNELS_RESTRICT k, const double *S
     out[8] = 0.0;
 }
 
-void quat_from_axis_angle(const double *SPATIALKERNELS_RESTRICT k, const double *SPATIALKERNELS_RESTRICT theta, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_quat_from_axis_angle(const double *SPATIALKERNELS_RESTRICT k, const double *SPATIALKERNELS_RESTRICT theta, double *SPATIALKERNELS_RESTRICT out)
 {
     const double _t0 = 0.5 * theta[0];
     const double _t1 = cos(_t0);
@@ -1811,7 +1810,7 @@ void quat_from_axis_angle(const double *SPATIALKERNELS_RESTRICT k, const double 
     out[3] = _t5;
 }
 
-void ht_from_qv(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_ht_from_qv(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out)
 {
     const double _t0 = T[0] * T[3];
     const double _t1 = T[1] * T[2];
@@ -1849,7 +1848,7 @@ void ht_from_qv(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_
     out[8] = T[6];
 }
 
-void qv_from_ht(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_qv_from_ht(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out)
 {
     const double _t0 = T[2] * T[4];
     const double _t1 = T[1] * T[5];
@@ -1932,7 +1931,7 @@ void qv_from_ht(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_
     out[6] = T[8];
 }
 
-void ht_to_mat34(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_ht_to_mat34(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out)
 {
     const double _t0 = T[1] * T[5];
     const double _t1 = T[2] * T[4];
@@ -1957,7 +1956,7 @@ void ht_to_mat34(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS
     out[11] = T[8];
 }
 
-void ht_from_mat34(const double *SPATIALKERNELS_RESTRICT M, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_ht_from_mat34(const double *SPATIALKERNELS_RESTRICT M, double *SPATIALKERNELS_RESTRICT out)
 {
     out[0] = M[1];
     out[1] = M[5];
@@ -1970,7 +1969,7 @@ void ht_from_mat34(const double *SPATIALKERNELS_RESTRICT M, double *SPATIALKERNE
     out[8] = M[11];
 }
 
-void qv_to_mat34(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_qv_to_mat34(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out)
 {
     const double _t0 = T[2] * T[2];
     const double _t1 = T[3] * T[3];
@@ -2017,7 +2016,7 @@ void qv_to_mat34(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS
     out[11] = T[6];
 }
 
-void qv_from_mat34(const double *SPATIALKERNELS_RESTRICT M, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_qv_from_mat34(const double *SPATIALKERNELS_RESTRICT M, double *SPATIALKERNELS_RESTRICT out)
 {
     const double _t0 = M[0] - M[10];
     const double _t1 = M[5] + _t0;
@@ -2088,7 +2087,7 @@ void qv_from_mat34(const double *SPATIALKERNELS_RESTRICT M, double *SPATIALKERNE
     out[6] = M[11];
 }
 
-void quat_normalize_first_order(const double *SPATIALKERNELS_RESTRICT q, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_quat_normalize_first_order(const double *SPATIALKERNELS_RESTRICT q, double *SPATIALKERNELS_RESTRICT out)
 {
     const double _t0 = q[0] * q[0];
     const double _t1 = q[1] * q[1];
@@ -2112,7 +2111,7 @@ void quat_normalize_first_order(const double *SPATIALKERNELS_RESTRICT q, double 
     out[3] = _t15;
 }
 
-void ht_normalize_first_order(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_ht_normalize_first_order(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out)
 {
     const double _t0 = T[0] * T[0];
     const double _t1 = T[1] * T[1];
@@ -2172,7 +2171,7 @@ void ht_normalize_first_order(const double *SPATIALKERNELS_RESTRICT T, double *S
     out[8] = T[8];
 }
 
-void puma_fk_ht(const double *SPATIALKERNELS_RESTRICT theta, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_puma_fk_ht(const double *SPATIALKERNELS_RESTRICT theta, double *SPATIALKERNELS_RESTRICT out)
 {
     const double _t0 = cos(theta[2]);
     const double _t1 = cos(theta[3]);
@@ -2260,97 +2259,97 @@ void puma_fk_ht(const double *SPATIALKERNELS_RESTRICT theta, double *SPATIALKERN
     out[8] = _t74;
 }
 
-void puma_fk_qv(const double *SPATIALKERNELS_RESTRICT theta, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_puma_fk_qv(const double *SPATIALKERNELS_RESTRICT theta, double *SPATIALKERNELS_RESTRICT out)
 {
     const double _t0 = 0.5 * theta[0];
     const double _t1 = cos(_t0);
-    const double _t2 = 0.5 * theta[2];
+    const double _t2 = 0.5 * theta[1];
     const double _t3 = cos(_t2);
-    const double _t4 = 0.5 * theta[5];
-    const double _t5 = sin(_t4);
+    const double _t4 = 0.5 * theta[2];
+    const double _t5 = cos(_t4);
     const double _t6 = 0.5 * theta[3];
-    const double _t7 = sin(_t6);
-    const double _t8 = _t5 * _t7;
-    const double _t9 = 0.5 * theta[4];
-    const double _t10 = cos(_t9);
-    const double _t11 = _t10 * _t8;
-    const double _t12 = cos(_t6);
-    const double _t13 = cos(_t4);
-    const double _t14 = _t12 * _t13;
-    const double _t15 = _t10 * _t14;
-    const double _t16 = _t15 - _t11;
-    const double _t17 = _t3 * _t16;
-    const double _t18 = sin(_t9);
-    const double _t19 = _t18 * _t8;
-    const double _t20 = _t18 * _t14;
-    const double _t21 = _t19 + _t20;
-    const double _t22 = sin(_t2);
-    const double _t23 = _t22 * _t21;
-    const double _t24 = _t17 - _t23;
-    const double _t25 = 0.5 * theta[1];
-    const double _t26 = cos(_t25);
-    const double _t27 = _t26 * _t24;
-    const double _t28 = sin(_t25);
-    const double _t29 = _t3 * _t21;
-    const double _t30 = _t22 * _t16;
-    const double _t31 = _t29 + _t30;
-    const double _t32 = _t28 * _t31;
-    const double _t33 = _t27 - _t32;
-    const double _t34 = _t1 * _t33;
-    const double _t35 = sin(_t0);
-    const double _t36 = _t7 * _t13;
-    const double _t37 = _t10 * _t36;
-    const double _t38 = _t5 * _t12;
-    const double _t39 = _t10 * _t38;
-    const double _t40 = _t37 + _t39;
-    const double _t41 = _t3 * _t40;
-    const double _t42 = _t18 * _t36;
-    const double _t43 = _t18 * _t38;
-    const double _t44 = _t43 - _t42;
-    const double _t45 = _t22 * _t44;
+    const double _t7 = cos(_t6);
+    const double _t8 = 0.5 * theta[4];
+    const double _t9 = cos(_t8);
+    const double _t10 = 0.5 * theta[5];
+    const double _t11 = cos(_t10);
+    const double _t12 = _t9 * _t11;
+    const double _t13 = _t7 * _t12;
+    const double _t14 = sin(_t6);
+    const double _t15 = sin(_t10);
+    const double _t16 = _t9 * _t15;
+    const double _t17 = _t14 * _t16;
+    const double _t18 = _t13 - _t17;
+    const double _t19 = _t5 * _t18;
+    const double _t20 = sin(_t4);
+    const double _t21 = sin(_t8);
+    const double _t22 = _t11 * _t21;
+    const double _t23 = _t7 * _t22;
+    const double _t24 = _t15 * _t21;
+    const double _t25 = _t14 * _t24;
+    const double _t26 = _t23 + _t25;
+    const double _t27 = _t20 * _t26;
+    const double _t28 = _t19 - _t27;
+    const double _t29 = _t3 * _t28;
+    const double _t30 = sin(_t2);
+    const double _t31 = _t5 * _t26;
+    const double _t32 = _t20 * _t18;
+    const double _t33 = _t31 + _t32;
+    const double _t34 = _t30 * _t33;
+    const double _t35 = _t29 - _t34;
+    const double _t36 = _t1 * _t35;
+    const double _t37 = sin(_t0);
+    const double _t38 = _t7 * _t16;
+    const double _t39 = _t14 * _t12;
+    const double _t40 = _t38 + _t39;
+    const double _t41 = _t5 * _t40;
+    const double _t42 = _t7 * _t24;
+    const double _t43 = _t14 * _t22;
+    const double _t44 = _t42 - _t43;
+    const double _t45 = _t20 * _t44;
     const double _t46 = _t41 - _t45;
-    const double _t47 = _t26 * _t46;
-    const double _t48 = _t3 * _t44;
-    const double _t49 = _t22 * _t40;
+    const double _t47 = _t3 * _t46;
+    const double _t48 = _t5 * _t44;
+    const double _t49 = _t20 * _t40;
     const double _t50 = _t48 + _t49;
-    const double _t51 = _t28 * _t50;
+    const double _t51 = _t30 * _t50;
     const double _t52 = _t47 - _t51;
-    const double _t53 = _t35 * _t52;
-    const double _t54 = _t34 - _t53;
-    const double _t55 = _t28 * _t46;
-    const double _t56 = _t26 * _t50;
+    const double _t53 = _t37 * _t52;
+    const double _t54 = _t36 - _t53;
+    const double _t55 = _t30 * _t46;
+    const double _t56 = _t3 * _t50;
     const double _t57 = _t55 + _t56;
     const double _t58 = _t1 * _t57;
-    const double _t59 = _t28 * _t24;
-    const double _t60 = _t26 * _t31;
+    const double _t59 = _t30 * _t28;
+    const double _t60 = _t3 * _t33;
     const double _t61 = _t59 + _t60;
-    const double _t62 = _t35 * _t61;
+    const double _t62 = _t37 * _t61;
     const double _t63 = _t58 - _t62;
     const double _t64 = _t1 * _t61;
-    const double _t65 = _t35 * _t57;
+    const double _t65 = _t37 * _t57;
     const double _t66 = _t64 + _t65;
     const double _t67 = _t1 * _t52;
-    const double _t68 = _t35 * _t33;
+    const double _t68 = _t37 * _t35;
     const double _t69 = _t67 + _t68;
-    const double _t70 = _t28 * _t28;
-    const double _t71 = 1.73228 * _t3;
-    const double _t72 = _t22 * _t71;
+    const double _t70 = _t30 * _t30;
+    const double _t71 = 1.73228 * _t5;
+    const double _t72 = _t20 * _t71;
     const double _t73 = _t70 * _t72;
-    const double _t74 = _t1 * _t35;
+    const double _t74 = _t1 * _t37;
     const double _t75 = 0.29818 * _t74;
-    const double _t76 = _t35 * _t35;
-    const double _t77 = 0.86614 * _t22;
-    const double _t78 = _t22 * _t77;
+    const double _t76 = _t37 * _t37;
+    const double _t77 = 0.86614 * _t20;
+    const double _t78 = _t20 * _t77;
     const double _t79 = 0.86487 - _t78;
-    const double _t80 = _t26 * _t28;
+    const double _t80 = _t3 * _t30;
     const double _t81 = _t80 * _t79;
     const double _t82 = 2.0 * _t73;
     const double _t83 = 4.0 * _t81;
     const double _t84 = _t72 - _t82;
     const double _t85 = _t83 + _t84;
     const double _t86 = _t76 * _t85;
-    const double _t87 = 0.86614 * _t22;
-    const double _t88 = _t3 * _t87;
+    const double _t87 = 0.86614 * _t20;
+    const double _t88 = _t5 * _t87;
     const double _t89 = 2.0 * _t81;
     const double _t90 = _t88 - _t75;
     const double _t91 = _t90 - _t73;
@@ -2375,7 +2374,7 @@ void puma_fk_qv(const double *SPATIALKERNELS_RESTRICT theta, double *SPATIALKERN
     out[6] = _t103;
 }
 
-void puma_ik(const double *SPATIALKERNELS_RESTRICT pose, const double *SPATIALKERNELS_RESTRICT config, double *SPATIALKERNELS_RESTRICT theta, double *SPATIALKERNELS_RESTRICT flags)
+void spatialkernels_puma_ik(const double *SPATIALKERNELS_RESTRICT pose, const double *SPATIALKERNELS_RESTRICT config, double *SPATIALKERNELS_RESTRICT theta, double *SPATIALKERNELS_RESTRICT flags)
 {
     const double _t0 = pose[4] * pose[4];
     const double _t1 = pose[5] * pose[5];

@@ -3,6 +3,7 @@
 // spatialkernels.h: spatial kernels in C99, libm only, no allocation; usable from C++.
 // Layouts: HT [ox oy oz ax ay az px py pz] (n = o x a recovered), QV [s x y z px py pz],
 // quaternions scalar first [s x y z], Mat34 [R | p] row-major. Outputs must not alias inputs.
+// Every function is named spatialkernels_<kernel>, so that it links beside code of its own.
 #ifndef SPATIALKERNELS_H
 #define SPATIALKERNELS_H
 
@@ -32,7 +33,7 @@ extern "C" {
  *     v: Vec3, 3 values [x, y, z]
  *     out: Vec3, 3 values [x, y, z] (written)
  */
-void ht_apply(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_ht_apply(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out);
 
 /*
  * Compose two homogeneous transforms: ``T U`` (U applied first).
@@ -45,7 +46,7 @@ void ht_apply(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERN
  *     U: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
  *     out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
  */
-void ht_compose(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT U, double *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_ht_compose(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT U, double *SPATIALKERNELS_RESTRICT out);
 
 /*
  * Invert a homogeneous transform: ``[R^T | -R^T p]``.
@@ -57,7 +58,7 @@ void ht_compose(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKE
  *     T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
  *     out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
  */
-void ht_inverse(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_ht_inverse(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out);
 
 /*
  * Renormalize the rotation of a homogeneous transform by the paper's five steps:
@@ -71,7 +72,7 @@ void ht_inverse(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_
  *     T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
  *     out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
  */
-void ht_normalize(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_ht_normalize(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out);
 
 /*
  * ``ht_apply`` after renormalizing the operator T (five-step procedure).
@@ -84,7 +85,7 @@ void ht_normalize(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNEL
  *     v: Vec3, 3 values [x, y, z]
  *     out: Vec3, 3 values [x, y, z] (written)
  */
-void ht_apply_normalized(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_ht_apply_normalized(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out);
 
 /*
  * ``ht_compose`` whose result is renormalized (five-step procedure), so a chain
@@ -98,7 +99,7 @@ void ht_apply_normalized(const double *SPATIALKERNELS_RESTRICT T, const double *
  *     U: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
  *     out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
  */
-void ht_compose_normalized(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT U, double *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_ht_compose_normalized(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT U, double *SPATIALKERNELS_RESTRICT out);
 
 /*
  * ``ht_inverse`` of the renormalized operator T (five-step procedure).
@@ -110,7 +111,7 @@ void ht_compose_normalized(const double *SPATIALKERNELS_RESTRICT T, const double
  *     T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
  *     out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
  */
-void ht_inverse_normalized(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_ht_inverse_normalized(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out);
 
 /*
  * Rotate a vector by a unit quaternion: ``v + 2s(u x v) + 2u x (u x v)``.
@@ -123,7 +124,7 @@ void ht_inverse_normalized(const double *SPATIALKERNELS_RESTRICT T, double *SPAT
  *     v: Vec3, 3 values [x, y, z]
  *     out: Vec3, 3 values [x, y, z] (written)
  */
-void quat_rotate(const double *SPATIALKERNELS_RESTRICT q, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_quat_rotate(const double *SPATIALKERNELS_RESTRICT q, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out);
 
 /*
  * Hamilton product ``q * r``: ``[s s' - u.u', s u' + s' u + u x u']``.
@@ -136,7 +137,7 @@ void quat_rotate(const double *SPATIALKERNELS_RESTRICT q, const double *SPATIALK
  *     r: Quat, 4 values [s, x, y, z]
  *     out: Quat, 4 values [s, x, y, z] (written)
  */
-void quat_mul(const double *SPATIALKERNELS_RESTRICT q, const double *SPATIALKERNELS_RESTRICT r, double *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_quat_mul(const double *SPATIALKERNELS_RESTRICT q, const double *SPATIALKERNELS_RESTRICT r, double *SPATIALKERNELS_RESTRICT out);
 
 /*
  * ``q / |q|``: four divisions by one square root.
@@ -148,7 +149,7 @@ void quat_mul(const double *SPATIALKERNELS_RESTRICT q, const double *SPATIALKERN
  *     q: Quat, 4 values [s, x, y, z]
  *     out: Quat, 4 values [s, x, y, z] (written)
  */
-void quat_normalize(const double *SPATIALKERNELS_RESTRICT q, double *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_quat_normalize(const double *SPATIALKERNELS_RESTRICT q, double *SPATIALKERNELS_RESTRICT out);
 
 /*
  * Transform a point by a quaternion/vector pair: ``q v q^-1 + p``.
@@ -161,7 +162,7 @@ void quat_normalize(const double *SPATIALKERNELS_RESTRICT q, double *SPATIALKERN
  *     v: Vec3, 3 values [x, y, z]
  *     out: Vec3, 3 values [x, y, z] (written)
  */
-void qv_apply(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_qv_apply(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out);
 
 /*
  * Compose two quaternion/vector pairs: ``(q q', q p' q^-1 + p)`` (B applied first).
@@ -174,7 +175,7 @@ void qv_apply(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERN
  *     B: QV, 7 values [s, x, y, z, px, py, pz]
  *     out: QV, 7 values [s, x, y, z, px, py, pz] (written)
  */
-void qv_compose(const double *SPATIALKERNELS_RESTRICT A, const double *SPATIALKERNELS_RESTRICT B, double *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_qv_compose(const double *SPATIALKERNELS_RESTRICT A, const double *SPATIALKERNELS_RESTRICT B, double *SPATIALKERNELS_RESTRICT out);
 
 /*
  * Invert a quaternion/vector pair: ``(q^-1, -q^-1 p q)``, q a unit quaternion.
@@ -186,7 +187,7 @@ void qv_compose(const double *SPATIALKERNELS_RESTRICT A, const double *SPATIALKE
  *     A: QV, 7 values [s, x, y, z, px, py, pz]
  *     out: QV, 7 values [s, x, y, z, px, py, pz] (written)
  */
-void qv_inverse(const double *SPATIALKERNELS_RESTRICT A, double *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_qv_inverse(const double *SPATIALKERNELS_RESTRICT A, double *SPATIALKERNELS_RESTRICT out);
 
 /*
  * ``qv_apply`` after normalizing the operator's quaternion, Eq. (33).
@@ -199,7 +200,7 @@ void qv_inverse(const double *SPATIALKERNELS_RESTRICT A, double *SPATIALKERNELS_
  *     v: Vec3, 3 values [x, y, z]
  *     out: Vec3, 3 values [x, y, z] (written)
  */
-void qv_apply_normalized(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_qv_apply_normalized(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out);
 
 /*
  * ``qv_compose`` whose result quaternion is normalized, Eq. (33), so a chain
@@ -213,7 +214,7 @@ void qv_apply_normalized(const double *SPATIALKERNELS_RESTRICT T, const double *
  *     B: QV, 7 values [s, x, y, z, px, py, pz]
  *     out: QV, 7 values [s, x, y, z, px, py, pz] (written)
  */
-void qv_compose_normalized(const double *SPATIALKERNELS_RESTRICT A, const double *SPATIALKERNELS_RESTRICT B, double *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_qv_compose_normalized(const double *SPATIALKERNELS_RESTRICT A, const double *SPATIALKERNELS_RESTRICT B, double *SPATIALKERNELS_RESTRICT out);
 
 /*
  * ``qv_inverse`` of the operator with its quaternion normalized, Eq. (33).
@@ -225,7 +226,7 @@ void qv_compose_normalized(const double *SPATIALKERNELS_RESTRICT A, const double
  *     A: QV, 7 values [s, x, y, z, px, py, pz]
  *     out: QV, 7 values [s, x, y, z, px, py, pz] (written)
  */
-void qv_inverse_normalized(const double *SPATIALKERNELS_RESTRICT A, double *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_qv_inverse_normalized(const double *SPATIALKERNELS_RESTRICT A, double *SPATIALKERNELS_RESTRICT out);
 
 /*
  * Renormalize the rotation of a homogeneous transform by the paper's five steps:
@@ -252,7 +253,7 @@ void qv_inverse_normalized(const double *SPATIALKERNELS_RESTRICT A, double *SPAT
  *     T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
  *     out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
  */
-void ht_normalize_scaled(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_ht_normalize_scaled(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out);
 
 /*
  * ``ht_apply`` after renormalizing the operator T (five-step procedure).
@@ -278,7 +279,7 @@ void ht_normalize_scaled(const double *SPATIALKERNELS_RESTRICT T, double *SPATIA
  *     v: Vec3, 3 values [x, y, z]
  *     out: Vec3, 3 values [x, y, z] (written)
  */
-void ht_apply_normalized_scaled(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_ht_apply_normalized_scaled(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out);
 
 /*
  * ``ht_compose`` whose result is renormalized (five-step procedure), so a chain
@@ -305,7 +306,7 @@ void ht_apply_normalized_scaled(const double *SPATIALKERNELS_RESTRICT T, const d
  *     U: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
  *     out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
  */
-void ht_compose_normalized_scaled(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT U, double *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_ht_compose_normalized_scaled(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT U, double *SPATIALKERNELS_RESTRICT out);
 
 /*
  * ``ht_inverse`` of the renormalized operator T (five-step procedure).
@@ -330,7 +331,7 @@ void ht_compose_normalized_scaled(const double *SPATIALKERNELS_RESTRICT T, const
  *     T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
  *     out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
  */
-void ht_inverse_normalized_scaled(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_ht_inverse_normalized_scaled(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out);
 
 /*
  * ``q / |q|``: four divisions by one square root.
@@ -348,7 +349,7 @@ void ht_inverse_normalized_scaled(const double *SPATIALKERNELS_RESTRICT T, doubl
  *     q: Quat, 4 values [s, x, y, z]
  *     out: Quat, 4 values [s, x, y, z] (written)
  */
-void quat_normalize_scaled(const double *SPATIALKERNELS_RESTRICT q, double *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_quat_normalize_scaled(const double *SPATIALKERNELS_RESTRICT q, double *SPATIALKERNELS_RESTRICT out);
 
 /*
  * ``qv_apply`` after normalizing the operator's quaternion, Eq. (33).
@@ -367,7 +368,7 @@ void quat_normalize_scaled(const double *SPATIALKERNELS_RESTRICT q, double *SPAT
  *     v: Vec3, 3 values [x, y, z]
  *     out: Vec3, 3 values [x, y, z] (written)
  */
-void qv_apply_normalized_scaled(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_qv_apply_normalized_scaled(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out);
 
 /*
  * ``qv_compose`` whose result quaternion is normalized, Eq. (33), so a chain
@@ -387,7 +388,7 @@ void qv_apply_normalized_scaled(const double *SPATIALKERNELS_RESTRICT T, const d
  *     B: QV, 7 values [s, x, y, z, px, py, pz]
  *     out: QV, 7 values [s, x, y, z, px, py, pz] (written)
  */
-void qv_compose_normalized_scaled(const double *SPATIALKERNELS_RESTRICT A, const double *SPATIALKERNELS_RESTRICT B, double *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_qv_compose_normalized_scaled(const double *SPATIALKERNELS_RESTRICT A, const double *SPATIALKERNELS_RESTRICT B, double *SPATIALKERNELS_RESTRICT out);
 
 /*
  * ``qv_inverse`` of the operator with its quaternion normalized, Eq. (33).
@@ -405,7 +406,7 @@ void qv_compose_normalized_scaled(const double *SPATIALKERNELS_RESTRICT A, const
  *     A: QV, 7 values [s, x, y, z, px, py, pz]
  *     out: QV, 7 values [s, x, y, z, px, py, pz] (written)
  */
-void qv_inverse_normalized_scaled(const double *SPATIALKERNELS_RESTRICT A, double *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_qv_inverse_normalized_scaled(const double *SPATIALKERNELS_RESTRICT A, double *SPATIALKERNELS_RESTRICT out);
 
 /*
  * The transform ``Rot(k, theta)`` of Eq. (15), no translation; k a unit axis.
@@ -419,7 +420,7 @@ void qv_inverse_normalized_scaled(const double *SPATIALKERNELS_RESTRICT A, doubl
  *     theta: Scalar, 1 values [value]
  *     out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
  */
-void ht_from_axis_angle(const double *SPATIALKERNELS_RESTRICT k, const double *SPATIALKERNELS_RESTRICT theta, double *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_ht_from_axis_angle(const double *SPATIALKERNELS_RESTRICT k, const double *SPATIALKERNELS_RESTRICT theta, double *SPATIALKERNELS_RESTRICT out);
 
 /*
  * The unit quaternion ``[cos(theta/2), k sin(theta/2)]``; k a unit axis.
@@ -432,7 +433,7 @@ void ht_from_axis_angle(const double *SPATIALKERNELS_RESTRICT k, const double *S
  *     theta: Scalar, 1 values [value]
  *     out: Quat, 4 values [s, x, y, z] (written)
  */
-void quat_from_axis_angle(const double *SPATIALKERNELS_RESTRICT k, const double *SPATIALKERNELS_RESTRICT theta, double *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_quat_from_axis_angle(const double *SPATIALKERNELS_RESTRICT k, const double *SPATIALKERNELS_RESTRICT theta, double *SPATIALKERNELS_RESTRICT out);
 
 /*
  * The homogeneous transform of a quaternion/vector pair (q a unit quaternion):
@@ -445,7 +446,7 @@ void quat_from_axis_angle(const double *SPATIALKERNELS_RESTRICT k, const double 
  *     T: QV, 7 values [s, x, y, z, px, py, pz]
  *     out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
  */
-void ht_from_qv(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_ht_from_qv(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out);
 
 /*
  * The quaternion/vector pair of a homogeneous transform, by Shepperd's method
@@ -459,7 +460,7 @@ void ht_from_qv(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_
  *     T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
  *     out: QV, 7 values [s, x, y, z, px, py, pz] (written)
  */
-void qv_from_ht(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_qv_from_ht(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out);
 
 /*
  * The full 3x4 ``[R | p]`` of a stored transform (recovers n = o x a).
@@ -471,7 +472,7 @@ void qv_from_ht(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_
  *     T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
  *     out: Mat34, 12 values [R00, R01, R02, px, R10, R11, R12, py, R20, R21, R22, pz] (written)
  */
-void ht_to_mat34(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_ht_to_mat34(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out);
 
 /*
  * The stored form (o, a, p) of a full ``[R | p]``: drops n.
@@ -483,7 +484,7 @@ void ht_to_mat34(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS
  *     M: Mat34, 12 values [R00, R01, R02, px, R10, R11, R12, py, R20, R21, R22, pz]
  *     out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
  */
-void ht_from_mat34(const double *SPATIALKERNELS_RESTRICT M, double *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_ht_from_mat34(const double *SPATIALKERNELS_RESTRICT M, double *SPATIALKERNELS_RESTRICT out);
 
 /*
  * The full 3x4 ``[R | p]`` of a quaternion/vector pair (q a unit quaternion).
@@ -495,7 +496,7 @@ void ht_from_mat34(const double *SPATIALKERNELS_RESTRICT M, double *SPATIALKERNE
  *     T: QV, 7 values [s, x, y, z, px, py, pz]
  *     out: Mat34, 12 values [R00, R01, R02, px, R10, R11, R12, py, R20, R21, R22, pz] (written)
  */
-void qv_to_mat34(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_qv_to_mat34(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out);
 
 /*
  * The quaternion/vector pair of a full ``[R | p]`` by Shepperd's method; robust
@@ -508,7 +509,7 @@ void qv_to_mat34(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS
  *     M: Mat34, 12 values [R00, R01, R02, px, R10, R11, R12, py, R20, R21, R22, pz]
  *     out: QV, 7 values [s, x, y, z, px, py, pz] (written)
  */
-void qv_from_mat34(const double *SPATIALKERNELS_RESTRICT M, double *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_qv_from_mat34(const double *SPATIALKERNELS_RESTRICT M, double *SPATIALKERNELS_RESTRICT out);
 
 /*
  * ``q (3 - |q|^2) / 2``: one Newton step toward ``q / |q|``, no square root.
@@ -520,7 +521,7 @@ void qv_from_mat34(const double *SPATIALKERNELS_RESTRICT M, double *SPATIALKERNE
  *     q: Quat, 4 values [s, x, y, z]
  *     out: Quat, 4 values [s, x, y, z] (written)
  */
-void quat_normalize_first_order(const double *SPATIALKERNELS_RESTRICT q, double *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_quat_normalize_first_order(const double *SPATIALKERNELS_RESTRICT q, double *SPATIALKERNELS_RESTRICT out);
 
 /*
  * One Newton-Schulz step toward the orthonormal pair nearest to (o, a):
@@ -534,7 +535,7 @@ void quat_normalize_first_order(const double *SPATIALKERNELS_RESTRICT q, double 
  *     T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
  *     out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
  */
-void ht_normalize_first_order(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_ht_normalize_first_order(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out);
 
 /*
  * Puma 560 forward kinematics, Eq. (35), as a product of stored homogeneous
@@ -548,7 +549,7 @@ void ht_normalize_first_order(const double *SPATIALKERNELS_RESTRICT T, double *S
  *     theta: Vec6, 6 values [v0 .. v5]
  *     out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
  */
-void puma_fk_ht(const double *SPATIALKERNELS_RESTRICT theta, double *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_puma_fk_ht(const double *SPATIALKERNELS_RESTRICT theta, double *SPATIALKERNELS_RESTRICT out);
 
 /*
  * Puma 560 forward kinematics, Eq. (35), as a product of quaternion/vector
@@ -562,7 +563,7 @@ void puma_fk_ht(const double *SPATIALKERNELS_RESTRICT theta, double *SPATIALKERN
  *     theta: Vec6, 6 values [v0 .. v5]
  *     out: QV, 7 values [s, x, y, z, px, py, pz] (written)
  */
-void puma_fk_qv(const double *SPATIALKERNELS_RESTRICT theta, double *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_puma_fk_qv(const double *SPATIALKERNELS_RESTRICT theta, double *SPATIALKERNELS_RESTRICT out);
 
 /*
  * Puma 560 inverse kinematics: the joint angles of a wrist pose.
@@ -604,7 +605,7 @@ void puma_fk_qv(const double *SPATIALKERNELS_RESTRICT theta, double *SPATIALKERN
  *     theta: Vec6, 6 values [v0 .. v5] (written)
  *     flags: Vec2, 2 values [v0 .. v1] (written)
  */
-void puma_ik(const double *SPATIALKERNELS_RESTRICT pose, const double *SPATIALKERNELS_RESTRICT config, double *SPATIALKERNELS_RESTRICT theta, double *SPATIALKERNELS_RESTRICT flags);
+void spatialkernels_puma_ik(const double *SPATIALKERNELS_RESTRICT pose, const double *SPATIALKERNELS_RESTRICT config, double *SPATIALKERNELS_RESTRICT theta, double *SPATIALKERNELS_RESTRICT flags);
 
 #ifdef __cplusplus
 }

@@ -10,7 +10,7 @@
 #define SPATIALKERNELS_OMP_MIN_N 16384
 #endif
 
-void ht_apply_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT v, float *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_ht_apply_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT v, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = T[0] * v[1];
     const float _t1 = T[3] * v[2];
@@ -44,7 +44,7 @@ void ht_apply_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKE
     out[2] = _t26;
 }
 
-void ht_apply_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_ht_apply_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -86,7 +86,7 @@ void ht_apply_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, p
     }
 }
 
-void ht_apply_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_ht_apply_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -128,7 +128,7 @@ void ht_apply_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base
     }
 }
 
-void ht_compose_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT U, float *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_ht_compose_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT U, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = T[1] * T[5];
     const float _t1 = T[2] * T[4];
@@ -198,7 +198,7 @@ void ht_compose_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIAL
     out[8] = _t56;
 }
 
-void ht_compose_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT U_base, ptrdiff_t U_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_ht_compose_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT U_base, ptrdiff_t U_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -276,7 +276,7 @@ void ht_compose_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base,
     }
 }
 
-void ht_compose_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT U_base, ptrdiff_t U_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_ht_compose_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT U_base, ptrdiff_t U_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -354,7 +354,7 @@ void ht_compose_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_ba
     }
 }
 
-void ht_inverse_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_ht_inverse_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = T[2] * T[3];
     const float _t1 = T[0] * T[5];
@@ -394,7 +394,7 @@ void ht_inverse_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNEL
     out[8] = _t26;
 }
 
-void ht_inverse_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_ht_inverse_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -441,7 +441,7 @@ void ht_inverse_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base,
     }
 }
 
-void ht_inverse_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_ht_inverse_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -488,7 +488,7 @@ void ht_inverse_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_ba
     }
 }
 
-void ht_normalize_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_ht_normalize_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = T[0] * T[4];
     const float _t1 = T[1] * T[3];
@@ -549,7 +549,7 @@ void ht_normalize_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERN
     out[8] = T[8];
 }
 
-void ht_normalize_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_ht_normalize_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -617,7 +617,7 @@ void ht_normalize_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_bas
     }
 }
 
-void ht_normalize_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_ht_normalize_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -685,7 +685,7 @@ void ht_normalize_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_
     }
 }
 
-void ht_apply_normalized_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT v, float *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_ht_apply_normalized_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT v, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = T[0] * T[4];
     const float _t1 = T[1] * T[3];
@@ -767,7 +767,7 @@ void ht_apply_normalized_f32(const float *SPATIALKERNELS_RESTRICT T, const float
     out[2] = _t74;
 }
 
-void ht_apply_normalized_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_ht_apply_normalized_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -857,7 +857,7 @@ void ht_apply_normalized_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRIC
     }
 }
 
-void ht_apply_normalized_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_ht_apply_normalized_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -947,7 +947,7 @@ void ht_apply_normalized_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_REST
     }
 }
 
-void ht_compose_normalized_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT U, float *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_ht_compose_normalized_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT U, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = T[2] * T[3];
     const float _t1 = T[0] * T[5];
@@ -1065,7 +1065,7 @@ void ht_compose_normalized_f32(const float *SPATIALKERNELS_RESTRICT T, const flo
     out[8] = _t104;
 }
 
-void ht_compose_normalized_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT U_base, ptrdiff_t U_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_ht_compose_normalized_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT U_base, ptrdiff_t U_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -1191,7 +1191,7 @@ void ht_compose_normalized_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTR
     }
 }
 
-void ht_compose_normalized_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT U_base, ptrdiff_t U_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_ht_compose_normalized_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT U_base, ptrdiff_t U_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -1317,7 +1317,7 @@ void ht_compose_normalized_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RE
     }
 }
 
-void ht_inverse_normalized_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_ht_inverse_normalized_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = T[2] * T[3];
     const float _t1 = T[0] * T[5];
@@ -1405,7 +1405,7 @@ void ht_inverse_normalized_f32(const float *SPATIALKERNELS_RESTRICT T, float *SP
     out[8] = _t74;
 }
 
-void ht_inverse_normalized_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_ht_inverse_normalized_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -1500,7 +1500,7 @@ void ht_inverse_normalized_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTR
     }
 }
 
-void ht_inverse_normalized_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_ht_inverse_normalized_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -1595,7 +1595,7 @@ void ht_inverse_normalized_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RE
     }
 }
 
-void quat_rotate_f32(const float *SPATIALKERNELS_RESTRICT q, const float *SPATIALKERNELS_RESTRICT v, float *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_quat_rotate_f32(const float *SPATIALKERNELS_RESTRICT q, const float *SPATIALKERNELS_RESTRICT v, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = q[3] * v[1];
     const float _t1 = q[2] * v[2];
@@ -1638,7 +1638,7 @@ void quat_rotate_f32(const float *SPATIALKERNELS_RESTRICT q, const float *SPATIA
     out[2] = _t35;
 }
 
-void quat_rotate_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, const double *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_quat_rotate_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, const double *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -1689,7 +1689,7 @@ void quat_rotate_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT q_base
     }
 }
 
-void quat_rotate_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, const float *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_quat_rotate_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, const float *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -1740,7 +1740,7 @@ void quat_rotate_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT q_b
     }
 }
 
-void quat_mul_f32(const float *SPATIALKERNELS_RESTRICT q, const float *SPATIALKERNELS_RESTRICT r, float *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_quat_mul_f32(const float *SPATIALKERNELS_RESTRICT q, const float *SPATIALKERNELS_RESTRICT r, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = q[0] * r[0];
     const float _t1 = q[1] * r[1];
@@ -1776,7 +1776,7 @@ void quat_mul_f32(const float *SPATIALKERNELS_RESTRICT q, const float *SPATIALKE
     out[3] = _t27;
 }
 
-void quat_mul_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, const double *SPATIALKERNELS_RESTRICT r_base, ptrdiff_t r_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_quat_mul_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, const double *SPATIALKERNELS_RESTRICT r_base, ptrdiff_t r_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -1820,7 +1820,7 @@ void quat_mul_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT q_base, p
     }
 }
 
-void quat_mul_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, const float *SPATIALKERNELS_RESTRICT r_base, ptrdiff_t r_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_quat_mul_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, const float *SPATIALKERNELS_RESTRICT r_base, ptrdiff_t r_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -1864,7 +1864,7 @@ void quat_mul_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT q_base
     }
 }
 
-void quat_normalize_f32(const float *SPATIALKERNELS_RESTRICT q, float *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_quat_normalize_f32(const float *SPATIALKERNELS_RESTRICT q, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = q[0] * q[0];
     const float _t1 = q[1] * q[1];
@@ -1884,7 +1884,7 @@ void quat_normalize_f32(const float *SPATIALKERNELS_RESTRICT q, float *SPATIALKE
     out[3] = _t11;
 }
 
-void quat_normalize_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_quat_normalize_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -1911,7 +1911,7 @@ void quat_normalize_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT q_b
     }
 }
 
-void quat_normalize_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_quat_normalize_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -1938,7 +1938,7 @@ void quat_normalize_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT 
     }
 }
 
-void qv_apply_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT v, float *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_qv_apply_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT v, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = T[3] * v[1];
     const float _t1 = T[2] * v[2];
@@ -1984,7 +1984,7 @@ void qv_apply_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKE
     out[2] = _t38;
 }
 
-void qv_apply_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_qv_apply_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -2038,7 +2038,7 @@ void qv_apply_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, p
     }
 }
 
-void qv_apply_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_qv_apply_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -2092,7 +2092,7 @@ void qv_apply_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base
     }
 }
 
-void qv_compose_f32(const float *SPATIALKERNELS_RESTRICT A, const float *SPATIALKERNELS_RESTRICT B, float *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_qv_compose_f32(const float *SPATIALKERNELS_RESTRICT A, const float *SPATIALKERNELS_RESTRICT B, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = A[0] * B[0];
     const float _t1 = A[1] * B[1];
@@ -2170,7 +2170,7 @@ void qv_compose_f32(const float *SPATIALKERNELS_RESTRICT A, const float *SPATIAL
     out[6] = _t66;
 }
 
-void qv_compose_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, const double *SPATIALKERNELS_RESTRICT B_base, ptrdiff_t B_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_qv_compose_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, const double *SPATIALKERNELS_RESTRICT B_base, ptrdiff_t B_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -2256,7 +2256,7 @@ void qv_compose_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT A_base,
     }
 }
 
-void qv_compose_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, const float *SPATIALKERNELS_RESTRICT B_base, ptrdiff_t B_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_qv_compose_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, const float *SPATIALKERNELS_RESTRICT B_base, ptrdiff_t B_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -2342,7 +2342,7 @@ void qv_compose_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT A_ba
     }
 }
 
-void qv_inverse_f32(const float *SPATIALKERNELS_RESTRICT A, float *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_qv_inverse_f32(const float *SPATIALKERNELS_RESTRICT A, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = A[3] * A[5];
     const float _t1 = A[2] * A[6];
@@ -2392,7 +2392,7 @@ void qv_inverse_f32(const float *SPATIALKERNELS_RESTRICT A, float *SPATIALKERNEL
     out[6] = _t35;
 }
 
-void qv_inverse_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_qv_inverse_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -2449,7 +2449,7 @@ void qv_inverse_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT A_base,
     }
 }
 
-void qv_inverse_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_qv_inverse_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -2506,7 +2506,7 @@ void qv_inverse_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT A_ba
     }
 }
 
-void qv_apply_normalized_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT v, float *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_qv_apply_normalized_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT v, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = T[0] * T[0];
     const float _t1 = T[1] * T[1];
@@ -2564,7 +2564,7 @@ void qv_apply_normalized_f32(const float *SPATIALKERNELS_RESTRICT T, const float
     out[2] = _t50;
 }
 
-void qv_apply_normalized_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_qv_apply_normalized_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -2630,7 +2630,7 @@ void qv_apply_normalized_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRIC
     }
 }
 
-void qv_apply_normalized_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_qv_apply_normalized_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -2696,7 +2696,7 @@ void qv_apply_normalized_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_REST
     }
 }
 
-void qv_compose_normalized_f32(const float *SPATIALKERNELS_RESTRICT A, const float *SPATIALKERNELS_RESTRICT B, float *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_qv_compose_normalized_f32(const float *SPATIALKERNELS_RESTRICT A, const float *SPATIALKERNELS_RESTRICT B, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = A[0] * B[0];
     const float _t1 = A[1] * B[1];
@@ -2786,7 +2786,7 @@ void qv_compose_normalized_f32(const float *SPATIALKERNELS_RESTRICT A, const flo
     out[6] = _t78;
 }
 
-void qv_compose_normalized_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, const double *SPATIALKERNELS_RESTRICT B_base, ptrdiff_t B_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_qv_compose_normalized_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, const double *SPATIALKERNELS_RESTRICT B_base, ptrdiff_t B_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -2884,7 +2884,7 @@ void qv_compose_normalized_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTR
     }
 }
 
-void qv_compose_normalized_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, const float *SPATIALKERNELS_RESTRICT B_base, ptrdiff_t B_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_qv_compose_normalized_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, const float *SPATIALKERNELS_RESTRICT B_base, ptrdiff_t B_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -2982,7 +2982,7 @@ void qv_compose_normalized_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RE
     }
 }
 
-void qv_inverse_normalized_f32(const float *SPATIALKERNELS_RESTRICT A, float *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_qv_inverse_normalized_f32(const float *SPATIALKERNELS_RESTRICT A, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = A[0] * A[0];
     const float _t1 = A[1] * A[1];
@@ -3044,7 +3044,7 @@ void qv_inverse_normalized_f32(const float *SPATIALKERNELS_RESTRICT A, float *SP
     out[6] = _t47;
 }
 
-void qv_inverse_normalized_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_qv_inverse_normalized_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -3113,7 +3113,7 @@ void qv_inverse_normalized_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTR
     }
 }
 
-void qv_inverse_normalized_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_qv_inverse_normalized_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -3182,7 +3182,7 @@ void qv_inverse_normalized_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RE
     }
 }
 
-void ht_normalize_scaled_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_ht_normalize_scaled_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = fabsf(T[0]);
     const float _t1 = fabsf(T[1]);
@@ -3283,7 +3283,7 @@ void ht_normalize_scaled_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPAT
     out[8] = T[8];
 }
 
-void ht_normalize_scaled_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_ht_normalize_scaled_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -3391,7 +3391,7 @@ void ht_normalize_scaled_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRIC
     }
 }
 
-void ht_normalize_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_ht_normalize_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -3499,7 +3499,7 @@ void ht_normalize_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_REST
     }
 }
 
-void ht_apply_normalized_scaled_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT v, float *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_ht_apply_normalized_scaled_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT v, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = fabsf(T[0]);
     const float _t1 = fabsf(T[1]);
@@ -3620,7 +3620,7 @@ void ht_apply_normalized_scaled_f32(const float *SPATIALKERNELS_RESTRICT T, cons
     out[2] = _t113;
 }
 
-void ht_apply_normalized_scaled_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_ht_apply_normalized_scaled_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -3749,7 +3749,7 @@ void ht_apply_normalized_scaled_batch(ptrdiff_t n, const double *SPATIALKERNELS_
     }
 }
 
-void ht_apply_normalized_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_ht_apply_normalized_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -3878,7 +3878,7 @@ void ht_apply_normalized_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKERNE
     }
 }
 
-void ht_compose_normalized_scaled_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT U, float *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_ht_compose_normalized_scaled_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT U, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = T[1] * T[5];
     const float _t1 = T[2] * T[4];
@@ -4036,7 +4036,7 @@ void ht_compose_normalized_scaled_f32(const float *SPATIALKERNELS_RESTRICT T, co
     out[8] = _t143;
 }
 
-void ht_compose_normalized_scaled_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT U_base, ptrdiff_t U_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_ht_compose_normalized_scaled_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT U_base, ptrdiff_t U_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -4202,7 +4202,7 @@ void ht_compose_normalized_scaled_batch(ptrdiff_t n, const double *SPATIALKERNEL
     }
 }
 
-void ht_compose_normalized_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT U_base, ptrdiff_t U_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_ht_compose_normalized_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT U_base, ptrdiff_t U_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -4368,7 +4368,7 @@ void ht_compose_normalized_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKER
     }
 }
 
-void ht_inverse_normalized_scaled_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_ht_inverse_normalized_scaled_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = fabsf(T[0]);
     const float _t1 = fabsf(T[1]);
@@ -4495,7 +4495,7 @@ void ht_inverse_normalized_scaled_f32(const float *SPATIALKERNELS_RESTRICT T, fl
     out[8] = _t113;
 }
 
-void ht_inverse_normalized_scaled_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_ht_inverse_normalized_scaled_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -4629,7 +4629,7 @@ void ht_inverse_normalized_scaled_batch(ptrdiff_t n, const double *SPATIALKERNEL
     }
 }
 
-void ht_inverse_normalized_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_ht_inverse_normalized_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -4763,7 +4763,7 @@ void ht_inverse_normalized_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKER
     }
 }
 
-void quat_normalize_scaled_f32(const float *SPATIALKERNELS_RESTRICT q, float *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_quat_normalize_scaled_f32(const float *SPATIALKERNELS_RESTRICT q, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = fabsf(q[0]);
     const float _t1 = fabsf(q[1]);
@@ -4794,7 +4794,7 @@ void quat_normalize_scaled_f32(const float *SPATIALKERNELS_RESTRICT q, float *SP
     out[3] = _t22;
 }
 
-void quat_normalize_scaled_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_quat_normalize_scaled_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -4832,7 +4832,7 @@ void quat_normalize_scaled_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTR
     }
 }
 
-void quat_normalize_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_quat_normalize_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -4870,7 +4870,7 @@ void quat_normalize_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RE
     }
 }
 
-void qv_apply_normalized_scaled_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT v, float *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_qv_apply_normalized_scaled_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT v, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = fabsf(T[0]);
     const float _t1 = fabsf(T[1]);
@@ -4939,7 +4939,7 @@ void qv_apply_normalized_scaled_f32(const float *SPATIALKERNELS_RESTRICT T, cons
     out[2] = _t61;
 }
 
-void qv_apply_normalized_scaled_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_qv_apply_normalized_scaled_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -5016,7 +5016,7 @@ void qv_apply_normalized_scaled_batch(ptrdiff_t n, const double *SPATIALKERNELS_
     }
 }
 
-void qv_apply_normalized_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_qv_apply_normalized_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -5093,15 +5093,15 @@ void qv_apply_normalized_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKERNE
     }
 }
 
-void qv_compose_normalized_scaled_f32(const float *SPATIALKERNELS_RESTRICT A, const float *SPATIALKERNELS_RESTRICT B, float *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_qv_compose_normalized_scaled_f32(const float *SPATIALKERNELS_RESTRICT A, const float *SPATIALKERNELS_RESTRICT B, float *SPATIALKERNELS_RESTRICT out)
 {
-    const float _t0 = A[1] * B[1];
-    const float _t1 = A[2] * B[2];
-    const float _t2 = A[3] * B[3];
-    const float _t3 = A[0] * B[0];
-    const float _t4 = _t2 + _t0;
-    const float _t5 = _t1 - _t3;
-    const float _t6 = _t4 + _t5;
+    const float _t0 = A[0] * B[0];
+    const float _t1 = A[1] * B[1];
+    const float _t2 = A[2] * B[2];
+    const float _t3 = A[3] * B[3];
+    const float _t4 = _t0 - _t1;
+    const float _t5 = _t2 + _t3;
+    const float _t6 = _t4 - _t5;
     const float _t7 = fabsf(_t6);
     const float _t8 = A[0] * B[1];
     const float _t9 = A[1] * B[0];
@@ -5185,8 +5185,7 @@ void qv_compose_normalized_scaled_f32(const float *SPATIALKERNELS_RESTRICT A, co
     const float _t87 = _t86 + _t83;
     const float _t88 = _t84 - _t85;
     const float _t89 = _t87 + _t88;
-    const float _t90 = -_t47;
-    out[0] = _t90;
+    out[0] = _t47;
     out[1] = _t48;
     out[2] = _t49;
     out[3] = _t50;
@@ -5195,7 +5194,7 @@ void qv_compose_normalized_scaled_f32(const float *SPATIALKERNELS_RESTRICT A, co
     out[6] = _t89;
 }
 
-void qv_compose_normalized_scaled_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, const double *SPATIALKERNELS_RESTRICT B_base, ptrdiff_t B_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_qv_compose_normalized_scaled_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, const double *SPATIALKERNELS_RESTRICT B_base, ptrdiff_t B_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -5204,13 +5203,13 @@ void qv_compose_normalized_scaled_batch(ptrdiff_t n, const double *SPATIALKERNEL
         const double *const A = A_base + i * A_stride;
         const double *const B = B_base + i * B_stride;
         double *const out = out_base + i * out_stride;
-        const double _t0 = A[1] * B[1];
-        const double _t1 = A[2] * B[2];
-        const double _t2 = A[3] * B[3];
-        const double _t3 = A[0] * B[0];
-        const double _t4 = _t2 + _t0;
-        const double _t5 = _t1 - _t3;
-        const double _t6 = _t4 + _t5;
+        const double _t0 = A[0] * B[0];
+        const double _t1 = A[1] * B[1];
+        const double _t2 = A[2] * B[2];
+        const double _t3 = A[3] * B[3];
+        const double _t4 = _t0 - _t1;
+        const double _t5 = _t2 + _t3;
+        const double _t6 = _t4 - _t5;
         const double _t7 = fabs(_t6);
         const double _t8 = A[0] * B[1];
         const double _t9 = A[1] * B[0];
@@ -5294,8 +5293,7 @@ void qv_compose_normalized_scaled_batch(ptrdiff_t n, const double *SPATIALKERNEL
         const double _t87 = _t86 + _t83;
         const double _t88 = _t84 - _t85;
         const double _t89 = _t87 + _t88;
-        const double _t90 = -_t47;
-        out[0] = _t90;
+        out[0] = _t47;
         out[1] = _t48;
         out[2] = _t49;
         out[3] = _t50;
@@ -5305,7 +5303,7 @@ void qv_compose_normalized_scaled_batch(ptrdiff_t n, const double *SPATIALKERNEL
     }
 }
 
-void qv_compose_normalized_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, const float *SPATIALKERNELS_RESTRICT B_base, ptrdiff_t B_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_qv_compose_normalized_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, const float *SPATIALKERNELS_RESTRICT B_base, ptrdiff_t B_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -5314,13 +5312,13 @@ void qv_compose_normalized_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKER
         const float *const A = A_base + i * A_stride;
         const float *const B = B_base + i * B_stride;
         float *const out = out_base + i * out_stride;
-        const float _t0 = A[1] * B[1];
-        const float _t1 = A[2] * B[2];
-        const float _t2 = A[3] * B[3];
-        const float _t3 = A[0] * B[0];
-        const float _t4 = _t2 + _t0;
-        const float _t5 = _t1 - _t3;
-        const float _t6 = _t4 + _t5;
+        const float _t0 = A[0] * B[0];
+        const float _t1 = A[1] * B[1];
+        const float _t2 = A[2] * B[2];
+        const float _t3 = A[3] * B[3];
+        const float _t4 = _t0 - _t1;
+        const float _t5 = _t2 + _t3;
+        const float _t6 = _t4 - _t5;
         const float _t7 = fabsf(_t6);
         const float _t8 = A[0] * B[1];
         const float _t9 = A[1] * B[0];
@@ -5404,8 +5402,7 @@ void qv_compose_normalized_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKER
         const float _t87 = _t86 + _t83;
         const float _t88 = _t84 - _t85;
         const float _t89 = _t87 + _t88;
-        const float _t90 = -_t47;
-        out[0] = _t90;
+        out[0] = _t47;
         out[1] = _t48;
         out[2] = _t49;
         out[3] = _t50;
@@ -5415,7 +5412,7 @@ void qv_compose_normalized_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKER
     }
 }
 
-void qv_inverse_normalized_scaled_f32(const float *SPATIALKERNELS_RESTRICT A, float *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_qv_inverse_normalized_scaled_f32(const float *SPATIALKERNELS_RESTRICT A, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = fabsf(A[0]);
     const float _t1 = fabsf(A[1]);
@@ -5488,7 +5485,7 @@ void qv_inverse_normalized_scaled_f32(const float *SPATIALKERNELS_RESTRICT A, fl
     out[6] = _t58;
 }
 
-void qv_inverse_normalized_scaled_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_qv_inverse_normalized_scaled_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -5568,7 +5565,7 @@ void qv_inverse_normalized_scaled_batch(ptrdiff_t n, const double *SPATIALKERNEL
     }
 }
 
-void qv_inverse_normalized_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_qv_inverse_normalized_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -5648,7 +5645,7 @@ void qv_inverse_normalized_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKER
     }
 }
 
-void ht_from_axis_angle_f32(const float *SPATIALKERNELS_RESTRICT k, const float *SPATIALKERNELS_RESTRICT theta, float *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_ht_from_axis_angle_f32(const float *SPATIALKERNELS_RESTRICT k, const float *SPATIALKERNELS_RESTRICT theta, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = cosf(theta[0]);
     const float _t1 = 1.0f - _t0;
@@ -5682,7 +5679,7 @@ void ht_from_axis_angle_f32(const float *SPATIALKERNELS_RESTRICT k, const float 
     out[8] = 0.0f;
 }
 
-void ht_from_axis_angle_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT k_base, ptrdiff_t k_stride, const double *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_ht_from_axis_angle_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT k_base, ptrdiff_t k_stride, const double *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -5724,7 +5721,7 @@ void ht_from_axis_angle_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT
     }
 }
 
-void ht_from_axis_angle_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT k_base, ptrdiff_t k_stride, const float *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_ht_from_axis_angle_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT k_base, ptrdiff_t k_stride, const float *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -5766,7 +5763,7 @@ void ht_from_axis_angle_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTR
     }
 }
 
-void quat_from_axis_angle_f32(const float *SPATIALKERNELS_RESTRICT k, const float *SPATIALKERNELS_RESTRICT theta, float *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_quat_from_axis_angle_f32(const float *SPATIALKERNELS_RESTRICT k, const float *SPATIALKERNELS_RESTRICT theta, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = 0.5f * theta[0];
     const float _t1 = cosf(_t0);
@@ -5780,7 +5777,7 @@ void quat_from_axis_angle_f32(const float *SPATIALKERNELS_RESTRICT k, const floa
     out[3] = _t5;
 }
 
-void quat_from_axis_angle_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT k_base, ptrdiff_t k_stride, const double *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_quat_from_axis_angle_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT k_base, ptrdiff_t k_stride, const double *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -5802,7 +5799,7 @@ void quat_from_axis_angle_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRI
     }
 }
 
-void quat_from_axis_angle_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT k_base, ptrdiff_t k_stride, const float *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_quat_from_axis_angle_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT k_base, ptrdiff_t k_stride, const float *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -5824,7 +5821,7 @@ void quat_from_axis_angle_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RES
     }
 }
 
-void ht_from_qv_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_ht_from_qv_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = T[0] * T[3];
     const float _t1 = T[1] * T[2];
@@ -5862,7 +5859,7 @@ void ht_from_qv_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNEL
     out[8] = T[6];
 }
 
-void ht_from_qv_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_ht_from_qv_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -5907,7 +5904,7 @@ void ht_from_qv_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base,
     }
 }
 
-void ht_from_qv_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_ht_from_qv_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -5952,7 +5949,7 @@ void ht_from_qv_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_ba
     }
 }
 
-void qv_from_ht_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_qv_from_ht_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = T[2] * T[4];
     const float _t1 = T[1] * T[5];
@@ -6035,7 +6032,7 @@ void qv_from_ht_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNEL
     out[6] = T[8];
 }
 
-void qv_from_ht_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_qv_from_ht_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -6125,7 +6122,7 @@ void qv_from_ht_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base,
     }
 }
 
-void qv_from_ht_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_qv_from_ht_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -6215,7 +6212,7 @@ void qv_from_ht_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_ba
     }
 }
 
-void ht_to_mat34_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_ht_to_mat34_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = T[1] * T[5];
     const float _t1 = T[2] * T[4];
@@ -6240,7 +6237,7 @@ void ht_to_mat34_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNE
     out[11] = T[8];
 }
 
-void ht_to_mat34_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_ht_to_mat34_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -6272,7 +6269,7 @@ void ht_to_mat34_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base
     }
 }
 
-void ht_to_mat34_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_ht_to_mat34_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -6304,7 +6301,7 @@ void ht_to_mat34_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_b
     }
 }
 
-void ht_from_mat34_f32(const float *SPATIALKERNELS_RESTRICT M, float *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_ht_from_mat34_f32(const float *SPATIALKERNELS_RESTRICT M, float *SPATIALKERNELS_RESTRICT out)
 {
     out[0] = M[1];
     out[1] = M[5];
@@ -6317,7 +6314,7 @@ void ht_from_mat34_f32(const float *SPATIALKERNELS_RESTRICT M, float *SPATIALKER
     out[8] = M[11];
 }
 
-void ht_from_mat34_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT M_base, ptrdiff_t M_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_ht_from_mat34_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT M_base, ptrdiff_t M_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -6337,7 +6334,7 @@ void ht_from_mat34_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT M_ba
     }
 }
 
-void ht_from_mat34_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT M_base, ptrdiff_t M_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_ht_from_mat34_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT M_base, ptrdiff_t M_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -6357,7 +6354,7 @@ void ht_from_mat34_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT M
     }
 }
 
-void qv_to_mat34_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_qv_to_mat34_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = T[2] * T[2];
     const float _t1 = T[3] * T[3];
@@ -6404,7 +6401,7 @@ void qv_to_mat34_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNE
     out[11] = T[6];
 }
 
-void qv_to_mat34_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_qv_to_mat34_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -6458,7 +6455,7 @@ void qv_to_mat34_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base
     }
 }
 
-void qv_to_mat34_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_qv_to_mat34_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -6512,7 +6509,7 @@ void qv_to_mat34_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_b
     }
 }
 
-void qv_from_mat34_f32(const float *SPATIALKERNELS_RESTRICT M, float *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_qv_from_mat34_f32(const float *SPATIALKERNELS_RESTRICT M, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = M[0] - M[10];
     const float _t1 = M[5] + _t0;
@@ -6583,7 +6580,7 @@ void qv_from_mat34_f32(const float *SPATIALKERNELS_RESTRICT M, float *SPATIALKER
     out[6] = M[11];
 }
 
-void qv_from_mat34_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT M_base, ptrdiff_t M_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_qv_from_mat34_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT M_base, ptrdiff_t M_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -6661,7 +6658,7 @@ void qv_from_mat34_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT M_ba
     }
 }
 
-void qv_from_mat34_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT M_base, ptrdiff_t M_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_qv_from_mat34_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT M_base, ptrdiff_t M_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -6739,7 +6736,7 @@ void qv_from_mat34_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT M
     }
 }
 
-void quat_normalize_first_order_f32(const float *SPATIALKERNELS_RESTRICT q, float *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_quat_normalize_first_order_f32(const float *SPATIALKERNELS_RESTRICT q, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = q[0] * q[0];
     const float _t1 = q[1] * q[1];
@@ -6763,7 +6760,7 @@ void quat_normalize_first_order_f32(const float *SPATIALKERNELS_RESTRICT q, floa
     out[3] = _t15;
 }
 
-void quat_normalize_first_order_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_quat_normalize_first_order_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -6794,7 +6791,7 @@ void quat_normalize_first_order_batch(ptrdiff_t n, const double *SPATIALKERNELS_
     }
 }
 
-void quat_normalize_first_order_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_quat_normalize_first_order_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -6825,7 +6822,7 @@ void quat_normalize_first_order_batch_f32(ptrdiff_t n, const float *SPATIALKERNE
     }
 }
 
-void ht_normalize_first_order_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_ht_normalize_first_order_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = T[0] * T[0];
     const float _t1 = T[1] * T[1];
@@ -6885,7 +6882,7 @@ void ht_normalize_first_order_f32(const float *SPATIALKERNELS_RESTRICT T, float 
     out[8] = T[8];
 }
 
-void ht_normalize_first_order_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_ht_normalize_first_order_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -6952,7 +6949,7 @@ void ht_normalize_first_order_batch(ptrdiff_t n, const double *SPATIALKERNELS_RE
     }
 }
 
-void ht_normalize_first_order_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_ht_normalize_first_order_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -7019,7 +7016,7 @@ void ht_normalize_first_order_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS
     }
 }
 
-void puma_fk_ht_f32(const float *SPATIALKERNELS_RESTRICT theta, float *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_puma_fk_ht_f32(const float *SPATIALKERNELS_RESTRICT theta, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = cosf(theta[2]);
     const float _t1 = cosf(theta[3]);
@@ -7107,7 +7104,7 @@ void puma_fk_ht_f32(const float *SPATIALKERNELS_RESTRICT theta, float *SPATIALKE
     out[8] = _t74;
 }
 
-void puma_fk_ht_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_puma_fk_ht_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -7202,7 +7199,7 @@ void puma_fk_ht_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT theta_b
     }
 }
 
-void puma_fk_ht_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_puma_fk_ht_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -7297,97 +7294,97 @@ void puma_fk_ht_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT thet
     }
 }
 
-void puma_fk_qv_f32(const float *SPATIALKERNELS_RESTRICT theta, float *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_puma_fk_qv_f32(const float *SPATIALKERNELS_RESTRICT theta, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = 0.5f * theta[0];
     const float _t1 = cosf(_t0);
-    const float _t2 = 0.5f * theta[2];
+    const float _t2 = 0.5f * theta[1];
     const float _t3 = cosf(_t2);
-    const float _t4 = 0.5f * theta[5];
-    const float _t5 = sinf(_t4);
+    const float _t4 = 0.5f * theta[2];
+    const float _t5 = cosf(_t4);
     const float _t6 = 0.5f * theta[3];
-    const float _t7 = sinf(_t6);
-    const float _t8 = _t5 * _t7;
-    const float _t9 = 0.5f * theta[4];
-    const float _t10 = cosf(_t9);
-    const float _t11 = _t10 * _t8;
-    const float _t12 = cosf(_t6);
-    const float _t13 = cosf(_t4);
-    const float _t14 = _t12 * _t13;
-    const float _t15 = _t10 * _t14;
-    const float _t16 = _t15 - _t11;
-    const float _t17 = _t3 * _t16;
-    const float _t18 = sinf(_t9);
-    const float _t19 = _t18 * _t8;
-    const float _t20 = _t18 * _t14;
-    const float _t21 = _t19 + _t20;
-    const float _t22 = sinf(_t2);
-    const float _t23 = _t22 * _t21;
-    const float _t24 = _t17 - _t23;
-    const float _t25 = 0.5f * theta[1];
-    const float _t26 = cosf(_t25);
-    const float _t27 = _t26 * _t24;
-    const float _t28 = sinf(_t25);
-    const float _t29 = _t3 * _t21;
-    const float _t30 = _t22 * _t16;
-    const float _t31 = _t29 + _t30;
-    const float _t32 = _t28 * _t31;
-    const float _t33 = _t27 - _t32;
-    const float _t34 = _t1 * _t33;
-    const float _t35 = sinf(_t0);
-    const float _t36 = _t7 * _t13;
-    const float _t37 = _t10 * _t36;
-    const float _t38 = _t5 * _t12;
-    const float _t39 = _t10 * _t38;
-    const float _t40 = _t37 + _t39;
-    const float _t41 = _t3 * _t40;
-    const float _t42 = _t18 * _t36;
-    const float _t43 = _t18 * _t38;
-    const float _t44 = _t43 - _t42;
-    const float _t45 = _t22 * _t44;
+    const float _t7 = cosf(_t6);
+    const float _t8 = 0.5f * theta[4];
+    const float _t9 = cosf(_t8);
+    const float _t10 = 0.5f * theta[5];
+    const float _t11 = cosf(_t10);
+    const float _t12 = _t9 * _t11;
+    const float _t13 = _t7 * _t12;
+    const float _t14 = sinf(_t6);
+    const float _t15 = sinf(_t10);
+    const float _t16 = _t9 * _t15;
+    const float _t17 = _t14 * _t16;
+    const float _t18 = _t13 - _t17;
+    const float _t19 = _t5 * _t18;
+    const float _t20 = sinf(_t4);
+    const float _t21 = sinf(_t8);
+    const float _t22 = _t11 * _t21;
+    const float _t23 = _t7 * _t22;
+    const float _t24 = _t15 * _t21;
+    const float _t25 = _t14 * _t24;
+    const float _t26 = _t23 + _t25;
+    const float _t27 = _t20 * _t26;
+    const float _t28 = _t19 - _t27;
+    const float _t29 = _t3 * _t28;
+    const float _t30 = sinf(_t2);
+    const float _t31 = _t5 * _t26;
+    const float _t32 = _t20 * _t18;
+    const float _t33 = _t31 + _t32;
+    const float _t34 = _t30 * _t33;
+    const float _t35 = _t29 - _t34;
+    const float _t36 = _t1 * _t35;
+    const float _t37 = sinf(_t0);
+    const float _t38 = _t7 * _t16;
+    const float _t39 = _t14 * _t12;
+    const float _t40 = _t38 + _t39;
+    const float _t41 = _t5 * _t40;
+    const float _t42 = _t7 * _t24;
+    const float _t43 = _t14 * _t22;
+    const float _t44 = _t42 - _t43;
+    const float _t45 = _t20 * _t44;
     const float _t46 = _t41 - _t45;
-    const float _t47 = _t26 * _t46;
-    const float _t48 = _t3 * _t44;
-    const float _t49 = _t22 * _t40;
+    const float _t47 = _t3 * _t46;
+    const float _t48 = _t5 * _t44;
+    const float _t49 = _t20 * _t40;
     const float _t50 = _t48 + _t49;
-    const float _t51 = _t28 * _t50;
+    const float _t51 = _t30 * _t50;
     const float _t52 = _t47 - _t51;
-    const float _t53 = _t35 * _t52;
-    const float _t54 = _t34 - _t53;
-    const float _t55 = _t28 * _t46;
-    const float _t56 = _t26 * _t50;
+    const float _t53 = _t37 * _t52;
+    const float _t54 = _t36 - _t53;
+    const float _t55 = _t30 * _t46;
+    const float _t56 = _t3 * _t50;
     const float _t57 = _t55 + _t56;
     const float _t58 = _t1 * _t57;
-    const float _t59 = _t28 * _t24;
-    const float _t60 = _t26 * _t31;
+    const float _t59 = _t30 * _t28;
+    const float _t60 = _t3 * _t33;
     const float _t61 = _t59 + _t60;
-    const float _t62 = _t35 * _t61;
+    const float _t62 = _t37 * _t61;
     const float _t63 = _t58 - _t62;
     const float _t64 = _t1 * _t61;
-    const float _t65 = _t35 * _t57;
+    const float _t65 = _t37 * _t57;
     const float _t66 = _t64 + _t65;
     const float _t67 = _t1 * _t52;
-    const float _t68 = _t35 * _t33;
+    const float _t68 = _t37 * _t35;
     const float _t69 = _t67 + _t68;
-    const float _t70 = _t28 * _t28;
-    const float _t71 = 1.73228f * _t3;
-    const float _t72 = _t22 * _t71;
+    const float _t70 = _t30 * _t30;
+    const float _t71 = 1.73228f * _t5;
+    const float _t72 = _t20 * _t71;
     const float _t73 = _t70 * _t72;
-    const float _t74 = _t1 * _t35;
+    const float _t74 = _t1 * _t37;
     const float _t75 = 0.29818f * _t74;
-    const float _t76 = _t35 * _t35;
-    const float _t77 = 0.86614f * _t22;
-    const float _t78 = _t22 * _t77;
+    const float _t76 = _t37 * _t37;
+    const float _t77 = 0.86614f * _t20;
+    const float _t78 = _t20 * _t77;
     const float _t79 = 0.86487f - _t78;
-    const float _t80 = _t26 * _t28;
+    const float _t80 = _t3 * _t30;
     const float _t81 = _t80 * _t79;
     const float _t82 = 2.0f * _t73;
     const float _t83 = 4.0f * _t81;
     const float _t84 = _t72 - _t82;
     const float _t85 = _t83 + _t84;
     const float _t86 = _t76 * _t85;
-    const float _t87 = 0.86614f * _t22;
-    const float _t88 = _t3 * _t87;
+    const float _t87 = 0.86614f * _t20;
+    const float _t88 = _t5 * _t87;
     const float _t89 = 2.0f * _t81;
     const float _t90 = _t88 - _t75;
     const float _t91 = _t90 - _t73;
@@ -7412,7 +7409,7 @@ void puma_fk_qv_f32(const float *SPATIALKERNELS_RESTRICT theta, float *SPATIALKE
     out[6] = _t103;
 }
 
-void puma_fk_qv_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_puma_fk_qv_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -7422,93 +7419,93 @@ void puma_fk_qv_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT theta_b
         double *const out = out_base + i * out_stride;
         const double _t0 = 0.5 * theta[0];
         const double _t1 = cos(_t0);
-        const double _t2 = 0.5 * theta[2];
+        const double _t2 = 0.5 * theta[1];
         const double _t3 = cos(_t2);
-        const double _t4 = 0.5 * theta[5];
-        const double _t5 = sin(_t4);
+        const double _t4 = 0.5 * theta[2];
+        const double _t5 = cos(_t4);
         const double _t6 = 0.5 * theta[3];
-        const double _t7 = sin(_t6);
-        const double _t8 = _t5 * _t7;
-        const double _t9 = 0.5 * theta[4];
-        const double _t10 = cos(_t9);
-        const double _t11 = _t10 * _t8;
-        const double _t12 = cos(_t6);
-        const double _t13 = cos(_t4);
-        const double _t14 = _t12 * _t13;
-        const double _t15 = _t10 * _t14;
-        const double _t16 = _t15 - _t11;
-        const double _t17 = _t3 * _t16;
-        const double _t18 = sin(_t9);
-        const double _t19 = _t18 * _t8;
-        const double _t20 = _t18 * _t14;
-        const double _t21 = _t19 + _t20;
-        const double _t22 = sin(_t2);
-        const double _t23 = _t22 * _t21;
-        const double _t24 = _t17 - _t23;
-        const double _t25 = 0.5 * theta[1];
-        const double _t26 = cos(_t25);
-        const double _t27 = _t26 * _t24;
-        const double _t28 = sin(_t25);
-        const double _t29 = _t3 * _t21;
-        const double _t30 = _t22 * _t16;
-        const double _t31 = _t29 + _t30;
-        const double _t32 = _t28 * _t31;
-        const double _t33 = _t27 - _t32;
-        const double _t34 = _t1 * _t33;
-        const double _t35 = sin(_t0);
-        const double _t36 = _t7 * _t13;
-        const double _t37 = _t10 * _t36;
-        const double _t38 = _t5 * _t12;
-        const double _t39 = _t10 * _t38;
-        const double _t40 = _t37 + _t39;
-        const double _t41 = _t3 * _t40;
-        const double _t42 = _t18 * _t36;
-        const double _t43 = _t18 * _t38;
-        const double _t44 = _t43 - _t42;
-        const double _t45 = _t22 * _t44;
+        const double _t7 = cos(_t6);
+        const double _t8 = 0.5 * theta[4];
+        const double _t9 = cos(_t8);
+        const double _t10 = 0.5 * theta[5];
+        const double _t11 = cos(_t10);
+        const double _t12 = _t9 * _t11;
+        const double _t13 = _t7 * _t12;
+        const double _t14 = sin(_t6);
+        const double _t15 = sin(_t10);
+        const double _t16 = _t9 * _t15;
+        const double _t17 = _t14 * _t16;
+        const double _t18 = _t13 - _t17;
+        const double _t19 = _t5 * _t18;
+        const double _t20 = sin(_t4);
+        const double _t21 = sin(_t8);
+        const double _t22 = _t11 * _t21;
+        const double _t23 = _t7 * _t22;
+        const double _t24 = _t15 * _t21;
+        const double _t25 = _t14 * _t24;
+        const double _t26 = _t23 + _t25;
+        const double _t27 = _t20 * _t26;
+        const double _t28 = _t19 - _t27;
+        const double _t29 = _t3 * _t28;
+        const double _t30 = sin(_t2);
+        const double _t31 = _t5 * _t26;
+        const double _t32 = _t20 * _t18;
+        const double _t33 = _t31 + _t32;
+        const double _t34 = _t30 * _t33;
+        const double _t35 = _t29 - _t34;
+        const double _t36 = _t1 * _t35;
+        const double _t37 = sin(_t0);
+        const double _t38 = _t7 * _t16;
+        const double _t39 = _t14 * _t12;
+        const double _t40 = _t38 + _t39;
+        const double _t41 = _t5 * _t40;
+        const double _t42 = _t7 * _t24;
+        const double _t43 = _t14 * _t22;
+        const double _t44 = _t42 - _t43;
+        const double _t45 = _t20 * _t44;
         const double _t46 = _t41 - _t45;
-        const double _t47 = _t26 * _t46;
-        const double _t48 = _t3 * _t44;
-        const double _t49 = _t22 * _t40;
+        const double _t47 = _t3 * _t46;
+        const double _t48 = _t5 * _t44;
+        const double _t49 = _t20 * _t40;
         const double _t50 = _t48 + _t49;
-        const double _t51 = _t28 * _t50;
+        const double _t51 = _t30 * _t50;
         const double _t52 = _t47 - _t51;
-        const double _t53 = _t35 * _t52;
-        const double _t54 = _t34 - _t53;
-        const double _t55 = _t28 * _t46;
-        const double _t56 = _t26 * _t50;
+        const double _t53 = _t37 * _t52;
+        const double _t54 = _t36 - _t53;
+        const double _t55 = _t30 * _t46;
+        const double _t56 = _t3 * _t50;
         const double _t57 = _t55 + _t56;
         const double _t58 = _t1 * _t57;
-        const double _t59 = _t28 * _t24;
-        const double _t60 = _t26 * _t31;
+        const double _t59 = _t30 * _t28;
+        const double _t60 = _t3 * _t33;
         const double _t61 = _t59 + _t60;
-        const double _t62 = _t35 * _t61;
+        const double _t62 = _t37 * _t61;
         const double _t63 = _t58 - _t62;
         const double _t64 = _t1 * _t61;
-        const double _t65 = _t35 * _t57;
+        const double _t65 = _t37 * _t57;
         const double _t66 = _t64 + _t65;
         const double _t67 = _t1 * _t52;
-        const double _t68 = _t35 * _t33;
+        const double _t68 = _t37 * _t35;
         const double _t69 = _t67 + _t68;
-        const double _t70 = _t28 * _t28;
-        const double _t71 = 1.73228 * _t3;
-        const double _t72 = _t22 * _t71;
+        const double _t70 = _t30 * _t30;
+        const double _t71 = 1.73228 * _t5;
+        const double _t72 = _t20 * _t71;
         const double _t73 = _t70 * _t72;
-        const double _t74 = _t1 * _t35;
+        const double _t74 = _t1 * _t37;
         const double _t75 = 0.29818 * _t74;
-        const double _t76 = _t35 * _t35;
-        const double _t77 = 0.86614 * _t22;
-        const double _t78 = _t22 * _t77;
+        const double _t76 = _t37 * _t37;
+        const double _t77 = 0.86614 * _t20;
+        const double _t78 = _t20 * _t77;
         const double _t79 = 0.86487 - _t78;
-        const double _t80 = _t26 * _t28;
+        const double _t80 = _t3 * _t30;
         const double _t81 = _t80 * _t79;
         const double _t82 = 2.0 * _t73;
         const double _t83 = 4.0 * _t81;
         const double _t84 = _t72 - _t82;
         const double _t85 = _t83 + _t84;
         const double _t86 = _t76 * _t85;
-        const double _t87 = 0.86614 * _t22;
-        const double _t88 = _t3 * _t87;
+        const double _t87 = 0.86614 * _t20;
+        const double _t88 = _t5 * _t87;
         const double _t89 = 2.0 * _t81;
         const double _t90 = _t88 - _t75;
         const double _t91 = _t90 - _t73;
@@ -7534,7 +7531,7 @@ void puma_fk_qv_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT theta_b
     }
 }
 
-void puma_fk_qv_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+void spatialkernels_puma_fk_qv_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -7544,93 +7541,93 @@ void puma_fk_qv_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT thet
         float *const out = out_base + i * out_stride;
         const float _t0 = 0.5f * theta[0];
         const float _t1 = cosf(_t0);
-        const float _t2 = 0.5f * theta[2];
+        const float _t2 = 0.5f * theta[1];
         const float _t3 = cosf(_t2);
-        const float _t4 = 0.5f * theta[5];
-        const float _t5 = sinf(_t4);
+        const float _t4 = 0.5f * theta[2];
+        const float _t5 = cosf(_t4);
         const float _t6 = 0.5f * theta[3];
-        const float _t7 = sinf(_t6);
-        const float _t8 = _t5 * _t7;
-        const float _t9 = 0.5f * theta[4];
-        const float _t10 = cosf(_t9);
-        const float _t11 = _t10 * _t8;
-        const float _t12 = cosf(_t6);
-        const float _t13 = cosf(_t4);
-        const float _t14 = _t12 * _t13;
-        const float _t15 = _t10 * _t14;
-        const float _t16 = _t15 - _t11;
-        const float _t17 = _t3 * _t16;
-        const float _t18 = sinf(_t9);
-        const float _t19 = _t18 * _t8;
-        const float _t20 = _t18 * _t14;
-        const float _t21 = _t19 + _t20;
-        const float _t22 = sinf(_t2);
-        const float _t23 = _t22 * _t21;
-        const float _t24 = _t17 - _t23;
-        const float _t25 = 0.5f * theta[1];
-        const float _t26 = cosf(_t25);
-        const float _t27 = _t26 * _t24;
-        const float _t28 = sinf(_t25);
-        const float _t29 = _t3 * _t21;
-        const float _t30 = _t22 * _t16;
-        const float _t31 = _t29 + _t30;
-        const float _t32 = _t28 * _t31;
-        const float _t33 = _t27 - _t32;
-        const float _t34 = _t1 * _t33;
-        const float _t35 = sinf(_t0);
-        const float _t36 = _t7 * _t13;
-        const float _t37 = _t10 * _t36;
-        const float _t38 = _t5 * _t12;
-        const float _t39 = _t10 * _t38;
-        const float _t40 = _t37 + _t39;
-        const float _t41 = _t3 * _t40;
-        const float _t42 = _t18 * _t36;
-        const float _t43 = _t18 * _t38;
-        const float _t44 = _t43 - _t42;
-        const float _t45 = _t22 * _t44;
+        const float _t7 = cosf(_t6);
+        const float _t8 = 0.5f * theta[4];
+        const float _t9 = cosf(_t8);
+        const float _t10 = 0.5f * theta[5];
+        const float _t11 = cosf(_t10);
+        const float _t12 = _t9 * _t11;
+        const float _t13 = _t7 * _t12;
+        const float _t14 = sinf(_t6);
+        const float _t15 = sinf(_t10);
+        const float _t16 = _t9 * _t15;
+        const float _t17 = _t14 * _t16;
+        const float _t18 = _t13 - _t17;
+        const float _t19 = _t5 * _t18;
+        const float _t20 = sinf(_t4);
+        const float _t21 = sinf(_t8);
+        const float _t22 = _t11 * _t21;
+        const float _t23 = _t7 * _t22;
+        const float _t24 = _t15 * _t21;
+        const float _t25 = _t14 * _t24;
+        const float _t26 = _t23 + _t25;
+        const float _t27 = _t20 * _t26;
+        const float _t28 = _t19 - _t27;
+        const float _t29 = _t3 * _t28;
+        const float _t30 = sinf(_t2);
+        const float _t31 = _t5 * _t26;
+        const float _t32 = _t20 * _t18;
+        const float _t33 = _t31 + _t32;
+        const float _t34 = _t30 * _t33;
+        const float _t35 = _t29 - _t34;
+        const float _t36 = _t1 * _t35;
+        const float _t37 = sinf(_t0);
+        const float _t38 = _t7 * _t16;
+        const float _t39 = _t14 * _t12;
+        const float _t40 = _t38 + _t39;
+        const float _t41 = _t5 * _t40;
+        const float _t42 = _t7 * _t24;
+        const float _t43 = _t14 * _t22;
+        const float _t44 = _t42 - _t43;
+        const float _t45 = _t20 * _t44;
         const float _t46 = _t41 - _t45;
-        const float _t47 = _t26 * _t46;
-        const float _t48 = _t3 * _t44;
-        const float _t49 = _t22 * _t40;
+        const float _t47 = _t3 * _t46;
+        const float _t48 = _t5 * _t44;
+        const float _t49 = _t20 * _t40;
         const float _t50 = _t48 + _t49;
-        const float _t51 = _t28 * _t50;
+        const float _t51 = _t30 * _t50;
         const float _t52 = _t47 - _t51;
-        const float _t53 = _t35 * _t52;
-        const float _t54 = _t34 - _t53;
-        const float _t55 = _t28 * _t46;
-        const float _t56 = _t26 * _t50;
+        const float _t53 = _t37 * _t52;
+        const float _t54 = _t36 - _t53;
+        const float _t55 = _t30 * _t46;
+        const float _t56 = _t3 * _t50;
         const float _t57 = _t55 + _t56;
         const float _t58 = _t1 * _t57;
-        const float _t59 = _t28 * _t24;
-        const float _t60 = _t26 * _t31;
+        const float _t59 = _t30 * _t28;
+        const float _t60 = _t3 * _t33;
         const float _t61 = _t59 + _t60;
-        const float _t62 = _t35 * _t61;
+        const float _t62 = _t37 * _t61;
         const float _t63 = _t58 - _t62;
         const float _t64 = _t1 * _t61;
-        const float _t65 = _t35 * _t57;
+        const float _t65 = _t37 * _t57;
         const float _t66 = _t64 + _t65;
         const float _t67 = _t1 * _t52;
-        const float _t68 = _t35 * _t33;
+        const float _t68 = _t37 * _t35;
         const float _t69 = _t67 + _t68;
-        const float _t70 = _t28 * _t28;
-        const float _t71 = 1.73228f * _t3;
-        const float _t72 = _t22 * _t71;
+        const float _t70 = _t30 * _t30;
+        const float _t71 = 1.73228f * _t5;
+        const float _t72 = _t20 * _t71;
         const float _t73 = _t70 * _t72;
-        const float _t74 = _t1 * _t35;
+        const float _t74 = _t1 * _t37;
         const float _t75 = 0.29818f * _t74;
-        const float _t76 = _t35 * _t35;
-        const float _t77 = 0.86614f * _t22;
-        const float _t78 = _t22 * _t77;
+        const float _t76 = _t37 * _t37;
+        const float _t77 = 0.86614f * _t20;
+        const float _t78 = _t20 * _t77;
         const float _t79 = 0.86487f - _t78;
-        const float _t80 = _t26 * _t28;
+        const float _t80 = _t3 * _t30;
         const float _t81 = _t80 * _t79;
         const float _t82 = 2.0f * _t73;
         const float _t83 = 4.0f * _t81;
         const float _t84 = _t72 - _t82;
         const float _t85 = _t83 + _t84;
         const float _t86 = _t76 * _t85;
-        const float _t87 = 0.86614f * _t22;
-        const float _t88 = _t3 * _t87;
+        const float _t87 = 0.86614f * _t20;
+        const float _t88 = _t5 * _t87;
         const float _t89 = 2.0f * _t81;
         const float _t90 = _t88 - _t75;
         const float _t91 = _t90 - _t73;
@@ -7656,7 +7653,7 @@ void puma_fk_qv_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT thet
     }
 }
 
-void puma_ik_f32(const float *SPATIALKERNELS_RESTRICT pose, const float *SPATIALKERNELS_RESTRICT config, float *SPATIALKERNELS_RESTRICT theta, float *SPATIALKERNELS_RESTRICT flags)
+void spatialkernels_puma_ik_f32(const float *SPATIALKERNELS_RESTRICT pose, const float *SPATIALKERNELS_RESTRICT config, float *SPATIALKERNELS_RESTRICT theta, float *SPATIALKERNELS_RESTRICT flags)
 {
     const float _t0 = pose[4] * pose[4];
     const float _t1 = pose[5] * pose[5];
@@ -7760,7 +7757,7 @@ void puma_ik_f32(const float *SPATIALKERNELS_RESTRICT pose, const float *SPATIAL
     flags[1] = _t90;
 }
 
-void puma_ik_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT pose_base, ptrdiff_t pose_stride, const double *SPATIALKERNELS_RESTRICT config_base, ptrdiff_t config_stride, double *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, double *SPATIALKERNELS_RESTRICT flags_base, ptrdiff_t flags_stride)
+void spatialkernels_puma_ik_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT pose_base, ptrdiff_t pose_stride, const double *SPATIALKERNELS_RESTRICT config_base, ptrdiff_t config_stride, double *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, double *SPATIALKERNELS_RESTRICT flags_base, ptrdiff_t flags_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
@@ -7873,7 +7870,7 @@ void puma_ik_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT pose_base,
     }
 }
 
-void puma_ik_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT pose_base, ptrdiff_t pose_stride, const float *SPATIALKERNELS_RESTRICT config_base, ptrdiff_t config_stride, float *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, float *SPATIALKERNELS_RESTRICT flags_base, ptrdiff_t flags_stride)
+void spatialkernels_puma_ik_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT pose_base, ptrdiff_t pose_stride, const float *SPATIALKERNELS_RESTRICT config_base, ptrdiff_t config_stride, float *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, float *SPATIALKERNELS_RESTRICT flags_base, ptrdiff_t flags_stride)
 {
     #ifdef _OPENMP
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)

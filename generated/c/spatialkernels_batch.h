@@ -21,715 +21,715 @@ extern "C" {
 #endif
 
 /*
- * k_f32 is kernel k in float: the same operations, float literals and libm's float functions.
- * k_batch(n, X, X_stride, ...) runs kernel k on n elements: operand X of element i is
- * X + i * X_stride (a stride counts values, not bytes; 0 broadcasts an input to every
- * element). Compiled with OpenMP, a large batch is split across threads
- * (SPATIALKERNELS_OMP_MIN_N elements or more). k_batch_f32 is the same in float.
+ * spatialkernels_k_f32 is kernel spatialkernels_k in float: the same operations, float literals
+ * and libm's float functions. spatialkernels_k_batch(n, X, X_stride, ...) runs kernel k on
+ * n elements: operand X of element i is X + i * X_stride (a stride counts values, not
+ * bytes; 0 broadcasts an input to every element). Compiled with OpenMP, a large batch is split across threads
+ * (SPATIALKERNELS_OMP_MIN_N elements or more). spatialkernels_k_batch_f32 is the same in float.
  */
 
 /*
- * ht_apply in float: the same operations, float literals and float functions.
+ * spatialkernels_ht_apply in float: the same operations, float literals and float functions.
  */
-void ht_apply_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT v, float *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_ht_apply_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT v, float *SPATIALKERNELS_RESTRICT out);
 
 /*
  * ht_apply on n elements: element i of operand X is X_base + i * X_stride,
  * a stride counting double values (at least the operand's size: T 9, v 3, out 3; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void ht_apply_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_ht_apply_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
  * ht_apply on n elements in float: element i of operand X is X_base + i * X_stride,
  * a stride counting float values (at least the operand's size: T 9, v 3, out 3; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void ht_apply_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_ht_apply_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
- * ht_compose in float: the same operations, float literals and float functions.
+ * spatialkernels_ht_compose in float: the same operations, float literals and float functions.
  */
-void ht_compose_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT U, float *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_ht_compose_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT U, float *SPATIALKERNELS_RESTRICT out);
 
 /*
  * ht_compose on n elements: element i of operand X is X_base + i * X_stride,
  * a stride counting double values (at least the operand's size: T 9, U 9, out 9; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void ht_compose_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT U_base, ptrdiff_t U_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_ht_compose_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT U_base, ptrdiff_t U_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
  * ht_compose on n elements in float: element i of operand X is X_base + i * X_stride,
  * a stride counting float values (at least the operand's size: T 9, U 9, out 9; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void ht_compose_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT U_base, ptrdiff_t U_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_ht_compose_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT U_base, ptrdiff_t U_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
- * ht_inverse in float: the same operations, float literals and float functions.
+ * spatialkernels_ht_inverse in float: the same operations, float literals and float functions.
  */
-void ht_inverse_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_ht_inverse_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out);
 
 /*
  * ht_inverse on n elements: element i of operand X is X_base + i * X_stride,
  * a stride counting double values (at least the operand's size: T 9, out 9; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void ht_inverse_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_ht_inverse_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
  * ht_inverse on n elements in float: element i of operand X is X_base + i * X_stride,
  * a stride counting float values (at least the operand's size: T 9, out 9; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void ht_inverse_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_ht_inverse_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
- * ht_normalize in float: the same operations, float literals and float functions.
+ * spatialkernels_ht_normalize in float: the same operations, float literals and float functions.
  */
-void ht_normalize_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_ht_normalize_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out);
 
 /*
  * ht_normalize on n elements: element i of operand X is X_base + i * X_stride,
  * a stride counting double values (at least the operand's size: T 9, out 9; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void ht_normalize_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_ht_normalize_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
  * ht_normalize on n elements in float: element i of operand X is X_base + i * X_stride,
  * a stride counting float values (at least the operand's size: T 9, out 9; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void ht_normalize_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_ht_normalize_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
- * ht_apply_normalized in float: the same operations, float literals and float functions.
+ * spatialkernels_ht_apply_normalized in float: the same operations, float literals and float functions.
  */
-void ht_apply_normalized_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT v, float *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_ht_apply_normalized_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT v, float *SPATIALKERNELS_RESTRICT out);
 
 /*
  * ht_apply_normalized on n elements: element i of operand X is X_base + i * X_stride,
  * a stride counting double values (at least the operand's size: T 9, v 3, out 3; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void ht_apply_normalized_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_ht_apply_normalized_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
  * ht_apply_normalized on n elements in float: element i of operand X is X_base + i * X_stride,
  * a stride counting float values (at least the operand's size: T 9, v 3, out 3; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void ht_apply_normalized_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_ht_apply_normalized_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
- * ht_compose_normalized in float: the same operations, float literals and float functions.
+ * spatialkernels_ht_compose_normalized in float: the same operations, float literals and float functions.
  */
-void ht_compose_normalized_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT U, float *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_ht_compose_normalized_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT U, float *SPATIALKERNELS_RESTRICT out);
 
 /*
  * ht_compose_normalized on n elements: element i of operand X is X_base + i * X_stride,
  * a stride counting double values (at least the operand's size: T 9, U 9, out 9; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void ht_compose_normalized_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT U_base, ptrdiff_t U_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_ht_compose_normalized_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT U_base, ptrdiff_t U_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
  * ht_compose_normalized on n elements in float: element i of operand X is X_base + i * X_stride,
  * a stride counting float values (at least the operand's size: T 9, U 9, out 9; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void ht_compose_normalized_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT U_base, ptrdiff_t U_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_ht_compose_normalized_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT U_base, ptrdiff_t U_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
- * ht_inverse_normalized in float: the same operations, float literals and float functions.
+ * spatialkernels_ht_inverse_normalized in float: the same operations, float literals and float functions.
  */
-void ht_inverse_normalized_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_ht_inverse_normalized_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out);
 
 /*
  * ht_inverse_normalized on n elements: element i of operand X is X_base + i * X_stride,
  * a stride counting double values (at least the operand's size: T 9, out 9; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void ht_inverse_normalized_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_ht_inverse_normalized_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
  * ht_inverse_normalized on n elements in float: element i of operand X is X_base + i * X_stride,
  * a stride counting float values (at least the operand's size: T 9, out 9; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void ht_inverse_normalized_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_ht_inverse_normalized_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
- * quat_rotate in float: the same operations, float literals and float functions.
+ * spatialkernels_quat_rotate in float: the same operations, float literals and float functions.
  */
-void quat_rotate_f32(const float *SPATIALKERNELS_RESTRICT q, const float *SPATIALKERNELS_RESTRICT v, float *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_quat_rotate_f32(const float *SPATIALKERNELS_RESTRICT q, const float *SPATIALKERNELS_RESTRICT v, float *SPATIALKERNELS_RESTRICT out);
 
 /*
  * quat_rotate on n elements: element i of operand X is X_base + i * X_stride,
  * a stride counting double values (at least the operand's size: q 4, v 3, out 3; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void quat_rotate_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, const double *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_quat_rotate_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, const double *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
  * quat_rotate on n elements in float: element i of operand X is X_base + i * X_stride,
  * a stride counting float values (at least the operand's size: q 4, v 3, out 3; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void quat_rotate_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, const float *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_quat_rotate_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, const float *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
- * quat_mul in float: the same operations, float literals and float functions.
+ * spatialkernels_quat_mul in float: the same operations, float literals and float functions.
  */
-void quat_mul_f32(const float *SPATIALKERNELS_RESTRICT q, const float *SPATIALKERNELS_RESTRICT r, float *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_quat_mul_f32(const float *SPATIALKERNELS_RESTRICT q, const float *SPATIALKERNELS_RESTRICT r, float *SPATIALKERNELS_RESTRICT out);
 
 /*
  * quat_mul on n elements: element i of operand X is X_base + i * X_stride,
  * a stride counting double values (at least the operand's size: q 4, r 4, out 4; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void quat_mul_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, const double *SPATIALKERNELS_RESTRICT r_base, ptrdiff_t r_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_quat_mul_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, const double *SPATIALKERNELS_RESTRICT r_base, ptrdiff_t r_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
  * quat_mul on n elements in float: element i of operand X is X_base + i * X_stride,
  * a stride counting float values (at least the operand's size: q 4, r 4, out 4; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void quat_mul_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, const float *SPATIALKERNELS_RESTRICT r_base, ptrdiff_t r_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_quat_mul_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, const float *SPATIALKERNELS_RESTRICT r_base, ptrdiff_t r_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
- * quat_normalize in float: the same operations, float literals and float functions.
+ * spatialkernels_quat_normalize in float: the same operations, float literals and float functions.
  */
-void quat_normalize_f32(const float *SPATIALKERNELS_RESTRICT q, float *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_quat_normalize_f32(const float *SPATIALKERNELS_RESTRICT q, float *SPATIALKERNELS_RESTRICT out);
 
 /*
  * quat_normalize on n elements: element i of operand X is X_base + i * X_stride,
  * a stride counting double values (at least the operand's size: q 4, out 4; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void quat_normalize_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_quat_normalize_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
  * quat_normalize on n elements in float: element i of operand X is X_base + i * X_stride,
  * a stride counting float values (at least the operand's size: q 4, out 4; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void quat_normalize_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_quat_normalize_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
- * qv_apply in float: the same operations, float literals and float functions.
+ * spatialkernels_qv_apply in float: the same operations, float literals and float functions.
  */
-void qv_apply_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT v, float *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_qv_apply_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT v, float *SPATIALKERNELS_RESTRICT out);
 
 /*
  * qv_apply on n elements: element i of operand X is X_base + i * X_stride,
  * a stride counting double values (at least the operand's size: T 7, v 3, out 3; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void qv_apply_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_qv_apply_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
  * qv_apply on n elements in float: element i of operand X is X_base + i * X_stride,
  * a stride counting float values (at least the operand's size: T 7, v 3, out 3; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void qv_apply_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_qv_apply_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
- * qv_compose in float: the same operations, float literals and float functions.
+ * spatialkernels_qv_compose in float: the same operations, float literals and float functions.
  */
-void qv_compose_f32(const float *SPATIALKERNELS_RESTRICT A, const float *SPATIALKERNELS_RESTRICT B, float *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_qv_compose_f32(const float *SPATIALKERNELS_RESTRICT A, const float *SPATIALKERNELS_RESTRICT B, float *SPATIALKERNELS_RESTRICT out);
 
 /*
  * qv_compose on n elements: element i of operand X is X_base + i * X_stride,
  * a stride counting double values (at least the operand's size: A 7, B 7, out 7; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void qv_compose_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, const double *SPATIALKERNELS_RESTRICT B_base, ptrdiff_t B_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_qv_compose_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, const double *SPATIALKERNELS_RESTRICT B_base, ptrdiff_t B_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
  * qv_compose on n elements in float: element i of operand X is X_base + i * X_stride,
  * a stride counting float values (at least the operand's size: A 7, B 7, out 7; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void qv_compose_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, const float *SPATIALKERNELS_RESTRICT B_base, ptrdiff_t B_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_qv_compose_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, const float *SPATIALKERNELS_RESTRICT B_base, ptrdiff_t B_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
- * qv_inverse in float: the same operations, float literals and float functions.
+ * spatialkernels_qv_inverse in float: the same operations, float literals and float functions.
  */
-void qv_inverse_f32(const float *SPATIALKERNELS_RESTRICT A, float *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_qv_inverse_f32(const float *SPATIALKERNELS_RESTRICT A, float *SPATIALKERNELS_RESTRICT out);
 
 /*
  * qv_inverse on n elements: element i of operand X is X_base + i * X_stride,
  * a stride counting double values (at least the operand's size: A 7, out 7; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void qv_inverse_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_qv_inverse_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
  * qv_inverse on n elements in float: element i of operand X is X_base + i * X_stride,
  * a stride counting float values (at least the operand's size: A 7, out 7; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void qv_inverse_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_qv_inverse_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
- * qv_apply_normalized in float: the same operations, float literals and float functions.
+ * spatialkernels_qv_apply_normalized in float: the same operations, float literals and float functions.
  */
-void qv_apply_normalized_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT v, float *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_qv_apply_normalized_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT v, float *SPATIALKERNELS_RESTRICT out);
 
 /*
  * qv_apply_normalized on n elements: element i of operand X is X_base + i * X_stride,
  * a stride counting double values (at least the operand's size: T 7, v 3, out 3; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void qv_apply_normalized_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_qv_apply_normalized_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
  * qv_apply_normalized on n elements in float: element i of operand X is X_base + i * X_stride,
  * a stride counting float values (at least the operand's size: T 7, v 3, out 3; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void qv_apply_normalized_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_qv_apply_normalized_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
- * qv_compose_normalized in float: the same operations, float literals and float functions.
+ * spatialkernels_qv_compose_normalized in float: the same operations, float literals and float functions.
  */
-void qv_compose_normalized_f32(const float *SPATIALKERNELS_RESTRICT A, const float *SPATIALKERNELS_RESTRICT B, float *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_qv_compose_normalized_f32(const float *SPATIALKERNELS_RESTRICT A, const float *SPATIALKERNELS_RESTRICT B, float *SPATIALKERNELS_RESTRICT out);
 
 /*
  * qv_compose_normalized on n elements: element i of operand X is X_base + i * X_stride,
  * a stride counting double values (at least the operand's size: A 7, B 7, out 7; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void qv_compose_normalized_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, const double *SPATIALKERNELS_RESTRICT B_base, ptrdiff_t B_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_qv_compose_normalized_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, const double *SPATIALKERNELS_RESTRICT B_base, ptrdiff_t B_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
  * qv_compose_normalized on n elements in float: element i of operand X is X_base + i * X_stride,
  * a stride counting float values (at least the operand's size: A 7, B 7, out 7; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void qv_compose_normalized_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, const float *SPATIALKERNELS_RESTRICT B_base, ptrdiff_t B_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_qv_compose_normalized_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, const float *SPATIALKERNELS_RESTRICT B_base, ptrdiff_t B_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
- * qv_inverse_normalized in float: the same operations, float literals and float functions.
+ * spatialkernels_qv_inverse_normalized in float: the same operations, float literals and float functions.
  */
-void qv_inverse_normalized_f32(const float *SPATIALKERNELS_RESTRICT A, float *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_qv_inverse_normalized_f32(const float *SPATIALKERNELS_RESTRICT A, float *SPATIALKERNELS_RESTRICT out);
 
 /*
  * qv_inverse_normalized on n elements: element i of operand X is X_base + i * X_stride,
  * a stride counting double values (at least the operand's size: A 7, out 7; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void qv_inverse_normalized_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_qv_inverse_normalized_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
  * qv_inverse_normalized on n elements in float: element i of operand X is X_base + i * X_stride,
  * a stride counting float values (at least the operand's size: A 7, out 7; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void qv_inverse_normalized_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_qv_inverse_normalized_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
- * ht_normalize_scaled in float: the same operations, float literals and float functions.
+ * spatialkernels_ht_normalize_scaled in float: the same operations, float literals and float functions.
  */
-void ht_normalize_scaled_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_ht_normalize_scaled_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out);
 
 /*
  * ht_normalize_scaled on n elements: element i of operand X is X_base + i * X_stride,
  * a stride counting double values (at least the operand's size: T 9, out 9; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void ht_normalize_scaled_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_ht_normalize_scaled_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
  * ht_normalize_scaled on n elements in float: element i of operand X is X_base + i * X_stride,
  * a stride counting float values (at least the operand's size: T 9, out 9; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void ht_normalize_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_ht_normalize_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
- * ht_apply_normalized_scaled in float: the same operations, float literals and float functions.
+ * spatialkernels_ht_apply_normalized_scaled in float: the same operations, float literals and float functions.
  */
-void ht_apply_normalized_scaled_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT v, float *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_ht_apply_normalized_scaled_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT v, float *SPATIALKERNELS_RESTRICT out);
 
 /*
  * ht_apply_normalized_scaled on n elements: element i of operand X is X_base + i * X_stride,
  * a stride counting double values (at least the operand's size: T 9, v 3, out 3; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void ht_apply_normalized_scaled_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_ht_apply_normalized_scaled_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
  * ht_apply_normalized_scaled on n elements in float: element i of operand X is X_base + i * X_stride,
  * a stride counting float values (at least the operand's size: T 9, v 3, out 3; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void ht_apply_normalized_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_ht_apply_normalized_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
- * ht_compose_normalized_scaled in float: the same operations, float literals and float functions.
+ * spatialkernels_ht_compose_normalized_scaled in float: the same operations, float literals and float functions.
  */
-void ht_compose_normalized_scaled_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT U, float *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_ht_compose_normalized_scaled_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT U, float *SPATIALKERNELS_RESTRICT out);
 
 /*
  * ht_compose_normalized_scaled on n elements: element i of operand X is X_base + i * X_stride,
  * a stride counting double values (at least the operand's size: T 9, U 9, out 9; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void ht_compose_normalized_scaled_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT U_base, ptrdiff_t U_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_ht_compose_normalized_scaled_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT U_base, ptrdiff_t U_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
  * ht_compose_normalized_scaled on n elements in float: element i of operand X is X_base + i * X_stride,
  * a stride counting float values (at least the operand's size: T 9, U 9, out 9; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void ht_compose_normalized_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT U_base, ptrdiff_t U_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_ht_compose_normalized_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT U_base, ptrdiff_t U_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
- * ht_inverse_normalized_scaled in float: the same operations, float literals and float functions.
+ * spatialkernels_ht_inverse_normalized_scaled in float: the same operations, float literals and float functions.
  */
-void ht_inverse_normalized_scaled_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_ht_inverse_normalized_scaled_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out);
 
 /*
  * ht_inverse_normalized_scaled on n elements: element i of operand X is X_base + i * X_stride,
  * a stride counting double values (at least the operand's size: T 9, out 9; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void ht_inverse_normalized_scaled_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_ht_inverse_normalized_scaled_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
  * ht_inverse_normalized_scaled on n elements in float: element i of operand X is X_base + i * X_stride,
  * a stride counting float values (at least the operand's size: T 9, out 9; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void ht_inverse_normalized_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_ht_inverse_normalized_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
- * quat_normalize_scaled in float: the same operations, float literals and float functions.
+ * spatialkernels_quat_normalize_scaled in float: the same operations, float literals and float functions.
  */
-void quat_normalize_scaled_f32(const float *SPATIALKERNELS_RESTRICT q, float *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_quat_normalize_scaled_f32(const float *SPATIALKERNELS_RESTRICT q, float *SPATIALKERNELS_RESTRICT out);
 
 /*
  * quat_normalize_scaled on n elements: element i of operand X is X_base + i * X_stride,
  * a stride counting double values (at least the operand's size: q 4, out 4; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void quat_normalize_scaled_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_quat_normalize_scaled_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
  * quat_normalize_scaled on n elements in float: element i of operand X is X_base + i * X_stride,
  * a stride counting float values (at least the operand's size: q 4, out 4; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void quat_normalize_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_quat_normalize_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
- * qv_apply_normalized_scaled in float: the same operations, float literals and float functions.
+ * spatialkernels_qv_apply_normalized_scaled in float: the same operations, float literals and float functions.
  */
-void qv_apply_normalized_scaled_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT v, float *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_qv_apply_normalized_scaled_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT v, float *SPATIALKERNELS_RESTRICT out);
 
 /*
  * qv_apply_normalized_scaled on n elements: element i of operand X is X_base + i * X_stride,
  * a stride counting double values (at least the operand's size: T 7, v 3, out 3; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void qv_apply_normalized_scaled_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_qv_apply_normalized_scaled_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
  * qv_apply_normalized_scaled on n elements in float: element i of operand X is X_base + i * X_stride,
  * a stride counting float values (at least the operand's size: T 7, v 3, out 3; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void qv_apply_normalized_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_qv_apply_normalized_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
- * qv_compose_normalized_scaled in float: the same operations, float literals and float functions.
+ * spatialkernels_qv_compose_normalized_scaled in float: the same operations, float literals and float functions.
  */
-void qv_compose_normalized_scaled_f32(const float *SPATIALKERNELS_RESTRICT A, const float *SPATIALKERNELS_RESTRICT B, float *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_qv_compose_normalized_scaled_f32(const float *SPATIALKERNELS_RESTRICT A, const float *SPATIALKERNELS_RESTRICT B, float *SPATIALKERNELS_RESTRICT out);
 
 /*
  * qv_compose_normalized_scaled on n elements: element i of operand X is X_base + i * X_stride,
  * a stride counting double values (at least the operand's size: A 7, B 7, out 7; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void qv_compose_normalized_scaled_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, const double *SPATIALKERNELS_RESTRICT B_base, ptrdiff_t B_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_qv_compose_normalized_scaled_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, const double *SPATIALKERNELS_RESTRICT B_base, ptrdiff_t B_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
  * qv_compose_normalized_scaled on n elements in float: element i of operand X is X_base + i * X_stride,
  * a stride counting float values (at least the operand's size: A 7, B 7, out 7; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void qv_compose_normalized_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, const float *SPATIALKERNELS_RESTRICT B_base, ptrdiff_t B_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_qv_compose_normalized_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, const float *SPATIALKERNELS_RESTRICT B_base, ptrdiff_t B_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
- * qv_inverse_normalized_scaled in float: the same operations, float literals and float functions.
+ * spatialkernels_qv_inverse_normalized_scaled in float: the same operations, float literals and float functions.
  */
-void qv_inverse_normalized_scaled_f32(const float *SPATIALKERNELS_RESTRICT A, float *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_qv_inverse_normalized_scaled_f32(const float *SPATIALKERNELS_RESTRICT A, float *SPATIALKERNELS_RESTRICT out);
 
 /*
  * qv_inverse_normalized_scaled on n elements: element i of operand X is X_base + i * X_stride,
  * a stride counting double values (at least the operand's size: A 7, out 7; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void qv_inverse_normalized_scaled_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_qv_inverse_normalized_scaled_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
  * qv_inverse_normalized_scaled on n elements in float: element i of operand X is X_base + i * X_stride,
  * a stride counting float values (at least the operand's size: A 7, out 7; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void qv_inverse_normalized_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_qv_inverse_normalized_scaled_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
- * ht_from_axis_angle in float: the same operations, float literals and float functions.
+ * spatialkernels_ht_from_axis_angle in float: the same operations, float literals and float functions.
  */
-void ht_from_axis_angle_f32(const float *SPATIALKERNELS_RESTRICT k, const float *SPATIALKERNELS_RESTRICT theta, float *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_ht_from_axis_angle_f32(const float *SPATIALKERNELS_RESTRICT k, const float *SPATIALKERNELS_RESTRICT theta, float *SPATIALKERNELS_RESTRICT out);
 
 /*
  * ht_from_axis_angle on n elements: element i of operand X is X_base + i * X_stride,
  * a stride counting double values (at least the operand's size: k 3, theta 1, out 9; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void ht_from_axis_angle_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT k_base, ptrdiff_t k_stride, const double *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_ht_from_axis_angle_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT k_base, ptrdiff_t k_stride, const double *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
  * ht_from_axis_angle on n elements in float: element i of operand X is X_base + i * X_stride,
  * a stride counting float values (at least the operand's size: k 3, theta 1, out 9; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void ht_from_axis_angle_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT k_base, ptrdiff_t k_stride, const float *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_ht_from_axis_angle_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT k_base, ptrdiff_t k_stride, const float *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
- * quat_from_axis_angle in float: the same operations, float literals and float functions.
+ * spatialkernels_quat_from_axis_angle in float: the same operations, float literals and float functions.
  */
-void quat_from_axis_angle_f32(const float *SPATIALKERNELS_RESTRICT k, const float *SPATIALKERNELS_RESTRICT theta, float *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_quat_from_axis_angle_f32(const float *SPATIALKERNELS_RESTRICT k, const float *SPATIALKERNELS_RESTRICT theta, float *SPATIALKERNELS_RESTRICT out);
 
 /*
  * quat_from_axis_angle on n elements: element i of operand X is X_base + i * X_stride,
  * a stride counting double values (at least the operand's size: k 3, theta 1, out 4; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void quat_from_axis_angle_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT k_base, ptrdiff_t k_stride, const double *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_quat_from_axis_angle_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT k_base, ptrdiff_t k_stride, const double *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
  * quat_from_axis_angle on n elements in float: element i of operand X is X_base + i * X_stride,
  * a stride counting float values (at least the operand's size: k 3, theta 1, out 4; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void quat_from_axis_angle_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT k_base, ptrdiff_t k_stride, const float *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_quat_from_axis_angle_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT k_base, ptrdiff_t k_stride, const float *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
- * ht_from_qv in float: the same operations, float literals and float functions.
+ * spatialkernels_ht_from_qv in float: the same operations, float literals and float functions.
  */
-void ht_from_qv_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_ht_from_qv_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out);
 
 /*
  * ht_from_qv on n elements: element i of operand X is X_base + i * X_stride,
  * a stride counting double values (at least the operand's size: T 7, out 9; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void ht_from_qv_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_ht_from_qv_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
  * ht_from_qv on n elements in float: element i of operand X is X_base + i * X_stride,
  * a stride counting float values (at least the operand's size: T 7, out 9; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void ht_from_qv_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_ht_from_qv_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
- * qv_from_ht in float: the same operations, float literals and float functions.
+ * spatialkernels_qv_from_ht in float: the same operations, float literals and float functions.
  */
-void qv_from_ht_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_qv_from_ht_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out);
 
 /*
  * qv_from_ht on n elements: element i of operand X is X_base + i * X_stride,
  * a stride counting double values (at least the operand's size: T 9, out 7; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void qv_from_ht_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_qv_from_ht_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
  * qv_from_ht on n elements in float: element i of operand X is X_base + i * X_stride,
  * a stride counting float values (at least the operand's size: T 9, out 7; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void qv_from_ht_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_qv_from_ht_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
- * ht_to_mat34 in float: the same operations, float literals and float functions.
+ * spatialkernels_ht_to_mat34 in float: the same operations, float literals and float functions.
  */
-void ht_to_mat34_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_ht_to_mat34_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out);
 
 /*
  * ht_to_mat34 on n elements: element i of operand X is X_base + i * X_stride,
  * a stride counting double values (at least the operand's size: T 9, out 12; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void ht_to_mat34_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_ht_to_mat34_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
  * ht_to_mat34 on n elements in float: element i of operand X is X_base + i * X_stride,
  * a stride counting float values (at least the operand's size: T 9, out 12; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void ht_to_mat34_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_ht_to_mat34_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
- * ht_from_mat34 in float: the same operations, float literals and float functions.
+ * spatialkernels_ht_from_mat34 in float: the same operations, float literals and float functions.
  */
-void ht_from_mat34_f32(const float *SPATIALKERNELS_RESTRICT M, float *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_ht_from_mat34_f32(const float *SPATIALKERNELS_RESTRICT M, float *SPATIALKERNELS_RESTRICT out);
 
 /*
  * ht_from_mat34 on n elements: element i of operand X is X_base + i * X_stride,
  * a stride counting double values (at least the operand's size: M 12, out 9; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void ht_from_mat34_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT M_base, ptrdiff_t M_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_ht_from_mat34_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT M_base, ptrdiff_t M_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
  * ht_from_mat34 on n elements in float: element i of operand X is X_base + i * X_stride,
  * a stride counting float values (at least the operand's size: M 12, out 9; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void ht_from_mat34_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT M_base, ptrdiff_t M_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_ht_from_mat34_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT M_base, ptrdiff_t M_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
- * qv_to_mat34 in float: the same operations, float literals and float functions.
+ * spatialkernels_qv_to_mat34 in float: the same operations, float literals and float functions.
  */
-void qv_to_mat34_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_qv_to_mat34_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out);
 
 /*
  * qv_to_mat34 on n elements: element i of operand X is X_base + i * X_stride,
  * a stride counting double values (at least the operand's size: T 7, out 12; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void qv_to_mat34_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_qv_to_mat34_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
  * qv_to_mat34 on n elements in float: element i of operand X is X_base + i * X_stride,
  * a stride counting float values (at least the operand's size: T 7, out 12; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void qv_to_mat34_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_qv_to_mat34_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
- * qv_from_mat34 in float: the same operations, float literals and float functions.
+ * spatialkernels_qv_from_mat34 in float: the same operations, float literals and float functions.
  */
-void qv_from_mat34_f32(const float *SPATIALKERNELS_RESTRICT M, float *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_qv_from_mat34_f32(const float *SPATIALKERNELS_RESTRICT M, float *SPATIALKERNELS_RESTRICT out);
 
 /*
  * qv_from_mat34 on n elements: element i of operand X is X_base + i * X_stride,
  * a stride counting double values (at least the operand's size: M 12, out 7; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void qv_from_mat34_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT M_base, ptrdiff_t M_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_qv_from_mat34_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT M_base, ptrdiff_t M_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
  * qv_from_mat34 on n elements in float: element i of operand X is X_base + i * X_stride,
  * a stride counting float values (at least the operand's size: M 12, out 7; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void qv_from_mat34_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT M_base, ptrdiff_t M_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_qv_from_mat34_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT M_base, ptrdiff_t M_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
- * quat_normalize_first_order in float: the same operations, float literals and float functions.
+ * spatialkernels_quat_normalize_first_order in float: the same operations, float literals and float functions.
  */
-void quat_normalize_first_order_f32(const float *SPATIALKERNELS_RESTRICT q, float *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_quat_normalize_first_order_f32(const float *SPATIALKERNELS_RESTRICT q, float *SPATIALKERNELS_RESTRICT out);
 
 /*
  * quat_normalize_first_order on n elements: element i of operand X is X_base + i * X_stride,
  * a stride counting double values (at least the operand's size: q 4, out 4; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void quat_normalize_first_order_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_quat_normalize_first_order_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
  * quat_normalize_first_order on n elements in float: element i of operand X is X_base + i * X_stride,
  * a stride counting float values (at least the operand's size: q 4, out 4; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void quat_normalize_first_order_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_quat_normalize_first_order_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
- * ht_normalize_first_order in float: the same operations, float literals and float functions.
+ * spatialkernels_ht_normalize_first_order in float: the same operations, float literals and float functions.
  */
-void ht_normalize_first_order_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_ht_normalize_first_order_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out);
 
 /*
  * ht_normalize_first_order on n elements: element i of operand X is X_base + i * X_stride,
  * a stride counting double values (at least the operand's size: T 9, out 9; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void ht_normalize_first_order_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_ht_normalize_first_order_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
  * ht_normalize_first_order on n elements in float: element i of operand X is X_base + i * X_stride,
  * a stride counting float values (at least the operand's size: T 9, out 9; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void ht_normalize_first_order_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_ht_normalize_first_order_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
- * puma_fk_ht in float: the same operations, float literals and float functions.
+ * spatialkernels_puma_fk_ht in float: the same operations, float literals and float functions.
  */
-void puma_fk_ht_f32(const float *SPATIALKERNELS_RESTRICT theta, float *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_puma_fk_ht_f32(const float *SPATIALKERNELS_RESTRICT theta, float *SPATIALKERNELS_RESTRICT out);
 
 /*
  * puma_fk_ht on n elements: element i of operand X is X_base + i * X_stride,
  * a stride counting double values (at least the operand's size: theta 6, out 9; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void puma_fk_ht_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_puma_fk_ht_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
  * puma_fk_ht on n elements in float: element i of operand X is X_base + i * X_stride,
  * a stride counting float values (at least the operand's size: theta 6, out 9; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void puma_fk_ht_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_puma_fk_ht_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
- * puma_fk_qv in float: the same operations, float literals and float functions.
+ * spatialkernels_puma_fk_qv in float: the same operations, float literals and float functions.
  */
-void puma_fk_qv_f32(const float *SPATIALKERNELS_RESTRICT theta, float *SPATIALKERNELS_RESTRICT out);
+void spatialkernels_puma_fk_qv_f32(const float *SPATIALKERNELS_RESTRICT theta, float *SPATIALKERNELS_RESTRICT out);
 
 /*
  * puma_fk_qv on n elements: element i of operand X is X_base + i * X_stride,
  * a stride counting double values (at least the operand's size: theta 6, out 7; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void puma_fk_qv_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_puma_fk_qv_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
  * puma_fk_qv on n elements in float: element i of operand X is X_base + i * X_stride,
  * a stride counting float values (at least the operand's size: theta 6, out 7; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void puma_fk_qv_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
+void spatialkernels_puma_fk_qv_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride);
 
 /*
- * puma_ik in float: the same operations, float literals and float functions.
+ * spatialkernels_puma_ik in float: the same operations, float literals and float functions.
  */
-void puma_ik_f32(const float *SPATIALKERNELS_RESTRICT pose, const float *SPATIALKERNELS_RESTRICT config, float *SPATIALKERNELS_RESTRICT theta, float *SPATIALKERNELS_RESTRICT flags);
+void spatialkernels_puma_ik_f32(const float *SPATIALKERNELS_RESTRICT pose, const float *SPATIALKERNELS_RESTRICT config, float *SPATIALKERNELS_RESTRICT theta, float *SPATIALKERNELS_RESTRICT flags);
 
 /*
  * puma_ik on n elements: element i of operand X is X_base + i * X_stride,
  * a stride counting double values (at least the operand's size: pose 7, config 3, theta 6, flags 2; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void puma_ik_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT pose_base, ptrdiff_t pose_stride, const double *SPATIALKERNELS_RESTRICT config_base, ptrdiff_t config_stride, double *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, double *SPATIALKERNELS_RESTRICT flags_base, ptrdiff_t flags_stride);
+void spatialkernels_puma_ik_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT pose_base, ptrdiff_t pose_stride, const double *SPATIALKERNELS_RESTRICT config_base, ptrdiff_t config_stride, double *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, double *SPATIALKERNELS_RESTRICT flags_base, ptrdiff_t flags_stride);
 
 /*
  * puma_ik on n elements in float: element i of operand X is X_base + i * X_stride,
  * a stride counting float values (at least the operand's size: pose 7, config 3, theta 6, flags 2; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel.
  */
-void puma_ik_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT pose_base, ptrdiff_t pose_stride, const float *SPATIALKERNELS_RESTRICT config_base, ptrdiff_t config_stride, float *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, float *SPATIALKERNELS_RESTRICT flags_base, ptrdiff_t flags_stride);
+void spatialkernels_puma_ik_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT pose_base, ptrdiff_t pose_stride, const float *SPATIALKERNELS_RESTRICT config_base, ptrdiff_t config_stride, float *SPATIALKERNELS_RESTRICT theta_base, ptrdiff_t theta_stride, float *SPATIALKERNELS_RESTRICT flags_base, ptrdiff_t flags_stride);
 
 #ifdef __cplusplus
 }

@@ -5,7 +5,7 @@
 
 #include <math.h>
 
-void ht_apply_p9(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_ht_apply_p9(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out)
 {
     // cycle 1: 9 busy
     const double _t1 = T[3] * v[2];  // P1
@@ -44,7 +44,7 @@ void ht_apply_p9(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALK
     out[2] = _t26;
 }
 
-void ht_compose_p24(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT U, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_ht_compose_p24(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT U, double *SPATIALKERNELS_RESTRICT out)
 {
     // cycle 1: 24 busy
     const double _t0 = T[1] * T[5];  // P1
@@ -119,7 +119,7 @@ void ht_compose_p24(const double *SPATIALKERNELS_RESTRICT T, const double *SPATI
     out[8] = _t56;
 }
 
-void ht_inverse_p6(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_ht_inverse_p6(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out)
 {
     // cycle 1: 6 busy
     const double _t0 = T[2] * T[3];  // P1
@@ -165,7 +165,7 @@ void ht_inverse_p6(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNE
     out[8] = _t26;
 }
 
-void ht_normalize_p6(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_ht_normalize_p6(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out)
 {
     // cycle 1: 6 busy
     const double _t0 = T[0] * T[4];  // P1
@@ -239,7 +239,7 @@ void ht_normalize_p6(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKER
     out[8] = T[8];
 }
 
-void ht_apply_normalized_p9(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_ht_apply_normalized_p9(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out)
 {
     // cycle 1: 6 busy
     const double _t0 = T[0] * T[4];  // P1
@@ -338,7 +338,7 @@ void ht_apply_normalized_p9(const double *SPATIALKERNELS_RESTRICT T, const doubl
     out[2] = _t74;
 }
 
-void ht_compose_normalized_p24(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT U, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_ht_compose_normalized_p24(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT U, double *SPATIALKERNELS_RESTRICT out)
 {
     // cycle 1: 24 busy
     const double _t0 = T[2] * T[3];  // P1
@@ -473,7 +473,7 @@ void ht_compose_normalized_p24(const double *SPATIALKERNELS_RESTRICT T, const do
     out[8] = _t104;
 }
 
-void ht_inverse_normalized_p6(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_ht_inverse_normalized_p6(const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out)
 {
     // cycle 1: 6 busy
     const double _t0 = T[2] * T[3];  // P1
@@ -579,7 +579,7 @@ void ht_inverse_normalized_p6(const double *SPATIALKERNELS_RESTRICT T, double *S
     out[8] = _t74;
 }
 
-void quat_mul_p16(const double *SPATIALKERNELS_RESTRICT q, const double *SPATIALKERNELS_RESTRICT r, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_quat_mul_p16(const double *SPATIALKERNELS_RESTRICT q, const double *SPATIALKERNELS_RESTRICT r, double *SPATIALKERNELS_RESTRICT out)
 {
     // cycle 1: 16 busy
     const double _t0 = q[0] * r[0];  // P1
@@ -619,7 +619,7 @@ void quat_mul_p16(const double *SPATIALKERNELS_RESTRICT q, const double *SPATIAL
     out[3] = _t27;
 }
 
-void quat_normalize_p4(const double *SPATIALKERNELS_RESTRICT q, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_quat_normalize_p4(const double *SPATIALKERNELS_RESTRICT q, double *SPATIALKERNELS_RESTRICT out)
 {
     // cycle 1: 4 busy
     const double _t0 = q[0] * q[0];  // P1
@@ -645,7 +645,7 @@ void quat_normalize_p4(const double *SPATIALKERNELS_RESTRICT q, double *SPATIALK
     out[3] = _t11;
 }
 
-void qv_apply_p9(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_qv_apply_p9(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out)
 {
     // cycle 1: 9 busy
     const double _t0 = T[3] * v[1];  // P1
@@ -697,7 +697,7 @@ void qv_apply_p9(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALK
     out[2] = _t38;
 }
 
-void qv_compose_p22(const double *SPATIALKERNELS_RESTRICT A, const double *SPATIALKERNELS_RESTRICT B, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_qv_compose_p22(const double *SPATIALKERNELS_RESTRICT A, const double *SPATIALKERNELS_RESTRICT B, double *SPATIALKERNELS_RESTRICT out)
 {
     // cycle 1: 22 busy
     const double _t0 = A[0] * B[0];  // P1
@@ -781,7 +781,7 @@ void qv_compose_p22(const double *SPATIALKERNELS_RESTRICT A, const double *SPATI
     out[6] = _t66;
 }
 
-void qv_inverse_p9(const double *SPATIALKERNELS_RESTRICT A, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_qv_inverse_p9(const double *SPATIALKERNELS_RESTRICT A, double *SPATIALKERNELS_RESTRICT out)
 {
     // free scalings of the inputs
     const double _t36 = -A[1];  // free
@@ -838,7 +838,7 @@ void qv_inverse_p9(const double *SPATIALKERNELS_RESTRICT A, double *SPATIALKERNE
     out[6] = _t35;
 }
 
-void qv_apply_normalized_p9(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_qv_apply_normalized_p9(const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out)
 {
     // cycle 1: 7 busy
     const double _t0 = T[0] * T[0];  // P1
@@ -907,7 +907,7 @@ void qv_apply_normalized_p9(const double *SPATIALKERNELS_RESTRICT T, const doubl
     out[2] = _t50;
 }
 
-void qv_compose_normalized_p22(const double *SPATIALKERNELS_RESTRICT A, const double *SPATIALKERNELS_RESTRICT B, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_qv_compose_normalized_p22(const double *SPATIALKERNELS_RESTRICT A, const double *SPATIALKERNELS_RESTRICT B, double *SPATIALKERNELS_RESTRICT out)
 {
     // cycle 1: 22 busy
     const double _t0 = A[0] * B[0];  // P1
@@ -1006,7 +1006,7 @@ void qv_compose_normalized_p22(const double *SPATIALKERNELS_RESTRICT A, const do
     out[6] = _t78;
 }
 
-void qv_inverse_normalized_p9(const double *SPATIALKERNELS_RESTRICT A, double *SPATIALKERNELS_RESTRICT out)
+void spatialkernels_qv_inverse_normalized_p9(const double *SPATIALKERNELS_RESTRICT A, double *SPATIALKERNELS_RESTRICT out)
 {
     // cycle 1: 4 busy
     const double _t0 = A[0] * A[0];  // P1

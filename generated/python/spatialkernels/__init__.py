@@ -5,7 +5,11 @@
 ``spatialkernels.python`` holds them in pure Python, ``spatialkernels.numba`` compiled
 by Numba; the C99 versions are in ``generated/c/``. Same names, argument order
 and layouts in every target; each kernel's docstring states its cost.
+``spatialkernels.batch`` holds them on arrays (numpy gufuncs).
 """
+
+# spatialgen's version, which wrote this package (its kernels are a function of it).
+__version__ = "0.1.0"
 
 KERNELS = (
     "ht_apply",

@@ -2,15 +2,18 @@
 # Do not edit: change the specification and run `spatialgen build`.
 """spatialkernels.batch: every kernel on arrays, as Numba generalized ufuncs.
 
-Each kernel ``k`` of ``spatialkernels.numba`` has four batched forms here, built
-(and cached on disk) the first time they are used:
+Each kernel ``k`` of ``spatialkernels.numba`` is a numpy generalized ufunc here,
+built (and cached on disk) the first time it is used, with a float32 and a float64
+loop: numpy picks the loop from the inputs' dtypes (float32 in, float32 out;
+mixed, float64) or from ``dtype=``, and float32 computes in float32 throughout.
 
-* ``k``: float64, one thread; ``k_f32``: float32 (float32 arithmetic throughout);
-* ``k_parallel``, ``k_f32_parallel``: the same, split across threads (for large N).
+* ``k``: one thread; ``k_parallel``: the same, split across threads (for large N);
+* ``k_f32``, ``k_f32_parallel``: ``k(..., dtype=np.float32)``, for any float input.
 
 They broadcast like numpy ufuncs (one transform against N points, N against N,
-any leading dimensions), take ``out=``, and work with ``dask.array.apply_gufunc``
-(give it ``k.signature``). They are numpy ufunc objects (``np.ufunc``). The last
+any leading dimensions, any strides and order), take ``out=``, pickle by name
+(dask's process and distributed schedulers send them), and work with
+``dask.array.apply_gufunc(k, k.signature, ..., output_dtypes=dtype)``. The last
 axis of each operand is its layout, as in the scalar kernels; its name in the
 signature is the layout's: ``ht_apply.signature == "(ht),(vec3)->(vec3)"``. A
 last axis of the wrong size raises ValueError naming the layout expected.
@@ -22,7 +25,8 @@ the one its docstring states.
 A kernel whose output layout is none of its inputs' (``ht_from_qv``: QV in,
 HT out) is a ``BatchKernel``, a thin wrapper over a gufunc that takes one shape
 template per such output (Numba requires every output dimension to be named by
-an input); it allocates, broadcasts and takes ``out=`` the same way.
+an input); it allocates, broadcasts and takes ``out=`` the same way (dask needs
+its new dimension: ``output_sizes={"ht": 9}``).
 """
 
 import math
@@ -3512,13 +3516,13 @@ def _qv_compose_normalized_scaled(A, B, out):
     """
     if A.shape[0] != 7 or B.shape[0] != 7:
         raise ValueError('qv_compose_normalized_scaled: expected A: (..., 7) QV [s, x, y, z, px, py, pz]; B: (..., 7) QV [s, x, y, z, px, py, pz]')
-    _t0 = A[1] * B[1]
-    _t1 = A[2] * B[2]
-    _t2 = A[3] * B[3]
-    _t3 = A[0] * B[0]
-    _t4 = _t2 + _t0
-    _t5 = _t1 - _t3
-    _t6 = _t4 + _t5
+    _t0 = A[0] * B[0]
+    _t1 = A[1] * B[1]
+    _t2 = A[2] * B[2]
+    _t3 = A[3] * B[3]
+    _t4 = _t0 - _t1
+    _t5 = _t2 + _t3
+    _t6 = _t4 - _t5
     _t7 = abs(_t6)
     _t8 = A[0] * B[1]
     _t9 = A[1] * B[0]
@@ -3602,8 +3606,7 @@ def _qv_compose_normalized_scaled(A, B, out):
     _t87 = _t86 + _t83
     _t88 = _t84 - _t85
     _t89 = _t87 + _t88
-    _t90 = -_t47
-    out[0] = _t90
+    out[0] = _t47
     out[1] = _t48
     out[2] = _t49
     out[3] = _t50
@@ -3618,13 +3621,13 @@ def _qv_compose_normalized_scaled_f32(A, B, out):
     """
     if A.shape[0] != 7 or B.shape[0] != 7:
         raise ValueError('qv_compose_normalized_scaled: expected A: (..., 7) QV [s, x, y, z, px, py, pz]; B: (..., 7) QV [s, x, y, z, px, py, pz] (float32)')
-    _t0 = A[1] * B[1]
-    _t1 = A[2] * B[2]
-    _t2 = A[3] * B[3]
-    _t3 = A[0] * B[0]
-    _t4 = _t2 + _t0
-    _t5 = _t1 - _t3
-    _t6 = _t4 + _t5
+    _t0 = A[0] * B[0]
+    _t1 = A[1] * B[1]
+    _t2 = A[2] * B[2]
+    _t3 = A[3] * B[3]
+    _t4 = _t0 - _t1
+    _t5 = _t2 + _t3
+    _t6 = _t4 - _t5
     _t7 = abs(_t6)
     _t8 = A[0] * B[1]
     _t9 = A[1] * B[0]
@@ -3708,8 +3711,7 @@ def _qv_compose_normalized_scaled_f32(A, B, out):
     _t87 = _t86 + _t83
     _t88 = _t84 - _t85
     _t89 = _t87 + _t88
-    _t90 = -_t47
-    out[0] = _t90
+    out[0] = _t47
     out[1] = _t48
     out[2] = _t49
     out[3] = _t50
@@ -5029,93 +5031,93 @@ def _puma_fk_qv(theta, qv_shape, out):
         raise ValueError('puma_fk_qv: expected theta: (..., 6) Vec6 [v0 .. v5]')
     _t0 = 0.5 * theta[0]
     _t1 = math.cos(_t0)
-    _t2 = 0.5 * theta[2]
+    _t2 = 0.5 * theta[1]
     _t3 = math.cos(_t2)
-    _t4 = 0.5 * theta[5]
-    _t5 = math.sin(_t4)
+    _t4 = 0.5 * theta[2]
+    _t5 = math.cos(_t4)
     _t6 = 0.5 * theta[3]
-    _t7 = math.sin(_t6)
-    _t8 = _t5 * _t7
-    _t9 = 0.5 * theta[4]
-    _t10 = math.cos(_t9)
-    _t11 = _t10 * _t8
-    _t12 = math.cos(_t6)
-    _t13 = math.cos(_t4)
-    _t14 = _t12 * _t13
-    _t15 = _t10 * _t14
-    _t16 = _t15 - _t11
-    _t17 = _t3 * _t16
-    _t18 = math.sin(_t9)
-    _t19 = _t18 * _t8
-    _t20 = _t18 * _t14
-    _t21 = _t19 + _t20
-    _t22 = math.sin(_t2)
-    _t23 = _t22 * _t21
-    _t24 = _t17 - _t23
-    _t25 = 0.5 * theta[1]
-    _t26 = math.cos(_t25)
-    _t27 = _t26 * _t24
-    _t28 = math.sin(_t25)
-    _t29 = _t3 * _t21
-    _t30 = _t22 * _t16
-    _t31 = _t29 + _t30
-    _t32 = _t28 * _t31
-    _t33 = _t27 - _t32
-    _t34 = _t1 * _t33
-    _t35 = math.sin(_t0)
-    _t36 = _t7 * _t13
-    _t37 = _t10 * _t36
-    _t38 = _t5 * _t12
-    _t39 = _t10 * _t38
-    _t40 = _t37 + _t39
-    _t41 = _t3 * _t40
-    _t42 = _t18 * _t36
-    _t43 = _t18 * _t38
-    _t44 = _t43 - _t42
-    _t45 = _t22 * _t44
+    _t7 = math.cos(_t6)
+    _t8 = 0.5 * theta[4]
+    _t9 = math.cos(_t8)
+    _t10 = 0.5 * theta[5]
+    _t11 = math.cos(_t10)
+    _t12 = _t9 * _t11
+    _t13 = _t7 * _t12
+    _t14 = math.sin(_t6)
+    _t15 = math.sin(_t10)
+    _t16 = _t9 * _t15
+    _t17 = _t14 * _t16
+    _t18 = _t13 - _t17
+    _t19 = _t5 * _t18
+    _t20 = math.sin(_t4)
+    _t21 = math.sin(_t8)
+    _t22 = _t11 * _t21
+    _t23 = _t7 * _t22
+    _t24 = _t15 * _t21
+    _t25 = _t14 * _t24
+    _t26 = _t23 + _t25
+    _t27 = _t20 * _t26
+    _t28 = _t19 - _t27
+    _t29 = _t3 * _t28
+    _t30 = math.sin(_t2)
+    _t31 = _t5 * _t26
+    _t32 = _t20 * _t18
+    _t33 = _t31 + _t32
+    _t34 = _t30 * _t33
+    _t35 = _t29 - _t34
+    _t36 = _t1 * _t35
+    _t37 = math.sin(_t0)
+    _t38 = _t7 * _t16
+    _t39 = _t14 * _t12
+    _t40 = _t38 + _t39
+    _t41 = _t5 * _t40
+    _t42 = _t7 * _t24
+    _t43 = _t14 * _t22
+    _t44 = _t42 - _t43
+    _t45 = _t20 * _t44
     _t46 = _t41 - _t45
-    _t47 = _t26 * _t46
-    _t48 = _t3 * _t44
-    _t49 = _t22 * _t40
+    _t47 = _t3 * _t46
+    _t48 = _t5 * _t44
+    _t49 = _t20 * _t40
     _t50 = _t48 + _t49
-    _t51 = _t28 * _t50
+    _t51 = _t30 * _t50
     _t52 = _t47 - _t51
-    _t53 = _t35 * _t52
-    _t54 = _t34 - _t53
-    _t55 = _t28 * _t46
-    _t56 = _t26 * _t50
+    _t53 = _t37 * _t52
+    _t54 = _t36 - _t53
+    _t55 = _t30 * _t46
+    _t56 = _t3 * _t50
     _t57 = _t55 + _t56
     _t58 = _t1 * _t57
-    _t59 = _t28 * _t24
-    _t60 = _t26 * _t31
+    _t59 = _t30 * _t28
+    _t60 = _t3 * _t33
     _t61 = _t59 + _t60
-    _t62 = _t35 * _t61
+    _t62 = _t37 * _t61
     _t63 = _t58 - _t62
     _t64 = _t1 * _t61
-    _t65 = _t35 * _t57
+    _t65 = _t37 * _t57
     _t66 = _t64 + _t65
     _t67 = _t1 * _t52
-    _t68 = _t35 * _t33
+    _t68 = _t37 * _t35
     _t69 = _t67 + _t68
-    _t70 = _t28 * _t28
-    _t71 = 1.73228 * _t3
-    _t72 = _t22 * _t71
+    _t70 = _t30 * _t30
+    _t71 = 1.73228 * _t5
+    _t72 = _t20 * _t71
     _t73 = _t70 * _t72
-    _t74 = _t1 * _t35
+    _t74 = _t1 * _t37
     _t75 = 0.29818 * _t74
-    _t76 = _t35 * _t35
-    _t77 = 0.86614 * _t22
-    _t78 = _t22 * _t77
+    _t76 = _t37 * _t37
+    _t77 = 0.86614 * _t20
+    _t78 = _t20 * _t77
     _t79 = 0.86487 - _t78
-    _t80 = _t26 * _t28
+    _t80 = _t3 * _t30
     _t81 = _t80 * _t79
     _t82 = 2.0 * _t73
     _t83 = 4.0 * _t81
     _t84 = _t72 - _t82
     _t85 = _t83 + _t84
     _t86 = _t76 * _t85
-    _t87 = 0.86614 * _t22
-    _t88 = _t3 * _t87
+    _t87 = 0.86614 * _t20
+    _t88 = _t5 * _t87
     _t89 = 2.0 * _t81
     _t90 = _t88 - _t75
     _t91 = _t90 - _t73
@@ -5148,93 +5150,93 @@ def _puma_fk_qv_f32(theta, qv_shape, out):
         raise ValueError('puma_fk_qv: expected theta: (..., 6) Vec6 [v0 .. v5] (float32)')
     _t0 = _F(0.5) * theta[0]
     _t1 = np.cos(_t0)
-    _t2 = _F(0.5) * theta[2]
+    _t2 = _F(0.5) * theta[1]
     _t3 = np.cos(_t2)
-    _t4 = _F(0.5) * theta[5]
-    _t5 = np.sin(_t4)
+    _t4 = _F(0.5) * theta[2]
+    _t5 = np.cos(_t4)
     _t6 = _F(0.5) * theta[3]
-    _t7 = np.sin(_t6)
-    _t8 = _t5 * _t7
-    _t9 = _F(0.5) * theta[4]
-    _t10 = np.cos(_t9)
-    _t11 = _t10 * _t8
-    _t12 = np.cos(_t6)
-    _t13 = np.cos(_t4)
-    _t14 = _t12 * _t13
-    _t15 = _t10 * _t14
-    _t16 = _t15 - _t11
-    _t17 = _t3 * _t16
-    _t18 = np.sin(_t9)
-    _t19 = _t18 * _t8
-    _t20 = _t18 * _t14
-    _t21 = _t19 + _t20
-    _t22 = np.sin(_t2)
-    _t23 = _t22 * _t21
-    _t24 = _t17 - _t23
-    _t25 = _F(0.5) * theta[1]
-    _t26 = np.cos(_t25)
-    _t27 = _t26 * _t24
-    _t28 = np.sin(_t25)
-    _t29 = _t3 * _t21
-    _t30 = _t22 * _t16
-    _t31 = _t29 + _t30
-    _t32 = _t28 * _t31
-    _t33 = _t27 - _t32
-    _t34 = _t1 * _t33
-    _t35 = np.sin(_t0)
-    _t36 = _t7 * _t13
-    _t37 = _t10 * _t36
-    _t38 = _t5 * _t12
-    _t39 = _t10 * _t38
-    _t40 = _t37 + _t39
-    _t41 = _t3 * _t40
-    _t42 = _t18 * _t36
-    _t43 = _t18 * _t38
-    _t44 = _t43 - _t42
-    _t45 = _t22 * _t44
+    _t7 = np.cos(_t6)
+    _t8 = _F(0.5) * theta[4]
+    _t9 = np.cos(_t8)
+    _t10 = _F(0.5) * theta[5]
+    _t11 = np.cos(_t10)
+    _t12 = _t9 * _t11
+    _t13 = _t7 * _t12
+    _t14 = np.sin(_t6)
+    _t15 = np.sin(_t10)
+    _t16 = _t9 * _t15
+    _t17 = _t14 * _t16
+    _t18 = _t13 - _t17
+    _t19 = _t5 * _t18
+    _t20 = np.sin(_t4)
+    _t21 = np.sin(_t8)
+    _t22 = _t11 * _t21
+    _t23 = _t7 * _t22
+    _t24 = _t15 * _t21
+    _t25 = _t14 * _t24
+    _t26 = _t23 + _t25
+    _t27 = _t20 * _t26
+    _t28 = _t19 - _t27
+    _t29 = _t3 * _t28
+    _t30 = np.sin(_t2)
+    _t31 = _t5 * _t26
+    _t32 = _t20 * _t18
+    _t33 = _t31 + _t32
+    _t34 = _t30 * _t33
+    _t35 = _t29 - _t34
+    _t36 = _t1 * _t35
+    _t37 = np.sin(_t0)
+    _t38 = _t7 * _t16
+    _t39 = _t14 * _t12
+    _t40 = _t38 + _t39
+    _t41 = _t5 * _t40
+    _t42 = _t7 * _t24
+    _t43 = _t14 * _t22
+    _t44 = _t42 - _t43
+    _t45 = _t20 * _t44
     _t46 = _t41 - _t45
-    _t47 = _t26 * _t46
-    _t48 = _t3 * _t44
-    _t49 = _t22 * _t40
+    _t47 = _t3 * _t46
+    _t48 = _t5 * _t44
+    _t49 = _t20 * _t40
     _t50 = _t48 + _t49
-    _t51 = _t28 * _t50
+    _t51 = _t30 * _t50
     _t52 = _t47 - _t51
-    _t53 = _t35 * _t52
-    _t54 = _t34 - _t53
-    _t55 = _t28 * _t46
-    _t56 = _t26 * _t50
+    _t53 = _t37 * _t52
+    _t54 = _t36 - _t53
+    _t55 = _t30 * _t46
+    _t56 = _t3 * _t50
     _t57 = _t55 + _t56
     _t58 = _t1 * _t57
-    _t59 = _t28 * _t24
-    _t60 = _t26 * _t31
+    _t59 = _t30 * _t28
+    _t60 = _t3 * _t33
     _t61 = _t59 + _t60
-    _t62 = _t35 * _t61
+    _t62 = _t37 * _t61
     _t63 = _t58 - _t62
     _t64 = _t1 * _t61
-    _t65 = _t35 * _t57
+    _t65 = _t37 * _t57
     _t66 = _t64 + _t65
     _t67 = _t1 * _t52
-    _t68 = _t35 * _t33
+    _t68 = _t37 * _t35
     _t69 = _t67 + _t68
-    _t70 = _t28 * _t28
-    _t71 = _F(1.73228) * _t3
-    _t72 = _t22 * _t71
+    _t70 = _t30 * _t30
+    _t71 = _F(1.73228) * _t5
+    _t72 = _t20 * _t71
     _t73 = _t70 * _t72
-    _t74 = _t1 * _t35
+    _t74 = _t1 * _t37
     _t75 = _F(0.29818) * _t74
-    _t76 = _t35 * _t35
-    _t77 = _F(0.86614) * _t22
-    _t78 = _t22 * _t77
+    _t76 = _t37 * _t37
+    _t77 = _F(0.86614) * _t20
+    _t78 = _t20 * _t77
     _t79 = _F(0.86487) - _t78
-    _t80 = _t26 * _t28
+    _t80 = _t3 * _t30
     _t81 = _t80 * _t79
     _t82 = _F(2.0) * _t73
     _t83 = _F(4.0) * _t81
     _t84 = _t72 - _t82
     _t85 = _t83 + _t84
     _t86 = _t76 * _t85
-    _t87 = _F(0.86614) * _t22
-    _t88 = _t3 * _t87
+    _t87 = _F(0.86614) * _t20
+    _t88 = _t5 * _t87
     _t89 = _F(2.0) * _t81
     _t90 = _t88 - _t75
     _t91 = _t90 - _t73
