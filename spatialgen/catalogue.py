@@ -80,13 +80,14 @@ _PARAMS = {("ht", "compose"): ("T", "U"), ("qv", "compose"): ("A", "B"),
            ("ht", "inverse"): ("T",), ("qv", "inverse"): ("A",)}  # fmt: skip
 
 
-def _with_one_normalization(
-    rep: str, verb: str, normalize: Callable[[Any], Any], suffix: str
+def with_one_normalization(
+    plain: Operation, normalize: Callable[[Any], Any], suffix: str = "", doc: str = ""
 ) -> Operation:
-    """``<rep>_<verb>_normalized<suffix>``: the plain operation with one renormalization
-    per call by ``normalize``; apply and inverse normalize their operator, compose
-    its result (so that a chain of compositions does not drift)."""
-    plain: Operation = globals()[f"{rep}_{verb}"]
+    """``<rep>_<verb>_normalized<suffix>`` of ``plain`` (``<rep>_<verb>``, verb apply,
+    compose or inverse), with one renormalization per call by ``normalize``: apply
+    and inverse normalize their operator, compose its result (so that a chain of
+    compositions does not drift)."""
+    rep, verb = plain.name.split("_", 1)
     layout = plain.inputs[0].layout
     bodies: dict[str, Callable[..., Any]] = {
         "apply": lambda X, v: plain.body(normalize(X), v),
@@ -102,7 +103,7 @@ def _with_one_normalization(
     body.__annotations__ = {**dict(zip(names, annotations, strict=True)),
                             "return": plain.outputs[0].layout}  # fmt: skip
     body.__name__ = f"{rep}_{verb}_normalized{suffix}"
-    body.__doc__ = _DOCS[f"{rep}_{verb}"]
+    body.__doc__ = doc
     note = " (scaled)" if suffix else ""
     return operation(section=_SECTIONS[verb] + note)(body)
 
@@ -122,7 +123,8 @@ _NORMALIZERS: dict[tuple[str, str], Callable[[Any], Any]] = {
 def _declare_normalized(rep: str, suffix: str = "") -> None:
     """Declare apply, compose and inverse with one normalization each, in this order."""
     for verb in ("apply", "compose", "inverse"):
-        op = _with_one_normalization(rep, verb, _NORMALIZERS[rep, suffix], suffix)
+        plain = globals()[f"{rep}_{verb}"]
+        op = with_one_normalization(plain, _NORMALIZERS[rep, suffix], suffix, _DOCS[plain.name])
         globals()[op.name] = op
 
 

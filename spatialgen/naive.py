@@ -18,26 +18,18 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import sympy as sp
 
 from spatialgen.algebra import Quat, vec3
+from spatialgen.catalogue import with_one_normalization
 from spatialgen.cost import Counts
+from spatialgen.layouts import HT, QV, Mat34, Quat4, Scalar
+from spatialgen.layouts import Vec3 as V3
 from spatialgen.paper import SUMMARY_KERNELS, TEXT_KERNELS, paper_tables
 from spatialgen.rewrite import Rewritten, Unit, rewrite, unit
-from spatialgen.spec import (
-    HT,
-    QV,
-    HTView,
-    Mat34,
-    Operation,
-    Quat4,
-    QVView,
-    Scalar,
-    collect,
-    operation,
-)
-from spatialgen.spec import Vec3 as V3
+from spatialgen.spec import HTView, Operation, QVView, collect, operation
 
 
 def _pure(v: sp.Matrix) -> Quat:
@@ -76,125 +68,94 @@ def _five_steps(T: HTView) -> HTView:
     return HTView(_unit_v(o1), _unit_v(a2), T.p)
 
 
-def _ht_apply(T: HTView, v: sp.Matrix) -> sp.Matrix:
-    return _frame(T) * v + T.p
-
-
-def _ht_compose(T: HTView, U: HTView) -> HTView:
-    R = _frame(T) * _frame(U)
-    return HTView(R[:, 1], R[:, 2], _frame(T) * U.p + T.p)
-
-
-def _ht_inverse(T: HTView) -> HTView:
-    Rt = _frame(T).T
-    return HTView(Rt[:, 1], Rt[:, 2], -Rt * T.p)
-
-
-def _qv_apply(T: QVView, v: sp.Matrix) -> sp.Matrix:
-    return _sandwich(T.q, v) + T.p
-
-
-def _qv_compose(A: QVView, B: QVView) -> QVView:
-    return QVView(A.q * B.q, _sandwich(A.q, B.p) + A.p)
-
-
-def _qv_inverse(A: QVView) -> QVView:
-    qi = A.q.conj()
-    return QVView(qi, -_sandwich(qi, A.p))
-
-
 def _qv_unit(A: QVView) -> QVView:
     return QVView(_unit_q(A.q), A.p)
 
 
+def _declare_normalized(rep: str, normalize: Callable[[Any], Any]) -> None:
+    """apply, compose and inverse of ``rep``, each dividing by the norm once per call."""
+    for verb in ("apply", "compose", "inverse"):
+        op = with_one_normalization(globals()[f"{rep}_{verb}"], normalize)
+        globals()[op.name] = op
+
+
 @operation(section="4.2.1")
 def ht_apply(T: HT, v: V3) -> V3:
-    return _ht_apply(T, v)
+    """``R v + p`` with R = [o x a, o, a], as a 3x3 product."""
+    return _frame(T) * v + T.p
 
 
 @operation(section="4.2.2")
 def ht_compose(T: HT, U: HT) -> HT:
-    return _ht_compose(T, U)
+    """``T U`` as 3x3 products of the recovered frames, and ``R_T p_U + p_T``."""
+    R = _frame(T) * _frame(U)
+    return HTView(R[:, 1], R[:, 2], _frame(T) * U.p + T.p)
 
 
 @operation(section="4.2.3")
 def ht_inverse(T: HT) -> HT:
-    return _ht_inverse(T)
+    """``[R^T | -R^T p]`` by the transpose of the recovered frame."""
+    Rt = _frame(T).T
+    return HTView(Rt[:, 1], Rt[:, 2], -Rt * T.p)
 
 
 @operation(section="4.2.4")
 def ht_normalize(T: HT) -> HT:
+    """The five steps as a user writes them, each normalization a division by the norm."""
     return _five_steps(T)
-
-
-@operation(section="4.2.1 and 4.2.4")
-def ht_apply_normalized(T: HT, v: V3) -> V3:
-    return _ht_apply(_five_steps(T), v)
-
-
-@operation(section="4.2.2 and 4.2.4")
-def ht_compose_normalized(T: HT, U: HT) -> HT:
-    return _five_steps(_ht_compose(T, U))
-
-
-@operation(section="4.2.3 and 4.2.4")
-def ht_inverse_normalized(T: HT) -> HT:
-    return _ht_inverse(_five_steps(T))
 
 
 @operation(section="3.2")
 def quat_rotate(q: Quat4, v: V3) -> V3:
+    """``q (0, v) q*``: two Hamilton products."""
     return _sandwich(q, v)
 
 
 @operation(section="3.2")
 def quat_rotate_by_matrix(q: Quat4, v: V3) -> V3:
+    """``R(q) v``, R(q) built by rotating the basis vectors."""
     return _matrix(q) * v
 
 
 @operation(section="2")
 def quat_mul(q: Quat4, r: Quat4) -> Quat4:
+    """The Hamilton product as the algebra defines it."""
     return q * r
 
 
 @operation(section="4.2.4")
 def quat_normalize(q: Quat4) -> Quat4:
+    """``q / sqrt(q.q)``."""
     return _unit_q(q)
 
 
 @operation(section="4.2.1")
 def qv_apply(T: QV, v: V3) -> V3:
-    return _qv_apply(T, v)
+    """``q (0, v) q* + p``."""
+    return _sandwich(T.q, v) + T.p
 
 
 @operation(section="4.2.1")
 def qv_apply_by_matrix(T: QV, v: V3) -> V3:
+    """``R(q) v + p``."""
     return _matrix(T.q) * v + T.p
 
 
 @operation(section="4.2.2")
 def qv_compose(A: QV, B: QV) -> QV:
-    return _qv_compose(A, B)
+    """``(q q', q (0, p') q* + p)``."""
+    return QVView(A.q * B.q, _sandwich(A.q, B.p) + A.p)
 
 
 @operation(section="4.2.3")
 def qv_inverse(A: QV) -> QV:
-    return _qv_inverse(A)
+    """``(q*, -q* (0, p) q)`` by the conjugate."""
+    qi = A.q.conj()
+    return QVView(qi, -_sandwich(qi, A.p))
 
 
-@operation(section="4.2.1 and 4.2.4")
-def qv_apply_normalized(T: QV, v: V3) -> V3:
-    return _qv_apply(_qv_unit(T), v)
-
-
-@operation(section="4.2.2 and 4.2.4")
-def qv_compose_normalized(A: QV, B: QV) -> QV:
-    return _qv_unit(_qv_compose(A, B))
-
-
-@operation(section="4.2.3 and 4.2.4")
-def qv_inverse_normalized(A: QV) -> QV:
-    return _qv_inverse(_qv_unit(A))
+_declare_normalized("ht", _five_steps)
+_declare_normalized("qv", _qv_unit)
 
 
 @operation(section="3.1")
@@ -208,6 +169,7 @@ def ht_from_axis_angle(k: V3, theta: Scalar) -> HT:
 
 @operation(section="3.2")
 def quat_from_axis_angle(k: V3, theta: Scalar) -> Quat4:
+    """``[cos(t/2), k sin(t/2)]``."""
     return Quat(sp.cos(theta / 2), k * sp.sin(theta / 2))
 
 
@@ -219,6 +181,7 @@ def ht_from_qv(T: QV) -> HT:
 
 @operation(section="4.1")
 def ht_to_mat34(T: HT) -> Mat34:
+    """``[o x a, o, a | p]`` row by row."""
     return [e for i in range(3) for e in [*_frame(T).row(i), T.p[i]]]
 
 

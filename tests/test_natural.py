@@ -24,7 +24,6 @@ from spatialgen.naive import (
     FACTS,
     NAIVE,
     NaturalRow,
-    _qv_compose,
     catalogue_name,
     natural_section,
     paper_figures,
@@ -86,7 +85,7 @@ def _chain(k: int) -> Operation:
         f"qv_chain{k}",
         tuple(Port(f"A{i}", QV) for i in range(k + 1)),
         (Port("out", QV),),
-        lambda *xs: functools.reduce(_qv_compose, xs),
+        lambda *xs: functools.reduce(NAIVE["qv_compose"].body, xs),
     )
 
 
