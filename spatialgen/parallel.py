@@ -146,7 +146,7 @@ class _Stages:
 
 
 def check_simulation(
-    schedule: Schedule, kernel: Kernel, op: Operation, cases: int = SIMULATED_CASES
+    schedule: Schedule, kernel: Kernel, op: Operation, cases: int = SIMULATED_CASES, seed: int = 7
 ) -> None:
     """Run ``schedule`` on the simulator against the numpy reference.
 
@@ -156,7 +156,7 @@ def check_simulation(
     Raises:
         VerificationError: an output is off the reference by more than the tolerance.
     """
-    inputs = sample_inputs(op, cases, seed=7)
+    inputs = sample_inputs(op, cases, seed=seed)
     got = simulate(schedule, {k: v.T for k, v in inputs.items()})
     want = REFERENCES[op.name](*[inputs[p.name] for p in op.inputs])
     err = relative_error(np.asarray(got["out"]).T, want)
@@ -169,7 +169,7 @@ def check_simulation(
 
 def _figure(
     row: dict[str, object], kernels: Sequence[Kernel], ops: Sequence[Operation],
-    fused: tuple[Kernel, Operation] | None, known: Schedules,
+    fused: tuple[Kernel, Operation] | None, known: Schedules, seed: int,
 ) -> Figure:  # fmt: skip
     paper_procs, paper_cycles = int(row["procs"]), int(row["cycles"])  # type: ignore[call-overload]
     stages = _Stages(tuple(kernels), known)
@@ -210,7 +210,7 @@ def _figure(
         ]
     # a schedule behind several figures is run once
     for schedule, kernel, op in {id(s): (s, k, op) for s, k, op in simulated}.values():
-        check_simulation(schedule, kernel, op)
+        check_simulation(schedule, kernel, op, seed=seed)
     return Figure(
         table=str(row["table"]), section=str(row["section"]), operation=str(row["operation"]),
         representation=str(row["representation"]), normalized=bool(row["normalized"]),
@@ -224,13 +224,17 @@ def _figure(
 
 
 def parallel_figures(
-    kernels: Mapping[str, Kernel], ops: Mapping[str, Operation], schedules: Schedules | None = None
+    kernels: Mapping[str, Kernel],
+    ops: Mapping[str, Operation],
+    schedules: Schedules | None = None,
+    seed: int = 7,
 ) -> list[Figure]:
     """Every parallel cell of the paper: the Sec. 4.4 table and the text figures.
 
     Args:
         kernels: the compiled catalogue kernels by name.
         ops: the catalogue operations by name (for sampling inputs).
+        seed: the seed of the random inputs each schedule is simulated on.
         schedules: schedules the caller has already computed, by (kernel name, P), each
             the exact optimum (:func:`~spatialgen.schedule.optimal_schedule`) on the
             paper's machine; one of an equal kernel is used instead of scheduling again.
@@ -248,14 +252,14 @@ def parallel_figures(
                 stages = NORMALIZED_STAGES[name]
                 figures.append(_figure(cells, [kernels[s] for s in stages],
                                        [ops[s] for s in stages], (kernels[name], ops[name]),
-                                       known))  # fmt: skip
+                                       known, seed))  # fmt: skip
             else:
-                figures.append(_figure(cells, [kernels[name]], [ops[name]], None, known))
+                figures.append(_figure(cells, [kernels[name]], [ops[name]], None, known, seed))
     for row in tables["text"]:
         if "procs" in row:
             rep, name = TEXT_KERNELS[row["what"]]
             cells = {"table": "text", "section": row["section"], "operation": row["what"],
                      "representation": rep, "normalized": False, "procs": row["procs"],
                      "cycles": row["cycles"]}  # fmt: skip
-            figures.append(_figure(cells, [kernels[name]], [ops[name]], None, known))
+            figures.append(_figure(cells, [kernels[name]], [ops[name]], None, known, seed))
     return figures

@@ -95,7 +95,8 @@ def build(config: BuildConfig) -> Build:
     if config.spec is None and config.ops is None:
         paper = {ck.kernel.name: ck for ck in kernels} if config.convention == "paper" else (
             compile_catalogue())  # fmt: skip
-        diff = paper_diff(paper, [s for u in units for s in u.schedules])
+        # the schedules are simulated on other inputs than verification's
+        diff = paper_diff(paper, [s for u in units for s in u.schedules], config.seed + 7)
         files["report.md"] = render_report(diff)
         cells = diff.cells()
     files[MARKER] = "This folder is written by `spatialgen build`; it replaces the folder whole.\n"
@@ -196,9 +197,7 @@ def schedule_kernels(
     return units
 
 
-def references_of(
-    ops: Sequence[Operation], geometry: Geometry = PAPER_ARM
-) -> dict[str, Reference]:
+def references_of(ops: Sequence[Operation], geometry: Geometry = PAPER_ARM) -> dict[str, Reference]:
     """Each operation's independent reference: its own, or the catalogue's (the Puma's
     are properties of the arm the build compiles them for).
 
@@ -234,14 +233,15 @@ def compile_catalogue() -> dict[str, CostedKernel]:
 
 
 def paper_diff(
-    kernels: Mapping[str, CostedKernel], schedules: Sequence[Schedule] = ()
+    kernels: Mapping[str, CostedKernel], schedules: Sequence[Schedule] = (), seed: int = 7
 ) -> PaperDiff:
     """Stage 7: what the report sets beside the paper, from the catalogue's kernels
     compiled under the paper's convention and the build's schedules (a figure
     schedules again only what the build has not)."""
     catalogue = {name: kernels[name] for name in CATALOGUE}
     known = {(s.kernel_name, s.P): s for s in schedules}
-    figures = parallel_figures({n: ck.kernel for n, ck in catalogue.items()}, CATALOGUE, known)
+    plain = {n: ck.kernel for n, ck in catalogue.items()}
+    figures = parallel_figures(plain, CATALOGUE, known, seed)
     puma = ik_component_counts(lambda op: compile_operation(op).paper)
     arms = [arm_ik(g, compile_operation, schedule_kernel)
             for g in (PAPER_ARM, load_geometry("puma560"))]  # fmt: skip
