@@ -16,9 +16,9 @@ reference evaluated in float64 on the same (rounded) inputs.
 from __future__ import annotations
 
 import ctypes
+import hashlib
 import importlib
 import importlib.util
-import itertools
 import sys
 import tempfile
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -45,7 +45,6 @@ C_FLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-sha
 
 Kernel = Callable[..., Any]
 Reference = Callable[..., Any] | Property
-_aliases = itertools.count()
 
 
 def import_file(path: Path, name: str) -> ModuleType:
@@ -60,9 +59,14 @@ def import_file(path: Path, name: str) -> ModuleType:
 
 @contextmanager
 def package_alias(folder: Path, package: str) -> Iterator[str]:
-    """The package ``folder/python/<package>`` importable under a fresh private name
-    (its relative imports work); its modules are dropped from ``sys.modules`` after."""
-    alias = f"_spatialgen_verify_{next(_aliases)}_{package}"
+    """The package ``folder/python/<package>`` importable under a private name (its
+    relative imports work); its modules are dropped from ``sys.modules`` after.
+
+    The name is a function of the folder: Numba's on-disk cache records the module a
+    kernel was compiled in, and a later process verifying the same (content-keyed)
+    scratch folder must find it under the same name."""
+    key = hashlib.sha256(str(folder.resolve()).encode()).hexdigest()[:16]
+    alias = f"_spatialgen_verify_{key}_{package}"
     root = folder / "python" / package
     spec = importlib.util.spec_from_file_location(
         alias, root / "__init__.py", submodule_search_locations=[str(root)]

@@ -411,3 +411,21 @@ def test_generated_sources_compile_as_c99_and_as_cpp(
                            "-o", str(tmp_path / "x.o")], capture_output=True, text=True,
                           check=False)  # fmt: skip
     assert done.returncode == 0, done.stderr
+
+
+def test_a_later_process_reuses_the_verification_cache(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Numba's on-disk cache names the module a kernel was compiled in: a second
+    process verifying the same files (after this one verified others first) finds
+    it under the same name, instead of failing to import it."""
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    first = write_spec(tmp_path / "first.py", doc="First.")
+    pipeline.build(BuildConfig(out=tmp_path / "a", spec=first, cases=50))
+    spec = write_spec(tmp_path / "ops.py", doc="Reused.")
+    pipeline.build(BuildConfig(out=tmp_path / "b", spec=spec, cases=50))
+    env = dict(os.environ, XDG_CACHE_HOME=str(tmp_path / "cache"))
+    done = subprocess.run([sys.executable, "-m", "spatialgen.cli", "build", "--spec", str(spec),
+                           "--out", str(tmp_path / "c"), "--cases", "50"], env=env,
+                          capture_output=True, text=True, check=False)  # fmt: skip
+    assert done.returncode == 0, done.stderr
