@@ -14,8 +14,10 @@ import fcntl
 import hashlib
 import os
 import shutil
+import sys
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
+from importlib.metadata import version
 from pathlib import Path
 
 from spatialgen.errors import UserError
@@ -30,8 +32,15 @@ def cache_root() -> Path:
     return Path(base) / "spatialgen" / "verify"
 
 
+# What else Numba's cache depends on: the interpreter, Numba, and how verification loads
+# the files (bump LOADING when that changes, or old caches would name modules it no
+# longer creates).
+LOADING = 2
+
+
 def _key(files: Mapping[str, str]) -> str:
     digest = hashlib.sha256()
+    digest.update(f"{LOADING}\0{sys.version}\0{version('numba')}\0".encode())
     for rel in sorted(files):
         digest.update(rel.encode() + b"\0" + files[rel].encode() + b"\0")
     return digest.hexdigest()[:20]
