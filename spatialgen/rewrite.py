@@ -39,7 +39,7 @@ and steps, never time.
 from __future__ import annotations
 
 import itertools
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import Any
@@ -684,10 +684,3 @@ def rewrite(op: Operation, constraints: Sequence[Unit] = ()) -> Rewritten:
 def rewrite_traced(op: Operation, constraints: Sequence[Unit] = ()) -> Traced:
     """:func:`rewrite` as a traced program (expressions in, cheaper expressions out)."""
     return rewrite(op, constraints).op.trace()
-
-
-def rewrite_all(
-    ops: Iterable[Operation], constraints: dict[str, tuple[Unit, ...]]
-) -> dict[str, Rewritten]:
-    """:func:`rewrite` of each operation with its declared facts."""
-    return {op.name: rewrite(op, constraints.get(op.name, ())) for op in ops}

@@ -47,16 +47,6 @@ Kernel = Callable[..., Any]
 Reference = Callable[..., Any] | Property
 
 
-def import_file(path: Path, name: str) -> ModuleType:
-    """Import the module at ``path`` under ``name`` (generated code in a temporary folder)."""
-    spec = importlib.util.spec_from_file_location(name, path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module
-
-
 @contextmanager
 def package_alias(folder: Path, package: str) -> Iterator[str]:
     """The package ``folder/python/<package>`` importable under a private name (its
