@@ -486,15 +486,20 @@ def test_long_latencies_take_little_time_and_memory(trig: int) -> None:
     assert "(waiting)" in listing
 
 
+def _schedule_puma_ik(profile: Path) -> subprocess.CompletedProcess[str]:
+    """``spatialgen schedule puma_ik --procs 2`` under the latency profile file ``profile``."""
+    return subprocess.run(
+        [sys.executable, "-m", "spatialgen.cli", "schedule", "puma_ik", "--procs", "2",
+         "--profile", str(profile)],
+        capture_output=True, text=True, timeout=60, check=False,
+    )  # fmt: skip
+
+
 @pytest.mark.parametrize("trig", [200, 1000, 10_000])
 def test_cli_schedules_with_long_latencies(tmp_path: Path, trig: int) -> None:
     path = tmp_path / f"trig{trig}.toml"
     path.write_text(GOOD.replace("trig = 30", f"trig = {trig}"))
-    done = subprocess.run(
-        [sys.executable, "-m", "spatialgen.cli", "schedule", "puma_ik", "--procs", "2",
-         "--profile", str(path)],
-        capture_output=True, text=True, timeout=60, check=False,
-    )  # fmt: skip
+    done = _schedule_puma_ik(path)
     assert done.returncode == 0, done.stderr
     assert "proved optimal" in done.stdout.splitlines()[-1]
 
@@ -502,11 +507,7 @@ def test_cli_schedules_with_long_latencies(tmp_path: Path, trig: int) -> None:
 def test_cli_refuses_a_latency_above_the_maximum(tmp_path: Path) -> None:
     path = tmp_path / "slow.toml"
     path.write_text(GOOD.replace("trig = 30", f"trig = {MAX_LATENCY + 1}"))
-    done = subprocess.run(
-        [sys.executable, "-m", "spatialgen.cli", "schedule", "puma_ik", "--procs", "2",
-         "--profile", str(path)],
-        capture_output=True, text=True, timeout=60, check=False,
-    )  # fmt: skip
+    done = _schedule_puma_ik(path)
     assert done.returncode == 2
     assert f"{path}: latency of trig {RULE}" in done.stderr
 
