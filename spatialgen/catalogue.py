@@ -86,7 +86,8 @@ def with_one_normalization(
     """``<rep>_<verb>_normalized<suffix>`` of ``plain`` (``<rep>_<verb>``, verb apply,
     compose or inverse), with one renormalization per call by ``normalize``: apply
     and inverse normalize their operator, compose its result (so that a chain of
-    compositions does not drift)."""
+    compositions does not drift). Apply and inverse assume nothing of their operator;
+    compose assumes its operands rigid, as the plain form does."""
     rep, verb = plain.name.split("_", 1)
     layout = plain.inputs[0].layout
     bodies: dict[str, Callable[..., Any]] = {
@@ -105,7 +106,9 @@ def with_one_normalization(
     body.__name__ = f"{rep}_{verb}_normalized{suffix}"
     body.__doc__ = doc
     note = " (scaled)" if suffix else ""
-    return operation(section=_SECTIONS[verb] + note)(body)
+    # apply and inverse take an operator that has drifted; compose, rigid operands
+    unit = None if verb == "compose" else ()
+    return operation(section=_SECTIONS[verb] + note, unit=unit)(body)
 
 
 def _qv_normalizer(normalize: Callable[[Quat], Quat]) -> Callable[[QVView], QVView]:
@@ -153,7 +156,7 @@ def ht_inverse(T: HT) -> HT:
     return HTView(o_new, a_new, -vec3([dot(T.p, n), dot(T.p, T.o), dot(T.p, T.a)]))
 
 
-@operation(section="4.2.4, five-step procedure")
+@operation(section="4.2.4, five-step procedure", unit=())
 def ht_normalize(T: HT) -> HT:
     """Renormalize the rotation of a homogeneous transform by the paper's five steps:
     n = o x a, a' = n x o, a'' = a + a', o' = a'' x n, then o'/|o'| and a''/|a''|.
@@ -164,7 +167,7 @@ def ht_normalize(T: HT) -> HT:
 _declare_normalized("ht")
 
 
-@operation(section="3.2, Eq. (20)")
+@operation(section="3.2, Eq. (20)", unit=("q",))
 def quat_rotate(q: Quat4, v: V3) -> V3:
     """Rotate a vector by a unit quaternion: ``v + 2s(u x v) + 2u x (u x v)``."""
     return q.rotate(v)
@@ -229,7 +232,7 @@ NaN q gives NaN in every output that depends on it. Paper count, beside the pape
 kernel's: 4 mul more (the divisions by m) and 7 cmp (abs, max)."""
 
 
-@operation(section="4.2.4, five-step procedure (scaled)")
+@operation(section="4.2.4, five-step procedure (scaled)", unit=())
 def ht_normalize_scaled(T: HT) -> HT:
     return _ht_normalize_scaled(T)
 
@@ -260,7 +263,7 @@ def _document_scaled() -> None:
 _document_scaled()
 
 
-@operation(section="3.1, Eq. (15)")
+@operation(section="3.1, Eq. (15)", unit=("k",))
 def ht_from_axis_angle(k: V3, theta: Scalar) -> HT:
     """The transform ``Rot(k, theta)`` of Eq. (15), no translation; k a unit axis.
     Stores columns o and a of the matrix."""
@@ -272,7 +275,7 @@ def ht_from_axis_angle(k: V3, theta: Scalar) -> HT:
     return HTView(o, a, vec3([0, 0, 0]))
 
 
-@operation(section="3.2")
+@operation(section="3.2", unit=("k",))
 def quat_from_axis_angle(k: V3, theta: Scalar) -> Quat4:
     """The unit quaternion ``[cos(theta/2), k sin(theta/2)]``; k a unit axis."""
     half = theta / 2
@@ -367,4 +370,8 @@ def qv_from_mat34(M: Mat34) -> QV:
     return QVView(_quat_from_rotation(M.R), M.p)
 
 
-CATALOGUE: dict[str, Operation] = {op.name: op for op in collect(dict(globals()))}
+# The paper's hand-derived forms: the rewrite stage finds nothing cheaper in them
+# (tests/test_natural.py runs it on every one), so builds do not spend its time on them.
+CATALOGUE: dict[str, Operation] = {
+    op.name: dataclasses.replace(op, search=False) for op in collect(dict(globals()))
+}

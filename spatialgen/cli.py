@@ -20,6 +20,7 @@ from spatialgen.emit import TARGETS
 from spatialgen.errors import EXIT_INTERRUPTED, EXIT_USER, SpatialgenError, UserError
 from spatialgen.gantt import check_plot_path, write_plot
 from spatialgen.pipeline import BuildConfig
+from spatialgen.rewrite import search
 from spatialgen.schedule import PROFILES, LatencyProfile, dag, load_profile
 
 EXIT_BAD_INPUT = EXIT_USER
@@ -285,7 +286,7 @@ def _schedule(args: argparse.Namespace) -> int:
     profile = _profile(args.profile)
     if args.plot is not None:
         check_plot_path(args.plot)
-    kernel = pipeline.compile_operation(ops[args.operation]).kernel
+    kernel = pipeline.compile_operation(search(ops[args.operation])).kernel
     schedule = pipeline.schedule_kernel(kernel, args.procs, profile)
     if args.json:
         print(schedule.to_json())
@@ -324,7 +325,8 @@ def _drift(args: argparse.Namespace) -> int:
 def _ops(args: argparse.Namespace) -> int:
     config = BuildConfig(spec=args.spec, convention=args.convention)
     kernels = [
-        pipeline.compile_operation(op, args.convention) for op in pipeline.select_operations(config)
+        pipeline.compile_operation(search(op), args.convention)
+        for op in pipeline.select_operations(config)
     ]
     sys.stdout.write(report.catalogue_listing(kernels, args.convention))
     return 0

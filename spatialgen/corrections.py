@@ -45,14 +45,16 @@ def _ht_reference(T: np.ndarray) -> np.ndarray:
     return np.hstack([Y[:, :, 0], Y[:, :, 1], T[:, 6:9]])
 
 
-@operation(section="4.2.4, Eq. (33) to first order", reference=_quat_reference)
+@operation(section="4.2.4, Eq. (33) to first order", reference=_quat_reference,
+           unit=(), search=False)
 def quat_normalize_first_order(q: Quat4) -> Quat4:
     """``q (3 - |q|^2) / 2``: one Newton step toward ``q / |q|``, no square root."""
     (h,) = let([(3 - q.s * q.s - dot(q.v, q.v)) / 2])
     return Quat(q.s * h, q.v * h)
 
 
-@operation(section="4.2.4, first order", reference=_ht_reference)
+@operation(section="4.2.4, first order", reference=_ht_reference,
+           unit=(), search=False)
 def ht_normalize_first_order(T: HT) -> HT:
     """One Newton-Schulz step toward the orthonormal pair nearest to (o, a):
     ``o (3 - o.o) / 2 - (o.a / 2) a`` and ``a (3 - a.a) / 2 - (o.a / 2) o``, no square

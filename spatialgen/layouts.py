@@ -1,10 +1,13 @@
 """The shared layouts: how the values of each kind of argument lie in a flat block,
 the same in every target (no sympy here: the IR and the emitters read these).
 
-    Layout(name, size, fields, kind, signs)      Port(name, layout)
+    Layout(name, size, fields, kind, signs, unit)      Port(name, layout)
 
 ``kind`` names the symbolic view an operation's body gets of such an input
-(:data:`spatialgen.spec.VIEWS`).
+(:data:`spatialgen.spec.VIEWS`). ``unit`` is the default assumption of an
+operation about such an input: the rigid transforms (HT, QV) are assumed to be
+rigid, a unit quaternion and an orthonormal frame; an operation says otherwise
+with ``@operation(unit=...)`` (a normalizer takes transforms that are not).
 """
 
 from __future__ import annotations
@@ -23,13 +26,14 @@ class Layout:
     fields: str
     kind: str = "column"  # ht, qv, quat, mat34, scalar or column
     signs: bool = False  # every element is +1 or -1 (the Python forms refuse other values)
+    unit: bool = False  # assumed rigid (unit quaternion, orthonormal frame) unless said otherwise
 
     def __repr__(self) -> str:
         return self.name
 
 
-HT = Layout("HT", 9, "[ox, oy, oz, ax, ay, az, px, py, pz]", "ht")
-QV = Layout("QV", 7, "[s, x, y, z, px, py, pz]", "qv")
+HT = Layout("HT", 9, "[ox, oy, oz, ax, ay, az, px, py, pz]", "ht", unit=True)
+QV = Layout("QV", 7, "[s, x, y, z, px, py, pz]", "qv", unit=True)
 Quat4 = Layout("Quat", 4, "[s, x, y, z]", "quat")
 Vec3 = Layout("Vec3", 3, "[x, y, z]")
 Mat34 = Layout("Mat34", 12, "[R00, R01, R02, px, R10, R11, R12, py, R20, R21, R22, pz]", "mat34")

@@ -200,4 +200,5 @@ def lower(op: Operation, precision: str = "float64") -> Kernel:
         if isinstance(v, Temp) and lw.b.body[v.id].op in BOOLEAN:
             raise SpecError(f"operation {op.name!r}: output {port}[{i}] is a condition")
     results = tuple((port, i, v) for v, (port, i, _) in zip(values, traced.outputs, strict=True))
-    return Kernel(op.name, op.inputs, op.outputs, tuple(lw.b.body), results, op.doc, op.section)
+    return Kernel(op.name, op.inputs, op.outputs, tuple(lw.b.body), results,
+                  op.documentation(), op.section)  # fmt: skip

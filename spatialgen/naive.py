@@ -5,7 +5,8 @@ by conjugates and transposes, HT composition as 3x3 matrix products with
 
 Each operation has the name of the catalogue operation it computes and is checked
 against that operation's independent reference; ``*_by_matrix`` writes the same
-rotation through ``R(q)``. :data:`FACTS` declares which inputs are unit.
+rotation through ``R(q)``. :data:`FACTS` are the unit inputs each declares
+(``@operation(unit=...)``).
 :func:`natural_section` renders the report's section "from natural
 specifications" (a part of every catalogue build's ``report.md``): each cell's
 count as written, after :func:`spatialgen.rewrite.rewrite`, and the paper's,
@@ -110,19 +111,19 @@ def ht_inverse(T: HT) -> HT:
     return HTView(Rt[:, 1], Rt[:, 2], -Rt * T.p)
 
 
-@operation(section="4.2.4")
+@operation(section="4.2.4", unit=())
 def ht_normalize(T: HT) -> HT:
     """The five steps as a user writes them, each normalization a division by the norm."""
     return _five_steps(T)
 
 
-@operation(section="3.2")
+@operation(section="3.2", unit=("q",))
 def quat_rotate(q: Quat4, v: V3) -> V3:
     """``q (0, v) q*``: two Hamilton products."""
     return _sandwich(q, v)
 
 
-@operation(section="3.2")
+@operation(section="3.2", unit=("q",))
 def quat_rotate_by_matrix(q: Quat4, v: V3) -> V3:
     """``R(q) v``, R(q) built by rotating the basis vectors."""
     return _matrix(q) * v
@@ -169,7 +170,7 @@ _declare_normalized("ht", _five_steps)
 _declare_normalized("qv", _qv_unit)
 
 
-@operation(section="3.1")
+@operation(section="3.1", unit=("k",))
 def ht_from_axis_angle(k: V3, theta: Scalar) -> HT:
     """Rodrigues: ``R = I + sin(t) K + (1 - cos(t)) K^2``, K the cross-product matrix."""
     kx, ky, kz = k
@@ -178,7 +179,7 @@ def ht_from_axis_angle(k: V3, theta: Scalar) -> HT:
     return HTView(R[:, 1], R[:, 2], vec3([0, 0, 0]))
 
 
-@operation(section="3.2")
+@operation(section="3.2", unit=("k",))
 def quat_from_axis_angle(k: V3, theta: Scalar) -> Quat4:
     """``[cos(t/2), k sin(t/2)]``."""
     return Quat(sp.cos(theta / 2), k * sp.sin(theta / 2))
@@ -206,21 +207,7 @@ NAIVE: dict[str, Operation] = {op.name: op for op in collect(dict(globals()))}
 """Every naive operation, by the name of the catalogue operation it computes
 (``*_by_matrix``: the same as the name without the suffix)."""
 
-_UNIT: dict[str, tuple[str, ...]] = {
-    "quat_rotate": ("q",),
-    "quat_rotate_by_matrix": ("q",),
-    "qv_apply": ("T",),
-    "qv_apply_by_matrix": ("T",),
-    "qv_compose": ("A", "B"),
-    "qv_inverse": ("A",),
-    "qv_compose_normalized": ("A", "B"),  # composed, then normalized: the inputs are unit
-    "ht_from_qv": ("T",),
-    "qv_to_mat34": ("T",),
-    "ht_from_axis_angle": ("k",),
-}
-FACTS: dict[str, tuple[Unit, ...]] = {
-    name: unit(NAIVE[name], *ports) for name, ports in _UNIT.items()
-}
+FACTS: dict[str, tuple[Unit, ...]] = {name: unit(op, *op.unit) for name, op in NAIVE.items()}
 """The declared facts: which inputs are unit (the catalogue's documented domain)."""
 
 

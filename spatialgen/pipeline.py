@@ -2,8 +2,10 @@
 
 1. ``spec``      the operations: the catalogue and the Puma 560, or a user's spec file
 2. ``names``     every name the build would write is free (no clash, no reserved word)
-3. ``compile``   lower (sympy CSE -> IR), optimize (fold, number, dead code,
-                 reassociate for depth), and count, once per operation
+3. ``compile``   the rewrite stage (a cheaper equivalent program under the declared
+                 unit inputs; the catalogue's hand-derived forms skip it), lower
+                 (sympy CSE -> IR), optimize (fold, number, dead code, reassociate
+                 for depth), and count, once per operation
 4. ``schedule``  each kernel on the paper's processors and on ``--procs``, once
 5. ``emit``      every target prints every form of every kernel, and the listings
 6. ``verify``    every written function, loaded from the files as written, against
@@ -49,6 +51,7 @@ from spatialgen.puma import puma_operations
 from spatialgen.reassociate import reassociate
 from spatialgen.references import REFERENCES, puma_properties
 from spatialgen.report import Cell, PaperDiff, catalogue_listing, render_report
+from spatialgen.rewrite import search
 from spatialgen.schedule import PAPER_MACHINE, LatencyProfile, Schedule, optimal_schedule
 from spatialgen.scratch import scratch_folder
 from spatialgen.spec import Operation, load_spec_file
@@ -91,6 +94,7 @@ def build(config: BuildConfig) -> Build:
     ops = select_operations(config)  # 1
     check_names(ops, config.package, config.c_prefix)  # 2
     with stage(f"compile {len(ops)} operations"):  # 3
+        ops = [search(op) for op in ops]
         kernels = [compile_operation(op, config.convention) for op in ops]
         float32 = [compile_operation(op, config.convention, FLOAT32).kernel for op in ops]
     with stage("schedule"):  # 4

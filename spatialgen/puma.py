@@ -261,7 +261,9 @@ def _forward(geometry: Geometry, rep: str, product: str) -> Operation:
         "wrist inwards; the offsets are constants.\n"
         "        The result's position is the wrist centre."
     )
-    return operation(section="5, Eq. (35)")(_built_for(geometry, _FK_NOTE)(forward))
+    # hand-derived, as the catalogue (and the stage's search over their trig is empty)
+    return operation(section="5, Eq. (35)", search=False)(
+        _built_for(geometry, _FK_NOTE)(forward))
 
 
 def puma_operations(geometry: Geometry = DEFAULT) -> list[Operation]:
@@ -277,7 +279,7 @@ def puma_operations(geometry: Geometry = DEFAULT) -> list[Operation]:
     puma_fk_ht = _forward(geometry, "ht", "stored homogeneous\n        transforms (Eq. 24)")
     puma_fk_qv = _forward(geometry, "qv", "quaternion/vector\n        pairs (Eq. 26)")
 
-    @operation(section=SECTION, outputs={"theta": Vec(6), "flags": Vec(2)})
+    @operation(section=SECTION, outputs={"theta": Vec(6), "flags": Vec(2)}, search=False)
     @_built_for(geometry, _IK_NOTE)
     def puma_ik(pose: QV, config: Signs(3)) -> tuple[sp.Matrix, sp.Matrix]:  # type: ignore[valid-type]
         """Puma 560 inverse kinematics: the joint angles of a wrist pose.

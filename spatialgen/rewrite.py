@@ -44,6 +44,7 @@ Deterministic: every order is that of the trace or of sorted integer keys, and
 budgets count terms and steps, never time.
 
     rewrite(op, constraints) -> Rewritten(op, before, after, form, kernel)
+    search(op) -> op, or its cheaper equivalent under op.unit (the build's stage)
     rewrite_traced(op, constraints) -> Traced
     unit(op, *ports) -> tuple[Unit, ...]
 """
@@ -69,7 +70,7 @@ from spatialgen.lower import lower
 from spatialgen.optimize import optimize
 from spatialgen.reassociate import reassociate
 from spatialgen.samples import sample_inputs
-from spatialgen.spec import EPSILON, PRECISIONS, Operation, Traced
+from spatialgen.spec import EPSILON, PRECISIONS, Operation, SpecError, Traced
 
 TERMS = 40
 """Largest expansion (terms) that an inlined value may produce in its consumer."""
@@ -757,7 +758,7 @@ def replay(op: Operation, traced: Traced) -> Operation:
         parts = tuple(flat[sum(sizes[:k]) : sum(sizes[: k + 1])] for k in range(len(sizes)))
         return parts if len(parts) > 1 else parts[0]
 
-    return Operation(op.name, op.inputs, op.outputs, body, op.doc, op.section, op.reference)
+    return dataclasses.replace(op, body=body)
 
 
 def compile_paper(op: Operation) -> Kernel:
@@ -850,6 +851,46 @@ def rewrite(op: Operation, constraints: Sequence[Unit] = ()) -> Rewritten:
                                  form + _written_note(written, normalized),
                                  kernel)  # fmt: skip
     return best
+
+
+def search(op: Operation) -> Operation:
+    """The build's rewrite stage for one operation: the cheapest verified equivalent
+    under the assumptions it declares (``op.unit``), documented with what it cost as
+    written; ``op`` itself when nothing is cheaper or ``op.search`` is off."""
+    if not op.search:
+        return op
+    facts = unit(op, *op.unit)
+    _refuse_normalizing_a_unit_input(op, facts)
+    done = rewrite(op, facts)
+    if done.op is op:
+        return op
+    note = (f"The rewrite stage found this form ({done.form}); as written it costs "
+            f"{done.before.summary()}.")  # fmt: skip
+    return dataclasses.replace(done.op, doc=f"{op.doc}\n\n{note}" if op.doc else note)
+
+
+def _refuse_normalizing_a_unit_input(op: Operation, facts: Sequence[Unit]) -> None:
+    """An operation that divides by the norm of an input it assumes unit is a
+    normalizer declared with the default assumption: say so rather than let the
+    stage use a fact its inputs do not have."""
+    traced = op.trace()
+    symbol = {(port, i): s for s, port, i in traced.inputs}
+    groups = {frozenset(symbol[f.port, i] for i in f.indices): f.port for f in facts}
+    for e in [v for _, v in traced.bindings] + [e for _, _, e in traced.outputs]:
+        for sub in sp.preorder_traversal(e):
+            if not (isinstance(sub, sp.Pow) and sub.exp in (sp.S.Half, -sp.S.Half, -1)
+                    and isinstance(sub.base, sp.Add)):  # fmt: skip
+                continue
+            terms = sub.base.args
+            if all(isinstance(t, sp.Pow) and t.exp == 2 and isinstance(t.base, sp.Symbol)
+                   for t in terms):  # fmt: skip
+                port = groups.get(frozenset(t.base for t in terms))
+                if port is not None:
+                    raise SpecError(
+                        f"operation {op.name!r} divides by the norm of input {port!r}, which "
+                        "it assumes unit (HT and QV inputs are assumed rigid unless unit= "
+                        "says otherwise); declare unit=() if its inputs need not be unit"
+                    )
 
 
 def _written_note(written: frozenset[sp.Symbol], normalized: frozenset[sp.Symbol]) -> str:

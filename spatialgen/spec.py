@@ -19,7 +19,15 @@ view, a sympy column or a sequence of expressions of the output's size.
 Several outputs are declared with ``outputs={"name": Layout, ...}`` and returned
 as a tuple in that order.
 
-    Operation(name, inputs: (Port...), outputs: (Port...), body, doc, section)
+What the operation assumes of its inputs is declared too: ``unit=("q",)`` says
+that input ``q`` is a unit quaternion (or a unit vector, or an orthonormal frame);
+by default the rigid transforms (HT, QV) are assumed rigid and nothing else is
+(``unit=()`` assumes nothing: a normalizer's inputs). The build's rewrite stage
+(:mod:`spatialgen.rewrite`) searches for a cheaper program that is equal under
+these assumptions, and every form's documentation states them.
+
+    Operation(name, inputs: (Port...), outputs: (Port...), body, doc, section,
+              reference, unit, search)
     Port(name, layout)      Layout(name, size, fields, view)
 """
 
@@ -163,6 +171,22 @@ class Operation:
     doc: str = ""
     section: str = ""
     reference: Callable[..., Any] | None = field(default=None, compare=False, repr=False)
+    unit: tuple[str, ...] = ()  # the inputs assumed unit (see :func:`operation`)
+    search: bool = True  # run the rewrite stage on it (off for hand-derived forms)
+
+    def assumptions(self) -> list[str]:
+        """What the kernel assumes of its inputs, one phrase per input declared unit."""
+        layouts = {p.name: p.layout for p in self.inputs}
+        return [UNIT_PHRASES.get(layouts[n].kind, "{} is a unit vector").format(n)
+                for n in self.unit]  # fmt: skip
+
+    def documentation(self) -> str:
+        """The docstring of every form: the operation's own text and its assumptions."""
+        said = self.assumptions()
+        if not said:
+            return self.doc
+        text = "Assumes " + "; ".join(said) + ": other inputs give other results."
+        return f"{self.doc}\n\n{text}" if self.doc else text
 
     def signature(self) -> str:
         """``name(T: HT[9], v: Vec3[3]) -> out: Vec3[3]`` for docs and listings."""
@@ -215,6 +239,35 @@ class Operation:
         return Traced(tuple(symbols), tuple(frame), tuple(outputs))
 
 
+UNIT_PHRASES = {
+    "quat": "{} is a unit quaternion (s^2 + x^2 + y^2 + z^2 = 1)",
+    "qv": "{}.q is a unit quaternion",
+    "ht": "{}'s o and a are orthonormal",
+}
+"""How a kernel's documentation states that an input is unit, by layout kind."""
+
+
+def _unit_ports(name: str, ins: Sequence[Port], unit: Sequence[str] | None) -> tuple[str, ...]:
+    """The inputs assumed unit: ``unit`` as given, checked, or the layouts' defaults."""
+    if unit is None:
+        return tuple(p.name for p in ins if p.layout.unit)
+    if isinstance(unit, str):
+        raise SpecError(f"operation {name!r}: unit= takes a sequence of input names, "
+                        f"e.g. unit=({unit!r},)")  # fmt: skip
+    layouts = {p.name: p.layout for p in ins}
+    for port in unit:
+        layout = layouts.get(port)
+        if layout is None:
+            raise SpecError(f"operation {name!r}: unit= names {port!r}, which is not an input "
+                            f"(inputs: {', '.join(layouts)})")  # fmt: skip
+        if layout.kind not in UNIT_PHRASES and layout.size != 3:
+            raise SpecError(f"operation {name!r}: input {port!r} is {layout.name}, which has no "
+                            "unit form (a unit quaternion, QV, HT or 3-vector)")  # fmt: skip
+    if len(set(unit)) != len(unit):
+        raise SpecError(f"operation {name!r}: unit= repeats a name: {', '.join(unit)}")
+    return tuple(unit)
+
+
 def _flatten(value: Any) -> list[sp.Expr]:
     if hasattr(value, "elems"):
         return list(value.elems())
@@ -241,6 +294,8 @@ def operation(
     section: str = "",
     outputs: dict[str, Layout] | None = None,
     reference: Callable[..., Any] | None = None,
+    unit: Sequence[str] | None = None,
+    search: bool = True,
 ) -> Callable[[Callable[..., Any]], Operation]:
     """Declare an operation from an annotated function.
 
@@ -251,6 +306,14 @@ def operation(
         reference: an optional independent numpy function ``f(*inputs) -> outputs``
             taking and returning arrays of shape (N, size); verification compares
             the generated kernels with it.
+        unit: the inputs assumed unit: a Quat a unit quaternion, a QV's q a unit
+            quaternion, an HT's o and a orthonormal, a Vec3 a unit vector. The
+            default assumes the HT and QV inputs rigid and nothing else; ``()``
+            assumes nothing. The rewrite stage may use them (a rotation written
+            ``q * (0, v) * q.conj()`` costs 15 mul, 12 add for a unit ``q``,
+            24, 17 otherwise), and the kernels' documentation states them.
+        search: run the rewrite stage on it (the catalogue's hand-derived forms,
+            at which the stage finds nothing cheaper, turn it off to save time).
     """
 
     def wrap(func: Callable[..., Any]) -> Operation:
@@ -298,6 +361,8 @@ def operation(
             doc=inspect.cleandoc(func.__doc__ or ""),
             section=section,
             reference=reference,
+            unit=_unit_ports(name, ins, unit),
+            search=search,
         )
 
     return wrap

@@ -15,11 +15,11 @@
 from __future__ import annotations
 
 import functools
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+import sympy as sp
 
 from spatialgen import pipeline
 from spatialgen.cost import PAPER
@@ -121,11 +121,19 @@ def test_chain_reaches_the_composition_count() -> None:
         assert (r.after.mul, r.after.add) == (k * 31, k * 27), (k, r.after)
 
 
+def _size(op: Operation) -> int:
+    traced = op.trace()
+    return sum(int(sp.count_ops(e)) for e in
+               [v for _, v in traced.bindings] + [e for _, _, e in traced.outputs])  # fmt: skip
+
+
 def test_chain_of_32_builds_in_linear_size() -> None:
-    start = time.perf_counter()
+    """Tracing is linear (a Hamilton product is a value, not a tree: 80 operations per
+    composition at every length), and the stage reaches k times one composition's
+    count. The time per k is measured by ``scripts/bench_chains.py``, not here."""
+    assert _size(_chain(32)) == 8 * _size(_chain(4)) == 32 * 80
     counts = PAPER.count(compile_paper(_chain(32)))
     r = _rewrite_chain(32)
-    assert time.perf_counter() - start < 15.0  # was > 300 s in tracing; 38 s at k = 3
     assert (counts.mul, counts.add) == (32 * 40, 32 * 32)
     assert (r.after.mul, r.after.add) == (32 * 31, 32 * 27)
 
@@ -151,12 +159,13 @@ def test_a_build_writes_the_section(tmp_path: Path) -> None:
 
 def test_the_stage_finds_nothing_cheaper_in_the_paper_forms() -> None:
     """Item 4 of the issue: the stage run on the paper-form catalogue itself, with
-    the same unit facts. Today it finds no cheaper form for any operation (32, about
-    4 s); a form it finds would be a finding to report, so this fails then."""
+    the unit inputs each operation declares. It finds no cheaper form for any
+    operation (34, about 4 s), which is why builds skip the stage for them
+    (``search=False``); a form it finds would be a finding to report, so this fails then."""
     from spatialgen.catalogue import CATALOGUE
-    from spatialgen.naive import _UNIT
+    from spatialgen.corrections import CORRECTIONS
 
-    for name, op in CATALOGUE.items():
-        names = {p.name for p in op.inputs}
-        done = rewrite(op, unit(op, *[p for p in _UNIT.get(name, ()) if p in names]))
+    for name, op in {**CATALOGUE, **CORRECTIONS}.items():
+        assert not op.search, name
+        done = rewrite(op, unit(op, *op.unit))
         assert (done.after.mul, done.after.add) == (done.before.mul, done.before.add), name

@@ -10,11 +10,11 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 
 
-def readme_example() -> str:
+def readme_example(which: int = 0) -> str:
     text = (REPO / "README.md").read_text()
-    match = re.search(r"<!-- example-spec.*?-->\n```python\n(.*?)```", text, re.S)
-    assert match, "the README lost its example-spec block"
-    return match.group(1)
+    blocks = re.findall(r"<!-- example-spec.*?-->\n```python\n(.*?)```", text, re.S)
+    assert len(blocks) > which, "the README lost an example-spec block"
+    return blocks[which]
 
 
 def spatialgen(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
@@ -48,6 +48,23 @@ def test_readme_example_builds_verifies_and_runs(tmp_path: Path) -> None:
                          env={"PYTHONPATH": str(out / "python")}, check=False)  # fmt: skip
     assert run.returncode == 0, run.stderr
     assert run.stdout.strip() == "[1.0, 0.0, 0.0]"
+
+
+def test_readme_natural_rotation_reaches_the_papers_count(tmp_path: Path) -> None:
+    """The README's second spec: a rotation written as two Hamilton products, with q
+    declared unit, builds at Eq. (20)'s count and says what it cost as written."""
+    (tmp_path / "rotate.py").write_text(readme_example(1))
+    done = spatialgen("build", "--spec", "rotate.py", "--out", "out", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert "rotate  15 mul, 12 add" in done.stdout
+    header = (tmp_path / "out" / "c" / "spatialkernels.h").read_text()
+    assert "as written it costs 24 mul, 17 add" in header
+    assert "Assumes q is a unit quaternion" in header
+    bare = readme_example(1).replace('unit=("q",), ', "")
+    (tmp_path / "rotate.py").write_text(bare)
+    done = spatialgen("build", "--spec", "rotate.py", "--out", "out2", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert "rotate  19 mul, 19 add" in done.stdout  # q may be any quaternion: no Eq. (20)
 
 
 def test_a_wrong_reference_fails_verification_and_writes_nothing(tmp_path: Path) -> None:
