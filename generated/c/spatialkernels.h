@@ -25,6 +25,8 @@ extern "C" {
 /*
  * Transform a point by a homogeneous transform: ``R v + p``, n recovered as o x a.
  *
+ * Assumes T's o and a are orthonormal: other inputs give other results.
+ *
  * Reproduces Funda & Paul (1988), Sec. 4.2.1, Eq. (22).
  * Cost (paper convention): 15 mul, 12 add.
  *
@@ -38,6 +40,8 @@ void spatialkernels_ht_apply(const double *SPATIALKERNELS_RESTRICT T, const doub
 /*
  * Compose two homogeneous transforms: ``T U`` (U applied first).
  *
+ * Assumes T's o and a are orthonormal; U's o and a are orthonormal: other inputs give other results.
+ *
  * Reproduces Funda & Paul (1988), Sec. 4.2.2, Eq. (24).
  * Cost (paper convention): 33 mul, 24 add.
  *
@@ -50,6 +54,8 @@ void spatialkernels_ht_compose(const double *SPATIALKERNELS_RESTRICT T, const do
 
 /*
  * Invert a homogeneous transform: ``[R^T | -R^T p]``.
+ *
+ * Assumes T's o and a are orthonormal: other inputs give other results.
  *
  * Reproduces Funda & Paul (1988), Sec. 4.2.3, Eq. (28).
  * Cost (paper convention): 15 mul, 9 add.
@@ -91,6 +97,8 @@ void spatialkernels_ht_apply_normalized(const double *SPATIALKERNELS_RESTRICT T,
  * ``ht_compose`` whose result is renormalized (five-step procedure), so a chain
  * of compositions does not drift.
  *
+ * Assumes T's o and a are orthonormal; U's o and a are orthonormal: other inputs give other results.
+ *
  * Reproduces Funda & Paul (1988), Sec. 4.2.2 and 4.2.4.
  * Cost (paper convention): 63 mul, 40 add, 2 sqrt.
  *
@@ -115,6 +123,8 @@ void spatialkernels_ht_inverse_normalized(const double *SPATIALKERNELS_RESTRICT 
 
 /*
  * Rotate a vector by a unit quaternion: ``v + 2s(u x v) + 2u x (u x v)``.
+ *
+ * Assumes q is a unit quaternion (s^2 + x^2 + y^2 + z^2 = 1): other inputs give other results.
  *
  * Reproduces Funda & Paul (1988), Sec. 3.2, Eq. (20).
  * Cost (paper convention): 15 mul, 12 add.
@@ -154,6 +164,8 @@ void spatialkernels_quat_normalize(const double *SPATIALKERNELS_RESTRICT q, doub
 /*
  * Transform a point by a quaternion/vector pair: ``q v q^-1 + p``.
  *
+ * Assumes T.q is a unit quaternion: other inputs give other results.
+ *
  * Reproduces Funda & Paul (1988), Sec. 4.2.1, Eq. (23).
  * Cost (paper convention): 15 mul, 15 add.
  *
@@ -167,6 +179,8 @@ void spatialkernels_qv_apply(const double *SPATIALKERNELS_RESTRICT T, const doub
 /*
  * Compose two quaternion/vector pairs: ``(q q', q p' q^-1 + p)`` (B applied first).
  *
+ * Assumes A.q is a unit quaternion; B.q is a unit quaternion: other inputs give other results.
+ *
  * Reproduces Funda & Paul (1988), Sec. 4.2.2, Eq. (26).
  * Cost (paper convention): 31 mul, 27 add.
  *
@@ -179,6 +193,8 @@ void spatialkernels_qv_compose(const double *SPATIALKERNELS_RESTRICT A, const do
 
 /*
  * Invert a quaternion/vector pair: ``(q^-1, -q^-1 p q)``, q a unit quaternion.
+ *
+ * Assumes A.q is a unit quaternion: other inputs give other results.
  *
  * Reproduces Funda & Paul (1988), Sec. 4.2.3, Eq. (31).
  * Cost (paper convention): 15 mul, 12 add.
@@ -205,6 +221,8 @@ void spatialkernels_qv_apply_normalized(const double *SPATIALKERNELS_RESTRICT T,
 /*
  * ``qv_compose`` whose result quaternion is normalized, Eq. (33), so a chain
  * of compositions does not drift.
+ *
+ * Assumes A.q is a unit quaternion; B.q is a unit quaternion: other inputs give other results.
  *
  * Reproduces Funda & Paul (1988), Sec. 4.2.2 and 4.2.4.
  * Cost (paper convention): 39 mul, 30 add, 1 sqrt.
@@ -298,6 +316,8 @@ void spatialkernels_ht_apply_normalized_scaled(const double *SPATIALKERNELS_REST
  * Paper count, beside the paper kernel's: 12 mul more (the divisions by the
  * largest |components|), 2 add more, 25 cmp (abs, max, and the two guards).
  *
+ * Assumes T's o and a are orthonormal; U's o and a are orthonormal: other inputs give other results.
+ *
  * Reproduces Funda & Paul (1988), Sec. 4.2.2 and 4.2.4 (scaled).
  * Cost (paper convention): 75 mul, 42 add, 2 sqrt, 25 cmp.
  *
@@ -380,6 +400,8 @@ void spatialkernels_qv_apply_normalized_scaled(const double *SPATIALKERNELS_REST
  * NaN q gives NaN in every output that depends on it. Paper count, beside the paper
  * kernel's: 4 mul more (the divisions by m) and 7 cmp (abs, max).
  *
+ * Assumes A.q is a unit quaternion; B.q is a unit quaternion: other inputs give other results.
+ *
  * Reproduces Funda & Paul (1988), Sec. 4.2.2 and 4.2.4 (scaled).
  * Cost (paper convention): 43 mul, 30 add, 1 sqrt, 7 cmp.
  *
@@ -412,6 +434,8 @@ void spatialkernels_qv_inverse_normalized_scaled(const double *SPATIALKERNELS_RE
  * The transform ``Rot(k, theta)`` of Eq. (15), no translation; k a unit axis.
  * Stores columns o and a of the matrix.
  *
+ * Assumes k is a unit vector: other inputs give other results.
+ *
  * Reproduces Funda & Paul (1988), Sec. 3.1, Eq. (15).
  * Cost (paper convention): 12 mul, 7 add, 2 trig.
  *
@@ -424,6 +448,8 @@ void spatialkernels_ht_from_axis_angle(const double *SPATIALKERNELS_RESTRICT k, 
 
 /*
  * The unit quaternion ``[cos(theta/2), k sin(theta/2)]``; k a unit axis.
+ *
+ * Assumes k is a unit vector: other inputs give other results.
  *
  * Reproduces Funda & Paul (1988), Sec. 3.2.
  * Cost (paper convention): 3 mul, 2 trig.
@@ -439,6 +465,8 @@ void spatialkernels_quat_from_axis_angle(const double *SPATIALKERNELS_RESTRICT k
  * The homogeneous transform of a quaternion/vector pair (q a unit quaternion):
  * columns o and a of the rotation matrix of q, and p.
  *
+ * Assumes T.q is a unit quaternion: other inputs give other results.
+ *
  * Reproduces Funda & Paul (1988), Sec. 3.2 and 4.1.
  * Cost (paper convention): 9 mul, 7 add.
  *
@@ -453,6 +481,8 @@ void spatialkernels_ht_from_qv(const double *SPATIALKERNELS_RESTRICT T, double *
  * (n recovered as o x a); robust for every rotation, 180 degrees included. Of q
  * and -q it returns the one whose largest component is positive.
  *
+ * Assumes T's o and a are orthonormal: other inputs give other results.
+ *
  * Reproduces Funda & Paul (1988), Sec. 3.2 and 4.1.
  * Cost (paper convention): 13 mul, 24 add, 1 sqrt, 24 cmp.
  *
@@ -464,6 +494,8 @@ void spatialkernels_qv_from_ht(const double *SPATIALKERNELS_RESTRICT T, double *
 
 /*
  * The full 3x4 ``[R | p]`` of a stored transform (recovers n = o x a).
+ *
+ * Assumes T's o and a are orthonormal: other inputs give other results.
  *
  * Reproduces Funda & Paul (1988), Sec. 4.1, Eq. (21).
  * Cost (paper convention): 6 mul, 3 add.
@@ -488,6 +520,8 @@ void spatialkernels_ht_from_mat34(const double *SPATIALKERNELS_RESTRICT M, doubl
 
 /*
  * The full 3x4 ``[R | p]`` of a quaternion/vector pair (q a unit quaternion).
+ *
+ * Assumes T.q is a unit quaternion: other inputs give other results.
  *
  * Reproduces Funda & Paul (1988), Sec. 3.2 and 4.1.
  * Cost (paper convention): 9 mul, 11 add.
@@ -602,6 +636,8 @@ void spatialkernels_puma_fk_qv(const double *SPATIALKERNELS_RESTRICT theta, doub
  * inside the cylinder of radius a2 about the first axis): the square roots'
  * arguments are clamped at 0, so the outputs are finite: the arm stretched
  * or folded towards the target, X = 0 inside the cylinder.
+ *
+ * Assumes pose.q is a unit quaternion: other inputs give other results.
  *
  * Reproduces Funda & Paul (1988), Sec. 5, Eqs. (35)-(39).
  * Cost (paper convention): 28 mul, 23 add, 4 sqrt, 12 trig, 32 cmp.

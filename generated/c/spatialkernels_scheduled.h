@@ -27,6 +27,8 @@ extern "C" {
  *
  * Transform a point by a homogeneous transform: ``R v + p``, n recovered as o x a.
  *
+ * Assumes T's o and a are orthonormal: other inputs give other results.
+ *
  * Reproduces Funda & Paul (1988), Sec. 4.2.1, Eq. (22).
  * Cost (paper convention): 15 mul, 12 add.
  *
@@ -42,6 +44,8 @@ void spatialkernels_ht_apply_p9(const double *SPATIALKERNELS_RESTRICT T, const d
  *
  * Compose two homogeneous transforms: ``T U`` (U applied first).
  *
+ * Assumes T's o and a are orthonormal; U's o and a are orthonormal: other inputs give other results.
+ *
  * Reproduces Funda & Paul (1988), Sec. 4.2.2, Eq. (24).
  * Cost (paper convention): 33 mul, 24 add.
  *
@@ -56,6 +60,8 @@ void spatialkernels_ht_compose_p24(const double *SPATIALKERNELS_RESTRICT T, cons
  * ht_inverse as scheduled on 6 processors, 5 cycles (paper latencies; Funda & Paul 1988, Sec. 4.3).
  *
  * Invert a homogeneous transform: ``[R^T | -R^T p]``.
+ *
+ * Assumes T's o and a are orthonormal: other inputs give other results.
  *
  * Reproduces Funda & Paul (1988), Sec. 4.2.3, Eq. (28).
  * Cost (paper convention): 15 mul, 9 add.
@@ -102,6 +108,8 @@ void spatialkernels_ht_apply_normalized_p9(const double *SPATIALKERNELS_RESTRICT
  *
  * ``ht_compose`` whose result is renormalized (five-step procedure), so a chain
  * of compositions does not drift.
+ *
+ * Assumes T's o and a are orthonormal; U's o and a are orthonormal: other inputs give other results.
  *
  * Reproduces Funda & Paul (1988), Sec. 4.2.2 and 4.2.4.
  * Cost (paper convention): 63 mul, 40 add, 2 sqrt.
@@ -161,6 +169,8 @@ void spatialkernels_quat_normalize_p4(const double *SPATIALKERNELS_RESTRICT q, d
  *
  * Transform a point by a quaternion/vector pair: ``q v q^-1 + p``.
  *
+ * Assumes T.q is a unit quaternion: other inputs give other results.
+ *
  * Reproduces Funda & Paul (1988), Sec. 4.2.1, Eq. (23).
  * Cost (paper convention): 15 mul, 15 add.
  *
@@ -176,6 +186,8 @@ void spatialkernels_qv_apply_p9(const double *SPATIALKERNELS_RESTRICT T, const d
  *
  * Compose two quaternion/vector pairs: ``(q q', q p' q^-1 + p)`` (B applied first).
  *
+ * Assumes A.q is a unit quaternion; B.q is a unit quaternion: other inputs give other results.
+ *
  * Reproduces Funda & Paul (1988), Sec. 4.2.2, Eq. (26).
  * Cost (paper convention): 31 mul, 27 add.
  *
@@ -190,6 +202,8 @@ void spatialkernels_qv_compose_p22(const double *SPATIALKERNELS_RESTRICT A, cons
  * qv_inverse as scheduled on 9 processors, 5 cycles (paper latencies; Funda & Paul 1988, Sec. 4.3).
  *
  * Invert a quaternion/vector pair: ``(q^-1, -q^-1 p q)``, q a unit quaternion.
+ *
+ * Assumes A.q is a unit quaternion: other inputs give other results.
  *
  * Reproduces Funda & Paul (1988), Sec. 4.2.3, Eq. (31).
  * Cost (paper convention): 15 mul, 12 add.
@@ -220,6 +234,8 @@ void spatialkernels_qv_apply_normalized_p9(const double *SPATIALKERNELS_RESTRICT
  *
  * ``qv_compose`` whose result quaternion is normalized, Eq. (33), so a chain
  * of compositions does not drift.
+ *
+ * Assumes A.q is a unit quaternion; B.q is a unit quaternion: other inputs give other results.
  *
  * Reproduces Funda & Paul (1988), Sec. 4.2.2 and 4.2.4.
  * Cost (paper convention): 39 mul, 30 add, 1 sqrt.

@@ -21,6 +21,8 @@ def ht_apply(T, v, out):
     """
     Transform a point by a homogeneous transform: ``R v + p``, n recovered as o x a.
 
+    Assumes T's o and a are orthonormal: other inputs give other results.
+
     Reproduces Funda & Paul (1988), Sec. 4.2.1, Eq. (22).
     Cost (paper convention): 15 mul, 12 add.
 
@@ -66,6 +68,8 @@ def ht_apply(T, v, out):
 def ht_compose(T, U, out):
     """
     Compose two homogeneous transforms: ``T U`` (U applied first).
+
+    Assumes T's o and a are orthonormal; U's o and a are orthonormal: other inputs give other results.
 
     Reproduces Funda & Paul (1988), Sec. 4.2.2, Eq. (24).
     Cost (paper convention): 33 mul, 24 add.
@@ -148,6 +152,8 @@ def ht_compose(T, U, out):
 def ht_inverse(T, out):
     """
     Invert a homogeneous transform: ``[R^T | -R^T p]``.
+
+    Assumes T's o and a are orthonormal: other inputs give other results.
 
     Reproduces Funda & Paul (1988), Sec. 4.2.3, Eq. (28).
     Cost (paper convention): 15 mul, 9 add.
@@ -368,6 +374,8 @@ def ht_compose_normalized(T, U, out):
     """
     ``ht_compose`` whose result is renormalized (five-step procedure), so a chain
     of compositions does not drift.
+
+    Assumes T's o and a are orthonormal; U's o and a are orthonormal: other inputs give other results.
 
     Reproduces Funda & Paul (1988), Sec. 4.2.2 and 4.2.4.
     Cost (paper convention): 63 mul, 40 add, 2 sqrt.
@@ -598,6 +606,8 @@ def quat_rotate(q, v, out):
     """
     Rotate a vector by a unit quaternion: ``v + 2s(u x v) + 2u x (u x v)``.
 
+    Assumes q is a unit quaternion (s^2 + x^2 + y^2 + z^2 = 1): other inputs give other results.
+
     Reproduces Funda & Paul (1988), Sec. 3.2, Eq. (20).
     Cost (paper convention): 15 mul, 12 add.
 
@@ -732,6 +742,8 @@ def qv_apply(T, v, out):
     """
     Transform a point by a quaternion/vector pair: ``q v q^-1 + p``.
 
+    Assumes T.q is a unit quaternion: other inputs give other results.
+
     Reproduces Funda & Paul (1988), Sec. 4.2.1, Eq. (23).
     Cost (paper convention): 15 mul, 15 add.
 
@@ -789,6 +801,8 @@ def qv_apply(T, v, out):
 def qv_compose(A, B, out):
     """
     Compose two quaternion/vector pairs: ``(q q', q p' q^-1 + p)`` (B applied first).
+
+    Assumes A.q is a unit quaternion; B.q is a unit quaternion: other inputs give other results.
 
     Reproduces Funda & Paul (1988), Sec. 4.2.2, Eq. (26).
     Cost (paper convention): 31 mul, 27 add.
@@ -879,6 +893,8 @@ def qv_compose(A, B, out):
 def qv_inverse(A, out):
     """
     Invert a quaternion/vector pair: ``(q^-1, -q^-1 p q)``, q a unit quaternion.
+
+    Assumes A.q is a unit quaternion: other inputs give other results.
 
     Reproduces Funda & Paul (1988), Sec. 4.2.3, Eq. (31).
     Cost (paper convention): 15 mul, 12 add.
@@ -1011,6 +1027,8 @@ def qv_compose_normalized(A, B, out):
     """
     ``qv_compose`` whose result quaternion is normalized, Eq. (33), so a chain
     of compositions does not drift.
+
+    Assumes A.q is a unit quaternion; B.q is a unit quaternion: other inputs give other results.
 
     Reproduces Funda & Paul (1988), Sec. 4.2.2 and 4.2.4.
     Cost (paper convention): 39 mul, 30 add, 1 sqrt.
@@ -1473,6 +1491,8 @@ def ht_compose_normalized_scaled(T, U, out):
     the rotation is NaN (a' is made NaN with o', by a comparison and a selection).
     Paper count, beside the paper kernel's: 12 mul more (the divisions by the
     largest |components|), 2 add more, 25 cmp (abs, max, and the two guards).
+
+    Assumes T's o and a are orthonormal; U's o and a are orthonormal: other inputs give other results.
 
     Reproduces Funda & Paul (1988), Sec. 4.2.2 and 4.2.4 (scaled).
     Cost (paper convention): 75 mul, 42 add, 2 sqrt, 25 cmp.
@@ -1937,6 +1957,8 @@ def qv_compose_normalized_scaled(A, B, out):
     NaN q gives NaN in every output that depends on it. Paper count, beside the paper
     kernel's: 4 mul more (the divisions by m) and 7 cmp (abs, max).
 
+    Assumes A.q is a unit quaternion; B.q is a unit quaternion: other inputs give other results.
+
     Reproduces Funda & Paul (1988), Sec. 4.2.2 and 4.2.4 (scaled).
     Cost (paper convention): 43 mul, 30 add, 1 sqrt, 7 cmp.
 
@@ -2141,6 +2163,8 @@ def ht_from_axis_angle(k, theta, out):
     The transform ``Rot(k, theta)`` of Eq. (15), no translation; k a unit axis.
     Stores columns o and a of the matrix.
 
+    Assumes k is a unit vector: other inputs give other results.
+
     Reproduces Funda & Paul (1988), Sec. 3.1, Eq. (15).
     Cost (paper convention): 12 mul, 7 add, 2 trig.
 
@@ -2187,6 +2211,8 @@ def quat_from_axis_angle(k, theta, out):
     """
     The unit quaternion ``[cos(theta/2), k sin(theta/2)]``; k a unit axis.
 
+    Assumes k is a unit vector: other inputs give other results.
+
     Reproduces Funda & Paul (1988), Sec. 3.2.
     Cost (paper convention): 3 mul, 2 trig.
 
@@ -2213,6 +2239,8 @@ def ht_from_qv(T, out):
     """
     The homogeneous transform of a quaternion/vector pair (q a unit quaternion):
     columns o and a of the rotation matrix of q, and p.
+
+    Assumes T.q is a unit quaternion: other inputs give other results.
 
     Reproduces Funda & Paul (1988), Sec. 3.2 and 4.1.
     Cost (paper convention): 9 mul, 7 add.
@@ -2264,6 +2292,8 @@ def qv_from_ht(T, out):
     The quaternion/vector pair of a homogeneous transform, by Shepperd's method
     (n recovered as o x a); robust for every rotation, 180 degrees included. Of q
     and -q it returns the one whose largest component is positive.
+
+    Assumes T's o and a are orthonormal: other inputs give other results.
 
     Reproduces Funda & Paul (1988), Sec. 3.2 and 4.1.
     Cost (paper convention): 13 mul, 24 add, 1 sqrt, 24 cmp.
@@ -2359,6 +2389,8 @@ def ht_to_mat34(T, out):
     """
     The full 3x4 ``[R | p]`` of a stored transform (recovers n = o x a).
 
+    Assumes T's o and a are orthonormal: other inputs give other results.
+
     Reproduces Funda & Paul (1988), Sec. 4.1, Eq. (21).
     Cost (paper convention): 6 mul, 3 add.
 
@@ -2418,6 +2450,8 @@ def ht_from_mat34(M, out):
 def qv_to_mat34(T, out):
     """
     The full 3x4 ``[R | p]`` of a quaternion/vector pair (q a unit quaternion).
+
+    Assumes T.q is a unit quaternion: other inputs give other results.
 
     Reproduces Funda & Paul (1988), Sec. 3.2 and 4.1.
     Cost (paper convention): 9 mul, 11 add.
@@ -2931,6 +2965,8 @@ def puma_ik(pose, config, theta, flags):
     inside the cylinder of radius a2 about the first axis): the square roots'
     arguments are clamped at 0, so the outputs are finite: the arm stretched
     or folded towards the target, X = 0 inside the cylinder.
+
+    Assumes pose.q is a unit quaternion: other inputs give other results.
 
     Reproduces Funda & Paul (1988), Sec. 5, Eqs. (35)-(39).
     Cost (paper convention): 28 mul, 23 add, 4 sqrt, 12 trig, 32 cmp.

@@ -26,6 +26,8 @@ def ht_apply_p9(T, v, out):
 
     Transform a point by a homogeneous transform: ``R v + p``, n recovered as o x a.
 
+    Assumes T's o and a are orthonormal: other inputs give other results.
+
     Reproduces Funda & Paul (1988), Sec. 4.2.1, Eq. (22).
     Cost (paper convention): 15 mul, 12 add.
 
@@ -82,6 +84,8 @@ def ht_compose_p24(T, U, out):
     noting its processor; a free scaling follows the block computing its operand.
 
     Compose two homogeneous transforms: ``T U`` (U applied first).
+
+    Assumes T's o and a are orthonormal; U's o and a are orthonormal: other inputs give other results.
 
     Reproduces Funda & Paul (1988), Sec. 4.2.2, Eq. (24).
     Cost (paper convention): 33 mul, 24 add.
@@ -175,6 +179,8 @@ def ht_inverse_p6(T, out):
     noting its processor; a free scaling follows the block computing its operand.
 
     Invert a homogeneous transform: ``[R^T | -R^T p]``.
+
+    Assumes T's o and a are orthonormal: other inputs give other results.
 
     Reproduces Funda & Paul (1988), Sec. 4.2.3, Eq. (28).
     Cost (paper convention): 15 mul, 9 add.
@@ -449,6 +455,8 @@ def ht_compose_normalized_p24(T, U, out):
 
     ``ht_compose`` whose result is renormalized (five-step procedure), so a chain
     of compositions does not drift.
+
+    Assumes T's o and a are orthonormal; U's o and a are orthonormal: other inputs give other results.
 
     Reproduces Funda & Paul (1988), Sec. 4.2.2 and 4.2.4.
     Cost (paper convention): 63 mul, 40 add, 2 sqrt.
@@ -827,6 +835,8 @@ def qv_apply_p9(T, v, out):
 
     Transform a point by a quaternion/vector pair: ``q v q^-1 + p``.
 
+    Assumes T.q is a unit quaternion: other inputs give other results.
+
     Reproduces Funda & Paul (1988), Sec. 4.2.1, Eq. (23).
     Cost (paper convention): 15 mul, 15 add.
 
@@ -896,6 +906,8 @@ def qv_compose_p22(A, B, out):
     noting its processor; a free scaling follows the block computing its operand.
 
     Compose two quaternion/vector pairs: ``(q q', q p' q^-1 + p)`` (B applied first).
+
+    Assumes A.q is a unit quaternion; B.q is a unit quaternion: other inputs give other results.
 
     Reproduces Funda & Paul (1988), Sec. 4.2.2, Eq. (26).
     Cost (paper convention): 31 mul, 27 add.
@@ -998,6 +1010,8 @@ def qv_inverse_p9(A, out):
     noting its processor; a free scaling follows the block computing its operand.
 
     Invert a quaternion/vector pair: ``(q^-1, -q^-1 p q)``, q a unit quaternion.
+
+    Assumes A.q is a unit quaternion: other inputs give other results.
 
     Reproduces Funda & Paul (1988), Sec. 4.2.3, Eq. (31).
     Cost (paper convention): 15 mul, 12 add.
@@ -1160,6 +1174,8 @@ def qv_compose_normalized_p22(A, B, out):
 
     ``qv_compose`` whose result quaternion is normalized, Eq. (33), so a chain
     of compositions does not drift.
+
+    Assumes A.q is a unit quaternion; B.q is a unit quaternion: other inputs give other results.
 
     Reproduces Funda & Paul (1988), Sec. 4.2.2 and 4.2.4.
     Cost (paper convention): 39 mul, 30 add, 1 sqrt.
