@@ -14,7 +14,9 @@ A :class:`Convention` is a named set of counting rules. Two are defined:
     * a negation is free; any other power-of-two scaling is a multiplication;
     * a division counts apart (``div``);
     * a multiplication whose only use is one addition or subtraction fuses
-      with it into one ``fma`` (it is then counted in neither ``mul`` nor ``add``).
+      with it into one ``fma`` (it is then counted in neither ``mul`` nor ``add``);
+      an explicit ``FMA`` instruction (the FMA form, :mod:`spatialgen.fuse`) is one
+      ``fma`` (under ``paper``: one ``mul`` and one ``add``, as it computes).
 
 The convention also tells the optimizer whether sharing a reciprocal pays
 (:meth:`Convention.reciprocal_pays`).
@@ -92,11 +94,17 @@ class Convention:
                 c["trig"] += 1
             elif op in _CMP:
                 c["cmp"] += 1
+            elif op is Op.FMA:
+                if self.fuse_multiply_add:
+                    c["fma"] += 1
+                else:
+                    c["mul"] += 1
+                    c["add"] += 1
             else:  # pragma: no cover - every Op is classified above
                 raise AssertionError(op)
         if self.fuse_multiply_add:
             fused = fusable_pairs(kernel)
-            c["fma"] = fused
+            c["fma"] += fused
             c["mul"] -= fused
             c["add"] -= fused
         return Counts(**c)
@@ -104,6 +112,14 @@ class Convention:
 
 def fusable_pairs(kernel: Kernel) -> int:
     """Additions that can absorb a multiplication used nowhere else."""
+    return len(fusion_pairs(kernel))
+
+
+def fusion_pairs(kernel: Kernel) -> dict[Temp, Temp]:
+    """Each fusable addition or subtraction -> the multiplication it absorbs: the
+    first of its operands that is a ``MUL`` read nowhere else (nor an output).
+    The one rule both the ``fma`` count and :func:`spatialgen.fuse.fuse` follow, so
+    that the count is a fact of the FMA form's code."""
     uses: dict[Temp, int] = {}
     for ins in kernel.body:
         for t in ins.temps():
@@ -112,17 +128,15 @@ def fusable_pairs(kernel: Kernel) -> int:
         if isinstance(a, Temp):
             uses[a] = uses.get(a, 0) + 1
     op_of = {ins.dest: ins.op for ins in kernel.body}
-    taken: set[Temp] = set()
-    fused = 0
+    pairs: dict[Temp, Temp] = {}
     for ins in kernel.body:
         if ins.op not in (Op.ADD, Op.SUB):
             continue
         for t in ins.temps():
-            if op_of.get(t) is Op.MUL and uses[t] == 1 and t not in taken:
-                taken.add(t)
-                fused += 1
+            if op_of.get(t) is Op.MUL and uses[t] == 1:
+                pairs[ins.dest] = t
                 break
-    return fused
+    return pairs
 
 
 PAPER = Convention(
@@ -150,6 +164,17 @@ FMA = Convention(
     div_weight=4.0,
 )
 CONVENTIONS: dict[str, Convention] = {c.name: c for c in (PAPER, FMA)}
+# What paper-form code runs, counted as the FMA form is (negation free, a scaling by
+# 2^k a multiply, divisions apart) but with nothing fused: the report's comparison.
+UNFUSED = Convention(
+    name="unfused",
+    description="the fma convention's rules with nothing fused: the operations as run",
+    division_is_mul=False,
+    scaling_is_free=False,
+    fuse_multiply_add=False,
+    mul_weight=1.0,
+    div_weight=4.0,
+)
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,7 @@
 """The one interpreter of the IR: what each instruction computes, on numpy arrays,
 with the semantics of the C target (``fmax``/``fmin`` ignore a NaN, a comparison
-gives 1.0 or 0.0, IEEE 754 division), and a whole kernel evaluated in one
-precision.
+gives 1.0 or 0.0, IEEE 754 division, ``fma`` rounded once), and a whole kernel
+evaluated in one precision.
 
     OPERATIONS {Op: numpy function}
     evaluate(kernel, inputs {port: (n, size)}, dtype) -> {port: (n, size)}
@@ -11,7 +11,10 @@ The schedule simulator computes each issued instruction with :data:`OPERATIONS`.
 
 from __future__ import annotations
 
+import math
+import struct
 from collections.abc import Callable, Mapping
+from fractions import Fraction
 
 import numpy as np
 
@@ -26,6 +29,45 @@ def _select(c: Array, a: Array, b: Array) -> Array:
 
 def _truth(x: Array) -> Array:
     return x.astype(np.float64) if x.dtype == bool else x
+
+
+def _round_to_odd(x: Fraction) -> float:
+    """The double nearest ``x`` if ``x`` is one, else of the two doubles around ``x``
+    the one whose last significand bit is 1: rounding that to float32 rounds ``x``
+    correctly (53 >= 24 + 2 bits), which rounding twice to nearest does not."""
+    d = float(x)
+    if Fraction(d) == x:
+        return d
+    other = math.nextafter(d, math.inf if Fraction(d) < x else -math.inf)
+    (bits,) = struct.unpack("<q", struct.pack("<d", d))
+    return other if bits & 1 == 0 else d
+
+
+def _fma1(a: float, b: float, c: float, single: bool) -> float:
+    """``a*b + c`` rounded once, to double or (``single``) to float32."""
+    if not (math.isfinite(a) and math.isfinite(b)):
+        return a * b + c  # an infinite or NaN product propagates as in the fused operation
+    if not math.isfinite(c):
+        return c  # an infinite or NaN addend is the result of a finite product
+    exact = Fraction(a) * Fraction(b) + Fraction(c)
+    if exact == 0:  # the sign of an exact zero follows the unfused sum's rules
+        return a * b + c
+    try:
+        return float(np.float32(_round_to_odd(exact))) if single else float(exact)
+    except OverflowError:
+        return math.inf if exact > 0 else -math.inf
+
+
+def _fma(a: Array, b: Array, c: Array) -> Array:
+    """C99's ``fma``/``fmaf`` elementwise, exactly (numpy has none): slow, for the
+    interpreter's checks of the FMA form."""
+    a, b, c = np.broadcast_arrays(a, b, c)
+    dtype = np.result_type(a, b, c)
+    single = dtype == np.float32
+    with np.errstate(over="ignore"):
+        values = [_fma1(float(x), float(y), float(z), single)
+                  for x, y, z in zip(a.ravel(), b.ravel(), c.ravel(), strict=True)]  # fmt: skip
+    return np.asarray(values, dtype=np.float64).astype(dtype).reshape(a.shape)
 
 
 OPERATIONS: dict[Op, Callable[..., Array]] = {
@@ -46,6 +88,7 @@ OPERATIONS: dict[Op, Callable[..., Array]] = {
     Op.MIN: np.fmin,
     Op.ABS: np.abs,
     Op.COPYSIGN: np.copysign,
+    Op.FMA: _fma,
 }
 
 

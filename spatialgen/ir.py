@@ -9,8 +9,9 @@ Each instruction defines one temporary from operands defined earlier (or
 inputs, or literals); ``results`` says which operand each output element takes.
 ``SCALE`` multiplies by a literal power of two, of either sign (``-1`` is a
 negation); it is free under the paper's convention and printed as ``-x`` or
-``2.0 * x``. The emitters print exactly ``body`` and ``results``, and the cost
-model counts exactly ``body``.
+``2.0 * x``. ``FMA`` (args: a, b, c) is ``a*b + c`` rounded once (C99's ``fma``);
+only :mod:`spatialgen.fuse` makes it, for the FMA form. The emitters print exactly
+``body`` and ``results``, and the cost model counts exactly ``body``.
 """
 
 from __future__ import annotations
@@ -41,13 +42,14 @@ class Op(enum.Enum):
     MIN = "min"
     ABS = "abs"
     COPYSIGN = "copysign"
+    FMA = "fma"  # a * b + c, one rounding (args: a, b, c)
 
 
 COMMUTATIVE = frozenset({Op.ADD, Op.MUL, Op.AND, Op.MAX, Op.MIN})
 ARITY = {
     Op.ADD: 2, Op.SUB: 2, Op.MUL: 2, Op.DIV: 2, Op.SCALE: 2, Op.SQRT: 1, Op.SIN: 1,
     Op.COS: 1, Op.ATAN2: 2, Op.GT: 2, Op.GE: 2, Op.AND: 2, Op.SELECT: 3, Op.MAX: 2,
-    Op.MIN: 2, Op.ABS: 1, Op.COPYSIGN: 2,
+    Op.MIN: 2, Op.ABS: 1, Op.COPYSIGN: 2, Op.FMA: 3,
 }  # fmt: skip
 BOOLEAN = frozenset({Op.GT, Op.GE, Op.AND})
 

@@ -24,7 +24,7 @@ OP_CLASS: dict[Op, str] = {
     Op.ADD: "add", Op.SUB: "add", Op.MUL: "mul", Op.DIV: "div", Op.SQRT: "sqrt",
     Op.SIN: "trig", Op.COS: "trig", Op.ATAN2: "trig", Op.GT: "cmp", Op.GE: "cmp",
     Op.AND: "cmp", Op.SELECT: "cmp", Op.MAX: "cmp", Op.MIN: "cmp", Op.ABS: "cmp",
-    Op.COPYSIGN: "cmp",
+    Op.COPYSIGN: "cmp", Op.FMA: "mul",  # a fused multiply-add issues and finishes as a mul
 }  # fmt: skip
 
 MAX_LATENCY = 10_000

@@ -4,6 +4,7 @@
         kernels       {name: CostedKernel}   the catalogue, compiled
         figures       [parallel.Figure]      the parallel columns, derived
         puma_rows     [(component, Counts)]  the Puma IK cost, per component
+        fma           [FmaRow]               every kernel in the paper form and the FMA form
       -> cells() -> [Cell(table, section, operation, representation, normalized,
                           quantity, paper, derived, verdict, reason, kernel, ...)]
       -> Markdown (report.md) or JSON
@@ -28,8 +29,9 @@ from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from importlib import resources
 
-from spatialgen.cost import Counts
+from spatialgen.cost import FMA, PAPER, UNFUSED, Counts
 from spatialgen.emit.base import CostedKernel, render_template
+from spatialgen.fuse import fma_form
 from spatialgen.ik_costs import ARM_PROCESSORS, ArmIK
 from spatialgen.paper import SUMMARY_KERNELS, TEXT_KERNELS, paper_tables
 from spatialgen.parallel import Figure
@@ -145,12 +147,49 @@ def _how(f: Figure, quantity: str) -> str:
 
 
 @dataclass(frozen=True)
+class FmaRow:
+    """One kernel's counts in both C forms: the paper form under the paper's convention
+    and as run (divisions apart, doublings multiplies), and the FMA form as run."""
+
+    kernel: str
+    paper: Counts
+    unfused: Counts
+    fused: Counts
+
+
+def fma_rows(kernels: Mapping[str, CostedKernel]) -> list[FmaRow]:
+    """The "FMA form" table of the report, one row per kernel, from the kernels the
+    paper form prints (the FMA form is derived from each as the C emitter derives it)."""
+    return [FmaRow(name, PAPER.count(ck.kernel), UNFUSED.count(ck.kernel),
+                   FMA.count(fma_form(ck.kernel))) for name, ck in kernels.items()]  # fmt: skip
+
+
+def _fma_table(rows: Sequence[FmaRow]) -> list[list[str]]:
+    """The table's cells: the classes the FMA form changes, each form's total of them,
+    and what neither changes (trig, cmp) once."""
+    other = ("trig", "cmp")
+
+    def rest(c: Counts) -> str:
+        return ", ".join(f"{getattr(c, k)} {k}" for k in other if getattr(c, k)) or "-"
+
+    out = []
+    for r in rows:
+        u, f = r.unfused, r.fused
+        out.append([f"`{r.kernel}`", r.paper.summary(), *(str(getattr(u, k)) for k in
+                    ("mul", "add", "div", "sqrt")), str(u.total - u.trig - u.cmp),
+                    *(str(getattr(f, k)) for k in ("fma", "mul", "add", "div", "sqrt")),
+                    str(f.total - f.trig - f.cmp), rest(f)])  # fmt: skip
+    return out
+
+
+@dataclass(frozen=True)
 class PaperDiff:
     kernels: Mapping[str, CostedKernel]
     figures: Sequence[Figure]
     puma_rows: Sequence[tuple[str, Counts]]
     variants: Sequence[tuple[CostedKernel, CostedKernel]] = ()  # (variant, paper kernel)
     arms: Sequence[ArmIK] = ()  # puma_ik per geometry, beside the paper's table
+    fma: Sequence[FmaRow] = ()  # every kernel's counts in the paper form and the FMA form
 
     def cells(self) -> list[Cell]:
         """Every cell: sequential, parallel and Puma, in the paper's order."""
@@ -283,6 +322,7 @@ def render_report(diff: PaperDiff) -> str:
         **(_arm_tables(diff.arms) if diff.arms else {"arm_names": []}),
         variants=[(v.kernel.name, v.paper.summary(), b.kernel.name, b.paper.summary())
                   for v, b in diff.variants],  # fmt: skip
+        fma=_fma_table(diff.fma),
     )
 
 

@@ -1,6 +1,7 @@
 """Emitters: one renderer per target behind one interface, each printing every
 form of every kernel (scalar, float32, batched, gufunc, scheduled) from the
-target-neutral :class:`~spatialgen.emit.body.Body`.
+target-neutral :class:`~spatialgen.emit.body.Body`. The C target's files come
+with the FMA form's (:mod:`spatialgen.emit.fma`).
 
     emit(units, ctx, targets) -> Emission(files, entries)
 """
@@ -12,6 +13,7 @@ from typing import Protocol
 
 from spatialgen.emit.base import EmitContext, Emitted
 from spatialgen.emit.c import CTarget
+from spatialgen.emit.fma import FmaTarget
 from spatialgen.emit.listings import render_listings
 from spatialgen.emit.python import PythonTarget
 from spatialgen.emit.unit import Emission, Unit
@@ -31,6 +33,8 @@ TARGETS: dict[str, Target] = {
     "numba": PythonTarget(numba=True),
     "c": CTarget(),
 }
+# What a target's files come with: the C kernels with their FMA form.
+COMPANIONS: dict[str, tuple[Target, ...]] = {"c": (FmaTarget(),)}
 
 
 def emit(units: Sequence[Unit], ctx: EmitContext, targets: Sequence[str]) -> Emission:
@@ -43,7 +47,8 @@ def emit(units: Sequence[Unit], ctx: EmitContext, targets: Sequence[str]) -> Emi
     """
     out = Emission()
     for name in targets:
-        out.add(TARGETS[name].render(units, ctx))
+        for target in (TARGETS[name], *COMPANIONS.get(name, ())):
+            out.add(target.render(units, ctx))
     out.add(render_listings(units))
     return out
 
