@@ -30,7 +30,9 @@ setup(
             "spatialkernels._cbatch",
             sources=[f"{C}/spatialkernels.c", f"{C}/spatialkernels_batch.c"],
             include_dirs=[C],
-            extra_compile_args=["-std=c99", "-O3"],  # portable: no -march=native in a wheel
+            # portable: no -march=native in a wheel; errno and traps off let the loops
+            # with a sqrt or a select vectorize (they change no value)
+            extra_compile_args=["-std=c99", "-O3", "-fno-math-errno", "-fno-trapping-math"],
             libraries=["m"],
         )
     ],

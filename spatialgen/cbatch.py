@@ -48,10 +48,15 @@ PACKAGE = "spatialkernels"
 # contraction off, but GCC 12's basic-block vectorizer still fuses a multiply with
 # an add/sub pair (vfmaddsub) under -march=native, so that a batch loop and its
 # scalar kernel could differ in the last bit; -fno-tree-slp-vectorize stops that
-# (no measurable cost here).
+# (no measurable cost here). Two flags change no value, only what the loop
+# vectorizer may do: -fno-math-errno (sqrt of a negative need not set errno; else
+# GCC keeps a branch to libm's sqrt for it, and no loop with a sqrt, every
+# normalized kernel's, vectorizes) and -fno-trapping-math (a floating-point
+# exception need not be raised where the scalar code would; else GCC does not
+# if-convert a select whose operand it moved into a branch: qv_from_ht on AVX2).
 FLAGS = (
-    "-std=c99", "-O3", "-march=native", "-fno-tree-slp-vectorize", "-Wall", "-Wextra",
-    "-Wpedantic", "-Werror", "-shared", "-fPIC",
+    "-std=c99", "-O3", "-march=native", "-fno-tree-slp-vectorize", "-fno-math-errno",
+    "-fno-trapping-math", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-shared", "-fPIC",
 )  # fmt: skip
 
 _c_ssize = ctypes.c_ssize_t
@@ -147,6 +152,8 @@ class CBatchKernel:
         self._nin, self._nout = len(op.inputs), len(op.outputs)
         self._out_sizes = [p.layout.size for p in op.outputs]
         self._front = ccall.front(self._nin, self._nout, self.dtype.name)
+        self._lib, self._soa_symbol = lib, f"{prefix}{op.name}_soa{suffix}"
+        self._soa: Any = None  # the _soa function, looked up at its first call
 
     def __repr__(self) -> str:
         return f"<C batch kernel {self.__name__}: {self.layout}>"
@@ -187,6 +194,57 @@ class CBatchKernel:
             ):
                 return out
         return self._general(inputs, out)
+
+    def soa(self, *inputs: np.ndarray, out: Any = None) -> Any:
+        """The kernel on operands stored as structures of arrays: each a C-contiguous
+        ``(size, n)`` array of the kernel's dtype (component c of element i at
+        ``[c, i]``, e.g. ``np.ascontiguousarray(X.T)``), the same ``n`` for all; the
+        outputs likewise, allocated or given with ``out=`` (a tuple for several).
+        Through the C ``_soa`` function, whose loop vectorizes across elements; no
+        broadcasting, no copies.
+
+        Raises:
+            TypeError, ValueError: an operand is not such an array, or outputs overlap
+                inputs or each other.
+            UserError: the library's C predates the ``_soa`` functions.
+        """
+        ports = (*self.op.inputs, *self.op.outputs)
+        if len(inputs) != self._nin:
+            raise TypeError(f"{self.__name__}.soa takes {self._nin} inputs, {len(inputs)} given")
+        n = inputs[0].shape[-1] if isinstance(inputs[0], np.ndarray) else 0
+        if out is None:
+            outs = [np.empty((size, n), self.dtype) for size in self._out_sizes]
+        else:
+            outs = list(out) if isinstance(out, tuple) else [out]
+            if len(outs) != self._nout:
+                raise TypeError(f"{self.__name__}.soa: out= takes {self._nout} arrays")
+        arrays = [*inputs, *outs]
+        for a, port in zip(arrays, ports, strict=True):
+            want = f"a C-contiguous {self.dtype.name} array of shape ({port.layout.size}, {n})"
+            if not (isinstance(a, np.ndarray) and a.dtype == self.dtype
+                    and a.shape == (port.layout.size, n) and a.flags.c_contiguous):  # fmt: skip
+                raise ValueError(f"{self.__name__}.soa: {port.name} must be {want}")
+        for i, o in enumerate(outs):
+            if not o.flags.writeable:
+                raise ValueError(f"{self.__name__}.soa: {self.op.outputs[i].name} is read-only")
+            if any(x is not o and _overlap(o, x) for x in arrays):
+                raise ValueError(f"{self.__name__}.soa: {self.op.outputs[i].name} overlaps "
+                                 "another operand")  # fmt: skip
+        if self._soa is None:
+            try:
+                fn = getattr(self._lib, self._soa_symbol)
+            except AttributeError:
+                raise UserError(
+                    f"the C library has no {self._soa_symbol}: its C was generated before "
+                    "the _soa forms; rebuild it (`spatialgen build`) or reinstall spatialgen"
+                ) from None
+            fn.argtypes = [ctypes.c_size_t] + [_c_ptr] * len(ports)
+            fn.restype = None
+            self._soa = fn
+        self._soa(n, *[a.ctypes.data for a in arrays])
+        if out is not None:
+            return out
+        return outs[0] if self._nout == 1 else tuple(outs)
 
     def _error(self, kind: type[Exception], port: Port, what: str) -> Exception:
         return kind(f"{self.__name__}: {port.name} {what}; expected {_describe(port, self.dtype)}")

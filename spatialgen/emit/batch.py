@@ -7,8 +7,12 @@ addressing of the operands differs:
 
 * C: ``<name>_batch(n, X, X_stride, ...)``, operand ``X`` of element ``i`` at
   ``X + i * X_stride`` (a stride counts values, not bytes; 0 broadcasts one
-  operand to all ``n``), and the float32 forms ``<name>_f32`` and
-  ``<name>_batch_f32``;
+  operand to all ``n``), run in blocks of :data:`BLOCK` elements gathered into
+  local arrays of components (:func:`blocked`), so that the loop over a block
+  vectorizes; ``<name>_soa(n, X, ...)``, operands stored component-major
+  (component ``c`` of element ``i`` at ``X[c * n + i]``), whose loop vectorizes
+  as it is; and the float32 forms ``<name>_f32``, ``<name>_batch_f32`` and
+  ``<name>_soa_f32``;
 * Numba: a generalized ufunc per kernel and dtype, whose layout signature names
   each operand's layout, e.g. ``(ht),(vec3)->(vec3)``.
 
@@ -27,12 +31,32 @@ from collections.abc import Collection, Iterable, Mapping
 from dataclasses import dataclass
 
 from spatialgen.cost import PAPER, Convention, Counts
+from spatialgen.emit.base import FLOAT32, FLOAT64
 from spatialgen.emit.body import Assign, Body, Store
-from spatialgen.ir import Input, Instr, Kernel, Operand, Temp
+from spatialgen.ir import Input, Instr, Kernel, Op, Operand, Temp
 from spatialgen.layouts import Port
 
 BATCH_SUFFIX = "_batch"
+SOA_SUFFIX = "_soa"
 F32_SUFFIX = "_f32"
+
+# Elements per block of a blocked batch loop, by precision: measured (ht_apply,
+# qv_apply, the compositions, normalized or not, at N = 1000 on AVX2/AVX-512),
+# 8 doubles beat 4 and 16-32 (32 lost up to 1.5x), 16 floats beat 8 and 32.
+BLOCK = {FLOAT64: 8, FLOAT32: 16}
+# libm functions GCC's loop vectorizer has no vector form of without -ffast-math
+# (glibc's libmvec for sin, cos and atan2; fmax and fmin, whose NaN rule no x86
+# max instruction follows): a loop calling one stays scalar, and running it in
+# blocks would only add copies.
+SCALAR_ONLY = frozenset({Op.SIN, Op.COS, Op.ATAN2, Op.MAX, Op.MIN})
+
+
+def blocked(kernel: Kernel) -> bool:
+    """Whether the C batch function runs ``kernel`` in blocks: whether it computes
+    anything (a kernel without instructions permutes its inputs: ht_from_mat34,
+    whose loops GCC makes copies of), in a loop that vectorizes, as it does unless
+    it calls a function of :data:`SCALAR_ONLY`."""
+    return bool(kernel.body) and not any(ins.op in SCALAR_ONLY for ins in kernel.body)
 
 
 def fresh(base: str, taken: Iterable[str]) -> str:

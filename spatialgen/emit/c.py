@@ -3,8 +3,10 @@
     c/<package>.h, .c                     the scalar kernels, in double
     c/<package>_batch.h, .c               k_f32 (float), k_batch and k_batch_f32: the scalar
                                           body looped over n elements, each operand with its
-                                          own element stride (0 broadcasts it), in a loop the
-                                          compiler can vectorize and OpenMP can split
+                                          own element stride (0 broadcasts it), in blocks
+                                          whose loop the compiler vectorizes, which OpenMP
+                                          can split; k_soa and k_soa_f32: the same over
+                                          operands stored component-major (X[c * n + i])
     c/<package>_scheduled.h, .c           k_p<P>: the kernel in the order of a schedule
 
 Every exported name carries the build's C prefix (``ctx.c_symbol``; by default the
@@ -17,7 +19,7 @@ output must not alias an input; the header's macro spells ``restrict`` in C and
 
 from __future__ import annotations
 
-from collections.abc import Collection, Sequence
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass, replace
 
 from spatialgen.cost import CONVENTIONS, PAPER, Convention
@@ -36,17 +38,21 @@ from spatialgen.emit.base import (
 )
 from spatialgen.emit.batch import (
     BATCH_SUFFIX,
+    BLOCK,
     F32_SUFFIX,
+    SCALAR_ONLY,
+    SOA_SUFFIX,
     Split,
+    blocked,
     broadcast_splits,
     cost_phrase,
     f32_literal,
     fresh,
     port_names,
 )
-from spatialgen.emit.body import scheduled, sequential
+from spatialgen.emit.body import Body, Store, scheduled, sequential
 from spatialgen.emit.unit import Emission, Unit
-from spatialgen.ir import Kernel, Op
+from spatialgen.ir import Input, Kernel, Op, Operand
 from spatialgen.layouts import Port
 
 # libm's functions in double; the float forms call the same names suffixed f.
@@ -93,6 +99,150 @@ def _params(k: Kernel, restrict: str, real: str = "double") -> str:
     )
 
 
+def _parallel(count: str, omp_min: str) -> list[str]:
+    """The OpenMP pragma that splits the loop that follows across threads for a
+    large batch (``count`` at least ``omp_min``); ignored without OpenMP."""
+    return ["#ifdef _OPENMP",
+            f"#pragma omp parallel for schedule(static) if ({count} >= {omp_min})",
+            "#endif"]  # fmt: skip
+
+
+def _independent(count: str, omp_min: str) -> list[str]:
+    """The pragmas before a loop whose iterations are independent (an SoA loop):
+    split across threads with OpenMP, vectorized in any case. The loop writes each
+    output's components through one pointer at distances the compiler cannot
+    bound; without the pragma GCC checks each pair at run time, and gives up
+    beyond 10 pairs (5 components): ht_compose's 9 would stay scalar."""
+    return ["#ifdef _OPENMP",
+            f"#pragma omp parallel for simd schedule(static) if ({count} >= {omp_min})",
+            "#elif defined(__clang__)",
+            "#pragma clang loop vectorize(assume_safety)",
+            "#elif defined(__GNUC__)",
+            "#pragma GCC ivdep",
+            "#endif"]  # fmt: skip
+
+
+class _ElementPrinter(Printer):
+    """A printer of the scalar body for one element of arrays of components:
+    component ``c`` of input ``X`` is read at ``address(X, c)``. A conjunction of
+    two comparisons (each 0 or 1) is ``&``, the same value as ``&&`` without its
+    branch, which would keep the loop from vectorizing (AVX2 has no mask to
+    if-convert it with: qv_from_ht, qv_from_mat34)."""
+
+    def __init__(self, printer: Printer, address: Callable[[str, int], str]) -> None:
+        super().__init__({**printer.ops, Op.AND: base.infix("&")}, printer.literal)
+        self.address = address
+
+    def operand(self, a: Operand) -> str:
+        return self.address(a.port, a.index) if isinstance(a, Input) else super().operand(a)
+
+
+def _element_statements(
+    k: Kernel, printer: Printer, real: str, address: Callable[[str, int], str]
+) -> list[str]:
+    """The scalar body's statements, in its order, with every input read and output
+    written at ``address(port, component)``; no line for an unread input."""
+    element = _ElementPrinter(printer, address)
+    body = sequential(k)
+    assigns = Body(body.name, k, tuple(x for x in body.lines if not isinstance(x, Store)))
+    lines = statements(assigns, element, replace(_syntax(real), unread=""))
+    return lines + [f"{address(x.port, x.index)} = {element.operand(x.value)};"
+                    for x in body.lines if isinstance(x, Store)]  # fmt: skip
+
+
+def _unread(k: Kernel) -> list[str]:
+    return [f"(void){name};" for name in sequential(k).unread]
+
+
+def _soa(k: Kernel, name: str, real: str, restrict: str, omp_min: str,
+         printer: Printer) -> FunctionView:  # fmt: skip
+    """``<name>_soa<suffix>(n, X, ...)``: the scalar body in a loop over ``n``
+    elements stored component-major, component c of element i of X at
+    ``X[c * n + i]``: the loop's loads and stores are unit-stride, so it vectorizes."""
+    local = set(port_names(k))
+    count = fresh("n", local)
+    index = fresh("i", local | {count})
+
+    def address(port: str, c: int) -> str:
+        return f"{port}[{f'{c} * {count} + ' if c else ''}{index}]"
+
+    sizes = ", ".join(f"{p.name} {p.layout.size}" for p in (*k.inputs, *k.outputs))
+    doc = [
+        f"{k.name} on {count} elements{' in float' if real == 'float' else ''}, stored as "
+        f"structures of arrays: component c of element {index} of",
+        f"operand X is X[c * {count} + {index}] (X holds {count} * its size values: {sizes}).",
+        "Outputs must not overlap inputs or each other. Per element the scalar kernel's",
+        "operations in its order, so its results bit for bit; "
+        + ("the loop vectorizes." if blocked(k) else "the loop does not vectorize (see above)."),
+    ]
+    params = ", ".join([f"size_t {count}"]
+                       + [f"const {real} *{restrict} {p.name}" for p in k.inputs]
+                       + [f"{real} *{restrict} {p.name}" for p in k.outputs])  # fmt: skip
+    body = [*_unread(k), *_independent(count, omp_min),
+            f"for (size_t {index} = 0; {index} < {count}; ++{index}) {{",
+            *(f"    {x}" for x in _element_statements(k, printer, real, address)),
+            "}"]  # fmt: skip
+    return FunctionView(name, params, doc, body)
+
+
+def _blocks(parts: _BatchParts, name: str, block: int, printer: Printer, taken: set[str],
+            ) -> tuple[FunctionView, list[str]]:  # fmt: skip
+    """The file-local function that runs ``name`` on the whole blocks of ``block``
+    elements of a batch, and the public function's call of it.
+
+    In a loop over a block the scalar body reads each input where it is and
+    writes each output into a local array of components, scattered after the
+    loop. With no store to the operands inside, the loop vectorizes (a strided
+    store may overlap the next element's: the loop over all elements does not);
+    its loads are built lane by lane. Reading the inputs into local arrays first
+    was slower (0.6-0.9x the plain loop for ht_apply and qv_apply, against
+    1.0-1.3x): GCC copies them 2 values at a time, and the vector loop's 4-value
+    loads cannot be forwarded from those stores."""
+    k, real = parts.kernel, parts.real
+    locals_ = {o.base for o in parts.operands} | {o.stride for o in parts.operands}
+    names = locals_ | set(port_names(k)) | {parts.count}
+    helper = fresh(f"{name}_blocks", taken | names)
+    taken.add(helper)
+    blocks = fresh("blocks", names)
+    b = fresh("b", names | {blocks})
+    j = fresh("j", names | {blocks, b})
+    by_port = {o.port.name: o for o in parts.operands}
+    outs = [o for o in parts.operands if not o.const]
+
+    def element(o: _Operand, c: int) -> str:
+        return f"{o.base}[({b} * {block} + {j}) * {o.stride}{f' + {c}' if c else ''}]"
+
+    def address(port: str, c: int) -> str:
+        o = by_port[port]
+        return element(o, c) if o.const else f"{port}[{c}][{j}]"
+
+    over_block = f"for (ptrdiff_t {j} = 0; {j} < {block}; ++{j}) {{"
+    body = [f"const ptrdiff_t {blocks} = {parts.count} / {block};",
+            *_parallel(parts.count, parts.omp_min),
+            f"for (ptrdiff_t {b} = 0; {b} < {blocks}; ++{b}) {{",
+            *(f"    {real} {o.port.name}[{o.port.layout.size}][{block}];" for o in outs),
+            f"    {over_block}",
+            *(f"        {x}" for x in _element_statements(k, printer, real, address)),
+            "    }",
+            f"    {over_block}",
+            *(f"        {element(o, c)} = {o.port.name}[{c}][{j}];"
+              for o in outs for c in range(o.port.layout.size)),
+            "    }",
+            "}"]  # fmt: skip
+    doc = [
+        f"{name} on the first {parts.count} - {parts.count} % {block} elements, in blocks "
+        f"of {block}: the scalar body in a loop over",
+        "a block that vectorizes (the same operations per element, so the same results",
+        "bit for bit), its outputs written to local arrays of components, then scattered.",
+    ]
+    view = FunctionView(helper, parts.params(), doc, body)
+    # with the strides as literals (as the broadcast functions are called) it was
+    # slower still: 0.4-0.9x the call with the strides as given
+    args = ", ".join([parts.count] + [f"{o.base}, {o.stride}" for o in parts.operands])
+    call = [f"{helper}({args});"]
+    return view, call
+
+
 @dataclass(frozen=True)
 class _Operand:
     """One pointer argument of a batch function: its port and how the C names it."""
@@ -115,15 +265,13 @@ class _BatchParts:
     index: str
     operands: tuple[_Operand, ...]
 
-    def loop(self, body: list[str], broadcast: Collection[str] = ()) -> list[str]:
-        """The loop over the elements, each operand not in ``broadcast`` rebound to its own."""
+    def loop(self, body: list[str], broadcast: Collection[str] = (), start: str = "0") -> list[str]:
+        """The loop over the elements from ``start`` on, each operand not in
+        ``broadcast`` rebound to its own; split across threads when it starts at 0
+        (else it is the tail of a blocked batch, fewer elements than a block)."""
         c, i = self.count, self.index
-        lines = [
-            "#ifdef _OPENMP",
-            f"#pragma omp parallel for schedule(static) if ({c} >= {self.omp_min})",
-            "#endif",
-            f"for (ptrdiff_t {i} = 0; {i} < {c}; ++{i}) {{",
-        ]
+        lines = _parallel(c, self.omp_min) if start == "0" else []
+        lines.append(f"for (ptrdiff_t {i} = {start}; {i} < {c}; ++{i}) {{")
         lines += [f"    {o.const}{self.real} *const {o.port.name} = {o.base} + {i} * {o.stride};"
                   for o in self.operands if o.port.name not in broadcast]  # fmt: skip
         return [*lines, *(f"    {s}" for s in body), "}"]
@@ -231,7 +379,18 @@ def _batch(
         helpers.append(view)
         dispatch += branch
         doc.append(what)
-    general = parts.loop(body)  # the scalar kernel's statements, printed once
+    if blocked(k):  # the whole blocks, then the rest element by element
+        block = BLOCK[base.FLOAT32 if real == "float" else base.FLOAT64]
+        view, call = _blocks(parts, name, block, printer, taken)
+        helpers.append(view)
+        c = parts.count
+        general = [*call, *parts.loop(body, start=f"{c} - {c} % {block}")]
+        doc.append(f"Without a broadcast, blocks of {block} elements run in a loop that "
+                   "vectorizes across elements,")  # fmt: skip
+        doc.append(f"the last {c} % {block} elements one by one (the same results bit for bit).")
+    else:  # nothing that vectorizes (see blocked): blocks would only add copies
+        general = parts.loop(body)
+    # the scalar kernel's statements are printed once, in the loop over the elements
     return FunctionView(name, parts.params(), doc, dispatch + general, tuple(helpers))
 
 
@@ -251,7 +410,8 @@ class CTarget:
         entries = []
         # the batch file's exported names, which its file-local functions must not take
         taken = {ctx.c_symbol(u.name) + tail for u in units
-                 for tail in (F32_SUFFIX, BATCH_SUFFIX, BATCH_SUFFIX + F32_SUFFIX)}  # fmt: skip
+                 for tail in (F32_SUFFIX, BATCH_SUFFIX, BATCH_SUFFIX + F32_SUFFIX, SOA_SUFFIX,
+                              SOA_SUFFIX + F32_SUFFIX)}  # fmt: skip
 
         def add(form: str, unit: Unit, view: FunctionView, precision: str, kind: str = "",
                 procs: int | None = None) -> None:  # fmt: skip
@@ -275,6 +435,11 @@ class CTarget:
             add("batch", u, _batch(u.float32, batch + F32_SUFFIX, "float", restrict, omp_min,
                                    printer32, body32, taken, ctx.convention),
                 base.FLOAT32)  # fmt: skip
+            soa = name + SOA_SUFFIX
+            add("batch", u, _soa(k, soa, "double", restrict, omp_min, printer), base.FLOAT64,
+                "soa")  # fmt: skip
+            add("batch", u, _soa(u.float32, soa + F32_SUFFIX, "float", restrict, omp_min,
+                                 printer32), base.FLOAT32, "soa")  # fmt: skip
             for s in u.schedules:
                 body = scheduled(k, s)
                 head = [
@@ -289,6 +454,8 @@ class CTarget:
         for form, stem in stems.items():
             layout: dict[str, object] = {
                 "package": ctx.package, "stem": stem, "restrict": restrict,
+                "block64": BLOCK[base.FLOAT64], "block32": BLOCK[base.FLOAT32],
+                "scalar_only": ", ".join(sorted(_LIBM[op] for op in SCALAR_ONLY)),
                 "guard": f"{stem.upper()}_H", "omp_min": omp_min, "kernels": functions[form],
                 "prefix": ctx.c_symbol(""),
             }  # fmt: skip

@@ -1,0 +1,223 @@
+#!/usr/bin/env python3
+"""SIMD across elements in the C batch kernels: git HEAD's ``_batch`` (its C with
+its flags, and with the new flags) against the new blocked ``_batch`` and the
+``_soa`` forms, float64 and float32, at N = 1e3 (in cache) and 1e6, every
+contender of a kernel timed in turn, round by round,
+printed as median ratios (the median over rounds of a contender's time over old
+``_batch``'s in the same round).
+
+    python scripts/bench_simd.py [--new DIR/c] [--n 1000,1000000] [--rounds 15]
+
+Without ``--new`` the new C is built first (``spatialgen build --out`` a
+temporary folder, 20-60 s). The new C is compiled with :data:`spatialgen.cbatch.FLAGS`,
+HEAD's with HEAD's ``FLAGS`` (what it shipped) and with the new ones (which let
+GCC vectorize some of its loops too: -fno-math-errno).
+Each timing is a loop in C (a small harness calls the kernel ``reps`` times,
+so ctypes' overhead is not measured) over contiguous operands: ``(n, size)``
+arrays for ``_batch``, their component-major transposes for ``_soa``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import ctypes
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from spatialgen import cbatch, toolchain
+from spatialgen.pipeline import default_operations
+from spatialgen.samples import sample_inputs
+
+REPO = Path(__file__).resolve().parents[1]
+KERNELS = ("ht_apply", "qv_apply", "ht_compose", "qv_compose", "ht_apply_normalized",
+           "qv_apply_normalized", "ht_compose_normalized", "qv_compose_normalized")  # fmt: skip
+STEMS = ("spatialkernels.c", "spatialkernels.h", "spatialkernels_batch.c",
+         "spatialkernels_batch.h")  # fmt: skip
+PREFIX = "spatialkernels_"
+SAMPLE_SECONDS = 0.002  # the time one measurement aims at
+
+# Calls a batch (AoS: n, then base and stride per port) or SoA (n, then a base
+# per port) function reps times; returns the seconds taken.
+HARNESS = r"""
+#define _POSIX_C_SOURCE 200809L
+#include <stddef.h>
+#include <time.h>
+typedef void (*b2)(ptrdiff_t, void *, ptrdiff_t, void *, ptrdiff_t);
+typedef void (*b3)(ptrdiff_t, void *, ptrdiff_t, void *, ptrdiff_t, void *, ptrdiff_t);
+typedef void (*s2)(size_t, void *, void *);
+typedef void (*s3)(size_t, void *, void *, void *);
+double sg_repeat(void (*fn)(void), int soa, int ports, long reps, ptrdiff_t n,
+                 void **p, ptrdiff_t *s)
+{
+    struct timespec a, b;
+    clock_gettime(CLOCK_MONOTONIC, &a);
+    for (long r = 0; r < reps; ++r) {
+        if (soa && ports == 2) ((s2)fn)((size_t)n, p[0], p[1]);
+        else if (soa) ((s3)fn)((size_t)n, p[0], p[1], p[2]);
+        else if (ports == 2) ((b2)fn)(n, p[0], s[0], p[1], s[1]);
+        else ((b3)fn)(n, p[0], s[0], p[1], s[1], p[2], s[2]);
+    }
+    clock_gettime(CLOCK_MONOTONIC, &b);
+    return (double)(b.tv_sec - a.tv_sec) + 1e-9 * (double)(b.tv_nsec - a.tv_nsec);
+}
+"""
+
+
+def _old_sources(folder: Path) -> Path:
+    """git HEAD's generated/c, written to ``folder``."""
+    for stem in STEMS:
+        text = subprocess.run(["git", "-C", str(REPO), "show", f"HEAD:generated/c/{stem}"],
+                              capture_output=True, text=True, check=True).stdout  # fmt: skip
+        (folder / stem).write_text(text)
+    return folder
+
+
+def _head_flags() -> tuple[str, ...]:
+    """``FLAGS`` of git HEAD's spatialgen/cbatch.py."""
+    text = subprocess.run(["git", "-C", str(REPO), "show", "HEAD:spatialgen/cbatch.py"],
+                          capture_output=True, text=True, check=True).stdout  # fmt: skip
+    for node in ast.parse(text).body:
+        if isinstance(node, ast.Assign) and any(
+            isinstance(t, ast.Name) and t.id == "FLAGS" for t in node.targets
+        ):
+            return tuple(ast.literal_eval(node.value))
+    raise SystemExit("no FLAGS in HEAD's spatialgen/cbatch.py")
+
+
+def _build_new(folder: Path) -> Path:
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    subprocess.run([sys.executable, "-m", "spatialgen.cli", "build", "--out", str(folder)],
+                   cwd=folder.parent, env=env, check=True, capture_output=True)  # fmt: skip
+    return folder / "c"
+
+
+class Contender:
+    """One function on one layout of the same operands."""
+
+    def __init__(self, harness: ctypes.CDLL, lib: ctypes.CDLL, symbol: str, soa: bool,
+                 arrays: list[np.ndarray], n: int) -> None:  # fmt: skip
+        self.harness, self.soa, self.n = harness, soa, n
+        self.fn = ctypes.cast(getattr(lib, symbol), ctypes.c_void_p)
+        self.arrays = arrays  # kept alive: the harness reads their addresses
+        self.ptrs = (ctypes.c_void_p * len(arrays))(*(a.ctypes.data for a in arrays))
+        strides = [0 if soa else a.shape[1] for a in arrays]
+        self.strides = (ctypes.c_ssize_t * len(arrays))(*strides)
+        self.reps = 1
+
+    def time(self, reps: int) -> float:
+        """Seconds per element over ``reps`` calls."""
+        t = self.harness.sg_repeat(self.fn, int(self.soa), len(self.arrays), reps, self.n,
+                                   self.ptrs, self.strides)  # fmt: skip
+        return float(t) / (reps * self.n)
+
+
+def _harness(folder: Path) -> ctypes.CDLL:
+    source = folder / "harness.c"
+    source.write_text(HARNESS)
+    lib = toolchain.compile_shared([source], folder, "harness", ["-O2", "-shared", "-fPIC"])
+    h = ctypes.CDLL(str(lib))
+    h.sg_repeat.restype = ctypes.c_double
+    h.sg_repeat.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_int, ctypes.c_long,
+                            ctypes.c_ssize_t, ctypes.c_void_p, ctypes.c_void_p]  # fmt: skip
+    return h
+
+
+def _contenders(harness: ctypes.CDLL, libs: dict[str, ctypes.CDLL], name: str, n: int,
+                f32: bool) -> dict[str, Contender]:  # fmt: skip
+    op = default_operations()[name]
+    dtype = np.float32 if f32 else np.float64
+    x = sample_inputs(op, n, seed=n)
+    ins = [x[p.name].astype(dtype) for p in op.inputs]
+    aos = [*ins, *(np.zeros((n, p.layout.size), dtype) for p in op.outputs)]
+    soa = [np.ascontiguousarray(a.T) for a in aos]
+    tail = "_f32" if f32 else ""
+    return {
+        "old _batch": Contender(harness, libs["old"], f"{PREFIX}{name}_batch{tail}", False,
+                                aos, n),
+        "old, new flags": Contender(harness, libs["old, new flags"],
+                                    f"{PREFIX}{name}_batch{tail}", False,
+                                    [a.copy() for a in aos], n),
+        "new _batch": Contender(harness, libs["new"], f"{PREFIX}{name}_batch{tail}", False,
+                                [a.copy() for a in aos], n),
+        "_soa": Contender(harness, libs["new"], f"{PREFIX}{name}_soa{tail}", True, soa, n),
+    }  # fmt: skip
+
+
+def measure(harness: ctypes.CDLL, libs: dict[str, ctypes.CDLL], name: str, n: int,
+            f32: bool, rounds: int) -> dict[str, float]:  # fmt: skip
+    """Each contender's median seconds per element, and (keys ``/ old``) the median
+    over rounds of its time over old ``_batch``'s in the same round: the machine's
+    load drifts between rounds, less within one."""
+    cs = _contenders(harness, libs, name, n, f32)
+    for c in cs.values():  # calibrate: reps for about SAMPLE_SECONDS, after a warm-up
+        c.time(1)
+        per = c.time(max(1, int(1e5 // n)))
+        c.reps = max(1, int(SAMPLE_SECONDS / (per * n)))
+    samples: dict[str, list[float]] = {k: [] for k in cs}
+    for r in range(rounds):
+        order = list(cs.items())
+        order = order[r % len(order) :] + order[: r % len(order)]  # each goes first in turn
+        for k, c in order:
+            samples[k].append(c.time(c.reps))
+    got = {k: statistics.median(v) for k, v in samples.items()}
+    for k, v in samples.items():
+        got[f"{k} / old"] = statistics.median(
+            t / o for t, o in zip(v, samples["old _batch"], strict=True))  # fmt: skip
+    return got
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--new", type=Path, default=None, help="the new build's c/ folder")
+    parser.add_argument("--n", default="1000,1000000", help="comma-separated element counts")
+    parser.add_argument("--rounds", type=int, default=15, help="samples per figure (median)")
+    parser.add_argument("--kernels", default=",".join(KERNELS))
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory(prefix="bench-simd-") as tmp:
+        root = Path(tmp)
+        (root / "old").mkdir()
+        started = time.perf_counter()
+        new_dir = args.new or _build_new(root / "new")
+        if args.new is None:
+            print(f"built the new C in {time.perf_counter() - started:.0f} s")
+        old_dir = _old_sources(root / "old")
+        head = _head_flags()
+        libs = {
+            "old": ctypes.CDLL(str(cbatch.compile_library(root / "old", old_dir, flags=head))),
+            "old, new flags": ctypes.CDLL(str(cbatch.compile_library(root / "old+", old_dir))),
+            "new": ctypes.CDLL(str(cbatch.compile_library(root / "new-lib", new_dir))),
+        }
+        harness = _harness(root)
+        print(f"new flags: {' '.join(cbatch.FLAGS)}\nHEAD's flags: {' '.join(head)}")
+        print(
+            "| kernel | N | precision | old _batch ns/element | old, new flags / old "
+            "| new _batch / old | _soa / old | f32 speed-up over f64 (old _batch, new _batch, "
+            "_soa) |"
+        )
+        print("|---|---|---|---|---|---|---|---|")
+        for n in (int(float(v)) for v in args.n.split(",")):
+            for name in args.kernels.split(","):
+                got = {f32: measure(harness, libs, name, n, f32, args.rounds)
+                       for f32 in (False, True)}  # fmt: skip
+                for f32, t in got.items():
+                    over = ""
+                    if f32:  # float64's time over float32's, each contender
+                        over = ", ".join(f"{got[False][k] / t[k]:.2f}x"
+                                         for k in ("old _batch", "new _batch", "_soa"))  # fmt: skip
+                    print(f"| {name} | {n:g} | {'float32' if f32 else 'float64'} "
+                          f"| {t['old _batch'] * 1e9:.2f} | {t['old, new flags / old']:.2f} "
+                          f"| {t['new _batch / old']:.2f} "
+                          f"({1 / t['new _batch / old']:.2f}x) | {t['_soa / old']:.2f} "
+                          f"({1 / t['_soa / old']:.2f}x) | {over} |", flush=True)  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
