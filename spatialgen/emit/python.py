@@ -15,7 +15,7 @@ helpers are ordinary modules (:mod:`spatialgen.runtime`) copied into the package
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from importlib import resources
 
@@ -38,17 +38,20 @@ from spatialgen.emit.base import (
 from spatialgen.emit.batch import (
     F32_SUFFIX,
     dim_symbol,
-    fresh,
     gufunc_signature,
     layout_phrase,
     public_signature,
 )
-from spatialgen.emit.body import Body, scheduled, sequential
+from spatialgen.emit.body import Body, Store, scheduled, sequential
 from spatialgen.emit.unit import Emission, Unit
-from spatialgen.ir import Kernel, Op
+from spatialgen.ir import Input, Kernel, Op, Operand
+from spatialgen.layouts import Port
 
 # The kernels poses.py converts with: it is written when the build has them.
 POSE_KERNELS = {"qv_from_mat34", "ht_from_mat34", "qv_to_mat34", "ht_to_mat34"}
+
+# The structure-of-arrays forms, ``batch.<kernel>_soa`` (as the package's _jit.py names them).
+SOA_SUFFIX = "_soa"
 
 PYTHON_SYNTAX = Syntax(assign="{lhs} = {rhs}", comment="#", end="", real="", boolean="")
 
@@ -122,18 +125,22 @@ class FunctionView:
     params: str
     doc: list[str]
     statements: list[str]
+    decorator: str = ""
 
 
 @dataclass(frozen=True)
 class GufuncView:
-    """One kernel's element functions (float64, float32) and its gufunc layout."""
+    """One kernel's batched forms: element functions, gufunc loops and
+    structure-of-arrays loops (float64, float32 each), and their layouts."""
 
     name: str
     layout: str  # the gufunc's layout signature, with shape templates
     public: str  # the signature a user reads: (ht),(vec3)->(vec3)
-    params: str  # the element functions' parameters
     templates: list[int]  # size of each shape template input
-    functions: list[FunctionView]
+    functions: list[FunctionView]  # in the order they are defined
+    loops: tuple[str, str]  # the gufunc loops, float64 and float32
+    soa: tuple[str, str]  # the structure-of-arrays loops, float64 and float32
+    soa_ports: str  # the inputs and the outputs, (name, size, layout) each, as Python
 
 
 def _params(k: Kernel) -> str:
@@ -211,6 +218,9 @@ class PythonTarget:
                         entries.append(
                             Emitted(u.name, self.name, form, precision, symbol, f"{root}/batch.py")
                         )
+                for precision in (FLOAT64, FLOAT32):  # one function, the dtype picks the loop
+                    entries.append(Emitted(u.name, self.name, "soa", precision, u.name + SOA_SUFFIX,
+                                           f"{root}/batch.py"))  # fmt: skip
         return Emission(files, entries)
 
 
@@ -236,35 +246,140 @@ def _runtime_copy(module: str) -> str:
     )
 
 
+class _SoaPrinter(Printer):
+    """Prints input ``X[k]`` as ``X[k, _i]``: value k of element ``_i`` of a
+    component-major operand."""
+
+    def operand(self, a: Operand) -> str:
+        if isinstance(a, Input):
+            return f"{a.port}[{a.index}, _i]"
+        return super().operand(a)
+
+
+def _soa_statements(body: Body, printer: Printer) -> list[str]:
+    """The body's statements on component-major operands (stores to ``X[k, _i]``)."""
+    out = []
+    for line in body.lines:
+        if isinstance(line, Store):
+            out.append(f"{line.port}[{line.index}, _i] = {printer.operand(line.value)}")
+        else:
+            out += statements(Body(body.name, body.kernel, (line,)), printer, PYTHON_SYNTAX)
+    return out
+
+
+def _sign_test(name: str, k: Kernel, element: Callable[[str, int], str]) -> list[tuple[str, str]]:
+    """(condition, message) per input whose values must each be +1 or -1, with
+    ``element(port, index)`` the expression of one value."""
+    return [
+        (" and ".join(f"_sign({element(p.name, i)})" for i in range(p.layout.size)),
+         f"{name}: each element of {p.name} must be +1.0 or -1.0")
+        for p in k.inputs if p.layout.signs
+    ]  # fmt: skip
+
+
+def _gufunc_loop(k: Kernel, name: str, element: str, missing: Sequence[Port], real: str,
+                 itemsize: int, message: str) -> list[str]:  # fmt: skip
+    """The statements of numpy's inner loop over ``element``: the sizes checked once,
+    then one call per element on views of its operands, at constant offsets when each
+    element's values are contiguous (the common case) and at the given steps otherwise."""
+    args = [*k.inputs, *missing, *k.outputs]
+    symbols = list(dict.fromkeys(dim_symbol(p) for p in args))
+    templates = range(len(k.inputs), len(k.inputs) + len(missing))
+    operands = [(j, p) for j, p in enumerate(args) if j not in templates]
+    lines = []
+    if k.inputs:
+        wrong = " or ".join(f"_dims[{1 + symbols.index(dim_symbol(p))}] != {p.layout.size}"
+                            for p in k.inputs)  # fmt: skip
+        lines += [f"if {wrong}:", f"    _fail({message!r})", "    return"]
+    lines += [f"_a{j}, _s{j}, _c{j} = _args[{j}], _steps[{j}], _steps[{len(args) + j}]"
+              for j, _ in operands]  # fmt: skip
+    position = {p.name: j for j, p in operands}
+
+    def body(stride: Callable[[int], str]) -> list[str]:
+        views = [f"    _x{j} = _view(_a{j}, _i * _s{j}, {p.layout.size}, {stride(j)}, {real})"
+                 for j, p in operands]  # fmt: skip
+        signs = []
+        for test, text in _sign_test(name, k, lambda port, i: f"_x{position[port]}[{i}]"):
+            signs += [f"    if not ({test}):", f"        _fail({text!r})", "        return"]
+        call = f"    {element}({', '.join(f'_x{j}' for j, _ in operands)})"
+        return ["for _i in range(_dims[0]):", *views, *signs, call]
+
+    contiguous = " and ".join(f"_c{j} == {itemsize}" for j, _ in operands)
+    lines += [f"if {contiguous}:", *(f"    {x}" for x in body(lambda j: str(itemsize)))]
+    lines += ["else:", *(f"    {x}" for x in body(lambda j: f"_c{j}"))]
+    return lines
+
+
+def _soa_loop(k: Kernel, name: str, body: Body, printer: Printer) -> list[str]:
+    """The loop over the elements of component-major operands: the scalar body on
+    ``X[k, _i]``, which LLVM vectorizes across elements where the body allows."""
+    first = (*k.inputs, *k.outputs)[0].name
+    lines = [f"for _i in range({first}.shape[1]):"]
+    for test, text in _sign_test(name, k, lambda port, i: f"{port}[{i}, _i]"):
+        lines += [f"    if not ({test}):", f"        raise ValueError({text!r})"]
+    return lines + [f"    {x}" for x in _soa_statements(body, printer)]
+
+
 def _gufunc_view(u: Unit, ctx: EmitContext) -> GufuncView:
     k = u.costed.kernel
     layout, missing = gufunc_signature(k)
-    taken = {p.name for p in (*k.inputs, *k.outputs)}
-    shape_params = []
-    for p in missing:
-        name = fresh(f"{dim_symbol(p)}_shape", taken)
-        taken.add(name)
-        shape_params.append(name)
-    params = ", ".join([*(p.name for p in k.inputs), *shape_params, *(p.name for p in k.outputs)])
-    wrong = " or ".join(f"{p.name}.shape[0] != {p.layout.size}" for p in k.inputs) or "False"
     message = f"{k.name}: expected " + "; ".join(layout_phrase(p) for p in k.inputs)
+    ports = [*k.inputs, *k.outputs]
+    cost = f"Cost per element (paper convention): {u.costed.paper.summary()}."
     doc = [
         f"{k.name} on arrays: a generalized ufunc {public_signature(k)}.",
         "",
-        *(f"    {layout_phrase(p)}" for p in (*k.inputs, *k.outputs)),
+        *(f"    {layout_phrase(p)}" for p in ports),
         "",
-        f"Cost per element (paper convention): {u.costed.paper.summary()}.",
+        cost,
     ]
-    functions = []
-    for kernel, suffix, printer, note in (
-        (k, "", Printer(_ops(ieee_helpers=False)), ""),
-        (u.float32, F32_SUFFIX, Printer(_OPS_F32, literal=_f32_literal), " (float32)"),
-    ):
-        check = [f"if {wrong}:", f"    raise ValueError({(message + note)!r})"]
-        check += _signs(k.name + suffix, k)
-        lines = check + statements(sequential(kernel), printer, PYTHON_SYNTAX)
-        fdoc = doc if not suffix else [f"{k.name}{suffix}: {k.name} in float32 arithmetic."]
-        functions.append(FunctionView(f"_{k.name}{suffix}", params,
-                                      [_escape_doc(x) for x in fdoc], lines))  # fmt: skip
-    return GufuncView(k.name, layout, public_signature(k), params,
-                      [p.layout.size for p in missing], functions)  # fmt: skip
+    soa_doc = [
+        f"{k.name}{SOA_SUFFIX}: {k.name} on structure-of-arrays operands (SIMD across elements).",
+        "",
+        "Each operand is one C-contiguous (size, N) array, component-major: X[k, i]",
+        "is value k of element i.",
+        "",
+        *(f"    {p.name}: ({p.layout.size}, N) {p.layout.name} {p.layout.fields}" for p in ports),
+        "",
+        "All operands float64 or all float32 (each dtype has its loop). The outputs are",
+        "allocated, or given with out= (a tuple for several); an output that overlaps",
+        "an input is computed into a buffer. Anything else (another shape, dtype or",
+        "layout, such as X.T of an (N, size) array) raises before any value is read.",
+        "",
+        "The loop over i runs the scalar body on the values X[k, i], the same",
+        "instructions per element in the same order (no fastmath, no fused",
+        "multiply-add), so the results are the scalar kernel's bit for bit; LLVM",
+        "vectorizes it across elements (4 or 8 per instruction with AVX2/AVX-512)",
+        "unless the body calls a function it cannot vectorize (sin, cos, atan2).",
+        "",
+        cost,
+    ]
+    params = _params(k)
+    functions, loops, soa = [], [], []
+    for kernel, suffix, printer, soa_printer, real, itemsize, note in (
+        (k, "", Printer(_ops(ieee_helpers=False)), _SoaPrinter(_ops(ieee_helpers=False)),
+         "np.float64", 8, ""),
+        (u.float32, F32_SUFFIX, Printer(_OPS_F32, literal=_f32_literal),
+         _SoaPrinter(_OPS_F32, literal=_f32_literal), "_F", 4, " (float32)"),
+    ):  # fmt: skip
+        name = k.name + suffix
+        element = f"_{name}"
+        body = sequential(kernel)
+        edoc = [f"{name}: one element of {k.name}'s batched forms (the scalar body)."]
+        lines = statements(body, printer, PYTHON_SYNTAX)
+        functions.append(FunctionView(element, params, [_escape_doc(x) for x in edoc], lines,
+                                      "@_jit"))  # fmt: skip
+        loop_doc = doc if not suffix else [f"{name}: the gufunc loop of {k.name} in float32."]
+        loops.append(f"__loop{element}")
+        functions.append(FunctionView(
+            loops[-1], "_args, _dims, _steps, _data", [_escape_doc(x) for x in loop_doc],
+            _gufunc_loop(k, name, element, missing, real, itemsize, message + note),
+        ))  # fmt: skip
+        sdoc = soa_doc if not suffix else [f"{k.name}{SOA_SUFFIX} in float32 (float32 operands)."]
+        soa.append(f"__soa{element}")
+        lines = _soa_loop(k, k.name + SOA_SUFFIX, body, soa_printer)
+        functions.append(FunctionView(soa[-1], params, [_escape_doc(x) for x in sdoc], lines))
+    described = [(p.name, p.layout.size, f"{p.layout.name} {p.layout.fields}") for p in ports]
+    soa_ports = repr((tuple(described[: len(k.inputs)]), tuple(described[len(k.inputs):])))
+    return GufuncView(k.name, layout, public_signature(k), [p.layout.size for p in missing],
+                      functions, (loops[0], loops[1]), (soa[0], soa[1]), soa_ports)  # fmt: skip
