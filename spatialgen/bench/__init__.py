@@ -22,6 +22,12 @@ times, interleaved in the same run so that they share the machine's state:
   its inputs, then a read of the rest of that buffer (or a ``memset`` of the
   rest of the output when it writes more than it reads).
 
+"HT/QV" (where both kernels of a pair of the paper's comparison are measured):
+the measured time ratios, the two C kernels also timed interleaved in cache,
+beside three predictions: the paper's operation counts, and the cycles that
+llvm-mca and a port model of the core predict for the loops the compiled kernel
+runs (``predict``), each scored against the interleaved ratio.
+
 "One transform, N points" (where ht_apply or qv_apply is measured): the kernel
 with T broadcast (stride 0), for a QV also the route that converts it to an HT
 first, against a hand-written loop and Eigen's that turn T into a 3x3 matrix once.
@@ -35,7 +41,8 @@ ratio of two columns is the median of their ratios within a round.
 
 The package by job: ``harness.c`` (the C timers and hand loops), ``eigen.cpp``
 (the Eigen contenders) and ``harness`` (compiling and calling them),
-``baselines`` (numpy, scipy, hand C), ``measure`` (timers, medians), ``tables``
+``baselines`` (numpy, scipy, hand C), ``measure`` (timers, medians), ``predict``
+(cycles predicted from the compiled loops), ``tables``
 (the markdown report), ``charts``, and ``command`` (``main(argv)``, the
 ``spatialgen bench`` command).
 """

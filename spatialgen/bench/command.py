@@ -16,8 +16,15 @@ import numpy as np
 from spatialgen import cbatch
 from spatialgen.bench.charts import write_chart
 from spatialgen.bench.harness import Harness
-from spatialgen.bench.measure import BROADCAST, Row, measure_broadcast, measure_kernel
-from spatialgen.bench.tables import broadcast_table_markdown, htqv_markdown, table_markdown
+from spatialgen.bench.measure import (
+    BROADCAST,
+    Row,
+    measure_broadcast,
+    measure_kernel,
+    measure_pair,
+)
+from spatialgen.bench.predict import PredictionError, Predictions, predict
+from spatialgen.bench.tables import PAIRS, broadcast_table_markdown, htqv_markdown, table_markdown
 from spatialgen.errors import UserError
 from spatialgen.pipeline import default_operations
 from spatialgen.progress import Progress, stage
@@ -37,7 +44,9 @@ def run(
 ) -> list[Row]:  # fmt: skip
     """Measure ``ops`` at every N and write ``bench.md`` and the chart into ``out``;
     where ``ht_apply`` or ``qv_apply`` is among them, also "one transform, N points"
-    (its T broadcast, against loops that turn T into a matrix once).
+    (its T broadcast, against loops that turn T into a matrix once); where both
+    kernels of an HT/QV pair are, the two timed interleaved at the smallest N and
+    their cycles predicted from the assembly (:mod:`spatialgen.bench.predict`).
 
     Args:
         ops: the operations whose kernels are timed.
@@ -62,7 +71,10 @@ def run(
     rows: list[Row] = []
     broadcast = [op for op in ops if op.name in BROADCAST]
     broadcast_rows: list[Row] = []
-    with Progress(len(ns) * (len(ops) + len(broadcast)), "bench") as bar:
+    by_name = {op.name: op for op in ops}
+    pairs = [(by_name[ht], by_name[qv]) for _, ht, qv, _ in PAIRS if {ht, qv} <= set(by_name)]
+    pair_rows: list[Row] = []
+    with Progress(len(ns) * (len(ops) + len(broadcast)) + len(pairs), "bench") as bar:
         for n in ns:
             for op in ops:
                 bar.start(f"{op.name} N={n:,}")
@@ -80,6 +92,10 @@ def run(
                 echo(f"  {row.kernel:24s} N={n:<9,} C {row.figures['C'].text():>7} ns  hand "
                      f"matrix {row.figures['hand C'].text():>7} ns  C/hand "
                      f"{row.ratio('C', 'hand C'):.2f}")  # fmt: skip
+        for ht, qv in pairs:  # in cache, where the predictions apply
+            bar.start(f"{ht.name} and {qv.name} interleaved, N={min(ns):,}")
+            pair_rows.append(measure_pair(harness, ht, qv, min(ns), repeats, sample_seconds))
+            bar.clear()
     text = ["# spatialgen benchmark", "",
             f"Machine: {os.cpu_count()} cores; C flags `{' '.join(cbatch.FLAGS)}`; "
             f"numpy {np.__version__}; {harness.eigen_note}; {repeats} samples per figure "
@@ -88,7 +104,7 @@ def run(
         text.append(table_markdown([r for r in rows if r.n == n], f"N = {n:,}"))
     if broadcast_rows:
         text.append(broadcast_table_markdown(broadcast_rows))
-    text.append(htqv_markdown(rows))
+    text.append(htqv_markdown(rows, _predictions(ops, min(ns), c_dir), pair_rows))
     report = "\n".join(text)
     (out / "bench.md").write_text(report)
     with stage("drawing the chart"):
@@ -96,6 +112,20 @@ def run(
     echo(report)
     echo(f"written: {out / 'bench.md'}, {chart}")
     return rows
+
+
+def _predictions(ops: Sequence[Operation], n: int, c_dir: Path | None) -> Predictions | None:
+    """The predicted cycles of the kernels of every HT/QV pair measured (None if there
+    is none); a prediction that fails is a note in the report, not a failed bench."""
+    names = {op.name for op in ops}
+    paired = {k for _, ht, qv, _ in PAIRS if {ht, qv} <= names for k in (ht, qv)}
+    if not paired:
+        return None
+    with stage("predicting from the assembly"):
+        try:
+            return predict([op for op in ops if op.name in paired], n, c_dir)
+        except PredictionError as exc:
+            return Predictions(n, note=f"none made: {exc}")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

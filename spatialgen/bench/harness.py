@@ -141,7 +141,9 @@ class Harness:
         steps = (ctypes.c_ssize_t * len(arrays))(*given)
         nout = len(arrays) - nin
 
-        def timer(calls: int) -> float:
+        # The C has the arrays' addresses: the default argument keeps them alive as
+        # long as the timer (a caller's arrays may be gone before it samples).
+        def timer(calls: int, _held: tuple[np.ndarray, ...] = tuple(arrays)) -> float:
             t = self.lib.sg_time_batch(fn, nin, nout, count, ptrs, steps, calls)
             if t < 0:
                 raise ValueError(f"{symbol}: {nin} inputs, {nout} outputs not timed")

@@ -4,6 +4,8 @@ interleaved so that they share the machine's state, and their medians.
     measure_kernel(harness, op, n, repeats, sample_seconds, dtype) -> Row
     measure_broadcast(harness, op, n, repeats, sample_seconds)     -> Row
         one transform (T broadcast) applied to n points: ht_apply and qv_apply
+    measure_pair(harness, ht, qv, n, repeats, sample_seconds)      -> Row
+        an HT kernel and its QV counterpart in C, interleaved: columns "HT", "QV"
 """
 
 from __future__ import annotations
@@ -166,6 +168,23 @@ def _sample(
             figures[k].samples.append(timers[k](calls[k]) / calls[k] / n * 1e9)
         rng.shuffle(order)
     return figures
+
+
+def measure_pair(
+    harness: Harness, ht: Operation, qv: Operation, n: int, repeats: int, sample_seconds: float
+) -> Row:
+    """The C batch kernels ``ht`` and ``qv`` timed in the same rounds, so that their
+    ratio (``row.ratio("HT", "QV")``) is not the drift of the machine between two
+    rows measured apart (up to 1.5x between runs at N = 1000 on a shared machine);
+    the row's kernel reads ``<ht>/<qv>``."""
+    timers = {}
+    for column, op in (("HT", ht), ("QV", qv)):
+        inputs = sample_inputs(op, n)
+        arrays = [inputs[p.name] for p in op.inputs]
+        arrays += [np.empty((n, p.layout.size)) for p in op.outputs]
+        symbol = f"{cbatch.PACKAGE}_{op.name}_batch"
+        timers[column] = harness.batch_timer(symbol, arrays, len(op.inputs))
+    return Row(f"{ht.name}/{qv.name}", n, 0, _sample(timers, n, repeats, sample_seconds), {})
 
 
 def _rotation(name: str, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -1,12 +1,17 @@
 """The benchmark's report in markdown: a table per N, "one transform, N points",
-and the HT/QV time ratios beside the paper's operation-count ratios."""
+and the HT/QV time ratios beside the predicted ones (the paper's operation-count
+ratios, and the emitted program's cycles under llvm-mca and a port model)."""
 
 from __future__ import annotations
 
+import itertools
 import math
+import statistics
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 from spatialgen.bench.measure import BROADCAST_COLUMNS, COLUMNS, NOISY, Row
+from spatialgen.bench.predict import Predictions
 
 # The operations of the paper's comparison: (label, HT kernel, QV kernel, summary key)
 PAIRS = (
@@ -89,25 +94,120 @@ def paper_ratio(key: tuple[str, bool]) -> float:
     return math.nan
 
 
-def htqv_markdown(rows: Sequence[Row]) -> str:
+# The predictors of the HT/QV table: (column, Predictions model; None for the paper's counts)
+PREDICTORS = (("paper HT/QV ops", None), ("llvm-mca HT/QV", "mca"), ("port model HT/QV", "ports"))
+
+
+@dataclass(frozen=True)
+class Fit:
+    """How well predicted ratios match measured ones, over the pairs where both exist:
+    the geometric mean of max(p/m, m/p), the pairs whose faster side (HT or QV) is
+    predicted, and the orderings of two pairs (which favours HT more) predicted."""
+
+    error: float
+    sides: int
+    orders: int
+    pairs: int
+
+    def text(self) -> str:
+        if self.pairs == 0:
+            return "nothing to compare"
+        orderings = self.pairs * (self.pairs - 1) // 2
+        return (f"off by x{self.error:.2f} on average, the faster side of {self.sides} of "
+                f"{self.pairs} pairs, {self.orders} of {orderings} orderings")  # fmt: skip
+
+
+def fit(predicted: Sequence[float], measured: Sequence[float]) -> Fit:
+    """The :class:`Fit` of ``predicted`` to ``measured`` ratios (nan pairs left out)."""
+    both = [(math.log(p), math.log(m)) for p, m in zip(predicted, measured, strict=True)
+            if math.isfinite(p) and math.isfinite(m) and p > 0 and m > 0]  # fmt: skip
+    if not both:
+        return Fit(math.nan, 0, 0, 0)
+    error = math.exp(statistics.fmean(abs(p - m) for p, m in both))
+    sides = sum((p > 0) == (m > 0) for p, m in both)
+    orders = sum((p1 - p2) * (m1 - m2) > 0 for (p1, m1), (p2, m2) in
+                 itertools.combinations(both, 2))  # fmt: skip
+    return Fit(error, sides, orders, len(both))
+
+
+def _measured(by: dict[tuple[str, int], Row], ht: str, qv: str, n: int, impl: str) -> float:
+    a, b = by.get((ht, n)), by.get((qv, n))
+    if a is None or b is None or impl not in a.figures or impl not in b.figures:
+        return math.nan
+    return a.figures[impl].median / b.figures[impl].median
+
+
+def _predicted(predictions: Predictions | None, model: str | None, ht: str, qv: str,
+               key: tuple[str, bool]) -> float:  # fmt: skip
+    if model is None:
+        return paper_ratio(key)
+    return math.nan if predictions is None else predictions.ratio(model, ht, qv)
+
+
+def htqv_markdown(
+    rows: Sequence[Row], predictions: Predictions | None = None, pairs: Sequence[Row] = ()
+) -> str:
+    """The HT/QV time ratios measured, beside those predicted: the paper's counts,
+    and the emitted program's cycles (llvm-mca, the port model; ``-`` without
+    ``predictions``), with how well each predicts the C ratio in cache (the
+    smallest N; from ``pairs``, the kernels timed interleaved, where given), and
+    the predicted cycles per element of each kernel."""
     by = {(r.kernel, r.n): r for r in rows}
     ns = sorted({r.n for r in rows})
-    head = ["operation", "paper HT/QV ops"] + [
-        f"{impl} N={n:,}" for n in ns for impl in ("C", "numba")
-    ]
-    lines = ["### HT/QV: measured time ratio beside the paper's operation-count ratio", "",
+    interleaved = {r.kernel: r.ratio("HT", "QV") for r in pairs}
+    pair_n = pairs[0].n if pairs else None
+    head = ["operation", *(c for c, _ in PREDICTORS)]
+    head += [f"C interleaved N={pair_n:,}"] if pairs else []
+    head += [f"{impl} N={n:,}" for n in ns for impl in ("C", "numba")]
+    lines = ["### HT/QV: measured time ratio beside the predicted ones", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]  # fmt: skip
+    measured = []
     for label, ht, qv, key in PAIRS:
-        cells = [label, _fmt(paper_ratio(key))]
-        for n in ns:
-            for impl in ("C", "numba"):
-                a, b = by.get((ht, n)), by.get((qv, n))
-                if a is None or b is None:
-                    cells.append("-")
-                else:
-                    cells.append(_fmt(a.figures[impl].median / b.figures[impl].median))
+        cells = [label] + [_fmt(_predicted(predictions, m, ht, qv, key)) for _, m in PREDICTORS]
+        paired = interleaved.get(f"{ht}/{qv}", math.nan)
+        cells += [_fmt(paired)] if pairs else []
+        cells += [_fmt(_measured(by, ht, qv, n, impl)) for n in ns for impl in ("C", "numba")]
         lines.append("| " + " | ".join(cells) + " |")
+        in_cache = _measured(by, ht, qv, ns[0], "C") if ns else math.nan
+        measured.append(paired if math.isfinite(paired) else in_cache)
     lines.append("")
     lines.append("Operation counts are mul + add + sqrt of the paper's Sec. 4.4 table; a ratio "
-                 "above 1 favours QV.")  # fmt: skip
+                 "above 1 favours QV. llvm-mca and the port model predict each kernel's cycles "
+                 "per element from the loops of its compiled `_batch` (gcc with the bench's "
+                 "flags, `-S`), each loop weighted by its iterations per element in a call on "
+                 "the bench's operands (`spatialgen/bench/predict.py`). C interleaved: the two "
+                 "C kernels timed in the same rounds, the median of the rounds' ratios; the "
+                 "C N= columns divide medians measured apart.")  # fmt: skip
+    if ns:
+        what = f"C interleaved ratio at N = {pair_n:,}" if pairs else f"C ratio at N = {ns[0]:,}"
+        lines += ["", f"How well each predicts the measured {what}:", ""]
+        for column, model in PREDICTORS:
+            predicted = [_predicted(predictions, model, ht, qv, key) for _, ht, qv, key in PAIRS]
+            lines.append(f"- {column}: {fit(predicted, measured).text()}")
+    lines.append("")
+    if predictions is None:
+        lines.append("No prediction was made (no pair of kernels measured).")
+    else:
+        lines.append(f"Prediction: {predictions.note}; made in {predictions.seconds:.1f} s.")
+        if predictions.kernels:
+            lines += ["", _predicted_markdown(predictions, by)]
     return "\n".join(lines) + "\n"
+
+
+def _predicted_markdown(predictions: Predictions, by: dict[tuple[str, int], Row]) -> str:
+    """The predicted cycles per element beside the measured time, per kernel: their
+    quotient would be the clock (GHz) if a model were right, the same for every kernel."""
+    n = predictions.n
+    head = ["kernel", "loops run (iterations per element)", "llvm-mca cycles", "port cycles",
+            "port bound", "packed FP", f"C ns N={n:,}", "llvm-mca cycles/ns"]  # fmt: skip
+    lines = [f"Predicted cycles per element (N = {n:,}):", "",
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]  # fmt: skip
+    for name, k in predictions.kernels.items():
+        row = by.get((name, n))
+        ns = row.figures["C"].median if row is not None and "C" in row.figures else math.nan
+        loops = ", ".join(f"{len(loop.body)} instr x {per:.3g}" for loop, per in k.loops) or "-"
+        cells = [f"`{name}`", loops, _fmt(k.mca), _fmt(k.ports), k.bound, f"{k.packed:.0%}",
+                 _fmt(ns), _fmt(k.mca / ns if ns > 0 else math.nan)]  # fmt: skip
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "packed FP: the share of the FP arithmetic in packed (vector) instructions."]
+    return "\n".join(lines)
