@@ -5,7 +5,9 @@ writes can have one name.
 A temporary is ``_t<id>`` and every other name of the generated code's own
 starts with ``_`` or is listed here; no user name may start with ``_``.
 Each operation ``k`` writes ``k``, ``k_f32``, ``k_batch``, ``k_batch_f32``,
-``k_parallel``, ``k_f32_parallel`` and ``k_p<P>``: two operations clash when one
+``k_parallel``, ``k_f32_parallel``, the FMA form's ``k_fma``, ``k_fma_f32``,
+``k_batch_fma``, ``k_batch_fma_f32``, the structure-of-arrays ``k_soa`` and
+``k_soa_f32``, and ``k_p<P>``: two operations clash when one
 of those names of one is a name of the other.
 """
 
@@ -40,8 +42,8 @@ C_KEYWORDS = frozenset({
 C_LIBRARY = frozenset({
     "acos", "asin", "atan", "atan2", "cos", "sin", "tan", "cosh", "sinh", "tanh", "exp", "log",
     "log10", "log2", "pow", "sqrt", "cbrt", "hypot", "ceil", "floor", "fabs", "fmod", "fmax",
-    "fmin", "fma", "copysign", "round", "trunc", "nan", "isnan", "isinf", "signbit", "sqrtf",
-    "sinf", "cosf", "atan2f", "fabsf", "fmaxf", "fminf", "copysignf", "abs", "labs", "div",
+    "fmin", "fma", "fmaf", "copysign", "round", "trunc", "nan", "isnan", "isinf", "signbit",
+    "sqrtf", "sinf", "cosf", "atan2f", "fabsf", "fmaxf", "fminf", "copysignf", "abs", "labs", "div",
     "exit", "malloc", "calloc", "realloc", "free", "memcpy", "memmove", "memset", "strlen",
     "printf", "main", "errno", "ptrdiff_t", "size_t", "NULL", "offsetof",
 })  # fmt: skip
@@ -49,7 +51,8 @@ C_LIBRARY = frozenset({
 # Names the generated Python modules use besides ``_``-prefixed ones.
 PYTHON_MODULE_NAMES = frozenset({"math", "np", "numba", "KERNELS"})
 
-SUFFIXES = ("_f32", "_batch", "_batch_f32", "_parallel", "_f32_parallel")
+SUFFIXES = ("_f32", "_batch", "_batch_f32", "_parallel", "_f32_parallel", "_fma", "_fma_f32",
+            "_batch_fma", "_batch_fma_f32", "_soa", "_soa_f32")  # fmt: skip
 _SCHEDULED = re.compile(r"^(?P<base>.+)_p[0-9]+$")
 
 # Packages a generated package must not shadow besides the standard library.

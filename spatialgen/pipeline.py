@@ -34,6 +34,7 @@ from spatialgen.drift.published import SECTION as DRIFT_SECTION
 from spatialgen.drift.published import published as published_drift
 from spatialgen.emit import TARGETS, Emission, EmitContext, Unit, emit
 from spatialgen.emit.base import FLOAT32, FLOAT64
+from spatialgen.emit.batch import broadcast_markdown
 from spatialgen.errors import UserError
 from spatialgen.geometry import PAPER as PAPER_ARM
 from spatialgen.geometry import Geometry, load_geometry
@@ -50,7 +51,7 @@ from spatialgen.progress import stage
 from spatialgen.puma import puma_operations
 from spatialgen.reassociate import reassociate
 from spatialgen.references import REFERENCES, puma_properties
-from spatialgen.report import Cell, PaperDiff, catalogue_listing, render_report
+from spatialgen.report import Cell, PaperDiff, catalogue_listing, fma_rows, render_report
 from spatialgen.rewrite import search
 from spatialgen.schedule import PAPER_MACHINE, LatencyProfile, Schedule, optimal_schedule
 from spatialgen.scratch import scratch_folder
@@ -58,6 +59,14 @@ from spatialgen.spec import Operation, load_spec_file
 from spatialgen.verify import Reference, verify
 
 MAX_CASES = 1_000_000
+ONE_TO_MANY_HEADING = (
+    "## One operand broadcast: what the batch loops compute once\n\n"
+    "The C `_batch` functions compute what depends on a broadcast input (stride 0) alone "
+    "once per call; counted from the split of each kernel's IR that the loops print. The "
+    "second table is the paper's own trade-off for one transform and N points (15 mul, "
+    "15 add per point for a QV, 9 mul, 9 add for a matrix): from how many points "
+    "converting the transform first pays.\n\n"
+)
 
 
 @dataclass(frozen=True)
@@ -114,7 +123,10 @@ def build(config: BuildConfig) -> Build:
         with stage("rewrite the naive catalogue"):
             natural = natural_section(natural_rows())
         drift = published_drift()  # the full study is too long to run in a build
-        files["report.md"] = render_report(diff) + "\n" + natural + "\n" + drift[DRIFT_SECTION]
+        broadcast = ONE_TO_MANY_HEADING + broadcast_markdown({ck.kernel.name: ck.kernel
+                                                              for ck in kernels})  # fmt: skip
+        files["report.md"] = "\n".join([render_report(diff), natural, broadcast,
+                                        drift[DRIFT_SECTION]])  # fmt: skip
         files[DRIFT_PLOT] = drift[DRIFT_PLOT]
         cells = diff.cells()
     files[MARKER] = "This folder is written by `spatialgen build`; it replaces the folder whole.\n"
@@ -240,8 +252,9 @@ def verify_emission(emission: Emission, ops: Sequence[Operation], config: BuildC
     written, and verify every function in them."""
     with scratch_folder(emission.files) as folder:
         refs = references_of(ops, load_geometry(config.geometry))
+        # the folder is named by the files' content: the compiled C is kept in it
         return verify(folder, emission.entries, {op.name: op for op in ops}, refs,
-                      config.package, config.cases, config.seed)  # fmt: skip
+                      config.package, config.cases, config.seed, keep_c=folder)  # fmt: skip
 
 
 def compile_catalogue() -> dict[str, CostedKernel]:
@@ -263,7 +276,7 @@ def paper_diff(
     puma = ik_component_counts(lambda op: compile_operation(op).paper)
     arms = [arm_ik(g, compile_operation, schedule_kernel)
             for g in (PAPER_ARM, load_geometry("puma560"))]  # fmt: skip
-    return PaperDiff(catalogue, figures, puma, variants_of(kernels), arms)
+    return PaperDiff(catalogue, figures, puma, variants_of(kernels), arms, fma_rows(kernels))
 
 
 def variants_of(kernels: Mapping[str, CostedKernel]) -> list[tuple[CostedKernel, CostedKernel]]:

@@ -19,6 +19,8 @@ import ctypes
 import hashlib
 import importlib
 import importlib.util
+import os
+import shutil
 import sys
 import tempfile
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -34,7 +36,7 @@ from spatialgen.errors import UserError, VerificationError
 from spatialgen.references import Property
 from spatialgen.samples import sample_inputs
 from spatialgen.spec import Operation
-from spatialgen.toolchain import compile_shared
+from spatialgen.toolchain import compile_shared, find_compiler
 
 TOLERANCE = 1e-12  # float64, relative to max(1, |reference|)
 TOLERANCES = {FLOAT64: TOLERANCE, FLOAT32: 2e-5}
@@ -127,8 +129,8 @@ def call_reference(
 class _Loaded:
     """The written files, loaded once: Python modules by file, the C library."""
 
-    def __init__(self, folder: Path, package: str, alias: str) -> None:
-        self.folder, self.package, self.alias = folder, package, alias
+    def __init__(self, folder: Path, package: str, alias: str, keep_c: Path | None) -> None:
+        self.folder, self.package, self.alias, self.keep_c = folder, package, alias, keep_c
         self._modules: dict[str, ModuleType] = {}
         self._lib: ctypes.CDLL | None = None
 
@@ -141,20 +143,48 @@ class _Loaded:
     def lib(self, entries: Sequence[Emitted]) -> ctypes.CDLL:
         if self._lib is None:
             sources = sorted({self.folder / e.path for e in entries if e.target == "c"})
-            self._lib = load_c(sources, self.package)
+            self._lib = load_c(sources, self.package, keep_in=self.keep_c)
         return self._lib
 
 
-def load_c(sources: Sequence[Path], name: str) -> ctypes.CDLL:
+def load_c(sources: Sequence[Path], name: str, keep_in: Path | None = None) -> ctypes.CDLL:
     """Compile C ``sources`` with the strict flags into a shared library and load it.
+
+    Args:
+        sources: the C files.
+        name: the library's name.
+        keep_in: a folder to keep the library in, under a name that is a hash of the
+            sources, the flags and the compiler, so that a later build of the same
+            files loads it instead of compiling again (the batch C takes seconds).
 
     Raises:
         UserError: no C compiler, or the sources do not compile.
     """
-    # a fresh path every time: dlopen hands back a library already loaded from the
-    # same path, however the file changed
-    with tempfile.TemporaryDirectory(prefix="spatialgen-c-") as tmp:
-        return ctypes.CDLL(str(compile_shared(sources, Path(tmp), name, C_FLAGS)))
+    if keep_in is None:
+        # a fresh path every time: dlopen hands back a library already loaded from
+        # the same path, however the file changed
+        with tempfile.TemporaryDirectory(prefix="spatialgen-c-") as tmp:
+            return ctypes.CDLL(str(compile_shared(sources, Path(tmp), name, C_FLAGS)))
+    lib = keep_in / f"c-{_library_key(sources)}" / f"lib{name}.so"  # same path, same bits
+    if not lib.is_file():
+        with tempfile.TemporaryDirectory(prefix="c-", dir=keep_in) as tmp:
+            built = compile_shared(sources, Path(tmp), name, C_FLAGS)
+            lib.parent.mkdir(exist_ok=True)
+            os.replace(built, lib)  # whole or not at all: a killed build leaves no half
+    return ctypes.CDLL(str(lib))
+
+
+def _library_key(sources: Sequence[Path]) -> str:
+    """What a compiled library depends on: the sources' text, the flags, the compiler
+    (its command, and the file it runs: a compiler upgraded in place is another)."""
+    cc = find_compiler()
+    binary = shutil.which(cc[0])
+    stat = os.stat(binary) if binary else None
+    identity = str(stat and (stat.st_mtime_ns, stat.st_size))
+    digest = hashlib.sha256("\0".join([*cc, *C_FLAGS, identity]).encode())
+    for path in sources:
+        digest.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
+    return digest.hexdigest()[:20]
 
 
 def c_kernel(lib: ctypes.CDLL, symbol: str, op: Operation, precision: str = FLOAT64) -> Kernel:
@@ -183,18 +213,53 @@ def _c_batch(
     return outs
 
 
+def _c_scalar(
+    lib: ctypes.CDLL, e: Emitted, op: Operation, ins: list[np.ndarray]
+) -> list[np.ndarray]:
+    """The scalar C function ``e`` called once per case, on the addresses of each
+    case's rows (integers: ctypes converts them far faster than array pointers)."""
+    fn = getattr(lib, e.symbol)
+    fn.argtypes = [ctypes.c_void_p] * (len(op.inputs) + len(op.outputs))
+    fn.restype = None
+    n = len(ins[0])
+    rows = [np.ascontiguousarray(a) for a in ins]
+    outs = [np.zeros((n, p.layout.size), dtype=ins[0].dtype) for p in op.outputs]
+    starts = [(a.ctypes.data, a.strides[0]) for a in (*rows, *outs)]
+    for i in range(n):
+        fn(*[base + i * step for base, step in starts])
+    return outs
+
+
+def _c_soa(lib: ctypes.CDLL, e: Emitted, op: Operation, ins: list[np.ndarray]) -> list[np.ndarray]:
+    """The C ``_soa`` function ``e`` on ``ins`` ((n, size) arrays), outputs as (n, size)."""
+    real = ctypes.c_float if e.precision == FLOAT32 else ctypes.c_double
+    fn = getattr(lib, e.symbol)
+    fn.argtypes = [ctypes.c_size_t] + [ctypes.POINTER(real)] * (len(op.inputs) + len(op.outputs))
+    fn.restype = None
+    n = len(ins[0])
+    soa = [np.ascontiguousarray(a.T) for a in ins]  # component c of element i at c * n + i
+    outs = [np.zeros((p.layout.size, n), dtype=ins[0].dtype) for p in op.outputs]
+    fn(n, *[a.ctypes.data_as(ctypes.POINTER(real)) for a in (*soa, *outs)])
+    return [o.T for o in outs]
+
+
 def _run(e: Emitted, op: Operation, loaded: _Loaded, entries: Sequence[Emitted],
          inputs: dict[str, np.ndarray]) -> list[np.ndarray]:  # fmt: skip
     """The outputs of one written function on ``inputs``."""
     ins = [inputs[p.name] for p in op.inputs]
     if e.target == "c":
         lib = loaded.lib(entries)
-        if e.form == "batch":
+        if e.form.startswith("batch"):  # batch, batch_fma: n elements with strides
             return _c_batch(lib, e, op, ins)
-        got = run_kernel(c_kernel(lib, e.symbol, op, e.precision), op, inputs)
+        if e.form == "soa":  # n elements, each operand component-major
+            return _c_soa(lib, e, op, ins)
+        return _c_scalar(lib, e, op, ins)
     elif e.form.startswith("gufunc"):
         result = getattr(loaded.module(e.path), e.symbol)(*ins)
         return list(result) if isinstance(result, tuple) else [result]
+    elif e.form == "soa":  # structure of arrays: one (size, n) array per operand
+        result = getattr(loaded.module(e.path), e.symbol)(*[np.ascontiguousarray(a.T) for a in ins])
+        return [r.T for r in (result if isinstance(result, tuple) else (result,))]
     else:
         got = run_kernel(getattr(loaded.module(e.path), e.symbol), op, inputs)
     return [got[p.name] for p in op.outputs]
@@ -208,6 +273,7 @@ def _describe(e: Emitted) -> str:
 def verify(
     folder: Path, entries: Sequence[Emitted], ops: Mapping[str, Operation],
     references: Mapping[str, Reference], package: str, cases: int, seed: int,
+    keep_c: Path | None = None,
 ) -> list[str]:  # fmt: skip
     """Call every written function on random valid inputs and compare with the reference.
 
@@ -219,6 +285,8 @@ def verify(
         package: the Python package and C stem.
         cases: random cases per operation.
         seed: the seed of the random inputs.
+        keep_c: where to keep the compiled C for a later build of the same files
+            (:func:`load_c`); None compiles it afresh.
 
     Returns:
         One line per operation: verified on how many cases in which forms, or why not.
@@ -235,7 +303,7 @@ def verify(
     with ExitStack() as stack:
         python = any(e.target != "c" for e in entries)  # a C-only build has no package
         alias = stack.enter_context(package_alias(folder, package)) if python else ""
-        loaded = _Loaded(folder, package, alias)
+        loaded = _Loaded(folder, package, alias, keep_c)
         for name, mine in by_kernel.items():
             op = ops[name]
             reference = references[name]

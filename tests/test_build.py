@@ -310,8 +310,12 @@ def test_ctrl_c_during_a_build_is_exit_130_and_writes_nothing(tmp_path: Path) ->
         "@operation(reference=ref)\ndef twice(v: Vec3) -> Vec3:\n    return v * 2\n"
     )
     out = tmp_path / "o"
-    proc = subprocess.Popen([sys.executable, "-m", "spatialgen.cli", "build", "--spec", str(spec),
-                             "--out", str(out)], stderr=subprocess.PIPE, text=True)  # fmt: skip
+    # a Ctrl-C reaches the build even when this run was started in the background, where
+    # a shell starts it with SIGINT ignored (and a child inherits that)
+    command = [sys.executable, "-m", "spatialgen.cli", "build", "--spec", str(spec),
+               "--out", str(out)]  # fmt: skip
+    proc = subprocess.Popen(command, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 300
     while not marker.exists():
         assert proc.poll() is None, proc.communicate()[1]

@@ -27,7 +27,7 @@ def test_readme_example_builds_verifies_and_runs(tmp_path: Path) -> None:
     done = spatialgen("build", "--spec", "my_ops.py", "--package", "myops", "--out",
                       "build/myops", cwd=tmp_path)  # fmt: skip
     assert done.returncode == 0, done.stderr
-    says = "qv_to_frame: verified on 2000 random cases (200 in pure Python) in 10 functions"
+    says = "qv_to_frame: verified on 2000 random cases (200 in pure Python) in 18 functions"
     assert says in done.stdout, done.stdout
     assert "15 mul, 15 add" in done.stdout
     out = tmp_path / "build" / "myops"

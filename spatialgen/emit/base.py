@@ -51,8 +51,10 @@ class Emitted:
     """One function a build writes, as verification calls it.
 
     ``form`` is ``scalar`` (one element), ``batch`` (C: n elements with strides),
-    ``gufunc`` or ``gufunc_parallel`` (Numba generalized ufuncs) or ``scheduled``
-    (the kernel in the order of a schedule on ``procs`` processors).
+    ``gufunc`` or ``gufunc_parallel`` (Numba generalized ufuncs), ``scheduled``
+    (the kernel in the order of a schedule on ``procs`` processors), ``soa`` (n
+    elements, each operand component-major: C and Numba), or ``fma`` and
+    ``batch_fma`` (C: the FMA form, one element and n elements with strides).
     """
 
     kernel: str
