@@ -140,6 +140,59 @@ static void spatialkernels_ht_apply_batch_v_once(ptrdiff_t n, const double *SPAT
     }
 }
 
+/*
+ * spatialkernels_ht_apply_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_ht_apply_batch_blocks(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 8;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        double out[3][8];
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            const double _t0 = T_base[(b * 8 + j) * T_stride] * v_base[(b * 8 + j) * v_stride + 1];
+            const double _t1 = T_base[(b * 8 + j) * T_stride + 3] * v_base[(b * 8 + j) * v_stride + 2];
+            const double _t2 = T_base[(b * 8 + j) * T_stride + 1] * T_base[(b * 8 + j) * T_stride + 5];
+            const double _t3 = T_base[(b * 8 + j) * T_stride + 2] * T_base[(b * 8 + j) * T_stride + 4];
+            const double _t4 = _t2 - _t3;
+            const double _t5 = v_base[(b * 8 + j) * v_stride] * _t4;
+            const double _t6 = T_base[(b * 8 + j) * T_stride + 6] + _t1;
+            const double _t7 = _t0 + _t6;
+            const double _t8 = _t5 + _t7;
+            const double _t9 = T_base[(b * 8 + j) * T_stride + 1] * v_base[(b * 8 + j) * v_stride + 1];
+            const double _t10 = T_base[(b * 8 + j) * T_stride + 4] * v_base[(b * 8 + j) * v_stride + 2];
+            const double _t11 = T_base[(b * 8 + j) * T_stride + 2] * T_base[(b * 8 + j) * T_stride + 3];
+            const double _t12 = T_base[(b * 8 + j) * T_stride] * T_base[(b * 8 + j) * T_stride + 5];
+            const double _t13 = _t11 - _t12;
+            const double _t14 = v_base[(b * 8 + j) * v_stride] * _t13;
+            const double _t15 = T_base[(b * 8 + j) * T_stride + 7] + _t10;
+            const double _t16 = _t9 + _t15;
+            const double _t17 = _t14 + _t16;
+            const double _t18 = T_base[(b * 8 + j) * T_stride + 2] * v_base[(b * 8 + j) * v_stride + 1];
+            const double _t19 = T_base[(b * 8 + j) * T_stride + 5] * v_base[(b * 8 + j) * v_stride + 2];
+            const double _t20 = T_base[(b * 8 + j) * T_stride] * T_base[(b * 8 + j) * T_stride + 4];
+            const double _t21 = T_base[(b * 8 + j) * T_stride + 1] * T_base[(b * 8 + j) * T_stride + 3];
+            const double _t22 = _t20 - _t21;
+            const double _t23 = v_base[(b * 8 + j) * v_stride] * _t22;
+            const double _t24 = T_base[(b * 8 + j) * T_stride + 8] + _t19;
+            const double _t25 = _t18 + _t24;
+            const double _t26 = _t23 + _t25;
+            out[0][j] = _t8;
+            out[1][j] = _t17;
+            out[2][j] = _t26;
+        }
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            out_base[(b * 8 + j) * out_stride] = out[0][j];
+            out_base[(b * 8 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 8 + j) * out_stride + 2] = out[2][j];
+        }
+    }
+}
+
 void spatialkernels_ht_apply_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (T_stride == 0 && n > 0) {
@@ -158,10 +211,8 @@ void spatialkernels_ht_apply_batch(ptrdiff_t n, const double *SPATIALKERNELS_RES
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_ht_apply_batch_blocks(n, T_base, T_stride, v_base, v_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const T = T_base + i * T_stride;
         const double *const v = v_base + i * v_stride;
         double *const out = out_base + i * out_stride;
@@ -294,6 +345,59 @@ static void spatialkernels_ht_apply_batch_f32_v_once(ptrdiff_t n, const float *S
     }
 }
 
+/*
+ * spatialkernels_ht_apply_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_ht_apply_batch_f32_blocks(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 16;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        float out[3][16];
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            const float _t0 = T_base[(b * 16 + j) * T_stride] * v_base[(b * 16 + j) * v_stride + 1];
+            const float _t1 = T_base[(b * 16 + j) * T_stride + 3] * v_base[(b * 16 + j) * v_stride + 2];
+            const float _t2 = T_base[(b * 16 + j) * T_stride + 1] * T_base[(b * 16 + j) * T_stride + 5];
+            const float _t3 = T_base[(b * 16 + j) * T_stride + 2] * T_base[(b * 16 + j) * T_stride + 4];
+            const float _t4 = _t2 - _t3;
+            const float _t5 = v_base[(b * 16 + j) * v_stride] * _t4;
+            const float _t6 = T_base[(b * 16 + j) * T_stride + 6] + _t1;
+            const float _t7 = _t0 + _t6;
+            const float _t8 = _t5 + _t7;
+            const float _t9 = T_base[(b * 16 + j) * T_stride + 1] * v_base[(b * 16 + j) * v_stride + 1];
+            const float _t10 = T_base[(b * 16 + j) * T_stride + 4] * v_base[(b * 16 + j) * v_stride + 2];
+            const float _t11 = T_base[(b * 16 + j) * T_stride + 2] * T_base[(b * 16 + j) * T_stride + 3];
+            const float _t12 = T_base[(b * 16 + j) * T_stride] * T_base[(b * 16 + j) * T_stride + 5];
+            const float _t13 = _t11 - _t12;
+            const float _t14 = v_base[(b * 16 + j) * v_stride] * _t13;
+            const float _t15 = T_base[(b * 16 + j) * T_stride + 7] + _t10;
+            const float _t16 = _t9 + _t15;
+            const float _t17 = _t14 + _t16;
+            const float _t18 = T_base[(b * 16 + j) * T_stride + 2] * v_base[(b * 16 + j) * v_stride + 1];
+            const float _t19 = T_base[(b * 16 + j) * T_stride + 5] * v_base[(b * 16 + j) * v_stride + 2];
+            const float _t20 = T_base[(b * 16 + j) * T_stride] * T_base[(b * 16 + j) * T_stride + 4];
+            const float _t21 = T_base[(b * 16 + j) * T_stride + 1] * T_base[(b * 16 + j) * T_stride + 3];
+            const float _t22 = _t20 - _t21;
+            const float _t23 = v_base[(b * 16 + j) * v_stride] * _t22;
+            const float _t24 = T_base[(b * 16 + j) * T_stride + 8] + _t19;
+            const float _t25 = _t18 + _t24;
+            const float _t26 = _t23 + _t25;
+            out[0][j] = _t8;
+            out[1][j] = _t17;
+            out[2][j] = _t26;
+        }
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            out_base[(b * 16 + j) * out_stride] = out[0][j];
+            out_base[(b * 16 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 16 + j) * out_stride + 2] = out[2][j];
+        }
+    }
+}
+
 void spatialkernels_ht_apply_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (T_stride == 0 && n > 0) {
@@ -312,10 +416,8 @@ void spatialkernels_ht_apply_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_ht_apply_batch_f32_blocks(n, T_base, T_stride, v_base, v_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const T = T_base + i * T_stride;
         const float *const v = v_base + i * v_stride;
         float *const out = out_base + i * out_stride;
@@ -349,6 +451,92 @@ void spatialkernels_ht_apply_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_
         out[0] = _t8;
         out[1] = _t17;
         out[2] = _t26;
+    }
+}
+
+void spatialkernels_ht_apply_soa(size_t n, const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const double _t0 = T[i] * v[1 * n + i];
+        const double _t1 = T[3 * n + i] * v[2 * n + i];
+        const double _t2 = T[1 * n + i] * T[5 * n + i];
+        const double _t3 = T[2 * n + i] * T[4 * n + i];
+        const double _t4 = _t2 - _t3;
+        const double _t5 = v[i] * _t4;
+        const double _t6 = T[6 * n + i] + _t1;
+        const double _t7 = _t0 + _t6;
+        const double _t8 = _t5 + _t7;
+        const double _t9 = T[1 * n + i] * v[1 * n + i];
+        const double _t10 = T[4 * n + i] * v[2 * n + i];
+        const double _t11 = T[2 * n + i] * T[3 * n + i];
+        const double _t12 = T[i] * T[5 * n + i];
+        const double _t13 = _t11 - _t12;
+        const double _t14 = v[i] * _t13;
+        const double _t15 = T[7 * n + i] + _t10;
+        const double _t16 = _t9 + _t15;
+        const double _t17 = _t14 + _t16;
+        const double _t18 = T[2 * n + i] * v[1 * n + i];
+        const double _t19 = T[5 * n + i] * v[2 * n + i];
+        const double _t20 = T[i] * T[4 * n + i];
+        const double _t21 = T[1 * n + i] * T[3 * n + i];
+        const double _t22 = _t20 - _t21;
+        const double _t23 = v[i] * _t22;
+        const double _t24 = T[8 * n + i] + _t19;
+        const double _t25 = _t18 + _t24;
+        const double _t26 = _t23 + _t25;
+        out[i] = _t8;
+        out[1 * n + i] = _t17;
+        out[2 * n + i] = _t26;
+    }
+}
+
+void spatialkernels_ht_apply_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT v, float *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const float _t0 = T[i] * v[1 * n + i];
+        const float _t1 = T[3 * n + i] * v[2 * n + i];
+        const float _t2 = T[1 * n + i] * T[5 * n + i];
+        const float _t3 = T[2 * n + i] * T[4 * n + i];
+        const float _t4 = _t2 - _t3;
+        const float _t5 = v[i] * _t4;
+        const float _t6 = T[6 * n + i] + _t1;
+        const float _t7 = _t0 + _t6;
+        const float _t8 = _t5 + _t7;
+        const float _t9 = T[1 * n + i] * v[1 * n + i];
+        const float _t10 = T[4 * n + i] * v[2 * n + i];
+        const float _t11 = T[2 * n + i] * T[3 * n + i];
+        const float _t12 = T[i] * T[5 * n + i];
+        const float _t13 = _t11 - _t12;
+        const float _t14 = v[i] * _t13;
+        const float _t15 = T[7 * n + i] + _t10;
+        const float _t16 = _t9 + _t15;
+        const float _t17 = _t14 + _t16;
+        const float _t18 = T[2 * n + i] * v[1 * n + i];
+        const float _t19 = T[5 * n + i] * v[2 * n + i];
+        const float _t20 = T[i] * T[4 * n + i];
+        const float _t21 = T[1 * n + i] * T[3 * n + i];
+        const float _t22 = _t20 - _t21;
+        const float _t23 = v[i] * _t22;
+        const float _t24 = T[8 * n + i] + _t19;
+        const float _t25 = _t18 + _t24;
+        const float _t26 = _t23 + _t25;
+        out[i] = _t8;
+        out[1 * n + i] = _t17;
+        out[2 * n + i] = _t26;
     }
 }
 
@@ -590,6 +778,101 @@ static void spatialkernels_ht_compose_batch_U_once(ptrdiff_t n, const double *SP
     }
 }
 
+/*
+ * spatialkernels_ht_compose_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_ht_compose_batch_blocks(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT U_base, ptrdiff_t U_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 8;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        double out[9][8];
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            const double _t0 = T_base[(b * 8 + j) * T_stride + 1] * T_base[(b * 8 + j) * T_stride + 5];
+            const double _t1 = T_base[(b * 8 + j) * T_stride + 2] * T_base[(b * 8 + j) * T_stride + 4];
+            const double _t2 = _t0 - _t1;
+            const double _t3 = U_base[(b * 8 + j) * U_stride] * _t2;
+            const double _t4 = T_base[(b * 8 + j) * T_stride] * U_base[(b * 8 + j) * U_stride + 1];
+            const double _t5 = T_base[(b * 8 + j) * T_stride + 3] * U_base[(b * 8 + j) * U_stride + 2];
+            const double _t6 = _t5 + _t4;
+            const double _t7 = _t6 + _t3;
+            const double _t8 = T_base[(b * 8 + j) * T_stride + 2] * T_base[(b * 8 + j) * T_stride + 3];
+            const double _t9 = T_base[(b * 8 + j) * T_stride] * T_base[(b * 8 + j) * T_stride + 5];
+            const double _t10 = _t8 - _t9;
+            const double _t11 = U_base[(b * 8 + j) * U_stride] * _t10;
+            const double _t12 = T_base[(b * 8 + j) * T_stride + 1] * U_base[(b * 8 + j) * U_stride + 1];
+            const double _t13 = T_base[(b * 8 + j) * T_stride + 4] * U_base[(b * 8 + j) * U_stride + 2];
+            const double _t14 = _t13 + _t12;
+            const double _t15 = _t14 + _t11;
+            const double _t16 = T_base[(b * 8 + j) * T_stride] * T_base[(b * 8 + j) * T_stride + 4];
+            const double _t17 = T_base[(b * 8 + j) * T_stride + 1] * T_base[(b * 8 + j) * T_stride + 3];
+            const double _t18 = _t16 - _t17;
+            const double _t19 = U_base[(b * 8 + j) * U_stride] * _t18;
+            const double _t20 = T_base[(b * 8 + j) * T_stride + 2] * U_base[(b * 8 + j) * U_stride + 1];
+            const double _t21 = T_base[(b * 8 + j) * T_stride + 5] * U_base[(b * 8 + j) * U_stride + 2];
+            const double _t22 = _t21 + _t20;
+            const double _t23 = _t22 + _t19;
+            const double _t24 = U_base[(b * 8 + j) * U_stride + 3] * _t2;
+            const double _t25 = T_base[(b * 8 + j) * T_stride] * U_base[(b * 8 + j) * U_stride + 4];
+            const double _t26 = T_base[(b * 8 + j) * T_stride + 3] * U_base[(b * 8 + j) * U_stride + 5];
+            const double _t27 = _t26 + _t25;
+            const double _t28 = _t27 + _t24;
+            const double _t29 = U_base[(b * 8 + j) * U_stride + 3] * _t10;
+            const double _t30 = T_base[(b * 8 + j) * T_stride + 1] * U_base[(b * 8 + j) * U_stride + 4];
+            const double _t31 = T_base[(b * 8 + j) * T_stride + 4] * U_base[(b * 8 + j) * U_stride + 5];
+            const double _t32 = _t31 + _t30;
+            const double _t33 = _t32 + _t29;
+            const double _t34 = U_base[(b * 8 + j) * U_stride + 3] * _t18;
+            const double _t35 = T_base[(b * 8 + j) * T_stride + 2] * U_base[(b * 8 + j) * U_stride + 4];
+            const double _t36 = T_base[(b * 8 + j) * T_stride + 5] * U_base[(b * 8 + j) * U_stride + 5];
+            const double _t37 = _t36 + _t35;
+            const double _t38 = _t37 + _t34;
+            const double _t39 = U_base[(b * 8 + j) * U_stride + 6] * _t2;
+            const double _t40 = T_base[(b * 8 + j) * T_stride] * U_base[(b * 8 + j) * U_stride + 7];
+            const double _t41 = T_base[(b * 8 + j) * T_stride + 3] * U_base[(b * 8 + j) * U_stride + 8];
+            const double _t42 = T_base[(b * 8 + j) * T_stride + 6] + _t41;
+            const double _t43 = _t40 + _t42;
+            const double _t44 = _t39 + _t43;
+            const double _t45 = U_base[(b * 8 + j) * U_stride + 6] * _t10;
+            const double _t46 = T_base[(b * 8 + j) * T_stride + 1] * U_base[(b * 8 + j) * U_stride + 7];
+            const double _t47 = T_base[(b * 8 + j) * T_stride + 4] * U_base[(b * 8 + j) * U_stride + 8];
+            const double _t48 = T_base[(b * 8 + j) * T_stride + 7] + _t47;
+            const double _t49 = _t46 + _t48;
+            const double _t50 = _t45 + _t49;
+            const double _t51 = U_base[(b * 8 + j) * U_stride + 6] * _t18;
+            const double _t52 = T_base[(b * 8 + j) * T_stride + 2] * U_base[(b * 8 + j) * U_stride + 7];
+            const double _t53 = T_base[(b * 8 + j) * T_stride + 5] * U_base[(b * 8 + j) * U_stride + 8];
+            const double _t54 = T_base[(b * 8 + j) * T_stride + 8] + _t53;
+            const double _t55 = _t52 + _t54;
+            const double _t56 = _t51 + _t55;
+            out[0][j] = _t7;
+            out[1][j] = _t15;
+            out[2][j] = _t23;
+            out[3][j] = _t28;
+            out[4][j] = _t33;
+            out[5][j] = _t38;
+            out[6][j] = _t44;
+            out[7][j] = _t50;
+            out[8][j] = _t56;
+        }
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            out_base[(b * 8 + j) * out_stride] = out[0][j];
+            out_base[(b * 8 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 8 + j) * out_stride + 2] = out[2][j];
+            out_base[(b * 8 + j) * out_stride + 3] = out[3][j];
+            out_base[(b * 8 + j) * out_stride + 4] = out[4][j];
+            out_base[(b * 8 + j) * out_stride + 5] = out[5][j];
+            out_base[(b * 8 + j) * out_stride + 6] = out[6][j];
+            out_base[(b * 8 + j) * out_stride + 7] = out[7][j];
+            out_base[(b * 8 + j) * out_stride + 8] = out[8][j];
+        }
+    }
+}
+
 void spatialkernels_ht_compose_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT U_base, ptrdiff_t U_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (T_stride == 0 && n > 0) {
@@ -608,10 +891,8 @@ void spatialkernels_ht_compose_batch(ptrdiff_t n, const double *SPATIALKERNELS_R
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_ht_compose_batch_blocks(n, T_base, T_stride, U_base, U_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const T = T_base + i * T_stride;
         const double *const U = U_base + i * U_stride;
         double *const out = out_base + i * out_stride;
@@ -852,6 +1133,101 @@ static void spatialkernels_ht_compose_batch_f32_U_once(ptrdiff_t n, const float 
     }
 }
 
+/*
+ * spatialkernels_ht_compose_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_ht_compose_batch_f32_blocks(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT U_base, ptrdiff_t U_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 16;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        float out[9][16];
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            const float _t0 = T_base[(b * 16 + j) * T_stride + 1] * T_base[(b * 16 + j) * T_stride + 5];
+            const float _t1 = T_base[(b * 16 + j) * T_stride + 2] * T_base[(b * 16 + j) * T_stride + 4];
+            const float _t2 = _t0 - _t1;
+            const float _t3 = U_base[(b * 16 + j) * U_stride] * _t2;
+            const float _t4 = T_base[(b * 16 + j) * T_stride] * U_base[(b * 16 + j) * U_stride + 1];
+            const float _t5 = T_base[(b * 16 + j) * T_stride + 3] * U_base[(b * 16 + j) * U_stride + 2];
+            const float _t6 = _t5 + _t4;
+            const float _t7 = _t6 + _t3;
+            const float _t8 = T_base[(b * 16 + j) * T_stride + 2] * T_base[(b * 16 + j) * T_stride + 3];
+            const float _t9 = T_base[(b * 16 + j) * T_stride] * T_base[(b * 16 + j) * T_stride + 5];
+            const float _t10 = _t8 - _t9;
+            const float _t11 = U_base[(b * 16 + j) * U_stride] * _t10;
+            const float _t12 = T_base[(b * 16 + j) * T_stride + 1] * U_base[(b * 16 + j) * U_stride + 1];
+            const float _t13 = T_base[(b * 16 + j) * T_stride + 4] * U_base[(b * 16 + j) * U_stride + 2];
+            const float _t14 = _t13 + _t12;
+            const float _t15 = _t14 + _t11;
+            const float _t16 = T_base[(b * 16 + j) * T_stride] * T_base[(b * 16 + j) * T_stride + 4];
+            const float _t17 = T_base[(b * 16 + j) * T_stride + 1] * T_base[(b * 16 + j) * T_stride + 3];
+            const float _t18 = _t16 - _t17;
+            const float _t19 = U_base[(b * 16 + j) * U_stride] * _t18;
+            const float _t20 = T_base[(b * 16 + j) * T_stride + 2] * U_base[(b * 16 + j) * U_stride + 1];
+            const float _t21 = T_base[(b * 16 + j) * T_stride + 5] * U_base[(b * 16 + j) * U_stride + 2];
+            const float _t22 = _t21 + _t20;
+            const float _t23 = _t22 + _t19;
+            const float _t24 = U_base[(b * 16 + j) * U_stride + 3] * _t2;
+            const float _t25 = T_base[(b * 16 + j) * T_stride] * U_base[(b * 16 + j) * U_stride + 4];
+            const float _t26 = T_base[(b * 16 + j) * T_stride + 3] * U_base[(b * 16 + j) * U_stride + 5];
+            const float _t27 = _t26 + _t25;
+            const float _t28 = _t27 + _t24;
+            const float _t29 = U_base[(b * 16 + j) * U_stride + 3] * _t10;
+            const float _t30 = T_base[(b * 16 + j) * T_stride + 1] * U_base[(b * 16 + j) * U_stride + 4];
+            const float _t31 = T_base[(b * 16 + j) * T_stride + 4] * U_base[(b * 16 + j) * U_stride + 5];
+            const float _t32 = _t31 + _t30;
+            const float _t33 = _t32 + _t29;
+            const float _t34 = U_base[(b * 16 + j) * U_stride + 3] * _t18;
+            const float _t35 = T_base[(b * 16 + j) * T_stride + 2] * U_base[(b * 16 + j) * U_stride + 4];
+            const float _t36 = T_base[(b * 16 + j) * T_stride + 5] * U_base[(b * 16 + j) * U_stride + 5];
+            const float _t37 = _t36 + _t35;
+            const float _t38 = _t37 + _t34;
+            const float _t39 = U_base[(b * 16 + j) * U_stride + 6] * _t2;
+            const float _t40 = T_base[(b * 16 + j) * T_stride] * U_base[(b * 16 + j) * U_stride + 7];
+            const float _t41 = T_base[(b * 16 + j) * T_stride + 3] * U_base[(b * 16 + j) * U_stride + 8];
+            const float _t42 = T_base[(b * 16 + j) * T_stride + 6] + _t41;
+            const float _t43 = _t40 + _t42;
+            const float _t44 = _t39 + _t43;
+            const float _t45 = U_base[(b * 16 + j) * U_stride + 6] * _t10;
+            const float _t46 = T_base[(b * 16 + j) * T_stride + 1] * U_base[(b * 16 + j) * U_stride + 7];
+            const float _t47 = T_base[(b * 16 + j) * T_stride + 4] * U_base[(b * 16 + j) * U_stride + 8];
+            const float _t48 = T_base[(b * 16 + j) * T_stride + 7] + _t47;
+            const float _t49 = _t46 + _t48;
+            const float _t50 = _t45 + _t49;
+            const float _t51 = U_base[(b * 16 + j) * U_stride + 6] * _t18;
+            const float _t52 = T_base[(b * 16 + j) * T_stride + 2] * U_base[(b * 16 + j) * U_stride + 7];
+            const float _t53 = T_base[(b * 16 + j) * T_stride + 5] * U_base[(b * 16 + j) * U_stride + 8];
+            const float _t54 = T_base[(b * 16 + j) * T_stride + 8] + _t53;
+            const float _t55 = _t52 + _t54;
+            const float _t56 = _t51 + _t55;
+            out[0][j] = _t7;
+            out[1][j] = _t15;
+            out[2][j] = _t23;
+            out[3][j] = _t28;
+            out[4][j] = _t33;
+            out[5][j] = _t38;
+            out[6][j] = _t44;
+            out[7][j] = _t50;
+            out[8][j] = _t56;
+        }
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            out_base[(b * 16 + j) * out_stride] = out[0][j];
+            out_base[(b * 16 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 16 + j) * out_stride + 2] = out[2][j];
+            out_base[(b * 16 + j) * out_stride + 3] = out[3][j];
+            out_base[(b * 16 + j) * out_stride + 4] = out[4][j];
+            out_base[(b * 16 + j) * out_stride + 5] = out[5][j];
+            out_base[(b * 16 + j) * out_stride + 6] = out[6][j];
+            out_base[(b * 16 + j) * out_stride + 7] = out[7][j];
+            out_base[(b * 16 + j) * out_stride + 8] = out[8][j];
+        }
+    }
+}
+
 void spatialkernels_ht_compose_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT U_base, ptrdiff_t U_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (T_stride == 0 && n > 0) {
@@ -870,10 +1246,8 @@ void spatialkernels_ht_compose_batch_f32(ptrdiff_t n, const float *SPATIALKERNEL
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_ht_compose_batch_f32_blocks(n, T_base, T_stride, U_base, U_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const T = T_base + i * T_stride;
         const float *const U = U_base + i * U_stride;
         float *const out = out_base + i * out_stride;
@@ -943,6 +1317,164 @@ void spatialkernels_ht_compose_batch_f32(ptrdiff_t n, const float *SPATIALKERNEL
         out[6] = _t44;
         out[7] = _t50;
         out[8] = _t56;
+    }
+}
+
+void spatialkernels_ht_compose_soa(size_t n, const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT U, double *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const double _t0 = T[1 * n + i] * T[5 * n + i];
+        const double _t1 = T[2 * n + i] * T[4 * n + i];
+        const double _t2 = _t0 - _t1;
+        const double _t3 = U[i] * _t2;
+        const double _t4 = T[i] * U[1 * n + i];
+        const double _t5 = T[3 * n + i] * U[2 * n + i];
+        const double _t6 = _t5 + _t4;
+        const double _t7 = _t6 + _t3;
+        const double _t8 = T[2 * n + i] * T[3 * n + i];
+        const double _t9 = T[i] * T[5 * n + i];
+        const double _t10 = _t8 - _t9;
+        const double _t11 = U[i] * _t10;
+        const double _t12 = T[1 * n + i] * U[1 * n + i];
+        const double _t13 = T[4 * n + i] * U[2 * n + i];
+        const double _t14 = _t13 + _t12;
+        const double _t15 = _t14 + _t11;
+        const double _t16 = T[i] * T[4 * n + i];
+        const double _t17 = T[1 * n + i] * T[3 * n + i];
+        const double _t18 = _t16 - _t17;
+        const double _t19 = U[i] * _t18;
+        const double _t20 = T[2 * n + i] * U[1 * n + i];
+        const double _t21 = T[5 * n + i] * U[2 * n + i];
+        const double _t22 = _t21 + _t20;
+        const double _t23 = _t22 + _t19;
+        const double _t24 = U[3 * n + i] * _t2;
+        const double _t25 = T[i] * U[4 * n + i];
+        const double _t26 = T[3 * n + i] * U[5 * n + i];
+        const double _t27 = _t26 + _t25;
+        const double _t28 = _t27 + _t24;
+        const double _t29 = U[3 * n + i] * _t10;
+        const double _t30 = T[1 * n + i] * U[4 * n + i];
+        const double _t31 = T[4 * n + i] * U[5 * n + i];
+        const double _t32 = _t31 + _t30;
+        const double _t33 = _t32 + _t29;
+        const double _t34 = U[3 * n + i] * _t18;
+        const double _t35 = T[2 * n + i] * U[4 * n + i];
+        const double _t36 = T[5 * n + i] * U[5 * n + i];
+        const double _t37 = _t36 + _t35;
+        const double _t38 = _t37 + _t34;
+        const double _t39 = U[6 * n + i] * _t2;
+        const double _t40 = T[i] * U[7 * n + i];
+        const double _t41 = T[3 * n + i] * U[8 * n + i];
+        const double _t42 = T[6 * n + i] + _t41;
+        const double _t43 = _t40 + _t42;
+        const double _t44 = _t39 + _t43;
+        const double _t45 = U[6 * n + i] * _t10;
+        const double _t46 = T[1 * n + i] * U[7 * n + i];
+        const double _t47 = T[4 * n + i] * U[8 * n + i];
+        const double _t48 = T[7 * n + i] + _t47;
+        const double _t49 = _t46 + _t48;
+        const double _t50 = _t45 + _t49;
+        const double _t51 = U[6 * n + i] * _t18;
+        const double _t52 = T[2 * n + i] * U[7 * n + i];
+        const double _t53 = T[5 * n + i] * U[8 * n + i];
+        const double _t54 = T[8 * n + i] + _t53;
+        const double _t55 = _t52 + _t54;
+        const double _t56 = _t51 + _t55;
+        out[i] = _t7;
+        out[1 * n + i] = _t15;
+        out[2 * n + i] = _t23;
+        out[3 * n + i] = _t28;
+        out[4 * n + i] = _t33;
+        out[5 * n + i] = _t38;
+        out[6 * n + i] = _t44;
+        out[7 * n + i] = _t50;
+        out[8 * n + i] = _t56;
+    }
+}
+
+void spatialkernels_ht_compose_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT U, float *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const float _t0 = T[1 * n + i] * T[5 * n + i];
+        const float _t1 = T[2 * n + i] * T[4 * n + i];
+        const float _t2 = _t0 - _t1;
+        const float _t3 = U[i] * _t2;
+        const float _t4 = T[i] * U[1 * n + i];
+        const float _t5 = T[3 * n + i] * U[2 * n + i];
+        const float _t6 = _t5 + _t4;
+        const float _t7 = _t6 + _t3;
+        const float _t8 = T[2 * n + i] * T[3 * n + i];
+        const float _t9 = T[i] * T[5 * n + i];
+        const float _t10 = _t8 - _t9;
+        const float _t11 = U[i] * _t10;
+        const float _t12 = T[1 * n + i] * U[1 * n + i];
+        const float _t13 = T[4 * n + i] * U[2 * n + i];
+        const float _t14 = _t13 + _t12;
+        const float _t15 = _t14 + _t11;
+        const float _t16 = T[i] * T[4 * n + i];
+        const float _t17 = T[1 * n + i] * T[3 * n + i];
+        const float _t18 = _t16 - _t17;
+        const float _t19 = U[i] * _t18;
+        const float _t20 = T[2 * n + i] * U[1 * n + i];
+        const float _t21 = T[5 * n + i] * U[2 * n + i];
+        const float _t22 = _t21 + _t20;
+        const float _t23 = _t22 + _t19;
+        const float _t24 = U[3 * n + i] * _t2;
+        const float _t25 = T[i] * U[4 * n + i];
+        const float _t26 = T[3 * n + i] * U[5 * n + i];
+        const float _t27 = _t26 + _t25;
+        const float _t28 = _t27 + _t24;
+        const float _t29 = U[3 * n + i] * _t10;
+        const float _t30 = T[1 * n + i] * U[4 * n + i];
+        const float _t31 = T[4 * n + i] * U[5 * n + i];
+        const float _t32 = _t31 + _t30;
+        const float _t33 = _t32 + _t29;
+        const float _t34 = U[3 * n + i] * _t18;
+        const float _t35 = T[2 * n + i] * U[4 * n + i];
+        const float _t36 = T[5 * n + i] * U[5 * n + i];
+        const float _t37 = _t36 + _t35;
+        const float _t38 = _t37 + _t34;
+        const float _t39 = U[6 * n + i] * _t2;
+        const float _t40 = T[i] * U[7 * n + i];
+        const float _t41 = T[3 * n + i] * U[8 * n + i];
+        const float _t42 = T[6 * n + i] + _t41;
+        const float _t43 = _t40 + _t42;
+        const float _t44 = _t39 + _t43;
+        const float _t45 = U[6 * n + i] * _t10;
+        const float _t46 = T[1 * n + i] * U[7 * n + i];
+        const float _t47 = T[4 * n + i] * U[8 * n + i];
+        const float _t48 = T[7 * n + i] + _t47;
+        const float _t49 = _t46 + _t48;
+        const float _t50 = _t45 + _t49;
+        const float _t51 = U[6 * n + i] * _t18;
+        const float _t52 = T[2 * n + i] * U[7 * n + i];
+        const float _t53 = T[5 * n + i] * U[8 * n + i];
+        const float _t54 = T[8 * n + i] + _t53;
+        const float _t55 = _t52 + _t54;
+        const float _t56 = _t51 + _t55;
+        out[i] = _t7;
+        out[1 * n + i] = _t15;
+        out[2 * n + i] = _t23;
+        out[3 * n + i] = _t28;
+        out[4 * n + i] = _t33;
+        out[5 * n + i] = _t38;
+        out[6 * n + i] = _t44;
+        out[7 * n + i] = _t50;
+        out[8 * n + i] = _t56;
     }
 }
 
@@ -1039,6 +1571,71 @@ static void spatialkernels_ht_inverse_batch_T_once(ptrdiff_t n, const double *SP
     }
 }
 
+/*
+ * spatialkernels_ht_inverse_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_ht_inverse_batch_blocks(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 8;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        double out[9][8];
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            const double _t0 = T_base[(b * 8 + j) * T_stride + 2] * T_base[(b * 8 + j) * T_stride + 3];
+            const double _t1 = T_base[(b * 8 + j) * T_stride] * T_base[(b * 8 + j) * T_stride + 5];
+            const double _t2 = _t0 - _t1;
+            const double _t3 = T_base[(b * 8 + j) * T_stride] * T_base[(b * 8 + j) * T_stride + 4];
+            const double _t4 = T_base[(b * 8 + j) * T_stride + 1] * T_base[(b * 8 + j) * T_stride + 3];
+            const double _t5 = _t3 - _t4;
+            const double _t6 = T_base[(b * 8 + j) * T_stride + 7] * _t2;
+            const double _t7 = T_base[(b * 8 + j) * T_stride + 8] * _t5;
+            const double _t8 = T_base[(b * 8 + j) * T_stride + 1] * T_base[(b * 8 + j) * T_stride + 5];
+            const double _t9 = T_base[(b * 8 + j) * T_stride + 2] * T_base[(b * 8 + j) * T_stride + 4];
+            const double _t10 = _t8 - _t9;
+            const double _t11 = T_base[(b * 8 + j) * T_stride + 6] * _t10;
+            const double _t12 = _t11 + _t6;
+            const double _t13 = _t7 + _t12;
+            const double _t14 = T_base[(b * 8 + j) * T_stride] * T_base[(b * 8 + j) * T_stride + 6];
+            const double _t15 = T_base[(b * 8 + j) * T_stride + 1] * T_base[(b * 8 + j) * T_stride + 7];
+            const double _t16 = T_base[(b * 8 + j) * T_stride + 2] * T_base[(b * 8 + j) * T_stride + 8];
+            const double _t17 = _t16 + _t14;
+            const double _t18 = _t15 + _t17;
+            const double _t19 = T_base[(b * 8 + j) * T_stride + 3] * T_base[(b * 8 + j) * T_stride + 6];
+            const double _t20 = T_base[(b * 8 + j) * T_stride + 4] * T_base[(b * 8 + j) * T_stride + 7];
+            const double _t21 = T_base[(b * 8 + j) * T_stride + 5] * T_base[(b * 8 + j) * T_stride + 8];
+            const double _t22 = _t21 + _t19;
+            const double _t23 = _t20 + _t22;
+            const double _t24 = -_t13;
+            const double _t25 = -_t18;
+            const double _t26 = -_t23;
+            out[0][j] = _t2;
+            out[1][j] = T_base[(b * 8 + j) * T_stride + 1];
+            out[2][j] = T_base[(b * 8 + j) * T_stride + 4];
+            out[3][j] = _t5;
+            out[4][j] = T_base[(b * 8 + j) * T_stride + 2];
+            out[5][j] = T_base[(b * 8 + j) * T_stride + 5];
+            out[6][j] = _t24;
+            out[7][j] = _t25;
+            out[8][j] = _t26;
+        }
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            out_base[(b * 8 + j) * out_stride] = out[0][j];
+            out_base[(b * 8 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 8 + j) * out_stride + 2] = out[2][j];
+            out_base[(b * 8 + j) * out_stride + 3] = out[3][j];
+            out_base[(b * 8 + j) * out_stride + 4] = out[4][j];
+            out_base[(b * 8 + j) * out_stride + 5] = out[5][j];
+            out_base[(b * 8 + j) * out_stride + 6] = out[6][j];
+            out_base[(b * 8 + j) * out_stride + 7] = out[7][j];
+            out_base[(b * 8 + j) * out_stride + 8] = out[8][j];
+        }
+    }
+}
+
 void spatialkernels_ht_inverse_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (T_stride == 0 && n > 0) {
@@ -1049,10 +1646,8 @@ void spatialkernels_ht_inverse_batch(ptrdiff_t n, const double *SPATIALKERNELS_R
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_ht_inverse_batch_blocks(n, T_base, T_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const T = T_base + i * T_stride;
         double *const out = out_base + i * out_stride;
         const double _t0 = T[2] * T[3];
@@ -1147,6 +1742,71 @@ static void spatialkernels_ht_inverse_batch_f32_T_once(ptrdiff_t n, const float 
     }
 }
 
+/*
+ * spatialkernels_ht_inverse_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_ht_inverse_batch_f32_blocks(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 16;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        float out[9][16];
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            const float _t0 = T_base[(b * 16 + j) * T_stride + 2] * T_base[(b * 16 + j) * T_stride + 3];
+            const float _t1 = T_base[(b * 16 + j) * T_stride] * T_base[(b * 16 + j) * T_stride + 5];
+            const float _t2 = _t0 - _t1;
+            const float _t3 = T_base[(b * 16 + j) * T_stride] * T_base[(b * 16 + j) * T_stride + 4];
+            const float _t4 = T_base[(b * 16 + j) * T_stride + 1] * T_base[(b * 16 + j) * T_stride + 3];
+            const float _t5 = _t3 - _t4;
+            const float _t6 = T_base[(b * 16 + j) * T_stride + 7] * _t2;
+            const float _t7 = T_base[(b * 16 + j) * T_stride + 8] * _t5;
+            const float _t8 = T_base[(b * 16 + j) * T_stride + 1] * T_base[(b * 16 + j) * T_stride + 5];
+            const float _t9 = T_base[(b * 16 + j) * T_stride + 2] * T_base[(b * 16 + j) * T_stride + 4];
+            const float _t10 = _t8 - _t9;
+            const float _t11 = T_base[(b * 16 + j) * T_stride + 6] * _t10;
+            const float _t12 = _t11 + _t6;
+            const float _t13 = _t7 + _t12;
+            const float _t14 = T_base[(b * 16 + j) * T_stride] * T_base[(b * 16 + j) * T_stride + 6];
+            const float _t15 = T_base[(b * 16 + j) * T_stride + 1] * T_base[(b * 16 + j) * T_stride + 7];
+            const float _t16 = T_base[(b * 16 + j) * T_stride + 2] * T_base[(b * 16 + j) * T_stride + 8];
+            const float _t17 = _t16 + _t14;
+            const float _t18 = _t15 + _t17;
+            const float _t19 = T_base[(b * 16 + j) * T_stride + 3] * T_base[(b * 16 + j) * T_stride + 6];
+            const float _t20 = T_base[(b * 16 + j) * T_stride + 4] * T_base[(b * 16 + j) * T_stride + 7];
+            const float _t21 = T_base[(b * 16 + j) * T_stride + 5] * T_base[(b * 16 + j) * T_stride + 8];
+            const float _t22 = _t21 + _t19;
+            const float _t23 = _t20 + _t22;
+            const float _t24 = -_t13;
+            const float _t25 = -_t18;
+            const float _t26 = -_t23;
+            out[0][j] = _t2;
+            out[1][j] = T_base[(b * 16 + j) * T_stride + 1];
+            out[2][j] = T_base[(b * 16 + j) * T_stride + 4];
+            out[3][j] = _t5;
+            out[4][j] = T_base[(b * 16 + j) * T_stride + 2];
+            out[5][j] = T_base[(b * 16 + j) * T_stride + 5];
+            out[6][j] = _t24;
+            out[7][j] = _t25;
+            out[8][j] = _t26;
+        }
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            out_base[(b * 16 + j) * out_stride] = out[0][j];
+            out_base[(b * 16 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 16 + j) * out_stride + 2] = out[2][j];
+            out_base[(b * 16 + j) * out_stride + 3] = out[3][j];
+            out_base[(b * 16 + j) * out_stride + 4] = out[4][j];
+            out_base[(b * 16 + j) * out_stride + 5] = out[5][j];
+            out_base[(b * 16 + j) * out_stride + 6] = out[6][j];
+            out_base[(b * 16 + j) * out_stride + 7] = out[7][j];
+            out_base[(b * 16 + j) * out_stride + 8] = out[8][j];
+        }
+    }
+}
+
 void spatialkernels_ht_inverse_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (T_stride == 0 && n > 0) {
@@ -1157,10 +1817,8 @@ void spatialkernels_ht_inverse_batch_f32(ptrdiff_t n, const float *SPATIALKERNEL
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_ht_inverse_batch_f32_blocks(n, T_base, T_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const T = T_base + i * T_stride;
         float *const out = out_base + i * out_stride;
         const float _t0 = T[2] * T[3];
@@ -1199,6 +1857,104 @@ void spatialkernels_ht_inverse_batch_f32(ptrdiff_t n, const float *SPATIALKERNEL
         out[6] = _t24;
         out[7] = _t25;
         out[8] = _t26;
+    }
+}
+
+void spatialkernels_ht_inverse_soa(size_t n, const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const double _t0 = T[2 * n + i] * T[3 * n + i];
+        const double _t1 = T[i] * T[5 * n + i];
+        const double _t2 = _t0 - _t1;
+        const double _t3 = T[i] * T[4 * n + i];
+        const double _t4 = T[1 * n + i] * T[3 * n + i];
+        const double _t5 = _t3 - _t4;
+        const double _t6 = T[7 * n + i] * _t2;
+        const double _t7 = T[8 * n + i] * _t5;
+        const double _t8 = T[1 * n + i] * T[5 * n + i];
+        const double _t9 = T[2 * n + i] * T[4 * n + i];
+        const double _t10 = _t8 - _t9;
+        const double _t11 = T[6 * n + i] * _t10;
+        const double _t12 = _t11 + _t6;
+        const double _t13 = _t7 + _t12;
+        const double _t14 = T[i] * T[6 * n + i];
+        const double _t15 = T[1 * n + i] * T[7 * n + i];
+        const double _t16 = T[2 * n + i] * T[8 * n + i];
+        const double _t17 = _t16 + _t14;
+        const double _t18 = _t15 + _t17;
+        const double _t19 = T[3 * n + i] * T[6 * n + i];
+        const double _t20 = T[4 * n + i] * T[7 * n + i];
+        const double _t21 = T[5 * n + i] * T[8 * n + i];
+        const double _t22 = _t21 + _t19;
+        const double _t23 = _t20 + _t22;
+        const double _t24 = -_t13;
+        const double _t25 = -_t18;
+        const double _t26 = -_t23;
+        out[i] = _t2;
+        out[1 * n + i] = T[1 * n + i];
+        out[2 * n + i] = T[4 * n + i];
+        out[3 * n + i] = _t5;
+        out[4 * n + i] = T[2 * n + i];
+        out[5 * n + i] = T[5 * n + i];
+        out[6 * n + i] = _t24;
+        out[7 * n + i] = _t25;
+        out[8 * n + i] = _t26;
+    }
+}
+
+void spatialkernels_ht_inverse_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const float _t0 = T[2 * n + i] * T[3 * n + i];
+        const float _t1 = T[i] * T[5 * n + i];
+        const float _t2 = _t0 - _t1;
+        const float _t3 = T[i] * T[4 * n + i];
+        const float _t4 = T[1 * n + i] * T[3 * n + i];
+        const float _t5 = _t3 - _t4;
+        const float _t6 = T[7 * n + i] * _t2;
+        const float _t7 = T[8 * n + i] * _t5;
+        const float _t8 = T[1 * n + i] * T[5 * n + i];
+        const float _t9 = T[2 * n + i] * T[4 * n + i];
+        const float _t10 = _t8 - _t9;
+        const float _t11 = T[6 * n + i] * _t10;
+        const float _t12 = _t11 + _t6;
+        const float _t13 = _t7 + _t12;
+        const float _t14 = T[i] * T[6 * n + i];
+        const float _t15 = T[1 * n + i] * T[7 * n + i];
+        const float _t16 = T[2 * n + i] * T[8 * n + i];
+        const float _t17 = _t16 + _t14;
+        const float _t18 = _t15 + _t17;
+        const float _t19 = T[3 * n + i] * T[6 * n + i];
+        const float _t20 = T[4 * n + i] * T[7 * n + i];
+        const float _t21 = T[5 * n + i] * T[8 * n + i];
+        const float _t22 = _t21 + _t19;
+        const float _t23 = _t20 + _t22;
+        const float _t24 = -_t13;
+        const float _t25 = -_t18;
+        const float _t26 = -_t23;
+        out[i] = _t2;
+        out[1 * n + i] = T[1 * n + i];
+        out[2 * n + i] = T[4 * n + i];
+        out[3 * n + i] = _t5;
+        out[4 * n + i] = T[2 * n + i];
+        out[5 * n + i] = T[5 * n + i];
+        out[6 * n + i] = _t24;
+        out[7 * n + i] = _t25;
+        out[8 * n + i] = _t26;
     }
 }
 
@@ -1337,6 +2093,92 @@ static void spatialkernels_ht_normalize_batch_T_once(ptrdiff_t n, const double *
     }
 }
 
+/*
+ * spatialkernels_ht_normalize_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_ht_normalize_batch_blocks(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 8;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        double out[9][8];
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            const double _t0 = T_base[(b * 8 + j) * T_stride] * T_base[(b * 8 + j) * T_stride + 4];
+            const double _t1 = T_base[(b * 8 + j) * T_stride + 1] * T_base[(b * 8 + j) * T_stride + 3];
+            const double _t2 = _t0 - _t1;
+            const double _t3 = T_base[(b * 8 + j) * T_stride] * _t2;
+            const double _t4 = T_base[(b * 8 + j) * T_stride + 1] * T_base[(b * 8 + j) * T_stride + 5];
+            const double _t5 = T_base[(b * 8 + j) * T_stride + 2] * T_base[(b * 8 + j) * T_stride + 4];
+            const double _t6 = _t4 - _t5;
+            const double _t7 = T_base[(b * 8 + j) * T_stride + 2] * _t6;
+            const double _t8 = T_base[(b * 8 + j) * T_stride + 4] + _t3;
+            const double _t9 = _t8 - _t7;
+            const double _t10 = _t2 * _t9;
+            const double _t11 = T_base[(b * 8 + j) * T_stride + 2] * T_base[(b * 8 + j) * T_stride + 3];
+            const double _t12 = T_base[(b * 8 + j) * T_stride] * T_base[(b * 8 + j) * T_stride + 5];
+            const double _t13 = _t11 - _t12;
+            const double _t14 = T_base[(b * 8 + j) * T_stride + 1] * _t6;
+            const double _t15 = T_base[(b * 8 + j) * T_stride] * _t13;
+            const double _t16 = T_base[(b * 8 + j) * T_stride + 5] + _t14;
+            const double _t17 = _t16 - _t15;
+            const double _t18 = _t13 * _t17;
+            const double _t19 = _t10 - _t18;
+            const double _t20 = _t19 * _t19;
+            const double _t21 = _t6 * _t17;
+            const double _t22 = T_base[(b * 8 + j) * T_stride + 2] * _t13;
+            const double _t23 = T_base[(b * 8 + j) * T_stride + 1] * _t2;
+            const double _t24 = T_base[(b * 8 + j) * T_stride + 3] + _t22;
+            const double _t25 = _t24 - _t23;
+            const double _t26 = _t2 * _t25;
+            const double _t27 = _t21 - _t26;
+            const double _t28 = _t27 * _t27;
+            const double _t29 = _t13 * _t25;
+            const double _t30 = _t6 * _t9;
+            const double _t31 = _t29 - _t30;
+            const double _t32 = _t31 * _t31;
+            const double _t33 = _t32 + _t20;
+            const double _t34 = _t28 + _t33;
+            const double _t35 = sqrt(_t34);
+            const double _t36 = _t19 / _t35;
+            const double _t37 = _t27 / _t35;
+            const double _t38 = _t31 / _t35;
+            const double _t39 = _t9 * _t9;
+            const double _t40 = _t17 * _t17;
+            const double _t41 = _t25 * _t25;
+            const double _t42 = _t41 + _t39;
+            const double _t43 = _t40 + _t42;
+            const double _t44 = sqrt(_t43);
+            const double _t45 = _t25 / _t44;
+            const double _t46 = _t9 / _t44;
+            const double _t47 = _t17 / _t44;
+            out[0][j] = _t36;
+            out[1][j] = _t37;
+            out[2][j] = _t38;
+            out[3][j] = _t45;
+            out[4][j] = _t46;
+            out[5][j] = _t47;
+            out[6][j] = T_base[(b * 8 + j) * T_stride + 6];
+            out[7][j] = T_base[(b * 8 + j) * T_stride + 7];
+            out[8][j] = T_base[(b * 8 + j) * T_stride + 8];
+        }
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            out_base[(b * 8 + j) * out_stride] = out[0][j];
+            out_base[(b * 8 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 8 + j) * out_stride + 2] = out[2][j];
+            out_base[(b * 8 + j) * out_stride + 3] = out[3][j];
+            out_base[(b * 8 + j) * out_stride + 4] = out[4][j];
+            out_base[(b * 8 + j) * out_stride + 5] = out[5][j];
+            out_base[(b * 8 + j) * out_stride + 6] = out[6][j];
+            out_base[(b * 8 + j) * out_stride + 7] = out[7][j];
+            out_base[(b * 8 + j) * out_stride + 8] = out[8][j];
+        }
+    }
+}
+
 void spatialkernels_ht_normalize_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (T_stride == 0 && n > 0) {
@@ -1347,10 +2189,8 @@ void spatialkernels_ht_normalize_batch(ptrdiff_t n, const double *SPATIALKERNELS
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_ht_normalize_batch_blocks(n, T_base, T_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const T = T_base + i * T_stride;
         double *const out = out_base + i * out_stride;
         const double _t0 = T[0] * T[4];
@@ -1487,6 +2327,92 @@ static void spatialkernels_ht_normalize_batch_f32_T_once(ptrdiff_t n, const floa
     }
 }
 
+/*
+ * spatialkernels_ht_normalize_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_ht_normalize_batch_f32_blocks(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 16;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        float out[9][16];
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            const float _t0 = T_base[(b * 16 + j) * T_stride] * T_base[(b * 16 + j) * T_stride + 4];
+            const float _t1 = T_base[(b * 16 + j) * T_stride + 1] * T_base[(b * 16 + j) * T_stride + 3];
+            const float _t2 = _t0 - _t1;
+            const float _t3 = T_base[(b * 16 + j) * T_stride] * _t2;
+            const float _t4 = T_base[(b * 16 + j) * T_stride + 1] * T_base[(b * 16 + j) * T_stride + 5];
+            const float _t5 = T_base[(b * 16 + j) * T_stride + 2] * T_base[(b * 16 + j) * T_stride + 4];
+            const float _t6 = _t4 - _t5;
+            const float _t7 = T_base[(b * 16 + j) * T_stride + 2] * _t6;
+            const float _t8 = T_base[(b * 16 + j) * T_stride + 4] + _t3;
+            const float _t9 = _t8 - _t7;
+            const float _t10 = _t2 * _t9;
+            const float _t11 = T_base[(b * 16 + j) * T_stride + 2] * T_base[(b * 16 + j) * T_stride + 3];
+            const float _t12 = T_base[(b * 16 + j) * T_stride] * T_base[(b * 16 + j) * T_stride + 5];
+            const float _t13 = _t11 - _t12;
+            const float _t14 = T_base[(b * 16 + j) * T_stride + 1] * _t6;
+            const float _t15 = T_base[(b * 16 + j) * T_stride] * _t13;
+            const float _t16 = T_base[(b * 16 + j) * T_stride + 5] + _t14;
+            const float _t17 = _t16 - _t15;
+            const float _t18 = _t13 * _t17;
+            const float _t19 = _t10 - _t18;
+            const float _t20 = _t19 * _t19;
+            const float _t21 = _t6 * _t17;
+            const float _t22 = T_base[(b * 16 + j) * T_stride + 2] * _t13;
+            const float _t23 = T_base[(b * 16 + j) * T_stride + 1] * _t2;
+            const float _t24 = T_base[(b * 16 + j) * T_stride + 3] + _t22;
+            const float _t25 = _t24 - _t23;
+            const float _t26 = _t2 * _t25;
+            const float _t27 = _t21 - _t26;
+            const float _t28 = _t27 * _t27;
+            const float _t29 = _t13 * _t25;
+            const float _t30 = _t6 * _t9;
+            const float _t31 = _t29 - _t30;
+            const float _t32 = _t31 * _t31;
+            const float _t33 = _t32 + _t20;
+            const float _t34 = _t28 + _t33;
+            const float _t35 = sqrtf(_t34);
+            const float _t36 = _t19 / _t35;
+            const float _t37 = _t27 / _t35;
+            const float _t38 = _t31 / _t35;
+            const float _t39 = _t9 * _t9;
+            const float _t40 = _t17 * _t17;
+            const float _t41 = _t25 * _t25;
+            const float _t42 = _t41 + _t39;
+            const float _t43 = _t40 + _t42;
+            const float _t44 = sqrtf(_t43);
+            const float _t45 = _t25 / _t44;
+            const float _t46 = _t9 / _t44;
+            const float _t47 = _t17 / _t44;
+            out[0][j] = _t36;
+            out[1][j] = _t37;
+            out[2][j] = _t38;
+            out[3][j] = _t45;
+            out[4][j] = _t46;
+            out[5][j] = _t47;
+            out[6][j] = T_base[(b * 16 + j) * T_stride + 6];
+            out[7][j] = T_base[(b * 16 + j) * T_stride + 7];
+            out[8][j] = T_base[(b * 16 + j) * T_stride + 8];
+        }
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            out_base[(b * 16 + j) * out_stride] = out[0][j];
+            out_base[(b * 16 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 16 + j) * out_stride + 2] = out[2][j];
+            out_base[(b * 16 + j) * out_stride + 3] = out[3][j];
+            out_base[(b * 16 + j) * out_stride + 4] = out[4][j];
+            out_base[(b * 16 + j) * out_stride + 5] = out[5][j];
+            out_base[(b * 16 + j) * out_stride + 6] = out[6][j];
+            out_base[(b * 16 + j) * out_stride + 7] = out[7][j];
+            out_base[(b * 16 + j) * out_stride + 8] = out[8][j];
+        }
+    }
+}
+
 void spatialkernels_ht_normalize_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (T_stride == 0 && n > 0) {
@@ -1497,10 +2423,8 @@ void spatialkernels_ht_normalize_batch_f32(ptrdiff_t n, const float *SPATIALKERN
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_ht_normalize_batch_f32_blocks(n, T_base, T_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const T = T_base + i * T_stride;
         float *const out = out_base + i * out_stride;
         const float _t0 = T[0] * T[4];
@@ -1560,6 +2484,146 @@ void spatialkernels_ht_normalize_batch_f32(ptrdiff_t n, const float *SPATIALKERN
         out[6] = T[6];
         out[7] = T[7];
         out[8] = T[8];
+    }
+}
+
+void spatialkernels_ht_normalize_soa(size_t n, const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const double _t0 = T[i] * T[4 * n + i];
+        const double _t1 = T[1 * n + i] * T[3 * n + i];
+        const double _t2 = _t0 - _t1;
+        const double _t3 = T[i] * _t2;
+        const double _t4 = T[1 * n + i] * T[5 * n + i];
+        const double _t5 = T[2 * n + i] * T[4 * n + i];
+        const double _t6 = _t4 - _t5;
+        const double _t7 = T[2 * n + i] * _t6;
+        const double _t8 = T[4 * n + i] + _t3;
+        const double _t9 = _t8 - _t7;
+        const double _t10 = _t2 * _t9;
+        const double _t11 = T[2 * n + i] * T[3 * n + i];
+        const double _t12 = T[i] * T[5 * n + i];
+        const double _t13 = _t11 - _t12;
+        const double _t14 = T[1 * n + i] * _t6;
+        const double _t15 = T[i] * _t13;
+        const double _t16 = T[5 * n + i] + _t14;
+        const double _t17 = _t16 - _t15;
+        const double _t18 = _t13 * _t17;
+        const double _t19 = _t10 - _t18;
+        const double _t20 = _t19 * _t19;
+        const double _t21 = _t6 * _t17;
+        const double _t22 = T[2 * n + i] * _t13;
+        const double _t23 = T[1 * n + i] * _t2;
+        const double _t24 = T[3 * n + i] + _t22;
+        const double _t25 = _t24 - _t23;
+        const double _t26 = _t2 * _t25;
+        const double _t27 = _t21 - _t26;
+        const double _t28 = _t27 * _t27;
+        const double _t29 = _t13 * _t25;
+        const double _t30 = _t6 * _t9;
+        const double _t31 = _t29 - _t30;
+        const double _t32 = _t31 * _t31;
+        const double _t33 = _t32 + _t20;
+        const double _t34 = _t28 + _t33;
+        const double _t35 = sqrt(_t34);
+        const double _t36 = _t19 / _t35;
+        const double _t37 = _t27 / _t35;
+        const double _t38 = _t31 / _t35;
+        const double _t39 = _t9 * _t9;
+        const double _t40 = _t17 * _t17;
+        const double _t41 = _t25 * _t25;
+        const double _t42 = _t41 + _t39;
+        const double _t43 = _t40 + _t42;
+        const double _t44 = sqrt(_t43);
+        const double _t45 = _t25 / _t44;
+        const double _t46 = _t9 / _t44;
+        const double _t47 = _t17 / _t44;
+        out[i] = _t36;
+        out[1 * n + i] = _t37;
+        out[2 * n + i] = _t38;
+        out[3 * n + i] = _t45;
+        out[4 * n + i] = _t46;
+        out[5 * n + i] = _t47;
+        out[6 * n + i] = T[6 * n + i];
+        out[7 * n + i] = T[7 * n + i];
+        out[8 * n + i] = T[8 * n + i];
+    }
+}
+
+void spatialkernels_ht_normalize_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const float _t0 = T[i] * T[4 * n + i];
+        const float _t1 = T[1 * n + i] * T[3 * n + i];
+        const float _t2 = _t0 - _t1;
+        const float _t3 = T[i] * _t2;
+        const float _t4 = T[1 * n + i] * T[5 * n + i];
+        const float _t5 = T[2 * n + i] * T[4 * n + i];
+        const float _t6 = _t4 - _t5;
+        const float _t7 = T[2 * n + i] * _t6;
+        const float _t8 = T[4 * n + i] + _t3;
+        const float _t9 = _t8 - _t7;
+        const float _t10 = _t2 * _t9;
+        const float _t11 = T[2 * n + i] * T[3 * n + i];
+        const float _t12 = T[i] * T[5 * n + i];
+        const float _t13 = _t11 - _t12;
+        const float _t14 = T[1 * n + i] * _t6;
+        const float _t15 = T[i] * _t13;
+        const float _t16 = T[5 * n + i] + _t14;
+        const float _t17 = _t16 - _t15;
+        const float _t18 = _t13 * _t17;
+        const float _t19 = _t10 - _t18;
+        const float _t20 = _t19 * _t19;
+        const float _t21 = _t6 * _t17;
+        const float _t22 = T[2 * n + i] * _t13;
+        const float _t23 = T[1 * n + i] * _t2;
+        const float _t24 = T[3 * n + i] + _t22;
+        const float _t25 = _t24 - _t23;
+        const float _t26 = _t2 * _t25;
+        const float _t27 = _t21 - _t26;
+        const float _t28 = _t27 * _t27;
+        const float _t29 = _t13 * _t25;
+        const float _t30 = _t6 * _t9;
+        const float _t31 = _t29 - _t30;
+        const float _t32 = _t31 * _t31;
+        const float _t33 = _t32 + _t20;
+        const float _t34 = _t28 + _t33;
+        const float _t35 = sqrtf(_t34);
+        const float _t36 = _t19 / _t35;
+        const float _t37 = _t27 / _t35;
+        const float _t38 = _t31 / _t35;
+        const float _t39 = _t9 * _t9;
+        const float _t40 = _t17 * _t17;
+        const float _t41 = _t25 * _t25;
+        const float _t42 = _t41 + _t39;
+        const float _t43 = _t40 + _t42;
+        const float _t44 = sqrtf(_t43);
+        const float _t45 = _t25 / _t44;
+        const float _t46 = _t9 / _t44;
+        const float _t47 = _t17 / _t44;
+        out[i] = _t36;
+        out[1 * n + i] = _t37;
+        out[2 * n + i] = _t38;
+        out[3 * n + i] = _t45;
+        out[4 * n + i] = _t46;
+        out[5 * n + i] = _t47;
+        out[6 * n + i] = T[6 * n + i];
+        out[7 * n + i] = T[7 * n + i];
+        out[8 * n + i] = T[8 * n + i];
     }
 }
 
@@ -1837,6 +2901,107 @@ static void spatialkernels_ht_apply_normalized_batch_v_once(ptrdiff_t n, const d
     }
 }
 
+/*
+ * spatialkernels_ht_apply_normalized_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_ht_apply_normalized_batch_blocks(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 8;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        double out[3][8];
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            const double _t0 = T_base[(b * 8 + j) * T_stride] * T_base[(b * 8 + j) * T_stride + 4];
+            const double _t1 = T_base[(b * 8 + j) * T_stride + 1] * T_base[(b * 8 + j) * T_stride + 3];
+            const double _t2 = _t0 - _t1;
+            const double _t3 = T_base[(b * 8 + j) * T_stride] * _t2;
+            const double _t4 = T_base[(b * 8 + j) * T_stride + 1] * T_base[(b * 8 + j) * T_stride + 5];
+            const double _t5 = T_base[(b * 8 + j) * T_stride + 2] * T_base[(b * 8 + j) * T_stride + 4];
+            const double _t6 = _t4 - _t5;
+            const double _t7 = T_base[(b * 8 + j) * T_stride + 2] * _t6;
+            const double _t8 = T_base[(b * 8 + j) * T_stride + 4] + _t3;
+            const double _t9 = _t8 - _t7;
+            const double _t10 = _t2 * _t9;
+            const double _t11 = T_base[(b * 8 + j) * T_stride + 2] * T_base[(b * 8 + j) * T_stride + 3];
+            const double _t12 = T_base[(b * 8 + j) * T_stride] * T_base[(b * 8 + j) * T_stride + 5];
+            const double _t13 = _t11 - _t12;
+            const double _t14 = T_base[(b * 8 + j) * T_stride + 1] * _t6;
+            const double _t15 = T_base[(b * 8 + j) * T_stride] * _t13;
+            const double _t16 = T_base[(b * 8 + j) * T_stride + 5] + _t14;
+            const double _t17 = _t16 - _t15;
+            const double _t18 = _t13 * _t17;
+            const double _t19 = _t10 - _t18;
+            const double _t20 = _t19 * _t19;
+            const double _t21 = _t6 * _t17;
+            const double _t22 = T_base[(b * 8 + j) * T_stride + 2] * _t13;
+            const double _t23 = T_base[(b * 8 + j) * T_stride + 1] * _t2;
+            const double _t24 = T_base[(b * 8 + j) * T_stride + 3] + _t22;
+            const double _t25 = _t24 - _t23;
+            const double _t26 = _t2 * _t25;
+            const double _t27 = _t21 - _t26;
+            const double _t28 = _t27 * _t27;
+            const double _t29 = _t13 * _t25;
+            const double _t30 = _t6 * _t9;
+            const double _t31 = _t29 - _t30;
+            const double _t32 = _t31 * _t31;
+            const double _t33 = _t32 + _t20;
+            const double _t34 = _t28 + _t33;
+            const double _t35 = sqrt(_t34);
+            const double _t36 = _t19 / _t35;
+            const double _t37 = v_base[(b * 8 + j) * v_stride + 1] * _t36;
+            const double _t38 = _t9 * _t9;
+            const double _t39 = _t17 * _t17;
+            const double _t40 = _t25 * _t25;
+            const double _t41 = _t40 + _t38;
+            const double _t42 = _t39 + _t41;
+            const double _t43 = sqrt(_t42);
+            const double _t44 = _t25 / _t43;
+            const double _t45 = v_base[(b * 8 + j) * v_stride + 2] * _t44;
+            const double _t46 = _t27 / _t35;
+            const double _t47 = _t17 / _t43;
+            const double _t48 = _t47 * _t46;
+            const double _t49 = _t31 / _t35;
+            const double _t50 = _t9 / _t43;
+            const double _t51 = _t50 * _t49;
+            const double _t52 = _t48 - _t51;
+            const double _t53 = v_base[(b * 8 + j) * v_stride] * _t52;
+            const double _t54 = T_base[(b * 8 + j) * T_stride + 6] + _t45;
+            const double _t55 = _t54 + _t37;
+            const double _t56 = _t55 + _t53;
+            const double _t57 = v_base[(b * 8 + j) * v_stride + 1] * _t46;
+            const double _t58 = v_base[(b * 8 + j) * v_stride + 2] * _t50;
+            const double _t59 = _t44 * _t49;
+            const double _t60 = _t47 * _t36;
+            const double _t61 = _t59 - _t60;
+            const double _t62 = v_base[(b * 8 + j) * v_stride] * _t61;
+            const double _t63 = T_base[(b * 8 + j) * T_stride + 7] + _t58;
+            const double _t64 = _t63 + _t57;
+            const double _t65 = _t64 + _t62;
+            const double _t66 = v_base[(b * 8 + j) * v_stride + 1] * _t49;
+            const double _t67 = v_base[(b * 8 + j) * v_stride + 2] * _t47;
+            const double _t68 = _t50 * _t36;
+            const double _t69 = _t44 * _t46;
+            const double _t70 = _t68 - _t69;
+            const double _t71 = v_base[(b * 8 + j) * v_stride] * _t70;
+            const double _t72 = T_base[(b * 8 + j) * T_stride + 8] + _t67;
+            const double _t73 = _t72 + _t66;
+            const double _t74 = _t73 + _t71;
+            out[0][j] = _t56;
+            out[1][j] = _t65;
+            out[2][j] = _t74;
+        }
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            out_base[(b * 8 + j) * out_stride] = out[0][j];
+            out_base[(b * 8 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 8 + j) * out_stride + 2] = out[2][j];
+        }
+    }
+}
+
 void spatialkernels_ht_apply_normalized_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (T_stride == 0 && n > 0) {
@@ -1855,10 +3020,8 @@ void spatialkernels_ht_apply_normalized_batch(ptrdiff_t n, const double *SPATIAL
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_ht_apply_normalized_batch_blocks(n, T_base, T_stride, v_base, v_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const T = T_base + i * T_stride;
         const double *const v = v_base + i * v_stride;
         double *const out = out_base + i * out_stride;
@@ -2135,6 +3298,107 @@ static void spatialkernels_ht_apply_normalized_batch_f32_v_once(ptrdiff_t n, con
     }
 }
 
+/*
+ * spatialkernels_ht_apply_normalized_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_ht_apply_normalized_batch_f32_blocks(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 16;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        float out[3][16];
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            const float _t0 = T_base[(b * 16 + j) * T_stride] * T_base[(b * 16 + j) * T_stride + 4];
+            const float _t1 = T_base[(b * 16 + j) * T_stride + 1] * T_base[(b * 16 + j) * T_stride + 3];
+            const float _t2 = _t0 - _t1;
+            const float _t3 = T_base[(b * 16 + j) * T_stride] * _t2;
+            const float _t4 = T_base[(b * 16 + j) * T_stride + 1] * T_base[(b * 16 + j) * T_stride + 5];
+            const float _t5 = T_base[(b * 16 + j) * T_stride + 2] * T_base[(b * 16 + j) * T_stride + 4];
+            const float _t6 = _t4 - _t5;
+            const float _t7 = T_base[(b * 16 + j) * T_stride + 2] * _t6;
+            const float _t8 = T_base[(b * 16 + j) * T_stride + 4] + _t3;
+            const float _t9 = _t8 - _t7;
+            const float _t10 = _t2 * _t9;
+            const float _t11 = T_base[(b * 16 + j) * T_stride + 2] * T_base[(b * 16 + j) * T_stride + 3];
+            const float _t12 = T_base[(b * 16 + j) * T_stride] * T_base[(b * 16 + j) * T_stride + 5];
+            const float _t13 = _t11 - _t12;
+            const float _t14 = T_base[(b * 16 + j) * T_stride + 1] * _t6;
+            const float _t15 = T_base[(b * 16 + j) * T_stride] * _t13;
+            const float _t16 = T_base[(b * 16 + j) * T_stride + 5] + _t14;
+            const float _t17 = _t16 - _t15;
+            const float _t18 = _t13 * _t17;
+            const float _t19 = _t10 - _t18;
+            const float _t20 = _t19 * _t19;
+            const float _t21 = _t6 * _t17;
+            const float _t22 = T_base[(b * 16 + j) * T_stride + 2] * _t13;
+            const float _t23 = T_base[(b * 16 + j) * T_stride + 1] * _t2;
+            const float _t24 = T_base[(b * 16 + j) * T_stride + 3] + _t22;
+            const float _t25 = _t24 - _t23;
+            const float _t26 = _t2 * _t25;
+            const float _t27 = _t21 - _t26;
+            const float _t28 = _t27 * _t27;
+            const float _t29 = _t13 * _t25;
+            const float _t30 = _t6 * _t9;
+            const float _t31 = _t29 - _t30;
+            const float _t32 = _t31 * _t31;
+            const float _t33 = _t32 + _t20;
+            const float _t34 = _t28 + _t33;
+            const float _t35 = sqrtf(_t34);
+            const float _t36 = _t19 / _t35;
+            const float _t37 = v_base[(b * 16 + j) * v_stride + 1] * _t36;
+            const float _t38 = _t9 * _t9;
+            const float _t39 = _t17 * _t17;
+            const float _t40 = _t25 * _t25;
+            const float _t41 = _t40 + _t38;
+            const float _t42 = _t39 + _t41;
+            const float _t43 = sqrtf(_t42);
+            const float _t44 = _t25 / _t43;
+            const float _t45 = v_base[(b * 16 + j) * v_stride + 2] * _t44;
+            const float _t46 = _t27 / _t35;
+            const float _t47 = _t17 / _t43;
+            const float _t48 = _t47 * _t46;
+            const float _t49 = _t31 / _t35;
+            const float _t50 = _t9 / _t43;
+            const float _t51 = _t50 * _t49;
+            const float _t52 = _t48 - _t51;
+            const float _t53 = v_base[(b * 16 + j) * v_stride] * _t52;
+            const float _t54 = T_base[(b * 16 + j) * T_stride + 6] + _t45;
+            const float _t55 = _t54 + _t37;
+            const float _t56 = _t55 + _t53;
+            const float _t57 = v_base[(b * 16 + j) * v_stride + 1] * _t46;
+            const float _t58 = v_base[(b * 16 + j) * v_stride + 2] * _t50;
+            const float _t59 = _t44 * _t49;
+            const float _t60 = _t47 * _t36;
+            const float _t61 = _t59 - _t60;
+            const float _t62 = v_base[(b * 16 + j) * v_stride] * _t61;
+            const float _t63 = T_base[(b * 16 + j) * T_stride + 7] + _t58;
+            const float _t64 = _t63 + _t57;
+            const float _t65 = _t64 + _t62;
+            const float _t66 = v_base[(b * 16 + j) * v_stride + 1] * _t49;
+            const float _t67 = v_base[(b * 16 + j) * v_stride + 2] * _t47;
+            const float _t68 = _t50 * _t36;
+            const float _t69 = _t44 * _t46;
+            const float _t70 = _t68 - _t69;
+            const float _t71 = v_base[(b * 16 + j) * v_stride] * _t70;
+            const float _t72 = T_base[(b * 16 + j) * T_stride + 8] + _t67;
+            const float _t73 = _t72 + _t66;
+            const float _t74 = _t73 + _t71;
+            out[0][j] = _t56;
+            out[1][j] = _t65;
+            out[2][j] = _t74;
+        }
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            out_base[(b * 16 + j) * out_stride] = out[0][j];
+            out_base[(b * 16 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 16 + j) * out_stride + 2] = out[2][j];
+        }
+    }
+}
+
 void spatialkernels_ht_apply_normalized_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (T_stride == 0 && n > 0) {
@@ -2153,10 +3417,8 @@ void spatialkernels_ht_apply_normalized_batch_f32(ptrdiff_t n, const float *SPAT
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_ht_apply_normalized_batch_f32_blocks(n, T_base, T_stride, v_base, v_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const T = T_base + i * T_stride;
         const float *const v = v_base + i * v_stride;
         float *const out = out_base + i * out_stride;
@@ -2238,6 +3500,188 @@ void spatialkernels_ht_apply_normalized_batch_f32(ptrdiff_t n, const float *SPAT
         out[0] = _t56;
         out[1] = _t65;
         out[2] = _t74;
+    }
+}
+
+void spatialkernels_ht_apply_normalized_soa(size_t n, const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const double _t0 = T[i] * T[4 * n + i];
+        const double _t1 = T[1 * n + i] * T[3 * n + i];
+        const double _t2 = _t0 - _t1;
+        const double _t3 = T[i] * _t2;
+        const double _t4 = T[1 * n + i] * T[5 * n + i];
+        const double _t5 = T[2 * n + i] * T[4 * n + i];
+        const double _t6 = _t4 - _t5;
+        const double _t7 = T[2 * n + i] * _t6;
+        const double _t8 = T[4 * n + i] + _t3;
+        const double _t9 = _t8 - _t7;
+        const double _t10 = _t2 * _t9;
+        const double _t11 = T[2 * n + i] * T[3 * n + i];
+        const double _t12 = T[i] * T[5 * n + i];
+        const double _t13 = _t11 - _t12;
+        const double _t14 = T[1 * n + i] * _t6;
+        const double _t15 = T[i] * _t13;
+        const double _t16 = T[5 * n + i] + _t14;
+        const double _t17 = _t16 - _t15;
+        const double _t18 = _t13 * _t17;
+        const double _t19 = _t10 - _t18;
+        const double _t20 = _t19 * _t19;
+        const double _t21 = _t6 * _t17;
+        const double _t22 = T[2 * n + i] * _t13;
+        const double _t23 = T[1 * n + i] * _t2;
+        const double _t24 = T[3 * n + i] + _t22;
+        const double _t25 = _t24 - _t23;
+        const double _t26 = _t2 * _t25;
+        const double _t27 = _t21 - _t26;
+        const double _t28 = _t27 * _t27;
+        const double _t29 = _t13 * _t25;
+        const double _t30 = _t6 * _t9;
+        const double _t31 = _t29 - _t30;
+        const double _t32 = _t31 * _t31;
+        const double _t33 = _t32 + _t20;
+        const double _t34 = _t28 + _t33;
+        const double _t35 = sqrt(_t34);
+        const double _t36 = _t19 / _t35;
+        const double _t37 = v[1 * n + i] * _t36;
+        const double _t38 = _t9 * _t9;
+        const double _t39 = _t17 * _t17;
+        const double _t40 = _t25 * _t25;
+        const double _t41 = _t40 + _t38;
+        const double _t42 = _t39 + _t41;
+        const double _t43 = sqrt(_t42);
+        const double _t44 = _t25 / _t43;
+        const double _t45 = v[2 * n + i] * _t44;
+        const double _t46 = _t27 / _t35;
+        const double _t47 = _t17 / _t43;
+        const double _t48 = _t47 * _t46;
+        const double _t49 = _t31 / _t35;
+        const double _t50 = _t9 / _t43;
+        const double _t51 = _t50 * _t49;
+        const double _t52 = _t48 - _t51;
+        const double _t53 = v[i] * _t52;
+        const double _t54 = T[6 * n + i] + _t45;
+        const double _t55 = _t54 + _t37;
+        const double _t56 = _t55 + _t53;
+        const double _t57 = v[1 * n + i] * _t46;
+        const double _t58 = v[2 * n + i] * _t50;
+        const double _t59 = _t44 * _t49;
+        const double _t60 = _t47 * _t36;
+        const double _t61 = _t59 - _t60;
+        const double _t62 = v[i] * _t61;
+        const double _t63 = T[7 * n + i] + _t58;
+        const double _t64 = _t63 + _t57;
+        const double _t65 = _t64 + _t62;
+        const double _t66 = v[1 * n + i] * _t49;
+        const double _t67 = v[2 * n + i] * _t47;
+        const double _t68 = _t50 * _t36;
+        const double _t69 = _t44 * _t46;
+        const double _t70 = _t68 - _t69;
+        const double _t71 = v[i] * _t70;
+        const double _t72 = T[8 * n + i] + _t67;
+        const double _t73 = _t72 + _t66;
+        const double _t74 = _t73 + _t71;
+        out[i] = _t56;
+        out[1 * n + i] = _t65;
+        out[2 * n + i] = _t74;
+    }
+}
+
+void spatialkernels_ht_apply_normalized_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT v, float *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const float _t0 = T[i] * T[4 * n + i];
+        const float _t1 = T[1 * n + i] * T[3 * n + i];
+        const float _t2 = _t0 - _t1;
+        const float _t3 = T[i] * _t2;
+        const float _t4 = T[1 * n + i] * T[5 * n + i];
+        const float _t5 = T[2 * n + i] * T[4 * n + i];
+        const float _t6 = _t4 - _t5;
+        const float _t7 = T[2 * n + i] * _t6;
+        const float _t8 = T[4 * n + i] + _t3;
+        const float _t9 = _t8 - _t7;
+        const float _t10 = _t2 * _t9;
+        const float _t11 = T[2 * n + i] * T[3 * n + i];
+        const float _t12 = T[i] * T[5 * n + i];
+        const float _t13 = _t11 - _t12;
+        const float _t14 = T[1 * n + i] * _t6;
+        const float _t15 = T[i] * _t13;
+        const float _t16 = T[5 * n + i] + _t14;
+        const float _t17 = _t16 - _t15;
+        const float _t18 = _t13 * _t17;
+        const float _t19 = _t10 - _t18;
+        const float _t20 = _t19 * _t19;
+        const float _t21 = _t6 * _t17;
+        const float _t22 = T[2 * n + i] * _t13;
+        const float _t23 = T[1 * n + i] * _t2;
+        const float _t24 = T[3 * n + i] + _t22;
+        const float _t25 = _t24 - _t23;
+        const float _t26 = _t2 * _t25;
+        const float _t27 = _t21 - _t26;
+        const float _t28 = _t27 * _t27;
+        const float _t29 = _t13 * _t25;
+        const float _t30 = _t6 * _t9;
+        const float _t31 = _t29 - _t30;
+        const float _t32 = _t31 * _t31;
+        const float _t33 = _t32 + _t20;
+        const float _t34 = _t28 + _t33;
+        const float _t35 = sqrtf(_t34);
+        const float _t36 = _t19 / _t35;
+        const float _t37 = v[1 * n + i] * _t36;
+        const float _t38 = _t9 * _t9;
+        const float _t39 = _t17 * _t17;
+        const float _t40 = _t25 * _t25;
+        const float _t41 = _t40 + _t38;
+        const float _t42 = _t39 + _t41;
+        const float _t43 = sqrtf(_t42);
+        const float _t44 = _t25 / _t43;
+        const float _t45 = v[2 * n + i] * _t44;
+        const float _t46 = _t27 / _t35;
+        const float _t47 = _t17 / _t43;
+        const float _t48 = _t47 * _t46;
+        const float _t49 = _t31 / _t35;
+        const float _t50 = _t9 / _t43;
+        const float _t51 = _t50 * _t49;
+        const float _t52 = _t48 - _t51;
+        const float _t53 = v[i] * _t52;
+        const float _t54 = T[6 * n + i] + _t45;
+        const float _t55 = _t54 + _t37;
+        const float _t56 = _t55 + _t53;
+        const float _t57 = v[1 * n + i] * _t46;
+        const float _t58 = v[2 * n + i] * _t50;
+        const float _t59 = _t44 * _t49;
+        const float _t60 = _t47 * _t36;
+        const float _t61 = _t59 - _t60;
+        const float _t62 = v[i] * _t61;
+        const float _t63 = T[7 * n + i] + _t58;
+        const float _t64 = _t63 + _t57;
+        const float _t65 = _t64 + _t62;
+        const float _t66 = v[1 * n + i] * _t49;
+        const float _t67 = v[2 * n + i] * _t47;
+        const float _t68 = _t50 * _t36;
+        const float _t69 = _t44 * _t46;
+        const float _t70 = _t68 - _t69;
+        const float _t71 = v[i] * _t70;
+        const float _t72 = T[8 * n + i] + _t67;
+        const float _t73 = _t72 + _t66;
+        const float _t74 = _t73 + _t71;
+        out[i] = _t56;
+        out[1 * n + i] = _t65;
+        out[2 * n + i] = _t74;
     }
 }
 
@@ -2623,6 +4067,149 @@ static void spatialkernels_ht_compose_normalized_batch_U_once(ptrdiff_t n, const
     }
 }
 
+/*
+ * spatialkernels_ht_compose_normalized_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_ht_compose_normalized_batch_blocks(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT U_base, ptrdiff_t U_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 8;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        double out[9][8];
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            const double _t0 = T_base[(b * 8 + j) * T_stride + 2] * T_base[(b * 8 + j) * T_stride + 3];
+            const double _t1 = T_base[(b * 8 + j) * T_stride] * T_base[(b * 8 + j) * T_stride + 5];
+            const double _t2 = _t0 - _t1;
+            const double _t3 = U_base[(b * 8 + j) * U_stride + 3] * _t2;
+            const double _t4 = T_base[(b * 8 + j) * T_stride + 1] * U_base[(b * 8 + j) * U_stride + 4];
+            const double _t5 = T_base[(b * 8 + j) * T_stride + 4] * U_base[(b * 8 + j) * U_stride + 5];
+            const double _t6 = _t5 + _t4;
+            const double _t7 = _t6 + _t3;
+            const double _t8 = T_base[(b * 8 + j) * T_stride + 1] * T_base[(b * 8 + j) * T_stride + 5];
+            const double _t9 = T_base[(b * 8 + j) * T_stride + 2] * T_base[(b * 8 + j) * T_stride + 4];
+            const double _t10 = _t8 - _t9;
+            const double _t11 = U_base[(b * 8 + j) * U_stride] * _t10;
+            const double _t12 = T_base[(b * 8 + j) * T_stride] * U_base[(b * 8 + j) * U_stride + 1];
+            const double _t13 = T_base[(b * 8 + j) * T_stride + 3] * U_base[(b * 8 + j) * U_stride + 2];
+            const double _t14 = _t13 + _t12;
+            const double _t15 = _t14 + _t11;
+            const double _t16 = _t7 * _t15;
+            const double _t17 = U_base[(b * 8 + j) * U_stride + 3] * _t10;
+            const double _t18 = T_base[(b * 8 + j) * T_stride] * U_base[(b * 8 + j) * U_stride + 4];
+            const double _t19 = T_base[(b * 8 + j) * T_stride + 3] * U_base[(b * 8 + j) * U_stride + 5];
+            const double _t20 = _t19 + _t18;
+            const double _t21 = _t20 + _t17;
+            const double _t22 = U_base[(b * 8 + j) * U_stride] * _t2;
+            const double _t23 = T_base[(b * 8 + j) * T_stride + 1] * U_base[(b * 8 + j) * U_stride + 1];
+            const double _t24 = T_base[(b * 8 + j) * T_stride + 4] * U_base[(b * 8 + j) * U_stride + 2];
+            const double _t25 = _t24 + _t23;
+            const double _t26 = _t25 + _t22;
+            const double _t27 = _t21 * _t26;
+            const double _t28 = _t16 - _t27;
+            const double _t29 = _t15 * _t28;
+            const double _t30 = T_base[(b * 8 + j) * T_stride] * T_base[(b * 8 + j) * T_stride + 4];
+            const double _t31 = T_base[(b * 8 + j) * T_stride + 1] * T_base[(b * 8 + j) * T_stride + 3];
+            const double _t32 = _t30 - _t31;
+            const double _t33 = U_base[(b * 8 + j) * U_stride + 3] * _t32;
+            const double _t34 = T_base[(b * 8 + j) * T_stride + 2] * U_base[(b * 8 + j) * U_stride + 4];
+            const double _t35 = T_base[(b * 8 + j) * T_stride + 5] * U_base[(b * 8 + j) * U_stride + 5];
+            const double _t36 = _t35 + _t34;
+            const double _t37 = _t36 + _t33;
+            const double _t38 = _t26 * _t37;
+            const double _t39 = U_base[(b * 8 + j) * U_stride] * _t32;
+            const double _t40 = T_base[(b * 8 + j) * T_stride + 2] * U_base[(b * 8 + j) * U_stride + 1];
+            const double _t41 = T_base[(b * 8 + j) * T_stride + 5] * U_base[(b * 8 + j) * U_stride + 2];
+            const double _t42 = _t41 + _t40;
+            const double _t43 = _t42 + _t39;
+            const double _t44 = _t7 * _t43;
+            const double _t45 = _t38 - _t44;
+            const double _t46 = _t43 * _t45;
+            const double _t47 = _t7 + _t29;
+            const double _t48 = _t47 - _t46;
+            const double _t49 = _t28 * _t48;
+            const double _t50 = _t21 * _t43;
+            const double _t51 = _t15 * _t37;
+            const double _t52 = _t50 - _t51;
+            const double _t53 = _t26 * _t45;
+            const double _t54 = _t15 * _t52;
+            const double _t55 = _t37 + _t53;
+            const double _t56 = _t55 - _t54;
+            const double _t57 = _t52 * _t56;
+            const double _t58 = _t49 - _t57;
+            const double _t59 = _t58 * _t58;
+            const double _t60 = _t45 * _t56;
+            const double _t61 = _t43 * _t52;
+            const double _t62 = _t26 * _t28;
+            const double _t63 = _t21 + _t61;
+            const double _t64 = _t63 - _t62;
+            const double _t65 = _t28 * _t64;
+            const double _t66 = _t60 - _t65;
+            const double _t67 = _t66 * _t66;
+            const double _t68 = _t52 * _t64;
+            const double _t69 = _t45 * _t48;
+            const double _t70 = _t68 - _t69;
+            const double _t71 = _t70 * _t70;
+            const double _t72 = _t71 + _t59;
+            const double _t73 = _t67 + _t72;
+            const double _t74 = sqrt(_t73);
+            const double _t75 = _t58 / _t74;
+            const double _t76 = _t66 / _t74;
+            const double _t77 = _t70 / _t74;
+            const double _t78 = _t48 * _t48;
+            const double _t79 = _t56 * _t56;
+            const double _t80 = _t64 * _t64;
+            const double _t81 = _t80 + _t78;
+            const double _t82 = _t79 + _t81;
+            const double _t83 = sqrt(_t82);
+            const double _t84 = _t64 / _t83;
+            const double _t85 = _t48 / _t83;
+            const double _t86 = _t56 / _t83;
+            const double _t87 = U_base[(b * 8 + j) * U_stride + 6] * _t10;
+            const double _t88 = T_base[(b * 8 + j) * T_stride] * U_base[(b * 8 + j) * U_stride + 7];
+            const double _t89 = T_base[(b * 8 + j) * T_stride + 3] * U_base[(b * 8 + j) * U_stride + 8];
+            const double _t90 = T_base[(b * 8 + j) * T_stride + 6] + _t89;
+            const double _t91 = _t88 + _t90;
+            const double _t92 = _t87 + _t91;
+            const double _t93 = U_base[(b * 8 + j) * U_stride + 6] * _t2;
+            const double _t94 = T_base[(b * 8 + j) * T_stride + 1] * U_base[(b * 8 + j) * U_stride + 7];
+            const double _t95 = T_base[(b * 8 + j) * T_stride + 4] * U_base[(b * 8 + j) * U_stride + 8];
+            const double _t96 = T_base[(b * 8 + j) * T_stride + 7] + _t95;
+            const double _t97 = _t94 + _t96;
+            const double _t98 = _t93 + _t97;
+            const double _t99 = U_base[(b * 8 + j) * U_stride + 6] * _t32;
+            const double _t100 = T_base[(b * 8 + j) * T_stride + 2] * U_base[(b * 8 + j) * U_stride + 7];
+            const double _t101 = T_base[(b * 8 + j) * T_stride + 5] * U_base[(b * 8 + j) * U_stride + 8];
+            const double _t102 = T_base[(b * 8 + j) * T_stride + 8] + _t101;
+            const double _t103 = _t100 + _t102;
+            const double _t104 = _t99 + _t103;
+            out[0][j] = _t75;
+            out[1][j] = _t76;
+            out[2][j] = _t77;
+            out[3][j] = _t84;
+            out[4][j] = _t85;
+            out[5][j] = _t86;
+            out[6][j] = _t92;
+            out[7][j] = _t98;
+            out[8][j] = _t104;
+        }
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            out_base[(b * 8 + j) * out_stride] = out[0][j];
+            out_base[(b * 8 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 8 + j) * out_stride + 2] = out[2][j];
+            out_base[(b * 8 + j) * out_stride + 3] = out[3][j];
+            out_base[(b * 8 + j) * out_stride + 4] = out[4][j];
+            out_base[(b * 8 + j) * out_stride + 5] = out[5][j];
+            out_base[(b * 8 + j) * out_stride + 6] = out[6][j];
+            out_base[(b * 8 + j) * out_stride + 7] = out[7][j];
+            out_base[(b * 8 + j) * out_stride + 8] = out[8][j];
+        }
+    }
+}
+
 void spatialkernels_ht_compose_normalized_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT U_base, ptrdiff_t U_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (T_stride == 0 && n > 0) {
@@ -2641,10 +4228,8 @@ void spatialkernels_ht_compose_normalized_batch(ptrdiff_t n, const double *SPATI
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_ht_compose_normalized_batch_blocks(n, T_base, T_stride, U_base, U_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const T = T_base + i * T_stride;
         const double *const U = U_base + i * U_stride;
         double *const out = out_base + i * out_stride;
@@ -3029,6 +4614,149 @@ static void spatialkernels_ht_compose_normalized_batch_f32_U_once(ptrdiff_t n, c
     }
 }
 
+/*
+ * spatialkernels_ht_compose_normalized_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_ht_compose_normalized_batch_f32_blocks(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT U_base, ptrdiff_t U_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 16;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        float out[9][16];
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            const float _t0 = T_base[(b * 16 + j) * T_stride + 2] * T_base[(b * 16 + j) * T_stride + 3];
+            const float _t1 = T_base[(b * 16 + j) * T_stride] * T_base[(b * 16 + j) * T_stride + 5];
+            const float _t2 = _t0 - _t1;
+            const float _t3 = U_base[(b * 16 + j) * U_stride + 3] * _t2;
+            const float _t4 = T_base[(b * 16 + j) * T_stride + 1] * U_base[(b * 16 + j) * U_stride + 4];
+            const float _t5 = T_base[(b * 16 + j) * T_stride + 4] * U_base[(b * 16 + j) * U_stride + 5];
+            const float _t6 = _t5 + _t4;
+            const float _t7 = _t6 + _t3;
+            const float _t8 = T_base[(b * 16 + j) * T_stride + 1] * T_base[(b * 16 + j) * T_stride + 5];
+            const float _t9 = T_base[(b * 16 + j) * T_stride + 2] * T_base[(b * 16 + j) * T_stride + 4];
+            const float _t10 = _t8 - _t9;
+            const float _t11 = U_base[(b * 16 + j) * U_stride] * _t10;
+            const float _t12 = T_base[(b * 16 + j) * T_stride] * U_base[(b * 16 + j) * U_stride + 1];
+            const float _t13 = T_base[(b * 16 + j) * T_stride + 3] * U_base[(b * 16 + j) * U_stride + 2];
+            const float _t14 = _t13 + _t12;
+            const float _t15 = _t14 + _t11;
+            const float _t16 = _t7 * _t15;
+            const float _t17 = U_base[(b * 16 + j) * U_stride + 3] * _t10;
+            const float _t18 = T_base[(b * 16 + j) * T_stride] * U_base[(b * 16 + j) * U_stride + 4];
+            const float _t19 = T_base[(b * 16 + j) * T_stride + 3] * U_base[(b * 16 + j) * U_stride + 5];
+            const float _t20 = _t19 + _t18;
+            const float _t21 = _t20 + _t17;
+            const float _t22 = U_base[(b * 16 + j) * U_stride] * _t2;
+            const float _t23 = T_base[(b * 16 + j) * T_stride + 1] * U_base[(b * 16 + j) * U_stride + 1];
+            const float _t24 = T_base[(b * 16 + j) * T_stride + 4] * U_base[(b * 16 + j) * U_stride + 2];
+            const float _t25 = _t24 + _t23;
+            const float _t26 = _t25 + _t22;
+            const float _t27 = _t21 * _t26;
+            const float _t28 = _t16 - _t27;
+            const float _t29 = _t15 * _t28;
+            const float _t30 = T_base[(b * 16 + j) * T_stride] * T_base[(b * 16 + j) * T_stride + 4];
+            const float _t31 = T_base[(b * 16 + j) * T_stride + 1] * T_base[(b * 16 + j) * T_stride + 3];
+            const float _t32 = _t30 - _t31;
+            const float _t33 = U_base[(b * 16 + j) * U_stride + 3] * _t32;
+            const float _t34 = T_base[(b * 16 + j) * T_stride + 2] * U_base[(b * 16 + j) * U_stride + 4];
+            const float _t35 = T_base[(b * 16 + j) * T_stride + 5] * U_base[(b * 16 + j) * U_stride + 5];
+            const float _t36 = _t35 + _t34;
+            const float _t37 = _t36 + _t33;
+            const float _t38 = _t26 * _t37;
+            const float _t39 = U_base[(b * 16 + j) * U_stride] * _t32;
+            const float _t40 = T_base[(b * 16 + j) * T_stride + 2] * U_base[(b * 16 + j) * U_stride + 1];
+            const float _t41 = T_base[(b * 16 + j) * T_stride + 5] * U_base[(b * 16 + j) * U_stride + 2];
+            const float _t42 = _t41 + _t40;
+            const float _t43 = _t42 + _t39;
+            const float _t44 = _t7 * _t43;
+            const float _t45 = _t38 - _t44;
+            const float _t46 = _t43 * _t45;
+            const float _t47 = _t7 + _t29;
+            const float _t48 = _t47 - _t46;
+            const float _t49 = _t28 * _t48;
+            const float _t50 = _t21 * _t43;
+            const float _t51 = _t15 * _t37;
+            const float _t52 = _t50 - _t51;
+            const float _t53 = _t26 * _t45;
+            const float _t54 = _t15 * _t52;
+            const float _t55 = _t37 + _t53;
+            const float _t56 = _t55 - _t54;
+            const float _t57 = _t52 * _t56;
+            const float _t58 = _t49 - _t57;
+            const float _t59 = _t58 * _t58;
+            const float _t60 = _t45 * _t56;
+            const float _t61 = _t43 * _t52;
+            const float _t62 = _t26 * _t28;
+            const float _t63 = _t21 + _t61;
+            const float _t64 = _t63 - _t62;
+            const float _t65 = _t28 * _t64;
+            const float _t66 = _t60 - _t65;
+            const float _t67 = _t66 * _t66;
+            const float _t68 = _t52 * _t64;
+            const float _t69 = _t45 * _t48;
+            const float _t70 = _t68 - _t69;
+            const float _t71 = _t70 * _t70;
+            const float _t72 = _t71 + _t59;
+            const float _t73 = _t67 + _t72;
+            const float _t74 = sqrtf(_t73);
+            const float _t75 = _t58 / _t74;
+            const float _t76 = _t66 / _t74;
+            const float _t77 = _t70 / _t74;
+            const float _t78 = _t48 * _t48;
+            const float _t79 = _t56 * _t56;
+            const float _t80 = _t64 * _t64;
+            const float _t81 = _t80 + _t78;
+            const float _t82 = _t79 + _t81;
+            const float _t83 = sqrtf(_t82);
+            const float _t84 = _t64 / _t83;
+            const float _t85 = _t48 / _t83;
+            const float _t86 = _t56 / _t83;
+            const float _t87 = U_base[(b * 16 + j) * U_stride + 6] * _t10;
+            const float _t88 = T_base[(b * 16 + j) * T_stride] * U_base[(b * 16 + j) * U_stride + 7];
+            const float _t89 = T_base[(b * 16 + j) * T_stride + 3] * U_base[(b * 16 + j) * U_stride + 8];
+            const float _t90 = T_base[(b * 16 + j) * T_stride + 6] + _t89;
+            const float _t91 = _t88 + _t90;
+            const float _t92 = _t87 + _t91;
+            const float _t93 = U_base[(b * 16 + j) * U_stride + 6] * _t2;
+            const float _t94 = T_base[(b * 16 + j) * T_stride + 1] * U_base[(b * 16 + j) * U_stride + 7];
+            const float _t95 = T_base[(b * 16 + j) * T_stride + 4] * U_base[(b * 16 + j) * U_stride + 8];
+            const float _t96 = T_base[(b * 16 + j) * T_stride + 7] + _t95;
+            const float _t97 = _t94 + _t96;
+            const float _t98 = _t93 + _t97;
+            const float _t99 = U_base[(b * 16 + j) * U_stride + 6] * _t32;
+            const float _t100 = T_base[(b * 16 + j) * T_stride + 2] * U_base[(b * 16 + j) * U_stride + 7];
+            const float _t101 = T_base[(b * 16 + j) * T_stride + 5] * U_base[(b * 16 + j) * U_stride + 8];
+            const float _t102 = T_base[(b * 16 + j) * T_stride + 8] + _t101;
+            const float _t103 = _t100 + _t102;
+            const float _t104 = _t99 + _t103;
+            out[0][j] = _t75;
+            out[1][j] = _t76;
+            out[2][j] = _t77;
+            out[3][j] = _t84;
+            out[4][j] = _t85;
+            out[5][j] = _t86;
+            out[6][j] = _t92;
+            out[7][j] = _t98;
+            out[8][j] = _t104;
+        }
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            out_base[(b * 16 + j) * out_stride] = out[0][j];
+            out_base[(b * 16 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 16 + j) * out_stride + 2] = out[2][j];
+            out_base[(b * 16 + j) * out_stride + 3] = out[3][j];
+            out_base[(b * 16 + j) * out_stride + 4] = out[4][j];
+            out_base[(b * 16 + j) * out_stride + 5] = out[5][j];
+            out_base[(b * 16 + j) * out_stride + 6] = out[6][j];
+            out_base[(b * 16 + j) * out_stride + 7] = out[7][j];
+            out_base[(b * 16 + j) * out_stride + 8] = out[8][j];
+        }
+    }
+}
+
 void spatialkernels_ht_compose_normalized_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT U_base, ptrdiff_t U_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (T_stride == 0 && n > 0) {
@@ -3047,10 +4775,8 @@ void spatialkernels_ht_compose_normalized_batch_f32(ptrdiff_t n, const float *SP
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_ht_compose_normalized_batch_f32_blocks(n, T_base, T_stride, U_base, U_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const T = T_base + i * T_stride;
         const float *const U = U_base + i * U_stride;
         float *const out = out_base + i * out_stride;
@@ -3168,6 +4894,260 @@ void spatialkernels_ht_compose_normalized_batch_f32(ptrdiff_t n, const float *SP
         out[6] = _t92;
         out[7] = _t98;
         out[8] = _t104;
+    }
+}
+
+void spatialkernels_ht_compose_normalized_soa(size_t n, const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT U, double *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const double _t0 = T[2 * n + i] * T[3 * n + i];
+        const double _t1 = T[i] * T[5 * n + i];
+        const double _t2 = _t0 - _t1;
+        const double _t3 = U[3 * n + i] * _t2;
+        const double _t4 = T[1 * n + i] * U[4 * n + i];
+        const double _t5 = T[4 * n + i] * U[5 * n + i];
+        const double _t6 = _t5 + _t4;
+        const double _t7 = _t6 + _t3;
+        const double _t8 = T[1 * n + i] * T[5 * n + i];
+        const double _t9 = T[2 * n + i] * T[4 * n + i];
+        const double _t10 = _t8 - _t9;
+        const double _t11 = U[i] * _t10;
+        const double _t12 = T[i] * U[1 * n + i];
+        const double _t13 = T[3 * n + i] * U[2 * n + i];
+        const double _t14 = _t13 + _t12;
+        const double _t15 = _t14 + _t11;
+        const double _t16 = _t7 * _t15;
+        const double _t17 = U[3 * n + i] * _t10;
+        const double _t18 = T[i] * U[4 * n + i];
+        const double _t19 = T[3 * n + i] * U[5 * n + i];
+        const double _t20 = _t19 + _t18;
+        const double _t21 = _t20 + _t17;
+        const double _t22 = U[i] * _t2;
+        const double _t23 = T[1 * n + i] * U[1 * n + i];
+        const double _t24 = T[4 * n + i] * U[2 * n + i];
+        const double _t25 = _t24 + _t23;
+        const double _t26 = _t25 + _t22;
+        const double _t27 = _t21 * _t26;
+        const double _t28 = _t16 - _t27;
+        const double _t29 = _t15 * _t28;
+        const double _t30 = T[i] * T[4 * n + i];
+        const double _t31 = T[1 * n + i] * T[3 * n + i];
+        const double _t32 = _t30 - _t31;
+        const double _t33 = U[3 * n + i] * _t32;
+        const double _t34 = T[2 * n + i] * U[4 * n + i];
+        const double _t35 = T[5 * n + i] * U[5 * n + i];
+        const double _t36 = _t35 + _t34;
+        const double _t37 = _t36 + _t33;
+        const double _t38 = _t26 * _t37;
+        const double _t39 = U[i] * _t32;
+        const double _t40 = T[2 * n + i] * U[1 * n + i];
+        const double _t41 = T[5 * n + i] * U[2 * n + i];
+        const double _t42 = _t41 + _t40;
+        const double _t43 = _t42 + _t39;
+        const double _t44 = _t7 * _t43;
+        const double _t45 = _t38 - _t44;
+        const double _t46 = _t43 * _t45;
+        const double _t47 = _t7 + _t29;
+        const double _t48 = _t47 - _t46;
+        const double _t49 = _t28 * _t48;
+        const double _t50 = _t21 * _t43;
+        const double _t51 = _t15 * _t37;
+        const double _t52 = _t50 - _t51;
+        const double _t53 = _t26 * _t45;
+        const double _t54 = _t15 * _t52;
+        const double _t55 = _t37 + _t53;
+        const double _t56 = _t55 - _t54;
+        const double _t57 = _t52 * _t56;
+        const double _t58 = _t49 - _t57;
+        const double _t59 = _t58 * _t58;
+        const double _t60 = _t45 * _t56;
+        const double _t61 = _t43 * _t52;
+        const double _t62 = _t26 * _t28;
+        const double _t63 = _t21 + _t61;
+        const double _t64 = _t63 - _t62;
+        const double _t65 = _t28 * _t64;
+        const double _t66 = _t60 - _t65;
+        const double _t67 = _t66 * _t66;
+        const double _t68 = _t52 * _t64;
+        const double _t69 = _t45 * _t48;
+        const double _t70 = _t68 - _t69;
+        const double _t71 = _t70 * _t70;
+        const double _t72 = _t71 + _t59;
+        const double _t73 = _t67 + _t72;
+        const double _t74 = sqrt(_t73);
+        const double _t75 = _t58 / _t74;
+        const double _t76 = _t66 / _t74;
+        const double _t77 = _t70 / _t74;
+        const double _t78 = _t48 * _t48;
+        const double _t79 = _t56 * _t56;
+        const double _t80 = _t64 * _t64;
+        const double _t81 = _t80 + _t78;
+        const double _t82 = _t79 + _t81;
+        const double _t83 = sqrt(_t82);
+        const double _t84 = _t64 / _t83;
+        const double _t85 = _t48 / _t83;
+        const double _t86 = _t56 / _t83;
+        const double _t87 = U[6 * n + i] * _t10;
+        const double _t88 = T[i] * U[7 * n + i];
+        const double _t89 = T[3 * n + i] * U[8 * n + i];
+        const double _t90 = T[6 * n + i] + _t89;
+        const double _t91 = _t88 + _t90;
+        const double _t92 = _t87 + _t91;
+        const double _t93 = U[6 * n + i] * _t2;
+        const double _t94 = T[1 * n + i] * U[7 * n + i];
+        const double _t95 = T[4 * n + i] * U[8 * n + i];
+        const double _t96 = T[7 * n + i] + _t95;
+        const double _t97 = _t94 + _t96;
+        const double _t98 = _t93 + _t97;
+        const double _t99 = U[6 * n + i] * _t32;
+        const double _t100 = T[2 * n + i] * U[7 * n + i];
+        const double _t101 = T[5 * n + i] * U[8 * n + i];
+        const double _t102 = T[8 * n + i] + _t101;
+        const double _t103 = _t100 + _t102;
+        const double _t104 = _t99 + _t103;
+        out[i] = _t75;
+        out[1 * n + i] = _t76;
+        out[2 * n + i] = _t77;
+        out[3 * n + i] = _t84;
+        out[4 * n + i] = _t85;
+        out[5 * n + i] = _t86;
+        out[6 * n + i] = _t92;
+        out[7 * n + i] = _t98;
+        out[8 * n + i] = _t104;
+    }
+}
+
+void spatialkernels_ht_compose_normalized_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT U, float *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const float _t0 = T[2 * n + i] * T[3 * n + i];
+        const float _t1 = T[i] * T[5 * n + i];
+        const float _t2 = _t0 - _t1;
+        const float _t3 = U[3 * n + i] * _t2;
+        const float _t4 = T[1 * n + i] * U[4 * n + i];
+        const float _t5 = T[4 * n + i] * U[5 * n + i];
+        const float _t6 = _t5 + _t4;
+        const float _t7 = _t6 + _t3;
+        const float _t8 = T[1 * n + i] * T[5 * n + i];
+        const float _t9 = T[2 * n + i] * T[4 * n + i];
+        const float _t10 = _t8 - _t9;
+        const float _t11 = U[i] * _t10;
+        const float _t12 = T[i] * U[1 * n + i];
+        const float _t13 = T[3 * n + i] * U[2 * n + i];
+        const float _t14 = _t13 + _t12;
+        const float _t15 = _t14 + _t11;
+        const float _t16 = _t7 * _t15;
+        const float _t17 = U[3 * n + i] * _t10;
+        const float _t18 = T[i] * U[4 * n + i];
+        const float _t19 = T[3 * n + i] * U[5 * n + i];
+        const float _t20 = _t19 + _t18;
+        const float _t21 = _t20 + _t17;
+        const float _t22 = U[i] * _t2;
+        const float _t23 = T[1 * n + i] * U[1 * n + i];
+        const float _t24 = T[4 * n + i] * U[2 * n + i];
+        const float _t25 = _t24 + _t23;
+        const float _t26 = _t25 + _t22;
+        const float _t27 = _t21 * _t26;
+        const float _t28 = _t16 - _t27;
+        const float _t29 = _t15 * _t28;
+        const float _t30 = T[i] * T[4 * n + i];
+        const float _t31 = T[1 * n + i] * T[3 * n + i];
+        const float _t32 = _t30 - _t31;
+        const float _t33 = U[3 * n + i] * _t32;
+        const float _t34 = T[2 * n + i] * U[4 * n + i];
+        const float _t35 = T[5 * n + i] * U[5 * n + i];
+        const float _t36 = _t35 + _t34;
+        const float _t37 = _t36 + _t33;
+        const float _t38 = _t26 * _t37;
+        const float _t39 = U[i] * _t32;
+        const float _t40 = T[2 * n + i] * U[1 * n + i];
+        const float _t41 = T[5 * n + i] * U[2 * n + i];
+        const float _t42 = _t41 + _t40;
+        const float _t43 = _t42 + _t39;
+        const float _t44 = _t7 * _t43;
+        const float _t45 = _t38 - _t44;
+        const float _t46 = _t43 * _t45;
+        const float _t47 = _t7 + _t29;
+        const float _t48 = _t47 - _t46;
+        const float _t49 = _t28 * _t48;
+        const float _t50 = _t21 * _t43;
+        const float _t51 = _t15 * _t37;
+        const float _t52 = _t50 - _t51;
+        const float _t53 = _t26 * _t45;
+        const float _t54 = _t15 * _t52;
+        const float _t55 = _t37 + _t53;
+        const float _t56 = _t55 - _t54;
+        const float _t57 = _t52 * _t56;
+        const float _t58 = _t49 - _t57;
+        const float _t59 = _t58 * _t58;
+        const float _t60 = _t45 * _t56;
+        const float _t61 = _t43 * _t52;
+        const float _t62 = _t26 * _t28;
+        const float _t63 = _t21 + _t61;
+        const float _t64 = _t63 - _t62;
+        const float _t65 = _t28 * _t64;
+        const float _t66 = _t60 - _t65;
+        const float _t67 = _t66 * _t66;
+        const float _t68 = _t52 * _t64;
+        const float _t69 = _t45 * _t48;
+        const float _t70 = _t68 - _t69;
+        const float _t71 = _t70 * _t70;
+        const float _t72 = _t71 + _t59;
+        const float _t73 = _t67 + _t72;
+        const float _t74 = sqrtf(_t73);
+        const float _t75 = _t58 / _t74;
+        const float _t76 = _t66 / _t74;
+        const float _t77 = _t70 / _t74;
+        const float _t78 = _t48 * _t48;
+        const float _t79 = _t56 * _t56;
+        const float _t80 = _t64 * _t64;
+        const float _t81 = _t80 + _t78;
+        const float _t82 = _t79 + _t81;
+        const float _t83 = sqrtf(_t82);
+        const float _t84 = _t64 / _t83;
+        const float _t85 = _t48 / _t83;
+        const float _t86 = _t56 / _t83;
+        const float _t87 = U[6 * n + i] * _t10;
+        const float _t88 = T[i] * U[7 * n + i];
+        const float _t89 = T[3 * n + i] * U[8 * n + i];
+        const float _t90 = T[6 * n + i] + _t89;
+        const float _t91 = _t88 + _t90;
+        const float _t92 = _t87 + _t91;
+        const float _t93 = U[6 * n + i] * _t2;
+        const float _t94 = T[1 * n + i] * U[7 * n + i];
+        const float _t95 = T[4 * n + i] * U[8 * n + i];
+        const float _t96 = T[7 * n + i] + _t95;
+        const float _t97 = _t94 + _t96;
+        const float _t98 = _t93 + _t97;
+        const float _t99 = U[6 * n + i] * _t32;
+        const float _t100 = T[2 * n + i] * U[7 * n + i];
+        const float _t101 = T[5 * n + i] * U[8 * n + i];
+        const float _t102 = T[8 * n + i] + _t101;
+        const float _t103 = _t100 + _t102;
+        const float _t104 = _t99 + _t103;
+        out[i] = _t75;
+        out[1 * n + i] = _t76;
+        out[2 * n + i] = _t77;
+        out[3 * n + i] = _t84;
+        out[4 * n + i] = _t85;
+        out[5 * n + i] = _t86;
+        out[6 * n + i] = _t92;
+        out[7 * n + i] = _t98;
+        out[8 * n + i] = _t104;
     }
 }
 
@@ -3360,6 +5340,119 @@ static void spatialkernels_ht_inverse_normalized_batch_T_once(ptrdiff_t n, const
     }
 }
 
+/*
+ * spatialkernels_ht_inverse_normalized_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_ht_inverse_normalized_batch_blocks(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 8;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        double out[9][8];
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            const double _t0 = T_base[(b * 8 + j) * T_stride + 2] * T_base[(b * 8 + j) * T_stride + 3];
+            const double _t1 = T_base[(b * 8 + j) * T_stride] * T_base[(b * 8 + j) * T_stride + 5];
+            const double _t2 = _t0 - _t1;
+            const double _t3 = T_base[(b * 8 + j) * T_stride + 2] * _t2;
+            const double _t4 = T_base[(b * 8 + j) * T_stride] * T_base[(b * 8 + j) * T_stride + 4];
+            const double _t5 = T_base[(b * 8 + j) * T_stride + 1] * T_base[(b * 8 + j) * T_stride + 3];
+            const double _t6 = _t4 - _t5;
+            const double _t7 = T_base[(b * 8 + j) * T_stride + 1] * _t6;
+            const double _t8 = T_base[(b * 8 + j) * T_stride + 3] + _t3;
+            const double _t9 = _t8 - _t7;
+            const double _t10 = _t2 * _t9;
+            const double _t11 = T_base[(b * 8 + j) * T_stride + 1] * T_base[(b * 8 + j) * T_stride + 5];
+            const double _t12 = T_base[(b * 8 + j) * T_stride + 2] * T_base[(b * 8 + j) * T_stride + 4];
+            const double _t13 = _t11 - _t12;
+            const double _t14 = T_base[(b * 8 + j) * T_stride] * _t6;
+            const double _t15 = T_base[(b * 8 + j) * T_stride + 2] * _t13;
+            const double _t16 = T_base[(b * 8 + j) * T_stride + 4] + _t14;
+            const double _t17 = _t16 - _t15;
+            const double _t18 = _t13 * _t17;
+            const double _t19 = _t10 - _t18;
+            const double _t20 = _t6 * _t17;
+            const double _t21 = T_base[(b * 8 + j) * T_stride + 1] * _t13;
+            const double _t22 = T_base[(b * 8 + j) * T_stride] * _t2;
+            const double _t23 = T_base[(b * 8 + j) * T_stride + 5] + _t21;
+            const double _t24 = _t23 - _t22;
+            const double _t25 = _t2 * _t24;
+            const double _t26 = _t20 - _t25;
+            const double _t27 = _t26 * _t26;
+            const double _t28 = _t13 * _t24;
+            const double _t29 = _t6 * _t9;
+            const double _t30 = _t28 - _t29;
+            const double _t31 = _t30 * _t30;
+            const double _t32 = _t19 * _t19;
+            const double _t33 = _t32 + _t27;
+            const double _t34 = _t31 + _t33;
+            const double _t35 = sqrt(_t34);
+            const double _t36 = _t19 / _t35;
+            const double _t37 = _t17 * _t17;
+            const double _t38 = _t24 * _t24;
+            const double _t39 = _t9 * _t9;
+            const double _t40 = _t39 + _t37;
+            const double _t41 = _t38 + _t40;
+            const double _t42 = sqrt(_t41);
+            const double _t43 = _t9 / _t42;
+            const double _t44 = _t43 * _t36;
+            const double _t45 = _t26 / _t35;
+            const double _t46 = _t24 / _t42;
+            const double _t47 = _t46 * _t45;
+            const double _t48 = _t44 - _t47;
+            const double _t49 = _t30 / _t35;
+            const double _t50 = _t17 / _t42;
+            const double _t51 = _t50 * _t45;
+            const double _t52 = _t43 * _t49;
+            const double _t53 = _t51 - _t52;
+            const double _t54 = T_base[(b * 8 + j) * T_stride + 7] * _t48;
+            const double _t55 = T_base[(b * 8 + j) * T_stride + 8] * _t53;
+            const double _t56 = _t46 * _t49;
+            const double _t57 = _t50 * _t36;
+            const double _t58 = _t56 - _t57;
+            const double _t59 = T_base[(b * 8 + j) * T_stride + 6] * _t58;
+            const double _t60 = _t59 + _t54;
+            const double _t61 = _t55 + _t60;
+            const double _t62 = T_base[(b * 8 + j) * T_stride + 6] * _t45;
+            const double _t63 = T_base[(b * 8 + j) * T_stride + 7] * _t49;
+            const double _t64 = T_base[(b * 8 + j) * T_stride + 8] * _t36;
+            const double _t65 = _t64 + _t62;
+            const double _t66 = _t63 + _t65;
+            const double _t67 = T_base[(b * 8 + j) * T_stride + 6] * _t43;
+            const double _t68 = T_base[(b * 8 + j) * T_stride + 7] * _t50;
+            const double _t69 = T_base[(b * 8 + j) * T_stride + 8] * _t46;
+            const double _t70 = _t69 + _t67;
+            const double _t71 = _t68 + _t70;
+            const double _t72 = -_t61;
+            const double _t73 = -_t66;
+            const double _t74 = -_t71;
+            out[0][j] = _t48;
+            out[1][j] = _t49;
+            out[2][j] = _t50;
+            out[3][j] = _t53;
+            out[4][j] = _t36;
+            out[5][j] = _t46;
+            out[6][j] = _t72;
+            out[7][j] = _t73;
+            out[8][j] = _t74;
+        }
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            out_base[(b * 8 + j) * out_stride] = out[0][j];
+            out_base[(b * 8 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 8 + j) * out_stride + 2] = out[2][j];
+            out_base[(b * 8 + j) * out_stride + 3] = out[3][j];
+            out_base[(b * 8 + j) * out_stride + 4] = out[4][j];
+            out_base[(b * 8 + j) * out_stride + 5] = out[5][j];
+            out_base[(b * 8 + j) * out_stride + 6] = out[6][j];
+            out_base[(b * 8 + j) * out_stride + 7] = out[7][j];
+            out_base[(b * 8 + j) * out_stride + 8] = out[8][j];
+        }
+    }
+}
+
 void spatialkernels_ht_inverse_normalized_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (T_stride == 0 && n > 0) {
@@ -3370,10 +5463,8 @@ void spatialkernels_ht_inverse_normalized_batch(ptrdiff_t n, const double *SPATI
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_ht_inverse_normalized_batch_blocks(n, T_base, T_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const T = T_base + i * T_stride;
         double *const out = out_base + i * out_stride;
         const double _t0 = T[2] * T[3];
@@ -3564,6 +5655,119 @@ static void spatialkernels_ht_inverse_normalized_batch_f32_T_once(ptrdiff_t n, c
     }
 }
 
+/*
+ * spatialkernels_ht_inverse_normalized_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_ht_inverse_normalized_batch_f32_blocks(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 16;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        float out[9][16];
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            const float _t0 = T_base[(b * 16 + j) * T_stride + 2] * T_base[(b * 16 + j) * T_stride + 3];
+            const float _t1 = T_base[(b * 16 + j) * T_stride] * T_base[(b * 16 + j) * T_stride + 5];
+            const float _t2 = _t0 - _t1;
+            const float _t3 = T_base[(b * 16 + j) * T_stride + 2] * _t2;
+            const float _t4 = T_base[(b * 16 + j) * T_stride] * T_base[(b * 16 + j) * T_stride + 4];
+            const float _t5 = T_base[(b * 16 + j) * T_stride + 1] * T_base[(b * 16 + j) * T_stride + 3];
+            const float _t6 = _t4 - _t5;
+            const float _t7 = T_base[(b * 16 + j) * T_stride + 1] * _t6;
+            const float _t8 = T_base[(b * 16 + j) * T_stride + 3] + _t3;
+            const float _t9 = _t8 - _t7;
+            const float _t10 = _t2 * _t9;
+            const float _t11 = T_base[(b * 16 + j) * T_stride + 1] * T_base[(b * 16 + j) * T_stride + 5];
+            const float _t12 = T_base[(b * 16 + j) * T_stride + 2] * T_base[(b * 16 + j) * T_stride + 4];
+            const float _t13 = _t11 - _t12;
+            const float _t14 = T_base[(b * 16 + j) * T_stride] * _t6;
+            const float _t15 = T_base[(b * 16 + j) * T_stride + 2] * _t13;
+            const float _t16 = T_base[(b * 16 + j) * T_stride + 4] + _t14;
+            const float _t17 = _t16 - _t15;
+            const float _t18 = _t13 * _t17;
+            const float _t19 = _t10 - _t18;
+            const float _t20 = _t6 * _t17;
+            const float _t21 = T_base[(b * 16 + j) * T_stride + 1] * _t13;
+            const float _t22 = T_base[(b * 16 + j) * T_stride] * _t2;
+            const float _t23 = T_base[(b * 16 + j) * T_stride + 5] + _t21;
+            const float _t24 = _t23 - _t22;
+            const float _t25 = _t2 * _t24;
+            const float _t26 = _t20 - _t25;
+            const float _t27 = _t26 * _t26;
+            const float _t28 = _t13 * _t24;
+            const float _t29 = _t6 * _t9;
+            const float _t30 = _t28 - _t29;
+            const float _t31 = _t30 * _t30;
+            const float _t32 = _t19 * _t19;
+            const float _t33 = _t32 + _t27;
+            const float _t34 = _t31 + _t33;
+            const float _t35 = sqrtf(_t34);
+            const float _t36 = _t19 / _t35;
+            const float _t37 = _t17 * _t17;
+            const float _t38 = _t24 * _t24;
+            const float _t39 = _t9 * _t9;
+            const float _t40 = _t39 + _t37;
+            const float _t41 = _t38 + _t40;
+            const float _t42 = sqrtf(_t41);
+            const float _t43 = _t9 / _t42;
+            const float _t44 = _t43 * _t36;
+            const float _t45 = _t26 / _t35;
+            const float _t46 = _t24 / _t42;
+            const float _t47 = _t46 * _t45;
+            const float _t48 = _t44 - _t47;
+            const float _t49 = _t30 / _t35;
+            const float _t50 = _t17 / _t42;
+            const float _t51 = _t50 * _t45;
+            const float _t52 = _t43 * _t49;
+            const float _t53 = _t51 - _t52;
+            const float _t54 = T_base[(b * 16 + j) * T_stride + 7] * _t48;
+            const float _t55 = T_base[(b * 16 + j) * T_stride + 8] * _t53;
+            const float _t56 = _t46 * _t49;
+            const float _t57 = _t50 * _t36;
+            const float _t58 = _t56 - _t57;
+            const float _t59 = T_base[(b * 16 + j) * T_stride + 6] * _t58;
+            const float _t60 = _t59 + _t54;
+            const float _t61 = _t55 + _t60;
+            const float _t62 = T_base[(b * 16 + j) * T_stride + 6] * _t45;
+            const float _t63 = T_base[(b * 16 + j) * T_stride + 7] * _t49;
+            const float _t64 = T_base[(b * 16 + j) * T_stride + 8] * _t36;
+            const float _t65 = _t64 + _t62;
+            const float _t66 = _t63 + _t65;
+            const float _t67 = T_base[(b * 16 + j) * T_stride + 6] * _t43;
+            const float _t68 = T_base[(b * 16 + j) * T_stride + 7] * _t50;
+            const float _t69 = T_base[(b * 16 + j) * T_stride + 8] * _t46;
+            const float _t70 = _t69 + _t67;
+            const float _t71 = _t68 + _t70;
+            const float _t72 = -_t61;
+            const float _t73 = -_t66;
+            const float _t74 = -_t71;
+            out[0][j] = _t48;
+            out[1][j] = _t49;
+            out[2][j] = _t50;
+            out[3][j] = _t53;
+            out[4][j] = _t36;
+            out[5][j] = _t46;
+            out[6][j] = _t72;
+            out[7][j] = _t73;
+            out[8][j] = _t74;
+        }
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            out_base[(b * 16 + j) * out_stride] = out[0][j];
+            out_base[(b * 16 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 16 + j) * out_stride + 2] = out[2][j];
+            out_base[(b * 16 + j) * out_stride + 3] = out[3][j];
+            out_base[(b * 16 + j) * out_stride + 4] = out[4][j];
+            out_base[(b * 16 + j) * out_stride + 5] = out[5][j];
+            out_base[(b * 16 + j) * out_stride + 6] = out[6][j];
+            out_base[(b * 16 + j) * out_stride + 7] = out[7][j];
+            out_base[(b * 16 + j) * out_stride + 8] = out[8][j];
+        }
+    }
+}
+
 void spatialkernels_ht_inverse_normalized_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (T_stride == 0 && n > 0) {
@@ -3574,10 +5778,8 @@ void spatialkernels_ht_inverse_normalized_batch_f32(ptrdiff_t n, const float *SP
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_ht_inverse_normalized_batch_f32_blocks(n, T_base, T_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const T = T_base + i * T_stride;
         float *const out = out_base + i * out_stride;
         const float _t0 = T[2] * T[3];
@@ -3664,6 +5866,200 @@ void spatialkernels_ht_inverse_normalized_batch_f32(ptrdiff_t n, const float *SP
         out[6] = _t72;
         out[7] = _t73;
         out[8] = _t74;
+    }
+}
+
+void spatialkernels_ht_inverse_normalized_soa(size_t n, const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const double _t0 = T[2 * n + i] * T[3 * n + i];
+        const double _t1 = T[i] * T[5 * n + i];
+        const double _t2 = _t0 - _t1;
+        const double _t3 = T[2 * n + i] * _t2;
+        const double _t4 = T[i] * T[4 * n + i];
+        const double _t5 = T[1 * n + i] * T[3 * n + i];
+        const double _t6 = _t4 - _t5;
+        const double _t7 = T[1 * n + i] * _t6;
+        const double _t8 = T[3 * n + i] + _t3;
+        const double _t9 = _t8 - _t7;
+        const double _t10 = _t2 * _t9;
+        const double _t11 = T[1 * n + i] * T[5 * n + i];
+        const double _t12 = T[2 * n + i] * T[4 * n + i];
+        const double _t13 = _t11 - _t12;
+        const double _t14 = T[i] * _t6;
+        const double _t15 = T[2 * n + i] * _t13;
+        const double _t16 = T[4 * n + i] + _t14;
+        const double _t17 = _t16 - _t15;
+        const double _t18 = _t13 * _t17;
+        const double _t19 = _t10 - _t18;
+        const double _t20 = _t6 * _t17;
+        const double _t21 = T[1 * n + i] * _t13;
+        const double _t22 = T[i] * _t2;
+        const double _t23 = T[5 * n + i] + _t21;
+        const double _t24 = _t23 - _t22;
+        const double _t25 = _t2 * _t24;
+        const double _t26 = _t20 - _t25;
+        const double _t27 = _t26 * _t26;
+        const double _t28 = _t13 * _t24;
+        const double _t29 = _t6 * _t9;
+        const double _t30 = _t28 - _t29;
+        const double _t31 = _t30 * _t30;
+        const double _t32 = _t19 * _t19;
+        const double _t33 = _t32 + _t27;
+        const double _t34 = _t31 + _t33;
+        const double _t35 = sqrt(_t34);
+        const double _t36 = _t19 / _t35;
+        const double _t37 = _t17 * _t17;
+        const double _t38 = _t24 * _t24;
+        const double _t39 = _t9 * _t9;
+        const double _t40 = _t39 + _t37;
+        const double _t41 = _t38 + _t40;
+        const double _t42 = sqrt(_t41);
+        const double _t43 = _t9 / _t42;
+        const double _t44 = _t43 * _t36;
+        const double _t45 = _t26 / _t35;
+        const double _t46 = _t24 / _t42;
+        const double _t47 = _t46 * _t45;
+        const double _t48 = _t44 - _t47;
+        const double _t49 = _t30 / _t35;
+        const double _t50 = _t17 / _t42;
+        const double _t51 = _t50 * _t45;
+        const double _t52 = _t43 * _t49;
+        const double _t53 = _t51 - _t52;
+        const double _t54 = T[7 * n + i] * _t48;
+        const double _t55 = T[8 * n + i] * _t53;
+        const double _t56 = _t46 * _t49;
+        const double _t57 = _t50 * _t36;
+        const double _t58 = _t56 - _t57;
+        const double _t59 = T[6 * n + i] * _t58;
+        const double _t60 = _t59 + _t54;
+        const double _t61 = _t55 + _t60;
+        const double _t62 = T[6 * n + i] * _t45;
+        const double _t63 = T[7 * n + i] * _t49;
+        const double _t64 = T[8 * n + i] * _t36;
+        const double _t65 = _t64 + _t62;
+        const double _t66 = _t63 + _t65;
+        const double _t67 = T[6 * n + i] * _t43;
+        const double _t68 = T[7 * n + i] * _t50;
+        const double _t69 = T[8 * n + i] * _t46;
+        const double _t70 = _t69 + _t67;
+        const double _t71 = _t68 + _t70;
+        const double _t72 = -_t61;
+        const double _t73 = -_t66;
+        const double _t74 = -_t71;
+        out[i] = _t48;
+        out[1 * n + i] = _t49;
+        out[2 * n + i] = _t50;
+        out[3 * n + i] = _t53;
+        out[4 * n + i] = _t36;
+        out[5 * n + i] = _t46;
+        out[6 * n + i] = _t72;
+        out[7 * n + i] = _t73;
+        out[8 * n + i] = _t74;
+    }
+}
+
+void spatialkernels_ht_inverse_normalized_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const float _t0 = T[2 * n + i] * T[3 * n + i];
+        const float _t1 = T[i] * T[5 * n + i];
+        const float _t2 = _t0 - _t1;
+        const float _t3 = T[2 * n + i] * _t2;
+        const float _t4 = T[i] * T[4 * n + i];
+        const float _t5 = T[1 * n + i] * T[3 * n + i];
+        const float _t6 = _t4 - _t5;
+        const float _t7 = T[1 * n + i] * _t6;
+        const float _t8 = T[3 * n + i] + _t3;
+        const float _t9 = _t8 - _t7;
+        const float _t10 = _t2 * _t9;
+        const float _t11 = T[1 * n + i] * T[5 * n + i];
+        const float _t12 = T[2 * n + i] * T[4 * n + i];
+        const float _t13 = _t11 - _t12;
+        const float _t14 = T[i] * _t6;
+        const float _t15 = T[2 * n + i] * _t13;
+        const float _t16 = T[4 * n + i] + _t14;
+        const float _t17 = _t16 - _t15;
+        const float _t18 = _t13 * _t17;
+        const float _t19 = _t10 - _t18;
+        const float _t20 = _t6 * _t17;
+        const float _t21 = T[1 * n + i] * _t13;
+        const float _t22 = T[i] * _t2;
+        const float _t23 = T[5 * n + i] + _t21;
+        const float _t24 = _t23 - _t22;
+        const float _t25 = _t2 * _t24;
+        const float _t26 = _t20 - _t25;
+        const float _t27 = _t26 * _t26;
+        const float _t28 = _t13 * _t24;
+        const float _t29 = _t6 * _t9;
+        const float _t30 = _t28 - _t29;
+        const float _t31 = _t30 * _t30;
+        const float _t32 = _t19 * _t19;
+        const float _t33 = _t32 + _t27;
+        const float _t34 = _t31 + _t33;
+        const float _t35 = sqrtf(_t34);
+        const float _t36 = _t19 / _t35;
+        const float _t37 = _t17 * _t17;
+        const float _t38 = _t24 * _t24;
+        const float _t39 = _t9 * _t9;
+        const float _t40 = _t39 + _t37;
+        const float _t41 = _t38 + _t40;
+        const float _t42 = sqrtf(_t41);
+        const float _t43 = _t9 / _t42;
+        const float _t44 = _t43 * _t36;
+        const float _t45 = _t26 / _t35;
+        const float _t46 = _t24 / _t42;
+        const float _t47 = _t46 * _t45;
+        const float _t48 = _t44 - _t47;
+        const float _t49 = _t30 / _t35;
+        const float _t50 = _t17 / _t42;
+        const float _t51 = _t50 * _t45;
+        const float _t52 = _t43 * _t49;
+        const float _t53 = _t51 - _t52;
+        const float _t54 = T[7 * n + i] * _t48;
+        const float _t55 = T[8 * n + i] * _t53;
+        const float _t56 = _t46 * _t49;
+        const float _t57 = _t50 * _t36;
+        const float _t58 = _t56 - _t57;
+        const float _t59 = T[6 * n + i] * _t58;
+        const float _t60 = _t59 + _t54;
+        const float _t61 = _t55 + _t60;
+        const float _t62 = T[6 * n + i] * _t45;
+        const float _t63 = T[7 * n + i] * _t49;
+        const float _t64 = T[8 * n + i] * _t36;
+        const float _t65 = _t64 + _t62;
+        const float _t66 = _t63 + _t65;
+        const float _t67 = T[6 * n + i] * _t43;
+        const float _t68 = T[7 * n + i] * _t50;
+        const float _t69 = T[8 * n + i] * _t46;
+        const float _t70 = _t69 + _t67;
+        const float _t71 = _t68 + _t70;
+        const float _t72 = -_t61;
+        const float _t73 = -_t66;
+        const float _t74 = -_t71;
+        out[i] = _t48;
+        out[1 * n + i] = _t49;
+        out[2 * n + i] = _t50;
+        out[3 * n + i] = _t53;
+        out[4 * n + i] = _t36;
+        out[5 * n + i] = _t46;
+        out[6 * n + i] = _t72;
+        out[7 * n + i] = _t73;
+        out[8 * n + i] = _t74;
     }
 }
 
@@ -3824,6 +6220,68 @@ static void spatialkernels_quat_rotate_batch_v_once(ptrdiff_t n, const double *S
     }
 }
 
+/*
+ * spatialkernels_quat_rotate_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_quat_rotate_batch_blocks(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, const double *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 8;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        double out[3][8];
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            const double _t0 = q_base[(b * 8 + j) * q_stride + 3] * v_base[(b * 8 + j) * v_stride + 1];
+            const double _t1 = q_base[(b * 8 + j) * q_stride + 2] * v_base[(b * 8 + j) * v_stride + 2];
+            const double _t2 = _t1 - _t0;
+            const double _t3 = q_base[(b * 8 + j) * q_stride] * _t2;
+            const double _t4 = q_base[(b * 8 + j) * q_stride + 2] * v_base[(b * 8 + j) * v_stride];
+            const double _t5 = q_base[(b * 8 + j) * q_stride + 1] * v_base[(b * 8 + j) * v_stride + 1];
+            const double _t6 = _t5 - _t4;
+            const double _t7 = q_base[(b * 8 + j) * q_stride + 2] * _t6;
+            const double _t8 = q_base[(b * 8 + j) * q_stride + 1] * v_base[(b * 8 + j) * v_stride + 2];
+            const double _t9 = q_base[(b * 8 + j) * q_stride + 3] * v_base[(b * 8 + j) * v_stride];
+            const double _t10 = _t9 - _t8;
+            const double _t11 = q_base[(b * 8 + j) * q_stride + 3] * _t10;
+            const double _t12 = 2.0 * _t3;
+            const double _t13 = 2.0 * _t7;
+            const double _t14 = 2.0 * _t11;
+            const double _t15 = v_base[(b * 8 + j) * v_stride] + _t12;
+            const double _t16 = _t13 - _t14;
+            const double _t17 = _t15 + _t16;
+            const double _t18 = q_base[(b * 8 + j) * q_stride + 3] * _t2;
+            const double _t19 = q_base[(b * 8 + j) * q_stride] * _t10;
+            const double _t20 = q_base[(b * 8 + j) * q_stride + 1] * _t6;
+            const double _t21 = 2.0 * _t18;
+            const double _t22 = 2.0 * _t19;
+            const double _t23 = 2.0 * _t20;
+            const double _t24 = v_base[(b * 8 + j) * v_stride + 1] + _t21;
+            const double _t25 = _t22 - _t23;
+            const double _t26 = _t24 + _t25;
+            const double _t27 = q_base[(b * 8 + j) * q_stride] * _t6;
+            const double _t28 = q_base[(b * 8 + j) * q_stride + 1] * _t10;
+            const double _t29 = q_base[(b * 8 + j) * q_stride + 2] * _t2;
+            const double _t30 = 2.0 * _t27;
+            const double _t31 = 2.0 * _t28;
+            const double _t32 = 2.0 * _t29;
+            const double _t33 = v_base[(b * 8 + j) * v_stride + 2] + _t30;
+            const double _t34 = _t31 - _t32;
+            const double _t35 = _t33 + _t34;
+            out[0][j] = _t17;
+            out[1][j] = _t26;
+            out[2][j] = _t35;
+        }
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            out_base[(b * 8 + j) * out_stride] = out[0][j];
+            out_base[(b * 8 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 8 + j) * out_stride + 2] = out[2][j];
+        }
+    }
+}
+
 void spatialkernels_quat_rotate_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, const double *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (q_stride == 0 && n > 0) {
@@ -3842,10 +6300,8 @@ void spatialkernels_quat_rotate_batch(ptrdiff_t n, const double *SPATIALKERNELS_
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_quat_rotate_batch_blocks(n, q_base, q_stride, v_base, v_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const q = q_base + i * q_stride;
         const double *const v = v_base + i * v_stride;
         double *const out = out_base + i * out_stride;
@@ -4005,6 +6461,68 @@ static void spatialkernels_quat_rotate_batch_f32_v_once(ptrdiff_t n, const float
     }
 }
 
+/*
+ * spatialkernels_quat_rotate_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_quat_rotate_batch_f32_blocks(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, const float *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 16;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        float out[3][16];
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            const float _t0 = q_base[(b * 16 + j) * q_stride + 3] * v_base[(b * 16 + j) * v_stride + 1];
+            const float _t1 = q_base[(b * 16 + j) * q_stride + 2] * v_base[(b * 16 + j) * v_stride + 2];
+            const float _t2 = _t1 - _t0;
+            const float _t3 = q_base[(b * 16 + j) * q_stride] * _t2;
+            const float _t4 = q_base[(b * 16 + j) * q_stride + 2] * v_base[(b * 16 + j) * v_stride];
+            const float _t5 = q_base[(b * 16 + j) * q_stride + 1] * v_base[(b * 16 + j) * v_stride + 1];
+            const float _t6 = _t5 - _t4;
+            const float _t7 = q_base[(b * 16 + j) * q_stride + 2] * _t6;
+            const float _t8 = q_base[(b * 16 + j) * q_stride + 1] * v_base[(b * 16 + j) * v_stride + 2];
+            const float _t9 = q_base[(b * 16 + j) * q_stride + 3] * v_base[(b * 16 + j) * v_stride];
+            const float _t10 = _t9 - _t8;
+            const float _t11 = q_base[(b * 16 + j) * q_stride + 3] * _t10;
+            const float _t12 = 2.0f * _t3;
+            const float _t13 = 2.0f * _t7;
+            const float _t14 = 2.0f * _t11;
+            const float _t15 = v_base[(b * 16 + j) * v_stride] + _t12;
+            const float _t16 = _t13 - _t14;
+            const float _t17 = _t15 + _t16;
+            const float _t18 = q_base[(b * 16 + j) * q_stride + 3] * _t2;
+            const float _t19 = q_base[(b * 16 + j) * q_stride] * _t10;
+            const float _t20 = q_base[(b * 16 + j) * q_stride + 1] * _t6;
+            const float _t21 = 2.0f * _t18;
+            const float _t22 = 2.0f * _t19;
+            const float _t23 = 2.0f * _t20;
+            const float _t24 = v_base[(b * 16 + j) * v_stride + 1] + _t21;
+            const float _t25 = _t22 - _t23;
+            const float _t26 = _t24 + _t25;
+            const float _t27 = q_base[(b * 16 + j) * q_stride] * _t6;
+            const float _t28 = q_base[(b * 16 + j) * q_stride + 1] * _t10;
+            const float _t29 = q_base[(b * 16 + j) * q_stride + 2] * _t2;
+            const float _t30 = 2.0f * _t27;
+            const float _t31 = 2.0f * _t28;
+            const float _t32 = 2.0f * _t29;
+            const float _t33 = v_base[(b * 16 + j) * v_stride + 2] + _t30;
+            const float _t34 = _t31 - _t32;
+            const float _t35 = _t33 + _t34;
+            out[0][j] = _t17;
+            out[1][j] = _t26;
+            out[2][j] = _t35;
+        }
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            out_base[(b * 16 + j) * out_stride] = out[0][j];
+            out_base[(b * 16 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 16 + j) * out_stride + 2] = out[2][j];
+        }
+    }
+}
+
 void spatialkernels_quat_rotate_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, const float *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (q_stride == 0 && n > 0) {
@@ -4023,10 +6541,8 @@ void spatialkernels_quat_rotate_batch_f32(ptrdiff_t n, const float *SPATIALKERNE
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_quat_rotate_batch_f32_blocks(n, q_base, q_stride, v_base, v_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const q = q_base + i * q_stride;
         const float *const v = v_base + i * v_stride;
         float *const out = out_base + i * out_stride;
@@ -4069,6 +6585,110 @@ void spatialkernels_quat_rotate_batch_f32(ptrdiff_t n, const float *SPATIALKERNE
         out[0] = _t17;
         out[1] = _t26;
         out[2] = _t35;
+    }
+}
+
+void spatialkernels_quat_rotate_soa(size_t n, const double *SPATIALKERNELS_RESTRICT q, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const double _t0 = q[3 * n + i] * v[1 * n + i];
+        const double _t1 = q[2 * n + i] * v[2 * n + i];
+        const double _t2 = _t1 - _t0;
+        const double _t3 = q[i] * _t2;
+        const double _t4 = q[2 * n + i] * v[i];
+        const double _t5 = q[1 * n + i] * v[1 * n + i];
+        const double _t6 = _t5 - _t4;
+        const double _t7 = q[2 * n + i] * _t6;
+        const double _t8 = q[1 * n + i] * v[2 * n + i];
+        const double _t9 = q[3 * n + i] * v[i];
+        const double _t10 = _t9 - _t8;
+        const double _t11 = q[3 * n + i] * _t10;
+        const double _t12 = 2.0 * _t3;
+        const double _t13 = 2.0 * _t7;
+        const double _t14 = 2.0 * _t11;
+        const double _t15 = v[i] + _t12;
+        const double _t16 = _t13 - _t14;
+        const double _t17 = _t15 + _t16;
+        const double _t18 = q[3 * n + i] * _t2;
+        const double _t19 = q[i] * _t10;
+        const double _t20 = q[1 * n + i] * _t6;
+        const double _t21 = 2.0 * _t18;
+        const double _t22 = 2.0 * _t19;
+        const double _t23 = 2.0 * _t20;
+        const double _t24 = v[1 * n + i] + _t21;
+        const double _t25 = _t22 - _t23;
+        const double _t26 = _t24 + _t25;
+        const double _t27 = q[i] * _t6;
+        const double _t28 = q[1 * n + i] * _t10;
+        const double _t29 = q[2 * n + i] * _t2;
+        const double _t30 = 2.0 * _t27;
+        const double _t31 = 2.0 * _t28;
+        const double _t32 = 2.0 * _t29;
+        const double _t33 = v[2 * n + i] + _t30;
+        const double _t34 = _t31 - _t32;
+        const double _t35 = _t33 + _t34;
+        out[i] = _t17;
+        out[1 * n + i] = _t26;
+        out[2 * n + i] = _t35;
+    }
+}
+
+void spatialkernels_quat_rotate_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT q, const float *SPATIALKERNELS_RESTRICT v, float *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const float _t0 = q[3 * n + i] * v[1 * n + i];
+        const float _t1 = q[2 * n + i] * v[2 * n + i];
+        const float _t2 = _t1 - _t0;
+        const float _t3 = q[i] * _t2;
+        const float _t4 = q[2 * n + i] * v[i];
+        const float _t5 = q[1 * n + i] * v[1 * n + i];
+        const float _t6 = _t5 - _t4;
+        const float _t7 = q[2 * n + i] * _t6;
+        const float _t8 = q[1 * n + i] * v[2 * n + i];
+        const float _t9 = q[3 * n + i] * v[i];
+        const float _t10 = _t9 - _t8;
+        const float _t11 = q[3 * n + i] * _t10;
+        const float _t12 = 2.0f * _t3;
+        const float _t13 = 2.0f * _t7;
+        const float _t14 = 2.0f * _t11;
+        const float _t15 = v[i] + _t12;
+        const float _t16 = _t13 - _t14;
+        const float _t17 = _t15 + _t16;
+        const float _t18 = q[3 * n + i] * _t2;
+        const float _t19 = q[i] * _t10;
+        const float _t20 = q[1 * n + i] * _t6;
+        const float _t21 = 2.0f * _t18;
+        const float _t22 = 2.0f * _t19;
+        const float _t23 = 2.0f * _t20;
+        const float _t24 = v[1 * n + i] + _t21;
+        const float _t25 = _t22 - _t23;
+        const float _t26 = _t24 + _t25;
+        const float _t27 = q[i] * _t6;
+        const float _t28 = q[1 * n + i] * _t10;
+        const float _t29 = q[2 * n + i] * _t2;
+        const float _t30 = 2.0f * _t27;
+        const float _t31 = 2.0f * _t28;
+        const float _t32 = 2.0f * _t29;
+        const float _t33 = v[2 * n + i] + _t30;
+        const float _t34 = _t31 - _t32;
+        const float _t35 = _t33 + _t34;
+        out[i] = _t17;
+        out[1 * n + i] = _t26;
+        out[2 * n + i] = _t35;
     }
 }
 
@@ -4208,6 +6828,62 @@ static void spatialkernels_quat_mul_batch_r_once(ptrdiff_t n, const double *SPAT
     }
 }
 
+/*
+ * spatialkernels_quat_mul_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_quat_mul_batch_blocks(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, const double *SPATIALKERNELS_RESTRICT r_base, ptrdiff_t r_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 8;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        double out[4][8];
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            const double _t0 = q_base[(b * 8 + j) * q_stride] * r_base[(b * 8 + j) * r_stride];
+            const double _t1 = q_base[(b * 8 + j) * q_stride + 1] * r_base[(b * 8 + j) * r_stride + 1];
+            const double _t2 = q_base[(b * 8 + j) * q_stride + 2] * r_base[(b * 8 + j) * r_stride + 2];
+            const double _t3 = q_base[(b * 8 + j) * q_stride + 3] * r_base[(b * 8 + j) * r_stride + 3];
+            const double _t4 = _t0 - _t1;
+            const double _t5 = _t2 + _t3;
+            const double _t6 = _t4 - _t5;
+            const double _t7 = q_base[(b * 8 + j) * q_stride] * r_base[(b * 8 + j) * r_stride + 1];
+            const double _t8 = q_base[(b * 8 + j) * q_stride + 1] * r_base[(b * 8 + j) * r_stride];
+            const double _t9 = q_base[(b * 8 + j) * q_stride + 2] * r_base[(b * 8 + j) * r_stride + 3];
+            const double _t10 = q_base[(b * 8 + j) * q_stride + 3] * r_base[(b * 8 + j) * r_stride + 2];
+            const double _t11 = _t9 + _t7;
+            const double _t12 = _t8 - _t10;
+            const double _t13 = _t11 + _t12;
+            const double _t14 = q_base[(b * 8 + j) * q_stride] * r_base[(b * 8 + j) * r_stride + 2];
+            const double _t15 = q_base[(b * 8 + j) * q_stride + 2] * r_base[(b * 8 + j) * r_stride];
+            const double _t16 = q_base[(b * 8 + j) * q_stride + 3] * r_base[(b * 8 + j) * r_stride + 1];
+            const double _t17 = q_base[(b * 8 + j) * q_stride + 1] * r_base[(b * 8 + j) * r_stride + 3];
+            const double _t18 = _t16 + _t14;
+            const double _t19 = _t15 - _t17;
+            const double _t20 = _t18 + _t19;
+            const double _t21 = q_base[(b * 8 + j) * q_stride] * r_base[(b * 8 + j) * r_stride + 3];
+            const double _t22 = q_base[(b * 8 + j) * q_stride + 1] * r_base[(b * 8 + j) * r_stride + 2];
+            const double _t23 = q_base[(b * 8 + j) * q_stride + 3] * r_base[(b * 8 + j) * r_stride];
+            const double _t24 = q_base[(b * 8 + j) * q_stride + 2] * r_base[(b * 8 + j) * r_stride + 1];
+            const double _t25 = _t23 + _t21;
+            const double _t26 = _t22 - _t24;
+            const double _t27 = _t25 + _t26;
+            out[0][j] = _t6;
+            out[1][j] = _t13;
+            out[2][j] = _t20;
+            out[3][j] = _t27;
+        }
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            out_base[(b * 8 + j) * out_stride] = out[0][j];
+            out_base[(b * 8 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 8 + j) * out_stride + 2] = out[2][j];
+            out_base[(b * 8 + j) * out_stride + 3] = out[3][j];
+        }
+    }
+}
+
 void spatialkernels_quat_mul_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, const double *SPATIALKERNELS_RESTRICT r_base, ptrdiff_t r_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (q_stride == 0 && n > 0) {
@@ -4226,10 +6902,8 @@ void spatialkernels_quat_mul_batch(ptrdiff_t n, const double *SPATIALKERNELS_RES
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_quat_mul_batch_blocks(n, q_base, q_stride, r_base, r_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const q = q_base + i * q_stride;
         const double *const r = r_base + i * r_stride;
         double *const out = out_base + i * out_stride;
@@ -4368,6 +7042,62 @@ static void spatialkernels_quat_mul_batch_f32_r_once(ptrdiff_t n, const float *S
     }
 }
 
+/*
+ * spatialkernels_quat_mul_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_quat_mul_batch_f32_blocks(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, const float *SPATIALKERNELS_RESTRICT r_base, ptrdiff_t r_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 16;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        float out[4][16];
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            const float _t0 = q_base[(b * 16 + j) * q_stride] * r_base[(b * 16 + j) * r_stride];
+            const float _t1 = q_base[(b * 16 + j) * q_stride + 1] * r_base[(b * 16 + j) * r_stride + 1];
+            const float _t2 = q_base[(b * 16 + j) * q_stride + 2] * r_base[(b * 16 + j) * r_stride + 2];
+            const float _t3 = q_base[(b * 16 + j) * q_stride + 3] * r_base[(b * 16 + j) * r_stride + 3];
+            const float _t4 = _t0 - _t1;
+            const float _t5 = _t2 + _t3;
+            const float _t6 = _t4 - _t5;
+            const float _t7 = q_base[(b * 16 + j) * q_stride] * r_base[(b * 16 + j) * r_stride + 1];
+            const float _t8 = q_base[(b * 16 + j) * q_stride + 1] * r_base[(b * 16 + j) * r_stride];
+            const float _t9 = q_base[(b * 16 + j) * q_stride + 2] * r_base[(b * 16 + j) * r_stride + 3];
+            const float _t10 = q_base[(b * 16 + j) * q_stride + 3] * r_base[(b * 16 + j) * r_stride + 2];
+            const float _t11 = _t9 + _t7;
+            const float _t12 = _t8 - _t10;
+            const float _t13 = _t11 + _t12;
+            const float _t14 = q_base[(b * 16 + j) * q_stride] * r_base[(b * 16 + j) * r_stride + 2];
+            const float _t15 = q_base[(b * 16 + j) * q_stride + 2] * r_base[(b * 16 + j) * r_stride];
+            const float _t16 = q_base[(b * 16 + j) * q_stride + 3] * r_base[(b * 16 + j) * r_stride + 1];
+            const float _t17 = q_base[(b * 16 + j) * q_stride + 1] * r_base[(b * 16 + j) * r_stride + 3];
+            const float _t18 = _t16 + _t14;
+            const float _t19 = _t15 - _t17;
+            const float _t20 = _t18 + _t19;
+            const float _t21 = q_base[(b * 16 + j) * q_stride] * r_base[(b * 16 + j) * r_stride + 3];
+            const float _t22 = q_base[(b * 16 + j) * q_stride + 1] * r_base[(b * 16 + j) * r_stride + 2];
+            const float _t23 = q_base[(b * 16 + j) * q_stride + 3] * r_base[(b * 16 + j) * r_stride];
+            const float _t24 = q_base[(b * 16 + j) * q_stride + 2] * r_base[(b * 16 + j) * r_stride + 1];
+            const float _t25 = _t23 + _t21;
+            const float _t26 = _t22 - _t24;
+            const float _t27 = _t25 + _t26;
+            out[0][j] = _t6;
+            out[1][j] = _t13;
+            out[2][j] = _t20;
+            out[3][j] = _t27;
+        }
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            out_base[(b * 16 + j) * out_stride] = out[0][j];
+            out_base[(b * 16 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 16 + j) * out_stride + 2] = out[2][j];
+            out_base[(b * 16 + j) * out_stride + 3] = out[3][j];
+        }
+    }
+}
+
 void spatialkernels_quat_mul_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, const float *SPATIALKERNELS_RESTRICT r_base, ptrdiff_t r_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (q_stride == 0 && n > 0) {
@@ -4386,10 +7116,8 @@ void spatialkernels_quat_mul_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_quat_mul_batch_f32_blocks(n, q_base, q_stride, r_base, r_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const q = q_base + i * q_stride;
         const float *const r = r_base + i * r_stride;
         float *const out = out_base + i * out_stride;
@@ -4425,6 +7153,96 @@ void spatialkernels_quat_mul_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_
         out[1] = _t13;
         out[2] = _t20;
         out[3] = _t27;
+    }
+}
+
+void spatialkernels_quat_mul_soa(size_t n, const double *SPATIALKERNELS_RESTRICT q, const double *SPATIALKERNELS_RESTRICT r, double *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const double _t0 = q[i] * r[i];
+        const double _t1 = q[1 * n + i] * r[1 * n + i];
+        const double _t2 = q[2 * n + i] * r[2 * n + i];
+        const double _t3 = q[3 * n + i] * r[3 * n + i];
+        const double _t4 = _t0 - _t1;
+        const double _t5 = _t2 + _t3;
+        const double _t6 = _t4 - _t5;
+        const double _t7 = q[i] * r[1 * n + i];
+        const double _t8 = q[1 * n + i] * r[i];
+        const double _t9 = q[2 * n + i] * r[3 * n + i];
+        const double _t10 = q[3 * n + i] * r[2 * n + i];
+        const double _t11 = _t9 + _t7;
+        const double _t12 = _t8 - _t10;
+        const double _t13 = _t11 + _t12;
+        const double _t14 = q[i] * r[2 * n + i];
+        const double _t15 = q[2 * n + i] * r[i];
+        const double _t16 = q[3 * n + i] * r[1 * n + i];
+        const double _t17 = q[1 * n + i] * r[3 * n + i];
+        const double _t18 = _t16 + _t14;
+        const double _t19 = _t15 - _t17;
+        const double _t20 = _t18 + _t19;
+        const double _t21 = q[i] * r[3 * n + i];
+        const double _t22 = q[1 * n + i] * r[2 * n + i];
+        const double _t23 = q[3 * n + i] * r[i];
+        const double _t24 = q[2 * n + i] * r[1 * n + i];
+        const double _t25 = _t23 + _t21;
+        const double _t26 = _t22 - _t24;
+        const double _t27 = _t25 + _t26;
+        out[i] = _t6;
+        out[1 * n + i] = _t13;
+        out[2 * n + i] = _t20;
+        out[3 * n + i] = _t27;
+    }
+}
+
+void spatialkernels_quat_mul_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT q, const float *SPATIALKERNELS_RESTRICT r, float *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const float _t0 = q[i] * r[i];
+        const float _t1 = q[1 * n + i] * r[1 * n + i];
+        const float _t2 = q[2 * n + i] * r[2 * n + i];
+        const float _t3 = q[3 * n + i] * r[3 * n + i];
+        const float _t4 = _t0 - _t1;
+        const float _t5 = _t2 + _t3;
+        const float _t6 = _t4 - _t5;
+        const float _t7 = q[i] * r[1 * n + i];
+        const float _t8 = q[1 * n + i] * r[i];
+        const float _t9 = q[2 * n + i] * r[3 * n + i];
+        const float _t10 = q[3 * n + i] * r[2 * n + i];
+        const float _t11 = _t9 + _t7;
+        const float _t12 = _t8 - _t10;
+        const float _t13 = _t11 + _t12;
+        const float _t14 = q[i] * r[2 * n + i];
+        const float _t15 = q[2 * n + i] * r[i];
+        const float _t16 = q[3 * n + i] * r[1 * n + i];
+        const float _t17 = q[1 * n + i] * r[3 * n + i];
+        const float _t18 = _t16 + _t14;
+        const float _t19 = _t15 - _t17;
+        const float _t20 = _t18 + _t19;
+        const float _t21 = q[i] * r[3 * n + i];
+        const float _t22 = q[1 * n + i] * r[2 * n + i];
+        const float _t23 = q[3 * n + i] * r[i];
+        const float _t24 = q[2 * n + i] * r[1 * n + i];
+        const float _t25 = _t23 + _t21;
+        const float _t26 = _t22 - _t24;
+        const float _t27 = _t25 + _t26;
+        out[i] = _t6;
+        out[1 * n + i] = _t13;
+        out[2 * n + i] = _t20;
+        out[3 * n + i] = _t27;
     }
 }
 
@@ -4481,6 +7299,46 @@ static void spatialkernels_quat_normalize_batch_q_once(ptrdiff_t n, const double
     }
 }
 
+/*
+ * spatialkernels_quat_normalize_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_quat_normalize_batch_blocks(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 8;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        double out[4][8];
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            const double _t0 = q_base[(b * 8 + j) * q_stride] * q_base[(b * 8 + j) * q_stride];
+            const double _t1 = q_base[(b * 8 + j) * q_stride + 1] * q_base[(b * 8 + j) * q_stride + 1];
+            const double _t2 = q_base[(b * 8 + j) * q_stride + 2] * q_base[(b * 8 + j) * q_stride + 2];
+            const double _t3 = q_base[(b * 8 + j) * q_stride + 3] * q_base[(b * 8 + j) * q_stride + 3];
+            const double _t4 = _t3 + _t2;
+            const double _t5 = _t0 + _t1;
+            const double _t6 = _t4 + _t5;
+            const double _t7 = sqrt(_t6);
+            const double _t8 = q_base[(b * 8 + j) * q_stride] / _t7;
+            const double _t9 = q_base[(b * 8 + j) * q_stride + 1] / _t7;
+            const double _t10 = q_base[(b * 8 + j) * q_stride + 2] / _t7;
+            const double _t11 = q_base[(b * 8 + j) * q_stride + 3] / _t7;
+            out[0][j] = _t8;
+            out[1][j] = _t9;
+            out[2][j] = _t10;
+            out[3][j] = _t11;
+        }
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            out_base[(b * 8 + j) * out_stride] = out[0][j];
+            out_base[(b * 8 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 8 + j) * out_stride + 2] = out[2][j];
+            out_base[(b * 8 + j) * out_stride + 3] = out[3][j];
+        }
+    }
+}
+
 void spatialkernels_quat_normalize_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (q_stride == 0 && n > 0) {
@@ -4491,10 +7349,8 @@ void spatialkernels_quat_normalize_batch(ptrdiff_t n, const double *SPATIALKERNE
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_quat_normalize_batch_blocks(n, q_base, q_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const q = q_base + i * q_stride;
         double *const out = out_base + i * out_stride;
         const double _t0 = q[0] * q[0];
@@ -4549,6 +7405,46 @@ static void spatialkernels_quat_normalize_batch_f32_q_once(ptrdiff_t n, const fl
     }
 }
 
+/*
+ * spatialkernels_quat_normalize_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_quat_normalize_batch_f32_blocks(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 16;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        float out[4][16];
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            const float _t0 = q_base[(b * 16 + j) * q_stride] * q_base[(b * 16 + j) * q_stride];
+            const float _t1 = q_base[(b * 16 + j) * q_stride + 1] * q_base[(b * 16 + j) * q_stride + 1];
+            const float _t2 = q_base[(b * 16 + j) * q_stride + 2] * q_base[(b * 16 + j) * q_stride + 2];
+            const float _t3 = q_base[(b * 16 + j) * q_stride + 3] * q_base[(b * 16 + j) * q_stride + 3];
+            const float _t4 = _t3 + _t2;
+            const float _t5 = _t0 + _t1;
+            const float _t6 = _t4 + _t5;
+            const float _t7 = sqrtf(_t6);
+            const float _t8 = q_base[(b * 16 + j) * q_stride] / _t7;
+            const float _t9 = q_base[(b * 16 + j) * q_stride + 1] / _t7;
+            const float _t10 = q_base[(b * 16 + j) * q_stride + 2] / _t7;
+            const float _t11 = q_base[(b * 16 + j) * q_stride + 3] / _t7;
+            out[0][j] = _t8;
+            out[1][j] = _t9;
+            out[2][j] = _t10;
+            out[3][j] = _t11;
+        }
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            out_base[(b * 16 + j) * out_stride] = out[0][j];
+            out_base[(b * 16 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 16 + j) * out_stride + 2] = out[2][j];
+            out_base[(b * 16 + j) * out_stride + 3] = out[3][j];
+        }
+    }
+}
+
 void spatialkernels_quat_normalize_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (q_stride == 0 && n > 0) {
@@ -4559,10 +7455,8 @@ void spatialkernels_quat_normalize_batch_f32(ptrdiff_t n, const float *SPATIALKE
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_quat_normalize_batch_f32_blocks(n, q_base, q_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const q = q_base + i * q_stride;
         float *const out = out_base + i * out_stride;
         const float _t0 = q[0] * q[0];
@@ -4581,6 +7475,64 @@ void spatialkernels_quat_normalize_batch_f32(ptrdiff_t n, const float *SPATIALKE
         out[1] = _t9;
         out[2] = _t10;
         out[3] = _t11;
+    }
+}
+
+void spatialkernels_quat_normalize_soa(size_t n, const double *SPATIALKERNELS_RESTRICT q, double *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const double _t0 = q[i] * q[i];
+        const double _t1 = q[1 * n + i] * q[1 * n + i];
+        const double _t2 = q[2 * n + i] * q[2 * n + i];
+        const double _t3 = q[3 * n + i] * q[3 * n + i];
+        const double _t4 = _t3 + _t2;
+        const double _t5 = _t0 + _t1;
+        const double _t6 = _t4 + _t5;
+        const double _t7 = sqrt(_t6);
+        const double _t8 = q[i] / _t7;
+        const double _t9 = q[1 * n + i] / _t7;
+        const double _t10 = q[2 * n + i] / _t7;
+        const double _t11 = q[3 * n + i] / _t7;
+        out[i] = _t8;
+        out[1 * n + i] = _t9;
+        out[2 * n + i] = _t10;
+        out[3 * n + i] = _t11;
+    }
+}
+
+void spatialkernels_quat_normalize_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT q, float *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const float _t0 = q[i] * q[i];
+        const float _t1 = q[1 * n + i] * q[1 * n + i];
+        const float _t2 = q[2 * n + i] * q[2 * n + i];
+        const float _t3 = q[3 * n + i] * q[3 * n + i];
+        const float _t4 = _t3 + _t2;
+        const float _t5 = _t0 + _t1;
+        const float _t6 = _t4 + _t5;
+        const float _t7 = sqrtf(_t6);
+        const float _t8 = q[i] / _t7;
+        const float _t9 = q[1 * n + i] / _t7;
+        const float _t10 = q[2 * n + i] / _t7;
+        const float _t11 = q[3 * n + i] / _t7;
+        out[i] = _t8;
+        out[1 * n + i] = _t9;
+        out[2 * n + i] = _t10;
+        out[3 * n + i] = _t11;
     }
 }
 
@@ -4750,6 +7702,71 @@ static void spatialkernels_qv_apply_batch_v_once(ptrdiff_t n, const double *SPAT
     }
 }
 
+/*
+ * spatialkernels_qv_apply_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_qv_apply_batch_blocks(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 8;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        double out[3][8];
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            const double _t0 = T_base[(b * 8 + j) * T_stride + 3] * v_base[(b * 8 + j) * v_stride + 1];
+            const double _t1 = T_base[(b * 8 + j) * T_stride + 2] * v_base[(b * 8 + j) * v_stride + 2];
+            const double _t2 = _t1 - _t0;
+            const double _t3 = T_base[(b * 8 + j) * T_stride] * _t2;
+            const double _t4 = T_base[(b * 8 + j) * T_stride + 2] * v_base[(b * 8 + j) * v_stride];
+            const double _t5 = T_base[(b * 8 + j) * T_stride + 1] * v_base[(b * 8 + j) * v_stride + 1];
+            const double _t6 = _t5 - _t4;
+            const double _t7 = T_base[(b * 8 + j) * T_stride + 2] * _t6;
+            const double _t8 = T_base[(b * 8 + j) * T_stride + 1] * v_base[(b * 8 + j) * v_stride + 2];
+            const double _t9 = T_base[(b * 8 + j) * T_stride + 3] * v_base[(b * 8 + j) * v_stride];
+            const double _t10 = _t9 - _t8;
+            const double _t11 = T_base[(b * 8 + j) * T_stride + 3] * _t10;
+            const double _t12 = 2.0 * _t3;
+            const double _t13 = 2.0 * _t7;
+            const double _t14 = 2.0 * _t11;
+            const double _t15 = T_base[(b * 8 + j) * T_stride + 4] + v_base[(b * 8 + j) * v_stride];
+            const double _t16 = _t15 + _t12;
+            const double _t17 = _t13 - _t14;
+            const double _t18 = _t16 + _t17;
+            const double _t19 = T_base[(b * 8 + j) * T_stride + 3] * _t2;
+            const double _t20 = T_base[(b * 8 + j) * T_stride] * _t10;
+            const double _t21 = T_base[(b * 8 + j) * T_stride + 1] * _t6;
+            const double _t22 = 2.0 * _t19;
+            const double _t23 = 2.0 * _t20;
+            const double _t24 = 2.0 * _t21;
+            const double _t25 = T_base[(b * 8 + j) * T_stride + 5] + v_base[(b * 8 + j) * v_stride + 1];
+            const double _t26 = _t25 + _t22;
+            const double _t27 = _t23 - _t24;
+            const double _t28 = _t26 + _t27;
+            const double _t29 = T_base[(b * 8 + j) * T_stride] * _t6;
+            const double _t30 = T_base[(b * 8 + j) * T_stride + 1] * _t10;
+            const double _t31 = T_base[(b * 8 + j) * T_stride + 2] * _t2;
+            const double _t32 = 2.0 * _t29;
+            const double _t33 = 2.0 * _t30;
+            const double _t34 = 2.0 * _t31;
+            const double _t35 = T_base[(b * 8 + j) * T_stride + 6] + v_base[(b * 8 + j) * v_stride + 2];
+            const double _t36 = _t35 + _t32;
+            const double _t37 = _t33 - _t34;
+            const double _t38 = _t36 + _t37;
+            out[0][j] = _t18;
+            out[1][j] = _t28;
+            out[2][j] = _t38;
+        }
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            out_base[(b * 8 + j) * out_stride] = out[0][j];
+            out_base[(b * 8 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 8 + j) * out_stride + 2] = out[2][j];
+        }
+    }
+}
+
 void spatialkernels_qv_apply_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (T_stride == 0 && n > 0) {
@@ -4768,10 +7785,8 @@ void spatialkernels_qv_apply_batch(ptrdiff_t n, const double *SPATIALKERNELS_RES
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_qv_apply_batch_blocks(n, T_base, T_stride, v_base, v_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const T = T_base + i * T_stride;
         const double *const v = v_base + i * v_stride;
         double *const out = out_base + i * out_stride;
@@ -4940,6 +7955,71 @@ static void spatialkernels_qv_apply_batch_f32_v_once(ptrdiff_t n, const float *S
     }
 }
 
+/*
+ * spatialkernels_qv_apply_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_qv_apply_batch_f32_blocks(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 16;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        float out[3][16];
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            const float _t0 = T_base[(b * 16 + j) * T_stride + 3] * v_base[(b * 16 + j) * v_stride + 1];
+            const float _t1 = T_base[(b * 16 + j) * T_stride + 2] * v_base[(b * 16 + j) * v_stride + 2];
+            const float _t2 = _t1 - _t0;
+            const float _t3 = T_base[(b * 16 + j) * T_stride] * _t2;
+            const float _t4 = T_base[(b * 16 + j) * T_stride + 2] * v_base[(b * 16 + j) * v_stride];
+            const float _t5 = T_base[(b * 16 + j) * T_stride + 1] * v_base[(b * 16 + j) * v_stride + 1];
+            const float _t6 = _t5 - _t4;
+            const float _t7 = T_base[(b * 16 + j) * T_stride + 2] * _t6;
+            const float _t8 = T_base[(b * 16 + j) * T_stride + 1] * v_base[(b * 16 + j) * v_stride + 2];
+            const float _t9 = T_base[(b * 16 + j) * T_stride + 3] * v_base[(b * 16 + j) * v_stride];
+            const float _t10 = _t9 - _t8;
+            const float _t11 = T_base[(b * 16 + j) * T_stride + 3] * _t10;
+            const float _t12 = 2.0f * _t3;
+            const float _t13 = 2.0f * _t7;
+            const float _t14 = 2.0f * _t11;
+            const float _t15 = T_base[(b * 16 + j) * T_stride + 4] + v_base[(b * 16 + j) * v_stride];
+            const float _t16 = _t15 + _t12;
+            const float _t17 = _t13 - _t14;
+            const float _t18 = _t16 + _t17;
+            const float _t19 = T_base[(b * 16 + j) * T_stride + 3] * _t2;
+            const float _t20 = T_base[(b * 16 + j) * T_stride] * _t10;
+            const float _t21 = T_base[(b * 16 + j) * T_stride + 1] * _t6;
+            const float _t22 = 2.0f * _t19;
+            const float _t23 = 2.0f * _t20;
+            const float _t24 = 2.0f * _t21;
+            const float _t25 = T_base[(b * 16 + j) * T_stride + 5] + v_base[(b * 16 + j) * v_stride + 1];
+            const float _t26 = _t25 + _t22;
+            const float _t27 = _t23 - _t24;
+            const float _t28 = _t26 + _t27;
+            const float _t29 = T_base[(b * 16 + j) * T_stride] * _t6;
+            const float _t30 = T_base[(b * 16 + j) * T_stride + 1] * _t10;
+            const float _t31 = T_base[(b * 16 + j) * T_stride + 2] * _t2;
+            const float _t32 = 2.0f * _t29;
+            const float _t33 = 2.0f * _t30;
+            const float _t34 = 2.0f * _t31;
+            const float _t35 = T_base[(b * 16 + j) * T_stride + 6] + v_base[(b * 16 + j) * v_stride + 2];
+            const float _t36 = _t35 + _t32;
+            const float _t37 = _t33 - _t34;
+            const float _t38 = _t36 + _t37;
+            out[0][j] = _t18;
+            out[1][j] = _t28;
+            out[2][j] = _t38;
+        }
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            out_base[(b * 16 + j) * out_stride] = out[0][j];
+            out_base[(b * 16 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 16 + j) * out_stride + 2] = out[2][j];
+        }
+    }
+}
+
 void spatialkernels_qv_apply_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (T_stride == 0 && n > 0) {
@@ -4958,10 +8038,8 @@ void spatialkernels_qv_apply_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_qv_apply_batch_f32_blocks(n, T_base, T_stride, v_base, v_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const T = T_base + i * T_stride;
         const float *const v = v_base + i * v_stride;
         float *const out = out_base + i * out_stride;
@@ -5007,6 +8085,116 @@ void spatialkernels_qv_apply_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_
         out[0] = _t18;
         out[1] = _t28;
         out[2] = _t38;
+    }
+}
+
+void spatialkernels_qv_apply_soa(size_t n, const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const double _t0 = T[3 * n + i] * v[1 * n + i];
+        const double _t1 = T[2 * n + i] * v[2 * n + i];
+        const double _t2 = _t1 - _t0;
+        const double _t3 = T[i] * _t2;
+        const double _t4 = T[2 * n + i] * v[i];
+        const double _t5 = T[1 * n + i] * v[1 * n + i];
+        const double _t6 = _t5 - _t4;
+        const double _t7 = T[2 * n + i] * _t6;
+        const double _t8 = T[1 * n + i] * v[2 * n + i];
+        const double _t9 = T[3 * n + i] * v[i];
+        const double _t10 = _t9 - _t8;
+        const double _t11 = T[3 * n + i] * _t10;
+        const double _t12 = 2.0 * _t3;
+        const double _t13 = 2.0 * _t7;
+        const double _t14 = 2.0 * _t11;
+        const double _t15 = T[4 * n + i] + v[i];
+        const double _t16 = _t15 + _t12;
+        const double _t17 = _t13 - _t14;
+        const double _t18 = _t16 + _t17;
+        const double _t19 = T[3 * n + i] * _t2;
+        const double _t20 = T[i] * _t10;
+        const double _t21 = T[1 * n + i] * _t6;
+        const double _t22 = 2.0 * _t19;
+        const double _t23 = 2.0 * _t20;
+        const double _t24 = 2.0 * _t21;
+        const double _t25 = T[5 * n + i] + v[1 * n + i];
+        const double _t26 = _t25 + _t22;
+        const double _t27 = _t23 - _t24;
+        const double _t28 = _t26 + _t27;
+        const double _t29 = T[i] * _t6;
+        const double _t30 = T[1 * n + i] * _t10;
+        const double _t31 = T[2 * n + i] * _t2;
+        const double _t32 = 2.0 * _t29;
+        const double _t33 = 2.0 * _t30;
+        const double _t34 = 2.0 * _t31;
+        const double _t35 = T[6 * n + i] + v[2 * n + i];
+        const double _t36 = _t35 + _t32;
+        const double _t37 = _t33 - _t34;
+        const double _t38 = _t36 + _t37;
+        out[i] = _t18;
+        out[1 * n + i] = _t28;
+        out[2 * n + i] = _t38;
+    }
+}
+
+void spatialkernels_qv_apply_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT v, float *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const float _t0 = T[3 * n + i] * v[1 * n + i];
+        const float _t1 = T[2 * n + i] * v[2 * n + i];
+        const float _t2 = _t1 - _t0;
+        const float _t3 = T[i] * _t2;
+        const float _t4 = T[2 * n + i] * v[i];
+        const float _t5 = T[1 * n + i] * v[1 * n + i];
+        const float _t6 = _t5 - _t4;
+        const float _t7 = T[2 * n + i] * _t6;
+        const float _t8 = T[1 * n + i] * v[2 * n + i];
+        const float _t9 = T[3 * n + i] * v[i];
+        const float _t10 = _t9 - _t8;
+        const float _t11 = T[3 * n + i] * _t10;
+        const float _t12 = 2.0f * _t3;
+        const float _t13 = 2.0f * _t7;
+        const float _t14 = 2.0f * _t11;
+        const float _t15 = T[4 * n + i] + v[i];
+        const float _t16 = _t15 + _t12;
+        const float _t17 = _t13 - _t14;
+        const float _t18 = _t16 + _t17;
+        const float _t19 = T[3 * n + i] * _t2;
+        const float _t20 = T[i] * _t10;
+        const float _t21 = T[1 * n + i] * _t6;
+        const float _t22 = 2.0f * _t19;
+        const float _t23 = 2.0f * _t20;
+        const float _t24 = 2.0f * _t21;
+        const float _t25 = T[5 * n + i] + v[1 * n + i];
+        const float _t26 = _t25 + _t22;
+        const float _t27 = _t23 - _t24;
+        const float _t28 = _t26 + _t27;
+        const float _t29 = T[i] * _t6;
+        const float _t30 = T[1 * n + i] * _t10;
+        const float _t31 = T[2 * n + i] * _t2;
+        const float _t32 = 2.0f * _t29;
+        const float _t33 = 2.0f * _t30;
+        const float _t34 = 2.0f * _t31;
+        const float _t35 = T[6 * n + i] + v[2 * n + i];
+        const float _t36 = _t35 + _t32;
+        const float _t37 = _t33 - _t34;
+        const float _t38 = _t36 + _t37;
+        out[i] = _t18;
+        out[1 * n + i] = _t28;
+        out[2 * n + i] = _t38;
     }
 }
 
@@ -5272,6 +8460,107 @@ static void spatialkernels_qv_compose_batch_B_once(ptrdiff_t n, const double *SP
     }
 }
 
+/*
+ * spatialkernels_qv_compose_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_qv_compose_batch_blocks(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, const double *SPATIALKERNELS_RESTRICT B_base, ptrdiff_t B_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 8;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        double out[7][8];
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            const double _t0 = A_base[(b * 8 + j) * A_stride] * B_base[(b * 8 + j) * B_stride];
+            const double _t1 = A_base[(b * 8 + j) * A_stride + 1] * B_base[(b * 8 + j) * B_stride + 1];
+            const double _t2 = A_base[(b * 8 + j) * A_stride + 2] * B_base[(b * 8 + j) * B_stride + 2];
+            const double _t3 = A_base[(b * 8 + j) * A_stride + 3] * B_base[(b * 8 + j) * B_stride + 3];
+            const double _t4 = _t0 - _t1;
+            const double _t5 = _t2 + _t3;
+            const double _t6 = _t4 - _t5;
+            const double _t7 = A_base[(b * 8 + j) * A_stride] * B_base[(b * 8 + j) * B_stride + 1];
+            const double _t8 = A_base[(b * 8 + j) * A_stride + 1] * B_base[(b * 8 + j) * B_stride];
+            const double _t9 = A_base[(b * 8 + j) * A_stride + 2] * B_base[(b * 8 + j) * B_stride + 3];
+            const double _t10 = A_base[(b * 8 + j) * A_stride + 3] * B_base[(b * 8 + j) * B_stride + 2];
+            const double _t11 = _t9 + _t7;
+            const double _t12 = _t8 - _t10;
+            const double _t13 = _t11 + _t12;
+            const double _t14 = A_base[(b * 8 + j) * A_stride] * B_base[(b * 8 + j) * B_stride + 2];
+            const double _t15 = A_base[(b * 8 + j) * A_stride + 2] * B_base[(b * 8 + j) * B_stride];
+            const double _t16 = A_base[(b * 8 + j) * A_stride + 3] * B_base[(b * 8 + j) * B_stride + 1];
+            const double _t17 = A_base[(b * 8 + j) * A_stride + 1] * B_base[(b * 8 + j) * B_stride + 3];
+            const double _t18 = _t16 + _t14;
+            const double _t19 = _t15 - _t17;
+            const double _t20 = _t18 + _t19;
+            const double _t21 = A_base[(b * 8 + j) * A_stride] * B_base[(b * 8 + j) * B_stride + 3];
+            const double _t22 = A_base[(b * 8 + j) * A_stride + 1] * B_base[(b * 8 + j) * B_stride + 2];
+            const double _t23 = A_base[(b * 8 + j) * A_stride + 3] * B_base[(b * 8 + j) * B_stride];
+            const double _t24 = A_base[(b * 8 + j) * A_stride + 2] * B_base[(b * 8 + j) * B_stride + 1];
+            const double _t25 = _t23 + _t21;
+            const double _t26 = _t22 - _t24;
+            const double _t27 = _t25 + _t26;
+            const double _t28 = A_base[(b * 8 + j) * A_stride + 3] * B_base[(b * 8 + j) * B_stride + 5];
+            const double _t29 = A_base[(b * 8 + j) * A_stride + 2] * B_base[(b * 8 + j) * B_stride + 6];
+            const double _t30 = _t29 - _t28;
+            const double _t31 = A_base[(b * 8 + j) * A_stride] * _t30;
+            const double _t32 = A_base[(b * 8 + j) * A_stride + 2] * B_base[(b * 8 + j) * B_stride + 4];
+            const double _t33 = A_base[(b * 8 + j) * A_stride + 1] * B_base[(b * 8 + j) * B_stride + 5];
+            const double _t34 = _t33 - _t32;
+            const double _t35 = A_base[(b * 8 + j) * A_stride + 2] * _t34;
+            const double _t36 = A_base[(b * 8 + j) * A_stride + 1] * B_base[(b * 8 + j) * B_stride + 6];
+            const double _t37 = A_base[(b * 8 + j) * A_stride + 3] * B_base[(b * 8 + j) * B_stride + 4];
+            const double _t38 = _t37 - _t36;
+            const double _t39 = A_base[(b * 8 + j) * A_stride + 3] * _t38;
+            const double _t40 = 2.0 * _t31;
+            const double _t41 = 2.0 * _t35;
+            const double _t42 = 2.0 * _t39;
+            const double _t43 = A_base[(b * 8 + j) * A_stride + 4] + B_base[(b * 8 + j) * B_stride + 4];
+            const double _t44 = _t43 + _t40;
+            const double _t45 = _t41 - _t42;
+            const double _t46 = _t44 + _t45;
+            const double _t47 = A_base[(b * 8 + j) * A_stride + 3] * _t30;
+            const double _t48 = A_base[(b * 8 + j) * A_stride] * _t38;
+            const double _t49 = A_base[(b * 8 + j) * A_stride + 1] * _t34;
+            const double _t50 = 2.0 * _t47;
+            const double _t51 = 2.0 * _t48;
+            const double _t52 = 2.0 * _t49;
+            const double _t53 = A_base[(b * 8 + j) * A_stride + 5] + B_base[(b * 8 + j) * B_stride + 5];
+            const double _t54 = _t53 + _t50;
+            const double _t55 = _t51 - _t52;
+            const double _t56 = _t54 + _t55;
+            const double _t57 = A_base[(b * 8 + j) * A_stride] * _t34;
+            const double _t58 = A_base[(b * 8 + j) * A_stride + 1] * _t38;
+            const double _t59 = A_base[(b * 8 + j) * A_stride + 2] * _t30;
+            const double _t60 = 2.0 * _t57;
+            const double _t61 = 2.0 * _t58;
+            const double _t62 = 2.0 * _t59;
+            const double _t63 = A_base[(b * 8 + j) * A_stride + 6] + B_base[(b * 8 + j) * B_stride + 6];
+            const double _t64 = _t63 + _t60;
+            const double _t65 = _t61 - _t62;
+            const double _t66 = _t64 + _t65;
+            out[0][j] = _t6;
+            out[1][j] = _t13;
+            out[2][j] = _t20;
+            out[3][j] = _t27;
+            out[4][j] = _t46;
+            out[5][j] = _t56;
+            out[6][j] = _t66;
+        }
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            out_base[(b * 8 + j) * out_stride] = out[0][j];
+            out_base[(b * 8 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 8 + j) * out_stride + 2] = out[2][j];
+            out_base[(b * 8 + j) * out_stride + 3] = out[3][j];
+            out_base[(b * 8 + j) * out_stride + 4] = out[4][j];
+            out_base[(b * 8 + j) * out_stride + 5] = out[5][j];
+            out_base[(b * 8 + j) * out_stride + 6] = out[6][j];
+        }
+    }
+}
+
 void spatialkernels_qv_compose_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, const double *SPATIALKERNELS_RESTRICT B_base, ptrdiff_t B_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (A_stride == 0 && n > 0) {
@@ -5290,10 +8579,8 @@ void spatialkernels_qv_compose_batch(ptrdiff_t n, const double *SPATIALKERNELS_R
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_qv_compose_batch_blocks(n, A_base, A_stride, B_base, B_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const A = A_base + i * A_stride;
         const double *const B = B_base + i * B_stride;
         double *const out = out_base + i * out_stride;
@@ -5558,6 +8845,107 @@ static void spatialkernels_qv_compose_batch_f32_B_once(ptrdiff_t n, const float 
     }
 }
 
+/*
+ * spatialkernels_qv_compose_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_qv_compose_batch_f32_blocks(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, const float *SPATIALKERNELS_RESTRICT B_base, ptrdiff_t B_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 16;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        float out[7][16];
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            const float _t0 = A_base[(b * 16 + j) * A_stride] * B_base[(b * 16 + j) * B_stride];
+            const float _t1 = A_base[(b * 16 + j) * A_stride + 1] * B_base[(b * 16 + j) * B_stride + 1];
+            const float _t2 = A_base[(b * 16 + j) * A_stride + 2] * B_base[(b * 16 + j) * B_stride + 2];
+            const float _t3 = A_base[(b * 16 + j) * A_stride + 3] * B_base[(b * 16 + j) * B_stride + 3];
+            const float _t4 = _t0 - _t1;
+            const float _t5 = _t2 + _t3;
+            const float _t6 = _t4 - _t5;
+            const float _t7 = A_base[(b * 16 + j) * A_stride] * B_base[(b * 16 + j) * B_stride + 1];
+            const float _t8 = A_base[(b * 16 + j) * A_stride + 1] * B_base[(b * 16 + j) * B_stride];
+            const float _t9 = A_base[(b * 16 + j) * A_stride + 2] * B_base[(b * 16 + j) * B_stride + 3];
+            const float _t10 = A_base[(b * 16 + j) * A_stride + 3] * B_base[(b * 16 + j) * B_stride + 2];
+            const float _t11 = _t9 + _t7;
+            const float _t12 = _t8 - _t10;
+            const float _t13 = _t11 + _t12;
+            const float _t14 = A_base[(b * 16 + j) * A_stride] * B_base[(b * 16 + j) * B_stride + 2];
+            const float _t15 = A_base[(b * 16 + j) * A_stride + 2] * B_base[(b * 16 + j) * B_stride];
+            const float _t16 = A_base[(b * 16 + j) * A_stride + 3] * B_base[(b * 16 + j) * B_stride + 1];
+            const float _t17 = A_base[(b * 16 + j) * A_stride + 1] * B_base[(b * 16 + j) * B_stride + 3];
+            const float _t18 = _t16 + _t14;
+            const float _t19 = _t15 - _t17;
+            const float _t20 = _t18 + _t19;
+            const float _t21 = A_base[(b * 16 + j) * A_stride] * B_base[(b * 16 + j) * B_stride + 3];
+            const float _t22 = A_base[(b * 16 + j) * A_stride + 1] * B_base[(b * 16 + j) * B_stride + 2];
+            const float _t23 = A_base[(b * 16 + j) * A_stride + 3] * B_base[(b * 16 + j) * B_stride];
+            const float _t24 = A_base[(b * 16 + j) * A_stride + 2] * B_base[(b * 16 + j) * B_stride + 1];
+            const float _t25 = _t23 + _t21;
+            const float _t26 = _t22 - _t24;
+            const float _t27 = _t25 + _t26;
+            const float _t28 = A_base[(b * 16 + j) * A_stride + 3] * B_base[(b * 16 + j) * B_stride + 5];
+            const float _t29 = A_base[(b * 16 + j) * A_stride + 2] * B_base[(b * 16 + j) * B_stride + 6];
+            const float _t30 = _t29 - _t28;
+            const float _t31 = A_base[(b * 16 + j) * A_stride] * _t30;
+            const float _t32 = A_base[(b * 16 + j) * A_stride + 2] * B_base[(b * 16 + j) * B_stride + 4];
+            const float _t33 = A_base[(b * 16 + j) * A_stride + 1] * B_base[(b * 16 + j) * B_stride + 5];
+            const float _t34 = _t33 - _t32;
+            const float _t35 = A_base[(b * 16 + j) * A_stride + 2] * _t34;
+            const float _t36 = A_base[(b * 16 + j) * A_stride + 1] * B_base[(b * 16 + j) * B_stride + 6];
+            const float _t37 = A_base[(b * 16 + j) * A_stride + 3] * B_base[(b * 16 + j) * B_stride + 4];
+            const float _t38 = _t37 - _t36;
+            const float _t39 = A_base[(b * 16 + j) * A_stride + 3] * _t38;
+            const float _t40 = 2.0f * _t31;
+            const float _t41 = 2.0f * _t35;
+            const float _t42 = 2.0f * _t39;
+            const float _t43 = A_base[(b * 16 + j) * A_stride + 4] + B_base[(b * 16 + j) * B_stride + 4];
+            const float _t44 = _t43 + _t40;
+            const float _t45 = _t41 - _t42;
+            const float _t46 = _t44 + _t45;
+            const float _t47 = A_base[(b * 16 + j) * A_stride + 3] * _t30;
+            const float _t48 = A_base[(b * 16 + j) * A_stride] * _t38;
+            const float _t49 = A_base[(b * 16 + j) * A_stride + 1] * _t34;
+            const float _t50 = 2.0f * _t47;
+            const float _t51 = 2.0f * _t48;
+            const float _t52 = 2.0f * _t49;
+            const float _t53 = A_base[(b * 16 + j) * A_stride + 5] + B_base[(b * 16 + j) * B_stride + 5];
+            const float _t54 = _t53 + _t50;
+            const float _t55 = _t51 - _t52;
+            const float _t56 = _t54 + _t55;
+            const float _t57 = A_base[(b * 16 + j) * A_stride] * _t34;
+            const float _t58 = A_base[(b * 16 + j) * A_stride + 1] * _t38;
+            const float _t59 = A_base[(b * 16 + j) * A_stride + 2] * _t30;
+            const float _t60 = 2.0f * _t57;
+            const float _t61 = 2.0f * _t58;
+            const float _t62 = 2.0f * _t59;
+            const float _t63 = A_base[(b * 16 + j) * A_stride + 6] + B_base[(b * 16 + j) * B_stride + 6];
+            const float _t64 = _t63 + _t60;
+            const float _t65 = _t61 - _t62;
+            const float _t66 = _t64 + _t65;
+            out[0][j] = _t6;
+            out[1][j] = _t13;
+            out[2][j] = _t20;
+            out[3][j] = _t27;
+            out[4][j] = _t46;
+            out[5][j] = _t56;
+            out[6][j] = _t66;
+        }
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            out_base[(b * 16 + j) * out_stride] = out[0][j];
+            out_base[(b * 16 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 16 + j) * out_stride + 2] = out[2][j];
+            out_base[(b * 16 + j) * out_stride + 3] = out[3][j];
+            out_base[(b * 16 + j) * out_stride + 4] = out[4][j];
+            out_base[(b * 16 + j) * out_stride + 5] = out[5][j];
+            out_base[(b * 16 + j) * out_stride + 6] = out[6][j];
+        }
+    }
+}
+
 void spatialkernels_qv_compose_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, const float *SPATIALKERNELS_RESTRICT B_base, ptrdiff_t B_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (A_stride == 0 && n > 0) {
@@ -5576,10 +8964,8 @@ void spatialkernels_qv_compose_batch_f32(ptrdiff_t n, const float *SPATIALKERNEL
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_qv_compose_batch_f32_blocks(n, A_base, A_stride, B_base, B_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const A = A_base + i * A_stride;
         const float *const B = B_base + i * B_stride;
         float *const out = out_base + i * out_stride;
@@ -5657,6 +9043,180 @@ void spatialkernels_qv_compose_batch_f32(ptrdiff_t n, const float *SPATIALKERNEL
         out[4] = _t46;
         out[5] = _t56;
         out[6] = _t66;
+    }
+}
+
+void spatialkernels_qv_compose_soa(size_t n, const double *SPATIALKERNELS_RESTRICT A, const double *SPATIALKERNELS_RESTRICT B, double *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const double _t0 = A[i] * B[i];
+        const double _t1 = A[1 * n + i] * B[1 * n + i];
+        const double _t2 = A[2 * n + i] * B[2 * n + i];
+        const double _t3 = A[3 * n + i] * B[3 * n + i];
+        const double _t4 = _t0 - _t1;
+        const double _t5 = _t2 + _t3;
+        const double _t6 = _t4 - _t5;
+        const double _t7 = A[i] * B[1 * n + i];
+        const double _t8 = A[1 * n + i] * B[i];
+        const double _t9 = A[2 * n + i] * B[3 * n + i];
+        const double _t10 = A[3 * n + i] * B[2 * n + i];
+        const double _t11 = _t9 + _t7;
+        const double _t12 = _t8 - _t10;
+        const double _t13 = _t11 + _t12;
+        const double _t14 = A[i] * B[2 * n + i];
+        const double _t15 = A[2 * n + i] * B[i];
+        const double _t16 = A[3 * n + i] * B[1 * n + i];
+        const double _t17 = A[1 * n + i] * B[3 * n + i];
+        const double _t18 = _t16 + _t14;
+        const double _t19 = _t15 - _t17;
+        const double _t20 = _t18 + _t19;
+        const double _t21 = A[i] * B[3 * n + i];
+        const double _t22 = A[1 * n + i] * B[2 * n + i];
+        const double _t23 = A[3 * n + i] * B[i];
+        const double _t24 = A[2 * n + i] * B[1 * n + i];
+        const double _t25 = _t23 + _t21;
+        const double _t26 = _t22 - _t24;
+        const double _t27 = _t25 + _t26;
+        const double _t28 = A[3 * n + i] * B[5 * n + i];
+        const double _t29 = A[2 * n + i] * B[6 * n + i];
+        const double _t30 = _t29 - _t28;
+        const double _t31 = A[i] * _t30;
+        const double _t32 = A[2 * n + i] * B[4 * n + i];
+        const double _t33 = A[1 * n + i] * B[5 * n + i];
+        const double _t34 = _t33 - _t32;
+        const double _t35 = A[2 * n + i] * _t34;
+        const double _t36 = A[1 * n + i] * B[6 * n + i];
+        const double _t37 = A[3 * n + i] * B[4 * n + i];
+        const double _t38 = _t37 - _t36;
+        const double _t39 = A[3 * n + i] * _t38;
+        const double _t40 = 2.0 * _t31;
+        const double _t41 = 2.0 * _t35;
+        const double _t42 = 2.0 * _t39;
+        const double _t43 = A[4 * n + i] + B[4 * n + i];
+        const double _t44 = _t43 + _t40;
+        const double _t45 = _t41 - _t42;
+        const double _t46 = _t44 + _t45;
+        const double _t47 = A[3 * n + i] * _t30;
+        const double _t48 = A[i] * _t38;
+        const double _t49 = A[1 * n + i] * _t34;
+        const double _t50 = 2.0 * _t47;
+        const double _t51 = 2.0 * _t48;
+        const double _t52 = 2.0 * _t49;
+        const double _t53 = A[5 * n + i] + B[5 * n + i];
+        const double _t54 = _t53 + _t50;
+        const double _t55 = _t51 - _t52;
+        const double _t56 = _t54 + _t55;
+        const double _t57 = A[i] * _t34;
+        const double _t58 = A[1 * n + i] * _t38;
+        const double _t59 = A[2 * n + i] * _t30;
+        const double _t60 = 2.0 * _t57;
+        const double _t61 = 2.0 * _t58;
+        const double _t62 = 2.0 * _t59;
+        const double _t63 = A[6 * n + i] + B[6 * n + i];
+        const double _t64 = _t63 + _t60;
+        const double _t65 = _t61 - _t62;
+        const double _t66 = _t64 + _t65;
+        out[i] = _t6;
+        out[1 * n + i] = _t13;
+        out[2 * n + i] = _t20;
+        out[3 * n + i] = _t27;
+        out[4 * n + i] = _t46;
+        out[5 * n + i] = _t56;
+        out[6 * n + i] = _t66;
+    }
+}
+
+void spatialkernels_qv_compose_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT A, const float *SPATIALKERNELS_RESTRICT B, float *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const float _t0 = A[i] * B[i];
+        const float _t1 = A[1 * n + i] * B[1 * n + i];
+        const float _t2 = A[2 * n + i] * B[2 * n + i];
+        const float _t3 = A[3 * n + i] * B[3 * n + i];
+        const float _t4 = _t0 - _t1;
+        const float _t5 = _t2 + _t3;
+        const float _t6 = _t4 - _t5;
+        const float _t7 = A[i] * B[1 * n + i];
+        const float _t8 = A[1 * n + i] * B[i];
+        const float _t9 = A[2 * n + i] * B[3 * n + i];
+        const float _t10 = A[3 * n + i] * B[2 * n + i];
+        const float _t11 = _t9 + _t7;
+        const float _t12 = _t8 - _t10;
+        const float _t13 = _t11 + _t12;
+        const float _t14 = A[i] * B[2 * n + i];
+        const float _t15 = A[2 * n + i] * B[i];
+        const float _t16 = A[3 * n + i] * B[1 * n + i];
+        const float _t17 = A[1 * n + i] * B[3 * n + i];
+        const float _t18 = _t16 + _t14;
+        const float _t19 = _t15 - _t17;
+        const float _t20 = _t18 + _t19;
+        const float _t21 = A[i] * B[3 * n + i];
+        const float _t22 = A[1 * n + i] * B[2 * n + i];
+        const float _t23 = A[3 * n + i] * B[i];
+        const float _t24 = A[2 * n + i] * B[1 * n + i];
+        const float _t25 = _t23 + _t21;
+        const float _t26 = _t22 - _t24;
+        const float _t27 = _t25 + _t26;
+        const float _t28 = A[3 * n + i] * B[5 * n + i];
+        const float _t29 = A[2 * n + i] * B[6 * n + i];
+        const float _t30 = _t29 - _t28;
+        const float _t31 = A[i] * _t30;
+        const float _t32 = A[2 * n + i] * B[4 * n + i];
+        const float _t33 = A[1 * n + i] * B[5 * n + i];
+        const float _t34 = _t33 - _t32;
+        const float _t35 = A[2 * n + i] * _t34;
+        const float _t36 = A[1 * n + i] * B[6 * n + i];
+        const float _t37 = A[3 * n + i] * B[4 * n + i];
+        const float _t38 = _t37 - _t36;
+        const float _t39 = A[3 * n + i] * _t38;
+        const float _t40 = 2.0f * _t31;
+        const float _t41 = 2.0f * _t35;
+        const float _t42 = 2.0f * _t39;
+        const float _t43 = A[4 * n + i] + B[4 * n + i];
+        const float _t44 = _t43 + _t40;
+        const float _t45 = _t41 - _t42;
+        const float _t46 = _t44 + _t45;
+        const float _t47 = A[3 * n + i] * _t30;
+        const float _t48 = A[i] * _t38;
+        const float _t49 = A[1 * n + i] * _t34;
+        const float _t50 = 2.0f * _t47;
+        const float _t51 = 2.0f * _t48;
+        const float _t52 = 2.0f * _t49;
+        const float _t53 = A[5 * n + i] + B[5 * n + i];
+        const float _t54 = _t53 + _t50;
+        const float _t55 = _t51 - _t52;
+        const float _t56 = _t54 + _t55;
+        const float _t57 = A[i] * _t34;
+        const float _t58 = A[1 * n + i] * _t38;
+        const float _t59 = A[2 * n + i] * _t30;
+        const float _t60 = 2.0f * _t57;
+        const float _t61 = 2.0f * _t58;
+        const float _t62 = 2.0f * _t59;
+        const float _t63 = A[6 * n + i] + B[6 * n + i];
+        const float _t64 = _t63 + _t60;
+        const float _t65 = _t61 - _t62;
+        const float _t66 = _t64 + _t65;
+        out[i] = _t6;
+        out[1 * n + i] = _t13;
+        out[2 * n + i] = _t20;
+        out[3 * n + i] = _t27;
+        out[4 * n + i] = _t46;
+        out[5 * n + i] = _t56;
+        out[6 * n + i] = _t66;
     }
 }
 
@@ -5773,6 +9333,79 @@ static void spatialkernels_qv_inverse_batch_A_once(ptrdiff_t n, const double *SP
     }
 }
 
+/*
+ * spatialkernels_qv_inverse_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_qv_inverse_batch_blocks(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 8;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        double out[7][8];
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            const double _t0 = A_base[(b * 8 + j) * A_stride + 3] * A_base[(b * 8 + j) * A_stride + 5];
+            const double _t1 = A_base[(b * 8 + j) * A_stride + 2] * A_base[(b * 8 + j) * A_stride + 6];
+            const double _t2 = _t0 - _t1;
+            const double _t3 = A_base[(b * 8 + j) * A_stride] * _t2;
+            const double _t4 = A_base[(b * 8 + j) * A_stride + 1] * A_base[(b * 8 + j) * A_stride + 6];
+            const double _t5 = A_base[(b * 8 + j) * A_stride + 3] * A_base[(b * 8 + j) * A_stride + 4];
+            const double _t6 = _t4 - _t5;
+            const double _t7 = A_base[(b * 8 + j) * A_stride + 3] * _t6;
+            const double _t8 = A_base[(b * 8 + j) * A_stride + 2] * A_base[(b * 8 + j) * A_stride + 4];
+            const double _t9 = A_base[(b * 8 + j) * A_stride + 1] * A_base[(b * 8 + j) * A_stride + 5];
+            const double _t10 = _t8 - _t9;
+            const double _t11 = A_base[(b * 8 + j) * A_stride + 2] * _t10;
+            const double _t12 = 2.0 * _t3;
+            const double _t13 = 2.0 * _t7;
+            const double _t14 = 2.0 * _t11;
+            const double _t15 = _t14 - A_base[(b * 8 + j) * A_stride + 4];
+            const double _t16 = _t12 + _t13;
+            const double _t17 = _t15 - _t16;
+            const double _t18 = A_base[(b * 8 + j) * A_stride] * _t6;
+            const double _t19 = A_base[(b * 8 + j) * A_stride + 1] * _t10;
+            const double _t20 = A_base[(b * 8 + j) * A_stride + 3] * _t2;
+            const double _t21 = 2.0 * _t18;
+            const double _t22 = 2.0 * _t19;
+            const double _t23 = 2.0 * _t20;
+            const double _t24 = _t23 - A_base[(b * 8 + j) * A_stride + 5];
+            const double _t25 = _t21 + _t22;
+            const double _t26 = _t24 - _t25;
+            const double _t27 = A_base[(b * 8 + j) * A_stride] * _t10;
+            const double _t28 = A_base[(b * 8 + j) * A_stride + 2] * _t2;
+            const double _t29 = A_base[(b * 8 + j) * A_stride + 1] * _t6;
+            const double _t30 = 2.0 * _t27;
+            const double _t31 = 2.0 * _t28;
+            const double _t32 = 2.0 * _t29;
+            const double _t33 = _t32 - A_base[(b * 8 + j) * A_stride + 6];
+            const double _t34 = _t30 + _t31;
+            const double _t35 = _t33 - _t34;
+            const double _t36 = -A_base[(b * 8 + j) * A_stride + 1];
+            const double _t37 = -A_base[(b * 8 + j) * A_stride + 2];
+            const double _t38 = -A_base[(b * 8 + j) * A_stride + 3];
+            out[0][j] = A_base[(b * 8 + j) * A_stride];
+            out[1][j] = _t36;
+            out[2][j] = _t37;
+            out[3][j] = _t38;
+            out[4][j] = _t17;
+            out[5][j] = _t26;
+            out[6][j] = _t35;
+        }
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            out_base[(b * 8 + j) * out_stride] = out[0][j];
+            out_base[(b * 8 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 8 + j) * out_stride + 2] = out[2][j];
+            out_base[(b * 8 + j) * out_stride + 3] = out[3][j];
+            out_base[(b * 8 + j) * out_stride + 4] = out[4][j];
+            out_base[(b * 8 + j) * out_stride + 5] = out[5][j];
+            out_base[(b * 8 + j) * out_stride + 6] = out[6][j];
+        }
+    }
+}
+
 void spatialkernels_qv_inverse_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (A_stride == 0 && n > 0) {
@@ -5783,10 +9416,8 @@ void spatialkernels_qv_inverse_batch(ptrdiff_t n, const double *SPATIALKERNELS_R
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_qv_inverse_batch_blocks(n, A_base, A_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const A = A_base + i * A_stride;
         double *const out = out_base + i * out_stride;
         const double _t0 = A[3] * A[5];
@@ -5901,6 +9532,79 @@ static void spatialkernels_qv_inverse_batch_f32_A_once(ptrdiff_t n, const float 
     }
 }
 
+/*
+ * spatialkernels_qv_inverse_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_qv_inverse_batch_f32_blocks(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 16;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        float out[7][16];
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            const float _t0 = A_base[(b * 16 + j) * A_stride + 3] * A_base[(b * 16 + j) * A_stride + 5];
+            const float _t1 = A_base[(b * 16 + j) * A_stride + 2] * A_base[(b * 16 + j) * A_stride + 6];
+            const float _t2 = _t0 - _t1;
+            const float _t3 = A_base[(b * 16 + j) * A_stride] * _t2;
+            const float _t4 = A_base[(b * 16 + j) * A_stride + 1] * A_base[(b * 16 + j) * A_stride + 6];
+            const float _t5 = A_base[(b * 16 + j) * A_stride + 3] * A_base[(b * 16 + j) * A_stride + 4];
+            const float _t6 = _t4 - _t5;
+            const float _t7 = A_base[(b * 16 + j) * A_stride + 3] * _t6;
+            const float _t8 = A_base[(b * 16 + j) * A_stride + 2] * A_base[(b * 16 + j) * A_stride + 4];
+            const float _t9 = A_base[(b * 16 + j) * A_stride + 1] * A_base[(b * 16 + j) * A_stride + 5];
+            const float _t10 = _t8 - _t9;
+            const float _t11 = A_base[(b * 16 + j) * A_stride + 2] * _t10;
+            const float _t12 = 2.0f * _t3;
+            const float _t13 = 2.0f * _t7;
+            const float _t14 = 2.0f * _t11;
+            const float _t15 = _t14 - A_base[(b * 16 + j) * A_stride + 4];
+            const float _t16 = _t12 + _t13;
+            const float _t17 = _t15 - _t16;
+            const float _t18 = A_base[(b * 16 + j) * A_stride] * _t6;
+            const float _t19 = A_base[(b * 16 + j) * A_stride + 1] * _t10;
+            const float _t20 = A_base[(b * 16 + j) * A_stride + 3] * _t2;
+            const float _t21 = 2.0f * _t18;
+            const float _t22 = 2.0f * _t19;
+            const float _t23 = 2.0f * _t20;
+            const float _t24 = _t23 - A_base[(b * 16 + j) * A_stride + 5];
+            const float _t25 = _t21 + _t22;
+            const float _t26 = _t24 - _t25;
+            const float _t27 = A_base[(b * 16 + j) * A_stride] * _t10;
+            const float _t28 = A_base[(b * 16 + j) * A_stride + 2] * _t2;
+            const float _t29 = A_base[(b * 16 + j) * A_stride + 1] * _t6;
+            const float _t30 = 2.0f * _t27;
+            const float _t31 = 2.0f * _t28;
+            const float _t32 = 2.0f * _t29;
+            const float _t33 = _t32 - A_base[(b * 16 + j) * A_stride + 6];
+            const float _t34 = _t30 + _t31;
+            const float _t35 = _t33 - _t34;
+            const float _t36 = -A_base[(b * 16 + j) * A_stride + 1];
+            const float _t37 = -A_base[(b * 16 + j) * A_stride + 2];
+            const float _t38 = -A_base[(b * 16 + j) * A_stride + 3];
+            out[0][j] = A_base[(b * 16 + j) * A_stride];
+            out[1][j] = _t36;
+            out[2][j] = _t37;
+            out[3][j] = _t38;
+            out[4][j] = _t17;
+            out[5][j] = _t26;
+            out[6][j] = _t35;
+        }
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            out_base[(b * 16 + j) * out_stride] = out[0][j];
+            out_base[(b * 16 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 16 + j) * out_stride + 2] = out[2][j];
+            out_base[(b * 16 + j) * out_stride + 3] = out[3][j];
+            out_base[(b * 16 + j) * out_stride + 4] = out[4][j];
+            out_base[(b * 16 + j) * out_stride + 5] = out[5][j];
+            out_base[(b * 16 + j) * out_stride + 6] = out[6][j];
+        }
+    }
+}
+
 void spatialkernels_qv_inverse_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (A_stride == 0 && n > 0) {
@@ -5911,10 +9615,8 @@ void spatialkernels_qv_inverse_batch_f32(ptrdiff_t n, const float *SPATIALKERNEL
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_qv_inverse_batch_f32_blocks(n, A_base, A_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const A = A_base + i * A_stride;
         float *const out = out_base + i * out_stride;
         const float _t0 = A[3] * A[5];
@@ -5963,6 +9665,124 @@ void spatialkernels_qv_inverse_batch_f32(ptrdiff_t n, const float *SPATIALKERNEL
         out[4] = _t17;
         out[5] = _t26;
         out[6] = _t35;
+    }
+}
+
+void spatialkernels_qv_inverse_soa(size_t n, const double *SPATIALKERNELS_RESTRICT A, double *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const double _t0 = A[3 * n + i] * A[5 * n + i];
+        const double _t1 = A[2 * n + i] * A[6 * n + i];
+        const double _t2 = _t0 - _t1;
+        const double _t3 = A[i] * _t2;
+        const double _t4 = A[1 * n + i] * A[6 * n + i];
+        const double _t5 = A[3 * n + i] * A[4 * n + i];
+        const double _t6 = _t4 - _t5;
+        const double _t7 = A[3 * n + i] * _t6;
+        const double _t8 = A[2 * n + i] * A[4 * n + i];
+        const double _t9 = A[1 * n + i] * A[5 * n + i];
+        const double _t10 = _t8 - _t9;
+        const double _t11 = A[2 * n + i] * _t10;
+        const double _t12 = 2.0 * _t3;
+        const double _t13 = 2.0 * _t7;
+        const double _t14 = 2.0 * _t11;
+        const double _t15 = _t14 - A[4 * n + i];
+        const double _t16 = _t12 + _t13;
+        const double _t17 = _t15 - _t16;
+        const double _t18 = A[i] * _t6;
+        const double _t19 = A[1 * n + i] * _t10;
+        const double _t20 = A[3 * n + i] * _t2;
+        const double _t21 = 2.0 * _t18;
+        const double _t22 = 2.0 * _t19;
+        const double _t23 = 2.0 * _t20;
+        const double _t24 = _t23 - A[5 * n + i];
+        const double _t25 = _t21 + _t22;
+        const double _t26 = _t24 - _t25;
+        const double _t27 = A[i] * _t10;
+        const double _t28 = A[2 * n + i] * _t2;
+        const double _t29 = A[1 * n + i] * _t6;
+        const double _t30 = 2.0 * _t27;
+        const double _t31 = 2.0 * _t28;
+        const double _t32 = 2.0 * _t29;
+        const double _t33 = _t32 - A[6 * n + i];
+        const double _t34 = _t30 + _t31;
+        const double _t35 = _t33 - _t34;
+        const double _t36 = -A[1 * n + i];
+        const double _t37 = -A[2 * n + i];
+        const double _t38 = -A[3 * n + i];
+        out[i] = A[i];
+        out[1 * n + i] = _t36;
+        out[2 * n + i] = _t37;
+        out[3 * n + i] = _t38;
+        out[4 * n + i] = _t17;
+        out[5 * n + i] = _t26;
+        out[6 * n + i] = _t35;
+    }
+}
+
+void spatialkernels_qv_inverse_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT A, float *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const float _t0 = A[3 * n + i] * A[5 * n + i];
+        const float _t1 = A[2 * n + i] * A[6 * n + i];
+        const float _t2 = _t0 - _t1;
+        const float _t3 = A[i] * _t2;
+        const float _t4 = A[1 * n + i] * A[6 * n + i];
+        const float _t5 = A[3 * n + i] * A[4 * n + i];
+        const float _t6 = _t4 - _t5;
+        const float _t7 = A[3 * n + i] * _t6;
+        const float _t8 = A[2 * n + i] * A[4 * n + i];
+        const float _t9 = A[1 * n + i] * A[5 * n + i];
+        const float _t10 = _t8 - _t9;
+        const float _t11 = A[2 * n + i] * _t10;
+        const float _t12 = 2.0f * _t3;
+        const float _t13 = 2.0f * _t7;
+        const float _t14 = 2.0f * _t11;
+        const float _t15 = _t14 - A[4 * n + i];
+        const float _t16 = _t12 + _t13;
+        const float _t17 = _t15 - _t16;
+        const float _t18 = A[i] * _t6;
+        const float _t19 = A[1 * n + i] * _t10;
+        const float _t20 = A[3 * n + i] * _t2;
+        const float _t21 = 2.0f * _t18;
+        const float _t22 = 2.0f * _t19;
+        const float _t23 = 2.0f * _t20;
+        const float _t24 = _t23 - A[5 * n + i];
+        const float _t25 = _t21 + _t22;
+        const float _t26 = _t24 - _t25;
+        const float _t27 = A[i] * _t10;
+        const float _t28 = A[2 * n + i] * _t2;
+        const float _t29 = A[1 * n + i] * _t6;
+        const float _t30 = 2.0f * _t27;
+        const float _t31 = 2.0f * _t28;
+        const float _t32 = 2.0f * _t29;
+        const float _t33 = _t32 - A[6 * n + i];
+        const float _t34 = _t30 + _t31;
+        const float _t35 = _t33 - _t34;
+        const float _t36 = -A[1 * n + i];
+        const float _t37 = -A[2 * n + i];
+        const float _t38 = -A[3 * n + i];
+        out[i] = A[i];
+        out[1 * n + i] = _t36;
+        out[2 * n + i] = _t37;
+        out[3 * n + i] = _t38;
+        out[4 * n + i] = _t17;
+        out[5 * n + i] = _t26;
+        out[6 * n + i] = _t35;
     }
 }
 
@@ -6168,6 +9988,83 @@ static void spatialkernels_qv_apply_normalized_batch_v_once(ptrdiff_t n, const d
     }
 }
 
+/*
+ * spatialkernels_qv_apply_normalized_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_qv_apply_normalized_batch_blocks(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 8;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        double out[3][8];
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            const double _t0 = T_base[(b * 8 + j) * T_stride] * T_base[(b * 8 + j) * T_stride];
+            const double _t1 = T_base[(b * 8 + j) * T_stride + 1] * T_base[(b * 8 + j) * T_stride + 1];
+            const double _t2 = T_base[(b * 8 + j) * T_stride + 2] * T_base[(b * 8 + j) * T_stride + 2];
+            const double _t3 = T_base[(b * 8 + j) * T_stride + 3] * T_base[(b * 8 + j) * T_stride + 3];
+            const double _t4 = _t3 + _t2;
+            const double _t5 = _t0 + _t1;
+            const double _t6 = _t4 + _t5;
+            const double _t7 = sqrt(_t6);
+            const double _t8 = T_base[(b * 8 + j) * T_stride + 3] / _t7;
+            const double _t9 = v_base[(b * 8 + j) * v_stride + 1] * _t8;
+            const double _t10 = T_base[(b * 8 + j) * T_stride + 2] / _t7;
+            const double _t11 = v_base[(b * 8 + j) * v_stride + 2] * _t10;
+            const double _t12 = _t11 - _t9;
+            const double _t13 = T_base[(b * 8 + j) * T_stride] / _t7;
+            const double _t14 = _t13 * _t12;
+            const double _t15 = v_base[(b * 8 + j) * v_stride] * _t10;
+            const double _t16 = T_base[(b * 8 + j) * T_stride + 1] / _t7;
+            const double _t17 = v_base[(b * 8 + j) * v_stride + 1] * _t16;
+            const double _t18 = _t17 - _t15;
+            const double _t19 = _t10 * _t18;
+            const double _t20 = v_base[(b * 8 + j) * v_stride + 2] * _t16;
+            const double _t21 = v_base[(b * 8 + j) * v_stride] * _t8;
+            const double _t22 = _t21 - _t20;
+            const double _t23 = _t8 * _t22;
+            const double _t24 = 2.0 * _t14;
+            const double _t25 = 2.0 * _t19;
+            const double _t26 = 2.0 * _t23;
+            const double _t27 = T_base[(b * 8 + j) * T_stride + 4] + v_base[(b * 8 + j) * v_stride];
+            const double _t28 = _t27 + _t24;
+            const double _t29 = _t25 - _t26;
+            const double _t30 = _t28 + _t29;
+            const double _t31 = _t8 * _t12;
+            const double _t32 = _t13 * _t22;
+            const double _t33 = _t16 * _t18;
+            const double _t34 = 2.0 * _t31;
+            const double _t35 = 2.0 * _t32;
+            const double _t36 = 2.0 * _t33;
+            const double _t37 = T_base[(b * 8 + j) * T_stride + 5] + v_base[(b * 8 + j) * v_stride + 1];
+            const double _t38 = _t37 + _t34;
+            const double _t39 = _t35 - _t36;
+            const double _t40 = _t38 + _t39;
+            const double _t41 = _t13 * _t18;
+            const double _t42 = _t16 * _t22;
+            const double _t43 = _t10 * _t12;
+            const double _t44 = 2.0 * _t41;
+            const double _t45 = 2.0 * _t42;
+            const double _t46 = 2.0 * _t43;
+            const double _t47 = T_base[(b * 8 + j) * T_stride + 6] + v_base[(b * 8 + j) * v_stride + 2];
+            const double _t48 = _t47 + _t44;
+            const double _t49 = _t45 - _t46;
+            const double _t50 = _t48 + _t49;
+            out[0][j] = _t30;
+            out[1][j] = _t40;
+            out[2][j] = _t50;
+        }
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            out_base[(b * 8 + j) * out_stride] = out[0][j];
+            out_base[(b * 8 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 8 + j) * out_stride + 2] = out[2][j];
+        }
+    }
+}
+
 void spatialkernels_qv_apply_normalized_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (T_stride == 0 && n > 0) {
@@ -6186,10 +10083,8 @@ void spatialkernels_qv_apply_normalized_batch(ptrdiff_t n, const double *SPATIAL
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_qv_apply_normalized_batch_blocks(n, T_base, T_stride, v_base, v_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const T = T_base + i * T_stride;
         const double *const v = v_base + i * v_stride;
         double *const out = out_base + i * out_stride;
@@ -6394,6 +10289,83 @@ static void spatialkernels_qv_apply_normalized_batch_f32_v_once(ptrdiff_t n, con
     }
 }
 
+/*
+ * spatialkernels_qv_apply_normalized_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_qv_apply_normalized_batch_f32_blocks(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 16;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        float out[3][16];
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            const float _t0 = T_base[(b * 16 + j) * T_stride] * T_base[(b * 16 + j) * T_stride];
+            const float _t1 = T_base[(b * 16 + j) * T_stride + 1] * T_base[(b * 16 + j) * T_stride + 1];
+            const float _t2 = T_base[(b * 16 + j) * T_stride + 2] * T_base[(b * 16 + j) * T_stride + 2];
+            const float _t3 = T_base[(b * 16 + j) * T_stride + 3] * T_base[(b * 16 + j) * T_stride + 3];
+            const float _t4 = _t3 + _t2;
+            const float _t5 = _t0 + _t1;
+            const float _t6 = _t4 + _t5;
+            const float _t7 = sqrtf(_t6);
+            const float _t8 = T_base[(b * 16 + j) * T_stride + 3] / _t7;
+            const float _t9 = v_base[(b * 16 + j) * v_stride + 1] * _t8;
+            const float _t10 = T_base[(b * 16 + j) * T_stride + 2] / _t7;
+            const float _t11 = v_base[(b * 16 + j) * v_stride + 2] * _t10;
+            const float _t12 = _t11 - _t9;
+            const float _t13 = T_base[(b * 16 + j) * T_stride] / _t7;
+            const float _t14 = _t13 * _t12;
+            const float _t15 = v_base[(b * 16 + j) * v_stride] * _t10;
+            const float _t16 = T_base[(b * 16 + j) * T_stride + 1] / _t7;
+            const float _t17 = v_base[(b * 16 + j) * v_stride + 1] * _t16;
+            const float _t18 = _t17 - _t15;
+            const float _t19 = _t10 * _t18;
+            const float _t20 = v_base[(b * 16 + j) * v_stride + 2] * _t16;
+            const float _t21 = v_base[(b * 16 + j) * v_stride] * _t8;
+            const float _t22 = _t21 - _t20;
+            const float _t23 = _t8 * _t22;
+            const float _t24 = 2.0f * _t14;
+            const float _t25 = 2.0f * _t19;
+            const float _t26 = 2.0f * _t23;
+            const float _t27 = T_base[(b * 16 + j) * T_stride + 4] + v_base[(b * 16 + j) * v_stride];
+            const float _t28 = _t27 + _t24;
+            const float _t29 = _t25 - _t26;
+            const float _t30 = _t28 + _t29;
+            const float _t31 = _t8 * _t12;
+            const float _t32 = _t13 * _t22;
+            const float _t33 = _t16 * _t18;
+            const float _t34 = 2.0f * _t31;
+            const float _t35 = 2.0f * _t32;
+            const float _t36 = 2.0f * _t33;
+            const float _t37 = T_base[(b * 16 + j) * T_stride + 5] + v_base[(b * 16 + j) * v_stride + 1];
+            const float _t38 = _t37 + _t34;
+            const float _t39 = _t35 - _t36;
+            const float _t40 = _t38 + _t39;
+            const float _t41 = _t13 * _t18;
+            const float _t42 = _t16 * _t22;
+            const float _t43 = _t10 * _t12;
+            const float _t44 = 2.0f * _t41;
+            const float _t45 = 2.0f * _t42;
+            const float _t46 = 2.0f * _t43;
+            const float _t47 = T_base[(b * 16 + j) * T_stride + 6] + v_base[(b * 16 + j) * v_stride + 2];
+            const float _t48 = _t47 + _t44;
+            const float _t49 = _t45 - _t46;
+            const float _t50 = _t48 + _t49;
+            out[0][j] = _t30;
+            out[1][j] = _t40;
+            out[2][j] = _t50;
+        }
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            out_base[(b * 16 + j) * out_stride] = out[0][j];
+            out_base[(b * 16 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 16 + j) * out_stride + 2] = out[2][j];
+        }
+    }
+}
+
 void spatialkernels_qv_apply_normalized_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (T_stride == 0 && n > 0) {
@@ -6412,10 +10384,8 @@ void spatialkernels_qv_apply_normalized_batch_f32(ptrdiff_t n, const float *SPAT
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_qv_apply_normalized_batch_f32_blocks(n, T_base, T_stride, v_base, v_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const T = T_base + i * T_stride;
         const float *const v = v_base + i * v_stride;
         float *const out = out_base + i * out_stride;
@@ -6473,6 +10443,140 @@ void spatialkernels_qv_apply_normalized_batch_f32(ptrdiff_t n, const float *SPAT
         out[0] = _t30;
         out[1] = _t40;
         out[2] = _t50;
+    }
+}
+
+void spatialkernels_qv_apply_normalized_soa(size_t n, const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const double _t0 = T[i] * T[i];
+        const double _t1 = T[1 * n + i] * T[1 * n + i];
+        const double _t2 = T[2 * n + i] * T[2 * n + i];
+        const double _t3 = T[3 * n + i] * T[3 * n + i];
+        const double _t4 = _t3 + _t2;
+        const double _t5 = _t0 + _t1;
+        const double _t6 = _t4 + _t5;
+        const double _t7 = sqrt(_t6);
+        const double _t8 = T[3 * n + i] / _t7;
+        const double _t9 = v[1 * n + i] * _t8;
+        const double _t10 = T[2 * n + i] / _t7;
+        const double _t11 = v[2 * n + i] * _t10;
+        const double _t12 = _t11 - _t9;
+        const double _t13 = T[i] / _t7;
+        const double _t14 = _t13 * _t12;
+        const double _t15 = v[i] * _t10;
+        const double _t16 = T[1 * n + i] / _t7;
+        const double _t17 = v[1 * n + i] * _t16;
+        const double _t18 = _t17 - _t15;
+        const double _t19 = _t10 * _t18;
+        const double _t20 = v[2 * n + i] * _t16;
+        const double _t21 = v[i] * _t8;
+        const double _t22 = _t21 - _t20;
+        const double _t23 = _t8 * _t22;
+        const double _t24 = 2.0 * _t14;
+        const double _t25 = 2.0 * _t19;
+        const double _t26 = 2.0 * _t23;
+        const double _t27 = T[4 * n + i] + v[i];
+        const double _t28 = _t27 + _t24;
+        const double _t29 = _t25 - _t26;
+        const double _t30 = _t28 + _t29;
+        const double _t31 = _t8 * _t12;
+        const double _t32 = _t13 * _t22;
+        const double _t33 = _t16 * _t18;
+        const double _t34 = 2.0 * _t31;
+        const double _t35 = 2.0 * _t32;
+        const double _t36 = 2.0 * _t33;
+        const double _t37 = T[5 * n + i] + v[1 * n + i];
+        const double _t38 = _t37 + _t34;
+        const double _t39 = _t35 - _t36;
+        const double _t40 = _t38 + _t39;
+        const double _t41 = _t13 * _t18;
+        const double _t42 = _t16 * _t22;
+        const double _t43 = _t10 * _t12;
+        const double _t44 = 2.0 * _t41;
+        const double _t45 = 2.0 * _t42;
+        const double _t46 = 2.0 * _t43;
+        const double _t47 = T[6 * n + i] + v[2 * n + i];
+        const double _t48 = _t47 + _t44;
+        const double _t49 = _t45 - _t46;
+        const double _t50 = _t48 + _t49;
+        out[i] = _t30;
+        out[1 * n + i] = _t40;
+        out[2 * n + i] = _t50;
+    }
+}
+
+void spatialkernels_qv_apply_normalized_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT v, float *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const float _t0 = T[i] * T[i];
+        const float _t1 = T[1 * n + i] * T[1 * n + i];
+        const float _t2 = T[2 * n + i] * T[2 * n + i];
+        const float _t3 = T[3 * n + i] * T[3 * n + i];
+        const float _t4 = _t3 + _t2;
+        const float _t5 = _t0 + _t1;
+        const float _t6 = _t4 + _t5;
+        const float _t7 = sqrtf(_t6);
+        const float _t8 = T[3 * n + i] / _t7;
+        const float _t9 = v[1 * n + i] * _t8;
+        const float _t10 = T[2 * n + i] / _t7;
+        const float _t11 = v[2 * n + i] * _t10;
+        const float _t12 = _t11 - _t9;
+        const float _t13 = T[i] / _t7;
+        const float _t14 = _t13 * _t12;
+        const float _t15 = v[i] * _t10;
+        const float _t16 = T[1 * n + i] / _t7;
+        const float _t17 = v[1 * n + i] * _t16;
+        const float _t18 = _t17 - _t15;
+        const float _t19 = _t10 * _t18;
+        const float _t20 = v[2 * n + i] * _t16;
+        const float _t21 = v[i] * _t8;
+        const float _t22 = _t21 - _t20;
+        const float _t23 = _t8 * _t22;
+        const float _t24 = 2.0f * _t14;
+        const float _t25 = 2.0f * _t19;
+        const float _t26 = 2.0f * _t23;
+        const float _t27 = T[4 * n + i] + v[i];
+        const float _t28 = _t27 + _t24;
+        const float _t29 = _t25 - _t26;
+        const float _t30 = _t28 + _t29;
+        const float _t31 = _t8 * _t12;
+        const float _t32 = _t13 * _t22;
+        const float _t33 = _t16 * _t18;
+        const float _t34 = 2.0f * _t31;
+        const float _t35 = 2.0f * _t32;
+        const float _t36 = 2.0f * _t33;
+        const float _t37 = T[5 * n + i] + v[1 * n + i];
+        const float _t38 = _t37 + _t34;
+        const float _t39 = _t35 - _t36;
+        const float _t40 = _t38 + _t39;
+        const float _t41 = _t13 * _t18;
+        const float _t42 = _t16 * _t22;
+        const float _t43 = _t10 * _t12;
+        const float _t44 = 2.0f * _t41;
+        const float _t45 = 2.0f * _t42;
+        const float _t46 = 2.0f * _t43;
+        const float _t47 = T[6 * n + i] + v[2 * n + i];
+        const float _t48 = _t47 + _t44;
+        const float _t49 = _t45 - _t46;
+        const float _t50 = _t48 + _t49;
+        out[i] = _t30;
+        out[1 * n + i] = _t40;
+        out[2 * n + i] = _t50;
     }
 }
 
@@ -6774,6 +10878,119 @@ static void spatialkernels_qv_compose_normalized_batch_B_once(ptrdiff_t n, const
     }
 }
 
+/*
+ * spatialkernels_qv_compose_normalized_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_qv_compose_normalized_batch_blocks(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, const double *SPATIALKERNELS_RESTRICT B_base, ptrdiff_t B_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 8;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        double out[7][8];
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            const double _t0 = A_base[(b * 8 + j) * A_stride] * B_base[(b * 8 + j) * B_stride];
+            const double _t1 = A_base[(b * 8 + j) * A_stride + 1] * B_base[(b * 8 + j) * B_stride + 1];
+            const double _t2 = A_base[(b * 8 + j) * A_stride + 2] * B_base[(b * 8 + j) * B_stride + 2];
+            const double _t3 = A_base[(b * 8 + j) * A_stride + 3] * B_base[(b * 8 + j) * B_stride + 3];
+            const double _t4 = _t0 - _t1;
+            const double _t5 = _t2 + _t3;
+            const double _t6 = _t4 - _t5;
+            const double _t7 = _t6 * _t6;
+            const double _t8 = A_base[(b * 8 + j) * A_stride] * B_base[(b * 8 + j) * B_stride + 1];
+            const double _t9 = A_base[(b * 8 + j) * A_stride + 1] * B_base[(b * 8 + j) * B_stride];
+            const double _t10 = A_base[(b * 8 + j) * A_stride + 2] * B_base[(b * 8 + j) * B_stride + 3];
+            const double _t11 = A_base[(b * 8 + j) * A_stride + 3] * B_base[(b * 8 + j) * B_stride + 2];
+            const double _t12 = _t10 + _t8;
+            const double _t13 = _t9 - _t11;
+            const double _t14 = _t12 + _t13;
+            const double _t15 = _t14 * _t14;
+            const double _t16 = A_base[(b * 8 + j) * A_stride] * B_base[(b * 8 + j) * B_stride + 2];
+            const double _t17 = A_base[(b * 8 + j) * A_stride + 2] * B_base[(b * 8 + j) * B_stride];
+            const double _t18 = A_base[(b * 8 + j) * A_stride + 3] * B_base[(b * 8 + j) * B_stride + 1];
+            const double _t19 = A_base[(b * 8 + j) * A_stride + 1] * B_base[(b * 8 + j) * B_stride + 3];
+            const double _t20 = _t18 + _t16;
+            const double _t21 = _t17 - _t19;
+            const double _t22 = _t20 + _t21;
+            const double _t23 = _t22 * _t22;
+            const double _t24 = A_base[(b * 8 + j) * A_stride] * B_base[(b * 8 + j) * B_stride + 3];
+            const double _t25 = A_base[(b * 8 + j) * A_stride + 1] * B_base[(b * 8 + j) * B_stride + 2];
+            const double _t26 = A_base[(b * 8 + j) * A_stride + 3] * B_base[(b * 8 + j) * B_stride];
+            const double _t27 = A_base[(b * 8 + j) * A_stride + 2] * B_base[(b * 8 + j) * B_stride + 1];
+            const double _t28 = _t26 + _t24;
+            const double _t29 = _t25 - _t27;
+            const double _t30 = _t28 + _t29;
+            const double _t31 = _t30 * _t30;
+            const double _t32 = _t31 + _t23;
+            const double _t33 = _t7 + _t15;
+            const double _t34 = _t32 + _t33;
+            const double _t35 = sqrt(_t34);
+            const double _t36 = _t6 / _t35;
+            const double _t37 = _t14 / _t35;
+            const double _t38 = _t22 / _t35;
+            const double _t39 = _t30 / _t35;
+            const double _t40 = A_base[(b * 8 + j) * A_stride + 3] * B_base[(b * 8 + j) * B_stride + 5];
+            const double _t41 = A_base[(b * 8 + j) * A_stride + 2] * B_base[(b * 8 + j) * B_stride + 6];
+            const double _t42 = _t41 - _t40;
+            const double _t43 = A_base[(b * 8 + j) * A_stride] * _t42;
+            const double _t44 = A_base[(b * 8 + j) * A_stride + 2] * B_base[(b * 8 + j) * B_stride + 4];
+            const double _t45 = A_base[(b * 8 + j) * A_stride + 1] * B_base[(b * 8 + j) * B_stride + 5];
+            const double _t46 = _t45 - _t44;
+            const double _t47 = A_base[(b * 8 + j) * A_stride + 2] * _t46;
+            const double _t48 = A_base[(b * 8 + j) * A_stride + 1] * B_base[(b * 8 + j) * B_stride + 6];
+            const double _t49 = A_base[(b * 8 + j) * A_stride + 3] * B_base[(b * 8 + j) * B_stride + 4];
+            const double _t50 = _t49 - _t48;
+            const double _t51 = A_base[(b * 8 + j) * A_stride + 3] * _t50;
+            const double _t52 = 2.0 * _t43;
+            const double _t53 = 2.0 * _t47;
+            const double _t54 = 2.0 * _t51;
+            const double _t55 = A_base[(b * 8 + j) * A_stride + 4] + B_base[(b * 8 + j) * B_stride + 4];
+            const double _t56 = _t55 + _t52;
+            const double _t57 = _t53 - _t54;
+            const double _t58 = _t56 + _t57;
+            const double _t59 = A_base[(b * 8 + j) * A_stride + 3] * _t42;
+            const double _t60 = A_base[(b * 8 + j) * A_stride] * _t50;
+            const double _t61 = A_base[(b * 8 + j) * A_stride + 1] * _t46;
+            const double _t62 = 2.0 * _t59;
+            const double _t63 = 2.0 * _t60;
+            const double _t64 = 2.0 * _t61;
+            const double _t65 = A_base[(b * 8 + j) * A_stride + 5] + B_base[(b * 8 + j) * B_stride + 5];
+            const double _t66 = _t65 + _t62;
+            const double _t67 = _t63 - _t64;
+            const double _t68 = _t66 + _t67;
+            const double _t69 = A_base[(b * 8 + j) * A_stride] * _t46;
+            const double _t70 = A_base[(b * 8 + j) * A_stride + 1] * _t50;
+            const double _t71 = A_base[(b * 8 + j) * A_stride + 2] * _t42;
+            const double _t72 = 2.0 * _t69;
+            const double _t73 = 2.0 * _t70;
+            const double _t74 = 2.0 * _t71;
+            const double _t75 = A_base[(b * 8 + j) * A_stride + 6] + B_base[(b * 8 + j) * B_stride + 6];
+            const double _t76 = _t75 + _t72;
+            const double _t77 = _t73 - _t74;
+            const double _t78 = _t76 + _t77;
+            out[0][j] = _t36;
+            out[1][j] = _t37;
+            out[2][j] = _t38;
+            out[3][j] = _t39;
+            out[4][j] = _t58;
+            out[5][j] = _t68;
+            out[6][j] = _t78;
+        }
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            out_base[(b * 8 + j) * out_stride] = out[0][j];
+            out_base[(b * 8 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 8 + j) * out_stride + 2] = out[2][j];
+            out_base[(b * 8 + j) * out_stride + 3] = out[3][j];
+            out_base[(b * 8 + j) * out_stride + 4] = out[4][j];
+            out_base[(b * 8 + j) * out_stride + 5] = out[5][j];
+            out_base[(b * 8 + j) * out_stride + 6] = out[6][j];
+        }
+    }
+}
+
 void spatialkernels_qv_compose_normalized_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, const double *SPATIALKERNELS_RESTRICT B_base, ptrdiff_t B_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (A_stride == 0 && n > 0) {
@@ -6792,10 +11009,8 @@ void spatialkernels_qv_compose_normalized_batch(ptrdiff_t n, const double *SPATI
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_qv_compose_normalized_batch_blocks(n, A_base, A_stride, B_base, B_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const A = A_base + i * A_stride;
         const double *const B = B_base + i * B_stride;
         double *const out = out_base + i * out_stride;
@@ -7096,6 +11311,119 @@ static void spatialkernels_qv_compose_normalized_batch_f32_B_once(ptrdiff_t n, c
     }
 }
 
+/*
+ * spatialkernels_qv_compose_normalized_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_qv_compose_normalized_batch_f32_blocks(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, const float *SPATIALKERNELS_RESTRICT B_base, ptrdiff_t B_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 16;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        float out[7][16];
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            const float _t0 = A_base[(b * 16 + j) * A_stride] * B_base[(b * 16 + j) * B_stride];
+            const float _t1 = A_base[(b * 16 + j) * A_stride + 1] * B_base[(b * 16 + j) * B_stride + 1];
+            const float _t2 = A_base[(b * 16 + j) * A_stride + 2] * B_base[(b * 16 + j) * B_stride + 2];
+            const float _t3 = A_base[(b * 16 + j) * A_stride + 3] * B_base[(b * 16 + j) * B_stride + 3];
+            const float _t4 = _t0 - _t1;
+            const float _t5 = _t2 + _t3;
+            const float _t6 = _t4 - _t5;
+            const float _t7 = _t6 * _t6;
+            const float _t8 = A_base[(b * 16 + j) * A_stride] * B_base[(b * 16 + j) * B_stride + 1];
+            const float _t9 = A_base[(b * 16 + j) * A_stride + 1] * B_base[(b * 16 + j) * B_stride];
+            const float _t10 = A_base[(b * 16 + j) * A_stride + 2] * B_base[(b * 16 + j) * B_stride + 3];
+            const float _t11 = A_base[(b * 16 + j) * A_stride + 3] * B_base[(b * 16 + j) * B_stride + 2];
+            const float _t12 = _t10 + _t8;
+            const float _t13 = _t9 - _t11;
+            const float _t14 = _t12 + _t13;
+            const float _t15 = _t14 * _t14;
+            const float _t16 = A_base[(b * 16 + j) * A_stride] * B_base[(b * 16 + j) * B_stride + 2];
+            const float _t17 = A_base[(b * 16 + j) * A_stride + 2] * B_base[(b * 16 + j) * B_stride];
+            const float _t18 = A_base[(b * 16 + j) * A_stride + 3] * B_base[(b * 16 + j) * B_stride + 1];
+            const float _t19 = A_base[(b * 16 + j) * A_stride + 1] * B_base[(b * 16 + j) * B_stride + 3];
+            const float _t20 = _t18 + _t16;
+            const float _t21 = _t17 - _t19;
+            const float _t22 = _t20 + _t21;
+            const float _t23 = _t22 * _t22;
+            const float _t24 = A_base[(b * 16 + j) * A_stride] * B_base[(b * 16 + j) * B_stride + 3];
+            const float _t25 = A_base[(b * 16 + j) * A_stride + 1] * B_base[(b * 16 + j) * B_stride + 2];
+            const float _t26 = A_base[(b * 16 + j) * A_stride + 3] * B_base[(b * 16 + j) * B_stride];
+            const float _t27 = A_base[(b * 16 + j) * A_stride + 2] * B_base[(b * 16 + j) * B_stride + 1];
+            const float _t28 = _t26 + _t24;
+            const float _t29 = _t25 - _t27;
+            const float _t30 = _t28 + _t29;
+            const float _t31 = _t30 * _t30;
+            const float _t32 = _t31 + _t23;
+            const float _t33 = _t7 + _t15;
+            const float _t34 = _t32 + _t33;
+            const float _t35 = sqrtf(_t34);
+            const float _t36 = _t6 / _t35;
+            const float _t37 = _t14 / _t35;
+            const float _t38 = _t22 / _t35;
+            const float _t39 = _t30 / _t35;
+            const float _t40 = A_base[(b * 16 + j) * A_stride + 3] * B_base[(b * 16 + j) * B_stride + 5];
+            const float _t41 = A_base[(b * 16 + j) * A_stride + 2] * B_base[(b * 16 + j) * B_stride + 6];
+            const float _t42 = _t41 - _t40;
+            const float _t43 = A_base[(b * 16 + j) * A_stride] * _t42;
+            const float _t44 = A_base[(b * 16 + j) * A_stride + 2] * B_base[(b * 16 + j) * B_stride + 4];
+            const float _t45 = A_base[(b * 16 + j) * A_stride + 1] * B_base[(b * 16 + j) * B_stride + 5];
+            const float _t46 = _t45 - _t44;
+            const float _t47 = A_base[(b * 16 + j) * A_stride + 2] * _t46;
+            const float _t48 = A_base[(b * 16 + j) * A_stride + 1] * B_base[(b * 16 + j) * B_stride + 6];
+            const float _t49 = A_base[(b * 16 + j) * A_stride + 3] * B_base[(b * 16 + j) * B_stride + 4];
+            const float _t50 = _t49 - _t48;
+            const float _t51 = A_base[(b * 16 + j) * A_stride + 3] * _t50;
+            const float _t52 = 2.0f * _t43;
+            const float _t53 = 2.0f * _t47;
+            const float _t54 = 2.0f * _t51;
+            const float _t55 = A_base[(b * 16 + j) * A_stride + 4] + B_base[(b * 16 + j) * B_stride + 4];
+            const float _t56 = _t55 + _t52;
+            const float _t57 = _t53 - _t54;
+            const float _t58 = _t56 + _t57;
+            const float _t59 = A_base[(b * 16 + j) * A_stride + 3] * _t42;
+            const float _t60 = A_base[(b * 16 + j) * A_stride] * _t50;
+            const float _t61 = A_base[(b * 16 + j) * A_stride + 1] * _t46;
+            const float _t62 = 2.0f * _t59;
+            const float _t63 = 2.0f * _t60;
+            const float _t64 = 2.0f * _t61;
+            const float _t65 = A_base[(b * 16 + j) * A_stride + 5] + B_base[(b * 16 + j) * B_stride + 5];
+            const float _t66 = _t65 + _t62;
+            const float _t67 = _t63 - _t64;
+            const float _t68 = _t66 + _t67;
+            const float _t69 = A_base[(b * 16 + j) * A_stride] * _t46;
+            const float _t70 = A_base[(b * 16 + j) * A_stride + 1] * _t50;
+            const float _t71 = A_base[(b * 16 + j) * A_stride + 2] * _t42;
+            const float _t72 = 2.0f * _t69;
+            const float _t73 = 2.0f * _t70;
+            const float _t74 = 2.0f * _t71;
+            const float _t75 = A_base[(b * 16 + j) * A_stride + 6] + B_base[(b * 16 + j) * B_stride + 6];
+            const float _t76 = _t75 + _t72;
+            const float _t77 = _t73 - _t74;
+            const float _t78 = _t76 + _t77;
+            out[0][j] = _t36;
+            out[1][j] = _t37;
+            out[2][j] = _t38;
+            out[3][j] = _t39;
+            out[4][j] = _t58;
+            out[5][j] = _t68;
+            out[6][j] = _t78;
+        }
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            out_base[(b * 16 + j) * out_stride] = out[0][j];
+            out_base[(b * 16 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 16 + j) * out_stride + 2] = out[2][j];
+            out_base[(b * 16 + j) * out_stride + 3] = out[3][j];
+            out_base[(b * 16 + j) * out_stride + 4] = out[4][j];
+            out_base[(b * 16 + j) * out_stride + 5] = out[5][j];
+            out_base[(b * 16 + j) * out_stride + 6] = out[6][j];
+        }
+    }
+}
+
 void spatialkernels_qv_compose_normalized_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, const float *SPATIALKERNELS_RESTRICT B_base, ptrdiff_t B_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (A_stride == 0 && n > 0) {
@@ -7114,10 +11442,8 @@ void spatialkernels_qv_compose_normalized_batch_f32(ptrdiff_t n, const float *SP
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_qv_compose_normalized_batch_f32_blocks(n, A_base, A_stride, B_base, B_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const A = A_base + i * A_stride;
         const float *const B = B_base + i * B_stride;
         float *const out = out_base + i * out_stride;
@@ -7207,6 +11533,204 @@ void spatialkernels_qv_compose_normalized_batch_f32(ptrdiff_t n, const float *SP
         out[4] = _t58;
         out[5] = _t68;
         out[6] = _t78;
+    }
+}
+
+void spatialkernels_qv_compose_normalized_soa(size_t n, const double *SPATIALKERNELS_RESTRICT A, const double *SPATIALKERNELS_RESTRICT B, double *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const double _t0 = A[i] * B[i];
+        const double _t1 = A[1 * n + i] * B[1 * n + i];
+        const double _t2 = A[2 * n + i] * B[2 * n + i];
+        const double _t3 = A[3 * n + i] * B[3 * n + i];
+        const double _t4 = _t0 - _t1;
+        const double _t5 = _t2 + _t3;
+        const double _t6 = _t4 - _t5;
+        const double _t7 = _t6 * _t6;
+        const double _t8 = A[i] * B[1 * n + i];
+        const double _t9 = A[1 * n + i] * B[i];
+        const double _t10 = A[2 * n + i] * B[3 * n + i];
+        const double _t11 = A[3 * n + i] * B[2 * n + i];
+        const double _t12 = _t10 + _t8;
+        const double _t13 = _t9 - _t11;
+        const double _t14 = _t12 + _t13;
+        const double _t15 = _t14 * _t14;
+        const double _t16 = A[i] * B[2 * n + i];
+        const double _t17 = A[2 * n + i] * B[i];
+        const double _t18 = A[3 * n + i] * B[1 * n + i];
+        const double _t19 = A[1 * n + i] * B[3 * n + i];
+        const double _t20 = _t18 + _t16;
+        const double _t21 = _t17 - _t19;
+        const double _t22 = _t20 + _t21;
+        const double _t23 = _t22 * _t22;
+        const double _t24 = A[i] * B[3 * n + i];
+        const double _t25 = A[1 * n + i] * B[2 * n + i];
+        const double _t26 = A[3 * n + i] * B[i];
+        const double _t27 = A[2 * n + i] * B[1 * n + i];
+        const double _t28 = _t26 + _t24;
+        const double _t29 = _t25 - _t27;
+        const double _t30 = _t28 + _t29;
+        const double _t31 = _t30 * _t30;
+        const double _t32 = _t31 + _t23;
+        const double _t33 = _t7 + _t15;
+        const double _t34 = _t32 + _t33;
+        const double _t35 = sqrt(_t34);
+        const double _t36 = _t6 / _t35;
+        const double _t37 = _t14 / _t35;
+        const double _t38 = _t22 / _t35;
+        const double _t39 = _t30 / _t35;
+        const double _t40 = A[3 * n + i] * B[5 * n + i];
+        const double _t41 = A[2 * n + i] * B[6 * n + i];
+        const double _t42 = _t41 - _t40;
+        const double _t43 = A[i] * _t42;
+        const double _t44 = A[2 * n + i] * B[4 * n + i];
+        const double _t45 = A[1 * n + i] * B[5 * n + i];
+        const double _t46 = _t45 - _t44;
+        const double _t47 = A[2 * n + i] * _t46;
+        const double _t48 = A[1 * n + i] * B[6 * n + i];
+        const double _t49 = A[3 * n + i] * B[4 * n + i];
+        const double _t50 = _t49 - _t48;
+        const double _t51 = A[3 * n + i] * _t50;
+        const double _t52 = 2.0 * _t43;
+        const double _t53 = 2.0 * _t47;
+        const double _t54 = 2.0 * _t51;
+        const double _t55 = A[4 * n + i] + B[4 * n + i];
+        const double _t56 = _t55 + _t52;
+        const double _t57 = _t53 - _t54;
+        const double _t58 = _t56 + _t57;
+        const double _t59 = A[3 * n + i] * _t42;
+        const double _t60 = A[i] * _t50;
+        const double _t61 = A[1 * n + i] * _t46;
+        const double _t62 = 2.0 * _t59;
+        const double _t63 = 2.0 * _t60;
+        const double _t64 = 2.0 * _t61;
+        const double _t65 = A[5 * n + i] + B[5 * n + i];
+        const double _t66 = _t65 + _t62;
+        const double _t67 = _t63 - _t64;
+        const double _t68 = _t66 + _t67;
+        const double _t69 = A[i] * _t46;
+        const double _t70 = A[1 * n + i] * _t50;
+        const double _t71 = A[2 * n + i] * _t42;
+        const double _t72 = 2.0 * _t69;
+        const double _t73 = 2.0 * _t70;
+        const double _t74 = 2.0 * _t71;
+        const double _t75 = A[6 * n + i] + B[6 * n + i];
+        const double _t76 = _t75 + _t72;
+        const double _t77 = _t73 - _t74;
+        const double _t78 = _t76 + _t77;
+        out[i] = _t36;
+        out[1 * n + i] = _t37;
+        out[2 * n + i] = _t38;
+        out[3 * n + i] = _t39;
+        out[4 * n + i] = _t58;
+        out[5 * n + i] = _t68;
+        out[6 * n + i] = _t78;
+    }
+}
+
+void spatialkernels_qv_compose_normalized_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT A, const float *SPATIALKERNELS_RESTRICT B, float *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const float _t0 = A[i] * B[i];
+        const float _t1 = A[1 * n + i] * B[1 * n + i];
+        const float _t2 = A[2 * n + i] * B[2 * n + i];
+        const float _t3 = A[3 * n + i] * B[3 * n + i];
+        const float _t4 = _t0 - _t1;
+        const float _t5 = _t2 + _t3;
+        const float _t6 = _t4 - _t5;
+        const float _t7 = _t6 * _t6;
+        const float _t8 = A[i] * B[1 * n + i];
+        const float _t9 = A[1 * n + i] * B[i];
+        const float _t10 = A[2 * n + i] * B[3 * n + i];
+        const float _t11 = A[3 * n + i] * B[2 * n + i];
+        const float _t12 = _t10 + _t8;
+        const float _t13 = _t9 - _t11;
+        const float _t14 = _t12 + _t13;
+        const float _t15 = _t14 * _t14;
+        const float _t16 = A[i] * B[2 * n + i];
+        const float _t17 = A[2 * n + i] * B[i];
+        const float _t18 = A[3 * n + i] * B[1 * n + i];
+        const float _t19 = A[1 * n + i] * B[3 * n + i];
+        const float _t20 = _t18 + _t16;
+        const float _t21 = _t17 - _t19;
+        const float _t22 = _t20 + _t21;
+        const float _t23 = _t22 * _t22;
+        const float _t24 = A[i] * B[3 * n + i];
+        const float _t25 = A[1 * n + i] * B[2 * n + i];
+        const float _t26 = A[3 * n + i] * B[i];
+        const float _t27 = A[2 * n + i] * B[1 * n + i];
+        const float _t28 = _t26 + _t24;
+        const float _t29 = _t25 - _t27;
+        const float _t30 = _t28 + _t29;
+        const float _t31 = _t30 * _t30;
+        const float _t32 = _t31 + _t23;
+        const float _t33 = _t7 + _t15;
+        const float _t34 = _t32 + _t33;
+        const float _t35 = sqrtf(_t34);
+        const float _t36 = _t6 / _t35;
+        const float _t37 = _t14 / _t35;
+        const float _t38 = _t22 / _t35;
+        const float _t39 = _t30 / _t35;
+        const float _t40 = A[3 * n + i] * B[5 * n + i];
+        const float _t41 = A[2 * n + i] * B[6 * n + i];
+        const float _t42 = _t41 - _t40;
+        const float _t43 = A[i] * _t42;
+        const float _t44 = A[2 * n + i] * B[4 * n + i];
+        const float _t45 = A[1 * n + i] * B[5 * n + i];
+        const float _t46 = _t45 - _t44;
+        const float _t47 = A[2 * n + i] * _t46;
+        const float _t48 = A[1 * n + i] * B[6 * n + i];
+        const float _t49 = A[3 * n + i] * B[4 * n + i];
+        const float _t50 = _t49 - _t48;
+        const float _t51 = A[3 * n + i] * _t50;
+        const float _t52 = 2.0f * _t43;
+        const float _t53 = 2.0f * _t47;
+        const float _t54 = 2.0f * _t51;
+        const float _t55 = A[4 * n + i] + B[4 * n + i];
+        const float _t56 = _t55 + _t52;
+        const float _t57 = _t53 - _t54;
+        const float _t58 = _t56 + _t57;
+        const float _t59 = A[3 * n + i] * _t42;
+        const float _t60 = A[i] * _t50;
+        const float _t61 = A[1 * n + i] * _t46;
+        const float _t62 = 2.0f * _t59;
+        const float _t63 = 2.0f * _t60;
+        const float _t64 = 2.0f * _t61;
+        const float _t65 = A[5 * n + i] + B[5 * n + i];
+        const float _t66 = _t65 + _t62;
+        const float _t67 = _t63 - _t64;
+        const float _t68 = _t66 + _t67;
+        const float _t69 = A[i] * _t46;
+        const float _t70 = A[1 * n + i] * _t50;
+        const float _t71 = A[2 * n + i] * _t42;
+        const float _t72 = 2.0f * _t69;
+        const float _t73 = 2.0f * _t70;
+        const float _t74 = 2.0f * _t71;
+        const float _t75 = A[6 * n + i] + B[6 * n + i];
+        const float _t76 = _t75 + _t72;
+        const float _t77 = _t73 - _t74;
+        const float _t78 = _t76 + _t77;
+        out[i] = _t36;
+        out[1 * n + i] = _t37;
+        out[2 * n + i] = _t38;
+        out[3 * n + i] = _t39;
+        out[4 * n + i] = _t58;
+        out[5 * n + i] = _t68;
+        out[6 * n + i] = _t78;
     }
 }
 
@@ -7347,6 +11871,91 @@ static void spatialkernels_qv_inverse_normalized_batch_A_once(ptrdiff_t n, const
     }
 }
 
+/*
+ * spatialkernels_qv_inverse_normalized_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_qv_inverse_normalized_batch_blocks(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 8;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        double out[7][8];
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            const double _t0 = A_base[(b * 8 + j) * A_stride] * A_base[(b * 8 + j) * A_stride];
+            const double _t1 = A_base[(b * 8 + j) * A_stride + 1] * A_base[(b * 8 + j) * A_stride + 1];
+            const double _t2 = A_base[(b * 8 + j) * A_stride + 2] * A_base[(b * 8 + j) * A_stride + 2];
+            const double _t3 = A_base[(b * 8 + j) * A_stride + 3] * A_base[(b * 8 + j) * A_stride + 3];
+            const double _t4 = _t3 + _t2;
+            const double _t5 = _t0 + _t1;
+            const double _t6 = _t4 + _t5;
+            const double _t7 = sqrt(_t6);
+            const double _t8 = A_base[(b * 8 + j) * A_stride] / _t7;
+            const double _t9 = A_base[(b * 8 + j) * A_stride + 1] / _t7;
+            const double _t10 = A_base[(b * 8 + j) * A_stride + 2] / _t7;
+            const double _t11 = A_base[(b * 8 + j) * A_stride + 3] / _t7;
+            const double _t12 = A_base[(b * 8 + j) * A_stride + 5] * _t11;
+            const double _t13 = A_base[(b * 8 + j) * A_stride + 6] * _t10;
+            const double _t14 = _t12 - _t13;
+            const double _t15 = _t8 * _t14;
+            const double _t16 = A_base[(b * 8 + j) * A_stride + 6] * _t9;
+            const double _t17 = A_base[(b * 8 + j) * A_stride + 4] * _t11;
+            const double _t18 = _t16 - _t17;
+            const double _t19 = _t11 * _t18;
+            const double _t20 = A_base[(b * 8 + j) * A_stride + 4] * _t10;
+            const double _t21 = A_base[(b * 8 + j) * A_stride + 5] * _t9;
+            const double _t22 = _t20 - _t21;
+            const double _t23 = _t10 * _t22;
+            const double _t24 = 2.0 * _t15;
+            const double _t25 = 2.0 * _t19;
+            const double _t26 = 2.0 * _t23;
+            const double _t27 = _t26 - A_base[(b * 8 + j) * A_stride + 4];
+            const double _t28 = _t24 + _t25;
+            const double _t29 = _t27 - _t28;
+            const double _t30 = _t8 * _t18;
+            const double _t31 = _t9 * _t22;
+            const double _t32 = _t11 * _t14;
+            const double _t33 = 2.0 * _t30;
+            const double _t34 = 2.0 * _t31;
+            const double _t35 = 2.0 * _t32;
+            const double _t36 = _t35 - A_base[(b * 8 + j) * A_stride + 5];
+            const double _t37 = _t33 + _t34;
+            const double _t38 = _t36 - _t37;
+            const double _t39 = _t8 * _t22;
+            const double _t40 = _t10 * _t14;
+            const double _t41 = _t9 * _t18;
+            const double _t42 = 2.0 * _t39;
+            const double _t43 = 2.0 * _t40;
+            const double _t44 = 2.0 * _t41;
+            const double _t45 = _t44 - A_base[(b * 8 + j) * A_stride + 6];
+            const double _t46 = _t42 + _t43;
+            const double _t47 = _t45 - _t46;
+            const double _t48 = -_t9;
+            const double _t49 = -_t10;
+            const double _t50 = -_t11;
+            out[0][j] = _t8;
+            out[1][j] = _t48;
+            out[2][j] = _t49;
+            out[3][j] = _t50;
+            out[4][j] = _t29;
+            out[5][j] = _t38;
+            out[6][j] = _t47;
+        }
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            out_base[(b * 8 + j) * out_stride] = out[0][j];
+            out_base[(b * 8 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 8 + j) * out_stride + 2] = out[2][j];
+            out_base[(b * 8 + j) * out_stride + 3] = out[3][j];
+            out_base[(b * 8 + j) * out_stride + 4] = out[4][j];
+            out_base[(b * 8 + j) * out_stride + 5] = out[5][j];
+            out_base[(b * 8 + j) * out_stride + 6] = out[6][j];
+        }
+    }
+}
+
 void spatialkernels_qv_inverse_normalized_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (A_stride == 0 && n > 0) {
@@ -7357,10 +11966,8 @@ void spatialkernels_qv_inverse_normalized_batch(ptrdiff_t n, const double *SPATI
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_qv_inverse_normalized_batch_blocks(n, A_base, A_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const A = A_base + i * A_stride;
         double *const out = out_base + i * out_stride;
         const double _t0 = A[0] * A[0];
@@ -7499,6 +12106,91 @@ static void spatialkernels_qv_inverse_normalized_batch_f32_A_once(ptrdiff_t n, c
     }
 }
 
+/*
+ * spatialkernels_qv_inverse_normalized_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_qv_inverse_normalized_batch_f32_blocks(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 16;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        float out[7][16];
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            const float _t0 = A_base[(b * 16 + j) * A_stride] * A_base[(b * 16 + j) * A_stride];
+            const float _t1 = A_base[(b * 16 + j) * A_stride + 1] * A_base[(b * 16 + j) * A_stride + 1];
+            const float _t2 = A_base[(b * 16 + j) * A_stride + 2] * A_base[(b * 16 + j) * A_stride + 2];
+            const float _t3 = A_base[(b * 16 + j) * A_stride + 3] * A_base[(b * 16 + j) * A_stride + 3];
+            const float _t4 = _t3 + _t2;
+            const float _t5 = _t0 + _t1;
+            const float _t6 = _t4 + _t5;
+            const float _t7 = sqrtf(_t6);
+            const float _t8 = A_base[(b * 16 + j) * A_stride] / _t7;
+            const float _t9 = A_base[(b * 16 + j) * A_stride + 1] / _t7;
+            const float _t10 = A_base[(b * 16 + j) * A_stride + 2] / _t7;
+            const float _t11 = A_base[(b * 16 + j) * A_stride + 3] / _t7;
+            const float _t12 = A_base[(b * 16 + j) * A_stride + 5] * _t11;
+            const float _t13 = A_base[(b * 16 + j) * A_stride + 6] * _t10;
+            const float _t14 = _t12 - _t13;
+            const float _t15 = _t8 * _t14;
+            const float _t16 = A_base[(b * 16 + j) * A_stride + 6] * _t9;
+            const float _t17 = A_base[(b * 16 + j) * A_stride + 4] * _t11;
+            const float _t18 = _t16 - _t17;
+            const float _t19 = _t11 * _t18;
+            const float _t20 = A_base[(b * 16 + j) * A_stride + 4] * _t10;
+            const float _t21 = A_base[(b * 16 + j) * A_stride + 5] * _t9;
+            const float _t22 = _t20 - _t21;
+            const float _t23 = _t10 * _t22;
+            const float _t24 = 2.0f * _t15;
+            const float _t25 = 2.0f * _t19;
+            const float _t26 = 2.0f * _t23;
+            const float _t27 = _t26 - A_base[(b * 16 + j) * A_stride + 4];
+            const float _t28 = _t24 + _t25;
+            const float _t29 = _t27 - _t28;
+            const float _t30 = _t8 * _t18;
+            const float _t31 = _t9 * _t22;
+            const float _t32 = _t11 * _t14;
+            const float _t33 = 2.0f * _t30;
+            const float _t34 = 2.0f * _t31;
+            const float _t35 = 2.0f * _t32;
+            const float _t36 = _t35 - A_base[(b * 16 + j) * A_stride + 5];
+            const float _t37 = _t33 + _t34;
+            const float _t38 = _t36 - _t37;
+            const float _t39 = _t8 * _t22;
+            const float _t40 = _t10 * _t14;
+            const float _t41 = _t9 * _t18;
+            const float _t42 = 2.0f * _t39;
+            const float _t43 = 2.0f * _t40;
+            const float _t44 = 2.0f * _t41;
+            const float _t45 = _t44 - A_base[(b * 16 + j) * A_stride + 6];
+            const float _t46 = _t42 + _t43;
+            const float _t47 = _t45 - _t46;
+            const float _t48 = -_t9;
+            const float _t49 = -_t10;
+            const float _t50 = -_t11;
+            out[0][j] = _t8;
+            out[1][j] = _t48;
+            out[2][j] = _t49;
+            out[3][j] = _t50;
+            out[4][j] = _t29;
+            out[5][j] = _t38;
+            out[6][j] = _t47;
+        }
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            out_base[(b * 16 + j) * out_stride] = out[0][j];
+            out_base[(b * 16 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 16 + j) * out_stride + 2] = out[2][j];
+            out_base[(b * 16 + j) * out_stride + 3] = out[3][j];
+            out_base[(b * 16 + j) * out_stride + 4] = out[4][j];
+            out_base[(b * 16 + j) * out_stride + 5] = out[5][j];
+            out_base[(b * 16 + j) * out_stride + 6] = out[6][j];
+        }
+    }
+}
+
 void spatialkernels_qv_inverse_normalized_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT A_base, ptrdiff_t A_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (A_stride == 0 && n > 0) {
@@ -7509,10 +12201,8 @@ void spatialkernels_qv_inverse_normalized_batch_f32(ptrdiff_t n, const float *SP
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_qv_inverse_normalized_batch_f32_blocks(n, A_base, A_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const A = A_base + i * A_stride;
         float *const out = out_base + i * out_stride;
         const float _t0 = A[0] * A[0];
@@ -7573,6 +12263,148 @@ void spatialkernels_qv_inverse_normalized_batch_f32(ptrdiff_t n, const float *SP
         out[4] = _t29;
         out[5] = _t38;
         out[6] = _t47;
+    }
+}
+
+void spatialkernels_qv_inverse_normalized_soa(size_t n, const double *SPATIALKERNELS_RESTRICT A, double *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const double _t0 = A[i] * A[i];
+        const double _t1 = A[1 * n + i] * A[1 * n + i];
+        const double _t2 = A[2 * n + i] * A[2 * n + i];
+        const double _t3 = A[3 * n + i] * A[3 * n + i];
+        const double _t4 = _t3 + _t2;
+        const double _t5 = _t0 + _t1;
+        const double _t6 = _t4 + _t5;
+        const double _t7 = sqrt(_t6);
+        const double _t8 = A[i] / _t7;
+        const double _t9 = A[1 * n + i] / _t7;
+        const double _t10 = A[2 * n + i] / _t7;
+        const double _t11 = A[3 * n + i] / _t7;
+        const double _t12 = A[5 * n + i] * _t11;
+        const double _t13 = A[6 * n + i] * _t10;
+        const double _t14 = _t12 - _t13;
+        const double _t15 = _t8 * _t14;
+        const double _t16 = A[6 * n + i] * _t9;
+        const double _t17 = A[4 * n + i] * _t11;
+        const double _t18 = _t16 - _t17;
+        const double _t19 = _t11 * _t18;
+        const double _t20 = A[4 * n + i] * _t10;
+        const double _t21 = A[5 * n + i] * _t9;
+        const double _t22 = _t20 - _t21;
+        const double _t23 = _t10 * _t22;
+        const double _t24 = 2.0 * _t15;
+        const double _t25 = 2.0 * _t19;
+        const double _t26 = 2.0 * _t23;
+        const double _t27 = _t26 - A[4 * n + i];
+        const double _t28 = _t24 + _t25;
+        const double _t29 = _t27 - _t28;
+        const double _t30 = _t8 * _t18;
+        const double _t31 = _t9 * _t22;
+        const double _t32 = _t11 * _t14;
+        const double _t33 = 2.0 * _t30;
+        const double _t34 = 2.0 * _t31;
+        const double _t35 = 2.0 * _t32;
+        const double _t36 = _t35 - A[5 * n + i];
+        const double _t37 = _t33 + _t34;
+        const double _t38 = _t36 - _t37;
+        const double _t39 = _t8 * _t22;
+        const double _t40 = _t10 * _t14;
+        const double _t41 = _t9 * _t18;
+        const double _t42 = 2.0 * _t39;
+        const double _t43 = 2.0 * _t40;
+        const double _t44 = 2.0 * _t41;
+        const double _t45 = _t44 - A[6 * n + i];
+        const double _t46 = _t42 + _t43;
+        const double _t47 = _t45 - _t46;
+        const double _t48 = -_t9;
+        const double _t49 = -_t10;
+        const double _t50 = -_t11;
+        out[i] = _t8;
+        out[1 * n + i] = _t48;
+        out[2 * n + i] = _t49;
+        out[3 * n + i] = _t50;
+        out[4 * n + i] = _t29;
+        out[5 * n + i] = _t38;
+        out[6 * n + i] = _t47;
+    }
+}
+
+void spatialkernels_qv_inverse_normalized_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT A, float *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const float _t0 = A[i] * A[i];
+        const float _t1 = A[1 * n + i] * A[1 * n + i];
+        const float _t2 = A[2 * n + i] * A[2 * n + i];
+        const float _t3 = A[3 * n + i] * A[3 * n + i];
+        const float _t4 = _t3 + _t2;
+        const float _t5 = _t0 + _t1;
+        const float _t6 = _t4 + _t5;
+        const float _t7 = sqrtf(_t6);
+        const float _t8 = A[i] / _t7;
+        const float _t9 = A[1 * n + i] / _t7;
+        const float _t10 = A[2 * n + i] / _t7;
+        const float _t11 = A[3 * n + i] / _t7;
+        const float _t12 = A[5 * n + i] * _t11;
+        const float _t13 = A[6 * n + i] * _t10;
+        const float _t14 = _t12 - _t13;
+        const float _t15 = _t8 * _t14;
+        const float _t16 = A[6 * n + i] * _t9;
+        const float _t17 = A[4 * n + i] * _t11;
+        const float _t18 = _t16 - _t17;
+        const float _t19 = _t11 * _t18;
+        const float _t20 = A[4 * n + i] * _t10;
+        const float _t21 = A[5 * n + i] * _t9;
+        const float _t22 = _t20 - _t21;
+        const float _t23 = _t10 * _t22;
+        const float _t24 = 2.0f * _t15;
+        const float _t25 = 2.0f * _t19;
+        const float _t26 = 2.0f * _t23;
+        const float _t27 = _t26 - A[4 * n + i];
+        const float _t28 = _t24 + _t25;
+        const float _t29 = _t27 - _t28;
+        const float _t30 = _t8 * _t18;
+        const float _t31 = _t9 * _t22;
+        const float _t32 = _t11 * _t14;
+        const float _t33 = 2.0f * _t30;
+        const float _t34 = 2.0f * _t31;
+        const float _t35 = 2.0f * _t32;
+        const float _t36 = _t35 - A[5 * n + i];
+        const float _t37 = _t33 + _t34;
+        const float _t38 = _t36 - _t37;
+        const float _t39 = _t8 * _t22;
+        const float _t40 = _t10 * _t14;
+        const float _t41 = _t9 * _t18;
+        const float _t42 = 2.0f * _t39;
+        const float _t43 = 2.0f * _t40;
+        const float _t44 = 2.0f * _t41;
+        const float _t45 = _t44 - A[6 * n + i];
+        const float _t46 = _t42 + _t43;
+        const float _t47 = _t45 - _t46;
+        const float _t48 = -_t9;
+        const float _t49 = -_t10;
+        const float _t50 = -_t11;
+        out[i] = _t8;
+        out[1 * n + i] = _t48;
+        out[2 * n + i] = _t49;
+        out[3 * n + i] = _t50;
+        out[4 * n + i] = _t29;
+        out[5 * n + i] = _t38;
+        out[6 * n + i] = _t47;
     }
 }
 
@@ -8134,6 +12966,226 @@ void spatialkernels_ht_normalize_scaled_batch_f32(ptrdiff_t n, const float *SPAT
         out[6] = T[6];
         out[7] = T[7];
         out[8] = T[8];
+    }
+}
+
+void spatialkernels_ht_normalize_scaled_soa(size_t n, const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const double _t0 = fabs(T[i]);
+        const double _t1 = fabs(T[1 * n + i]);
+        const double _t2 = fabs(T[2 * n + i]);
+        const double _t3 = fabs(T[3 * n + i]);
+        const double _t4 = fabs(T[4 * n + i]);
+        const double _t5 = fabs(T[5 * n + i]);
+        const double _t6 = fmax(_t0, _t1);
+        const double _t7 = fmax(_t2, _t6);
+        const double _t8 = fmax(_t3, _t7);
+        const double _t9 = fmax(_t4, _t8);
+        const double _t10 = fmax(_t5, _t9);
+        const double _t11 = T[i] / _t10;
+        const double _t12 = T[4 * n + i] / _t10;
+        const double _t13 = _t11 * _t12;
+        const double _t14 = T[1 * n + i] / _t10;
+        const double _t15 = T[3 * n + i] / _t10;
+        const double _t16 = _t14 * _t15;
+        const double _t17 = _t13 - _t16;
+        const double _t18 = _t11 * _t17;
+        const double _t19 = T[5 * n + i] / _t10;
+        const double _t20 = _t14 * _t19;
+        const double _t21 = T[2 * n + i] / _t10;
+        const double _t22 = _t12 * _t21;
+        const double _t23 = _t20 - _t22;
+        const double _t24 = _t21 * _t23;
+        const double _t25 = _t12 + _t18;
+        const double _t26 = _t25 - _t24;
+        const double _t27 = _t17 * _t26;
+        const double _t28 = _t11 * _t19;
+        const double _t29 = _t15 * _t21;
+        const double _t30 = _t28 - _t29;
+        const double _t31 = _t14 * _t23;
+        const double _t32 = _t11 * _t30;
+        const double _t33 = _t19 + _t32;
+        const double _t34 = _t31 + _t33;
+        const double _t35 = _t30 * _t34;
+        const double _t36 = _t27 + _t35;
+        const double _t37 = _t23 * _t34;
+        const double _t38 = _t14 * _t17;
+        const double _t39 = _t21 * _t30;
+        const double _t40 = _t15 - _t38;
+        const double _t41 = _t40 - _t39;
+        const double _t42 = _t17 * _t41;
+        const double _t43 = _t37 - _t42;
+        const double _t44 = fabs(_t43);
+        const double _t45 = _t30 * _t41;
+        const double _t46 = _t23 * _t26;
+        const double _t47 = _t45 + _t46;
+        const double _t48 = fabs(_t47);
+        const double _t49 = fabs(_t36);
+        const double _t50 = fmax(_t44, _t48);
+        const double _t51 = fmax(_t49, _t50);
+        const int _t52 = _t51 > 2.2737367544323206e-13;
+        const double _t53 = _t52 ? _t51 : 0.0;
+        const double _t54 = _t36 / _t53;
+        const double _t55 = _t43 / _t53;
+        const double _t56 = _t55 * _t55;
+        const double _t57 = _t47 / _t53;
+        const double _t58 = _t57 * _t57;
+        const double _t59 = _t54 * _t54;
+        const double _t60 = _t59 + _t56;
+        const double _t61 = _t58 + _t60;
+        const double _t62 = sqrt(_t61);
+        const double _t63 = _t54 / _t62;
+        const double _t64 = _t55 / _t62;
+        const double _t65 = _t57 / _t62;
+        const double _t66 = fabs(_t26);
+        const double _t67 = fabs(_t34);
+        const double _t68 = _t39 - _t15;
+        const double _t69 = _t38 + _t68;
+        const double _t70 = fabs(_t69);
+        const double _t71 = fmax(_t66, _t67);
+        const double _t72 = fmax(_t70, _t71);
+        const double _t73 = _t41 / _t72;
+        const int _t74 = _t63 >= (-2.0);
+        const double _t75 = _t73 * _t73;
+        const double _t76 = _t26 / _t72;
+        const double _t77 = _t76 * _t76;
+        const double _t78 = _t34 / _t72;
+        const double _t79 = _t78 * _t78;
+        const double _t80 = _t79 + _t75;
+        const double _t81 = _t77 + _t80;
+        const double _t82 = sqrt(_t81);
+        const double _t83 = _t74 ? _t82 : _t63;
+        const double _t84 = _t73 / _t83;
+        const double _t85 = _t76 / _t83;
+        const double _t86 = _t78 / _t83;
+        const double _t87 = -_t65;
+        out[i] = _t63;
+        out[1 * n + i] = _t64;
+        out[2 * n + i] = _t87;
+        out[3 * n + i] = _t84;
+        out[4 * n + i] = _t85;
+        out[5 * n + i] = _t86;
+        out[6 * n + i] = T[6 * n + i];
+        out[7 * n + i] = T[7 * n + i];
+        out[8 * n + i] = T[8 * n + i];
+    }
+}
+
+void spatialkernels_ht_normalize_scaled_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const float _t0 = fabsf(T[i]);
+        const float _t1 = fabsf(T[1 * n + i]);
+        const float _t2 = fabsf(T[2 * n + i]);
+        const float _t3 = fabsf(T[3 * n + i]);
+        const float _t4 = fabsf(T[4 * n + i]);
+        const float _t5 = fabsf(T[5 * n + i]);
+        const float _t6 = fmaxf(_t0, _t1);
+        const float _t7 = fmaxf(_t2, _t6);
+        const float _t8 = fmaxf(_t3, _t7);
+        const float _t9 = fmaxf(_t4, _t8);
+        const float _t10 = fmaxf(_t5, _t9);
+        const float _t11 = T[i] / _t10;
+        const float _t12 = T[4 * n + i] / _t10;
+        const float _t13 = _t11 * _t12;
+        const float _t14 = T[1 * n + i] / _t10;
+        const float _t15 = T[3 * n + i] / _t10;
+        const float _t16 = _t14 * _t15;
+        const float _t17 = _t13 - _t16;
+        const float _t18 = _t11 * _t17;
+        const float _t19 = T[5 * n + i] / _t10;
+        const float _t20 = _t14 * _t19;
+        const float _t21 = T[2 * n + i] / _t10;
+        const float _t22 = _t12 * _t21;
+        const float _t23 = _t20 - _t22;
+        const float _t24 = _t21 * _t23;
+        const float _t25 = _t12 + _t18;
+        const float _t26 = _t25 - _t24;
+        const float _t27 = _t17 * _t26;
+        const float _t28 = _t11 * _t19;
+        const float _t29 = _t15 * _t21;
+        const float _t30 = _t28 - _t29;
+        const float _t31 = _t14 * _t23;
+        const float _t32 = _t11 * _t30;
+        const float _t33 = _t19 + _t32;
+        const float _t34 = _t31 + _t33;
+        const float _t35 = _t30 * _t34;
+        const float _t36 = _t27 + _t35;
+        const float _t37 = _t23 * _t34;
+        const float _t38 = _t14 * _t17;
+        const float _t39 = _t21 * _t30;
+        const float _t40 = _t15 - _t38;
+        const float _t41 = _t40 - _t39;
+        const float _t42 = _t17 * _t41;
+        const float _t43 = _t37 - _t42;
+        const float _t44 = fabsf(_t43);
+        const float _t45 = _t30 * _t41;
+        const float _t46 = _t23 * _t26;
+        const float _t47 = _t45 + _t46;
+        const float _t48 = fabsf(_t47);
+        const float _t49 = fabsf(_t36);
+        const float _t50 = fmaxf(_t44, _t48);
+        const float _t51 = fmaxf(_t49, _t50);
+        const int _t52 = _t51 > 0.0001220703125f;
+        const float _t53 = _t52 ? _t51 : 0.0f;
+        const float _t54 = _t36 / _t53;
+        const float _t55 = _t43 / _t53;
+        const float _t56 = _t55 * _t55;
+        const float _t57 = _t47 / _t53;
+        const float _t58 = _t57 * _t57;
+        const float _t59 = _t54 * _t54;
+        const float _t60 = _t59 + _t56;
+        const float _t61 = _t58 + _t60;
+        const float _t62 = sqrtf(_t61);
+        const float _t63 = _t54 / _t62;
+        const float _t64 = _t55 / _t62;
+        const float _t65 = _t57 / _t62;
+        const float _t66 = fabsf(_t26);
+        const float _t67 = fabsf(_t34);
+        const float _t68 = _t39 - _t15;
+        const float _t69 = _t38 + _t68;
+        const float _t70 = fabsf(_t69);
+        const float _t71 = fmaxf(_t66, _t67);
+        const float _t72 = fmaxf(_t70, _t71);
+        const float _t73 = _t41 / _t72;
+        const int _t74 = _t63 >= (-2.0f);
+        const float _t75 = _t73 * _t73;
+        const float _t76 = _t26 / _t72;
+        const float _t77 = _t76 * _t76;
+        const float _t78 = _t34 / _t72;
+        const float _t79 = _t78 * _t78;
+        const float _t80 = _t79 + _t75;
+        const float _t81 = _t77 + _t80;
+        const float _t82 = sqrtf(_t81);
+        const float _t83 = _t74 ? _t82 : _t63;
+        const float _t84 = _t73 / _t83;
+        const float _t85 = _t76 / _t83;
+        const float _t86 = _t78 / _t83;
+        const float _t87 = -_t65;
+        out[i] = _t63;
+        out[1 * n + i] = _t64;
+        out[2 * n + i] = _t87;
+        out[3 * n + i] = _t84;
+        out[4 * n + i] = _t85;
+        out[5 * n + i] = _t86;
+        out[6 * n + i] = T[6 * n + i];
+        out[7 * n + i] = T[7 * n + i];
+        out[8 * n + i] = T[8 * n + i];
     }
 }
 
@@ -9085,6 +14137,266 @@ void spatialkernels_ht_apply_normalized_scaled_batch_f32(ptrdiff_t n, const floa
         out[0] = _t95;
         out[1] = _t104;
         out[2] = _t113;
+    }
+}
+
+void spatialkernels_ht_apply_normalized_scaled_soa(size_t n, const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const double _t0 = fabs(T[i]);
+        const double _t1 = fabs(T[1 * n + i]);
+        const double _t2 = fabs(T[2 * n + i]);
+        const double _t3 = fabs(T[3 * n + i]);
+        const double _t4 = fabs(T[4 * n + i]);
+        const double _t5 = fabs(T[5 * n + i]);
+        const double _t6 = fmax(_t0, _t1);
+        const double _t7 = fmax(_t2, _t6);
+        const double _t8 = fmax(_t3, _t7);
+        const double _t9 = fmax(_t4, _t8);
+        const double _t10 = fmax(_t5, _t9);
+        const double _t11 = T[i] / _t10;
+        const double _t12 = T[4 * n + i] / _t10;
+        const double _t13 = _t11 * _t12;
+        const double _t14 = T[1 * n + i] / _t10;
+        const double _t15 = T[3 * n + i] / _t10;
+        const double _t16 = _t14 * _t15;
+        const double _t17 = _t13 - _t16;
+        const double _t18 = _t11 * _t17;
+        const double _t19 = T[5 * n + i] / _t10;
+        const double _t20 = _t14 * _t19;
+        const double _t21 = T[2 * n + i] / _t10;
+        const double _t22 = _t12 * _t21;
+        const double _t23 = _t20 - _t22;
+        const double _t24 = _t21 * _t23;
+        const double _t25 = _t12 + _t18;
+        const double _t26 = _t25 - _t24;
+        const double _t27 = _t17 * _t26;
+        const double _t28 = _t11 * _t19;
+        const double _t29 = _t15 * _t21;
+        const double _t30 = _t28 - _t29;
+        const double _t31 = _t14 * _t23;
+        const double _t32 = _t11 * _t30;
+        const double _t33 = _t19 + _t32;
+        const double _t34 = _t31 + _t33;
+        const double _t35 = _t30 * _t34;
+        const double _t36 = _t27 + _t35;
+        const double _t37 = _t23 * _t34;
+        const double _t38 = _t14 * _t17;
+        const double _t39 = _t21 * _t30;
+        const double _t40 = _t15 - _t38;
+        const double _t41 = _t40 - _t39;
+        const double _t42 = _t17 * _t41;
+        const double _t43 = _t37 - _t42;
+        const double _t44 = fabs(_t43);
+        const double _t45 = _t30 * _t41;
+        const double _t46 = _t23 * _t26;
+        const double _t47 = _t45 + _t46;
+        const double _t48 = fabs(_t47);
+        const double _t49 = fabs(_t36);
+        const double _t50 = fmax(_t44, _t48);
+        const double _t51 = fmax(_t49, _t50);
+        const int _t52 = _t51 > 2.2737367544323206e-13;
+        const double _t53 = _t52 ? _t51 : 0.0;
+        const double _t54 = _t36 / _t53;
+        const double _t55 = _t43 / _t53;
+        const double _t56 = _t55 * _t55;
+        const double _t57 = _t47 / _t53;
+        const double _t58 = _t57 * _t57;
+        const double _t59 = _t54 * _t54;
+        const double _t60 = _t59 + _t56;
+        const double _t61 = _t58 + _t60;
+        const double _t62 = sqrt(_t61);
+        const double _t63 = _t54 / _t62;
+        const double _t64 = v[1 * n + i] * _t63;
+        const double _t65 = fabs(_t26);
+        const double _t66 = fabs(_t34);
+        const double _t67 = _t39 - _t15;
+        const double _t68 = _t38 + _t67;
+        const double _t69 = fabs(_t68);
+        const double _t70 = fmax(_t65, _t66);
+        const double _t71 = fmax(_t69, _t70);
+        const double _t72 = _t41 / _t71;
+        const int _t73 = _t63 >= (-2.0);
+        const double _t74 = _t72 * _t72;
+        const double _t75 = _t26 / _t71;
+        const double _t76 = _t75 * _t75;
+        const double _t77 = _t34 / _t71;
+        const double _t78 = _t77 * _t77;
+        const double _t79 = _t78 + _t74;
+        const double _t80 = _t76 + _t79;
+        const double _t81 = sqrt(_t80);
+        const double _t82 = _t73 ? _t81 : _t63;
+        const double _t83 = _t72 / _t82;
+        const double _t84 = v[2 * n + i] * _t83;
+        const double _t85 = _t55 / _t62;
+        const double _t86 = _t77 / _t82;
+        const double _t87 = _t85 * _t86;
+        const double _t88 = _t57 / _t62;
+        const double _t89 = _t75 / _t82;
+        const double _t90 = _t88 * _t89;
+        const double _t91 = _t87 + _t90;
+        const double _t92 = v[i] * _t91;
+        const double _t93 = T[6 * n + i] + _t64;
+        const double _t94 = _t93 + _t84;
+        const double _t95 = _t94 + _t92;
+        const double _t96 = v[1 * n + i] * _t85;
+        const double _t97 = v[2 * n + i] * _t89;
+        const double _t98 = _t88 * _t83;
+        const double _t99 = _t63 * _t86;
+        const double _t100 = _t98 + _t99;
+        const double _t101 = v[i] * _t100;
+        const double _t102 = T[7 * n + i] + _t96;
+        const double _t103 = _t102 + _t97;
+        const double _t104 = _t103 - _t101;
+        const double _t105 = v[1 * n + i] * _t88;
+        const double _t106 = v[2 * n + i] * _t86;
+        const double _t107 = _t63 * _t89;
+        const double _t108 = _t85 * _t83;
+        const double _t109 = _t107 - _t108;
+        const double _t110 = v[i] * _t109;
+        const double _t111 = T[8 * n + i] - _t105;
+        const double _t112 = _t111 + _t106;
+        const double _t113 = _t112 + _t110;
+        out[i] = _t95;
+        out[1 * n + i] = _t104;
+        out[2 * n + i] = _t113;
+    }
+}
+
+void spatialkernels_ht_apply_normalized_scaled_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT v, float *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const float _t0 = fabsf(T[i]);
+        const float _t1 = fabsf(T[1 * n + i]);
+        const float _t2 = fabsf(T[2 * n + i]);
+        const float _t3 = fabsf(T[3 * n + i]);
+        const float _t4 = fabsf(T[4 * n + i]);
+        const float _t5 = fabsf(T[5 * n + i]);
+        const float _t6 = fmaxf(_t0, _t1);
+        const float _t7 = fmaxf(_t2, _t6);
+        const float _t8 = fmaxf(_t3, _t7);
+        const float _t9 = fmaxf(_t4, _t8);
+        const float _t10 = fmaxf(_t5, _t9);
+        const float _t11 = T[i] / _t10;
+        const float _t12 = T[4 * n + i] / _t10;
+        const float _t13 = _t11 * _t12;
+        const float _t14 = T[1 * n + i] / _t10;
+        const float _t15 = T[3 * n + i] / _t10;
+        const float _t16 = _t14 * _t15;
+        const float _t17 = _t13 - _t16;
+        const float _t18 = _t11 * _t17;
+        const float _t19 = T[5 * n + i] / _t10;
+        const float _t20 = _t14 * _t19;
+        const float _t21 = T[2 * n + i] / _t10;
+        const float _t22 = _t12 * _t21;
+        const float _t23 = _t20 - _t22;
+        const float _t24 = _t21 * _t23;
+        const float _t25 = _t12 + _t18;
+        const float _t26 = _t25 - _t24;
+        const float _t27 = _t17 * _t26;
+        const float _t28 = _t11 * _t19;
+        const float _t29 = _t15 * _t21;
+        const float _t30 = _t28 - _t29;
+        const float _t31 = _t14 * _t23;
+        const float _t32 = _t11 * _t30;
+        const float _t33 = _t19 + _t32;
+        const float _t34 = _t31 + _t33;
+        const float _t35 = _t30 * _t34;
+        const float _t36 = _t27 + _t35;
+        const float _t37 = _t23 * _t34;
+        const float _t38 = _t14 * _t17;
+        const float _t39 = _t21 * _t30;
+        const float _t40 = _t15 - _t38;
+        const float _t41 = _t40 - _t39;
+        const float _t42 = _t17 * _t41;
+        const float _t43 = _t37 - _t42;
+        const float _t44 = fabsf(_t43);
+        const float _t45 = _t30 * _t41;
+        const float _t46 = _t23 * _t26;
+        const float _t47 = _t45 + _t46;
+        const float _t48 = fabsf(_t47);
+        const float _t49 = fabsf(_t36);
+        const float _t50 = fmaxf(_t44, _t48);
+        const float _t51 = fmaxf(_t49, _t50);
+        const int _t52 = _t51 > 0.0001220703125f;
+        const float _t53 = _t52 ? _t51 : 0.0f;
+        const float _t54 = _t36 / _t53;
+        const float _t55 = _t43 / _t53;
+        const float _t56 = _t55 * _t55;
+        const float _t57 = _t47 / _t53;
+        const float _t58 = _t57 * _t57;
+        const float _t59 = _t54 * _t54;
+        const float _t60 = _t59 + _t56;
+        const float _t61 = _t58 + _t60;
+        const float _t62 = sqrtf(_t61);
+        const float _t63 = _t54 / _t62;
+        const float _t64 = v[1 * n + i] * _t63;
+        const float _t65 = fabsf(_t26);
+        const float _t66 = fabsf(_t34);
+        const float _t67 = _t39 - _t15;
+        const float _t68 = _t38 + _t67;
+        const float _t69 = fabsf(_t68);
+        const float _t70 = fmaxf(_t65, _t66);
+        const float _t71 = fmaxf(_t69, _t70);
+        const float _t72 = _t41 / _t71;
+        const int _t73 = _t63 >= (-2.0f);
+        const float _t74 = _t72 * _t72;
+        const float _t75 = _t26 / _t71;
+        const float _t76 = _t75 * _t75;
+        const float _t77 = _t34 / _t71;
+        const float _t78 = _t77 * _t77;
+        const float _t79 = _t78 + _t74;
+        const float _t80 = _t76 + _t79;
+        const float _t81 = sqrtf(_t80);
+        const float _t82 = _t73 ? _t81 : _t63;
+        const float _t83 = _t72 / _t82;
+        const float _t84 = v[2 * n + i] * _t83;
+        const float _t85 = _t55 / _t62;
+        const float _t86 = _t77 / _t82;
+        const float _t87 = _t85 * _t86;
+        const float _t88 = _t57 / _t62;
+        const float _t89 = _t75 / _t82;
+        const float _t90 = _t88 * _t89;
+        const float _t91 = _t87 + _t90;
+        const float _t92 = v[i] * _t91;
+        const float _t93 = T[6 * n + i] + _t64;
+        const float _t94 = _t93 + _t84;
+        const float _t95 = _t94 + _t92;
+        const float _t96 = v[1 * n + i] * _t85;
+        const float _t97 = v[2 * n + i] * _t89;
+        const float _t98 = _t88 * _t83;
+        const float _t99 = _t63 * _t86;
+        const float _t100 = _t98 + _t99;
+        const float _t101 = v[i] * _t100;
+        const float _t102 = T[7 * n + i] + _t96;
+        const float _t103 = _t102 + _t97;
+        const float _t104 = _t103 - _t101;
+        const float _t105 = v[1 * n + i] * _t88;
+        const float _t106 = v[2 * n + i] * _t86;
+        const float _t107 = _t63 * _t89;
+        const float _t108 = _t85 * _t83;
+        const float _t109 = _t107 - _t108;
+        const float _t110 = v[i] * _t109;
+        const float _t111 = T[8 * n + i] - _t105;
+        const float _t112 = _t111 + _t106;
+        const float _t113 = _t112 + _t110;
+        out[i] = _t95;
+        out[1 * n + i] = _t104;
+        out[2 * n + i] = _t113;
     }
 }
 
@@ -10298,6 +15610,340 @@ void spatialkernels_ht_compose_normalized_scaled_batch_f32(ptrdiff_t n, const fl
     }
 }
 
+void spatialkernels_ht_compose_normalized_scaled_soa(size_t n, const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT U, double *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const double _t0 = T[1 * n + i] * T[5 * n + i];
+        const double _t1 = T[2 * n + i] * T[4 * n + i];
+        const double _t2 = _t0 - _t1;
+        const double _t3 = U[i] * _t2;
+        const double _t4 = T[i] * U[1 * n + i];
+        const double _t5 = T[3 * n + i] * U[2 * n + i];
+        const double _t6 = _t5 + _t4;
+        const double _t7 = _t6 + _t3;
+        const double _t8 = fabs(_t7);
+        const double _t9 = U[3 * n + i] * _t2;
+        const double _t10 = T[i] * U[4 * n + i];
+        const double _t11 = T[3 * n + i] * U[5 * n + i];
+        const double _t12 = _t11 + _t10;
+        const double _t13 = _t12 + _t9;
+        const double _t14 = fabs(_t13);
+        const double _t15 = T[2 * n + i] * T[3 * n + i];
+        const double _t16 = T[i] * T[5 * n + i];
+        const double _t17 = _t15 - _t16;
+        const double _t18 = U[i] * _t17;
+        const double _t19 = T[1 * n + i] * U[1 * n + i];
+        const double _t20 = T[4 * n + i] * U[2 * n + i];
+        const double _t21 = _t20 + _t19;
+        const double _t22 = _t21 + _t18;
+        const double _t23 = fabs(_t22);
+        const double _t24 = U[3 * n + i] * _t17;
+        const double _t25 = T[1 * n + i] * U[4 * n + i];
+        const double _t26 = T[4 * n + i] * U[5 * n + i];
+        const double _t27 = _t26 + _t25;
+        const double _t28 = _t27 + _t24;
+        const double _t29 = fabs(_t28);
+        const double _t30 = T[i] * T[4 * n + i];
+        const double _t31 = T[1 * n + i] * T[3 * n + i];
+        const double _t32 = _t30 - _t31;
+        const double _t33 = U[i] * _t32;
+        const double _t34 = T[2 * n + i] * U[1 * n + i];
+        const double _t35 = T[5 * n + i] * U[2 * n + i];
+        const double _t36 = _t35 + _t34;
+        const double _t37 = _t36 + _t33;
+        const double _t38 = fabs(_t37);
+        const double _t39 = U[3 * n + i] * _t32;
+        const double _t40 = T[2 * n + i] * U[4 * n + i];
+        const double _t41 = T[5 * n + i] * U[5 * n + i];
+        const double _t42 = _t41 + _t40;
+        const double _t43 = _t42 + _t39;
+        const double _t44 = fabs(_t43);
+        const double _t45 = fmax(_t8, _t14);
+        const double _t46 = fmax(_t23, _t45);
+        const double _t47 = fmax(_t29, _t46);
+        const double _t48 = fmax(_t38, _t47);
+        const double _t49 = fmax(_t44, _t48);
+        const double _t50 = _t7 / _t49;
+        const double _t51 = _t28 / _t49;
+        const double _t52 = _t50 * _t51;
+        const double _t53 = _t22 / _t49;
+        const double _t54 = _t13 / _t49;
+        const double _t55 = _t53 * _t54;
+        const double _t56 = _t52 - _t55;
+        const double _t57 = _t50 * _t56;
+        const double _t58 = _t43 / _t49;
+        const double _t59 = _t53 * _t58;
+        const double _t60 = _t37 / _t49;
+        const double _t61 = _t51 * _t60;
+        const double _t62 = _t59 - _t61;
+        const double _t63 = _t60 * _t62;
+        const double _t64 = _t51 + _t57;
+        const double _t65 = _t64 - _t63;
+        const double _t66 = _t56 * _t65;
+        const double _t67 = _t50 * _t58;
+        const double _t68 = _t54 * _t60;
+        const double _t69 = _t67 - _t68;
+        const double _t70 = _t53 * _t62;
+        const double _t71 = _t50 * _t69;
+        const double _t72 = _t58 + _t71;
+        const double _t73 = _t70 + _t72;
+        const double _t74 = _t69 * _t73;
+        const double _t75 = _t66 + _t74;
+        const double _t76 = fabs(_t75);
+        const double _t77 = _t62 * _t73;
+        const double _t78 = _t53 * _t56;
+        const double _t79 = _t60 * _t69;
+        const double _t80 = _t54 - _t78;
+        const double _t81 = _t80 - _t79;
+        const double _t82 = _t56 * _t81;
+        const double _t83 = _t77 - _t82;
+        const double _t84 = fabs(_t83);
+        const double _t85 = _t69 * _t81;
+        const double _t86 = _t62 * _t65;
+        const double _t87 = _t85 + _t86;
+        const double _t88 = fabs(_t87);
+        const double _t89 = fmax(_t76, _t84);
+        const double _t90 = fmax(_t88, _t89);
+        const int _t91 = _t90 > 2.2737367544323206e-13;
+        const double _t92 = _t91 ? _t90 : 0.0;
+        const double _t93 = _t75 / _t92;
+        const double _t94 = _t83 / _t92;
+        const double _t95 = _t94 * _t94;
+        const double _t96 = _t87 / _t92;
+        const double _t97 = _t96 * _t96;
+        const double _t98 = _t93 * _t93;
+        const double _t99 = _t98 + _t95;
+        const double _t100 = _t97 + _t99;
+        const double _t101 = sqrt(_t100);
+        const double _t102 = _t93 / _t101;
+        const double _t103 = _t94 / _t101;
+        const double _t104 = _t96 / _t101;
+        const double _t105 = fabs(_t65);
+        const double _t106 = fabs(_t73);
+        const double _t107 = _t79 - _t54;
+        const double _t108 = _t78 + _t107;
+        const double _t109 = fabs(_t108);
+        const double _t110 = fmax(_t105, _t106);
+        const double _t111 = fmax(_t109, _t110);
+        const double _t112 = _t81 / _t111;
+        const int _t113 = _t102 >= (-2.0);
+        const double _t114 = _t112 * _t112;
+        const double _t115 = _t65 / _t111;
+        const double _t116 = _t115 * _t115;
+        const double _t117 = _t73 / _t111;
+        const double _t118 = _t117 * _t117;
+        const double _t119 = _t118 + _t114;
+        const double _t120 = _t116 + _t119;
+        const double _t121 = sqrt(_t120);
+        const double _t122 = _t113 ? _t121 : _t102;
+        const double _t123 = _t112 / _t122;
+        const double _t124 = _t115 / _t122;
+        const double _t125 = _t117 / _t122;
+        const double _t126 = U[6 * n + i] * _t2;
+        const double _t127 = T[i] * U[7 * n + i];
+        const double _t128 = T[3 * n + i] * U[8 * n + i];
+        const double _t129 = T[6 * n + i] + _t128;
+        const double _t130 = _t127 + _t129;
+        const double _t131 = _t126 + _t130;
+        const double _t132 = U[6 * n + i] * _t17;
+        const double _t133 = T[1 * n + i] * U[7 * n + i];
+        const double _t134 = T[4 * n + i] * U[8 * n + i];
+        const double _t135 = T[7 * n + i] + _t134;
+        const double _t136 = _t133 + _t135;
+        const double _t137 = _t132 + _t136;
+        const double _t138 = U[6 * n + i] * _t32;
+        const double _t139 = T[2 * n + i] * U[7 * n + i];
+        const double _t140 = T[5 * n + i] * U[8 * n + i];
+        const double _t141 = T[8 * n + i] + _t140;
+        const double _t142 = _t139 + _t141;
+        const double _t143 = _t138 + _t142;
+        const double _t144 = -_t104;
+        out[i] = _t102;
+        out[1 * n + i] = _t103;
+        out[2 * n + i] = _t144;
+        out[3 * n + i] = _t123;
+        out[4 * n + i] = _t124;
+        out[5 * n + i] = _t125;
+        out[6 * n + i] = _t131;
+        out[7 * n + i] = _t137;
+        out[8 * n + i] = _t143;
+    }
+}
+
+void spatialkernels_ht_compose_normalized_scaled_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT U, float *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const float _t0 = T[1 * n + i] * T[5 * n + i];
+        const float _t1 = T[2 * n + i] * T[4 * n + i];
+        const float _t2 = _t0 - _t1;
+        const float _t3 = U[i] * _t2;
+        const float _t4 = T[i] * U[1 * n + i];
+        const float _t5 = T[3 * n + i] * U[2 * n + i];
+        const float _t6 = _t5 + _t4;
+        const float _t7 = _t6 + _t3;
+        const float _t8 = fabsf(_t7);
+        const float _t9 = U[3 * n + i] * _t2;
+        const float _t10 = T[i] * U[4 * n + i];
+        const float _t11 = T[3 * n + i] * U[5 * n + i];
+        const float _t12 = _t11 + _t10;
+        const float _t13 = _t12 + _t9;
+        const float _t14 = fabsf(_t13);
+        const float _t15 = T[2 * n + i] * T[3 * n + i];
+        const float _t16 = T[i] * T[5 * n + i];
+        const float _t17 = _t15 - _t16;
+        const float _t18 = U[i] * _t17;
+        const float _t19 = T[1 * n + i] * U[1 * n + i];
+        const float _t20 = T[4 * n + i] * U[2 * n + i];
+        const float _t21 = _t20 + _t19;
+        const float _t22 = _t21 + _t18;
+        const float _t23 = fabsf(_t22);
+        const float _t24 = U[3 * n + i] * _t17;
+        const float _t25 = T[1 * n + i] * U[4 * n + i];
+        const float _t26 = T[4 * n + i] * U[5 * n + i];
+        const float _t27 = _t26 + _t25;
+        const float _t28 = _t27 + _t24;
+        const float _t29 = fabsf(_t28);
+        const float _t30 = T[i] * T[4 * n + i];
+        const float _t31 = T[1 * n + i] * T[3 * n + i];
+        const float _t32 = _t30 - _t31;
+        const float _t33 = U[i] * _t32;
+        const float _t34 = T[2 * n + i] * U[1 * n + i];
+        const float _t35 = T[5 * n + i] * U[2 * n + i];
+        const float _t36 = _t35 + _t34;
+        const float _t37 = _t36 + _t33;
+        const float _t38 = fabsf(_t37);
+        const float _t39 = U[3 * n + i] * _t32;
+        const float _t40 = T[2 * n + i] * U[4 * n + i];
+        const float _t41 = T[5 * n + i] * U[5 * n + i];
+        const float _t42 = _t41 + _t40;
+        const float _t43 = _t42 + _t39;
+        const float _t44 = fabsf(_t43);
+        const float _t45 = fmaxf(_t8, _t14);
+        const float _t46 = fmaxf(_t23, _t45);
+        const float _t47 = fmaxf(_t29, _t46);
+        const float _t48 = fmaxf(_t38, _t47);
+        const float _t49 = fmaxf(_t44, _t48);
+        const float _t50 = _t7 / _t49;
+        const float _t51 = _t28 / _t49;
+        const float _t52 = _t50 * _t51;
+        const float _t53 = _t22 / _t49;
+        const float _t54 = _t13 / _t49;
+        const float _t55 = _t53 * _t54;
+        const float _t56 = _t52 - _t55;
+        const float _t57 = _t50 * _t56;
+        const float _t58 = _t43 / _t49;
+        const float _t59 = _t53 * _t58;
+        const float _t60 = _t37 / _t49;
+        const float _t61 = _t51 * _t60;
+        const float _t62 = _t59 - _t61;
+        const float _t63 = _t60 * _t62;
+        const float _t64 = _t51 + _t57;
+        const float _t65 = _t64 - _t63;
+        const float _t66 = _t56 * _t65;
+        const float _t67 = _t50 * _t58;
+        const float _t68 = _t54 * _t60;
+        const float _t69 = _t67 - _t68;
+        const float _t70 = _t53 * _t62;
+        const float _t71 = _t50 * _t69;
+        const float _t72 = _t58 + _t71;
+        const float _t73 = _t70 + _t72;
+        const float _t74 = _t69 * _t73;
+        const float _t75 = _t66 + _t74;
+        const float _t76 = fabsf(_t75);
+        const float _t77 = _t62 * _t73;
+        const float _t78 = _t53 * _t56;
+        const float _t79 = _t60 * _t69;
+        const float _t80 = _t54 - _t78;
+        const float _t81 = _t80 - _t79;
+        const float _t82 = _t56 * _t81;
+        const float _t83 = _t77 - _t82;
+        const float _t84 = fabsf(_t83);
+        const float _t85 = _t69 * _t81;
+        const float _t86 = _t62 * _t65;
+        const float _t87 = _t85 + _t86;
+        const float _t88 = fabsf(_t87);
+        const float _t89 = fmaxf(_t76, _t84);
+        const float _t90 = fmaxf(_t88, _t89);
+        const int _t91 = _t90 > 0.0001220703125f;
+        const float _t92 = _t91 ? _t90 : 0.0f;
+        const float _t93 = _t75 / _t92;
+        const float _t94 = _t83 / _t92;
+        const float _t95 = _t94 * _t94;
+        const float _t96 = _t87 / _t92;
+        const float _t97 = _t96 * _t96;
+        const float _t98 = _t93 * _t93;
+        const float _t99 = _t98 + _t95;
+        const float _t100 = _t97 + _t99;
+        const float _t101 = sqrtf(_t100);
+        const float _t102 = _t93 / _t101;
+        const float _t103 = _t94 / _t101;
+        const float _t104 = _t96 / _t101;
+        const float _t105 = fabsf(_t65);
+        const float _t106 = fabsf(_t73);
+        const float _t107 = _t79 - _t54;
+        const float _t108 = _t78 + _t107;
+        const float _t109 = fabsf(_t108);
+        const float _t110 = fmaxf(_t105, _t106);
+        const float _t111 = fmaxf(_t109, _t110);
+        const float _t112 = _t81 / _t111;
+        const int _t113 = _t102 >= (-2.0f);
+        const float _t114 = _t112 * _t112;
+        const float _t115 = _t65 / _t111;
+        const float _t116 = _t115 * _t115;
+        const float _t117 = _t73 / _t111;
+        const float _t118 = _t117 * _t117;
+        const float _t119 = _t118 + _t114;
+        const float _t120 = _t116 + _t119;
+        const float _t121 = sqrtf(_t120);
+        const float _t122 = _t113 ? _t121 : _t102;
+        const float _t123 = _t112 / _t122;
+        const float _t124 = _t115 / _t122;
+        const float _t125 = _t117 / _t122;
+        const float _t126 = U[6 * n + i] * _t2;
+        const float _t127 = T[i] * U[7 * n + i];
+        const float _t128 = T[3 * n + i] * U[8 * n + i];
+        const float _t129 = T[6 * n + i] + _t128;
+        const float _t130 = _t127 + _t129;
+        const float _t131 = _t126 + _t130;
+        const float _t132 = U[6 * n + i] * _t17;
+        const float _t133 = T[1 * n + i] * U[7 * n + i];
+        const float _t134 = T[4 * n + i] * U[8 * n + i];
+        const float _t135 = T[7 * n + i] + _t134;
+        const float _t136 = _t133 + _t135;
+        const float _t137 = _t132 + _t136;
+        const float _t138 = U[6 * n + i] * _t32;
+        const float _t139 = T[2 * n + i] * U[7 * n + i];
+        const float _t140 = T[5 * n + i] * U[8 * n + i];
+        const float _t141 = T[8 * n + i] + _t140;
+        const float _t142 = _t139 + _t141;
+        const float _t143 = _t138 + _t142;
+        const float _t144 = -_t104;
+        out[i] = _t102;
+        out[1 * n + i] = _t103;
+        out[2 * n + i] = _t144;
+        out[3 * n + i] = _t123;
+        out[4 * n + i] = _t124;
+        out[5 * n + i] = _t125;
+        out[6 * n + i] = _t131;
+        out[7 * n + i] = _t137;
+        out[8 * n + i] = _t143;
+    }
+}
+
 void spatialkernels_ht_inverse_normalized_scaled_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = fabsf(T[0]);
@@ -10989,6 +16635,278 @@ void spatialkernels_ht_inverse_normalized_scaled_batch_f32(ptrdiff_t n, const fl
     }
 }
 
+void spatialkernels_ht_inverse_normalized_scaled_soa(size_t n, const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const double _t0 = fabs(T[i]);
+        const double _t1 = fabs(T[1 * n + i]);
+        const double _t2 = fabs(T[2 * n + i]);
+        const double _t3 = fabs(T[3 * n + i]);
+        const double _t4 = fabs(T[4 * n + i]);
+        const double _t5 = fabs(T[5 * n + i]);
+        const double _t6 = fmax(_t0, _t1);
+        const double _t7 = fmax(_t2, _t6);
+        const double _t8 = fmax(_t3, _t7);
+        const double _t9 = fmax(_t4, _t8);
+        const double _t10 = fmax(_t5, _t9);
+        const double _t11 = T[i] / _t10;
+        const double _t12 = T[5 * n + i] / _t10;
+        const double _t13 = _t11 * _t12;
+        const double _t14 = T[2 * n + i] / _t10;
+        const double _t15 = T[3 * n + i] / _t10;
+        const double _t16 = _t14 * _t15;
+        const double _t17 = _t13 - _t16;
+        const double _t18 = T[4 * n + i] / _t10;
+        const double _t19 = _t11 * _t18;
+        const double _t20 = T[1 * n + i] / _t10;
+        const double _t21 = _t15 * _t20;
+        const double _t22 = _t19 - _t21;
+        const double _t23 = _t20 * _t22;
+        const double _t24 = _t14 * _t17;
+        const double _t25 = _t15 - _t23;
+        const double _t26 = _t25 - _t24;
+        const double _t27 = _t17 * _t26;
+        const double _t28 = _t12 * _t20;
+        const double _t29 = _t14 * _t18;
+        const double _t30 = _t28 - _t29;
+        const double _t31 = _t11 * _t22;
+        const double _t32 = _t14 * _t30;
+        const double _t33 = _t18 + _t31;
+        const double _t34 = _t33 - _t32;
+        const double _t35 = _t30 * _t34;
+        const double _t36 = _t27 + _t35;
+        const double _t37 = _t20 * _t30;
+        const double _t38 = _t11 * _t17;
+        const double _t39 = _t12 + _t38;
+        const double _t40 = _t37 + _t39;
+        const double _t41 = _t30 * _t40;
+        const double _t42 = _t22 * _t26;
+        const double _t43 = _t41 - _t42;
+        const double _t44 = fabs(_t43);
+        const double _t45 = fabs(_t36);
+        const double _t46 = _t22 * _t34;
+        const double _t47 = _t17 * _t40;
+        const double _t48 = _t46 + _t47;
+        const double _t49 = fabs(_t48);
+        const double _t50 = fmax(_t44, _t45);
+        const double _t51 = fmax(_t49, _t50);
+        const int _t52 = _t51 > 2.2737367544323206e-13;
+        const double _t53 = _t52 ? _t51 : 0.0;
+        const double _t54 = _t36 / _t53;
+        const double _t55 = _t43 / _t53;
+        const double _t56 = _t55 * _t55;
+        const double _t57 = _t54 * _t54;
+        const double _t58 = _t48 / _t53;
+        const double _t59 = _t58 * _t58;
+        const double _t60 = _t59 + _t56;
+        const double _t61 = _t57 + _t60;
+        const double _t62 = sqrt(_t61);
+        const double _t63 = _t54 / _t62;
+        const double _t64 = fabs(_t34);
+        const double _t65 = fabs(_t40);
+        const double _t66 = _t24 - _t15;
+        const double _t67 = _t23 + _t66;
+        const double _t68 = fabs(_t67);
+        const double _t69 = fmax(_t64, _t65);
+        const double _t70 = fmax(_t68, _t69);
+        const double _t71 = _t26 / _t70;
+        const double _t72 = _t58 / _t62;
+        const int _t73 = _t72 >= (-2.0);
+        const double _t74 = _t71 * _t71;
+        const double _t75 = _t34 / _t70;
+        const double _t76 = _t75 * _t75;
+        const double _t77 = _t40 / _t70;
+        const double _t78 = _t77 * _t77;
+        const double _t79 = _t78 + _t74;
+        const double _t80 = _t76 + _t79;
+        const double _t81 = sqrt(_t80);
+        const double _t82 = _t73 ? _t81 : _t72;
+        const double _t83 = _t71 / _t82;
+        const double _t84 = _t63 * _t83;
+        const double _t85 = _t77 / _t82;
+        const double _t86 = _t72 * _t85;
+        const double _t87 = _t84 + _t86;
+        const double _t88 = _t55 / _t62;
+        const double _t89 = _t75 / _t82;
+        const double _t90 = _t72 * _t89;
+        const double _t91 = _t88 * _t83;
+        const double _t92 = _t90 - _t91;
+        const double _t93 = T[7 * n + i] * _t87;
+        const double _t94 = T[8 * n + i] * _t92;
+        const double _t95 = _t88 * _t85;
+        const double _t96 = _t63 * _t89;
+        const double _t97 = _t95 + _t96;
+        const double _t98 = T[6 * n + i] * _t97;
+        const double _t99 = _t93 - _t94;
+        const double _t100 = _t99 - _t98;
+        const double _t101 = T[6 * n + i] * _t72;
+        const double _t102 = T[7 * n + i] * _t88;
+        const double _t103 = T[8 * n + i] * _t63;
+        const double _t104 = _t103 - _t101;
+        const double _t105 = _t104 - _t102;
+        const double _t106 = T[6 * n + i] * _t83;
+        const double _t107 = T[7 * n + i] * _t89;
+        const double _t108 = T[8 * n + i] * _t85;
+        const double _t109 = _t108 + _t106;
+        const double _t110 = _t107 + _t109;
+        const double _t111 = -_t87;
+        const double _t112 = -_t63;
+        const double _t113 = -_t110;
+        out[i] = _t111;
+        out[1 * n + i] = _t88;
+        out[2 * n + i] = _t89;
+        out[3 * n + i] = _t92;
+        out[4 * n + i] = _t112;
+        out[5 * n + i] = _t85;
+        out[6 * n + i] = _t100;
+        out[7 * n + i] = _t105;
+        out[8 * n + i] = _t113;
+    }
+}
+
+void spatialkernels_ht_inverse_normalized_scaled_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const float _t0 = fabsf(T[i]);
+        const float _t1 = fabsf(T[1 * n + i]);
+        const float _t2 = fabsf(T[2 * n + i]);
+        const float _t3 = fabsf(T[3 * n + i]);
+        const float _t4 = fabsf(T[4 * n + i]);
+        const float _t5 = fabsf(T[5 * n + i]);
+        const float _t6 = fmaxf(_t0, _t1);
+        const float _t7 = fmaxf(_t2, _t6);
+        const float _t8 = fmaxf(_t3, _t7);
+        const float _t9 = fmaxf(_t4, _t8);
+        const float _t10 = fmaxf(_t5, _t9);
+        const float _t11 = T[i] / _t10;
+        const float _t12 = T[5 * n + i] / _t10;
+        const float _t13 = _t11 * _t12;
+        const float _t14 = T[2 * n + i] / _t10;
+        const float _t15 = T[3 * n + i] / _t10;
+        const float _t16 = _t14 * _t15;
+        const float _t17 = _t13 - _t16;
+        const float _t18 = T[4 * n + i] / _t10;
+        const float _t19 = _t11 * _t18;
+        const float _t20 = T[1 * n + i] / _t10;
+        const float _t21 = _t15 * _t20;
+        const float _t22 = _t19 - _t21;
+        const float _t23 = _t20 * _t22;
+        const float _t24 = _t14 * _t17;
+        const float _t25 = _t15 - _t23;
+        const float _t26 = _t25 - _t24;
+        const float _t27 = _t17 * _t26;
+        const float _t28 = _t12 * _t20;
+        const float _t29 = _t14 * _t18;
+        const float _t30 = _t28 - _t29;
+        const float _t31 = _t11 * _t22;
+        const float _t32 = _t14 * _t30;
+        const float _t33 = _t18 + _t31;
+        const float _t34 = _t33 - _t32;
+        const float _t35 = _t30 * _t34;
+        const float _t36 = _t27 + _t35;
+        const float _t37 = _t20 * _t30;
+        const float _t38 = _t11 * _t17;
+        const float _t39 = _t12 + _t38;
+        const float _t40 = _t37 + _t39;
+        const float _t41 = _t30 * _t40;
+        const float _t42 = _t22 * _t26;
+        const float _t43 = _t41 - _t42;
+        const float _t44 = fabsf(_t43);
+        const float _t45 = fabsf(_t36);
+        const float _t46 = _t22 * _t34;
+        const float _t47 = _t17 * _t40;
+        const float _t48 = _t46 + _t47;
+        const float _t49 = fabsf(_t48);
+        const float _t50 = fmaxf(_t44, _t45);
+        const float _t51 = fmaxf(_t49, _t50);
+        const int _t52 = _t51 > 0.0001220703125f;
+        const float _t53 = _t52 ? _t51 : 0.0f;
+        const float _t54 = _t36 / _t53;
+        const float _t55 = _t43 / _t53;
+        const float _t56 = _t55 * _t55;
+        const float _t57 = _t54 * _t54;
+        const float _t58 = _t48 / _t53;
+        const float _t59 = _t58 * _t58;
+        const float _t60 = _t59 + _t56;
+        const float _t61 = _t57 + _t60;
+        const float _t62 = sqrtf(_t61);
+        const float _t63 = _t54 / _t62;
+        const float _t64 = fabsf(_t34);
+        const float _t65 = fabsf(_t40);
+        const float _t66 = _t24 - _t15;
+        const float _t67 = _t23 + _t66;
+        const float _t68 = fabsf(_t67);
+        const float _t69 = fmaxf(_t64, _t65);
+        const float _t70 = fmaxf(_t68, _t69);
+        const float _t71 = _t26 / _t70;
+        const float _t72 = _t58 / _t62;
+        const int _t73 = _t72 >= (-2.0f);
+        const float _t74 = _t71 * _t71;
+        const float _t75 = _t34 / _t70;
+        const float _t76 = _t75 * _t75;
+        const float _t77 = _t40 / _t70;
+        const float _t78 = _t77 * _t77;
+        const float _t79 = _t78 + _t74;
+        const float _t80 = _t76 + _t79;
+        const float _t81 = sqrtf(_t80);
+        const float _t82 = _t73 ? _t81 : _t72;
+        const float _t83 = _t71 / _t82;
+        const float _t84 = _t63 * _t83;
+        const float _t85 = _t77 / _t82;
+        const float _t86 = _t72 * _t85;
+        const float _t87 = _t84 + _t86;
+        const float _t88 = _t55 / _t62;
+        const float _t89 = _t75 / _t82;
+        const float _t90 = _t72 * _t89;
+        const float _t91 = _t88 * _t83;
+        const float _t92 = _t90 - _t91;
+        const float _t93 = T[7 * n + i] * _t87;
+        const float _t94 = T[8 * n + i] * _t92;
+        const float _t95 = _t88 * _t85;
+        const float _t96 = _t63 * _t89;
+        const float _t97 = _t95 + _t96;
+        const float _t98 = T[6 * n + i] * _t97;
+        const float _t99 = _t93 - _t94;
+        const float _t100 = _t99 - _t98;
+        const float _t101 = T[6 * n + i] * _t72;
+        const float _t102 = T[7 * n + i] * _t88;
+        const float _t103 = T[8 * n + i] * _t63;
+        const float _t104 = _t103 - _t101;
+        const float _t105 = _t104 - _t102;
+        const float _t106 = T[6 * n + i] * _t83;
+        const float _t107 = T[7 * n + i] * _t89;
+        const float _t108 = T[8 * n + i] * _t85;
+        const float _t109 = _t108 + _t106;
+        const float _t110 = _t107 + _t109;
+        const float _t111 = -_t87;
+        const float _t112 = -_t63;
+        const float _t113 = -_t110;
+        out[i] = _t111;
+        out[1 * n + i] = _t88;
+        out[2 * n + i] = _t89;
+        out[3 * n + i] = _t92;
+        out[4 * n + i] = _t112;
+        out[5 * n + i] = _t85;
+        out[6 * n + i] = _t100;
+        out[7 * n + i] = _t105;
+        out[8 * n + i] = _t113;
+    }
+}
+
 void spatialkernels_quat_normalize_scaled_f32(const float *SPATIALKERNELS_RESTRICT q, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = fabsf(q[0]);
@@ -11197,6 +17115,86 @@ void spatialkernels_quat_normalize_scaled_batch_f32(ptrdiff_t n, const float *SP
         out[1] = _t20;
         out[2] = _t21;
         out[3] = _t22;
+    }
+}
+
+void spatialkernels_quat_normalize_scaled_soa(size_t n, const double *SPATIALKERNELS_RESTRICT q, double *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const double _t0 = fabs(q[i]);
+        const double _t1 = fabs(q[1 * n + i]);
+        const double _t2 = fabs(q[2 * n + i]);
+        const double _t3 = fabs(q[3 * n + i]);
+        const double _t4 = fmax(_t0, _t1);
+        const double _t5 = fmax(_t2, _t4);
+        const double _t6 = fmax(_t3, _t5);
+        const double _t7 = q[i] / _t6;
+        const double _t8 = _t7 * _t7;
+        const double _t9 = q[1 * n + i] / _t6;
+        const double _t10 = _t9 * _t9;
+        const double _t11 = q[2 * n + i] / _t6;
+        const double _t12 = _t11 * _t11;
+        const double _t13 = q[3 * n + i] / _t6;
+        const double _t14 = _t13 * _t13;
+        const double _t15 = _t14 + _t12;
+        const double _t16 = _t8 + _t10;
+        const double _t17 = _t15 + _t16;
+        const double _t18 = sqrt(_t17);
+        const double _t19 = _t7 / _t18;
+        const double _t20 = _t9 / _t18;
+        const double _t21 = _t11 / _t18;
+        const double _t22 = _t13 / _t18;
+        out[i] = _t19;
+        out[1 * n + i] = _t20;
+        out[2 * n + i] = _t21;
+        out[3 * n + i] = _t22;
+    }
+}
+
+void spatialkernels_quat_normalize_scaled_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT q, float *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const float _t0 = fabsf(q[i]);
+        const float _t1 = fabsf(q[1 * n + i]);
+        const float _t2 = fabsf(q[2 * n + i]);
+        const float _t3 = fabsf(q[3 * n + i]);
+        const float _t4 = fmaxf(_t0, _t1);
+        const float _t5 = fmaxf(_t2, _t4);
+        const float _t6 = fmaxf(_t3, _t5);
+        const float _t7 = q[i] / _t6;
+        const float _t8 = _t7 * _t7;
+        const float _t9 = q[1 * n + i] / _t6;
+        const float _t10 = _t9 * _t9;
+        const float _t11 = q[2 * n + i] / _t6;
+        const float _t12 = _t11 * _t11;
+        const float _t13 = q[3 * n + i] / _t6;
+        const float _t14 = _t13 * _t13;
+        const float _t15 = _t14 + _t12;
+        const float _t16 = _t8 + _t10;
+        const float _t17 = _t15 + _t16;
+        const float _t18 = sqrtf(_t17);
+        const float _t19 = _t7 / _t18;
+        const float _t20 = _t9 / _t18;
+        const float _t21 = _t11 / _t18;
+        const float _t22 = _t13 / _t18;
+        out[i] = _t19;
+        out[1 * n + i] = _t20;
+        out[2 * n + i] = _t21;
+        out[3 * n + i] = _t22;
     }
 }
 
@@ -11784,6 +17782,162 @@ void spatialkernels_qv_apply_normalized_scaled_batch_f32(ptrdiff_t n, const floa
         out[0] = _t41;
         out[1] = _t51;
         out[2] = _t61;
+    }
+}
+
+void spatialkernels_qv_apply_normalized_scaled_soa(size_t n, const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const double _t0 = fabs(T[i]);
+        const double _t1 = fabs(T[1 * n + i]);
+        const double _t2 = fabs(T[2 * n + i]);
+        const double _t3 = fabs(T[3 * n + i]);
+        const double _t4 = fmax(_t0, _t1);
+        const double _t5 = fmax(_t2, _t4);
+        const double _t6 = fmax(_t3, _t5);
+        const double _t7 = T[3 * n + i] / _t6;
+        const double _t8 = T[i] / _t6;
+        const double _t9 = _t8 * _t8;
+        const double _t10 = T[1 * n + i] / _t6;
+        const double _t11 = _t10 * _t10;
+        const double _t12 = T[2 * n + i] / _t6;
+        const double _t13 = _t12 * _t12;
+        const double _t14 = _t7 * _t7;
+        const double _t15 = _t14 + _t13;
+        const double _t16 = _t9 + _t11;
+        const double _t17 = _t15 + _t16;
+        const double _t18 = sqrt(_t17);
+        const double _t19 = _t7 / _t18;
+        const double _t20 = v[1 * n + i] * _t19;
+        const double _t21 = _t12 / _t18;
+        const double _t22 = v[2 * n + i] * _t21;
+        const double _t23 = _t22 - _t20;
+        const double _t24 = _t8 / _t18;
+        const double _t25 = _t24 * _t23;
+        const double _t26 = v[i] * _t21;
+        const double _t27 = _t10 / _t18;
+        const double _t28 = v[1 * n + i] * _t27;
+        const double _t29 = _t28 - _t26;
+        const double _t30 = _t21 * _t29;
+        const double _t31 = v[2 * n + i] * _t27;
+        const double _t32 = v[i] * _t19;
+        const double _t33 = _t32 - _t31;
+        const double _t34 = _t19 * _t33;
+        const double _t35 = 2.0 * _t25;
+        const double _t36 = 2.0 * _t30;
+        const double _t37 = 2.0 * _t34;
+        const double _t38 = T[4 * n + i] + v[i];
+        const double _t39 = _t38 + _t35;
+        const double _t40 = _t36 - _t37;
+        const double _t41 = _t39 + _t40;
+        const double _t42 = _t19 * _t23;
+        const double _t43 = _t24 * _t33;
+        const double _t44 = _t27 * _t29;
+        const double _t45 = 2.0 * _t42;
+        const double _t46 = 2.0 * _t43;
+        const double _t47 = 2.0 * _t44;
+        const double _t48 = T[5 * n + i] + v[1 * n + i];
+        const double _t49 = _t48 + _t45;
+        const double _t50 = _t46 - _t47;
+        const double _t51 = _t49 + _t50;
+        const double _t52 = _t24 * _t29;
+        const double _t53 = _t27 * _t33;
+        const double _t54 = _t21 * _t23;
+        const double _t55 = 2.0 * _t52;
+        const double _t56 = 2.0 * _t53;
+        const double _t57 = 2.0 * _t54;
+        const double _t58 = T[6 * n + i] + v[2 * n + i];
+        const double _t59 = _t58 + _t55;
+        const double _t60 = _t56 - _t57;
+        const double _t61 = _t59 + _t60;
+        out[i] = _t41;
+        out[1 * n + i] = _t51;
+        out[2 * n + i] = _t61;
+    }
+}
+
+void spatialkernels_qv_apply_normalized_scaled_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT v, float *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const float _t0 = fabsf(T[i]);
+        const float _t1 = fabsf(T[1 * n + i]);
+        const float _t2 = fabsf(T[2 * n + i]);
+        const float _t3 = fabsf(T[3 * n + i]);
+        const float _t4 = fmaxf(_t0, _t1);
+        const float _t5 = fmaxf(_t2, _t4);
+        const float _t6 = fmaxf(_t3, _t5);
+        const float _t7 = T[3 * n + i] / _t6;
+        const float _t8 = T[i] / _t6;
+        const float _t9 = _t8 * _t8;
+        const float _t10 = T[1 * n + i] / _t6;
+        const float _t11 = _t10 * _t10;
+        const float _t12 = T[2 * n + i] / _t6;
+        const float _t13 = _t12 * _t12;
+        const float _t14 = _t7 * _t7;
+        const float _t15 = _t14 + _t13;
+        const float _t16 = _t9 + _t11;
+        const float _t17 = _t15 + _t16;
+        const float _t18 = sqrtf(_t17);
+        const float _t19 = _t7 / _t18;
+        const float _t20 = v[1 * n + i] * _t19;
+        const float _t21 = _t12 / _t18;
+        const float _t22 = v[2 * n + i] * _t21;
+        const float _t23 = _t22 - _t20;
+        const float _t24 = _t8 / _t18;
+        const float _t25 = _t24 * _t23;
+        const float _t26 = v[i] * _t21;
+        const float _t27 = _t10 / _t18;
+        const float _t28 = v[1 * n + i] * _t27;
+        const float _t29 = _t28 - _t26;
+        const float _t30 = _t21 * _t29;
+        const float _t31 = v[2 * n + i] * _t27;
+        const float _t32 = v[i] * _t19;
+        const float _t33 = _t32 - _t31;
+        const float _t34 = _t19 * _t33;
+        const float _t35 = 2.0f * _t25;
+        const float _t36 = 2.0f * _t30;
+        const float _t37 = 2.0f * _t34;
+        const float _t38 = T[4 * n + i] + v[i];
+        const float _t39 = _t38 + _t35;
+        const float _t40 = _t36 - _t37;
+        const float _t41 = _t39 + _t40;
+        const float _t42 = _t19 * _t23;
+        const float _t43 = _t24 * _t33;
+        const float _t44 = _t27 * _t29;
+        const float _t45 = 2.0f * _t42;
+        const float _t46 = 2.0f * _t43;
+        const float _t47 = 2.0f * _t44;
+        const float _t48 = T[5 * n + i] + v[1 * n + i];
+        const float _t49 = _t48 + _t45;
+        const float _t50 = _t46 - _t47;
+        const float _t51 = _t49 + _t50;
+        const float _t52 = _t24 * _t29;
+        const float _t53 = _t27 * _t33;
+        const float _t54 = _t21 * _t23;
+        const float _t55 = 2.0f * _t52;
+        const float _t56 = 2.0f * _t53;
+        const float _t57 = 2.0f * _t54;
+        const float _t58 = T[6 * n + i] + v[2 * n + i];
+        const float _t59 = _t58 + _t55;
+        const float _t60 = _t56 - _t57;
+        const float _t61 = _t59 + _t60;
+        out[i] = _t41;
+        out[1 * n + i] = _t51;
+        out[2 * n + i] = _t61;
     }
 }
 
@@ -12598,6 +18752,226 @@ void spatialkernels_qv_compose_normalized_scaled_batch_f32(ptrdiff_t n, const fl
     }
 }
 
+void spatialkernels_qv_compose_normalized_scaled_soa(size_t n, const double *SPATIALKERNELS_RESTRICT A, const double *SPATIALKERNELS_RESTRICT B, double *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const double _t0 = A[i] * B[i];
+        const double _t1 = A[1 * n + i] * B[1 * n + i];
+        const double _t2 = A[2 * n + i] * B[2 * n + i];
+        const double _t3 = A[3 * n + i] * B[3 * n + i];
+        const double _t4 = _t0 - _t1;
+        const double _t5 = _t2 + _t3;
+        const double _t6 = _t4 - _t5;
+        const double _t7 = fabs(_t6);
+        const double _t8 = A[i] * B[1 * n + i];
+        const double _t9 = A[1 * n + i] * B[i];
+        const double _t10 = A[2 * n + i] * B[3 * n + i];
+        const double _t11 = A[3 * n + i] * B[2 * n + i];
+        const double _t12 = _t10 + _t8;
+        const double _t13 = _t9 - _t11;
+        const double _t14 = _t12 + _t13;
+        const double _t15 = fabs(_t14);
+        const double _t16 = A[i] * B[2 * n + i];
+        const double _t17 = A[2 * n + i] * B[i];
+        const double _t18 = A[3 * n + i] * B[1 * n + i];
+        const double _t19 = A[1 * n + i] * B[3 * n + i];
+        const double _t20 = _t18 + _t16;
+        const double _t21 = _t17 - _t19;
+        const double _t22 = _t20 + _t21;
+        const double _t23 = fabs(_t22);
+        const double _t24 = A[i] * B[3 * n + i];
+        const double _t25 = A[1 * n + i] * B[2 * n + i];
+        const double _t26 = A[3 * n + i] * B[i];
+        const double _t27 = A[2 * n + i] * B[1 * n + i];
+        const double _t28 = _t26 + _t24;
+        const double _t29 = _t25 - _t27;
+        const double _t30 = _t28 + _t29;
+        const double _t31 = fabs(_t30);
+        const double _t32 = fmax(_t7, _t15);
+        const double _t33 = fmax(_t23, _t32);
+        const double _t34 = fmax(_t31, _t33);
+        const double _t35 = _t6 / _t34;
+        const double _t36 = _t35 * _t35;
+        const double _t37 = _t14 / _t34;
+        const double _t38 = _t37 * _t37;
+        const double _t39 = _t22 / _t34;
+        const double _t40 = _t39 * _t39;
+        const double _t41 = _t30 / _t34;
+        const double _t42 = _t41 * _t41;
+        const double _t43 = _t42 + _t40;
+        const double _t44 = _t36 + _t38;
+        const double _t45 = _t43 + _t44;
+        const double _t46 = sqrt(_t45);
+        const double _t47 = _t35 / _t46;
+        const double _t48 = _t37 / _t46;
+        const double _t49 = _t39 / _t46;
+        const double _t50 = _t41 / _t46;
+        const double _t51 = A[3 * n + i] * B[5 * n + i];
+        const double _t52 = A[2 * n + i] * B[6 * n + i];
+        const double _t53 = _t52 - _t51;
+        const double _t54 = A[i] * _t53;
+        const double _t55 = A[2 * n + i] * B[4 * n + i];
+        const double _t56 = A[1 * n + i] * B[5 * n + i];
+        const double _t57 = _t56 - _t55;
+        const double _t58 = A[2 * n + i] * _t57;
+        const double _t59 = A[1 * n + i] * B[6 * n + i];
+        const double _t60 = A[3 * n + i] * B[4 * n + i];
+        const double _t61 = _t60 - _t59;
+        const double _t62 = A[3 * n + i] * _t61;
+        const double _t63 = 2.0 * _t54;
+        const double _t64 = 2.0 * _t58;
+        const double _t65 = 2.0 * _t62;
+        const double _t66 = A[4 * n + i] + B[4 * n + i];
+        const double _t67 = _t66 + _t63;
+        const double _t68 = _t64 - _t65;
+        const double _t69 = _t67 + _t68;
+        const double _t70 = A[3 * n + i] * _t53;
+        const double _t71 = A[i] * _t61;
+        const double _t72 = A[1 * n + i] * _t57;
+        const double _t73 = 2.0 * _t70;
+        const double _t74 = 2.0 * _t71;
+        const double _t75 = 2.0 * _t72;
+        const double _t76 = A[5 * n + i] + B[5 * n + i];
+        const double _t77 = _t76 + _t73;
+        const double _t78 = _t74 - _t75;
+        const double _t79 = _t77 + _t78;
+        const double _t80 = A[i] * _t57;
+        const double _t81 = A[1 * n + i] * _t61;
+        const double _t82 = A[2 * n + i] * _t53;
+        const double _t83 = 2.0 * _t80;
+        const double _t84 = 2.0 * _t81;
+        const double _t85 = 2.0 * _t82;
+        const double _t86 = A[6 * n + i] + B[6 * n + i];
+        const double _t87 = _t86 + _t83;
+        const double _t88 = _t84 - _t85;
+        const double _t89 = _t87 + _t88;
+        out[i] = _t47;
+        out[1 * n + i] = _t48;
+        out[2 * n + i] = _t49;
+        out[3 * n + i] = _t50;
+        out[4 * n + i] = _t69;
+        out[5 * n + i] = _t79;
+        out[6 * n + i] = _t89;
+    }
+}
+
+void spatialkernels_qv_compose_normalized_scaled_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT A, const float *SPATIALKERNELS_RESTRICT B, float *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const float _t0 = A[i] * B[i];
+        const float _t1 = A[1 * n + i] * B[1 * n + i];
+        const float _t2 = A[2 * n + i] * B[2 * n + i];
+        const float _t3 = A[3 * n + i] * B[3 * n + i];
+        const float _t4 = _t0 - _t1;
+        const float _t5 = _t2 + _t3;
+        const float _t6 = _t4 - _t5;
+        const float _t7 = fabsf(_t6);
+        const float _t8 = A[i] * B[1 * n + i];
+        const float _t9 = A[1 * n + i] * B[i];
+        const float _t10 = A[2 * n + i] * B[3 * n + i];
+        const float _t11 = A[3 * n + i] * B[2 * n + i];
+        const float _t12 = _t10 + _t8;
+        const float _t13 = _t9 - _t11;
+        const float _t14 = _t12 + _t13;
+        const float _t15 = fabsf(_t14);
+        const float _t16 = A[i] * B[2 * n + i];
+        const float _t17 = A[2 * n + i] * B[i];
+        const float _t18 = A[3 * n + i] * B[1 * n + i];
+        const float _t19 = A[1 * n + i] * B[3 * n + i];
+        const float _t20 = _t18 + _t16;
+        const float _t21 = _t17 - _t19;
+        const float _t22 = _t20 + _t21;
+        const float _t23 = fabsf(_t22);
+        const float _t24 = A[i] * B[3 * n + i];
+        const float _t25 = A[1 * n + i] * B[2 * n + i];
+        const float _t26 = A[3 * n + i] * B[i];
+        const float _t27 = A[2 * n + i] * B[1 * n + i];
+        const float _t28 = _t26 + _t24;
+        const float _t29 = _t25 - _t27;
+        const float _t30 = _t28 + _t29;
+        const float _t31 = fabsf(_t30);
+        const float _t32 = fmaxf(_t7, _t15);
+        const float _t33 = fmaxf(_t23, _t32);
+        const float _t34 = fmaxf(_t31, _t33);
+        const float _t35 = _t6 / _t34;
+        const float _t36 = _t35 * _t35;
+        const float _t37 = _t14 / _t34;
+        const float _t38 = _t37 * _t37;
+        const float _t39 = _t22 / _t34;
+        const float _t40 = _t39 * _t39;
+        const float _t41 = _t30 / _t34;
+        const float _t42 = _t41 * _t41;
+        const float _t43 = _t42 + _t40;
+        const float _t44 = _t36 + _t38;
+        const float _t45 = _t43 + _t44;
+        const float _t46 = sqrtf(_t45);
+        const float _t47 = _t35 / _t46;
+        const float _t48 = _t37 / _t46;
+        const float _t49 = _t39 / _t46;
+        const float _t50 = _t41 / _t46;
+        const float _t51 = A[3 * n + i] * B[5 * n + i];
+        const float _t52 = A[2 * n + i] * B[6 * n + i];
+        const float _t53 = _t52 - _t51;
+        const float _t54 = A[i] * _t53;
+        const float _t55 = A[2 * n + i] * B[4 * n + i];
+        const float _t56 = A[1 * n + i] * B[5 * n + i];
+        const float _t57 = _t56 - _t55;
+        const float _t58 = A[2 * n + i] * _t57;
+        const float _t59 = A[1 * n + i] * B[6 * n + i];
+        const float _t60 = A[3 * n + i] * B[4 * n + i];
+        const float _t61 = _t60 - _t59;
+        const float _t62 = A[3 * n + i] * _t61;
+        const float _t63 = 2.0f * _t54;
+        const float _t64 = 2.0f * _t58;
+        const float _t65 = 2.0f * _t62;
+        const float _t66 = A[4 * n + i] + B[4 * n + i];
+        const float _t67 = _t66 + _t63;
+        const float _t68 = _t64 - _t65;
+        const float _t69 = _t67 + _t68;
+        const float _t70 = A[3 * n + i] * _t53;
+        const float _t71 = A[i] * _t61;
+        const float _t72 = A[1 * n + i] * _t57;
+        const float _t73 = 2.0f * _t70;
+        const float _t74 = 2.0f * _t71;
+        const float _t75 = 2.0f * _t72;
+        const float _t76 = A[5 * n + i] + B[5 * n + i];
+        const float _t77 = _t76 + _t73;
+        const float _t78 = _t74 - _t75;
+        const float _t79 = _t77 + _t78;
+        const float _t80 = A[i] * _t57;
+        const float _t81 = A[1 * n + i] * _t61;
+        const float _t82 = A[2 * n + i] * _t53;
+        const float _t83 = 2.0f * _t80;
+        const float _t84 = 2.0f * _t81;
+        const float _t85 = 2.0f * _t82;
+        const float _t86 = A[6 * n + i] + B[6 * n + i];
+        const float _t87 = _t86 + _t83;
+        const float _t88 = _t84 - _t85;
+        const float _t89 = _t87 + _t88;
+        out[i] = _t47;
+        out[1 * n + i] = _t48;
+        out[2 * n + i] = _t49;
+        out[3 * n + i] = _t50;
+        out[4 * n + i] = _t69;
+        out[5 * n + i] = _t79;
+        out[6 * n + i] = _t89;
+    }
+}
+
 void spatialkernels_qv_inverse_normalized_scaled_f32(const float *SPATIALKERNELS_RESTRICT A, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = fabsf(A[0]);
@@ -13019,6 +19393,170 @@ void spatialkernels_qv_inverse_normalized_scaled_batch_f32(ptrdiff_t n, const fl
     }
 }
 
+void spatialkernels_qv_inverse_normalized_scaled_soa(size_t n, const double *SPATIALKERNELS_RESTRICT A, double *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const double _t0 = fabs(A[i]);
+        const double _t1 = fabs(A[1 * n + i]);
+        const double _t2 = fabs(A[2 * n + i]);
+        const double _t3 = fabs(A[3 * n + i]);
+        const double _t4 = fmax(_t0, _t1);
+        const double _t5 = fmax(_t2, _t4);
+        const double _t6 = fmax(_t3, _t5);
+        const double _t7 = A[i] / _t6;
+        const double _t8 = _t7 * _t7;
+        const double _t9 = A[1 * n + i] / _t6;
+        const double _t10 = _t9 * _t9;
+        const double _t11 = A[2 * n + i] / _t6;
+        const double _t12 = _t11 * _t11;
+        const double _t13 = A[3 * n + i] / _t6;
+        const double _t14 = _t13 * _t13;
+        const double _t15 = _t14 + _t12;
+        const double _t16 = _t8 + _t10;
+        const double _t17 = _t15 + _t16;
+        const double _t18 = sqrt(_t17);
+        const double _t19 = _t7 / _t18;
+        const double _t20 = _t9 / _t18;
+        const double _t21 = _t11 / _t18;
+        const double _t22 = _t13 / _t18;
+        const double _t23 = A[5 * n + i] * _t22;
+        const double _t24 = A[6 * n + i] * _t21;
+        const double _t25 = _t23 - _t24;
+        const double _t26 = _t19 * _t25;
+        const double _t27 = A[6 * n + i] * _t20;
+        const double _t28 = A[4 * n + i] * _t22;
+        const double _t29 = _t27 - _t28;
+        const double _t30 = _t22 * _t29;
+        const double _t31 = A[4 * n + i] * _t21;
+        const double _t32 = A[5 * n + i] * _t20;
+        const double _t33 = _t31 - _t32;
+        const double _t34 = _t21 * _t33;
+        const double _t35 = 2.0 * _t26;
+        const double _t36 = 2.0 * _t30;
+        const double _t37 = 2.0 * _t34;
+        const double _t38 = _t37 - A[4 * n + i];
+        const double _t39 = _t35 + _t36;
+        const double _t40 = _t38 - _t39;
+        const double _t41 = _t19 * _t29;
+        const double _t42 = _t20 * _t33;
+        const double _t43 = _t22 * _t25;
+        const double _t44 = 2.0 * _t41;
+        const double _t45 = 2.0 * _t42;
+        const double _t46 = 2.0 * _t43;
+        const double _t47 = _t46 - A[5 * n + i];
+        const double _t48 = _t44 + _t45;
+        const double _t49 = _t47 - _t48;
+        const double _t50 = _t19 * _t33;
+        const double _t51 = _t21 * _t25;
+        const double _t52 = _t20 * _t29;
+        const double _t53 = 2.0 * _t50;
+        const double _t54 = 2.0 * _t51;
+        const double _t55 = 2.0 * _t52;
+        const double _t56 = _t55 - A[6 * n + i];
+        const double _t57 = _t53 + _t54;
+        const double _t58 = _t56 - _t57;
+        const double _t59 = -_t20;
+        const double _t60 = -_t21;
+        const double _t61 = -_t22;
+        out[i] = _t19;
+        out[1 * n + i] = _t59;
+        out[2 * n + i] = _t60;
+        out[3 * n + i] = _t61;
+        out[4 * n + i] = _t40;
+        out[5 * n + i] = _t49;
+        out[6 * n + i] = _t58;
+    }
+}
+
+void spatialkernels_qv_inverse_normalized_scaled_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT A, float *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const float _t0 = fabsf(A[i]);
+        const float _t1 = fabsf(A[1 * n + i]);
+        const float _t2 = fabsf(A[2 * n + i]);
+        const float _t3 = fabsf(A[3 * n + i]);
+        const float _t4 = fmaxf(_t0, _t1);
+        const float _t5 = fmaxf(_t2, _t4);
+        const float _t6 = fmaxf(_t3, _t5);
+        const float _t7 = A[i] / _t6;
+        const float _t8 = _t7 * _t7;
+        const float _t9 = A[1 * n + i] / _t6;
+        const float _t10 = _t9 * _t9;
+        const float _t11 = A[2 * n + i] / _t6;
+        const float _t12 = _t11 * _t11;
+        const float _t13 = A[3 * n + i] / _t6;
+        const float _t14 = _t13 * _t13;
+        const float _t15 = _t14 + _t12;
+        const float _t16 = _t8 + _t10;
+        const float _t17 = _t15 + _t16;
+        const float _t18 = sqrtf(_t17);
+        const float _t19 = _t7 / _t18;
+        const float _t20 = _t9 / _t18;
+        const float _t21 = _t11 / _t18;
+        const float _t22 = _t13 / _t18;
+        const float _t23 = A[5 * n + i] * _t22;
+        const float _t24 = A[6 * n + i] * _t21;
+        const float _t25 = _t23 - _t24;
+        const float _t26 = _t19 * _t25;
+        const float _t27 = A[6 * n + i] * _t20;
+        const float _t28 = A[4 * n + i] * _t22;
+        const float _t29 = _t27 - _t28;
+        const float _t30 = _t22 * _t29;
+        const float _t31 = A[4 * n + i] * _t21;
+        const float _t32 = A[5 * n + i] * _t20;
+        const float _t33 = _t31 - _t32;
+        const float _t34 = _t21 * _t33;
+        const float _t35 = 2.0f * _t26;
+        const float _t36 = 2.0f * _t30;
+        const float _t37 = 2.0f * _t34;
+        const float _t38 = _t37 - A[4 * n + i];
+        const float _t39 = _t35 + _t36;
+        const float _t40 = _t38 - _t39;
+        const float _t41 = _t19 * _t29;
+        const float _t42 = _t20 * _t33;
+        const float _t43 = _t22 * _t25;
+        const float _t44 = 2.0f * _t41;
+        const float _t45 = 2.0f * _t42;
+        const float _t46 = 2.0f * _t43;
+        const float _t47 = _t46 - A[5 * n + i];
+        const float _t48 = _t44 + _t45;
+        const float _t49 = _t47 - _t48;
+        const float _t50 = _t19 * _t33;
+        const float _t51 = _t21 * _t25;
+        const float _t52 = _t20 * _t29;
+        const float _t53 = 2.0f * _t50;
+        const float _t54 = 2.0f * _t51;
+        const float _t55 = 2.0f * _t52;
+        const float _t56 = _t55 - A[6 * n + i];
+        const float _t57 = _t53 + _t54;
+        const float _t58 = _t56 - _t57;
+        const float _t59 = -_t20;
+        const float _t60 = -_t21;
+        const float _t61 = -_t22;
+        out[i] = _t19;
+        out[1 * n + i] = _t59;
+        out[2 * n + i] = _t60;
+        out[3 * n + i] = _t61;
+        out[4 * n + i] = _t40;
+        out[5 * n + i] = _t49;
+        out[6 * n + i] = _t58;
+    }
+}
+
 void spatialkernels_ht_from_axis_angle_f32(const float *SPATIALKERNELS_RESTRICT k, const float *SPATIALKERNELS_RESTRICT theta, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = cosf(theta[0]);
@@ -13361,6 +19899,92 @@ void spatialkernels_ht_from_axis_angle_batch_f32(ptrdiff_t n, const float *SPATI
     }
 }
 
+void spatialkernels_ht_from_axis_angle_soa(size_t n, const double *SPATIALKERNELS_RESTRICT k, const double *SPATIALKERNELS_RESTRICT theta, double *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const double _t0 = cos(theta[i]);
+        const double _t1 = 1.0 - _t0;
+        const double _t2 = k[1 * n + i] * _t1;
+        const double _t3 = k[i] * _t2;
+        const double _t4 = sin(theta[i]);
+        const double _t5 = k[2 * n + i] * _t4;
+        const double _t6 = _t3 - _t5;
+        const double _t7 = k[1 * n + i] * k[1 * n + i];
+        const double _t8 = _t7 * _t1;
+        const double _t9 = _t0 + _t8;
+        const double _t10 = k[i] * _t4;
+        const double _t11 = k[2 * n + i] * _t2;
+        const double _t12 = _t10 + _t11;
+        const double _t13 = k[1 * n + i] * _t4;
+        const double _t14 = k[2 * n + i] * k[i];
+        const double _t15 = _t14 * _t1;
+        const double _t16 = _t13 + _t15;
+        const double _t17 = _t11 - _t10;
+        const double _t18 = k[2 * n + i] * k[2 * n + i];
+        const double _t19 = _t18 * _t1;
+        const double _t20 = _t0 + _t19;
+        out[i] = _t6;
+        out[1 * n + i] = _t9;
+        out[2 * n + i] = _t12;
+        out[3 * n + i] = _t16;
+        out[4 * n + i] = _t17;
+        out[5 * n + i] = _t20;
+        out[6 * n + i] = 0.0;
+        out[7 * n + i] = 0.0;
+        out[8 * n + i] = 0.0;
+    }
+}
+
+void spatialkernels_ht_from_axis_angle_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT k, const float *SPATIALKERNELS_RESTRICT theta, float *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const float _t0 = cosf(theta[i]);
+        const float _t1 = 1.0f - _t0;
+        const float _t2 = k[1 * n + i] * _t1;
+        const float _t3 = k[i] * _t2;
+        const float _t4 = sinf(theta[i]);
+        const float _t5 = k[2 * n + i] * _t4;
+        const float _t6 = _t3 - _t5;
+        const float _t7 = k[1 * n + i] * k[1 * n + i];
+        const float _t8 = _t7 * _t1;
+        const float _t9 = _t0 + _t8;
+        const float _t10 = k[i] * _t4;
+        const float _t11 = k[2 * n + i] * _t2;
+        const float _t12 = _t10 + _t11;
+        const float _t13 = k[1 * n + i] * _t4;
+        const float _t14 = k[2 * n + i] * k[i];
+        const float _t15 = _t14 * _t1;
+        const float _t16 = _t13 + _t15;
+        const float _t17 = _t11 - _t10;
+        const float _t18 = k[2 * n + i] * k[2 * n + i];
+        const float _t19 = _t18 * _t1;
+        const float _t20 = _t0 + _t19;
+        out[i] = _t6;
+        out[1 * n + i] = _t9;
+        out[2 * n + i] = _t12;
+        out[3 * n + i] = _t16;
+        out[4 * n + i] = _t17;
+        out[5 * n + i] = _t20;
+        out[6 * n + i] = 0.0f;
+        out[7 * n + i] = 0.0f;
+        out[8 * n + i] = 0.0f;
+    }
+}
+
 void spatialkernels_quat_from_axis_angle_f32(const float *SPATIALKERNELS_RESTRICT k, const float *SPATIALKERNELS_RESTRICT theta, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = 0.5f * theta[0];
@@ -13563,6 +20187,52 @@ void spatialkernels_quat_from_axis_angle_batch_f32(ptrdiff_t n, const float *SPA
     }
 }
 
+void spatialkernels_quat_from_axis_angle_soa(size_t n, const double *SPATIALKERNELS_RESTRICT k, const double *SPATIALKERNELS_RESTRICT theta, double *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const double _t0 = 0.5 * theta[i];
+        const double _t1 = cos(_t0);
+        const double _t2 = sin(_t0);
+        const double _t3 = k[i] * _t2;
+        const double _t4 = k[1 * n + i] * _t2;
+        const double _t5 = k[2 * n + i] * _t2;
+        out[i] = _t1;
+        out[1 * n + i] = _t3;
+        out[2 * n + i] = _t4;
+        out[3 * n + i] = _t5;
+    }
+}
+
+void spatialkernels_quat_from_axis_angle_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT k, const float *SPATIALKERNELS_RESTRICT theta, float *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const float _t0 = 0.5f * theta[i];
+        const float _t1 = cosf(_t0);
+        const float _t2 = sinf(_t0);
+        const float _t3 = k[i] * _t2;
+        const float _t4 = k[1 * n + i] * _t2;
+        const float _t5 = k[2 * n + i] * _t2;
+        out[i] = _t1;
+        out[1 * n + i] = _t3;
+        out[2 * n + i] = _t4;
+        out[3 * n + i] = _t5;
+    }
+}
+
 void spatialkernels_ht_from_qv_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = T[0] * T[3];
@@ -13652,6 +20322,69 @@ static void spatialkernels_ht_from_qv_batch_T_once(ptrdiff_t n, const double *SP
     }
 }
 
+/*
+ * spatialkernels_ht_from_qv_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_ht_from_qv_batch_blocks(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 8;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        double out[9][8];
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            const double _t0 = T_base[(b * 8 + j) * T_stride] * T_base[(b * 8 + j) * T_stride + 3];
+            const double _t1 = T_base[(b * 8 + j) * T_stride + 1] * T_base[(b * 8 + j) * T_stride + 2];
+            const double _t2 = _t1 - _t0;
+            const double _t3 = T_base[(b * 8 + j) * T_stride + 1] * T_base[(b * 8 + j) * T_stride + 1];
+            const double _t4 = 2.0 * _t3;
+            const double _t5 = _t4 - 1.0;
+            const double _t6 = T_base[(b * 8 + j) * T_stride + 3] * T_base[(b * 8 + j) * T_stride + 3];
+            const double _t7 = 2.0 * _t6;
+            const double _t8 = _t7 + _t5;
+            const double _t9 = T_base[(b * 8 + j) * T_stride] * T_base[(b * 8 + j) * T_stride + 1];
+            const double _t10 = T_base[(b * 8 + j) * T_stride + 2] * T_base[(b * 8 + j) * T_stride + 3];
+            const double _t11 = _t9 + _t10;
+            const double _t12 = T_base[(b * 8 + j) * T_stride] * T_base[(b * 8 + j) * T_stride + 2];
+            const double _t13 = T_base[(b * 8 + j) * T_stride + 1] * T_base[(b * 8 + j) * T_stride + 3];
+            const double _t14 = _t12 + _t13;
+            const double _t15 = _t10 - _t9;
+            const double _t16 = T_base[(b * 8 + j) * T_stride + 2] * T_base[(b * 8 + j) * T_stride + 2];
+            const double _t17 = 2.0 * _t16;
+            const double _t18 = _t17 + _t5;
+            const double _t19 = 2.0 * _t2;
+            const double _t20 = -_t8;
+            const double _t21 = 2.0 * _t11;
+            const double _t22 = 2.0 * _t14;
+            const double _t23 = 2.0 * _t15;
+            const double _t24 = -_t18;
+            out[0][j] = _t19;
+            out[1][j] = _t20;
+            out[2][j] = _t21;
+            out[3][j] = _t22;
+            out[4][j] = _t23;
+            out[5][j] = _t24;
+            out[6][j] = T_base[(b * 8 + j) * T_stride + 4];
+            out[7][j] = T_base[(b * 8 + j) * T_stride + 5];
+            out[8][j] = T_base[(b * 8 + j) * T_stride + 6];
+        }
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            out_base[(b * 8 + j) * out_stride] = out[0][j];
+            out_base[(b * 8 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 8 + j) * out_stride + 2] = out[2][j];
+            out_base[(b * 8 + j) * out_stride + 3] = out[3][j];
+            out_base[(b * 8 + j) * out_stride + 4] = out[4][j];
+            out_base[(b * 8 + j) * out_stride + 5] = out[5][j];
+            out_base[(b * 8 + j) * out_stride + 6] = out[6][j];
+            out_base[(b * 8 + j) * out_stride + 7] = out[7][j];
+            out_base[(b * 8 + j) * out_stride + 8] = out[8][j];
+        }
+    }
+}
+
 void spatialkernels_ht_from_qv_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (T_stride == 0 && n > 0) {
@@ -13662,10 +20395,8 @@ void spatialkernels_ht_from_qv_batch(ptrdiff_t n, const double *SPATIALKERNELS_R
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_ht_from_qv_batch_blocks(n, T_base, T_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const T = T_base + i * T_stride;
         double *const out = out_base + i * out_stride;
         const double _t0 = T[0] * T[3];
@@ -13756,6 +20487,69 @@ static void spatialkernels_ht_from_qv_batch_f32_T_once(ptrdiff_t n, const float 
     }
 }
 
+/*
+ * spatialkernels_ht_from_qv_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_ht_from_qv_batch_f32_blocks(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 16;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        float out[9][16];
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            const float _t0 = T_base[(b * 16 + j) * T_stride] * T_base[(b * 16 + j) * T_stride + 3];
+            const float _t1 = T_base[(b * 16 + j) * T_stride + 1] * T_base[(b * 16 + j) * T_stride + 2];
+            const float _t2 = _t1 - _t0;
+            const float _t3 = T_base[(b * 16 + j) * T_stride + 1] * T_base[(b * 16 + j) * T_stride + 1];
+            const float _t4 = 2.0f * _t3;
+            const float _t5 = _t4 - 1.0f;
+            const float _t6 = T_base[(b * 16 + j) * T_stride + 3] * T_base[(b * 16 + j) * T_stride + 3];
+            const float _t7 = 2.0f * _t6;
+            const float _t8 = _t7 + _t5;
+            const float _t9 = T_base[(b * 16 + j) * T_stride] * T_base[(b * 16 + j) * T_stride + 1];
+            const float _t10 = T_base[(b * 16 + j) * T_stride + 2] * T_base[(b * 16 + j) * T_stride + 3];
+            const float _t11 = _t9 + _t10;
+            const float _t12 = T_base[(b * 16 + j) * T_stride] * T_base[(b * 16 + j) * T_stride + 2];
+            const float _t13 = T_base[(b * 16 + j) * T_stride + 1] * T_base[(b * 16 + j) * T_stride + 3];
+            const float _t14 = _t12 + _t13;
+            const float _t15 = _t10 - _t9;
+            const float _t16 = T_base[(b * 16 + j) * T_stride + 2] * T_base[(b * 16 + j) * T_stride + 2];
+            const float _t17 = 2.0f * _t16;
+            const float _t18 = _t17 + _t5;
+            const float _t19 = 2.0f * _t2;
+            const float _t20 = -_t8;
+            const float _t21 = 2.0f * _t11;
+            const float _t22 = 2.0f * _t14;
+            const float _t23 = 2.0f * _t15;
+            const float _t24 = -_t18;
+            out[0][j] = _t19;
+            out[1][j] = _t20;
+            out[2][j] = _t21;
+            out[3][j] = _t22;
+            out[4][j] = _t23;
+            out[5][j] = _t24;
+            out[6][j] = T_base[(b * 16 + j) * T_stride + 4];
+            out[7][j] = T_base[(b * 16 + j) * T_stride + 5];
+            out[8][j] = T_base[(b * 16 + j) * T_stride + 6];
+        }
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            out_base[(b * 16 + j) * out_stride] = out[0][j];
+            out_base[(b * 16 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 16 + j) * out_stride + 2] = out[2][j];
+            out_base[(b * 16 + j) * out_stride + 3] = out[3][j];
+            out_base[(b * 16 + j) * out_stride + 4] = out[4][j];
+            out_base[(b * 16 + j) * out_stride + 5] = out[5][j];
+            out_base[(b * 16 + j) * out_stride + 6] = out[6][j];
+            out_base[(b * 16 + j) * out_stride + 7] = out[7][j];
+            out_base[(b * 16 + j) * out_stride + 8] = out[8][j];
+        }
+    }
+}
+
 void spatialkernels_ht_from_qv_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (T_stride == 0 && n > 0) {
@@ -13766,10 +20560,8 @@ void spatialkernels_ht_from_qv_batch_f32(ptrdiff_t n, const float *SPATIALKERNEL
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_ht_from_qv_batch_f32_blocks(n, T_base, T_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const T = T_base + i * T_stride;
         float *const out = out_base + i * out_stride;
         const float _t0 = T[0] * T[3];
@@ -13806,6 +20598,100 @@ void spatialkernels_ht_from_qv_batch_f32(ptrdiff_t n, const float *SPATIALKERNEL
         out[6] = T[4];
         out[7] = T[5];
         out[8] = T[6];
+    }
+}
+
+void spatialkernels_ht_from_qv_soa(size_t n, const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const double _t0 = T[i] * T[3 * n + i];
+        const double _t1 = T[1 * n + i] * T[2 * n + i];
+        const double _t2 = _t1 - _t0;
+        const double _t3 = T[1 * n + i] * T[1 * n + i];
+        const double _t4 = 2.0 * _t3;
+        const double _t5 = _t4 - 1.0;
+        const double _t6 = T[3 * n + i] * T[3 * n + i];
+        const double _t7 = 2.0 * _t6;
+        const double _t8 = _t7 + _t5;
+        const double _t9 = T[i] * T[1 * n + i];
+        const double _t10 = T[2 * n + i] * T[3 * n + i];
+        const double _t11 = _t9 + _t10;
+        const double _t12 = T[i] * T[2 * n + i];
+        const double _t13 = T[1 * n + i] * T[3 * n + i];
+        const double _t14 = _t12 + _t13;
+        const double _t15 = _t10 - _t9;
+        const double _t16 = T[2 * n + i] * T[2 * n + i];
+        const double _t17 = 2.0 * _t16;
+        const double _t18 = _t17 + _t5;
+        const double _t19 = 2.0 * _t2;
+        const double _t20 = -_t8;
+        const double _t21 = 2.0 * _t11;
+        const double _t22 = 2.0 * _t14;
+        const double _t23 = 2.0 * _t15;
+        const double _t24 = -_t18;
+        out[i] = _t19;
+        out[1 * n + i] = _t20;
+        out[2 * n + i] = _t21;
+        out[3 * n + i] = _t22;
+        out[4 * n + i] = _t23;
+        out[5 * n + i] = _t24;
+        out[6 * n + i] = T[4 * n + i];
+        out[7 * n + i] = T[5 * n + i];
+        out[8 * n + i] = T[6 * n + i];
+    }
+}
+
+void spatialkernels_ht_from_qv_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const float _t0 = T[i] * T[3 * n + i];
+        const float _t1 = T[1 * n + i] * T[2 * n + i];
+        const float _t2 = _t1 - _t0;
+        const float _t3 = T[1 * n + i] * T[1 * n + i];
+        const float _t4 = 2.0f * _t3;
+        const float _t5 = _t4 - 1.0f;
+        const float _t6 = T[3 * n + i] * T[3 * n + i];
+        const float _t7 = 2.0f * _t6;
+        const float _t8 = _t7 + _t5;
+        const float _t9 = T[i] * T[1 * n + i];
+        const float _t10 = T[2 * n + i] * T[3 * n + i];
+        const float _t11 = _t9 + _t10;
+        const float _t12 = T[i] * T[2 * n + i];
+        const float _t13 = T[1 * n + i] * T[3 * n + i];
+        const float _t14 = _t12 + _t13;
+        const float _t15 = _t10 - _t9;
+        const float _t16 = T[2 * n + i] * T[2 * n + i];
+        const float _t17 = 2.0f * _t16;
+        const float _t18 = _t17 + _t5;
+        const float _t19 = 2.0f * _t2;
+        const float _t20 = -_t8;
+        const float _t21 = 2.0f * _t11;
+        const float _t22 = 2.0f * _t14;
+        const float _t23 = 2.0f * _t15;
+        const float _t24 = -_t18;
+        out[i] = _t19;
+        out[1 * n + i] = _t20;
+        out[2 * n + i] = _t21;
+        out[3 * n + i] = _t22;
+        out[4 * n + i] = _t23;
+        out[5 * n + i] = _t24;
+        out[6 * n + i] = T[4 * n + i];
+        out[7 * n + i] = T[5 * n + i];
+        out[8 * n + i] = T[6 * n + i];
     }
 }
 
@@ -13988,6 +20874,112 @@ static void spatialkernels_qv_from_ht_batch_T_once(ptrdiff_t n, const double *SP
     }
 }
 
+/*
+ * spatialkernels_qv_from_ht_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_qv_from_ht_batch_blocks(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 8;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        double out[7][8];
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            const double _t0 = T_base[(b * 8 + j) * T_stride + 2] * T_base[(b * 8 + j) * T_stride + 4];
+            const double _t1 = T_base[(b * 8 + j) * T_stride + 1] * T_base[(b * 8 + j) * T_stride + 5];
+            const double _t2 = _t0 - _t1;
+            const double _t3 = 1.0 + _t2;
+            const double _t4 = T_base[(b * 8 + j) * T_stride + 5] - T_base[(b * 8 + j) * T_stride + 1];
+            const double _t5 = _t4 + _t3;
+            const double _t6 = _t1 - _t0;
+            const double _t7 = T_base[(b * 8 + j) * T_stride + 1] - T_base[(b * 8 + j) * T_stride + 5];
+            const double _t8 = _t7 + _t6;
+            const double _t9 = _t4 + _t6;
+            const int _t10 = _t8 >= _t9;
+            const double _t11 = _t7 + _t3;
+            const double _t12 = _t10 ? _t11 : _t5;
+            const double _t13 = T_base[(b * 8 + j) * T_stride + 1] + T_base[(b * 8 + j) * T_stride + 5];
+            const double _t14 = _t13 + _t2;
+            const int _t15 = _t8 >= _t14;
+            const int _t16 = _t9 >= _t14;
+            const int _t17 = _t15 & _t16;
+            const double _t18 = 1.0 - _t14;
+            const double _t19 = _t17 ? _t18 : _t12;
+            const double _t20 = _t13 + _t6;
+            const double _t21 = -_t20;
+            const int _t22 = _t14 >= _t21;
+            const double _t23 = -_t8;
+            const int _t24 = _t20 >= _t23;
+            const double _t25 = -_t9;
+            const int _t26 = _t20 >= _t25;
+            const int _t27 = _t22 & _t24;
+            const int _t28 = _t26 & _t27;
+            const double _t29 = 1.0 + _t20;
+            const double _t30 = _t28 ? _t29 : _t19;
+            const double _t31 = sqrt(_t30);
+            const double _t32 = 1.0 / _t31;
+            const double _t33 = T_base[(b * 8 + j) * T_stride] * T_base[(b * 8 + j) * T_stride + 5];
+            const double _t34 = T_base[(b * 8 + j) * T_stride + 2] * T_base[(b * 8 + j) * T_stride + 3];
+            const double _t35 = _t34 - T_base[(b * 8 + j) * T_stride];
+            const double _t36 = _t35 - _t33;
+            const double _t37 = _t36 * _t32;
+            const double _t38 = T_base[(b * 8 + j) * T_stride + 1] * T_base[(b * 8 + j) * T_stride + 3];
+            const double _t39 = T_base[(b * 8 + j) * T_stride] * T_base[(b * 8 + j) * T_stride + 4];
+            const double _t40 = T_base[(b * 8 + j) * T_stride + 3] + _t38;
+            const double _t41 = _t40 - _t39;
+            const double _t42 = _t41 * _t32;
+            const double _t43 = 0.5 * _t42;
+            const double _t44 = 0.5 * _t37;
+            const double _t45 = _t10 ? _t43 : _t44;
+            const double _t46 = T_base[(b * 8 + j) * T_stride + 2] - T_base[(b * 8 + j) * T_stride + 4];
+            const double _t47 = _t46 * _t32;
+            const double _t48 = 0.5 * _t47;
+            const double _t49 = _t17 ? _t48 : _t45;
+            const double _t50 = 0.5 * _t31;
+            const double _t51 = _t28 ? _t50 : _t49;
+            const double _t52 = T_base[(b * 8 + j) * T_stride + 3] + _t39;
+            const double _t53 = _t52 - _t38;
+            const double _t54 = _t53 * _t32;
+            const double _t55 = T_base[(b * 8 + j) * T_stride] + _t34;
+            const double _t56 = _t55 - _t33;
+            const double _t57 = _t56 * _t32;
+            const double _t58 = 0.5 * _t57;
+            const double _t59 = 0.5 * _t54;
+            const double _t60 = _t10 ? _t58 : _t59;
+            const double _t61 = _t17 ? _t50 : _t60;
+            const double _t62 = _t28 ? _t48 : _t61;
+            const double _t63 = T_base[(b * 8 + j) * T_stride + 2] + T_base[(b * 8 + j) * T_stride + 4];
+            const double _t64 = _t63 * _t32;
+            const double _t65 = 0.5 * _t64;
+            const double _t66 = _t10 ? _t50 : _t65;
+            const double _t67 = _t17 ? _t58 : _t66;
+            const double _t68 = _t28 ? _t43 : _t67;
+            const double _t69 = _t10 ? _t65 : _t50;
+            const double _t70 = _t17 ? _t59 : _t69;
+            const double _t71 = _t28 ? _t44 : _t70;
+            out[0][j] = _t51;
+            out[1][j] = _t62;
+            out[2][j] = _t68;
+            out[3][j] = _t71;
+            out[4][j] = T_base[(b * 8 + j) * T_stride + 6];
+            out[5][j] = T_base[(b * 8 + j) * T_stride + 7];
+            out[6][j] = T_base[(b * 8 + j) * T_stride + 8];
+        }
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            out_base[(b * 8 + j) * out_stride] = out[0][j];
+            out_base[(b * 8 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 8 + j) * out_stride + 2] = out[2][j];
+            out_base[(b * 8 + j) * out_stride + 3] = out[3][j];
+            out_base[(b * 8 + j) * out_stride + 4] = out[4][j];
+            out_base[(b * 8 + j) * out_stride + 5] = out[5][j];
+            out_base[(b * 8 + j) * out_stride + 6] = out[6][j];
+        }
+    }
+}
+
 void spatialkernels_qv_from_ht_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (T_stride == 0 && n > 0) {
@@ -13998,10 +20990,8 @@ void spatialkernels_qv_from_ht_batch(ptrdiff_t n, const double *SPATIALKERNELS_R
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_qv_from_ht_batch_blocks(n, T_base, T_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const T = T_base + i * T_stride;
         double *const out = out_base + i * out_stride;
         const double _t0 = T[2] * T[4];
@@ -14182,6 +21172,112 @@ static void spatialkernels_qv_from_ht_batch_f32_T_once(ptrdiff_t n, const float 
     }
 }
 
+/*
+ * spatialkernels_qv_from_ht_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_qv_from_ht_batch_f32_blocks(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 16;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        float out[7][16];
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            const float _t0 = T_base[(b * 16 + j) * T_stride + 2] * T_base[(b * 16 + j) * T_stride + 4];
+            const float _t1 = T_base[(b * 16 + j) * T_stride + 1] * T_base[(b * 16 + j) * T_stride + 5];
+            const float _t2 = _t0 - _t1;
+            const float _t3 = 1.0f + _t2;
+            const float _t4 = T_base[(b * 16 + j) * T_stride + 5] - T_base[(b * 16 + j) * T_stride + 1];
+            const float _t5 = _t4 + _t3;
+            const float _t6 = _t1 - _t0;
+            const float _t7 = T_base[(b * 16 + j) * T_stride + 1] - T_base[(b * 16 + j) * T_stride + 5];
+            const float _t8 = _t7 + _t6;
+            const float _t9 = _t4 + _t6;
+            const int _t10 = _t8 >= _t9;
+            const float _t11 = _t7 + _t3;
+            const float _t12 = _t10 ? _t11 : _t5;
+            const float _t13 = T_base[(b * 16 + j) * T_stride + 1] + T_base[(b * 16 + j) * T_stride + 5];
+            const float _t14 = _t13 + _t2;
+            const int _t15 = _t8 >= _t14;
+            const int _t16 = _t9 >= _t14;
+            const int _t17 = _t15 & _t16;
+            const float _t18 = 1.0f - _t14;
+            const float _t19 = _t17 ? _t18 : _t12;
+            const float _t20 = _t13 + _t6;
+            const float _t21 = -_t20;
+            const int _t22 = _t14 >= _t21;
+            const float _t23 = -_t8;
+            const int _t24 = _t20 >= _t23;
+            const float _t25 = -_t9;
+            const int _t26 = _t20 >= _t25;
+            const int _t27 = _t22 & _t24;
+            const int _t28 = _t26 & _t27;
+            const float _t29 = 1.0f + _t20;
+            const float _t30 = _t28 ? _t29 : _t19;
+            const float _t31 = sqrtf(_t30);
+            const float _t32 = 1.0f / _t31;
+            const float _t33 = T_base[(b * 16 + j) * T_stride] * T_base[(b * 16 + j) * T_stride + 5];
+            const float _t34 = T_base[(b * 16 + j) * T_stride + 2] * T_base[(b * 16 + j) * T_stride + 3];
+            const float _t35 = _t34 - T_base[(b * 16 + j) * T_stride];
+            const float _t36 = _t35 - _t33;
+            const float _t37 = _t36 * _t32;
+            const float _t38 = T_base[(b * 16 + j) * T_stride + 1] * T_base[(b * 16 + j) * T_stride + 3];
+            const float _t39 = T_base[(b * 16 + j) * T_stride] * T_base[(b * 16 + j) * T_stride + 4];
+            const float _t40 = T_base[(b * 16 + j) * T_stride + 3] + _t38;
+            const float _t41 = _t40 - _t39;
+            const float _t42 = _t41 * _t32;
+            const float _t43 = 0.5f * _t42;
+            const float _t44 = 0.5f * _t37;
+            const float _t45 = _t10 ? _t43 : _t44;
+            const float _t46 = T_base[(b * 16 + j) * T_stride + 2] - T_base[(b * 16 + j) * T_stride + 4];
+            const float _t47 = _t46 * _t32;
+            const float _t48 = 0.5f * _t47;
+            const float _t49 = _t17 ? _t48 : _t45;
+            const float _t50 = 0.5f * _t31;
+            const float _t51 = _t28 ? _t50 : _t49;
+            const float _t52 = T_base[(b * 16 + j) * T_stride + 3] + _t39;
+            const float _t53 = _t52 - _t38;
+            const float _t54 = _t53 * _t32;
+            const float _t55 = T_base[(b * 16 + j) * T_stride] + _t34;
+            const float _t56 = _t55 - _t33;
+            const float _t57 = _t56 * _t32;
+            const float _t58 = 0.5f * _t57;
+            const float _t59 = 0.5f * _t54;
+            const float _t60 = _t10 ? _t58 : _t59;
+            const float _t61 = _t17 ? _t50 : _t60;
+            const float _t62 = _t28 ? _t48 : _t61;
+            const float _t63 = T_base[(b * 16 + j) * T_stride + 2] + T_base[(b * 16 + j) * T_stride + 4];
+            const float _t64 = _t63 * _t32;
+            const float _t65 = 0.5f * _t64;
+            const float _t66 = _t10 ? _t50 : _t65;
+            const float _t67 = _t17 ? _t58 : _t66;
+            const float _t68 = _t28 ? _t43 : _t67;
+            const float _t69 = _t10 ? _t65 : _t50;
+            const float _t70 = _t17 ? _t59 : _t69;
+            const float _t71 = _t28 ? _t44 : _t70;
+            out[0][j] = _t51;
+            out[1][j] = _t62;
+            out[2][j] = _t68;
+            out[3][j] = _t71;
+            out[4][j] = T_base[(b * 16 + j) * T_stride + 6];
+            out[5][j] = T_base[(b * 16 + j) * T_stride + 7];
+            out[6][j] = T_base[(b * 16 + j) * T_stride + 8];
+        }
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            out_base[(b * 16 + j) * out_stride] = out[0][j];
+            out_base[(b * 16 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 16 + j) * out_stride + 2] = out[2][j];
+            out_base[(b * 16 + j) * out_stride + 3] = out[3][j];
+            out_base[(b * 16 + j) * out_stride + 4] = out[4][j];
+            out_base[(b * 16 + j) * out_stride + 5] = out[5][j];
+            out_base[(b * 16 + j) * out_stride + 6] = out[6][j];
+        }
+    }
+}
+
 void spatialkernels_qv_from_ht_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (T_stride == 0 && n > 0) {
@@ -14192,10 +21288,8 @@ void spatialkernels_qv_from_ht_batch_f32(ptrdiff_t n, const float *SPATIALKERNEL
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_qv_from_ht_batch_f32_blocks(n, T_base, T_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const T = T_base + i * T_stride;
         float *const out = out_base + i * out_stride;
         const float _t0 = T[2] * T[4];
@@ -14280,6 +21374,190 @@ void spatialkernels_qv_from_ht_batch_f32(ptrdiff_t n, const float *SPATIALKERNEL
     }
 }
 
+void spatialkernels_qv_from_ht_soa(size_t n, const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const double _t0 = T[2 * n + i] * T[4 * n + i];
+        const double _t1 = T[1 * n + i] * T[5 * n + i];
+        const double _t2 = _t0 - _t1;
+        const double _t3 = 1.0 + _t2;
+        const double _t4 = T[5 * n + i] - T[1 * n + i];
+        const double _t5 = _t4 + _t3;
+        const double _t6 = _t1 - _t0;
+        const double _t7 = T[1 * n + i] - T[5 * n + i];
+        const double _t8 = _t7 + _t6;
+        const double _t9 = _t4 + _t6;
+        const int _t10 = _t8 >= _t9;
+        const double _t11 = _t7 + _t3;
+        const double _t12 = _t10 ? _t11 : _t5;
+        const double _t13 = T[1 * n + i] + T[5 * n + i];
+        const double _t14 = _t13 + _t2;
+        const int _t15 = _t8 >= _t14;
+        const int _t16 = _t9 >= _t14;
+        const int _t17 = _t15 & _t16;
+        const double _t18 = 1.0 - _t14;
+        const double _t19 = _t17 ? _t18 : _t12;
+        const double _t20 = _t13 + _t6;
+        const double _t21 = -_t20;
+        const int _t22 = _t14 >= _t21;
+        const double _t23 = -_t8;
+        const int _t24 = _t20 >= _t23;
+        const double _t25 = -_t9;
+        const int _t26 = _t20 >= _t25;
+        const int _t27 = _t22 & _t24;
+        const int _t28 = _t26 & _t27;
+        const double _t29 = 1.0 + _t20;
+        const double _t30 = _t28 ? _t29 : _t19;
+        const double _t31 = sqrt(_t30);
+        const double _t32 = 1.0 / _t31;
+        const double _t33 = T[i] * T[5 * n + i];
+        const double _t34 = T[2 * n + i] * T[3 * n + i];
+        const double _t35 = _t34 - T[i];
+        const double _t36 = _t35 - _t33;
+        const double _t37 = _t36 * _t32;
+        const double _t38 = T[1 * n + i] * T[3 * n + i];
+        const double _t39 = T[i] * T[4 * n + i];
+        const double _t40 = T[3 * n + i] + _t38;
+        const double _t41 = _t40 - _t39;
+        const double _t42 = _t41 * _t32;
+        const double _t43 = 0.5 * _t42;
+        const double _t44 = 0.5 * _t37;
+        const double _t45 = _t10 ? _t43 : _t44;
+        const double _t46 = T[2 * n + i] - T[4 * n + i];
+        const double _t47 = _t46 * _t32;
+        const double _t48 = 0.5 * _t47;
+        const double _t49 = _t17 ? _t48 : _t45;
+        const double _t50 = 0.5 * _t31;
+        const double _t51 = _t28 ? _t50 : _t49;
+        const double _t52 = T[3 * n + i] + _t39;
+        const double _t53 = _t52 - _t38;
+        const double _t54 = _t53 * _t32;
+        const double _t55 = T[i] + _t34;
+        const double _t56 = _t55 - _t33;
+        const double _t57 = _t56 * _t32;
+        const double _t58 = 0.5 * _t57;
+        const double _t59 = 0.5 * _t54;
+        const double _t60 = _t10 ? _t58 : _t59;
+        const double _t61 = _t17 ? _t50 : _t60;
+        const double _t62 = _t28 ? _t48 : _t61;
+        const double _t63 = T[2 * n + i] + T[4 * n + i];
+        const double _t64 = _t63 * _t32;
+        const double _t65 = 0.5 * _t64;
+        const double _t66 = _t10 ? _t50 : _t65;
+        const double _t67 = _t17 ? _t58 : _t66;
+        const double _t68 = _t28 ? _t43 : _t67;
+        const double _t69 = _t10 ? _t65 : _t50;
+        const double _t70 = _t17 ? _t59 : _t69;
+        const double _t71 = _t28 ? _t44 : _t70;
+        out[i] = _t51;
+        out[1 * n + i] = _t62;
+        out[2 * n + i] = _t68;
+        out[3 * n + i] = _t71;
+        out[4 * n + i] = T[6 * n + i];
+        out[5 * n + i] = T[7 * n + i];
+        out[6 * n + i] = T[8 * n + i];
+    }
+}
+
+void spatialkernels_qv_from_ht_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const float _t0 = T[2 * n + i] * T[4 * n + i];
+        const float _t1 = T[1 * n + i] * T[5 * n + i];
+        const float _t2 = _t0 - _t1;
+        const float _t3 = 1.0f + _t2;
+        const float _t4 = T[5 * n + i] - T[1 * n + i];
+        const float _t5 = _t4 + _t3;
+        const float _t6 = _t1 - _t0;
+        const float _t7 = T[1 * n + i] - T[5 * n + i];
+        const float _t8 = _t7 + _t6;
+        const float _t9 = _t4 + _t6;
+        const int _t10 = _t8 >= _t9;
+        const float _t11 = _t7 + _t3;
+        const float _t12 = _t10 ? _t11 : _t5;
+        const float _t13 = T[1 * n + i] + T[5 * n + i];
+        const float _t14 = _t13 + _t2;
+        const int _t15 = _t8 >= _t14;
+        const int _t16 = _t9 >= _t14;
+        const int _t17 = _t15 & _t16;
+        const float _t18 = 1.0f - _t14;
+        const float _t19 = _t17 ? _t18 : _t12;
+        const float _t20 = _t13 + _t6;
+        const float _t21 = -_t20;
+        const int _t22 = _t14 >= _t21;
+        const float _t23 = -_t8;
+        const int _t24 = _t20 >= _t23;
+        const float _t25 = -_t9;
+        const int _t26 = _t20 >= _t25;
+        const int _t27 = _t22 & _t24;
+        const int _t28 = _t26 & _t27;
+        const float _t29 = 1.0f + _t20;
+        const float _t30 = _t28 ? _t29 : _t19;
+        const float _t31 = sqrtf(_t30);
+        const float _t32 = 1.0f / _t31;
+        const float _t33 = T[i] * T[5 * n + i];
+        const float _t34 = T[2 * n + i] * T[3 * n + i];
+        const float _t35 = _t34 - T[i];
+        const float _t36 = _t35 - _t33;
+        const float _t37 = _t36 * _t32;
+        const float _t38 = T[1 * n + i] * T[3 * n + i];
+        const float _t39 = T[i] * T[4 * n + i];
+        const float _t40 = T[3 * n + i] + _t38;
+        const float _t41 = _t40 - _t39;
+        const float _t42 = _t41 * _t32;
+        const float _t43 = 0.5f * _t42;
+        const float _t44 = 0.5f * _t37;
+        const float _t45 = _t10 ? _t43 : _t44;
+        const float _t46 = T[2 * n + i] - T[4 * n + i];
+        const float _t47 = _t46 * _t32;
+        const float _t48 = 0.5f * _t47;
+        const float _t49 = _t17 ? _t48 : _t45;
+        const float _t50 = 0.5f * _t31;
+        const float _t51 = _t28 ? _t50 : _t49;
+        const float _t52 = T[3 * n + i] + _t39;
+        const float _t53 = _t52 - _t38;
+        const float _t54 = _t53 * _t32;
+        const float _t55 = T[i] + _t34;
+        const float _t56 = _t55 - _t33;
+        const float _t57 = _t56 * _t32;
+        const float _t58 = 0.5f * _t57;
+        const float _t59 = 0.5f * _t54;
+        const float _t60 = _t10 ? _t58 : _t59;
+        const float _t61 = _t17 ? _t50 : _t60;
+        const float _t62 = _t28 ? _t48 : _t61;
+        const float _t63 = T[2 * n + i] + T[4 * n + i];
+        const float _t64 = _t63 * _t32;
+        const float _t65 = 0.5f * _t64;
+        const float _t66 = _t10 ? _t50 : _t65;
+        const float _t67 = _t17 ? _t58 : _t66;
+        const float _t68 = _t28 ? _t43 : _t67;
+        const float _t69 = _t10 ? _t65 : _t50;
+        const float _t70 = _t17 ? _t59 : _t69;
+        const float _t71 = _t28 ? _t44 : _t70;
+        out[i] = _t51;
+        out[1 * n + i] = _t62;
+        out[2 * n + i] = _t68;
+        out[3 * n + i] = _t71;
+        out[4 * n + i] = T[6 * n + i];
+        out[5 * n + i] = T[7 * n + i];
+        out[6 * n + i] = T[8 * n + i];
+    }
+}
+
 void spatialkernels_ht_to_mat34_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = T[1] * T[5];
@@ -14343,6 +21621,59 @@ static void spatialkernels_ht_to_mat34_batch_T_once(ptrdiff_t n, const double *S
     }
 }
 
+/*
+ * spatialkernels_ht_to_mat34_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_ht_to_mat34_batch_blocks(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 8;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        double out[12][8];
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            const double _t0 = T_base[(b * 8 + j) * T_stride + 1] * T_base[(b * 8 + j) * T_stride + 5];
+            const double _t1 = T_base[(b * 8 + j) * T_stride + 2] * T_base[(b * 8 + j) * T_stride + 4];
+            const double _t2 = _t0 - _t1;
+            const double _t3 = T_base[(b * 8 + j) * T_stride + 2] * T_base[(b * 8 + j) * T_stride + 3];
+            const double _t4 = T_base[(b * 8 + j) * T_stride] * T_base[(b * 8 + j) * T_stride + 5];
+            const double _t5 = _t3 - _t4;
+            const double _t6 = T_base[(b * 8 + j) * T_stride] * T_base[(b * 8 + j) * T_stride + 4];
+            const double _t7 = T_base[(b * 8 + j) * T_stride + 1] * T_base[(b * 8 + j) * T_stride + 3];
+            const double _t8 = _t6 - _t7;
+            out[0][j] = _t2;
+            out[1][j] = T_base[(b * 8 + j) * T_stride];
+            out[2][j] = T_base[(b * 8 + j) * T_stride + 3];
+            out[3][j] = T_base[(b * 8 + j) * T_stride + 6];
+            out[4][j] = _t5;
+            out[5][j] = T_base[(b * 8 + j) * T_stride + 1];
+            out[6][j] = T_base[(b * 8 + j) * T_stride + 4];
+            out[7][j] = T_base[(b * 8 + j) * T_stride + 7];
+            out[8][j] = _t8;
+            out[9][j] = T_base[(b * 8 + j) * T_stride + 2];
+            out[10][j] = T_base[(b * 8 + j) * T_stride + 5];
+            out[11][j] = T_base[(b * 8 + j) * T_stride + 8];
+        }
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            out_base[(b * 8 + j) * out_stride] = out[0][j];
+            out_base[(b * 8 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 8 + j) * out_stride + 2] = out[2][j];
+            out_base[(b * 8 + j) * out_stride + 3] = out[3][j];
+            out_base[(b * 8 + j) * out_stride + 4] = out[4][j];
+            out_base[(b * 8 + j) * out_stride + 5] = out[5][j];
+            out_base[(b * 8 + j) * out_stride + 6] = out[6][j];
+            out_base[(b * 8 + j) * out_stride + 7] = out[7][j];
+            out_base[(b * 8 + j) * out_stride + 8] = out[8][j];
+            out_base[(b * 8 + j) * out_stride + 9] = out[9][j];
+            out_base[(b * 8 + j) * out_stride + 10] = out[10][j];
+            out_base[(b * 8 + j) * out_stride + 11] = out[11][j];
+        }
+    }
+}
+
 void spatialkernels_ht_to_mat34_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (T_stride == 0 && n > 0) {
@@ -14353,10 +21684,8 @@ void spatialkernels_ht_to_mat34_batch(ptrdiff_t n, const double *SPATIALKERNELS_
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_ht_to_mat34_batch_blocks(n, T_base, T_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const T = T_base + i * T_stride;
         double *const out = out_base + i * out_stride;
         const double _t0 = T[1] * T[5];
@@ -14421,6 +21750,59 @@ static void spatialkernels_ht_to_mat34_batch_f32_T_once(ptrdiff_t n, const float
     }
 }
 
+/*
+ * spatialkernels_ht_to_mat34_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_ht_to_mat34_batch_f32_blocks(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 16;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        float out[12][16];
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            const float _t0 = T_base[(b * 16 + j) * T_stride + 1] * T_base[(b * 16 + j) * T_stride + 5];
+            const float _t1 = T_base[(b * 16 + j) * T_stride + 2] * T_base[(b * 16 + j) * T_stride + 4];
+            const float _t2 = _t0 - _t1;
+            const float _t3 = T_base[(b * 16 + j) * T_stride + 2] * T_base[(b * 16 + j) * T_stride + 3];
+            const float _t4 = T_base[(b * 16 + j) * T_stride] * T_base[(b * 16 + j) * T_stride + 5];
+            const float _t5 = _t3 - _t4;
+            const float _t6 = T_base[(b * 16 + j) * T_stride] * T_base[(b * 16 + j) * T_stride + 4];
+            const float _t7 = T_base[(b * 16 + j) * T_stride + 1] * T_base[(b * 16 + j) * T_stride + 3];
+            const float _t8 = _t6 - _t7;
+            out[0][j] = _t2;
+            out[1][j] = T_base[(b * 16 + j) * T_stride];
+            out[2][j] = T_base[(b * 16 + j) * T_stride + 3];
+            out[3][j] = T_base[(b * 16 + j) * T_stride + 6];
+            out[4][j] = _t5;
+            out[5][j] = T_base[(b * 16 + j) * T_stride + 1];
+            out[6][j] = T_base[(b * 16 + j) * T_stride + 4];
+            out[7][j] = T_base[(b * 16 + j) * T_stride + 7];
+            out[8][j] = _t8;
+            out[9][j] = T_base[(b * 16 + j) * T_stride + 2];
+            out[10][j] = T_base[(b * 16 + j) * T_stride + 5];
+            out[11][j] = T_base[(b * 16 + j) * T_stride + 8];
+        }
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            out_base[(b * 16 + j) * out_stride] = out[0][j];
+            out_base[(b * 16 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 16 + j) * out_stride + 2] = out[2][j];
+            out_base[(b * 16 + j) * out_stride + 3] = out[3][j];
+            out_base[(b * 16 + j) * out_stride + 4] = out[4][j];
+            out_base[(b * 16 + j) * out_stride + 5] = out[5][j];
+            out_base[(b * 16 + j) * out_stride + 6] = out[6][j];
+            out_base[(b * 16 + j) * out_stride + 7] = out[7][j];
+            out_base[(b * 16 + j) * out_stride + 8] = out[8][j];
+            out_base[(b * 16 + j) * out_stride + 9] = out[9][j];
+            out_base[(b * 16 + j) * out_stride + 10] = out[10][j];
+            out_base[(b * 16 + j) * out_stride + 11] = out[11][j];
+        }
+    }
+}
+
 void spatialkernels_ht_to_mat34_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (T_stride == 0 && n > 0) {
@@ -14431,10 +21813,8 @@ void spatialkernels_ht_to_mat34_batch_f32(ptrdiff_t n, const float *SPATIALKERNE
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_ht_to_mat34_batch_f32_blocks(n, T_base, T_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const T = T_base + i * T_stride;
         float *const out = out_base + i * out_stride;
         const float _t0 = T[1] * T[5];
@@ -14458,6 +21838,74 @@ void spatialkernels_ht_to_mat34_batch_f32(ptrdiff_t n, const float *SPATIALKERNE
         out[9] = T[2];
         out[10] = T[5];
         out[11] = T[8];
+    }
+}
+
+void spatialkernels_ht_to_mat34_soa(size_t n, const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const double _t0 = T[1 * n + i] * T[5 * n + i];
+        const double _t1 = T[2 * n + i] * T[4 * n + i];
+        const double _t2 = _t0 - _t1;
+        const double _t3 = T[2 * n + i] * T[3 * n + i];
+        const double _t4 = T[i] * T[5 * n + i];
+        const double _t5 = _t3 - _t4;
+        const double _t6 = T[i] * T[4 * n + i];
+        const double _t7 = T[1 * n + i] * T[3 * n + i];
+        const double _t8 = _t6 - _t7;
+        out[i] = _t2;
+        out[1 * n + i] = T[i];
+        out[2 * n + i] = T[3 * n + i];
+        out[3 * n + i] = T[6 * n + i];
+        out[4 * n + i] = _t5;
+        out[5 * n + i] = T[1 * n + i];
+        out[6 * n + i] = T[4 * n + i];
+        out[7 * n + i] = T[7 * n + i];
+        out[8 * n + i] = _t8;
+        out[9 * n + i] = T[2 * n + i];
+        out[10 * n + i] = T[5 * n + i];
+        out[11 * n + i] = T[8 * n + i];
+    }
+}
+
+void spatialkernels_ht_to_mat34_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const float _t0 = T[1 * n + i] * T[5 * n + i];
+        const float _t1 = T[2 * n + i] * T[4 * n + i];
+        const float _t2 = _t0 - _t1;
+        const float _t3 = T[2 * n + i] * T[3 * n + i];
+        const float _t4 = T[i] * T[5 * n + i];
+        const float _t5 = _t3 - _t4;
+        const float _t6 = T[i] * T[4 * n + i];
+        const float _t7 = T[1 * n + i] * T[3 * n + i];
+        const float _t8 = _t6 - _t7;
+        out[i] = _t2;
+        out[1 * n + i] = T[i];
+        out[2 * n + i] = T[3 * n + i];
+        out[3 * n + i] = T[6 * n + i];
+        out[4 * n + i] = _t5;
+        out[5 * n + i] = T[1 * n + i];
+        out[6 * n + i] = T[4 * n + i];
+        out[7 * n + i] = T[7 * n + i];
+        out[8 * n + i] = _t8;
+        out[9 * n + i] = T[2 * n + i];
+        out[10 * n + i] = T[5 * n + i];
+        out[11 * n + i] = T[8 * n + i];
     }
 }
 
@@ -14582,6 +22030,50 @@ void spatialkernels_ht_from_mat34_batch_f32(ptrdiff_t n, const float *SPATIALKER
     }
 }
 
+void spatialkernels_ht_from_mat34_soa(size_t n, const double *SPATIALKERNELS_RESTRICT M, double *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        out[i] = M[1 * n + i];
+        out[1 * n + i] = M[5 * n + i];
+        out[2 * n + i] = M[9 * n + i];
+        out[3 * n + i] = M[2 * n + i];
+        out[4 * n + i] = M[6 * n + i];
+        out[5 * n + i] = M[10 * n + i];
+        out[6 * n + i] = M[3 * n + i];
+        out[7 * n + i] = M[7 * n + i];
+        out[8 * n + i] = M[11 * n + i];
+    }
+}
+
+void spatialkernels_ht_from_mat34_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT M, float *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        out[i] = M[1 * n + i];
+        out[1 * n + i] = M[5 * n + i];
+        out[2 * n + i] = M[9 * n + i];
+        out[3 * n + i] = M[2 * n + i];
+        out[4 * n + i] = M[6 * n + i];
+        out[5 * n + i] = M[10 * n + i];
+        out[6 * n + i] = M[3 * n + i];
+        out[7 * n + i] = M[7 * n + i];
+        out[8 * n + i] = M[11 * n + i];
+    }
+}
+
 void spatialkernels_qv_to_mat34_f32(const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = T[2] * T[2];
@@ -14689,6 +22181,81 @@ static void spatialkernels_qv_to_mat34_batch_T_once(ptrdiff_t n, const double *S
     }
 }
 
+/*
+ * spatialkernels_qv_to_mat34_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_qv_to_mat34_batch_blocks(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 8;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        double out[12][8];
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            const double _t0 = T_base[(b * 8 + j) * T_stride + 2] * T_base[(b * 8 + j) * T_stride + 2];
+            const double _t1 = T_base[(b * 8 + j) * T_stride + 3] * T_base[(b * 8 + j) * T_stride + 3];
+            const double _t2 = 2.0 * _t1;
+            const double _t3 = _t2 - 1.0;
+            const double _t4 = 2.0 * _t0;
+            const double _t5 = _t4 + _t3;
+            const double _t6 = T_base[(b * 8 + j) * T_stride] * T_base[(b * 8 + j) * T_stride + 3];
+            const double _t7 = T_base[(b * 8 + j) * T_stride + 1] * T_base[(b * 8 + j) * T_stride + 2];
+            const double _t8 = _t7 - _t6;
+            const double _t9 = T_base[(b * 8 + j) * T_stride] * T_base[(b * 8 + j) * T_stride + 2];
+            const double _t10 = T_base[(b * 8 + j) * T_stride + 1] * T_base[(b * 8 + j) * T_stride + 3];
+            const double _t11 = _t9 + _t10;
+            const double _t12 = _t6 + _t7;
+            const double _t13 = T_base[(b * 8 + j) * T_stride + 1] * T_base[(b * 8 + j) * T_stride + 1];
+            const double _t14 = 2.0 * _t13;
+            const double _t15 = _t14 + _t3;
+            const double _t16 = T_base[(b * 8 + j) * T_stride] * T_base[(b * 8 + j) * T_stride + 1];
+            const double _t17 = T_base[(b * 8 + j) * T_stride + 2] * T_base[(b * 8 + j) * T_stride + 3];
+            const double _t18 = _t17 - _t16;
+            const double _t19 = _t10 - _t9;
+            const double _t20 = _t16 + _t17;
+            const double _t21 = 1.0 - _t4;
+            const double _t22 = _t21 - _t14;
+            const double _t23 = -_t5;
+            const double _t24 = 2.0 * _t8;
+            const double _t25 = 2.0 * _t11;
+            const double _t26 = 2.0 * _t12;
+            const double _t27 = -_t15;
+            const double _t28 = 2.0 * _t18;
+            const double _t29 = 2.0 * _t19;
+            const double _t30 = 2.0 * _t20;
+            out[0][j] = _t23;
+            out[1][j] = _t24;
+            out[2][j] = _t25;
+            out[3][j] = T_base[(b * 8 + j) * T_stride + 4];
+            out[4][j] = _t26;
+            out[5][j] = _t27;
+            out[6][j] = _t28;
+            out[7][j] = T_base[(b * 8 + j) * T_stride + 5];
+            out[8][j] = _t29;
+            out[9][j] = _t30;
+            out[10][j] = _t22;
+            out[11][j] = T_base[(b * 8 + j) * T_stride + 6];
+        }
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            out_base[(b * 8 + j) * out_stride] = out[0][j];
+            out_base[(b * 8 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 8 + j) * out_stride + 2] = out[2][j];
+            out_base[(b * 8 + j) * out_stride + 3] = out[3][j];
+            out_base[(b * 8 + j) * out_stride + 4] = out[4][j];
+            out_base[(b * 8 + j) * out_stride + 5] = out[5][j];
+            out_base[(b * 8 + j) * out_stride + 6] = out[6][j];
+            out_base[(b * 8 + j) * out_stride + 7] = out[7][j];
+            out_base[(b * 8 + j) * out_stride + 8] = out[8][j];
+            out_base[(b * 8 + j) * out_stride + 9] = out[9][j];
+            out_base[(b * 8 + j) * out_stride + 10] = out[10][j];
+            out_base[(b * 8 + j) * out_stride + 11] = out[11][j];
+        }
+    }
+}
+
 void spatialkernels_qv_to_mat34_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (T_stride == 0 && n > 0) {
@@ -14699,10 +22266,8 @@ void spatialkernels_qv_to_mat34_batch(ptrdiff_t n, const double *SPATIALKERNELS_
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_qv_to_mat34_batch_blocks(n, T_base, T_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const T = T_base + i * T_stride;
         double *const out = out_base + i * out_stride;
         const double _t0 = T[2] * T[2];
@@ -14811,6 +22376,81 @@ static void spatialkernels_qv_to_mat34_batch_f32_T_once(ptrdiff_t n, const float
     }
 }
 
+/*
+ * spatialkernels_qv_to_mat34_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_qv_to_mat34_batch_f32_blocks(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 16;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        float out[12][16];
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            const float _t0 = T_base[(b * 16 + j) * T_stride + 2] * T_base[(b * 16 + j) * T_stride + 2];
+            const float _t1 = T_base[(b * 16 + j) * T_stride + 3] * T_base[(b * 16 + j) * T_stride + 3];
+            const float _t2 = 2.0f * _t1;
+            const float _t3 = _t2 - 1.0f;
+            const float _t4 = 2.0f * _t0;
+            const float _t5 = _t4 + _t3;
+            const float _t6 = T_base[(b * 16 + j) * T_stride] * T_base[(b * 16 + j) * T_stride + 3];
+            const float _t7 = T_base[(b * 16 + j) * T_stride + 1] * T_base[(b * 16 + j) * T_stride + 2];
+            const float _t8 = _t7 - _t6;
+            const float _t9 = T_base[(b * 16 + j) * T_stride] * T_base[(b * 16 + j) * T_stride + 2];
+            const float _t10 = T_base[(b * 16 + j) * T_stride + 1] * T_base[(b * 16 + j) * T_stride + 3];
+            const float _t11 = _t9 + _t10;
+            const float _t12 = _t6 + _t7;
+            const float _t13 = T_base[(b * 16 + j) * T_stride + 1] * T_base[(b * 16 + j) * T_stride + 1];
+            const float _t14 = 2.0f * _t13;
+            const float _t15 = _t14 + _t3;
+            const float _t16 = T_base[(b * 16 + j) * T_stride] * T_base[(b * 16 + j) * T_stride + 1];
+            const float _t17 = T_base[(b * 16 + j) * T_stride + 2] * T_base[(b * 16 + j) * T_stride + 3];
+            const float _t18 = _t17 - _t16;
+            const float _t19 = _t10 - _t9;
+            const float _t20 = _t16 + _t17;
+            const float _t21 = 1.0f - _t4;
+            const float _t22 = _t21 - _t14;
+            const float _t23 = -_t5;
+            const float _t24 = 2.0f * _t8;
+            const float _t25 = 2.0f * _t11;
+            const float _t26 = 2.0f * _t12;
+            const float _t27 = -_t15;
+            const float _t28 = 2.0f * _t18;
+            const float _t29 = 2.0f * _t19;
+            const float _t30 = 2.0f * _t20;
+            out[0][j] = _t23;
+            out[1][j] = _t24;
+            out[2][j] = _t25;
+            out[3][j] = T_base[(b * 16 + j) * T_stride + 4];
+            out[4][j] = _t26;
+            out[5][j] = _t27;
+            out[6][j] = _t28;
+            out[7][j] = T_base[(b * 16 + j) * T_stride + 5];
+            out[8][j] = _t29;
+            out[9][j] = _t30;
+            out[10][j] = _t22;
+            out[11][j] = T_base[(b * 16 + j) * T_stride + 6];
+        }
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            out_base[(b * 16 + j) * out_stride] = out[0][j];
+            out_base[(b * 16 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 16 + j) * out_stride + 2] = out[2][j];
+            out_base[(b * 16 + j) * out_stride + 3] = out[3][j];
+            out_base[(b * 16 + j) * out_stride + 4] = out[4][j];
+            out_base[(b * 16 + j) * out_stride + 5] = out[5][j];
+            out_base[(b * 16 + j) * out_stride + 6] = out[6][j];
+            out_base[(b * 16 + j) * out_stride + 7] = out[7][j];
+            out_base[(b * 16 + j) * out_stride + 8] = out[8][j];
+            out_base[(b * 16 + j) * out_stride + 9] = out[9][j];
+            out_base[(b * 16 + j) * out_stride + 10] = out[10][j];
+            out_base[(b * 16 + j) * out_stride + 11] = out[11][j];
+        }
+    }
+}
+
 void spatialkernels_qv_to_mat34_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (T_stride == 0 && n > 0) {
@@ -14821,10 +22461,8 @@ void spatialkernels_qv_to_mat34_batch_f32(ptrdiff_t n, const float *SPATIALKERNE
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_qv_to_mat34_batch_f32_blocks(n, T_base, T_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const T = T_base + i * T_stride;
         float *const out = out_base + i * out_stride;
         const float _t0 = T[2] * T[2];
@@ -14870,6 +22508,118 @@ void spatialkernels_qv_to_mat34_batch_f32(ptrdiff_t n, const float *SPATIALKERNE
         out[9] = _t30;
         out[10] = _t22;
         out[11] = T[6];
+    }
+}
+
+void spatialkernels_qv_to_mat34_soa(size_t n, const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const double _t0 = T[2 * n + i] * T[2 * n + i];
+        const double _t1 = T[3 * n + i] * T[3 * n + i];
+        const double _t2 = 2.0 * _t1;
+        const double _t3 = _t2 - 1.0;
+        const double _t4 = 2.0 * _t0;
+        const double _t5 = _t4 + _t3;
+        const double _t6 = T[i] * T[3 * n + i];
+        const double _t7 = T[1 * n + i] * T[2 * n + i];
+        const double _t8 = _t7 - _t6;
+        const double _t9 = T[i] * T[2 * n + i];
+        const double _t10 = T[1 * n + i] * T[3 * n + i];
+        const double _t11 = _t9 + _t10;
+        const double _t12 = _t6 + _t7;
+        const double _t13 = T[1 * n + i] * T[1 * n + i];
+        const double _t14 = 2.0 * _t13;
+        const double _t15 = _t14 + _t3;
+        const double _t16 = T[i] * T[1 * n + i];
+        const double _t17 = T[2 * n + i] * T[3 * n + i];
+        const double _t18 = _t17 - _t16;
+        const double _t19 = _t10 - _t9;
+        const double _t20 = _t16 + _t17;
+        const double _t21 = 1.0 - _t4;
+        const double _t22 = _t21 - _t14;
+        const double _t23 = -_t5;
+        const double _t24 = 2.0 * _t8;
+        const double _t25 = 2.0 * _t11;
+        const double _t26 = 2.0 * _t12;
+        const double _t27 = -_t15;
+        const double _t28 = 2.0 * _t18;
+        const double _t29 = 2.0 * _t19;
+        const double _t30 = 2.0 * _t20;
+        out[i] = _t23;
+        out[1 * n + i] = _t24;
+        out[2 * n + i] = _t25;
+        out[3 * n + i] = T[4 * n + i];
+        out[4 * n + i] = _t26;
+        out[5 * n + i] = _t27;
+        out[6 * n + i] = _t28;
+        out[7 * n + i] = T[5 * n + i];
+        out[8 * n + i] = _t29;
+        out[9 * n + i] = _t30;
+        out[10 * n + i] = _t22;
+        out[11 * n + i] = T[6 * n + i];
+    }
+}
+
+void spatialkernels_qv_to_mat34_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const float _t0 = T[2 * n + i] * T[2 * n + i];
+        const float _t1 = T[3 * n + i] * T[3 * n + i];
+        const float _t2 = 2.0f * _t1;
+        const float _t3 = _t2 - 1.0f;
+        const float _t4 = 2.0f * _t0;
+        const float _t5 = _t4 + _t3;
+        const float _t6 = T[i] * T[3 * n + i];
+        const float _t7 = T[1 * n + i] * T[2 * n + i];
+        const float _t8 = _t7 - _t6;
+        const float _t9 = T[i] * T[2 * n + i];
+        const float _t10 = T[1 * n + i] * T[3 * n + i];
+        const float _t11 = _t9 + _t10;
+        const float _t12 = _t6 + _t7;
+        const float _t13 = T[1 * n + i] * T[1 * n + i];
+        const float _t14 = 2.0f * _t13;
+        const float _t15 = _t14 + _t3;
+        const float _t16 = T[i] * T[1 * n + i];
+        const float _t17 = T[2 * n + i] * T[3 * n + i];
+        const float _t18 = _t17 - _t16;
+        const float _t19 = _t10 - _t9;
+        const float _t20 = _t16 + _t17;
+        const float _t21 = 1.0f - _t4;
+        const float _t22 = _t21 - _t14;
+        const float _t23 = -_t5;
+        const float _t24 = 2.0f * _t8;
+        const float _t25 = 2.0f * _t11;
+        const float _t26 = 2.0f * _t12;
+        const float _t27 = -_t15;
+        const float _t28 = 2.0f * _t18;
+        const float _t29 = 2.0f * _t19;
+        const float _t30 = 2.0f * _t20;
+        out[i] = _t23;
+        out[1 * n + i] = _t24;
+        out[2 * n + i] = _t25;
+        out[3 * n + i] = T[4 * n + i];
+        out[4 * n + i] = _t26;
+        out[5 * n + i] = _t27;
+        out[6 * n + i] = _t28;
+        out[7 * n + i] = T[5 * n + i];
+        out[8 * n + i] = _t29;
+        out[9 * n + i] = _t30;
+        out[10 * n + i] = _t22;
+        out[11 * n + i] = T[6 * n + i];
     }
 }
 
@@ -15028,6 +22778,100 @@ static void spatialkernels_qv_from_mat34_batch_M_once(ptrdiff_t n, const double 
     }
 }
 
+/*
+ * spatialkernels_qv_from_mat34_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_qv_from_mat34_batch_blocks(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT M_base, ptrdiff_t M_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 8;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        double out[7][8];
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            const double _t0 = M_base[(b * 8 + j) * M_stride] - M_base[(b * 8 + j) * M_stride + 10];
+            const double _t1 = M_base[(b * 8 + j) * M_stride + 5] + _t0;
+            const double _t2 = 1.0 - _t1;
+            const double _t3 = M_base[(b * 8 + j) * M_stride] + M_base[(b * 8 + j) * M_stride + 10];
+            const double _t4 = _t3 - M_base[(b * 8 + j) * M_stride + 5];
+            const int _t5 = _t1 >= _t4;
+            const double _t6 = 1.0 - _t4;
+            const double _t7 = _t5 ? _t6 : _t2;
+            const double _t8 = M_base[(b * 8 + j) * M_stride + 5] + M_base[(b * 8 + j) * M_stride + 10];
+            const double _t9 = _t8 - M_base[(b * 8 + j) * M_stride];
+            const int _t10 = _t4 >= _t9;
+            const int _t11 = _t1 >= _t9;
+            const int _t12 = _t10 & _t11;
+            const double _t13 = 1.0 - M_base[(b * 8 + j) * M_stride + 5];
+            const double _t14 = _t0 + _t13;
+            const double _t15 = _t12 ? _t14 : _t7;
+            const double _t16 = M_base[(b * 8 + j) * M_stride + 5] + _t3;
+            const double _t17 = -_t4;
+            const int _t18 = _t16 >= _t17;
+            const double _t19 = -_t1;
+            const int _t20 = _t16 >= _t19;
+            const double _t21 = -_t9;
+            const int _t22 = _t16 >= _t21;
+            const int _t23 = _t18 & _t20;
+            const int _t24 = _t22 & _t23;
+            const double _t25 = 1.0 + _t16;
+            const double _t26 = _t24 ? _t25 : _t15;
+            const double _t27 = sqrt(_t26);
+            const double _t28 = 1.0 / _t27;
+            const double _t29 = M_base[(b * 8 + j) * M_stride + 4] - M_base[(b * 8 + j) * M_stride + 1];
+            const double _t30 = _t29 * _t28;
+            const double _t31 = M_base[(b * 8 + j) * M_stride + 2] - M_base[(b * 8 + j) * M_stride + 8];
+            const double _t32 = _t31 * _t28;
+            const double _t33 = 0.5 * _t32;
+            const double _t34 = 0.5 * _t30;
+            const double _t35 = _t5 ? _t33 : _t34;
+            const double _t36 = M_base[(b * 8 + j) * M_stride + 9] - M_base[(b * 8 + j) * M_stride + 6];
+            const double _t37 = _t36 * _t28;
+            const double _t38 = 0.5 * _t37;
+            const double _t39 = _t12 ? _t38 : _t35;
+            const double _t40 = 0.5 * _t27;
+            const double _t41 = _t24 ? _t40 : _t39;
+            const double _t42 = M_base[(b * 8 + j) * M_stride + 2] + M_base[(b * 8 + j) * M_stride + 8];
+            const double _t43 = _t42 * _t28;
+            const double _t44 = M_base[(b * 8 + j) * M_stride + 1] + M_base[(b * 8 + j) * M_stride + 4];
+            const double _t45 = _t44 * _t28;
+            const double _t46 = 0.5 * _t45;
+            const double _t47 = 0.5 * _t43;
+            const double _t48 = _t5 ? _t46 : _t47;
+            const double _t49 = _t12 ? _t40 : _t48;
+            const double _t50 = _t24 ? _t38 : _t49;
+            const double _t51 = M_base[(b * 8 + j) * M_stride + 6] + M_base[(b * 8 + j) * M_stride + 9];
+            const double _t52 = _t51 * _t28;
+            const double _t53 = 0.5 * _t52;
+            const double _t54 = _t5 ? _t40 : _t53;
+            const double _t55 = _t12 ? _t46 : _t54;
+            const double _t56 = _t24 ? _t33 : _t55;
+            const double _t57 = _t5 ? _t53 : _t40;
+            const double _t58 = _t12 ? _t47 : _t57;
+            const double _t59 = _t24 ? _t34 : _t58;
+            out[0][j] = _t41;
+            out[1][j] = _t50;
+            out[2][j] = _t56;
+            out[3][j] = _t59;
+            out[4][j] = M_base[(b * 8 + j) * M_stride + 3];
+            out[5][j] = M_base[(b * 8 + j) * M_stride + 7];
+            out[6][j] = M_base[(b * 8 + j) * M_stride + 11];
+        }
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            out_base[(b * 8 + j) * out_stride] = out[0][j];
+            out_base[(b * 8 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 8 + j) * out_stride + 2] = out[2][j];
+            out_base[(b * 8 + j) * out_stride + 3] = out[3][j];
+            out_base[(b * 8 + j) * out_stride + 4] = out[4][j];
+            out_base[(b * 8 + j) * out_stride + 5] = out[5][j];
+            out_base[(b * 8 + j) * out_stride + 6] = out[6][j];
+        }
+    }
+}
+
 void spatialkernels_qv_from_mat34_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT M_base, ptrdiff_t M_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (M_stride == 0 && n > 0) {
@@ -15038,10 +22882,8 @@ void spatialkernels_qv_from_mat34_batch(ptrdiff_t n, const double *SPATIALKERNEL
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_qv_from_mat34_batch_blocks(n, M_base, M_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const M = M_base + i * M_stride;
         double *const out = out_base + i * out_stride;
         const double _t0 = M[0] - M[10];
@@ -15198,6 +23040,100 @@ static void spatialkernels_qv_from_mat34_batch_f32_M_once(ptrdiff_t n, const flo
     }
 }
 
+/*
+ * spatialkernels_qv_from_mat34_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_qv_from_mat34_batch_f32_blocks(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT M_base, ptrdiff_t M_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 16;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        float out[7][16];
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            const float _t0 = M_base[(b * 16 + j) * M_stride] - M_base[(b * 16 + j) * M_stride + 10];
+            const float _t1 = M_base[(b * 16 + j) * M_stride + 5] + _t0;
+            const float _t2 = 1.0f - _t1;
+            const float _t3 = M_base[(b * 16 + j) * M_stride] + M_base[(b * 16 + j) * M_stride + 10];
+            const float _t4 = _t3 - M_base[(b * 16 + j) * M_stride + 5];
+            const int _t5 = _t1 >= _t4;
+            const float _t6 = 1.0f - _t4;
+            const float _t7 = _t5 ? _t6 : _t2;
+            const float _t8 = M_base[(b * 16 + j) * M_stride + 5] + M_base[(b * 16 + j) * M_stride + 10];
+            const float _t9 = _t8 - M_base[(b * 16 + j) * M_stride];
+            const int _t10 = _t4 >= _t9;
+            const int _t11 = _t1 >= _t9;
+            const int _t12 = _t10 & _t11;
+            const float _t13 = 1.0f - M_base[(b * 16 + j) * M_stride + 5];
+            const float _t14 = _t0 + _t13;
+            const float _t15 = _t12 ? _t14 : _t7;
+            const float _t16 = M_base[(b * 16 + j) * M_stride + 5] + _t3;
+            const float _t17 = -_t4;
+            const int _t18 = _t16 >= _t17;
+            const float _t19 = -_t1;
+            const int _t20 = _t16 >= _t19;
+            const float _t21 = -_t9;
+            const int _t22 = _t16 >= _t21;
+            const int _t23 = _t18 & _t20;
+            const int _t24 = _t22 & _t23;
+            const float _t25 = 1.0f + _t16;
+            const float _t26 = _t24 ? _t25 : _t15;
+            const float _t27 = sqrtf(_t26);
+            const float _t28 = 1.0f / _t27;
+            const float _t29 = M_base[(b * 16 + j) * M_stride + 4] - M_base[(b * 16 + j) * M_stride + 1];
+            const float _t30 = _t29 * _t28;
+            const float _t31 = M_base[(b * 16 + j) * M_stride + 2] - M_base[(b * 16 + j) * M_stride + 8];
+            const float _t32 = _t31 * _t28;
+            const float _t33 = 0.5f * _t32;
+            const float _t34 = 0.5f * _t30;
+            const float _t35 = _t5 ? _t33 : _t34;
+            const float _t36 = M_base[(b * 16 + j) * M_stride + 9] - M_base[(b * 16 + j) * M_stride + 6];
+            const float _t37 = _t36 * _t28;
+            const float _t38 = 0.5f * _t37;
+            const float _t39 = _t12 ? _t38 : _t35;
+            const float _t40 = 0.5f * _t27;
+            const float _t41 = _t24 ? _t40 : _t39;
+            const float _t42 = M_base[(b * 16 + j) * M_stride + 2] + M_base[(b * 16 + j) * M_stride + 8];
+            const float _t43 = _t42 * _t28;
+            const float _t44 = M_base[(b * 16 + j) * M_stride + 1] + M_base[(b * 16 + j) * M_stride + 4];
+            const float _t45 = _t44 * _t28;
+            const float _t46 = 0.5f * _t45;
+            const float _t47 = 0.5f * _t43;
+            const float _t48 = _t5 ? _t46 : _t47;
+            const float _t49 = _t12 ? _t40 : _t48;
+            const float _t50 = _t24 ? _t38 : _t49;
+            const float _t51 = M_base[(b * 16 + j) * M_stride + 6] + M_base[(b * 16 + j) * M_stride + 9];
+            const float _t52 = _t51 * _t28;
+            const float _t53 = 0.5f * _t52;
+            const float _t54 = _t5 ? _t40 : _t53;
+            const float _t55 = _t12 ? _t46 : _t54;
+            const float _t56 = _t24 ? _t33 : _t55;
+            const float _t57 = _t5 ? _t53 : _t40;
+            const float _t58 = _t12 ? _t47 : _t57;
+            const float _t59 = _t24 ? _t34 : _t58;
+            out[0][j] = _t41;
+            out[1][j] = _t50;
+            out[2][j] = _t56;
+            out[3][j] = _t59;
+            out[4][j] = M_base[(b * 16 + j) * M_stride + 3];
+            out[5][j] = M_base[(b * 16 + j) * M_stride + 7];
+            out[6][j] = M_base[(b * 16 + j) * M_stride + 11];
+        }
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            out_base[(b * 16 + j) * out_stride] = out[0][j];
+            out_base[(b * 16 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 16 + j) * out_stride + 2] = out[2][j];
+            out_base[(b * 16 + j) * out_stride + 3] = out[3][j];
+            out_base[(b * 16 + j) * out_stride + 4] = out[4][j];
+            out_base[(b * 16 + j) * out_stride + 5] = out[5][j];
+            out_base[(b * 16 + j) * out_stride + 6] = out[6][j];
+        }
+    }
+}
+
 void spatialkernels_qv_from_mat34_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT M_base, ptrdiff_t M_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (M_stride == 0 && n > 0) {
@@ -15208,10 +23144,8 @@ void spatialkernels_qv_from_mat34_batch_f32(ptrdiff_t n, const float *SPATIALKER
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_qv_from_mat34_batch_f32_blocks(n, M_base, M_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const M = M_base + i * M_stride;
         float *const out = out_base + i * out_stride;
         const float _t0 = M[0] - M[10];
@@ -15284,6 +23218,166 @@ void spatialkernels_qv_from_mat34_batch_f32(ptrdiff_t n, const float *SPATIALKER
     }
 }
 
+void spatialkernels_qv_from_mat34_soa(size_t n, const double *SPATIALKERNELS_RESTRICT M, double *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const double _t0 = M[i] - M[10 * n + i];
+        const double _t1 = M[5 * n + i] + _t0;
+        const double _t2 = 1.0 - _t1;
+        const double _t3 = M[i] + M[10 * n + i];
+        const double _t4 = _t3 - M[5 * n + i];
+        const int _t5 = _t1 >= _t4;
+        const double _t6 = 1.0 - _t4;
+        const double _t7 = _t5 ? _t6 : _t2;
+        const double _t8 = M[5 * n + i] + M[10 * n + i];
+        const double _t9 = _t8 - M[i];
+        const int _t10 = _t4 >= _t9;
+        const int _t11 = _t1 >= _t9;
+        const int _t12 = _t10 & _t11;
+        const double _t13 = 1.0 - M[5 * n + i];
+        const double _t14 = _t0 + _t13;
+        const double _t15 = _t12 ? _t14 : _t7;
+        const double _t16 = M[5 * n + i] + _t3;
+        const double _t17 = -_t4;
+        const int _t18 = _t16 >= _t17;
+        const double _t19 = -_t1;
+        const int _t20 = _t16 >= _t19;
+        const double _t21 = -_t9;
+        const int _t22 = _t16 >= _t21;
+        const int _t23 = _t18 & _t20;
+        const int _t24 = _t22 & _t23;
+        const double _t25 = 1.0 + _t16;
+        const double _t26 = _t24 ? _t25 : _t15;
+        const double _t27 = sqrt(_t26);
+        const double _t28 = 1.0 / _t27;
+        const double _t29 = M[4 * n + i] - M[1 * n + i];
+        const double _t30 = _t29 * _t28;
+        const double _t31 = M[2 * n + i] - M[8 * n + i];
+        const double _t32 = _t31 * _t28;
+        const double _t33 = 0.5 * _t32;
+        const double _t34 = 0.5 * _t30;
+        const double _t35 = _t5 ? _t33 : _t34;
+        const double _t36 = M[9 * n + i] - M[6 * n + i];
+        const double _t37 = _t36 * _t28;
+        const double _t38 = 0.5 * _t37;
+        const double _t39 = _t12 ? _t38 : _t35;
+        const double _t40 = 0.5 * _t27;
+        const double _t41 = _t24 ? _t40 : _t39;
+        const double _t42 = M[2 * n + i] + M[8 * n + i];
+        const double _t43 = _t42 * _t28;
+        const double _t44 = M[1 * n + i] + M[4 * n + i];
+        const double _t45 = _t44 * _t28;
+        const double _t46 = 0.5 * _t45;
+        const double _t47 = 0.5 * _t43;
+        const double _t48 = _t5 ? _t46 : _t47;
+        const double _t49 = _t12 ? _t40 : _t48;
+        const double _t50 = _t24 ? _t38 : _t49;
+        const double _t51 = M[6 * n + i] + M[9 * n + i];
+        const double _t52 = _t51 * _t28;
+        const double _t53 = 0.5 * _t52;
+        const double _t54 = _t5 ? _t40 : _t53;
+        const double _t55 = _t12 ? _t46 : _t54;
+        const double _t56 = _t24 ? _t33 : _t55;
+        const double _t57 = _t5 ? _t53 : _t40;
+        const double _t58 = _t12 ? _t47 : _t57;
+        const double _t59 = _t24 ? _t34 : _t58;
+        out[i] = _t41;
+        out[1 * n + i] = _t50;
+        out[2 * n + i] = _t56;
+        out[3 * n + i] = _t59;
+        out[4 * n + i] = M[3 * n + i];
+        out[5 * n + i] = M[7 * n + i];
+        out[6 * n + i] = M[11 * n + i];
+    }
+}
+
+void spatialkernels_qv_from_mat34_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT M, float *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const float _t0 = M[i] - M[10 * n + i];
+        const float _t1 = M[5 * n + i] + _t0;
+        const float _t2 = 1.0f - _t1;
+        const float _t3 = M[i] + M[10 * n + i];
+        const float _t4 = _t3 - M[5 * n + i];
+        const int _t5 = _t1 >= _t4;
+        const float _t6 = 1.0f - _t4;
+        const float _t7 = _t5 ? _t6 : _t2;
+        const float _t8 = M[5 * n + i] + M[10 * n + i];
+        const float _t9 = _t8 - M[i];
+        const int _t10 = _t4 >= _t9;
+        const int _t11 = _t1 >= _t9;
+        const int _t12 = _t10 & _t11;
+        const float _t13 = 1.0f - M[5 * n + i];
+        const float _t14 = _t0 + _t13;
+        const float _t15 = _t12 ? _t14 : _t7;
+        const float _t16 = M[5 * n + i] + _t3;
+        const float _t17 = -_t4;
+        const int _t18 = _t16 >= _t17;
+        const float _t19 = -_t1;
+        const int _t20 = _t16 >= _t19;
+        const float _t21 = -_t9;
+        const int _t22 = _t16 >= _t21;
+        const int _t23 = _t18 & _t20;
+        const int _t24 = _t22 & _t23;
+        const float _t25 = 1.0f + _t16;
+        const float _t26 = _t24 ? _t25 : _t15;
+        const float _t27 = sqrtf(_t26);
+        const float _t28 = 1.0f / _t27;
+        const float _t29 = M[4 * n + i] - M[1 * n + i];
+        const float _t30 = _t29 * _t28;
+        const float _t31 = M[2 * n + i] - M[8 * n + i];
+        const float _t32 = _t31 * _t28;
+        const float _t33 = 0.5f * _t32;
+        const float _t34 = 0.5f * _t30;
+        const float _t35 = _t5 ? _t33 : _t34;
+        const float _t36 = M[9 * n + i] - M[6 * n + i];
+        const float _t37 = _t36 * _t28;
+        const float _t38 = 0.5f * _t37;
+        const float _t39 = _t12 ? _t38 : _t35;
+        const float _t40 = 0.5f * _t27;
+        const float _t41 = _t24 ? _t40 : _t39;
+        const float _t42 = M[2 * n + i] + M[8 * n + i];
+        const float _t43 = _t42 * _t28;
+        const float _t44 = M[1 * n + i] + M[4 * n + i];
+        const float _t45 = _t44 * _t28;
+        const float _t46 = 0.5f * _t45;
+        const float _t47 = 0.5f * _t43;
+        const float _t48 = _t5 ? _t46 : _t47;
+        const float _t49 = _t12 ? _t40 : _t48;
+        const float _t50 = _t24 ? _t38 : _t49;
+        const float _t51 = M[6 * n + i] + M[9 * n + i];
+        const float _t52 = _t51 * _t28;
+        const float _t53 = 0.5f * _t52;
+        const float _t54 = _t5 ? _t40 : _t53;
+        const float _t55 = _t12 ? _t46 : _t54;
+        const float _t56 = _t24 ? _t33 : _t55;
+        const float _t57 = _t5 ? _t53 : _t40;
+        const float _t58 = _t12 ? _t47 : _t57;
+        const float _t59 = _t24 ? _t34 : _t58;
+        out[i] = _t41;
+        out[1 * n + i] = _t50;
+        out[2 * n + i] = _t56;
+        out[3 * n + i] = _t59;
+        out[4 * n + i] = M[3 * n + i];
+        out[5 * n + i] = M[7 * n + i];
+        out[6 * n + i] = M[11 * n + i];
+    }
+}
+
 void spatialkernels_quat_normalize_first_order_f32(const float *SPATIALKERNELS_RESTRICT q, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = q[0] * q[0];
@@ -15345,6 +23439,50 @@ static void spatialkernels_quat_normalize_first_order_batch_q_once(ptrdiff_t n, 
     }
 }
 
+/*
+ * spatialkernels_quat_normalize_first_order_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_quat_normalize_first_order_batch_blocks(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 8;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        double out[4][8];
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            const double _t0 = q_base[(b * 8 + j) * q_stride] * q_base[(b * 8 + j) * q_stride];
+            const double _t1 = q_base[(b * 8 + j) * q_stride + 1] * q_base[(b * 8 + j) * q_stride + 1];
+            const double _t2 = q_base[(b * 8 + j) * q_stride + 2] * q_base[(b * 8 + j) * q_stride + 2];
+            const double _t3 = q_base[(b * 8 + j) * q_stride + 3] * q_base[(b * 8 + j) * q_stride + 3];
+            const double _t4 = 0.5 * _t0;
+            const double _t5 = 0.5 * _t1;
+            const double _t6 = 0.5 * _t2;
+            const double _t7 = 0.5 * _t3;
+            const double _t8 = 1.5 - _t4;
+            const double _t9 = _t5 + _t6;
+            const double _t10 = _t8 - _t7;
+            const double _t11 = _t10 - _t9;
+            const double _t12 = q_base[(b * 8 + j) * q_stride] * _t11;
+            const double _t13 = q_base[(b * 8 + j) * q_stride + 1] * _t11;
+            const double _t14 = q_base[(b * 8 + j) * q_stride + 2] * _t11;
+            const double _t15 = q_base[(b * 8 + j) * q_stride + 3] * _t11;
+            out[0][j] = _t12;
+            out[1][j] = _t13;
+            out[2][j] = _t14;
+            out[3][j] = _t15;
+        }
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            out_base[(b * 8 + j) * out_stride] = out[0][j];
+            out_base[(b * 8 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 8 + j) * out_stride + 2] = out[2][j];
+            out_base[(b * 8 + j) * out_stride + 3] = out[3][j];
+        }
+    }
+}
+
 void spatialkernels_quat_normalize_first_order_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (q_stride == 0 && n > 0) {
@@ -15355,10 +23493,8 @@ void spatialkernels_quat_normalize_first_order_batch(ptrdiff_t n, const double *
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_quat_normalize_first_order_batch_blocks(n, q_base, q_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const q = q_base + i * q_stride;
         double *const out = out_base + i * out_stride;
         const double _t0 = q[0] * q[0];
@@ -15421,6 +23557,50 @@ static void spatialkernels_quat_normalize_first_order_batch_f32_q_once(ptrdiff_t
     }
 }
 
+/*
+ * spatialkernels_quat_normalize_first_order_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_quat_normalize_first_order_batch_f32_blocks(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 16;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        float out[4][16];
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            const float _t0 = q_base[(b * 16 + j) * q_stride] * q_base[(b * 16 + j) * q_stride];
+            const float _t1 = q_base[(b * 16 + j) * q_stride + 1] * q_base[(b * 16 + j) * q_stride + 1];
+            const float _t2 = q_base[(b * 16 + j) * q_stride + 2] * q_base[(b * 16 + j) * q_stride + 2];
+            const float _t3 = q_base[(b * 16 + j) * q_stride + 3] * q_base[(b * 16 + j) * q_stride + 3];
+            const float _t4 = 0.5f * _t0;
+            const float _t5 = 0.5f * _t1;
+            const float _t6 = 0.5f * _t2;
+            const float _t7 = 0.5f * _t3;
+            const float _t8 = 1.5f - _t4;
+            const float _t9 = _t5 + _t6;
+            const float _t10 = _t8 - _t7;
+            const float _t11 = _t10 - _t9;
+            const float _t12 = q_base[(b * 16 + j) * q_stride] * _t11;
+            const float _t13 = q_base[(b * 16 + j) * q_stride + 1] * _t11;
+            const float _t14 = q_base[(b * 16 + j) * q_stride + 2] * _t11;
+            const float _t15 = q_base[(b * 16 + j) * q_stride + 3] * _t11;
+            out[0][j] = _t12;
+            out[1][j] = _t13;
+            out[2][j] = _t14;
+            out[3][j] = _t15;
+        }
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            out_base[(b * 16 + j) * out_stride] = out[0][j];
+            out_base[(b * 16 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 16 + j) * out_stride + 2] = out[2][j];
+            out_base[(b * 16 + j) * out_stride + 3] = out[3][j];
+        }
+    }
+}
+
 void spatialkernels_quat_normalize_first_order_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT q_base, ptrdiff_t q_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (q_stride == 0 && n > 0) {
@@ -15431,10 +23611,8 @@ void spatialkernels_quat_normalize_first_order_batch_f32(ptrdiff_t n, const floa
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_quat_normalize_first_order_batch_f32_blocks(n, q_base, q_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const q = q_base + i * q_stride;
         float *const out = out_base + i * out_stride;
         const float _t0 = q[0] * q[0];
@@ -15457,6 +23635,72 @@ void spatialkernels_quat_normalize_first_order_batch_f32(ptrdiff_t n, const floa
         out[1] = _t13;
         out[2] = _t14;
         out[3] = _t15;
+    }
+}
+
+void spatialkernels_quat_normalize_first_order_soa(size_t n, const double *SPATIALKERNELS_RESTRICT q, double *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const double _t0 = q[i] * q[i];
+        const double _t1 = q[1 * n + i] * q[1 * n + i];
+        const double _t2 = q[2 * n + i] * q[2 * n + i];
+        const double _t3 = q[3 * n + i] * q[3 * n + i];
+        const double _t4 = 0.5 * _t0;
+        const double _t5 = 0.5 * _t1;
+        const double _t6 = 0.5 * _t2;
+        const double _t7 = 0.5 * _t3;
+        const double _t8 = 1.5 - _t4;
+        const double _t9 = _t5 + _t6;
+        const double _t10 = _t8 - _t7;
+        const double _t11 = _t10 - _t9;
+        const double _t12 = q[i] * _t11;
+        const double _t13 = q[1 * n + i] * _t11;
+        const double _t14 = q[2 * n + i] * _t11;
+        const double _t15 = q[3 * n + i] * _t11;
+        out[i] = _t12;
+        out[1 * n + i] = _t13;
+        out[2 * n + i] = _t14;
+        out[3 * n + i] = _t15;
+    }
+}
+
+void spatialkernels_quat_normalize_first_order_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT q, float *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const float _t0 = q[i] * q[i];
+        const float _t1 = q[1 * n + i] * q[1 * n + i];
+        const float _t2 = q[2 * n + i] * q[2 * n + i];
+        const float _t3 = q[3 * n + i] * q[3 * n + i];
+        const float _t4 = 0.5f * _t0;
+        const float _t5 = 0.5f * _t1;
+        const float _t6 = 0.5f * _t2;
+        const float _t7 = 0.5f * _t3;
+        const float _t8 = 1.5f - _t4;
+        const float _t9 = _t5 + _t6;
+        const float _t10 = _t8 - _t7;
+        const float _t11 = _t10 - _t9;
+        const float _t12 = q[i] * _t11;
+        const float _t13 = q[1 * n + i] * _t11;
+        const float _t14 = q[2 * n + i] * _t11;
+        const float _t15 = q[3 * n + i] * _t11;
+        out[i] = _t12;
+        out[1 * n + i] = _t13;
+        out[2 * n + i] = _t14;
+        out[3 * n + i] = _t15;
     }
 }
 
@@ -15593,6 +23837,91 @@ static void spatialkernels_ht_normalize_first_order_batch_T_once(ptrdiff_t n, co
     }
 }
 
+/*
+ * spatialkernels_ht_normalize_first_order_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_ht_normalize_first_order_batch_blocks(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 8;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        double out[9][8];
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            const double _t0 = T_base[(b * 8 + j) * T_stride] * T_base[(b * 8 + j) * T_stride];
+            const double _t1 = T_base[(b * 8 + j) * T_stride + 1] * T_base[(b * 8 + j) * T_stride + 1];
+            const double _t2 = T_base[(b * 8 + j) * T_stride + 2] * T_base[(b * 8 + j) * T_stride + 2];
+            const double _t3 = 0.5 * _t0;
+            const double _t4 = 0.5 * _t1;
+            const double _t5 = 0.5 * _t2;
+            const double _t6 = 1.5 - _t3;
+            const double _t7 = _t4 + _t5;
+            const double _t8 = _t6 - _t7;
+            const double _t9 = T_base[(b * 8 + j) * T_stride] * _t8;
+            const double _t10 = T_base[(b * 8 + j) * T_stride] * T_base[(b * 8 + j) * T_stride + 3];
+            const double _t11 = T_base[(b * 8 + j) * T_stride + 1] * T_base[(b * 8 + j) * T_stride + 4];
+            const double _t12 = T_base[(b * 8 + j) * T_stride + 2] * T_base[(b * 8 + j) * T_stride + 5];
+            const double _t13 = _t12 + _t10;
+            const double _t14 = _t11 + _t13;
+            const double _t15 = T_base[(b * 8 + j) * T_stride + 3] * _t14;
+            const double _t16 = 0.5 * _t15;
+            const double _t17 = _t9 - _t16;
+            const double _t18 = T_base[(b * 8 + j) * T_stride + 1] * _t8;
+            const double _t19 = T_base[(b * 8 + j) * T_stride + 4] * _t14;
+            const double _t20 = 0.5 * _t19;
+            const double _t21 = _t18 - _t20;
+            const double _t22 = T_base[(b * 8 + j) * T_stride + 2] * _t8;
+            const double _t23 = T_base[(b * 8 + j) * T_stride + 5] * _t14;
+            const double _t24 = 0.5 * _t23;
+            const double _t25 = _t22 - _t24;
+            const double _t26 = T_base[(b * 8 + j) * T_stride + 3] * T_base[(b * 8 + j) * T_stride + 3];
+            const double _t27 = T_base[(b * 8 + j) * T_stride + 4] * T_base[(b * 8 + j) * T_stride + 4];
+            const double _t28 = T_base[(b * 8 + j) * T_stride + 5] * T_base[(b * 8 + j) * T_stride + 5];
+            const double _t29 = 0.5 * _t26;
+            const double _t30 = 0.5 * _t27;
+            const double _t31 = 0.5 * _t28;
+            const double _t32 = 1.5 - _t29;
+            const double _t33 = _t30 + _t31;
+            const double _t34 = _t32 - _t33;
+            const double _t35 = T_base[(b * 8 + j) * T_stride + 3] * _t34;
+            const double _t36 = T_base[(b * 8 + j) * T_stride] * _t14;
+            const double _t37 = 0.5 * _t36;
+            const double _t38 = _t35 - _t37;
+            const double _t39 = T_base[(b * 8 + j) * T_stride + 4] * _t34;
+            const double _t40 = T_base[(b * 8 + j) * T_stride + 1] * _t14;
+            const double _t41 = 0.5 * _t40;
+            const double _t42 = _t39 - _t41;
+            const double _t43 = T_base[(b * 8 + j) * T_stride + 5] * _t34;
+            const double _t44 = T_base[(b * 8 + j) * T_stride + 2] * _t14;
+            const double _t45 = 0.5 * _t44;
+            const double _t46 = _t43 - _t45;
+            out[0][j] = _t17;
+            out[1][j] = _t21;
+            out[2][j] = _t25;
+            out[3][j] = _t38;
+            out[4][j] = _t42;
+            out[5][j] = _t46;
+            out[6][j] = T_base[(b * 8 + j) * T_stride + 6];
+            out[7][j] = T_base[(b * 8 + j) * T_stride + 7];
+            out[8][j] = T_base[(b * 8 + j) * T_stride + 8];
+        }
+        for (ptrdiff_t j = 0; j < 8; ++j) {
+            out_base[(b * 8 + j) * out_stride] = out[0][j];
+            out_base[(b * 8 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 8 + j) * out_stride + 2] = out[2][j];
+            out_base[(b * 8 + j) * out_stride + 3] = out[3][j];
+            out_base[(b * 8 + j) * out_stride + 4] = out[4][j];
+            out_base[(b * 8 + j) * out_stride + 5] = out[5][j];
+            out_base[(b * 8 + j) * out_stride + 6] = out[6][j];
+            out_base[(b * 8 + j) * out_stride + 7] = out[7][j];
+            out_base[(b * 8 + j) * out_stride + 8] = out[8][j];
+        }
+    }
+}
+
 void spatialkernels_ht_normalize_first_order_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (T_stride == 0 && n > 0) {
@@ -15603,10 +23932,8 @@ void spatialkernels_ht_normalize_first_order_batch(ptrdiff_t n, const double *SP
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_ht_normalize_first_order_batch_blocks(n, T_base, T_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const T = T_base + i * T_stride;
         double *const out = out_base + i * out_stride;
         const double _t0 = T[0] * T[0];
@@ -15741,6 +24068,91 @@ static void spatialkernels_ht_normalize_first_order_batch_f32_T_once(ptrdiff_t n
     }
 }
 
+/*
+ * spatialkernels_ht_normalize_first_order_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
+ * a block that vectorizes (the same operations per element, so the same results
+ * bit for bit), its outputs written to local arrays of components, then scattered.
+ */
+static void spatialkernels_ht_normalize_first_order_batch_f32_blocks(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
+{
+    const ptrdiff_t blocks = n / 16;
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t b = 0; b < blocks; ++b) {
+        float out[9][16];
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            const float _t0 = T_base[(b * 16 + j) * T_stride] * T_base[(b * 16 + j) * T_stride];
+            const float _t1 = T_base[(b * 16 + j) * T_stride + 1] * T_base[(b * 16 + j) * T_stride + 1];
+            const float _t2 = T_base[(b * 16 + j) * T_stride + 2] * T_base[(b * 16 + j) * T_stride + 2];
+            const float _t3 = 0.5f * _t0;
+            const float _t4 = 0.5f * _t1;
+            const float _t5 = 0.5f * _t2;
+            const float _t6 = 1.5f - _t3;
+            const float _t7 = _t4 + _t5;
+            const float _t8 = _t6 - _t7;
+            const float _t9 = T_base[(b * 16 + j) * T_stride] * _t8;
+            const float _t10 = T_base[(b * 16 + j) * T_stride] * T_base[(b * 16 + j) * T_stride + 3];
+            const float _t11 = T_base[(b * 16 + j) * T_stride + 1] * T_base[(b * 16 + j) * T_stride + 4];
+            const float _t12 = T_base[(b * 16 + j) * T_stride + 2] * T_base[(b * 16 + j) * T_stride + 5];
+            const float _t13 = _t12 + _t10;
+            const float _t14 = _t11 + _t13;
+            const float _t15 = T_base[(b * 16 + j) * T_stride + 3] * _t14;
+            const float _t16 = 0.5f * _t15;
+            const float _t17 = _t9 - _t16;
+            const float _t18 = T_base[(b * 16 + j) * T_stride + 1] * _t8;
+            const float _t19 = T_base[(b * 16 + j) * T_stride + 4] * _t14;
+            const float _t20 = 0.5f * _t19;
+            const float _t21 = _t18 - _t20;
+            const float _t22 = T_base[(b * 16 + j) * T_stride + 2] * _t8;
+            const float _t23 = T_base[(b * 16 + j) * T_stride + 5] * _t14;
+            const float _t24 = 0.5f * _t23;
+            const float _t25 = _t22 - _t24;
+            const float _t26 = T_base[(b * 16 + j) * T_stride + 3] * T_base[(b * 16 + j) * T_stride + 3];
+            const float _t27 = T_base[(b * 16 + j) * T_stride + 4] * T_base[(b * 16 + j) * T_stride + 4];
+            const float _t28 = T_base[(b * 16 + j) * T_stride + 5] * T_base[(b * 16 + j) * T_stride + 5];
+            const float _t29 = 0.5f * _t26;
+            const float _t30 = 0.5f * _t27;
+            const float _t31 = 0.5f * _t28;
+            const float _t32 = 1.5f - _t29;
+            const float _t33 = _t30 + _t31;
+            const float _t34 = _t32 - _t33;
+            const float _t35 = T_base[(b * 16 + j) * T_stride + 3] * _t34;
+            const float _t36 = T_base[(b * 16 + j) * T_stride] * _t14;
+            const float _t37 = 0.5f * _t36;
+            const float _t38 = _t35 - _t37;
+            const float _t39 = T_base[(b * 16 + j) * T_stride + 4] * _t34;
+            const float _t40 = T_base[(b * 16 + j) * T_stride + 1] * _t14;
+            const float _t41 = 0.5f * _t40;
+            const float _t42 = _t39 - _t41;
+            const float _t43 = T_base[(b * 16 + j) * T_stride + 5] * _t34;
+            const float _t44 = T_base[(b * 16 + j) * T_stride + 2] * _t14;
+            const float _t45 = 0.5f * _t44;
+            const float _t46 = _t43 - _t45;
+            out[0][j] = _t17;
+            out[1][j] = _t21;
+            out[2][j] = _t25;
+            out[3][j] = _t38;
+            out[4][j] = _t42;
+            out[5][j] = _t46;
+            out[6][j] = T_base[(b * 16 + j) * T_stride + 6];
+            out[7][j] = T_base[(b * 16 + j) * T_stride + 7];
+            out[8][j] = T_base[(b * 16 + j) * T_stride + 8];
+        }
+        for (ptrdiff_t j = 0; j < 16; ++j) {
+            out_base[(b * 16 + j) * out_stride] = out[0][j];
+            out_base[(b * 16 + j) * out_stride + 1] = out[1][j];
+            out_base[(b * 16 + j) * out_stride + 2] = out[2][j];
+            out_base[(b * 16 + j) * out_stride + 3] = out[3][j];
+            out_base[(b * 16 + j) * out_stride + 4] = out[4][j];
+            out_base[(b * 16 + j) * out_stride + 5] = out[5][j];
+            out_base[(b * 16 + j) * out_stride + 6] = out[6][j];
+            out_base[(b * 16 + j) * out_stride + 7] = out[7][j];
+            out_base[(b * 16 + j) * out_stride + 8] = out[8][j];
+        }
+    }
+}
+
 void spatialkernels_ht_normalize_first_order_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
     if (T_stride == 0 && n > 0) {
@@ -15751,10 +24163,8 @@ void spatialkernels_ht_normalize_first_order_batch_f32(ptrdiff_t n, const float 
         }
         return;
     }
-    #ifdef _OPENMP
-    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #endif
-    for (ptrdiff_t i = 0; i < n; ++i) {
+    spatialkernels_ht_normalize_first_order_batch_f32_blocks(n, T_base, T_stride, out_base, out_stride);
+    for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const T = T_base + i * T_stride;
         float *const out = out_base + i * out_stride;
         const float _t0 = T[0] * T[0];
@@ -15813,6 +24223,144 @@ void spatialkernels_ht_normalize_first_order_batch_f32(ptrdiff_t n, const float 
         out[6] = T[6];
         out[7] = T[7];
         out[8] = T[8];
+    }
+}
+
+void spatialkernels_ht_normalize_first_order_soa(size_t n, const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const double _t0 = T[i] * T[i];
+        const double _t1 = T[1 * n + i] * T[1 * n + i];
+        const double _t2 = T[2 * n + i] * T[2 * n + i];
+        const double _t3 = 0.5 * _t0;
+        const double _t4 = 0.5 * _t1;
+        const double _t5 = 0.5 * _t2;
+        const double _t6 = 1.5 - _t3;
+        const double _t7 = _t4 + _t5;
+        const double _t8 = _t6 - _t7;
+        const double _t9 = T[i] * _t8;
+        const double _t10 = T[i] * T[3 * n + i];
+        const double _t11 = T[1 * n + i] * T[4 * n + i];
+        const double _t12 = T[2 * n + i] * T[5 * n + i];
+        const double _t13 = _t12 + _t10;
+        const double _t14 = _t11 + _t13;
+        const double _t15 = T[3 * n + i] * _t14;
+        const double _t16 = 0.5 * _t15;
+        const double _t17 = _t9 - _t16;
+        const double _t18 = T[1 * n + i] * _t8;
+        const double _t19 = T[4 * n + i] * _t14;
+        const double _t20 = 0.5 * _t19;
+        const double _t21 = _t18 - _t20;
+        const double _t22 = T[2 * n + i] * _t8;
+        const double _t23 = T[5 * n + i] * _t14;
+        const double _t24 = 0.5 * _t23;
+        const double _t25 = _t22 - _t24;
+        const double _t26 = T[3 * n + i] * T[3 * n + i];
+        const double _t27 = T[4 * n + i] * T[4 * n + i];
+        const double _t28 = T[5 * n + i] * T[5 * n + i];
+        const double _t29 = 0.5 * _t26;
+        const double _t30 = 0.5 * _t27;
+        const double _t31 = 0.5 * _t28;
+        const double _t32 = 1.5 - _t29;
+        const double _t33 = _t30 + _t31;
+        const double _t34 = _t32 - _t33;
+        const double _t35 = T[3 * n + i] * _t34;
+        const double _t36 = T[i] * _t14;
+        const double _t37 = 0.5 * _t36;
+        const double _t38 = _t35 - _t37;
+        const double _t39 = T[4 * n + i] * _t34;
+        const double _t40 = T[1 * n + i] * _t14;
+        const double _t41 = 0.5 * _t40;
+        const double _t42 = _t39 - _t41;
+        const double _t43 = T[5 * n + i] * _t34;
+        const double _t44 = T[2 * n + i] * _t14;
+        const double _t45 = 0.5 * _t44;
+        const double _t46 = _t43 - _t45;
+        out[i] = _t17;
+        out[1 * n + i] = _t21;
+        out[2 * n + i] = _t25;
+        out[3 * n + i] = _t38;
+        out[4 * n + i] = _t42;
+        out[5 * n + i] = _t46;
+        out[6 * n + i] = T[6 * n + i];
+        out[7 * n + i] = T[7 * n + i];
+        out[8 * n + i] = T[8 * n + i];
+    }
+}
+
+void spatialkernels_ht_normalize_first_order_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const float _t0 = T[i] * T[i];
+        const float _t1 = T[1 * n + i] * T[1 * n + i];
+        const float _t2 = T[2 * n + i] * T[2 * n + i];
+        const float _t3 = 0.5f * _t0;
+        const float _t4 = 0.5f * _t1;
+        const float _t5 = 0.5f * _t2;
+        const float _t6 = 1.5f - _t3;
+        const float _t7 = _t4 + _t5;
+        const float _t8 = _t6 - _t7;
+        const float _t9 = T[i] * _t8;
+        const float _t10 = T[i] * T[3 * n + i];
+        const float _t11 = T[1 * n + i] * T[4 * n + i];
+        const float _t12 = T[2 * n + i] * T[5 * n + i];
+        const float _t13 = _t12 + _t10;
+        const float _t14 = _t11 + _t13;
+        const float _t15 = T[3 * n + i] * _t14;
+        const float _t16 = 0.5f * _t15;
+        const float _t17 = _t9 - _t16;
+        const float _t18 = T[1 * n + i] * _t8;
+        const float _t19 = T[4 * n + i] * _t14;
+        const float _t20 = 0.5f * _t19;
+        const float _t21 = _t18 - _t20;
+        const float _t22 = T[2 * n + i] * _t8;
+        const float _t23 = T[5 * n + i] * _t14;
+        const float _t24 = 0.5f * _t23;
+        const float _t25 = _t22 - _t24;
+        const float _t26 = T[3 * n + i] * T[3 * n + i];
+        const float _t27 = T[4 * n + i] * T[4 * n + i];
+        const float _t28 = T[5 * n + i] * T[5 * n + i];
+        const float _t29 = 0.5f * _t26;
+        const float _t30 = 0.5f * _t27;
+        const float _t31 = 0.5f * _t28;
+        const float _t32 = 1.5f - _t29;
+        const float _t33 = _t30 + _t31;
+        const float _t34 = _t32 - _t33;
+        const float _t35 = T[3 * n + i] * _t34;
+        const float _t36 = T[i] * _t14;
+        const float _t37 = 0.5f * _t36;
+        const float _t38 = _t35 - _t37;
+        const float _t39 = T[4 * n + i] * _t34;
+        const float _t40 = T[1 * n + i] * _t14;
+        const float _t41 = 0.5f * _t40;
+        const float _t42 = _t39 - _t41;
+        const float _t43 = T[5 * n + i] * _t34;
+        const float _t44 = T[2 * n + i] * _t14;
+        const float _t45 = 0.5f * _t44;
+        const float _t46 = _t43 - _t45;
+        out[i] = _t17;
+        out[1 * n + i] = _t21;
+        out[2 * n + i] = _t25;
+        out[3 * n + i] = _t38;
+        out[4 * n + i] = _t42;
+        out[5 * n + i] = _t46;
+        out[6 * n + i] = T[6 * n + i];
+        out[7 * n + i] = T[7 * n + i];
+        out[8 * n + i] = T[8 * n + i];
     }
 }
 
@@ -16309,6 +24857,200 @@ void spatialkernels_puma_fk_ht_batch_f32(ptrdiff_t n, const float *SPATIALKERNEL
         out[6] = _t67;
         out[7] = _t70;
         out[8] = _t74;
+    }
+}
+
+void spatialkernels_puma_fk_ht_soa(size_t n, const double *SPATIALKERNELS_RESTRICT theta, double *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const double _t0 = cos(theta[2 * n + i]);
+        const double _t1 = cos(theta[3 * n + i]);
+        const double _t2 = cos(theta[4 * n + i]);
+        const double _t3 = sin(theta[5 * n + i]);
+        const double _t4 = _t2 * _t3;
+        const double _t5 = _t1 * _t4;
+        const double _t6 = cos(theta[5 * n + i]);
+        const double _t7 = sin(theta[3 * n + i]);
+        const double _t8 = _t6 * _t7;
+        const double _t9 = _t8 + _t5;
+        const double _t10 = _t0 * _t9;
+        const double _t11 = sin(theta[2 * n + i]);
+        const double _t12 = sin(theta[4 * n + i]);
+        const double _t13 = _t3 * _t11;
+        const double _t14 = _t12 * _t13;
+        const double _t15 = _t14 - _t10;
+        const double _t16 = cos(theta[1 * n + i]);
+        const double _t17 = _t16 * _t15;
+        const double _t18 = sin(theta[1 * n + i]);
+        const double _t19 = _t11 * _t9;
+        const double _t20 = _t3 * _t0;
+        const double _t21 = _t12 * _t20;
+        const double _t22 = _t21 + _t19;
+        const double _t23 = _t18 * _t22;
+        const double _t24 = _t17 + _t23;
+        const double _t25 = cos(theta[i]);
+        const double _t26 = _t25 * _t24;
+        const double _t27 = sin(theta[i]);
+        const double _t28 = _t1 * _t6;
+        const double _t29 = _t7 * _t4;
+        const double _t30 = _t28 - _t29;
+        const double _t31 = _t27 * _t30;
+        const double _t32 = _t26 - _t31;
+        const double _t33 = _t27 * _t24;
+        const double _t34 = _t25 * _t30;
+        const double _t35 = _t34 + _t33;
+        const double _t36 = _t16 * _t22;
+        const double _t37 = _t18 * _t15;
+        const double _t38 = _t36 - _t37;
+        const double _t39 = _t0 * _t2;
+        const double _t40 = _t1 * _t12;
+        const double _t41 = _t11 * _t40;
+        const double _t42 = _t39 - _t41;
+        const double _t43 = _t18 * _t42;
+        const double _t44 = _t2 * _t11;
+        const double _t45 = _t0 * _t40;
+        const double _t46 = _t44 + _t45;
+        const double _t47 = _t16 * _t46;
+        const double _t48 = _t43 + _t47;
+        const double _t49 = _t25 * _t48;
+        const double _t50 = _t7 * _t12;
+        const double _t51 = _t27 * _t50;
+        const double _t52 = _t49 - _t51;
+        const double _t53 = _t27 * _t48;
+        const double _t54 = _t25 * _t50;
+        const double _t55 = _t54 + _t53;
+        const double _t56 = _t16 * _t42;
+        const double _t57 = _t18 * _t46;
+        const double _t58 = _t56 - _t57;
+        const double _t59 = 0.14909 * _t27;
+        const double _t60 = 0.43307 * _t0;
+        const double _t61 = 0.4318 + _t60;
+        const double _t62 = _t18 * _t61;
+        const double _t63 = 0.43307 * _t11;
+        const double _t64 = _t16 * _t63;
+        const double _t65 = _t64 + _t62;
+        const double _t66 = _t25 * _t65;
+        const double _t67 = _t66 - _t59;
+        const double _t68 = 0.14909 * _t25;
+        const double _t69 = _t27 * _t65;
+        const double _t70 = _t68 + _t69;
+        const double _t71 = _t16 * _t61;
+        const double _t72 = _t18 * _t63;
+        const double _t73 = 0.672 - _t72;
+        const double _t74 = _t71 + _t73;
+        out[i] = _t32;
+        out[1 * n + i] = _t35;
+        out[2 * n + i] = _t38;
+        out[3 * n + i] = _t52;
+        out[4 * n + i] = _t55;
+        out[5 * n + i] = _t58;
+        out[6 * n + i] = _t67;
+        out[7 * n + i] = _t70;
+        out[8 * n + i] = _t74;
+    }
+}
+
+void spatialkernels_puma_fk_ht_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT theta, float *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const float _t0 = cosf(theta[2 * n + i]);
+        const float _t1 = cosf(theta[3 * n + i]);
+        const float _t2 = cosf(theta[4 * n + i]);
+        const float _t3 = sinf(theta[5 * n + i]);
+        const float _t4 = _t2 * _t3;
+        const float _t5 = _t1 * _t4;
+        const float _t6 = cosf(theta[5 * n + i]);
+        const float _t7 = sinf(theta[3 * n + i]);
+        const float _t8 = _t6 * _t7;
+        const float _t9 = _t8 + _t5;
+        const float _t10 = _t0 * _t9;
+        const float _t11 = sinf(theta[2 * n + i]);
+        const float _t12 = sinf(theta[4 * n + i]);
+        const float _t13 = _t3 * _t11;
+        const float _t14 = _t12 * _t13;
+        const float _t15 = _t14 - _t10;
+        const float _t16 = cosf(theta[1 * n + i]);
+        const float _t17 = _t16 * _t15;
+        const float _t18 = sinf(theta[1 * n + i]);
+        const float _t19 = _t11 * _t9;
+        const float _t20 = _t3 * _t0;
+        const float _t21 = _t12 * _t20;
+        const float _t22 = _t21 + _t19;
+        const float _t23 = _t18 * _t22;
+        const float _t24 = _t17 + _t23;
+        const float _t25 = cosf(theta[i]);
+        const float _t26 = _t25 * _t24;
+        const float _t27 = sinf(theta[i]);
+        const float _t28 = _t1 * _t6;
+        const float _t29 = _t7 * _t4;
+        const float _t30 = _t28 - _t29;
+        const float _t31 = _t27 * _t30;
+        const float _t32 = _t26 - _t31;
+        const float _t33 = _t27 * _t24;
+        const float _t34 = _t25 * _t30;
+        const float _t35 = _t34 + _t33;
+        const float _t36 = _t16 * _t22;
+        const float _t37 = _t18 * _t15;
+        const float _t38 = _t36 - _t37;
+        const float _t39 = _t0 * _t2;
+        const float _t40 = _t1 * _t12;
+        const float _t41 = _t11 * _t40;
+        const float _t42 = _t39 - _t41;
+        const float _t43 = _t18 * _t42;
+        const float _t44 = _t2 * _t11;
+        const float _t45 = _t0 * _t40;
+        const float _t46 = _t44 + _t45;
+        const float _t47 = _t16 * _t46;
+        const float _t48 = _t43 + _t47;
+        const float _t49 = _t25 * _t48;
+        const float _t50 = _t7 * _t12;
+        const float _t51 = _t27 * _t50;
+        const float _t52 = _t49 - _t51;
+        const float _t53 = _t27 * _t48;
+        const float _t54 = _t25 * _t50;
+        const float _t55 = _t54 + _t53;
+        const float _t56 = _t16 * _t42;
+        const float _t57 = _t18 * _t46;
+        const float _t58 = _t56 - _t57;
+        const float _t59 = 0.14909f * _t27;
+        const float _t60 = 0.43307f * _t0;
+        const float _t61 = 0.4318f + _t60;
+        const float _t62 = _t18 * _t61;
+        const float _t63 = 0.43307f * _t11;
+        const float _t64 = _t16 * _t63;
+        const float _t65 = _t64 + _t62;
+        const float _t66 = _t25 * _t65;
+        const float _t67 = _t66 - _t59;
+        const float _t68 = 0.14909f * _t25;
+        const float _t69 = _t27 * _t65;
+        const float _t70 = _t68 + _t69;
+        const float _t71 = _t16 * _t61;
+        const float _t72 = _t18 * _t63;
+        const float _t73 = 0.672f - _t72;
+        const float _t74 = _t71 + _t73;
+        out[i] = _t32;
+        out[1 * n + i] = _t35;
+        out[2 * n + i] = _t38;
+        out[3 * n + i] = _t52;
+        out[4 * n + i] = _t55;
+        out[5 * n + i] = _t58;
+        out[6 * n + i] = _t67;
+        out[7 * n + i] = _t70;
+        out[8 * n + i] = _t74;
     }
 }
 
@@ -16940,6 +25682,254 @@ void spatialkernels_puma_fk_qv_batch_f32(ptrdiff_t n, const float *SPATIALKERNEL
         out[4] = _t93;
         out[5] = _t97;
         out[6] = _t103;
+    }
+}
+
+void spatialkernels_puma_fk_qv_soa(size_t n, const double *SPATIALKERNELS_RESTRICT theta, double *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const double _t0 = 0.5 * theta[i];
+        const double _t1 = cos(_t0);
+        const double _t2 = 0.5 * theta[1 * n + i];
+        const double _t3 = cos(_t2);
+        const double _t4 = 0.5 * theta[2 * n + i];
+        const double _t5 = cos(_t4);
+        const double _t6 = 0.5 * theta[3 * n + i];
+        const double _t7 = cos(_t6);
+        const double _t8 = 0.5 * theta[4 * n + i];
+        const double _t9 = cos(_t8);
+        const double _t10 = 0.5 * theta[5 * n + i];
+        const double _t11 = cos(_t10);
+        const double _t12 = _t9 * _t11;
+        const double _t13 = _t7 * _t12;
+        const double _t14 = sin(_t6);
+        const double _t15 = sin(_t10);
+        const double _t16 = _t9 * _t15;
+        const double _t17 = _t14 * _t16;
+        const double _t18 = _t13 - _t17;
+        const double _t19 = _t5 * _t18;
+        const double _t20 = sin(_t4);
+        const double _t21 = sin(_t8);
+        const double _t22 = _t11 * _t21;
+        const double _t23 = _t7 * _t22;
+        const double _t24 = _t15 * _t21;
+        const double _t25 = _t14 * _t24;
+        const double _t26 = _t23 + _t25;
+        const double _t27 = _t20 * _t26;
+        const double _t28 = _t19 - _t27;
+        const double _t29 = _t3 * _t28;
+        const double _t30 = sin(_t2);
+        const double _t31 = _t5 * _t26;
+        const double _t32 = _t20 * _t18;
+        const double _t33 = _t31 + _t32;
+        const double _t34 = _t30 * _t33;
+        const double _t35 = _t29 - _t34;
+        const double _t36 = _t1 * _t35;
+        const double _t37 = sin(_t0);
+        const double _t38 = _t7 * _t16;
+        const double _t39 = _t14 * _t12;
+        const double _t40 = _t38 + _t39;
+        const double _t41 = _t5 * _t40;
+        const double _t42 = _t7 * _t24;
+        const double _t43 = _t14 * _t22;
+        const double _t44 = _t42 - _t43;
+        const double _t45 = _t20 * _t44;
+        const double _t46 = _t41 - _t45;
+        const double _t47 = _t3 * _t46;
+        const double _t48 = _t5 * _t44;
+        const double _t49 = _t20 * _t40;
+        const double _t50 = _t48 + _t49;
+        const double _t51 = _t30 * _t50;
+        const double _t52 = _t47 - _t51;
+        const double _t53 = _t37 * _t52;
+        const double _t54 = _t36 - _t53;
+        const double _t55 = _t30 * _t46;
+        const double _t56 = _t3 * _t50;
+        const double _t57 = _t55 + _t56;
+        const double _t58 = _t1 * _t57;
+        const double _t59 = _t30 * _t28;
+        const double _t60 = _t3 * _t33;
+        const double _t61 = _t59 + _t60;
+        const double _t62 = _t37 * _t61;
+        const double _t63 = _t58 - _t62;
+        const double _t64 = _t1 * _t61;
+        const double _t65 = _t37 * _t57;
+        const double _t66 = _t64 + _t65;
+        const double _t67 = _t1 * _t52;
+        const double _t68 = _t37 * _t35;
+        const double _t69 = _t67 + _t68;
+        const double _t70 = _t30 * _t30;
+        const double _t71 = 1.73228 * _t5;
+        const double _t72 = _t20 * _t71;
+        const double _t73 = _t70 * _t72;
+        const double _t74 = _t1 * _t37;
+        const double _t75 = 0.29818 * _t74;
+        const double _t76 = _t37 * _t37;
+        const double _t77 = 0.86614 * _t20;
+        const double _t78 = _t20 * _t77;
+        const double _t79 = 0.86487 - _t78;
+        const double _t80 = _t3 * _t30;
+        const double _t81 = _t80 * _t79;
+        const double _t82 = 2.0 * _t73;
+        const double _t83 = 4.0 * _t81;
+        const double _t84 = _t72 - _t82;
+        const double _t85 = _t83 + _t84;
+        const double _t86 = _t76 * _t85;
+        const double _t87 = 0.86614 * _t20;
+        const double _t88 = _t5 * _t87;
+        const double _t89 = 2.0 * _t81;
+        const double _t90 = _t88 - _t75;
+        const double _t91 = _t90 - _t73;
+        const double _t92 = _t89 + _t91;
+        const double _t93 = _t92 - _t86;
+        const double _t94 = 0.29818 * _t76;
+        const double _t95 = _t74 * _t85;
+        const double _t96 = 0.14909 - _t94;
+        const double _t97 = _t96 + _t95;
+        const double _t98 = _t70 * _t79;
+        const double _t99 = _t80 * _t72;
+        const double _t100 = 2.0 * _t98;
+        const double _t101 = 1.53687 - _t78;
+        const double _t102 = _t101 - _t99;
+        const double _t103 = _t102 - _t100;
+        out[i] = _t54;
+        out[1 * n + i] = _t63;
+        out[2 * n + i] = _t66;
+        out[3 * n + i] = _t69;
+        out[4 * n + i] = _t93;
+        out[5 * n + i] = _t97;
+        out[6 * n + i] = _t103;
+    }
+}
+
+void spatialkernels_puma_fk_qv_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT theta, float *SPATIALKERNELS_RESTRICT out)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const float _t0 = 0.5f * theta[i];
+        const float _t1 = cosf(_t0);
+        const float _t2 = 0.5f * theta[1 * n + i];
+        const float _t3 = cosf(_t2);
+        const float _t4 = 0.5f * theta[2 * n + i];
+        const float _t5 = cosf(_t4);
+        const float _t6 = 0.5f * theta[3 * n + i];
+        const float _t7 = cosf(_t6);
+        const float _t8 = 0.5f * theta[4 * n + i];
+        const float _t9 = cosf(_t8);
+        const float _t10 = 0.5f * theta[5 * n + i];
+        const float _t11 = cosf(_t10);
+        const float _t12 = _t9 * _t11;
+        const float _t13 = _t7 * _t12;
+        const float _t14 = sinf(_t6);
+        const float _t15 = sinf(_t10);
+        const float _t16 = _t9 * _t15;
+        const float _t17 = _t14 * _t16;
+        const float _t18 = _t13 - _t17;
+        const float _t19 = _t5 * _t18;
+        const float _t20 = sinf(_t4);
+        const float _t21 = sinf(_t8);
+        const float _t22 = _t11 * _t21;
+        const float _t23 = _t7 * _t22;
+        const float _t24 = _t15 * _t21;
+        const float _t25 = _t14 * _t24;
+        const float _t26 = _t23 + _t25;
+        const float _t27 = _t20 * _t26;
+        const float _t28 = _t19 - _t27;
+        const float _t29 = _t3 * _t28;
+        const float _t30 = sinf(_t2);
+        const float _t31 = _t5 * _t26;
+        const float _t32 = _t20 * _t18;
+        const float _t33 = _t31 + _t32;
+        const float _t34 = _t30 * _t33;
+        const float _t35 = _t29 - _t34;
+        const float _t36 = _t1 * _t35;
+        const float _t37 = sinf(_t0);
+        const float _t38 = _t7 * _t16;
+        const float _t39 = _t14 * _t12;
+        const float _t40 = _t38 + _t39;
+        const float _t41 = _t5 * _t40;
+        const float _t42 = _t7 * _t24;
+        const float _t43 = _t14 * _t22;
+        const float _t44 = _t42 - _t43;
+        const float _t45 = _t20 * _t44;
+        const float _t46 = _t41 - _t45;
+        const float _t47 = _t3 * _t46;
+        const float _t48 = _t5 * _t44;
+        const float _t49 = _t20 * _t40;
+        const float _t50 = _t48 + _t49;
+        const float _t51 = _t30 * _t50;
+        const float _t52 = _t47 - _t51;
+        const float _t53 = _t37 * _t52;
+        const float _t54 = _t36 - _t53;
+        const float _t55 = _t30 * _t46;
+        const float _t56 = _t3 * _t50;
+        const float _t57 = _t55 + _t56;
+        const float _t58 = _t1 * _t57;
+        const float _t59 = _t30 * _t28;
+        const float _t60 = _t3 * _t33;
+        const float _t61 = _t59 + _t60;
+        const float _t62 = _t37 * _t61;
+        const float _t63 = _t58 - _t62;
+        const float _t64 = _t1 * _t61;
+        const float _t65 = _t37 * _t57;
+        const float _t66 = _t64 + _t65;
+        const float _t67 = _t1 * _t52;
+        const float _t68 = _t37 * _t35;
+        const float _t69 = _t67 + _t68;
+        const float _t70 = _t30 * _t30;
+        const float _t71 = 1.73228f * _t5;
+        const float _t72 = _t20 * _t71;
+        const float _t73 = _t70 * _t72;
+        const float _t74 = _t1 * _t37;
+        const float _t75 = 0.29818f * _t74;
+        const float _t76 = _t37 * _t37;
+        const float _t77 = 0.86614f * _t20;
+        const float _t78 = _t20 * _t77;
+        const float _t79 = 0.86487f - _t78;
+        const float _t80 = _t3 * _t30;
+        const float _t81 = _t80 * _t79;
+        const float _t82 = 2.0f * _t73;
+        const float _t83 = 4.0f * _t81;
+        const float _t84 = _t72 - _t82;
+        const float _t85 = _t83 + _t84;
+        const float _t86 = _t76 * _t85;
+        const float _t87 = 0.86614f * _t20;
+        const float _t88 = _t5 * _t87;
+        const float _t89 = 2.0f * _t81;
+        const float _t90 = _t88 - _t75;
+        const float _t91 = _t90 - _t73;
+        const float _t92 = _t89 + _t91;
+        const float _t93 = _t92 - _t86;
+        const float _t94 = 0.29818f * _t76;
+        const float _t95 = _t74 * _t85;
+        const float _t96 = 0.14909f - _t94;
+        const float _t97 = _t96 + _t95;
+        const float _t98 = _t70 * _t79;
+        const float _t99 = _t80 * _t72;
+        const float _t100 = 2.0f * _t98;
+        const float _t101 = 1.53687f - _t78;
+        const float _t102 = _t101 - _t99;
+        const float _t103 = _t102 - _t100;
+        out[i] = _t54;
+        out[1 * n + i] = _t63;
+        out[2 * n + i] = _t66;
+        out[3 * n + i] = _t69;
+        out[4 * n + i] = _t93;
+        out[5 * n + i] = _t97;
+        out[6 * n + i] = _t103;
     }
 }
 
@@ -17904,5 +26894,267 @@ void spatialkernels_puma_ik_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_R
         theta[5] = _t103;
         flags[0] = _t107;
         flags[1] = _t108;
+    }
+}
+
+void spatialkernels_puma_ik_soa(size_t n, const double *SPATIALKERNELS_RESTRICT pose, const double *SPATIALKERNELS_RESTRICT config, double *SPATIALKERNELS_RESTRICT theta, double *SPATIALKERNELS_RESTRICT flags)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const double _t0 = pose[4 * n + i] * pose[4 * n + i];
+        const double _t1 = pose[5 * n + i] * pose[5 * n + i];
+        const double _t2 = _t1 - 0.0222278281;
+        const double _t3 = _t0 + _t2;
+        const double _t4 = fmax(0.0, _t3);
+        const double _t5 = sqrt(_t4);
+        const int _t6 = config[i] >= 0.0;
+        const double _t7 = -_t5;
+        const double _t8 = _t6 ? _t5 : _t7;
+        const double _t9 = atan2(0.14909, _t8);
+        const double _t10 = atan2(pose[5 * n + i], pose[4 * n + i]);
+        const double _t11 = _t10 - _t9;
+        const double _t12 = pose[6 * n + i] - 0.672;
+        const double _t13 = _t12 * _t12;
+        const double _t14 = _t13 - 0.37400086490000006;
+        const double _t15 = _t3 + _t14;
+        const double _t16 = _t15 * _t15;
+        const double _t17 = 0.1398754404965595 - _t16;
+        const double _t18 = fmax(0.0, _t17);
+        const double _t19 = sqrt(_t18);
+        const int _t20 = config[1 * n + i] >= 0.0;
+        const double _t21 = -_t19;
+        const double _t22 = _t20 ? _t19 : _t21;
+        const double _t23 = 0.37290248000000004 + _t15;
+        const double _t24 = atan2(_t22, _t23);
+        const double _t25 = atan2(_t8, _t12);
+        const double _t26 = _t25 - _t24;
+        const double _t27 = atan2(_t22, _t15);
+        const double _t28 = _t27 + _t26;
+        const double _t29 = 0.5 * _t28;
+        const double _t30 = cos(_t29);
+        const double _t31 = 0.5 * _t11;
+        const double _t32 = cos(_t31);
+        const double _t33 = pose[3 * n + i] * _t32;
+        const double _t34 = sin(_t31);
+        const double _t35 = pose[i] * _t34;
+        const double _t36 = _t33 - _t35;
+        const double _t37 = _t36 * _t30;
+        const double _t38 = sin(_t29);
+        const double _t39 = pose[1 * n + i] * _t32;
+        const double _t40 = pose[2 * n + i] * _t34;
+        const double _t41 = _t39 + _t40;
+        const double _t42 = _t41 * _t38;
+        const double _t43 = _t37 + _t42;
+        const double _t44 = pose[i] * _t32;
+        const double _t45 = pose[3 * n + i] * _t34;
+        const double _t46 = _t44 + _t45;
+        const double _t47 = _t46 * _t30;
+        const double _t48 = pose[2 * n + i] * _t32;
+        const double _t49 = pose[1 * n + i] * _t34;
+        const double _t50 = _t48 - _t49;
+        const double _t51 = _t50 * _t38;
+        const double _t52 = _t47 + _t51;
+        const double _t53 = atan2(_t43, _t52);
+        const double _t54 = _t41 * _t30;
+        const double _t55 = _t36 * _t38;
+        const double _t56 = _t54 - _t55;
+        const double _t57 = _t50 * _t30;
+        const double _t58 = _t46 * _t38;
+        const double _t59 = _t57 - _t58;
+        const double _t60 = _t52 * _t59;
+        const double _t61 = _t43 * _t56;
+        const double _t62 = -_t61;
+        const int _t63 = _t60 >= _t62;
+        const double _t64 = -_t56;
+        const double _t65 = _t63 ? _t56 : _t64;
+        const double _t66 = _t56 * _t56;
+        const double _t67 = _t59 * _t59;
+        const double _t68 = _t66 + _t67;
+        const double _t69 = _t52 * _t52;
+        const double _t70 = _t43 * _t43;
+        const double _t71 = _t69 + _t70;
+        const double _t72 = fmin(_t68, _t71);
+        const int _t73 = _t72 > 1.4210854715202004e-14;
+        const int _t74 = config[2 * n + i] >= 0.0;
+        const double _t75 = _t74 ? _t56 : _t64;
+        const double _t76 = _t73 ? _t75 : _t65;
+        const double _t77 = -_t59;
+        const double _t78 = _t63 ? _t59 : _t77;
+        const double _t79 = _t74 ? _t59 : _t77;
+        const double _t80 = _t73 ? _t79 : _t78;
+        const double _t81 = atan2(_t76, _t80);
+        const double _t82 = _t53 - _t81;
+        const int _t83 = 1.4210854715202004e-14 >= _t72;
+        const double _t84 = _t52 * _t56;
+        const double _t85 = _t43 * _t59;
+        const double _t86 = _t84 - _t85;
+        const double _t87 = fabs(_t86);
+        const int _t88 = 4.547473508864641e-13 >= _t87;
+        const int _t89 = _t83 & _t88;
+        const double _t90 = _t89 ? 0.0 : _t82;
+        const double _t91 = sqrt(_t68);
+        const double _t92 = -_t91;
+        const double _t93 = _t63 ? _t91 : _t92;
+        const double _t94 = _t74 ? _t91 : _t92;
+        const double _t95 = _t73 ? _t94 : _t93;
+        const double _t96 = sqrt(_t71);
+        const double _t97 = atan2(_t95, _t96);
+        const double _t98 = _t53 + _t81;
+        const int _t99 = _t71 >= _t68;
+        const double _t100 = 2.0 * _t53;
+        const double _t101 = 2.0 * _t81;
+        const double _t102 = _t99 ? _t100 : _t101;
+        const double _t103 = _t89 ? _t102 : _t98;
+        const int _t104 = _t3 >= (-9.094947017729282e-13);
+        const int _t105 = _t17 >= (-9.094947017729282e-13);
+        const int _t106 = _t104 & _t105;
+        const double _t107 = _t106 ? 1.0 : 0.0;
+        const double _t108 = _t73 ? 0.0 : 1.0;
+        const double _t109 = 2.0 * _t97;
+        theta[i] = _t11;
+        theta[1 * n + i] = _t26;
+        theta[2 * n + i] = _t27;
+        theta[3 * n + i] = _t90;
+        theta[4 * n + i] = _t109;
+        theta[5 * n + i] = _t103;
+        flags[i] = _t107;
+        flags[1 * n + i] = _t108;
+    }
+}
+
+void spatialkernels_puma_ik_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT pose, const float *SPATIALKERNELS_RESTRICT config, float *SPATIALKERNELS_RESTRICT theta, float *SPATIALKERNELS_RESTRICT flags)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #elif defined(__clang__)
+    #pragma clang loop vectorize(assume_safety)
+    #elif defined(__GNUC__)
+    #pragma GCC ivdep
+    #endif
+    for (size_t i = 0; i < n; ++i) {
+        const float _t0 = pose[4 * n + i] * pose[4 * n + i];
+        const float _t1 = pose[5 * n + i] * pose[5 * n + i];
+        const float _t2 = _t1 - 0.0222278281f;
+        const float _t3 = _t0 + _t2;
+        const float _t4 = fmaxf(0.0f, _t3);
+        const float _t5 = sqrtf(_t4);
+        const int _t6 = config[i] >= 0.0f;
+        const float _t7 = -_t5;
+        const float _t8 = _t6 ? _t5 : _t7;
+        const float _t9 = atan2f(0.14909f, _t8);
+        const float _t10 = atan2f(pose[5 * n + i], pose[4 * n + i]);
+        const float _t11 = _t10 - _t9;
+        const float _t12 = pose[6 * n + i] - 0.672f;
+        const float _t13 = _t12 * _t12;
+        const float _t14 = _t13 - 0.37400086490000006f;
+        const float _t15 = _t3 + _t14;
+        const float _t16 = _t15 * _t15;
+        const float _t17 = 0.1398754404965595f - _t16;
+        const float _t18 = fmaxf(0.0f, _t17);
+        const float _t19 = sqrtf(_t18);
+        const int _t20 = config[1 * n + i] >= 0.0f;
+        const float _t21 = -_t19;
+        const float _t22 = _t20 ? _t19 : _t21;
+        const float _t23 = 0.37290248000000004f + _t15;
+        const float _t24 = atan2f(_t22, _t23);
+        const float _t25 = atan2f(_t8, _t12);
+        const float _t26 = _t25 - _t24;
+        const float _t27 = atan2f(_t22, _t15);
+        const float _t28 = _t27 + _t26;
+        const float _t29 = 0.5f * _t28;
+        const float _t30 = cosf(_t29);
+        const float _t31 = 0.5f * _t11;
+        const float _t32 = cosf(_t31);
+        const float _t33 = pose[3 * n + i] * _t32;
+        const float _t34 = sinf(_t31);
+        const float _t35 = pose[i] * _t34;
+        const float _t36 = _t33 - _t35;
+        const float _t37 = _t36 * _t30;
+        const float _t38 = sinf(_t29);
+        const float _t39 = pose[1 * n + i] * _t32;
+        const float _t40 = pose[2 * n + i] * _t34;
+        const float _t41 = _t39 + _t40;
+        const float _t42 = _t41 * _t38;
+        const float _t43 = _t37 + _t42;
+        const float _t44 = pose[i] * _t32;
+        const float _t45 = pose[3 * n + i] * _t34;
+        const float _t46 = _t44 + _t45;
+        const float _t47 = _t46 * _t30;
+        const float _t48 = pose[2 * n + i] * _t32;
+        const float _t49 = pose[1 * n + i] * _t34;
+        const float _t50 = _t48 - _t49;
+        const float _t51 = _t50 * _t38;
+        const float _t52 = _t47 + _t51;
+        const float _t53 = atan2f(_t43, _t52);
+        const float _t54 = _t41 * _t30;
+        const float _t55 = _t36 * _t38;
+        const float _t56 = _t54 - _t55;
+        const float _t57 = _t50 * _t30;
+        const float _t58 = _t46 * _t38;
+        const float _t59 = _t57 - _t58;
+        const float _t60 = _t52 * _t59;
+        const float _t61 = _t43 * _t56;
+        const float _t62 = -_t61;
+        const int _t63 = _t60 >= _t62;
+        const float _t64 = -_t56;
+        const float _t65 = _t63 ? _t56 : _t64;
+        const float _t66 = _t56 * _t56;
+        const float _t67 = _t59 * _t59;
+        const float _t68 = _t66 + _t67;
+        const float _t69 = _t52 * _t52;
+        const float _t70 = _t43 * _t43;
+        const float _t71 = _t69 + _t70;
+        const float _t72 = fminf(_t68, _t71);
+        const int _t73 = _t72 > 7.62939453125e-06f;
+        const int _t74 = config[2 * n + i] >= 0.0f;
+        const float _t75 = _t74 ? _t56 : _t64;
+        const float _t76 = _t73 ? _t75 : _t65;
+        const float _t77 = -_t59;
+        const float _t78 = _t63 ? _t59 : _t77;
+        const float _t79 = _t74 ? _t59 : _t77;
+        const float _t80 = _t73 ? _t79 : _t78;
+        const float _t81 = atan2f(_t76, _t80);
+        const float _t82 = _t53 - _t81;
+        const int _t83 = 7.62939453125e-06f >= _t72;
+        const float _t84 = _t52 * _t56;
+        const float _t85 = _t43 * _t59;
+        const float _t86 = _t84 - _t85;
+        const float _t87 = fabsf(_t86);
+        const int _t88 = 1.6038826279711046e-06f >= _t87;
+        const int _t89 = _t83 & _t88;
+        const float _t90 = _t89 ? 0.0f : _t82;
+        const float _t91 = sqrtf(_t68);
+        const float _t92 = -_t91;
+        const float _t93 = _t63 ? _t91 : _t92;
+        const float _t94 = _t74 ? _t91 : _t92;
+        const float _t95 = _t73 ? _t94 : _t93;
+        const float _t96 = sqrtf(_t71);
+        const float _t97 = atan2f(_t95, _t96);
+        const float _t98 = _t53 + _t81;
+        const int _t99 = _t71 >= _t68;
+        const float _t100 = 2.0f * _t53;
+        const float _t101 = 2.0f * _t81;
+        const float _t102 = _t99 ? _t100 : _t101;
+        const float _t103 = _t89 ? _t102 : _t98;
+        const int _t104 = _t3 >= (-0.00048828125f);
+        const int _t105 = _t17 >= (-0.00048828125f);
+        const int _t106 = _t104 & _t105;
+        const float _t107 = _t106 ? 1.0f : 0.0f;
+        const float _t108 = _t73 ? 0.0f : 1.0f;
+        const float _t109 = 2.0f * _t97;
+        theta[i] = _t11;
+        theta[1 * n + i] = _t26;
+        theta[2 * n + i] = _t27;
+        theta[3 * n + i] = _t90;
+        theta[4 * n + i] = _t109;
+        theta[5 * n + i] = _t103;
+        flags[i] = _t107;
+        flags[1 * n + i] = _t108;
     }
 }

@@ -2,28 +2,36 @@
 # Do not edit: change the original and run `spatialgen build`.
 """What the Numba kernels need: the one decorator they are compiled with, the
 check of an argument's type (decided when Numba compiles, so it costs nothing at
-run time), and the lazy construction of the generalized ufuncs of ``batch``.
+run time), and the lazy construction of the generalized ufuncs and the
+structure-of-arrays forms of ``batch``.
 
 Each kernel is one numpy ufunc with a float32 and a float64 loop (numpy picks
 the loop from the inputs' dtypes, or from ``dtype=``), named as the user calls
 it and picklable by module and name (dask's process schedulers send it so).
-Numba compiles each loop from its own element function (the float32 body is
-not the float64 body: its literals and functions are float32); numpy's ufunc is
-then made from the compiled loops, as Numba makes it from one function's loops.
+Each loop is a generated function of numpy's loop signature (``args, dims,
+steps, data``), compiled as a C callback: it calls the element function (the
+scalar body, inlined) on :func:`view` s of each operand, so that the loop over
+the elements is one machine loop with no call per element. (Numba's own gufunc
+wrapper calls the element function once per element, passing every operand as
+an array structure: that call cost more than the body of the small kernels.)
+The float32 body is not the float64 body: its literals and functions are float32.
 """
 
 import contextlib
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numba
 import numpy as np
 from numba import types
+from numba.core import cgutils
+from numba.core.compiler import Compiler
 from numba.core.compiler_lock import global_compiler_lock
-from numba.extending import overload
+from numba.extending import intrinsic, overload
 from numba.np.ufunc import _internal  # type: ignore[attr-defined] # numpy's ufunc from loops
-from numba.np.ufunc.parallel import ParallelGUFuncBuilder
-from numba.np.ufunc.ufuncbuilder import GUFuncBuilder
+from numba.np.ufunc.parallel import _launch_threads, build_gufunc_kernel
+from numba.np.ufunc.ufuncbuilder import parse_identity
+from numba.np.ufunc.wrappers import _wrapper_info
 
 # error_model="numpy": a division by zero gives inf or NaN, as in C. inline="always":
 # Numba inlines a kernel into a user's @njit loop whatever its size; left to LLVM, a
@@ -32,6 +40,7 @@ jit = numba.njit(cache=True, error_model="numpy", inline="always")
 
 F32_SUFFIX = "_f32"
 PARALLEL_SUFFIX = "_parallel"
+SOA_SUFFIX = "_soa"
 # name suffix -> (the float32 alias, split across threads)
 VARIANTS = {
     "": (False, False),
@@ -39,6 +48,11 @@ VARIANTS = {
     PARALLEL_SUFFIX: (False, True),
     F32_SUFFIX + PARALLEL_SUFFIX: (True, True),
 }
+# numpy's inner-loop signature: void loop(char **args, npy_intp *dims, npy_intp *steps, void *data)
+LOOP = types.void(
+    types.CPointer(types.voidptr), types.CPointer(types.intp), types.CPointer(types.intp),
+    types.voidptr,
+)
 
 
 def vector(x: Any) -> bool:
@@ -57,6 +71,49 @@ def _vector(x):  # type: ignore[no-untyped-def] # numba: the typing and the lamb
 def sign(x: float) -> bool:
     """Whether ``x`` is exactly +1 or -1 (the arrays are float, so no boolean)."""
     return x == 1.0 or x == -1.0
+
+
+@intrinsic
+def view(typingctx, base, offset, size, stride, dtype):  # type: ignore[no-untyped-def] # numba
+    """The ``size`` values of type ``dtype`` at byte ``offset`` from pointer ``base``,
+    ``stride`` bytes apart, as a one-dimensional array: one operand of one element in
+    a gufunc loop. Nothing is checked (the loop checked the sizes); with a constant
+    ``stride`` every load and store is at a constant offset, as in the C."""
+    array = types.Array(dtype.dtype, 1, "A")
+
+    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+        base_v, offset_v, size_v, stride_v, _ = args
+        intp = [context.cast(builder, v, t, types.intp)
+                for v, t in zip((offset_v, size_v, stride_v), signature.args[1:4], strict=True)]
+        ary = context.make_array(array)(context, builder)
+        itemsize = context.get_abi_sizeof(context.get_data_type(array.dtype))
+        context.populate_array(
+            ary, data=builder.bitcast(builder.gep(base_v, [intp[0]]), ary.data.type),
+            shape=cgutils.pack_array(builder, [intp[1]]),
+            strides=cgutils.pack_array(builder, [intp[2]]),
+            itemsize=context.get_constant(types.intp, itemsize), meminfo=None,
+        )  # fmt: skip
+        return ary._getvalue()
+
+    return array(base, offset, size, stride, dtype), codegen
+
+
+@intrinsic(prefer_literal=True)
+def fail(typingctx, message):  # type: ignore[no-untyped-def] # numba
+    """Set ``ValueError(message)``, which numpy raises when the loop returns (a loop
+    compiled as a C callback cannot raise; numpy's loops report errors so)."""
+    if not isinstance(message, types.StringLiteral):
+        return None
+    text = message.literal_value
+
+    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+        pyapi = context.get_python_api(builder)
+        gil = pyapi.gil_ensure()
+        pyapi.err_set_string("PyExc_ValueError", text)
+        pyapi.gil_release(gil)
+        return context.get_dummy_value()
+
+    return types.none(message), codegen
 
 
 class _Named:
@@ -108,29 +165,192 @@ class Float32(_Named):
         return f"<batch kernel {self.__name__} {self.signature}>"
 
 
+class _NoAlias(Compiler):
+    """Numba's pipeline with every array argument declared ``noalias`` (LLVM's
+    ``restrict``): without it LLVM must test each output row against each input row
+    before it vectorizes, and gives up past 8 tests (``ht_compose``: 9 output rows,
+    18 input rows). :class:`Soa` makes it true: an output never overlaps an input
+    (it is computed into a buffer) or another output (refused)."""
+
+    def define_pipelines(self) -> Any:
+        self.state.flags.noalias = True
+        return super().define_pipelines()
+
+
+class Soa(_Named):
+    """``k_soa``: kernel ``k`` on structure-of-arrays operands, one array per kernel
+    dtype (float64, float32), compiled the first time each is called."""
+
+    def __init__(self, name: str, module: str, loops: Sequence[Any],
+                 inputs: Sequence[tuple[str, int, str]],
+                 outputs: Sequence[tuple[str, int, str]]) -> None:  # fmt: skip
+        self.__name__ = self.__qualname__ = name
+        self.__module__ = module
+        self.__doc__ = loops[0].__doc__
+        self._functions = dict(zip((np.dtype(np.float64), np.dtype(np.float32)), loops,
+                                   strict=True))  # fmt: skip
+        self._compiled: dict[np.dtype, Any] = {}
+        self._inputs, self._outputs = tuple(inputs), tuple(outputs)
+
+    def __repr__(self) -> str:
+        ports = ", ".join(f"{p}: ({size}, N)" for p, size, _ in (*self._inputs, *self._outputs))
+        return f"<batch kernel {self.__name__} {ports}>"
+
+    def _expected(self, port: tuple[str, int, str], dtype: Any) -> str:
+        name, size, layout = port
+        return (f"{name}: a C-contiguous float64 or float32 array of shape ({size}, N), "
+                f"{layout}, component-major ({name}[k, i] is value k of element i; "
+                f"{dtype} here, as the first input)")  # fmt: skip
+
+    def _error(self, kind: type[Exception], port: tuple[str, int, str], what: str,
+               dtype: Any) -> Exception:  # fmt: skip
+        return kind(f"{self.__name__}: {port[0]} {what}; expected {self._expected(port, dtype)}")
+
+    def _check(self, a: Any, port: tuple[str, int, str], dtype: Any, n: int) -> None:
+        if not isinstance(a, np.ndarray):
+            raise self._error(TypeError, port, f"is a {type(a).__name__}, not a numpy array", dtype)
+        if a.dtype != dtype:
+            raise self._error(TypeError, port, f"has dtype {a.dtype}", dtype)
+        if a.ndim != 2 or a.shape[0] != port[1] or a.shape[1] != n:
+            raise self._error(ValueError, port, f"has shape {a.shape} (N = {n})", dtype)
+        if not (a.flags.c_contiguous and a.flags.aligned):
+            raise self._error(ValueError, port, "is not C-contiguous and aligned "
+                              "(X.T of an (N, size) array is not: np.ascontiguousarray(X.T))",
+                              dtype)  # fmt: skip
+
+    def _loop(self, dtype: np.dtype) -> Any:
+        """The compiled loop of ``dtype``: inputs read-only (a writable array converts)."""
+        if dtype not in self._compiled:
+            real = numba.from_dtype(dtype)
+            ins = [types.Array(real, 2, "C", readonly=True)] * len(self._inputs)
+            outs = [types.Array(real, 2, "C")] * len(self._outputs)
+            signature = types.void(*ins, *outs)
+            self._compiled[dtype] = numba.njit(
+                signature, cache=True, error_model="numpy", pipeline_class=_NoAlias
+            )(self._functions[dtype])
+        return self._compiled[dtype]
+
+    def __call__(self, *inputs: Any, out: Any = None) -> Any:
+        # The common case with as few Python operations as it takes (at 1,000 elements
+        # the checks cost more than the loop): arrays of the right shapes and dtype,
+        # outputs that overlap nothing; the compiled loop's signature (C-contiguous,
+        # aligned, writable outputs) refuses any other layout with a TypeError before
+        # it starts, and the checked path then says what is wrong.
+        shape: tuple[int, ...] = getattr(inputs[0], "shape", ()) if inputs else ()
+        if len(inputs) == len(self._inputs) and len(shape) == 2:
+            dtype, n = inputs[0].dtype, shape[1]
+            fast = dtype in self._functions
+            for a, (_, size, _) in zip(inputs, self._inputs, strict=True):
+                fast = fast and type(a) is np.ndarray and a.dtype == dtype and a.shape == (size, n)
+            outs = self._fresh(out, dtype, n, inputs) if fast else None
+            if outs is not None:
+                with contextlib.suppress(TypeError):
+                    self._loop(dtype)(*inputs, *outs)
+                    if out is not None:
+                        return out
+                    return outs[0] if len(outs) == 1 else tuple(outs)
+        return self._checked(inputs, out)
+
+    def _fresh(self, out: Any, dtype: np.dtype, n: int, inputs: Sequence[np.ndarray]
+               ) -> list[np.ndarray] | None:  # fmt: skip
+        """The outputs when none overlaps an input or another output (allocated, or
+        out= of the right shapes and dtype); else None."""
+        if out is None:
+            return [np.empty((size, n), dtype) for _, size, _ in self._outputs]
+        outs = list(out) if type(out) is tuple else [out]
+        if len(outs) != len(self._outputs):
+            return None
+        for i, (o, (_, size, _)) in enumerate(zip(outs, self._outputs, strict=True)):
+            if not (type(o) is np.ndarray and o.dtype == dtype and o.shape == (size, n)) or any(
+                np.may_share_memory(o, x) for x in (*inputs, *outs[:i])
+            ):
+                return None
+        return outs
+
+    def _checked(self, inputs: Sequence[Any], out: Any) -> Any:
+        """Every argument checked, with an error naming the operand and its layout;
+        an output that overlaps an input is computed into a buffer."""
+        if len(inputs) != len(self._inputs):
+            names = ", ".join(p for p, _, _ in self._inputs)
+            raise TypeError(f"{self.__name__} takes {len(self._inputs)} inputs ({names}), "
+                            f"{len(inputs)} given")  # fmt: skip
+        first = inputs[0]
+        if not isinstance(first, np.ndarray) or first.dtype not in self._functions:
+            what = (f"has dtype {first.dtype}" if isinstance(first, np.ndarray)
+                    else f"is a {type(first).__name__}, not a numpy array")  # fmt: skip
+            raise self._error(TypeError, self._inputs[0], what, "float64 or float32")
+        dtype = first.dtype
+        n = first.shape[1] if first.ndim == 2 else -1
+        for a, port in zip(inputs, self._inputs, strict=True):
+            self._check(a, port, dtype, n)
+        outs = self._allocated(out, dtype, n)
+        # an output overlapping an input is computed into a buffer, as numpy's ufuncs do
+        targets = [np.empty_like(o) if any(np.may_share_memory(o, a) for a in inputs) else o
+                   for o in outs]  # fmt: skip
+        self._loop(dtype)(*inputs, *targets)
+        for o, t in zip(outs, targets, strict=True):
+            if t is not o:
+                o[...] = t
+        if out is not None:
+            return out
+        return outs[0] if len(outs) == 1 else tuple(outs)
+
+    def _allocated(self, out: Any, dtype: np.dtype, n: int) -> list[np.ndarray]:
+        if out is None:
+            return [np.empty((size, n), dtype) for _, size, _ in self._outputs]
+        outs = list(out) if isinstance(out, tuple) else [out]
+        if len(outs) != len(self._outputs):
+            raise TypeError(f"{self.__name__}: out= takes {len(self._outputs)} arrays, "
+                            f"{len(outs)} given")  # fmt: skip
+        for i, (o, port) in enumerate(zip(outs, self._outputs, strict=True)):
+            self._check(o, port, dtype, n)
+            if not o.flags.writeable:
+                raise self._error(ValueError, port, "is read-only", dtype)
+            if any(np.may_share_memory(o, x) for x in outs[:i]):
+                raise self._error(ValueError, port, "overlaps another output", dtype)
+        return outs
+
+
+def _arity(layout: str) -> tuple[int, int]:
+    """The number of inputs and outputs of a gufunc layout, shape templates included."""
+    nin = layout.split("->")[0].count("(")
+    return nin, layout.count("(") - nin
+
+
+def _threaded(loop: Any, nargs: int, ndims: int) -> tuple[int, Any]:
+    """Numba's parallel gufunc kernel over the compiled ``loop``: it splits the elements
+    across threads and runs ``loop`` on each part. (Its address and its library.)"""
+    _launch_threads()
+    info = _wrapper_info(library=loop._library, env=loop, name=loop.native_name)
+    signature = types.void(*[types.float64[:]] * nargs)  # only the number of arguments is read
+    kernel = build_gufunc_kernel(loop._library, loop._targetdescr.target_context, info,
+                                 signature, ndims)  # fmt: skip
+    return kernel.library.get_pointer_to_function(kernel.name), kernel.library
+
+
 @global_compiler_lock
 def _ufunc(name: str, doc: str | None, layout: str, loops: tuple[Any, Any], ntemplates: int,
            parallel: bool) -> Any:  # fmt: skip
-    """One numpy gufunc over the element functions ``loops`` (float32, float64).
+    """One numpy gufunc over the loop functions ``loops`` (float32, float64).
 
     The float32 loop comes first: numpy takes the first loop the inputs cast to
     safely. The shape templates (the last ``ntemplates`` inputs) are float32 in both.
     """
-    builder_type = ParallelGUFuncBuilder if parallel else GUFuncBuilder
-    nin = layout.split("->")[0].count("(")
-    nout = layout.count("(") - nin
+    nin, nout = _arity(layout)
+    ndims = len({d.strip() for d in layout.replace("->", ",").strip("()").split("),(")})
     ptrs, dtypes, keep = [], [], []
-    for fn, real in zip(loops, ("float32", "float64"), strict=True):
-        args = [real] * (nin - ntemplates) + ["float32"] * ntemplates + [real] * nout
-        builder = builder_type(fn, layout, cache=True, targetoptions={"nopython": True})
-        builder.add(f"void({', '.join(a + '[:]' for a in args)})")
-        cres = builder._cres[builder._sigs[0]]
-        dtype_nums, ptr, env = builder.build(cres)
-        ptrs.append(int(ptr))
-        dtypes.append(dtype_nums)
-        keep.append((cres.library, env))  # the machine code lives as long as the ufunc
+    for fn, real in zip(loops, (np.float32, np.float64), strict=True):
+        compiled = numba.cfunc(LOOP, cache=True, error_model="numpy")(fn)
+        ptr, alive = (compiled.address, None)
+        if parallel:
+            ptr, alive = _threaded(compiled, nin + nout, ndims)
+        num, f32 = np.dtype(real).num, np.dtype(np.float32).num
+        ptrs.append(ptr)
+        dtypes.append([num] * (nin - ntemplates) + [f32] * ntemplates + [num] * nout)
+        keep.append((compiled, alive))  # the machine code lives as long as the ufunc
     return _internal.fromfunc(
-        name, doc, ptrs, dtypes, nin, nout, [None] * len(ptrs), keep, builder.identity, layout, ()
+        name, doc, ptrs, dtypes, nin, nout, [None] * len(ptrs), keep, parse_identity(None),
+        layout, (),
     )
 
 
@@ -139,7 +359,7 @@ def build(kernels: Mapping[str, Any], module: str, name: str, parallel: bool) ->
 
     Args:
         kernels: name -> (gufunc layout, public signature, float64 and float32
-            element functions, sizes of the shape templates).
+            loop functions, sizes of the shape templates).
         module: the module the gufunc is an attribute of (where pickle finds it).
         name: the kernel.
         parallel: split the elements across threads.
@@ -158,14 +378,27 @@ def build(kernels: Mapping[str, Any], module: str, name: str, parallel: bool) ->
 
 
 def lazy_namespace(
-    module_globals: dict[str, Any], kernels: Mapping[str, Any]
+    module_globals: dict[str, Any], kernels: Mapping[str, Any], soa: Mapping[str, Any]
 ) -> tuple[list[str], Callable[[str], Any], Callable[[], list[str]]]:
-    """``__all__``, ``__getattr__`` and ``__dir__`` for a module of gufuncs built
-    (and cached on disk) the first time each is used."""
+    """``__all__``, ``__getattr__`` and ``__dir__`` for a module of gufuncs and
+    structure-of-arrays forms built (and cached on disk) the first time each is used.
+
+    Args:
+        module_globals: the module's namespace, where each form is kept once built.
+        kernels: name -> the gufunc's parts (see :func:`build`).
+        soa: name -> (float64 and float32 structure-of-arrays loops, the inputs and
+            the outputs as (name, size, layout) each).
+    """
     module = module_globals["__name__"]
     names = [name + suffix for name in kernels for suffix in VARIANTS]
+    names += [name + SOA_SUFFIX for name in soa]
 
     def __getattr__(attr: str) -> Any:  # noqa: N807 - the module attribute hook
+        name = attr[: -len(SOA_SUFFIX)]
+        if attr.endswith(SOA_SUFFIX) and name in soa:
+            f64, f32, inputs, outputs = soa[name]
+            module_globals[attr] = Soa(attr, module, (f64, f32), inputs, outputs)
+            return module_globals[attr]
         for suffix in sorted(VARIANTS, key=len, reverse=True):
             name = attr[: len(attr) - len(suffix)] if suffix else attr
             if attr.endswith(suffix) and name in kernels:
