@@ -107,3 +107,36 @@ def test_readme_python_examples_run() -> None:
     assert "from_matrix" in blocks[0], "the first example starts from a 4x4 matrix"
     for block in blocks:
         exec(compile(block, "README.md", "exec"), {"__name__": "readme_example"})  # noqa: S102
+
+
+MANY = '''
+import inspect
+
+from spatialgen.spec import Vec3, operation
+
+N = 33
+
+
+def body(*xs):
+    total = xs[0]
+    for x in xs[1:]:
+        total = total + x
+    return total
+
+
+body.__signature__ = inspect.Signature(
+    [inspect.Parameter(f"v{i}", inspect.Parameter.POSITIONAL_OR_KEYWORD) for i in range(N)])
+body.__annotations__ = {**{f"v{i}": Vec3 for i in range(N)}, "return": Vec3}
+body.__name__ = "sum33"
+sum33 = operation(reference=lambda *xs: sum(xs))(body)
+'''
+
+
+def test_an_operation_of_over_30_operands_builds(tmp_path: Path) -> None:
+    """34 operands: CPython passes them to the element call as one tuple, which Numba
+    cannot inline into the gufunc loop; the build still writes and verifies every form."""
+    (tmp_path / "many.py").write_text(MANY)
+    done = spatialgen("build", "--spec", "many.py", "--out", "out", "--cases", "50",
+                      cwd=tmp_path)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "sum33: verified on 50 random cases in 18 functions" in done.stdout

@@ -246,6 +246,18 @@ def _runtime_copy(module: str) -> str:
     )
 
 
+# CPython compiles a call with more arguments than this as a call with one tuple
+# (its STACK_USE_GUIDELINE), which Numba cannot inline: such an element function is
+# called from its loop instead (a call per element, for kernels of over 30 operands).
+_INLINED_ARGUMENTS = 30
+
+
+def _element_decorator(k: Kernel) -> str:
+    """The element function is inlined into the gufunc loop, unless the loop's call of
+    it has too many arguments to be inlined."""
+    return "@_jit" if len(k.inputs) + len(k.outputs) <= _INLINED_ARGUMENTS else "@_jit_called"
+
+
 class _SoaPrinter(Printer):
     """Prints input ``X[k]`` as ``X[k, _i]``: value k of element ``_i`` of a
     component-major operand."""
@@ -368,7 +380,7 @@ def _gufunc_view(u: Unit, ctx: EmitContext) -> GufuncView:
         edoc = [f"{name}: one element of {k.name}'s batched forms (the scalar body)."]
         lines = statements(body, printer, PYTHON_SYNTAX)
         functions.append(FunctionView(element, params, [_escape_doc(x) for x in edoc], lines,
-                                      "@_jit"))  # fmt: skip
+                                      _element_decorator(k)))  # fmt: skip
         loop_doc = doc if not suffix else [f"{name}: the gufunc loop of {k.name} in float32."]
         loops.append(f"__loop{element}")
         functions.append(FunctionView(

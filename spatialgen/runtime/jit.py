@@ -35,6 +35,9 @@ from numba.np.ufunc.wrappers import _wrapper_info
 # Numba inlines a kernel into a user's @njit loop whatever its size; left to LLVM, a
 # kernel that raises on bad arguments is no longer inlined (3x slower in a loop).
 jit = numba.njit(cache=True, error_model="numpy", inline="always")
+# The element function of a kernel with more operands than a call can pass one by one
+# (CPython then passes a tuple, which Numba does not inline): called, not inlined.
+jit_called = numba.njit(cache=True, error_model="numpy")
 
 F32_SUFFIX = "_f32"
 PARALLEL_SUFFIX = "_parallel"

@@ -41,6 +41,7 @@ import numpy as np
 
 from ._jit import fail as _fail
 from ._jit import jit as _jit
+from ._jit import jit_called as _jit_called
 from ._jit import lazy_namespace
 from ._jit import sign as _sign
 from ._jit import view as _view
