@@ -1,4 +1,6 @@
-"""Shared fixtures: the committed generated kernels, loaded once per session.
+"""Shared fixtures: the committed generated kernels, loaded once per session, and the
+catalogue's IR kernels as the build compiles them (``kernels``; a module of its own
+meaning, the Puma tests', defines its own).
 
 The kernels under test are those of the committed ``generated/`` folder, not a
 fresh build: the Python targets are the installed package ``spatialkernels``
@@ -16,7 +18,9 @@ from types import ModuleType
 
 import pytest
 
-from spatialgen.pipeline import default_operations
+from spatialgen.emit.base import FLOAT32
+from spatialgen.ir import Kernel as IRKernel
+from spatialgen.pipeline import compile_operation, default_operations
 from spatialgen.verify import Kernel, c_kernel, load_c, package_alias
 
 GENERATED = Path(__file__).resolve().parents[1] / "generated"
@@ -47,6 +51,15 @@ def numba_kernels() -> KernelTable:
 def c_kernels(tmp_path_factory: pytest.TempPathFactory) -> KernelTable:
     lib = load_c([GENERATED / "c" / f"{PACKAGE}.c"], PACKAGE)
     return {name: c_kernel(lib, f"{PACKAGE}_{name}", op) for name, op in OPERATIONS.items()}
+
+
+@pytest.fixture(scope="session")
+def kernels() -> dict[str, tuple[IRKernel, IRKernel]]:
+    """Each catalogue operation's float64 and float32 kernels, as the build compiles them."""
+    return {
+        name: (compile_operation(op).kernel, compile_operation(op, "paper", FLOAT32).kernel)
+        for name, op in OPERATIONS.items()
+    }
 
 
 @pytest.fixture(params=TARGETS)

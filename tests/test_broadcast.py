@@ -44,22 +44,13 @@ from spatialgen.emit.batch import (
 from spatialgen.emit.c import CTarget
 from spatialgen.emit.unit import Unit
 from spatialgen.ir import Input, Kernel
-from spatialgen.pipeline import compile_operation, default_operations
+from spatialgen.pipeline import default_operations
 from spatialgen.samples import sample_inputs
 from spatialgen.verify import TOLERANCES, relative_error
 
 OPS = default_operations()
 PREFIX = "spatialkernels_"
 N = 37  # elements per call: not a multiple of any vector width
-
-
-@pytest.fixture(scope="module")
-def kernels() -> dict[str, tuple[Kernel, Kernel]]:
-    """Each operation's float64 and float32 kernels, as the build compiles them."""
-    return {
-        name: (compile_operation(op).kernel, compile_operation(op, "paper", FLOAT32).kernel)
-        for name, op in OPS.items()
-    }
 
 
 @pytest.fixture(scope="module")

@@ -36,7 +36,7 @@ from spatialgen.emit.batch import BLOCK, blocked
 from spatialgen.emit.c import CTarget
 from spatialgen.emit.unit import Unit
 from spatialgen.ir import Kernel
-from spatialgen.pipeline import compile_operation, default_operations
+from spatialgen.pipeline import default_operations
 from spatialgen.samples import sample_inputs
 
 OPS = default_operations()
@@ -50,15 +50,6 @@ TARGETS = {
 }
 VECTOR_BYTES = {"avx2": 32, "avx512": 64}
 X86_64 = platform.machine().lower() in ("x86_64", "amd64")
-
-
-@pytest.fixture(scope="module")
-def kernels() -> dict[str, tuple[Kernel, Kernel]]:
-    """Each operation's float64 and float32 kernels, as the build compiles them."""
-    return {
-        name: (compile_operation(op).kernel, compile_operation(op, "paper", FLOAT32).kernel)
-        for name, op in OPS.items()
-    }
 
 
 @pytest.fixture(scope="module")
