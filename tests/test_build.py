@@ -5,6 +5,7 @@ input of every kind refused before anything is written (issues 8 and 9)."""
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -128,8 +129,8 @@ def test_a_wrong_form_fails_verification_naming_it(
     for rel, text in emission.files.items():
         if rel == path:  # the first product of the function becomes a sum
             head, _, body = text.partition(symbol)
-            body = body.replace("[0] * ", "[0] + ", 1)
-            text = head + symbol + body
+            # a[0] * b[0] in C, _a_0 * _b_0 (the values loaded first) in Python
+            text = head + symbol + re.sub(r"(\[0\]|_0) \* ", r"\1 + ", body, count=1)
         (folder / rel).parent.mkdir(parents=True, exist_ok=True)
         (folder / rel).write_text(text)
     refs = pipeline.references_of(ops)

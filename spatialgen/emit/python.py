@@ -95,6 +95,36 @@ def _escape_doc(line: str) -> str:
     return line.replace("\\", "\\\\").replace('"""', '\\"\\"\\"')
 
 
+def _local(port: str, index: int) -> str:
+    """The local that input value ``port[index]`` is loaded into: ``_T_0`` (no user
+    name starts with ``_``, and the digits after the last ``_`` are the index)."""
+    return f"_{port}_{index}"
+
+
+class _LocalPrinter(Printer):
+    """Prints input ``X[k]`` as its local ``_X_k`` (see :func:`_loads`)."""
+
+    def operand(self, a: Operand) -> str:
+        if isinstance(a, Input):
+            return _local(a.port, a.index)
+        return super().operand(a)
+
+
+def _loads(k: Kernel, element: Callable[[str, int], str]) -> list[str]:
+    """Every input value the body reads, loaded once into its local, before any
+    output is written, ``element(port, index)`` the expression of one value.
+
+    Numba types and lowers each subscript on its own: a value read by several
+    instructions and subscripted each time cost a third of a kernel's compile time
+    (two thirds of the lowering of the 32-composition chain). Read first, an input
+    may also be the output: ``qv_compose(A, B, A)`` reads A whole before it writes."""
+    read: set[Input] = {a for ins in k.body for a in ins.args if isinstance(a, Input)}
+    read |= {a for _, _, a in k.results if isinstance(a, Input)}
+    order = {p.name: j for j, p in enumerate(k.inputs)}
+    ordered = sorted(read, key=lambda a: (order[a.port], a.index))
+    return [f"{_local(a.port, a.index)} = {element(a.port, a.index)}" for a in ordered]
+
+
 def _check(name: str, k: Kernel, what: str) -> list[str]:
     """The test of every argument of function ``name``, before any element is read or
     written, and the error that names every argument's layout."""
@@ -159,7 +189,9 @@ class PythonTarget:
         return "numba" if self.numba else "python"
 
     def _function(self, body: Body, doc: list[str], printer: Printer, what: str) -> FunctionView:
-        lines = _check(body.name, body.kernel, what) + statements(body, printer, PYTHON_SYNTAX)
+        loads = _loads(body.kernel, lambda port, i: f"{port}[{i}]")
+        lines = [*_check(body.name, body.kernel, what), *loads,
+                 *statements(body, printer, PYTHON_SYNTAX)]  # fmt: skip
         return FunctionView(body.name, _params(body.kernel), [_escape_doc(x) for x in doc], lines)
 
     def _module(self, template: str, functions: list[FunctionView], ctx: EmitContext) -> str:
@@ -171,7 +203,7 @@ class PythonTarget:
     def render(self, units: Sequence[Unit], ctx: EmitContext) -> Emission:
         """The target's files and every function they define."""
         what = "float64 values" if self.numba else "values"
-        printer = Printer(_ops(ieee_helpers=not self.numba))
+        printer = _LocalPrinter(_ops(ieee_helpers=not self.numba))
         root = f"python/{ctx.package}"
         scalar_path = f"{root}/{self.name}.py"
         sched_path = f"{root}/{'scheduled_numba' if self.numba else 'scheduled'}.py"
@@ -258,19 +290,10 @@ def _element_decorator(k: Kernel) -> str:
     return "@_jit" if len(k.inputs) + len(k.outputs) <= _INLINED_ARGUMENTS else "@_jit_called"
 
 
-class _SoaPrinter(Printer):
-    """Prints input ``X[k]`` as ``X[k, _i]``: value k of element ``_i`` of a
-    component-major operand."""
-
-    def operand(self, a: Operand) -> str:
-        if isinstance(a, Input):
-            return f"{a.port}[{a.index}, _i]"
-        return super().operand(a)
-
-
 def _soa_statements(body: Body, printer: Printer) -> list[str]:
-    """The body's statements on component-major operands (stores to ``X[k, _i]``)."""
-    out = []
+    """The body's statements on component-major operands: its inputs loaded from
+    ``X[k, _i]``, its stores to ``X[k, _i]``."""
+    out = _loads(body.kernel, lambda port, i: f"{port}[{i}, _i]")
     for line in body.lines:
         if isinstance(line, Store):
             out.append(f"{line.port}[{line.index}, _i] = {printer.operand(line.value)}")
@@ -368,17 +391,17 @@ def _gufunc_view(u: Unit, ctx: EmitContext) -> GufuncView:
     ]
     params = _params(k)
     functions, loops, soa = [], [], []
-    for kernel, suffix, printer, soa_printer, real, itemsize, note in (
-        (k, "", Printer(_ops(ieee_helpers=False)), _SoaPrinter(_ops(ieee_helpers=False)),
-         "np.float64", 8, ""),
-        (u.float32, F32_SUFFIX, Printer(_OPS_F32, literal=_f32_literal),
-         _SoaPrinter(_OPS_F32, literal=_f32_literal), "_F", 4, " (float32)"),
+    for kernel, suffix, printer, real, itemsize, note in (
+        (k, "", _LocalPrinter(_ops(ieee_helpers=False)), "np.float64", 8, ""),
+        (u.float32, F32_SUFFIX, _LocalPrinter(_OPS_F32, literal=_f32_literal), "_F", 4,
+         " (float32)"),
     ):  # fmt: skip
         name = k.name + suffix
         element = f"_{name}"
         body = sequential(kernel)
         edoc = [f"{name}: one element of {k.name}'s batched forms (the scalar body)."]
-        lines = statements(body, printer, PYTHON_SYNTAX)
+        lines = [*_loads(kernel, lambda port, i: f"{port}[{i}]"),
+                 *statements(body, printer, PYTHON_SYNTAX)]  # fmt: skip
         functions.append(FunctionView(element, params, [_escape_doc(x) for x in edoc], lines,
                                       _element_decorator(k)))  # fmt: skip
         loop_doc = doc if not suffix else [f"{name}: the gufunc loop of {k.name} in float32."]
@@ -389,7 +412,7 @@ def _gufunc_view(u: Unit, ctx: EmitContext) -> GufuncView:
         ))  # fmt: skip
         sdoc = soa_doc if not suffix else [f"{k.name}{SOA_SUFFIX} in float32 (float32 operands)."]
         soa.append(f"__soa{element}")
-        lines = _soa_loop(k, k.name + SOA_SUFFIX, body, soa_printer)
+        lines = _soa_loop(k, k.name + SOA_SUFFIX, body, printer)
         functions.append(FunctionView(soa[-1], params, [_escape_doc(x) for x in sdoc], lines))
     described = [(p.name, p.layout.size, f"{p.layout.name} {p.layout.fields}") for p in ports]
     soa_ports = repr((tuple(described[: len(k.inputs)]), tuple(described[len(k.inputs):])))

@@ -39,32 +39,44 @@ def ht_apply_p9(T, v, out):
     """
     if not (_vector(T) and _vector(v) and _vector(out)) or len(T) != 9 or len(v) != 3 or len(out) != 3:
         raise ValueError('ht_apply_p9: expected T: 9 float64 values (HT); v: 3 float64 values (Vec3); out: 3 float64 values (Vec3)')
+    _T_0 = T[0]
+    _T_1 = T[1]
+    _T_2 = T[2]
+    _T_3 = T[3]
+    _T_4 = T[4]
+    _T_5 = T[5]
+    _T_6 = T[6]
+    _T_7 = T[7]
+    _T_8 = T[8]
+    _v_0 = v[0]
+    _v_1 = v[1]
+    _v_2 = v[2]
     # cycle 1: 9 busy
-    _t1 = T[3] * v[2]  # P1
-    _t2 = T[1] * T[5]  # P2
-    _t3 = T[2] * T[4]  # P3
-    _t10 = T[4] * v[2]  # P4
-    _t11 = T[2] * T[3]  # P5
-    _t12 = T[0] * T[5]  # P6
-    _t19 = T[5] * v[2]  # P7
-    _t20 = T[0] * T[4]  # P8
-    _t21 = T[1] * T[3]  # P9
+    _t1 = _T_3 * _v_2  # P1
+    _t2 = _T_1 * _T_5  # P2
+    _t3 = _T_2 * _T_4  # P3
+    _t10 = _T_4 * _v_2  # P4
+    _t11 = _T_2 * _T_3  # P5
+    _t12 = _T_0 * _T_5  # P6
+    _t19 = _T_5 * _v_2  # P7
+    _t20 = _T_0 * _T_4  # P8
+    _t21 = _T_1 * _T_3  # P9
     # cycle 2: 9 busy
-    _t0 = T[0] * v[1]  # P1
+    _t0 = _T_0 * _v_1  # P1
     _t4 = _t2 - _t3  # P2
-    _t6 = T[6] + _t1  # P3
-    _t9 = T[1] * v[1]  # P4
+    _t6 = _T_6 + _t1  # P3
+    _t9 = _T_1 * _v_1  # P4
     _t13 = _t11 - _t12  # P5
-    _t15 = T[7] + _t10  # P6
-    _t18 = T[2] * v[1]  # P7
+    _t15 = _T_7 + _t10  # P6
+    _t18 = _T_2 * _v_1  # P7
     _t22 = _t20 - _t21  # P8
-    _t24 = T[8] + _t19  # P9
+    _t24 = _T_8 + _t19  # P9
     # cycle 3: 6 busy
-    _t5 = v[0] * _t4  # P1
+    _t5 = _v_0 * _t4  # P1
     _t7 = _t0 + _t6  # P2
-    _t14 = v[0] * _t13  # P3
+    _t14 = _v_0 * _t13  # P3
     _t16 = _t9 + _t15  # P4
-    _t23 = v[0] * _t22  # P5
+    _t23 = _v_0 * _t22  # P5
     _t25 = _t18 + _t24  # P6
     # cycle 4: 3 busy
     _t8 = _t5 + _t7  # P1
@@ -99,31 +111,49 @@ def ht_compose_p24(T, U, out):
     """
     if not (_vector(T) and _vector(U) and _vector(out)) or len(T) != 9 or len(U) != 9 or len(out) != 9:
         raise ValueError('ht_compose_p24: expected T: 9 float64 values (HT); U: 9 float64 values (HT); out: 9 float64 values (HT)')
+    _T_0 = T[0]
+    _T_1 = T[1]
+    _T_2 = T[2]
+    _T_3 = T[3]
+    _T_4 = T[4]
+    _T_5 = T[5]
+    _T_6 = T[6]
+    _T_7 = T[7]
+    _T_8 = T[8]
+    _U_0 = U[0]
+    _U_1 = U[1]
+    _U_2 = U[2]
+    _U_3 = U[3]
+    _U_4 = U[4]
+    _U_5 = U[5]
+    _U_6 = U[6]
+    _U_7 = U[7]
+    _U_8 = U[8]
     # cycle 1: 24 busy
-    _t0 = T[1] * T[5]  # P1
-    _t1 = T[2] * T[4]  # P2
-    _t4 = T[0] * U[1]  # P3
-    _t5 = T[3] * U[2]  # P4
-    _t8 = T[2] * T[3]  # P5
-    _t9 = T[0] * T[5]  # P6
-    _t12 = T[1] * U[1]  # P7
-    _t13 = T[4] * U[2]  # P8
-    _t16 = T[0] * T[4]  # P9
-    _t17 = T[1] * T[3]  # P10
-    _t20 = T[2] * U[1]  # P11
-    _t21 = T[5] * U[2]  # P12
-    _t25 = T[0] * U[4]  # P13
-    _t26 = T[3] * U[5]  # P14
-    _t30 = T[1] * U[4]  # P15
-    _t31 = T[4] * U[5]  # P16
-    _t35 = T[2] * U[4]  # P17
-    _t36 = T[5] * U[5]  # P18
-    _t40 = T[0] * U[7]  # P19
-    _t41 = T[3] * U[8]  # P20
-    _t46 = T[1] * U[7]  # P21
-    _t47 = T[4] * U[8]  # P22
-    _t52 = T[2] * U[7]  # P23
-    _t53 = T[5] * U[8]  # P24
+    _t0 = _T_1 * _T_5  # P1
+    _t1 = _T_2 * _T_4  # P2
+    _t4 = _T_0 * _U_1  # P3
+    _t5 = _T_3 * _U_2  # P4
+    _t8 = _T_2 * _T_3  # P5
+    _t9 = _T_0 * _T_5  # P6
+    _t12 = _T_1 * _U_1  # P7
+    _t13 = _T_4 * _U_2  # P8
+    _t16 = _T_0 * _T_4  # P9
+    _t17 = _T_1 * _T_3  # P10
+    _t20 = _T_2 * _U_1  # P11
+    _t21 = _T_5 * _U_2  # P12
+    _t25 = _T_0 * _U_4  # P13
+    _t26 = _T_3 * _U_5  # P14
+    _t30 = _T_1 * _U_4  # P15
+    _t31 = _T_4 * _U_5  # P16
+    _t35 = _T_2 * _U_4  # P17
+    _t36 = _T_5 * _U_5  # P18
+    _t40 = _T_0 * _U_7  # P19
+    _t41 = _T_3 * _U_8  # P20
+    _t46 = _T_1 * _U_7  # P21
+    _t47 = _T_4 * _U_8  # P22
+    _t52 = _T_2 * _U_7  # P23
+    _t53 = _T_5 * _U_8  # P24
     # cycle 2: 12 busy
     _t2 = _t0 - _t1  # P1
     _t6 = _t5 + _t4  # P2
@@ -134,21 +164,21 @@ def ht_compose_p24(T, U, out):
     _t27 = _t26 + _t25  # P7
     _t32 = _t31 + _t30  # P8
     _t37 = _t36 + _t35  # P9
-    _t42 = T[6] + _t41  # P10
-    _t48 = T[7] + _t47  # P11
-    _t54 = T[8] + _t53  # P12
+    _t42 = _T_6 + _t41  # P10
+    _t48 = _T_7 + _t47  # P11
+    _t54 = _T_8 + _t53  # P12
     # cycle 3: 12 busy
-    _t3 = U[0] * _t2  # P1
-    _t11 = U[0] * _t10  # P2
-    _t19 = U[0] * _t18  # P3
-    _t24 = U[3] * _t2  # P4
-    _t29 = U[3] * _t10  # P5
-    _t34 = U[3] * _t18  # P6
-    _t39 = U[6] * _t2  # P7
+    _t3 = _U_0 * _t2  # P1
+    _t11 = _U_0 * _t10  # P2
+    _t19 = _U_0 * _t18  # P3
+    _t24 = _U_3 * _t2  # P4
+    _t29 = _U_3 * _t10  # P5
+    _t34 = _U_3 * _t18  # P6
+    _t39 = _U_6 * _t2  # P7
     _t43 = _t40 + _t42  # P8
-    _t45 = U[6] * _t10  # P9
+    _t45 = _U_6 * _t10  # P9
     _t49 = _t46 + _t48  # P10
-    _t51 = U[6] * _t18  # P11
+    _t51 = _U_6 * _t18  # P11
     _t55 = _t52 + _t54  # P12
     # cycle 4: 9 busy
     _t7 = _t6 + _t3  # P1
@@ -194,31 +224,40 @@ def ht_inverse_p6(T, out):
     """
     if not (_vector(T) and _vector(out)) or len(T) != 9 or len(out) != 9:
         raise ValueError('ht_inverse_p6: expected T: 9 float64 values (HT); out: 9 float64 values (HT)')
+    _T_0 = T[0]
+    _T_1 = T[1]
+    _T_2 = T[2]
+    _T_3 = T[3]
+    _T_4 = T[4]
+    _T_5 = T[5]
+    _T_6 = T[6]
+    _T_7 = T[7]
+    _T_8 = T[8]
     # cycle 1: 6 busy
-    _t0 = T[2] * T[3]  # P1
-    _t1 = T[0] * T[5]  # P2
-    _t3 = T[0] * T[4]  # P3
-    _t4 = T[1] * T[3]  # P4
-    _t8 = T[1] * T[5]  # P5
-    _t9 = T[2] * T[4]  # P6
+    _t0 = _T_2 * _T_3  # P1
+    _t1 = _T_0 * _T_5  # P2
+    _t3 = _T_0 * _T_4  # P3
+    _t4 = _T_1 * _T_3  # P4
+    _t8 = _T_1 * _T_5  # P5
+    _t9 = _T_2 * _T_4  # P6
     # cycle 2: 6 busy
     _t2 = _t0 - _t1  # P1
     _t5 = _t3 - _t4  # P2
     _t10 = _t8 - _t9  # P3
-    _t14 = T[0] * T[6]  # P4
-    _t16 = T[2] * T[8]  # P5
-    _t19 = T[3] * T[6]  # P6
+    _t14 = _T_0 * _T_6  # P4
+    _t16 = _T_2 * _T_8  # P5
+    _t19 = _T_3 * _T_6  # P6
     # cycle 3: 6 busy
-    _t6 = T[7] * _t2  # P1
-    _t7 = T[8] * _t5  # P2
-    _t11 = T[6] * _t10  # P3
-    _t15 = T[1] * T[7]  # P4
+    _t6 = _T_7 * _t2  # P1
+    _t7 = _T_8 * _t5  # P2
+    _t11 = _T_6 * _t10  # P3
+    _t15 = _T_1 * _T_7  # P4
     _t17 = _t16 + _t14  # P5
-    _t21 = T[5] * T[8]  # P6
+    _t21 = _T_5 * _T_8  # P6
     # cycle 4: 4 busy
     _t12 = _t11 + _t6  # P1
     _t18 = _t15 + _t17  # P2
-    _t20 = T[4] * T[7]  # P3
+    _t20 = _T_4 * _T_7  # P3
     _t22 = _t21 + _t19  # P4
     _t25 = -_t18  # free
     # cycle 5: 2 busy
@@ -228,11 +267,11 @@ def ht_inverse_p6(T, out):
     _t26 = -_t23  # free
     # outputs
     out[0] = _t2
-    out[1] = T[1]
-    out[2] = T[4]
+    out[1] = _T_1
+    out[2] = _T_4
     out[3] = _t5
-    out[4] = T[2]
-    out[5] = T[5]
+    out[4] = _T_2
+    out[5] = _T_5
     out[6] = _t24
     out[7] = _t25
     out[8] = _t26
@@ -260,28 +299,37 @@ def ht_normalize_p6(T, out):
     """
     if not (_vector(T) and _vector(out)) or len(T) != 9 or len(out) != 9:
         raise ValueError('ht_normalize_p6: expected T: 9 float64 values (HT); out: 9 float64 values (HT)')
+    _T_0 = T[0]
+    _T_1 = T[1]
+    _T_2 = T[2]
+    _T_3 = T[3]
+    _T_4 = T[4]
+    _T_5 = T[5]
+    _T_6 = T[6]
+    _T_7 = T[7]
+    _T_8 = T[8]
     # cycle 1: 6 busy
-    _t0 = T[0] * T[4]  # P1
-    _t1 = T[1] * T[3]  # P2
-    _t4 = T[1] * T[5]  # P3
-    _t5 = T[2] * T[4]  # P4
-    _t11 = T[2] * T[3]  # P5
-    _t12 = T[0] * T[5]  # P6
+    _t0 = _T_0 * _T_4  # P1
+    _t1 = _T_1 * _T_3  # P2
+    _t4 = _T_1 * _T_5  # P3
+    _t5 = _T_2 * _T_4  # P4
+    _t11 = _T_2 * _T_3  # P5
+    _t12 = _T_0 * _T_5  # P6
     # cycle 2: 3 busy
     _t2 = _t0 - _t1  # P1
     _t6 = _t4 - _t5  # P2
     _t13 = _t11 - _t12  # P3
     # cycle 3: 6 busy
-    _t3 = T[0] * _t2  # P1
-    _t7 = T[2] * _t6  # P2
-    _t14 = T[1] * _t6  # P3
-    _t15 = T[0] * _t13  # P4
-    _t22 = T[2] * _t13  # P5
-    _t23 = T[1] * _t2  # P6
+    _t3 = _T_0 * _t2  # P1
+    _t7 = _T_2 * _t6  # P2
+    _t14 = _T_1 * _t6  # P3
+    _t15 = _T_0 * _t13  # P4
+    _t22 = _T_2 * _t13  # P5
+    _t23 = _T_1 * _t2  # P6
     # cycle 4: 3 busy
-    _t8 = T[4] + _t3  # P1
-    _t16 = T[5] + _t14  # P2
-    _t24 = T[3] + _t22  # P3
+    _t8 = _T_4 + _t3  # P1
+    _t16 = _T_5 + _t14  # P2
+    _t24 = _T_3 + _t22  # P3
     # cycle 5: 3 busy
     _t9 = _t8 - _t7  # P1
     _t17 = _t16 - _t15  # P2
@@ -327,9 +375,9 @@ def ht_normalize_p6(T, out):
     out[3] = _t45
     out[4] = _t46
     out[5] = _t47
-    out[6] = T[6]
-    out[7] = T[7]
-    out[8] = T[8]
+    out[6] = _T_6
+    out[7] = _T_7
+    out[8] = _T_8
 
 
 @_jit
@@ -353,28 +401,40 @@ def ht_apply_normalized_p9(T, v, out):
     """
     if not (_vector(T) and _vector(v) and _vector(out)) or len(T) != 9 or len(v) != 3 or len(out) != 3:
         raise ValueError('ht_apply_normalized_p9: expected T: 9 float64 values (HT); v: 3 float64 values (Vec3); out: 3 float64 values (Vec3)')
+    _T_0 = T[0]
+    _T_1 = T[1]
+    _T_2 = T[2]
+    _T_3 = T[3]
+    _T_4 = T[4]
+    _T_5 = T[5]
+    _T_6 = T[6]
+    _T_7 = T[7]
+    _T_8 = T[8]
+    _v_0 = v[0]
+    _v_1 = v[1]
+    _v_2 = v[2]
     # cycle 1: 6 busy
-    _t0 = T[0] * T[4]  # P1
-    _t1 = T[1] * T[3]  # P2
-    _t4 = T[1] * T[5]  # P3
-    _t5 = T[2] * T[4]  # P4
-    _t11 = T[2] * T[3]  # P5
-    _t12 = T[0] * T[5]  # P6
+    _t0 = _T_0 * _T_4  # P1
+    _t1 = _T_1 * _T_3  # P2
+    _t4 = _T_1 * _T_5  # P3
+    _t5 = _T_2 * _T_4  # P4
+    _t11 = _T_2 * _T_3  # P5
+    _t12 = _T_0 * _T_5  # P6
     # cycle 2: 3 busy
     _t2 = _t0 - _t1  # P1
     _t6 = _t4 - _t5  # P2
     _t13 = _t11 - _t12  # P3
     # cycle 3: 6 busy
-    _t3 = T[0] * _t2  # P1
-    _t7 = T[2] * _t6  # P2
-    _t14 = T[1] * _t6  # P3
-    _t15 = T[0] * _t13  # P4
-    _t22 = T[2] * _t13  # P5
-    _t23 = T[1] * _t2  # P6
+    _t3 = _T_0 * _t2  # P1
+    _t7 = _T_2 * _t6  # P2
+    _t14 = _T_1 * _t6  # P3
+    _t15 = _T_0 * _t13  # P4
+    _t22 = _T_2 * _t13  # P5
+    _t23 = _T_1 * _t2  # P6
     # cycle 4: 3 busy
-    _t8 = T[4] + _t3  # P1
-    _t16 = T[5] + _t14  # P2
-    _t24 = T[3] + _t22  # P3
+    _t8 = _T_4 + _t3  # P1
+    _t16 = _T_5 + _t14  # P2
+    _t24 = _T_3 + _t22  # P3
     # cycle 5: 3 busy
     _t9 = _t8 - _t7  # P1
     _t17 = _t16 - _t15  # P2
@@ -409,24 +469,24 @@ def ht_apply_normalized_p9(T, v, out):
     _t50 = _t9 / _t43  # P4
     # cycle 11: 4 busy
     _t35 = math.sqrt(_t34)  # P1
-    _t45 = v[2] * _t44  # P2
-    _t58 = v[2] * _t50  # P3
-    _t67 = v[2] * _t47  # P4
+    _t45 = _v_2 * _t44  # P2
+    _t58 = _v_2 * _t50  # P3
+    _t67 = _v_2 * _t47  # P4
     # cycle 12: 6 busy
     _t36 = _t19 / _t35  # P1
     _t46 = _t27 / _t35  # P2
     _t49 = _t31 / _t35  # P3
-    _t54 = T[6] + _t45  # P4
-    _t63 = T[7] + _t58  # P5
-    _t72 = T[8] + _t67  # P6
+    _t54 = _T_6 + _t45  # P4
+    _t63 = _T_7 + _t58  # P5
+    _t72 = _T_8 + _t67  # P6
     # cycle 13: 9 busy
-    _t37 = v[1] * _t36  # P1
+    _t37 = _v_1 * _t36  # P1
     _t48 = _t47 * _t46  # P2
     _t51 = _t50 * _t49  # P3
-    _t57 = v[1] * _t46  # P4
+    _t57 = _v_1 * _t46  # P4
     _t59 = _t44 * _t49  # P5
     _t60 = _t47 * _t36  # P6
-    _t66 = v[1] * _t49  # P7
+    _t66 = _v_1 * _t49  # P7
     _t68 = _t50 * _t36  # P8
     _t69 = _t44 * _t46  # P9
     # cycle 14: 6 busy
@@ -437,9 +497,9 @@ def ht_apply_normalized_p9(T, v, out):
     _t70 = _t68 - _t69  # P5
     _t73 = _t72 + _t66  # P6
     # cycle 15: 3 busy
-    _t53 = v[0] * _t52  # P1
-    _t62 = v[0] * _t61  # P2
-    _t71 = v[0] * _t70  # P3
+    _t53 = _v_0 * _t52  # P1
+    _t62 = _v_0 * _t61  # P2
+    _t71 = _v_0 * _t70  # P3
     # cycle 16: 3 busy
     _t56 = _t55 + _t53  # P1
     _t65 = _t64 + _t62  # P2
@@ -474,31 +534,49 @@ def ht_compose_normalized_p24(T, U, out):
     """
     if not (_vector(T) and _vector(U) and _vector(out)) or len(T) != 9 or len(U) != 9 or len(out) != 9:
         raise ValueError('ht_compose_normalized_p24: expected T: 9 float64 values (HT); U: 9 float64 values (HT); out: 9 float64 values (HT)')
+    _T_0 = T[0]
+    _T_1 = T[1]
+    _T_2 = T[2]
+    _T_3 = T[3]
+    _T_4 = T[4]
+    _T_5 = T[5]
+    _T_6 = T[6]
+    _T_7 = T[7]
+    _T_8 = T[8]
+    _U_0 = U[0]
+    _U_1 = U[1]
+    _U_2 = U[2]
+    _U_3 = U[3]
+    _U_4 = U[4]
+    _U_5 = U[5]
+    _U_6 = U[6]
+    _U_7 = U[7]
+    _U_8 = U[8]
     # cycle 1: 24 busy
-    _t0 = T[2] * T[3]  # P1
-    _t1 = T[0] * T[5]  # P2
-    _t4 = T[1] * U[4]  # P3
-    _t5 = T[4] * U[5]  # P4
-    _t8 = T[1] * T[5]  # P5
-    _t9 = T[2] * T[4]  # P6
-    _t12 = T[0] * U[1]  # P7
-    _t13 = T[3] * U[2]  # P8
-    _t18 = T[0] * U[4]  # P9
-    _t19 = T[3] * U[5]  # P10
-    _t23 = T[1] * U[1]  # P11
-    _t24 = T[4] * U[2]  # P12
-    _t30 = T[0] * T[4]  # P13
-    _t31 = T[1] * T[3]  # P14
-    _t34 = T[2] * U[4]  # P15
-    _t35 = T[5] * U[5]  # P16
-    _t40 = T[2] * U[1]  # P17
-    _t41 = T[5] * U[2]  # P18
-    _t88 = T[0] * U[7]  # P19
-    _t89 = T[3] * U[8]  # P20
-    _t94 = T[1] * U[7]  # P21
-    _t95 = T[4] * U[8]  # P22
-    _t100 = T[2] * U[7]  # P23
-    _t101 = T[5] * U[8]  # P24
+    _t0 = _T_2 * _T_3  # P1
+    _t1 = _T_0 * _T_5  # P2
+    _t4 = _T_1 * _U_4  # P3
+    _t5 = _T_4 * _U_5  # P4
+    _t8 = _T_1 * _T_5  # P5
+    _t9 = _T_2 * _T_4  # P6
+    _t12 = _T_0 * _U_1  # P7
+    _t13 = _T_3 * _U_2  # P8
+    _t18 = _T_0 * _U_4  # P9
+    _t19 = _T_3 * _U_5  # P10
+    _t23 = _T_1 * _U_1  # P11
+    _t24 = _T_4 * _U_2  # P12
+    _t30 = _T_0 * _T_4  # P13
+    _t31 = _T_1 * _T_3  # P14
+    _t34 = _T_2 * _U_4  # P15
+    _t35 = _T_5 * _U_5  # P16
+    _t40 = _T_2 * _U_1  # P17
+    _t41 = _T_5 * _U_2  # P18
+    _t88 = _T_0 * _U_7  # P19
+    _t89 = _T_3 * _U_8  # P20
+    _t94 = _T_1 * _U_7  # P21
+    _t95 = _T_4 * _U_8  # P22
+    _t100 = _T_2 * _U_7  # P23
+    _t101 = _T_5 * _U_8  # P24
     # cycle 2: 12 busy
     _t2 = _t0 - _t1  # P1
     _t6 = _t5 + _t4  # P2
@@ -509,21 +587,21 @@ def ht_compose_normalized_p24(T, U, out):
     _t32 = _t30 - _t31  # P7
     _t36 = _t35 + _t34  # P8
     _t42 = _t41 + _t40  # P9
-    _t90 = T[6] + _t89  # P10
-    _t96 = T[7] + _t95  # P11
-    _t102 = T[8] + _t101  # P12
+    _t90 = _T_6 + _t89  # P10
+    _t96 = _T_7 + _t95  # P11
+    _t102 = _T_8 + _t101  # P12
     # cycle 3: 12 busy
-    _t3 = U[3] * _t2  # P1
-    _t11 = U[0] * _t10  # P2
-    _t17 = U[3] * _t10  # P3
-    _t22 = U[0] * _t2  # P4
-    _t33 = U[3] * _t32  # P5
-    _t39 = U[0] * _t32  # P6
-    _t87 = U[6] * _t10  # P7
+    _t3 = _U_3 * _t2  # P1
+    _t11 = _U_0 * _t10  # P2
+    _t17 = _U_3 * _t10  # P3
+    _t22 = _U_0 * _t2  # P4
+    _t33 = _U_3 * _t32  # P5
+    _t39 = _U_0 * _t32  # P6
+    _t87 = _U_6 * _t10  # P7
     _t91 = _t88 + _t90  # P8
-    _t93 = U[6] * _t2  # P9
+    _t93 = _U_6 * _t2  # P9
     _t97 = _t94 + _t96  # P10
-    _t99 = U[6] * _t32  # P11
+    _t99 = _U_6 * _t32  # P11
     _t103 = _t100 + _t102  # P12
     # cycle 4: 9 busy
     _t7 = _t6 + _t3  # P1
@@ -627,28 +705,37 @@ def ht_inverse_normalized_p6(T, out):
     """
     if not (_vector(T) and _vector(out)) or len(T) != 9 or len(out) != 9:
         raise ValueError('ht_inverse_normalized_p6: expected T: 9 float64 values (HT); out: 9 float64 values (HT)')
+    _T_0 = T[0]
+    _T_1 = T[1]
+    _T_2 = T[2]
+    _T_3 = T[3]
+    _T_4 = T[4]
+    _T_5 = T[5]
+    _T_6 = T[6]
+    _T_7 = T[7]
+    _T_8 = T[8]
     # cycle 1: 6 busy
-    _t0 = T[2] * T[3]  # P1
-    _t1 = T[0] * T[5]  # P2
-    _t4 = T[0] * T[4]  # P3
-    _t5 = T[1] * T[3]  # P4
-    _t11 = T[1] * T[5]  # P5
-    _t12 = T[2] * T[4]  # P6
+    _t0 = _T_2 * _T_3  # P1
+    _t1 = _T_0 * _T_5  # P2
+    _t4 = _T_0 * _T_4  # P3
+    _t5 = _T_1 * _T_3  # P4
+    _t11 = _T_1 * _T_5  # P5
+    _t12 = _T_2 * _T_4  # P6
     # cycle 2: 3 busy
     _t2 = _t0 - _t1  # P1
     _t6 = _t4 - _t5  # P2
     _t13 = _t11 - _t12  # P3
     # cycle 3: 6 busy
-    _t3 = T[2] * _t2  # P1
-    _t7 = T[1] * _t6  # P2
-    _t14 = T[0] * _t6  # P3
-    _t15 = T[2] * _t13  # P4
-    _t21 = T[1] * _t13  # P5
-    _t22 = T[0] * _t2  # P6
+    _t3 = _T_2 * _t2  # P1
+    _t7 = _T_1 * _t6  # P2
+    _t14 = _T_0 * _t6  # P3
+    _t15 = _T_2 * _t13  # P4
+    _t21 = _T_1 * _t13  # P5
+    _t22 = _T_0 * _t2  # P6
     # cycle 4: 3 busy
-    _t8 = T[3] + _t3  # P1
-    _t16 = T[4] + _t14  # P2
-    _t23 = T[5] + _t21  # P3
+    _t8 = _T_3 + _t3  # P1
+    _t16 = _T_4 + _t14  # P2
+    _t23 = _T_5 + _t21  # P3
     # cycle 5: 3 busy
     _t9 = _t8 - _t7  # P1
     _t17 = _t16 - _t15  # P2
@@ -687,9 +774,9 @@ def ht_inverse_normalized_p6(T, out):
     _t36 = _t19 / _t35  # P1
     _t45 = _t26 / _t35  # P2
     _t49 = _t30 / _t35  # P3
-    _t67 = T[6] * _t43  # P4
-    _t68 = T[7] * _t50  # P5
-    _t69 = T[8] * _t46  # P6
+    _t67 = _T_6 * _t43  # P4
+    _t68 = _T_7 * _t50  # P5
+    _t69 = _T_8 * _t46  # P6
     # cycle 13: 6 busy
     _t44 = _t43 * _t36  # P1
     _t47 = _t46 * _t45  # P2
@@ -701,13 +788,13 @@ def ht_inverse_normalized_p6(T, out):
     _t48 = _t44 - _t47  # P1
     _t53 = _t51 - _t52  # P2
     _t58 = _t56 - _t57  # P3
-    _t62 = T[6] * _t45  # P4
-    _t63 = T[7] * _t49  # P5
-    _t64 = T[8] * _t36  # P6
+    _t62 = _T_6 * _t45  # P4
+    _t63 = _T_7 * _t49  # P5
+    _t64 = _T_8 * _t36  # P6
     # cycle 15: 5 busy
-    _t54 = T[7] * _t48  # P1
-    _t55 = T[8] * _t53  # P2
-    _t59 = T[6] * _t58  # P3
+    _t54 = _T_7 * _t48  # P1
+    _t55 = _T_8 * _t53  # P2
+    _t59 = _T_6 * _t58  # P3
     _t65 = _t64 + _t62  # P4
     _t70 = _t69 + _t67  # P5
     # cycle 16: 3 busy
@@ -752,23 +839,31 @@ def quat_mul_p16(q, r, out):
     """
     if not (_vector(q) and _vector(r) and _vector(out)) or len(q) != 4 or len(r) != 4 or len(out) != 4:
         raise ValueError('quat_mul_p16: expected q: 4 float64 values (Quat); r: 4 float64 values (Quat); out: 4 float64 values (Quat)')
+    _q_0 = q[0]
+    _q_1 = q[1]
+    _q_2 = q[2]
+    _q_3 = q[3]
+    _r_0 = r[0]
+    _r_1 = r[1]
+    _r_2 = r[2]
+    _r_3 = r[3]
     # cycle 1: 16 busy
-    _t0 = q[0] * r[0]  # P1
-    _t1 = q[1] * r[1]  # P2
-    _t2 = q[2] * r[2]  # P3
-    _t3 = q[3] * r[3]  # P4
-    _t7 = q[0] * r[1]  # P5
-    _t8 = q[1] * r[0]  # P6
-    _t9 = q[2] * r[3]  # P7
-    _t10 = q[3] * r[2]  # P8
-    _t14 = q[0] * r[2]  # P9
-    _t15 = q[2] * r[0]  # P10
-    _t16 = q[3] * r[1]  # P11
-    _t17 = q[1] * r[3]  # P12
-    _t21 = q[0] * r[3]  # P13
-    _t22 = q[1] * r[2]  # P14
-    _t23 = q[3] * r[0]  # P15
-    _t24 = q[2] * r[1]  # P16
+    _t0 = _q_0 * _r_0  # P1
+    _t1 = _q_1 * _r_1  # P2
+    _t2 = _q_2 * _r_2  # P3
+    _t3 = _q_3 * _r_3  # P4
+    _t7 = _q_0 * _r_1  # P5
+    _t8 = _q_1 * _r_0  # P6
+    _t9 = _q_2 * _r_3  # P7
+    _t10 = _q_3 * _r_2  # P8
+    _t14 = _q_0 * _r_2  # P9
+    _t15 = _q_2 * _r_0  # P10
+    _t16 = _q_3 * _r_1  # P11
+    _t17 = _q_1 * _r_3  # P12
+    _t21 = _q_0 * _r_3  # P13
+    _t22 = _q_1 * _r_2  # P14
+    _t23 = _q_3 * _r_0  # P15
+    _t24 = _q_2 * _r_1  # P16
     # cycle 2: 8 busy
     _t4 = _t0 - _t1  # P1
     _t5 = _t2 + _t3  # P2
@@ -810,11 +905,15 @@ def quat_normalize_p4(q, out):
     """
     if not (_vector(q) and _vector(out)) or len(q) != 4 or len(out) != 4:
         raise ValueError('quat_normalize_p4: expected q: 4 float64 values (Quat); out: 4 float64 values (Quat)')
+    _q_0 = q[0]
+    _q_1 = q[1]
+    _q_2 = q[2]
+    _q_3 = q[3]
     # cycle 1: 4 busy
-    _t0 = q[0] * q[0]  # P1
-    _t1 = q[1] * q[1]  # P2
-    _t2 = q[2] * q[2]  # P3
-    _t3 = q[3] * q[3]  # P4
+    _t0 = _q_0 * _q_0  # P1
+    _t1 = _q_1 * _q_1  # P2
+    _t2 = _q_2 * _q_2  # P3
+    _t3 = _q_3 * _q_3  # P4
     # cycle 2: 2 busy
     _t4 = _t3 + _t2  # P1
     _t5 = _t0 + _t1  # P2
@@ -823,10 +922,10 @@ def quat_normalize_p4(q, out):
     # cycle 4: 1 busy
     _t7 = math.sqrt(_t6)  # P1
     # cycle 5: 4 busy
-    _t8 = q[0] / _t7  # P1
-    _t9 = q[1] / _t7  # P2
-    _t10 = q[2] / _t7  # P3
-    _t11 = q[3] / _t7  # P4
+    _t8 = _q_0 / _t7  # P1
+    _t9 = _q_1 / _t7  # P2
+    _t10 = _q_2 / _t7  # P3
+    _t11 = _q_3 / _t7  # P4
     # outputs
     out[0] = _t8
     out[1] = _t9
@@ -857,30 +956,40 @@ def qv_apply_p9(T, v, out):
     """
     if not (_vector(T) and _vector(v) and _vector(out)) or len(T) != 7 or len(v) != 3 or len(out) != 3:
         raise ValueError('qv_apply_p9: expected T: 7 float64 values (QV); v: 3 float64 values (Vec3); out: 3 float64 values (Vec3)')
+    _T_0 = T[0]
+    _T_1 = T[1]
+    _T_2 = T[2]
+    _T_3 = T[3]
+    _T_4 = T[4]
+    _T_5 = T[5]
+    _T_6 = T[6]
+    _v_0 = v[0]
+    _v_1 = v[1]
+    _v_2 = v[2]
     # cycle 1: 9 busy
-    _t0 = T[3] * v[1]  # P1
-    _t1 = T[2] * v[2]  # P2
-    _t4 = T[2] * v[0]  # P3
-    _t5 = T[1] * v[1]  # P4
-    _t8 = T[1] * v[2]  # P5
-    _t9 = T[3] * v[0]  # P6
-    _t15 = T[4] + v[0]  # P7
-    _t25 = T[5] + v[1]  # P8
-    _t35 = T[6] + v[2]  # P9
+    _t0 = _T_3 * _v_1  # P1
+    _t1 = _T_2 * _v_2  # P2
+    _t4 = _T_2 * _v_0  # P3
+    _t5 = _T_1 * _v_1  # P4
+    _t8 = _T_1 * _v_2  # P5
+    _t9 = _T_3 * _v_0  # P6
+    _t15 = _T_4 + _v_0  # P7
+    _t25 = _T_5 + _v_1  # P8
+    _t35 = _T_6 + _v_2  # P9
     # cycle 2: 3 busy
     _t2 = _t1 - _t0  # P1
     _t6 = _t5 - _t4  # P2
     _t10 = _t9 - _t8  # P3
     # cycle 3: 9 busy
-    _t3 = T[0] * _t2  # P1
-    _t7 = T[2] * _t6  # P2
-    _t11 = T[3] * _t10  # P3
-    _t19 = T[3] * _t2  # P4
-    _t20 = T[0] * _t10  # P5
-    _t21 = T[1] * _t6  # P6
-    _t29 = T[0] * _t6  # P7
-    _t30 = T[1] * _t10  # P8
-    _t31 = T[2] * _t2  # P9
+    _t3 = _T_0 * _t2  # P1
+    _t7 = _T_2 * _t6  # P2
+    _t11 = _T_3 * _t10  # P3
+    _t19 = _T_3 * _t2  # P4
+    _t20 = _T_0 * _t10  # P5
+    _t21 = _T_1 * _t6  # P6
+    _t29 = _T_0 * _t6  # P7
+    _t30 = _T_1 * _t10  # P8
+    _t31 = _T_2 * _t2  # P9
     _t12 = 2.0 * _t3  # free
     _t13 = 2.0 * _t7  # free
     _t14 = 2.0 * _t11  # free
@@ -930,29 +1039,43 @@ def qv_compose_p22(A, B, out):
     """
     if not (_vector(A) and _vector(B) and _vector(out)) or len(A) != 7 or len(B) != 7 or len(out) != 7:
         raise ValueError('qv_compose_p22: expected A: 7 float64 values (QV); B: 7 float64 values (QV); out: 7 float64 values (QV)')
+    _A_0 = A[0]
+    _A_1 = A[1]
+    _A_2 = A[2]
+    _A_3 = A[3]
+    _A_4 = A[4]
+    _A_5 = A[5]
+    _A_6 = A[6]
+    _B_0 = B[0]
+    _B_1 = B[1]
+    _B_2 = B[2]
+    _B_3 = B[3]
+    _B_4 = B[4]
+    _B_5 = B[5]
+    _B_6 = B[6]
     # cycle 1: 22 busy
-    _t0 = A[0] * B[0]  # P1
-    _t1 = A[1] * B[1]  # P2
-    _t2 = A[2] * B[2]  # P3
-    _t3 = A[3] * B[3]  # P4
-    _t7 = A[0] * B[1]  # P5
-    _t8 = A[1] * B[0]  # P6
-    _t9 = A[2] * B[3]  # P7
-    _t10 = A[3] * B[2]  # P8
-    _t14 = A[0] * B[2]  # P9
-    _t15 = A[2] * B[0]  # P10
-    _t16 = A[3] * B[1]  # P11
-    _t17 = A[1] * B[3]  # P12
-    _t21 = A[0] * B[3]  # P13
-    _t22 = A[1] * B[2]  # P14
-    _t23 = A[3] * B[0]  # P15
-    _t24 = A[2] * B[1]  # P16
-    _t28 = A[3] * B[5]  # P17
-    _t29 = A[2] * B[6]  # P18
-    _t32 = A[2] * B[4]  # P19
-    _t33 = A[1] * B[5]  # P20
-    _t36 = A[1] * B[6]  # P21
-    _t37 = A[3] * B[4]  # P22
+    _t0 = _A_0 * _B_0  # P1
+    _t1 = _A_1 * _B_1  # P2
+    _t2 = _A_2 * _B_2  # P3
+    _t3 = _A_3 * _B_3  # P4
+    _t7 = _A_0 * _B_1  # P5
+    _t8 = _A_1 * _B_0  # P6
+    _t9 = _A_2 * _B_3  # P7
+    _t10 = _A_3 * _B_2  # P8
+    _t14 = _A_0 * _B_2  # P9
+    _t15 = _A_2 * _B_0  # P10
+    _t16 = _A_3 * _B_1  # P11
+    _t17 = _A_1 * _B_3  # P12
+    _t21 = _A_0 * _B_3  # P13
+    _t22 = _A_1 * _B_2  # P14
+    _t23 = _A_3 * _B_0  # P15
+    _t24 = _A_2 * _B_1  # P16
+    _t28 = _A_3 * _B_5  # P17
+    _t29 = _A_2 * _B_6  # P18
+    _t32 = _A_2 * _B_4  # P19
+    _t33 = _A_1 * _B_5  # P20
+    _t36 = _A_1 * _B_6  # P21
+    _t37 = _A_3 * _B_4  # P22
     # cycle 2: 14 busy
     _t4 = _t0 - _t1  # P1
     _t5 = _t2 + _t3  # P2
@@ -965,23 +1088,23 @@ def qv_compose_p22(A, B, out):
     _t30 = _t29 - _t28  # P9
     _t34 = _t33 - _t32  # P10
     _t38 = _t37 - _t36  # P11
-    _t43 = A[4] + B[4]  # P12
-    _t53 = A[5] + B[5]  # P13
-    _t63 = A[6] + B[6]  # P14
+    _t43 = _A_4 + _B_4  # P12
+    _t53 = _A_5 + _B_5  # P13
+    _t63 = _A_6 + _B_6  # P14
     # cycle 3: 13 busy
     _t6 = _t4 - _t5  # P1
     _t13 = _t11 + _t12  # P2
     _t20 = _t18 + _t19  # P3
     _t27 = _t25 + _t26  # P4
-    _t31 = A[0] * _t30  # P5
-    _t35 = A[2] * _t34  # P6
-    _t39 = A[3] * _t38  # P7
-    _t47 = A[3] * _t30  # P8
-    _t48 = A[0] * _t38  # P9
-    _t49 = A[1] * _t34  # P10
-    _t57 = A[0] * _t34  # P11
-    _t58 = A[1] * _t38  # P12
-    _t59 = A[2] * _t30  # P13
+    _t31 = _A_0 * _t30  # P5
+    _t35 = _A_2 * _t34  # P6
+    _t39 = _A_3 * _t38  # P7
+    _t47 = _A_3 * _t30  # P8
+    _t48 = _A_0 * _t38  # P9
+    _t49 = _A_1 * _t34  # P10
+    _t57 = _A_0 * _t34  # P11
+    _t58 = _A_1 * _t38  # P12
+    _t59 = _A_2 * _t30  # P13
     _t40 = 2.0 * _t31  # free
     _t41 = 2.0 * _t35  # free
     _t42 = 2.0 * _t39  # free
@@ -1034,31 +1157,38 @@ def qv_inverse_p9(A, out):
     """
     if not (_vector(A) and _vector(out)) or len(A) != 7 or len(out) != 7:
         raise ValueError('qv_inverse_p9: expected A: 7 float64 values (QV); out: 7 float64 values (QV)')
+    _A_0 = A[0]
+    _A_1 = A[1]
+    _A_2 = A[2]
+    _A_3 = A[3]
+    _A_4 = A[4]
+    _A_5 = A[5]
+    _A_6 = A[6]
     # free scalings of the inputs
-    _t36 = -A[1]  # free
-    _t37 = -A[2]  # free
-    _t38 = -A[3]  # free
+    _t36 = -_A_1  # free
+    _t37 = -_A_2  # free
+    _t38 = -_A_3  # free
     # cycle 1: 6 busy
-    _t0 = A[3] * A[5]  # P1
-    _t1 = A[2] * A[6]  # P2
-    _t4 = A[1] * A[6]  # P3
-    _t5 = A[3] * A[4]  # P4
-    _t8 = A[2] * A[4]  # P5
-    _t9 = A[1] * A[5]  # P6
+    _t0 = _A_3 * _A_5  # P1
+    _t1 = _A_2 * _A_6  # P2
+    _t4 = _A_1 * _A_6  # P3
+    _t5 = _A_3 * _A_4  # P4
+    _t8 = _A_2 * _A_4  # P5
+    _t9 = _A_1 * _A_5  # P6
     # cycle 2: 3 busy
     _t2 = _t0 - _t1  # P1
     _t6 = _t4 - _t5  # P2
     _t10 = _t8 - _t9  # P3
     # cycle 3: 9 busy
-    _t3 = A[0] * _t2  # P1
-    _t7 = A[3] * _t6  # P2
-    _t11 = A[2] * _t10  # P3
-    _t18 = A[0] * _t6  # P4
-    _t19 = A[1] * _t10  # P5
-    _t20 = A[3] * _t2  # P6
-    _t27 = A[0] * _t10  # P7
-    _t28 = A[2] * _t2  # P8
-    _t29 = A[1] * _t6  # P9
+    _t3 = _A_0 * _t2  # P1
+    _t7 = _A_3 * _t6  # P2
+    _t11 = _A_2 * _t10  # P3
+    _t18 = _A_0 * _t6  # P4
+    _t19 = _A_1 * _t10  # P5
+    _t20 = _A_3 * _t2  # P6
+    _t27 = _A_0 * _t10  # P7
+    _t28 = _A_2 * _t2  # P8
+    _t29 = _A_1 * _t6  # P9
     _t12 = 2.0 * _t3  # free
     _t13 = 2.0 * _t7  # free
     _t14 = 2.0 * _t11  # free
@@ -1069,18 +1199,18 @@ def qv_inverse_p9(A, out):
     _t31 = 2.0 * _t28  # free
     _t32 = 2.0 * _t29  # free
     # cycle 4: 6 busy
-    _t15 = _t14 - A[4]  # P1
+    _t15 = _t14 - _A_4  # P1
     _t16 = _t12 + _t13  # P2
-    _t24 = _t23 - A[5]  # P3
+    _t24 = _t23 - _A_5  # P3
     _t25 = _t21 + _t22  # P4
-    _t33 = _t32 - A[6]  # P5
+    _t33 = _t32 - _A_6  # P5
     _t34 = _t30 + _t31  # P6
     # cycle 5: 3 busy
     _t17 = _t15 - _t16  # P1
     _t26 = _t24 - _t25  # P2
     _t35 = _t33 - _t34  # P3
     # outputs
-    out[0] = A[0]
+    out[0] = _A_0
     out[1] = _t36
     out[2] = _t37
     out[3] = _t38
@@ -1110,14 +1240,24 @@ def qv_apply_normalized_p9(T, v, out):
     """
     if not (_vector(T) and _vector(v) and _vector(out)) or len(T) != 7 or len(v) != 3 or len(out) != 3:
         raise ValueError('qv_apply_normalized_p9: expected T: 7 float64 values (QV); v: 3 float64 values (Vec3); out: 3 float64 values (Vec3)')
+    _T_0 = T[0]
+    _T_1 = T[1]
+    _T_2 = T[2]
+    _T_3 = T[3]
+    _T_4 = T[4]
+    _T_5 = T[5]
+    _T_6 = T[6]
+    _v_0 = v[0]
+    _v_1 = v[1]
+    _v_2 = v[2]
     # cycle 1: 7 busy
-    _t0 = T[0] * T[0]  # P1
-    _t1 = T[1] * T[1]  # P2
-    _t2 = T[2] * T[2]  # P3
-    _t3 = T[3] * T[3]  # P4
-    _t27 = T[4] + v[0]  # P5
-    _t37 = T[5] + v[1]  # P6
-    _t47 = T[6] + v[2]  # P7
+    _t0 = _T_0 * _T_0  # P1
+    _t1 = _T_1 * _T_1  # P2
+    _t2 = _T_2 * _T_2  # P3
+    _t3 = _T_3 * _T_3  # P4
+    _t27 = _T_4 + _v_0  # P5
+    _t37 = _T_5 + _v_1  # P6
+    _t47 = _T_6 + _v_2  # P7
     # cycle 2: 2 busy
     _t4 = _t3 + _t2  # P1
     _t5 = _t0 + _t1  # P2
@@ -1126,17 +1266,17 @@ def qv_apply_normalized_p9(T, v, out):
     # cycle 4: 1 busy
     _t7 = math.sqrt(_t6)  # P1
     # cycle 5: 4 busy
-    _t8 = T[3] / _t7  # P1
-    _t10 = T[2] / _t7  # P2
-    _t13 = T[0] / _t7  # P3
-    _t16 = T[1] / _t7  # P4
+    _t8 = _T_3 / _t7  # P1
+    _t10 = _T_2 / _t7  # P2
+    _t13 = _T_0 / _t7  # P3
+    _t16 = _T_1 / _t7  # P4
     # cycle 6: 6 busy
-    _t9 = v[1] * _t8  # P1
-    _t11 = v[2] * _t10  # P2
-    _t15 = v[0] * _t10  # P3
-    _t17 = v[1] * _t16  # P4
-    _t20 = v[2] * _t16  # P5
-    _t21 = v[0] * _t8  # P6
+    _t9 = _v_1 * _t8  # P1
+    _t11 = _v_2 * _t10  # P2
+    _t15 = _v_0 * _t10  # P3
+    _t17 = _v_1 * _t16  # P4
+    _t20 = _v_2 * _t16  # P5
+    _t21 = _v_0 * _t8  # P6
     # cycle 7: 3 busy
     _t12 = _t11 - _t9  # P1
     _t18 = _t17 - _t15  # P2
@@ -1201,29 +1341,43 @@ def qv_compose_normalized_p22(A, B, out):
     """
     if not (_vector(A) and _vector(B) and _vector(out)) or len(A) != 7 or len(B) != 7 or len(out) != 7:
         raise ValueError('qv_compose_normalized_p22: expected A: 7 float64 values (QV); B: 7 float64 values (QV); out: 7 float64 values (QV)')
+    _A_0 = A[0]
+    _A_1 = A[1]
+    _A_2 = A[2]
+    _A_3 = A[3]
+    _A_4 = A[4]
+    _A_5 = A[5]
+    _A_6 = A[6]
+    _B_0 = B[0]
+    _B_1 = B[1]
+    _B_2 = B[2]
+    _B_3 = B[3]
+    _B_4 = B[4]
+    _B_5 = B[5]
+    _B_6 = B[6]
     # cycle 1: 22 busy
-    _t0 = A[0] * B[0]  # P1
-    _t1 = A[1] * B[1]  # P2
-    _t2 = A[2] * B[2]  # P3
-    _t3 = A[3] * B[3]  # P4
-    _t8 = A[0] * B[1]  # P5
-    _t9 = A[1] * B[0]  # P6
-    _t10 = A[2] * B[3]  # P7
-    _t11 = A[3] * B[2]  # P8
-    _t16 = A[0] * B[2]  # P9
-    _t17 = A[2] * B[0]  # P10
-    _t18 = A[3] * B[1]  # P11
-    _t19 = A[1] * B[3]  # P12
-    _t24 = A[0] * B[3]  # P13
-    _t25 = A[1] * B[2]  # P14
-    _t26 = A[3] * B[0]  # P15
-    _t27 = A[2] * B[1]  # P16
-    _t40 = A[3] * B[5]  # P17
-    _t41 = A[2] * B[6]  # P18
-    _t44 = A[2] * B[4]  # P19
-    _t45 = A[1] * B[5]  # P20
-    _t48 = A[1] * B[6]  # P21
-    _t49 = A[3] * B[4]  # P22
+    _t0 = _A_0 * _B_0  # P1
+    _t1 = _A_1 * _B_1  # P2
+    _t2 = _A_2 * _B_2  # P3
+    _t3 = _A_3 * _B_3  # P4
+    _t8 = _A_0 * _B_1  # P5
+    _t9 = _A_1 * _B_0  # P6
+    _t10 = _A_2 * _B_3  # P7
+    _t11 = _A_3 * _B_2  # P8
+    _t16 = _A_0 * _B_2  # P9
+    _t17 = _A_2 * _B_0  # P10
+    _t18 = _A_3 * _B_1  # P11
+    _t19 = _A_1 * _B_3  # P12
+    _t24 = _A_0 * _B_3  # P13
+    _t25 = _A_1 * _B_2  # P14
+    _t26 = _A_3 * _B_0  # P15
+    _t27 = _A_2 * _B_1  # P16
+    _t40 = _A_3 * _B_5  # P17
+    _t41 = _A_2 * _B_6  # P18
+    _t44 = _A_2 * _B_4  # P19
+    _t45 = _A_1 * _B_5  # P20
+    _t48 = _A_1 * _B_6  # P21
+    _t49 = _A_3 * _B_4  # P22
     # cycle 2: 14 busy
     _t4 = _t0 - _t1  # P1
     _t5 = _t2 + _t3  # P2
@@ -1236,23 +1390,23 @@ def qv_compose_normalized_p22(A, B, out):
     _t42 = _t41 - _t40  # P9
     _t46 = _t45 - _t44  # P10
     _t50 = _t49 - _t48  # P11
-    _t55 = A[4] + B[4]  # P12
-    _t65 = A[5] + B[5]  # P13
-    _t75 = A[6] + B[6]  # P14
+    _t55 = _A_4 + _B_4  # P12
+    _t65 = _A_5 + _B_5  # P13
+    _t75 = _A_6 + _B_6  # P14
     # cycle 3: 13 busy
     _t6 = _t4 - _t5  # P1
     _t14 = _t12 + _t13  # P2
     _t22 = _t20 + _t21  # P3
     _t30 = _t28 + _t29  # P4
-    _t43 = A[0] * _t42  # P5
-    _t47 = A[2] * _t46  # P6
-    _t51 = A[3] * _t50  # P7
-    _t59 = A[3] * _t42  # P8
-    _t60 = A[0] * _t50  # P9
-    _t61 = A[1] * _t46  # P10
-    _t69 = A[0] * _t46  # P11
-    _t70 = A[1] * _t50  # P12
-    _t71 = A[2] * _t42  # P13
+    _t43 = _A_0 * _t42  # P5
+    _t47 = _A_2 * _t46  # P6
+    _t51 = _A_3 * _t50  # P7
+    _t59 = _A_3 * _t42  # P8
+    _t60 = _A_0 * _t50  # P9
+    _t61 = _A_1 * _t46  # P10
+    _t69 = _A_0 * _t46  # P11
+    _t70 = _A_1 * _t50  # P12
+    _t71 = _A_2 * _t42  # P13
     _t52 = 2.0 * _t43  # free
     _t53 = 2.0 * _t47  # free
     _t54 = 2.0 * _t51  # free
@@ -1318,11 +1472,18 @@ def qv_inverse_normalized_p9(A, out):
     """
     if not (_vector(A) and _vector(out)) or len(A) != 7 or len(out) != 7:
         raise ValueError('qv_inverse_normalized_p9: expected A: 7 float64 values (QV); out: 7 float64 values (QV)')
+    _A_0 = A[0]
+    _A_1 = A[1]
+    _A_2 = A[2]
+    _A_3 = A[3]
+    _A_4 = A[4]
+    _A_5 = A[5]
+    _A_6 = A[6]
     # cycle 1: 4 busy
-    _t0 = A[0] * A[0]  # P1
-    _t1 = A[1] * A[1]  # P2
-    _t2 = A[2] * A[2]  # P3
-    _t3 = A[3] * A[3]  # P4
+    _t0 = _A_0 * _A_0  # P1
+    _t1 = _A_1 * _A_1  # P2
+    _t2 = _A_2 * _A_2  # P3
+    _t3 = _A_3 * _A_3  # P4
     # cycle 2: 2 busy
     _t4 = _t3 + _t2  # P1
     _t5 = _t0 + _t1  # P2
@@ -1331,20 +1492,20 @@ def qv_inverse_normalized_p9(A, out):
     # cycle 4: 1 busy
     _t7 = math.sqrt(_t6)  # P1
     # cycle 5: 4 busy
-    _t8 = A[0] / _t7  # P1
-    _t9 = A[1] / _t7  # P2
-    _t10 = A[2] / _t7  # P3
-    _t11 = A[3] / _t7  # P4
+    _t8 = _A_0 / _t7  # P1
+    _t9 = _A_1 / _t7  # P2
+    _t10 = _A_2 / _t7  # P3
+    _t11 = _A_3 / _t7  # P4
     _t48 = -_t9  # free
     _t49 = -_t10  # free
     _t50 = -_t11  # free
     # cycle 6: 6 busy
-    _t12 = A[5] * _t11  # P1
-    _t13 = A[6] * _t10  # P2
-    _t16 = A[6] * _t9  # P3
-    _t17 = A[4] * _t11  # P4
-    _t20 = A[4] * _t10  # P5
-    _t21 = A[5] * _t9  # P6
+    _t12 = _A_5 * _t11  # P1
+    _t13 = _A_6 * _t10  # P2
+    _t16 = _A_6 * _t9  # P3
+    _t17 = _A_4 * _t11  # P4
+    _t20 = _A_4 * _t10  # P5
+    _t21 = _A_5 * _t9  # P6
     # cycle 7: 3 busy
     _t14 = _t12 - _t13  # P1
     _t18 = _t16 - _t17  # P2
@@ -1369,11 +1530,11 @@ def qv_inverse_normalized_p9(A, out):
     _t43 = 2.0 * _t40  # free
     _t44 = 2.0 * _t41  # free
     # cycle 9: 6 busy
-    _t27 = _t26 - A[4]  # P1
+    _t27 = _t26 - _A_4  # P1
     _t28 = _t24 + _t25  # P2
-    _t36 = _t35 - A[5]  # P3
+    _t36 = _t35 - _A_5  # P3
     _t37 = _t33 + _t34  # P4
-    _t45 = _t44 - A[6]  # P5
+    _t45 = _t44 - _A_6  # P5
     _t46 = _t42 + _t43  # P6
     # cycle 10: 3 busy
     _t29 = _t27 - _t28  # P1
