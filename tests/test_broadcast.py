@@ -33,6 +33,7 @@ from spatialgen import cbatch, toolchain
 from spatialgen.cost import CLASSES, FMA, PAPER, Counts
 from spatialgen.emit.base import FLOAT32, FLOAT64, EmitContext
 from spatialgen.emit.batch import (
+    MAX_SPECIALIZED,
     ONE_TO_MANY,
     Route,
     break_even,
@@ -167,7 +168,8 @@ def test_what_runs_once_is_read_off_the_dependency_graph(kernels) -> None:  # no
             a, b = s.counts(FMA)
             assert a.total + b.total >= FMA.count(k).total, name
         assert [len(s.once) for s in broadcast_splits(k)] == sorted(
-            (len(split(k, {p.name}).once) for p in k.inputs), reverse=True)  # fmt: skip
+            (len(split(k, {p.name}).once) for p in k.inputs), reverse=True
+        )[:MAX_SPECIALIZED]  # fmt: skip
 
 
 def test_stated_counts_are_the_operators_of_the_broadcast_loops(c_dir: Path, kernels) -> None:  # noqa: ANN001

@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+import ctypes
 import re
 import subprocess
 import sys
 from pathlib import Path
+
+import numpy as np
+
+from spatialgen.toolchain import compile_shared
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -140,3 +145,22 @@ def test_an_operation_of_over_30_operands_builds(tmp_path: Path) -> None:
                       cwd=tmp_path)  # fmt: skip
     assert done.returncode == 0, done.stderr
     assert "sum33: verified on 50 random cases in 18 functions" in done.stdout
+    # a broadcast specialization per input would be 33 copies of the body per precision
+    batch = (tmp_path / "out" / "c" / "spatialkernels_batch.c").read_text()
+    helpers = re.findall(r"static void spatialkernels_sum33_batch(_f32)?_(v\d+)_once\(", batch)
+    assert sorted(helpers) == sorted((p, f"v{i}") for p in ("", "_f32") for i in range(4))
+    # an input without one (v4), and one with (v0), broadcast: the general loop's sums
+    sources = sorted((tmp_path / "out" / "c").glob("*.c"))
+    lib = ctypes.CDLL(str(compile_shared(sources, tmp_path, "many", ("-O1", "-shared", "-fPIC"))))
+    fn = lib.spatialkernels_sum33_batch
+    rng = np.random.default_rng(1)
+    xs = [rng.standard_normal((5, 3)) for _ in range(33)]
+    for broadcast in (0, 4):
+        out = np.zeros((5, 3))
+        args: list[object] = [ctypes.c_ssize_t(5)]
+        for i, x in enumerate(xs):
+            stride = 0 if i == broadcast else 3
+            args += [x.ctypes.data_as(ctypes.c_void_p), ctypes.c_ssize_t(stride)]
+        fn(*args, out.ctypes.data_as(ctypes.c_void_p), ctypes.c_ssize_t(3))
+        want = sum(x if i != broadcast else np.tile(x[0], (5, 1)) for i, x in enumerate(xs))
+        np.testing.assert_allclose(out, want, rtol=1e-12, atol=1e-12)

@@ -183,15 +183,23 @@ def split(kernel: Kernel, broadcast: Collection[str]) -> Split:
     return Split(kernel, ports, tuple(once), tuple(each))
 
 
+# Broadcast specializations a batch function has at most: each is a copy of the body,
+# and an operation of many operands (a chain of 32 compositions has 33) made the batch
+# C 7.5 MB with one per input, 50 s to compile.
+MAX_SPECIALIZED = 4
+
+
 def broadcast_splits(kernel: Kernel) -> list[Split]:
     """The splits a batch function specializes: one per input, that input alone
     broadcast, the one that computes the most once first (with several inputs
-    broadcast, the best of the single ones runs). An input with no instruction of
-    its own gets one too: its loads leave the loop, and the loop over the other
-    operands, contiguous, has strides the compiler knows (qv_apply with T
-    broadcast: 2.5x the hand-written matrix loop at N = 1000 without, 1.55x with)."""
+    broadcast, the best of the single ones runs), at most :data:`MAX_SPECIALIZED`
+    (those that compute the most once; the first inputs among equals). An input
+    with no instruction of its own gets one too: its loads leave the loop, and the
+    loop over the other operands, contiguous, has strides the compiler knows
+    (qv_apply with T broadcast: 2.5x the hand-written matrix loop at N = 1000
+    without, 1.55x with)."""
     splits = [split(kernel, {p.name}) for p in kernel.inputs]
-    return sorted(splits, key=lambda s: -len(s.once))
+    return sorted(splits, key=lambda s: -len(s.once))[:MAX_SPECIALIZED]
 
 
 def cost_phrase(s: Split, convention: Convention = PAPER) -> str:
