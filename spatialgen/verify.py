@@ -24,7 +24,8 @@ import shutil
 import sys
 import tempfile
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from contextlib import ExitStack, contextmanager
+from concurrent.futures import Future, ThreadPoolExecutor
+from contextlib import ExitStack, contextmanager, suppress
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -37,12 +38,16 @@ from spatialgen.references import Property
 from spatialgen.samples import sample_inputs
 from spatialgen.spec import Operation
 from spatialgen.toolchain import compile_shared, find_compiler
+from spatialgen.warmer import ahead
 
 TOLERANCE = 1e-12  # float64, relative to max(1, |reference|)
 TOLERANCES = {FLOAT64: TOLERANCE, FLOAT32: 2e-5}
 # Cases a pure-Python form is called on at most: it is the slowest by far, and
 # its statements are those of the Numba form, which gets every case.
 PYTHON_CASES = 200
+# In a kept folder (keep_c), written once every form in it has been verified: Numba's
+# cache then holds them all.
+NUMBA_CACHED = ".numba-cached"
 C_FLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-shared", "-fPIC")
 
 Kernel = Callable[..., Any]
@@ -127,12 +132,19 @@ def call_reference(
 
 
 class _Loaded:
-    """The written files, loaded once: Python modules by file, the C library."""
+    """The written files, loaded once: Python modules by file, the C library (compiled
+    in a thread from :meth:`start_c` on, while Numba compiles in this one)."""
 
     def __init__(self, folder: Path, package: str, alias: str, keep_c: Path | None) -> None:
         self.folder, self.package, self.alias, self.keep_c = folder, package, alias, keep_c
         self._modules: dict[str, ModuleType] = {}
         self._lib: ctypes.CDLL | None = None
+        self._compiling: Future[ctypes.CDLL] | None = None
+
+    def start_c(self, entries: Sequence[Emitted], pool: ThreadPoolExecutor) -> None:
+        """Compile the C library in ``pool`` (the compiler runs outside the GIL)."""
+        if any(e.target == "c" for e in entries):
+            self._compiling = pool.submit(self._load, entries)
 
     def module(self, path: str) -> ModuleType:
         stem = Path(path).stem
@@ -140,11 +152,20 @@ class _Loaded:
             self._modules[stem] = importlib.import_module(f"{self.alias}.{stem}")
         return self._modules[stem]
 
+    def c_failed(self) -> None:
+        """Raise now what compiling the C raised, if it is done and failed (no compiler:
+        the build stops before the other forms are verified, not after)."""
+        if self._compiling is not None and self._compiling.done():
+            self._compiling.result()
+
     def lib(self, entries: Sequence[Emitted]) -> ctypes.CDLL:
         if self._lib is None:
-            sources = sorted({self.folder / e.path for e in entries if e.target == "c"})
-            self._lib = load_c(sources, self.package, keep_in=self.keep_c)
+            self._lib = self._compiling.result() if self._compiling else self._load(entries)
         return self._lib
+
+    def _load(self, entries: Sequence[Emitted]) -> ctypes.CDLL:
+        sources = sorted({self.folder / e.path for e in entries if e.target == "c"})
+        return load_c(sources, self.package, keep_in=self.keep_c)
 
 
 def load_c(sources: Sequence[Path], name: str, keep_in: Path | None = None) -> ctypes.CDLL:
@@ -286,7 +307,8 @@ def verify(
         cases: random cases per operation.
         seed: the seed of the random inputs.
         keep_c: where to keep the compiled C for a later build of the same files
-            (:func:`load_c`); None compiles it afresh.
+            (:func:`load_c`), and where Numba's cache is (the folder itself); None
+            compiles it afresh.
 
     Returns:
         One line per operation: verified on how many cases in which forms, or why not.
@@ -299,37 +321,55 @@ def verify(
     by_kernel: dict[str, list[Emitted]] = {}
     for e in entries:
         by_kernel.setdefault(e.kernel, []).append(e)
-    lines = []
+    # C last: its library compiles in a thread while Numba compiles the other forms
+    # here (and in a second process, the warmer, from the other end)
+    plan = sorted(entries, key=lambda e: e.target == "c")
+    cases_of: dict[tuple[str, str], tuple[dict[str, np.ndarray], Any]] = {}
     with ExitStack() as stack:
         python = any(e.target != "c" for e in entries)  # a C-only build has no package
         alias = stack.enter_context(package_alias(folder, package)) if python else ""
         loaded = _Loaded(folder, package, alias, keep_c)
-        for name, mine in by_kernel.items():
-            op = ops[name]
-            reference = references[name]
+        loaded.start_c(entries, stack.enter_context(ThreadPoolExecutor(1)))
+        cached = keep_c is not None and (keep_c / NUMBA_CACHED).exists()
+        if not cached:  # else Numba loads every form from its cache: nothing to share
+            stack.enter_context(ahead(folder, package, plan, ops))
+        for e in plan:
+            loaded.c_failed()
+            op, reference = ops[e.kernel], references[e.kernel]
+            if (e.kernel, e.precision) not in cases_of:
+                cases_of[e.kernel, e.precision] = _cases(op, reference, e.precision, cases, seed)
+            inputs, want = cases_of[e.kernel, e.precision]
+            use = {k: v[:PYTHON_CASES] for k, v in inputs.items()} if e.target == "python" else (
+                inputs)  # fmt: skip
+            got = _run(e, op, loaded, entries, use)
             if isinstance(reference, Property):
-                sample = reference.sample(cases, np.random.default_rng(seed))
+                _check_property(e, op, reference, got, use)
             else:
-                sample = sample_inputs(op, cases, seed=seed)
-            for precision in (FLOAT64, FLOAT32):
-                dtype = np.float32 if precision == FLOAT32 else np.float64
-                inputs = {k: v.astype(dtype) for k, v in sample.items()}
-                want = None if isinstance(reference, Property) else (
-                    call_reference(op, reference, inputs))  # fmt: skip
-                few = {k: v[:PYTHON_CASES] for k, v in inputs.items()}
-                for e in (e for e in mine if e.precision == precision):
-                    use = few if e.target == "python" else inputs
-                    got = _run(e, op, loaded, entries, use)
-                    if isinstance(reference, Property):
-                        _check_property(e, op, reference, got, use)
-                    else:
-                        assert want is not None
-                        _compare(e, op, got, want, use)
-            forms = sorted({f"{e.target} {e.form}" for e in mine})
-            fewer = f" ({min(cases, PYTHON_CASES)} in pure Python)" if cases > PYTHON_CASES else ""
-            lines.append(f"  {name}: verified on {cases} random cases{fewer} in {len(mine)} "
-                         f"functions: {', '.join(forms)}")  # fmt: skip
+                _compare(e, op, got, want, use)
+    if keep_c is not None:
+        with suppress(OSError):  # only a hint for the next build
+            (keep_c / NUMBA_CACHED).touch()
+    lines = []
+    for name, mine in by_kernel.items():
+        forms = sorted({f"{e.target} {e.form}" for e in mine})
+        fewer = f" ({min(cases, PYTHON_CASES)} in pure Python)" if cases > PYTHON_CASES else ""
+        lines.append(f"  {name}: verified on {cases} random cases{fewer} in {len(mine)} "
+                     f"functions: {', '.join(forms)}")  # fmt: skip
     return lines
+
+
+def _cases(op: Operation, reference: Reference, precision: str, cases: int,
+           seed: int) -> tuple[dict[str, np.ndarray], Any]:  # fmt: skip
+    """The random inputs of ``op`` in ``precision`` and what the reference gives on
+    them (None for a property, which judges each output instead)."""
+    if isinstance(reference, Property):
+        sample = reference.sample(cases, np.random.default_rng(seed))
+    else:
+        sample = sample_inputs(op, cases, seed=seed)
+    dtype = np.float32 if precision == FLOAT32 else np.float64
+    inputs = {k: v.astype(dtype) for k, v in sample.items()}
+    want = None if isinstance(reference, Property) else call_reference(op, reference, inputs)
+    return inputs, want
 
 
 def _compare(e: Emitted, op: Operation, got: list[np.ndarray], want: Mapping[str, np.ndarray],

@@ -356,8 +356,8 @@ def _batch(
     """``<name>_batch<suffix>(n, X, X_stride, ...)``: the scalar body in a loop whose
     index rebinds each port name to its element.
 
-    Before that loop, one branch per input (see
-    :func:`~spatialgen.emit.batch.broadcast_splits`): when its stride is 0, a
+    Before that loop, one branch per specialized input (all of them, up to four:
+    see :func:`~spatialgen.emit.batch.broadcast_splits`): when its stride is 0, a
     file-local function of the same arguments (less that stride) computes what
     depends on it alone once, then loops over the rest of the body. ``body``: the
     scalar kernel's statements; ``taken``: the names the file defines, to which the
