@@ -121,7 +121,10 @@ def test_mca_runs_on_a_body() -> None:
     assert mca is not None
     body = ["vmulsd\t%xmm1, %xmm0, %xmm0", "vaddsd\t%xmm2, %xmm0, %xmm0", "decq\t%rcx", "jne\t.L1"]
     cycles, cpu = predict.mca_cycles(body, mca)
-    assert cycles >= 8 and cpu  # a chain of mul (4 cycles) and add (4) per iteration
+    alone, _ = predict.mca_cycles(body[1:], mca)
+    # a chain of a mul and an add per iteration: both latencies (3 + 3 on AMD's Zen,
+    # 4 + 4 on Intel's cores), longer than the add's alone
+    assert cycles >= 6 and cycles > 1.5 * alone and cpu
 
 
 def test_port_model_counts_by_port_class() -> None:
