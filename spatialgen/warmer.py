@@ -54,7 +54,8 @@ def ahead(folder: Path, package: str, entries: Sequence[Emitted],
     runs (on a machine of one core, or for a few forms, nothing is started); the
     process is stopped when the block ends."""
     forms = [e for e in entries if e.target == "numba"]
-    if _cores() < 2 or len(forms) < MIN_FORMS:
+    # frozen: sys.executable is the application, not an interpreter to run us with
+    if _cores() < 2 or len(forms) < MIN_FORMS or getattr(sys, "frozen", False):
         yield
         return
     job = {

@@ -80,10 +80,13 @@ def test_a_stopped_warmer_leaves_no_half_written_file(tmp_path: Path) -> None:
     assert proc.stdin is not None
     proc.stdin.write(_job(folder, entries, ops))
     proc.stdin.close()
-    time.sleep(4)  # mid-way through compiling, on this machine or a faster one
-    proc.terminate()
-    assert proc.wait(timeout=60) == 0
+    deadline = time.monotonic() + 300
+    while not _cached(folder) and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    proc.terminate()  # mid-way: the first form is cached, the others are not all
+    assert proc.wait(timeout=60) == 0  # it exits as asked, not killed mid-statement
     assert not list(folder.rglob("*.tmp.*"))
+    assert len(_cached(folder)) < 10
 
 
 def test_nothing_is_started_on_one_core(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
