@@ -65,7 +65,10 @@ ONE_TO_MANY_HEADING = (
     "once per call; counted from the split of each kernel's IR that the loops print. The "
     "second table is the paper's own trade-off for one transform and N points (15 mul, "
     "15 add per point for a QV, 9 mul, 9 add for a matrix): from how many points "
-    "converting the transform first pays.\n\n"
+    "converting the transform first pays. Where it does and the build has the route's "
+    "kernels, the `_batch` function takes it from that count on (`qv_apply_batch` with T "
+    "broadcast converts T to an HT once, then runs `ht_apply_batch`: the same results to "
+    "rounding, not bit for bit).\n\n"
 )
 
 

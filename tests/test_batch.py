@@ -179,6 +179,12 @@ def test_one_transform_against_n_points(impl: str, dtype: type, clib, nb) -> Non
             name + suffix,
             *((tiled, x[other]) if port != "v" else (x[other], tiled)),
         )
+        if impl == "c" and name == "qv_apply":
+            # one QV for many points: converted to an HT once, then ht_apply's loop
+            hts = _call(impl, clib, nb, "ht_from_qv" + suffix, one[None, :])
+            routed = _call(impl, clib, nb, "ht_apply" + suffix, hts, x[other])
+            assert relative_error(routed, full.astype(np.float64)) <= TOL[dtype]
+            full = routed
         for single in (one, one[None, :]):
             got = _call(impl, clib, nb, name + suffix, single, x[other])
             assert np.array_equal(got, full), (name, impl, single.shape)

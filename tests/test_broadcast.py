@@ -35,10 +35,12 @@ from spatialgen.emit.base import FLOAT32, FLOAT64, EmitContext
 from spatialgen.emit.batch import (
     MAX_SPECIALIZED,
     ONE_TO_MANY,
+    Conversion,
     Route,
     break_even,
     broadcast_markdown,
     broadcast_splits,
+    conversions,
     route_cost,
     split,
 )
@@ -47,6 +49,7 @@ from spatialgen.emit.unit import Unit
 from spatialgen.ir import Input, Kernel
 from spatialgen.pipeline import default_operations
 from spatialgen.samples import sample_inputs
+from spatialgen.spec import Operation
 from spatialgen.verify import TOLERANCES, relative_error
 
 OPS = default_operations()
@@ -219,18 +222,50 @@ def _run(lib: ctypes.CDLL, symbol: str, n: int, arrays: list[np.ndarray],
     fn(*args)
 
 
+def _routed(name: str, port: str, kernels) -> Conversion | None:  # noqa: ANN001
+    route = conversions({n: k64 for n, (k64, _) in kernels.items()}).get(name)
+    return route if route is not None and route.port == port else None
+
+
+def _by_route(lib: ctypes.CDLL, route: Conversion, one: np.ndarray, ins: list[np.ndarray],
+              n: int, suffix: str) -> list[np.ndarray]:  # fmt: skip
+    """What ``route`` gives, run by hand: its conversions on ``one``, then its kernel's
+    batch with the converted value broadcast (the other inputs contiguous)."""
+    value = one
+    for name in route.route.convert:
+        size = OPS[name].outputs[0].layout.size
+        into = np.full(size, np.nan, one.dtype)
+        _run(lib, f"{PREFIX}{name}_batch{suffix}", 1, [value, into], [value.size, size])
+        value = into
+    target = OPS[route.route.kernel]
+    by_name = {p.name: a for p, a in zip(OPS[route.kernel].inputs, ins, strict=True)}
+    args = [value if p.name == route.route.port else by_name[p.name] for p in target.inputs]
+    outs = [np.full((n, p.layout.size), np.nan, one.dtype) for p in target.outputs]
+    strides = [0 if a is value else a.shape[1] for a in args] + [o.shape[1] for o in outs]
+    _run(lib, f"{PREFIX}{route.route.kernel}_batch{suffix}", n, [*args, *outs], strides)
+    return outs
+
+
 @pytest.mark.parametrize("dtype", [np.float64, np.float32], ids=["f64", "f32"])
 @pytest.mark.parametrize(("name", "port"), list(_cases()))
 def test_broadcast_is_the_general_loop_bit_for_bit(
-    clib: tuple[ctypes.CDLL, bool], name: str, port: str, dtype: type
+    clib: tuple[ctypes.CDLL, bool], kernels, name: str, port: str, dtype: type  # noqa: ANN001
 ) -> None:
     """One value of ``port`` for all N elements (stride 0) against the same value
     tiled (stride its size: the general loop), the other operands contiguous
-    (called with literal strides) or strided by two values more (as given)."""
+    (called with literal strides) or strided by two values more (as given). Where
+    the batch converts the input first (a QV applied to many points), the result is
+    the route's bit for bit, and the general loop's to rounding; below the route's
+    break-even it is the general loop's bit for bit."""
     lib, exact = clib
     op = OPS[name]
-    symbol = f"{PREFIX}{name}_batch{'_f32' if dtype == np.float32 else ''}"
+    suffix = "_f32" if dtype == np.float32 else ""
+    symbol = f"{PREFIX}{name}_batch{suffix}"
     x = _inputs(name, N, dtype)
+    route = _routed(name, port, kernels)
+    if route is not None:
+        _check_route(lib, route, op, x, port, dtype, symbol, suffix, exact)
+        return
     one = x[port][5].copy()
     ins = [one if p.name == port else x[p.name] for p in op.inputs]
     tiled = [np.ascontiguousarray(np.broadcast_to(a, (N, a.shape[-1]))) for a in ins]
@@ -249,6 +284,28 @@ def test_broadcast_is_the_general_loop_bit_for_bit(
             else:
                 tol = TOLERANCES[FLOAT32 if dtype == np.float32 else FLOAT64]
                 assert relative_error(g, w.astype(np.float64)) <= tol, (symbol, port, pad)
+
+
+def _check_route(lib: ctypes.CDLL, route: Conversion, op: Operation, x: dict[str, np.ndarray],
+                 port: str, dtype: type, symbol: str, suffix: str,
+                 exact: bool) -> None:  # fmt: skip
+    one = x[port][5].copy()
+    tol = TOLERANCES[FLOAT32 if dtype == np.float32 else FLOAT64]
+    for n in (route.from_n - 1, route.from_n, N):
+        ins = [one if p.name == port else x[p.name][:n] for p in op.inputs]
+        outs = [np.full((n, p.layout.size), np.nan, dtype) for p in op.outputs]
+        strides = [0 if a is one else a.shape[1] for a in ins] + [o.shape[1] for o in outs]
+        _run(lib, symbol, n, [*ins, *outs], strides)
+        tiled = [np.ascontiguousarray(np.broadcast_to(a, (n, a.shape[-1]))) for a in ins]
+        general = [np.full_like(o, np.nan) for o in outs]
+        _run(lib, symbol, n, [*tiled, *general], [a.shape[1] for a in (*tiled, *general)])
+        for got, want in zip(outs, general, strict=True):
+            assert relative_error(got, want.astype(np.float64)) <= tol, (symbol, n)
+            if n < route.from_n and exact:  # not converted: the general loop's bits
+                assert np.array_equal(got, want), (symbol, n)
+        if n >= route.from_n:
+            for got, want in zip(outs, _by_route(lib, route, one, ins, n, suffix), strict=True):
+                assert np.array_equal(got, want), (symbol, n)
 
 
 # ---- the dispatch: taken exactly when a stride is 0 --------------------------------------------

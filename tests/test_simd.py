@@ -32,14 +32,18 @@ import pytest
 from spatialgen import cbatch
 from spatialgen.cost import costed
 from spatialgen.emit.base import FLOAT32, FLOAT64, EmitContext
-from spatialgen.emit.batch import BLOCK, blocked
+from spatialgen.emit.batch import BLOCK, blocked, conversions
 from spatialgen.emit.c import CTarget
 from spatialgen.emit.unit import Unit
 from spatialgen.ir import Kernel
-from spatialgen.pipeline import default_operations
+from spatialgen.pipeline import compile_operation, default_operations
 from spatialgen.samples import sample_inputs
+from spatialgen.verify import relative_error
 
 OPS = default_operations()
+# (kernel, input) whose batch converts that input first when it is broadcast: from n on
+ROUTED = {(c.kernel, c.port): c.from_n for c in conversions(
+    {name: compile_operation(op).kernel for name, op in OPS.items()}).values()}  # fmt: skip
 PREFIX = "spatialkernels_"
 PRECISIONS = [(FLOAT64, "", np.float64), (FLOAT32, "_f32", np.float32)]
 # compiler flags of the vectorization reports, by target: the shipped flags' options
@@ -295,6 +299,12 @@ def test_soa_and_blocked_batch_are_the_scalar_kernel_bit_for_bit(
             given = [a[:1] if i == j else a for i, a in enumerate(ins)]
             strides = [0 if i == j else s for i, s in enumerate(sizes)]
             got = _batch(lib, name, tail, n, given, strides, 0)
+            if (name, p.name) in ROUTED and n >= ROUTED[name, p.name]:
+                # converted first (tests/test_broadcast.py checks the route's bits)
+                tol = 2e-5 if dtype == np.float32 else 1e-12
+                assert all(relative_error(g, w.astype(np.float64)) <= tol
+                           for g, w in zip(got, want_one, strict=True)), (name, n, p.name)
+                continue
             assert _same(got, want_one), (name, n, p.name, "broadcast")
 
 

@@ -7769,6 +7769,12 @@ static void spatialkernels_qv_apply_batch_blocks(ptrdiff_t n, const double *SPAT
 
 void spatialkernels_qv_apply_batch(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const double *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, double *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
+    if (T_stride == 0 && n >= 3) {
+        double T_converted0[9];
+        spatialkernels_ht_from_qv_batch(1, T_base, 7, T_converted0, 9);
+        spatialkernels_ht_apply_batch(n, T_converted0, 0, v_base, v_stride, out_base, out_stride);
+        return;
+    }
     if (T_stride == 0 && n > 0) {
         if (v_stride == 3 && out_stride == 3) {
             spatialkernels_qv_apply_batch_T_once(n, T_base, v_base, 3, out_base, 3);
@@ -8022,6 +8028,12 @@ static void spatialkernels_qv_apply_batch_f32_blocks(ptrdiff_t n, const float *S
 
 void spatialkernels_qv_apply_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, ptrdiff_t T_stride, const float *SPATIALKERNELS_RESTRICT v_base, ptrdiff_t v_stride, float *SPATIALKERNELS_RESTRICT out_base, ptrdiff_t out_stride)
 {
+    if (T_stride == 0 && n >= 3) {
+        float T_converted0[9];
+        spatialkernels_ht_from_qv_batch_f32(1, T_base, 7, T_converted0, 9);
+        spatialkernels_ht_apply_batch_f32(n, T_converted0, 0, v_base, v_stride, out_base, out_stride);
+        return;
+    }
     if (T_stride == 0 && n > 0) {
         if (v_stride == 3 && out_stride == 3) {
             spatialkernels_qv_apply_batch_f32_T_once(n, T_base, v_base, 3, out_base, 3);

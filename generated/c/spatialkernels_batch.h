@@ -507,6 +507,7 @@ void spatialkernels_qv_apply_f32(const float *SPATIALKERNELS_RESTRICT T, const f
  * a stride counting double values (at least the operand's size: T 7, v 3, out 3; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel;
  * with an input broadcast, what depends on it alone is computed once:
+ * T_stride == 0 and n >= 3: T converted once (ht_from_qv_batch), then ht_apply_batch with it broadcast: 15 mul, 10 add once; 9 mul, 9 add per element (fewer operations than below from 3 elements on); the results agree with the loops below to rounding, not bit for bit.
  * T_stride == 0 (T broadcast): only its loads once; 15 mul, 15 add per element.
  * v_stride == 0 (v broadcast): only its loads once; 15 mul, 15 add per element.
  * Without a broadcast, blocks of 8 elements run in a loop that vectorizes across elements,
@@ -519,6 +520,7 @@ void spatialkernels_qv_apply_batch(ptrdiff_t n, const double *SPATIALKERNELS_RES
  * a stride counting float values (at least the operand's size: T 7, v 3, out 3; 0 broadcasts an input).
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel;
  * with an input broadcast, what depends on it alone is computed once:
+ * T_stride == 0 and n >= 3: T converted once (ht_from_qv_batch), then ht_apply_batch with it broadcast: 15 mul, 10 add once; 9 mul, 9 add per element (fewer operations than below from 3 elements on); the results agree with the loops below to rounding, not bit for bit.
  * T_stride == 0 (T broadcast): only its loads once; 15 mul, 15 add per element.
  * v_stride == 0 (v broadcast): only its loads once; 15 mul, 15 add per element.
  * Without a broadcast, blocks of 16 elements run in a loop that vectorizes across elements,

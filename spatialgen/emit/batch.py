@@ -288,6 +288,52 @@ ONE_TO_MANY: tuple[tuple[str, Route, Route], ...] = (
 )  # fmt: skip
 
 
+@dataclass(frozen=True)
+class Conversion:
+    """A broadcast input a batch function converts first: with ``port`` of ``kernel``
+    broadcast and at least ``from_n`` elements it runs ``route`` (its conversions once
+    on the input, then its kernel with the converted value broadcast), which costs
+    fewer operations from ``from_n`` elements on."""
+
+    kernel: str
+    port: str
+    route: Route
+    from_n: int
+
+
+def conversions(kernels: Mapping[str, Kernel]) -> dict[str, Conversion]:
+    """The routes of :data:`ONE_TO_MANY` a build's batch functions take, by kernel:
+    converting first pays from some N on (counted by the paper's rules), every kernel
+    of the route is in the build, and the route fits (each conversion takes one input
+    and gives one output, in a chain from the broadcast input's layout to the route
+    kernel's, whose other operands are the kernel's own)."""
+    found = {}
+    for _, direct, converted in ONE_TO_MANY:
+        names = (direct.kernel, converted.kernel, *converted.convert)
+        if not all(name in kernels for name in names) or not _fits(kernels, direct, converted):
+            continue
+        n = break_even(route_cost(direct, kernels), route_cost(converted, kernels))
+        if n is not None:
+            found[direct.kernel] = Conversion(direct.kernel, direct.port, converted, n)
+    return found
+
+
+def _fits(kernels: Mapping[str, Kernel], direct: Route, converted: Route) -> bool:
+    def others(k: Kernel, port: str) -> list[tuple[str, object]]:
+        return [(p.name, p.layout) for p in (*k.inputs, *k.outputs) if p.name != port]
+
+    k, target = kernels[direct.kernel], kernels[converted.kernel]
+    layout = next(p.layout for p in k.inputs if p.name == direct.port)
+    for name in converted.convert:
+        c = kernels[name]
+        if len(c.inputs) != 1 or len(c.outputs) != 1 or c.inputs[0].layout != layout:
+            return False
+        layout = c.outputs[0].layout
+    port = next((p for p in target.inputs if p.name == converted.port), None)
+    return port is not None and port.layout == layout and (
+        others(k, direct.port) == others(target, converted.port))  # fmt: skip
+
+
 def broadcast_kernels(kernels: Mapping[str, Kernel]) -> list[str]:
     """The apply and compose kernels (of transforms and quaternions) among ``kernels``."""
     words = ("apply", "compose", "quat_rotate", "quat_mul")

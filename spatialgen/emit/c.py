@@ -19,7 +19,7 @@ output must not alias an input; the header's macro spells ``restrict`` in C and
 
 from __future__ import annotations
 
-from collections.abc import Callable, Collection, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass, replace
 
 from spatialgen.cost import CONVENTIONS, PAPER, Convention
@@ -42,13 +42,16 @@ from spatialgen.emit.batch import (
     F32_SUFFIX,
     SCALAR_ONLY,
     SOA_SUFFIX,
+    Conversion,
     Split,
     blocked,
     broadcast_splits,
+    conversions,
     cost_phrase,
     f32_literal,
     fresh,
     port_names,
+    route_cost,
 )
 from spatialgen.emit.body import Body, Store, scheduled, sequential
 from spatialgen.emit.unit import Emission, Unit
@@ -349,9 +352,47 @@ def _broadcast(
     return view, dispatch, what
 
 
+def _converted(parts: _BatchParts, conversion: Conversion, kernels: Mapping[str, Kernel],
+               symbol: Callable[[str], str]) -> tuple[list[str], str]:  # fmt: skip
+    """The branch that, with the input broadcast and enough elements, converts it once
+    and calls the route's batch function with the converted value broadcast (``symbol``
+    names a kernel's batch function of this precision); and the line of the doc."""
+    route, port = conversion.route, conversion.port
+    b = next(o for o in parts.operands if o.port.name == port)
+    taken = {parts.count, parts.index} | {o.base for o in parts.operands} | {
+        o.stride for o in parts.operands} | set(port_names(parts.kernel))  # fmt: skip
+    branch = [f"if ({b.stride} == 0 && {parts.count} >= {conversion.from_n}) {{"]
+    value = b.base
+    for j, name in enumerate(route.convert):
+        c = kernels[name]
+        into = fresh(f"{port}_converted{j}", taken)
+        taken.add(into)
+        size_in, size_out = c.inputs[0].layout.size, c.outputs[0].layout.size
+        branch += [f"    {parts.real} {into}[{size_out}];",
+                   f"    {symbol(name)}(1, {value}, {size_in}, {into}, {size_out});"]  # fmt: skip
+        value = into
+    by_name = {o.port.name: o for o in parts.operands}
+    target = kernels[route.kernel]
+    args = [parts.count] + [
+        f"{value}, 0" if p.name == route.port
+        else f"{by_name[p.name].base}, {by_name[p.name].stride}"
+        for p in (*target.inputs, *target.outputs)
+    ]  # fmt: skip
+    branch += [f"    {symbol(route.kernel)}({', '.join(args)});", "    return;", "}"]
+    cost = route_cost(route, kernels)
+    steps = ", then ".join(f"{c}_batch" for c in route.convert)
+    what = (f"{b.stride} == 0 and {parts.count} >= {conversion.from_n}: {port} converted "
+            f"once ({steps}), then {route.kernel}_batch with it broadcast: "
+            f"{cost.once.summary()} once; {cost.each.summary()} per element (fewer operations "
+            f"than below from {conversion.from_n} elements on); the results agree with the "
+            "loops below to rounding, not bit for bit.")  # fmt: skip
+    return branch, what
+
+
 def _batch(
     k: Kernel, name: str, real: str, restrict: str, omp_min: str, printer: Printer,
     body: list[str], taken: set[str], convention: str,
+    converted: tuple[Conversion, Mapping[str, Kernel], Callable[[str], str]] | None = None,
 ) -> FunctionView:  # fmt: skip
     """``<name>_batch<suffix>(n, X, X_stride, ...)``: the scalar body in a loop whose
     index rebinds each port name to its element.
@@ -373,7 +414,11 @@ def _batch(
         "with an input broadcast, what depends on it alone is computed once:",
     ]
     conventions = [PAPER] if convention == PAPER.name else [PAPER, CONVENTIONS[convention]]
-    helpers, dispatch = [], []
+    helpers: list[FunctionView] = []
+    dispatch: list[str] = []
+    if converted is not None:  # converting the broadcast input first pays from some n on
+        dispatch, what = _converted(parts, *converted)
+        doc.append(what)
     for s in broadcast_splits(k):
         view, branch, what = _broadcast(parts, s, name, printer, conventions, taken)
         helpers.append(view)
@@ -413,6 +458,17 @@ class CTarget:
                  for tail in (F32_SUFFIX, BATCH_SUFFIX, BATCH_SUFFIX + F32_SUFFIX, SOA_SUFFIX,
                               SOA_SUFFIX + F32_SUFFIX)}  # fmt: skip
 
+        # a broadcast input converted first where that pays (a QV applied to many points)
+        kernels64 = {u.name: u.costed.kernel for u in units}
+        kernels32 = {u.name: u.float32 for u in units}
+        routes = conversions(kernels64)
+
+        def batch_of(kernel: str) -> str:
+            return ctx.c_symbol(kernel) + BATCH_SUFFIX
+
+        def batch_of_f32(kernel: str) -> str:
+            return ctx.c_symbol(kernel) + BATCH_SUFFIX + F32_SUFFIX
+
         def add(form: str, unit: Unit, view: FunctionView, precision: str, kind: str = "",
                 procs: int | None = None) -> None:  # fmt: skip
             functions[form].append(view)
@@ -430,10 +486,13 @@ class CTarget:
             add("batch", u, FunctionView(name + F32_SUFFIX, _params(k, restrict, "float"),
                                          [f32], body32), base.FLOAT32, "scalar")  # fmt: skip
             batch = name + BATCH_SUFFIX
+            route = routes.get(k.name)
+            via64 = None if route is None else (route, kernels64, batch_of)
+            via32 = None if route is None else (route, kernels32, batch_of_f32)
             add("batch", u, _batch(k, batch, "double", restrict, omp_min, printer, body64,
-                                   taken, ctx.convention), base.FLOAT64)  # fmt: skip
+                                   taken, ctx.convention, via64), base.FLOAT64)  # fmt: skip
             add("batch", u, _batch(u.float32, batch + F32_SUFFIX, "float", restrict, omp_min,
-                                   printer32, body32, taken, ctx.convention),
+                                   printer32, body32, taken, ctx.convention, via32),
                 base.FLOAT32)  # fmt: skip
             soa = name + SOA_SUFFIX
             add("batch", u, _soa(k, soa, "double", restrict, omp_min, printer), base.FLOAT64,
