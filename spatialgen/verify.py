@@ -10,7 +10,9 @@ and precision. The Python forms are imported from the written package (under a
 private alias, so an installed package of the same name is not touched); the C
 forms are compiled from the written sources with the strict flags and called
 through ctypes. Float32 forms get float32 inputs and are compared with the
-reference evaluated in float64 on the same (rounded) inputs.
+reference evaluated in float64 on the same (rounded) inputs. The C library compiles
+in a thread while the Numba forms are verified (the C last), and a second process
+(:mod:`spatialgen.warmer`) compiles the Numba forms from the other end of the list.
 """
 
 from __future__ import annotations

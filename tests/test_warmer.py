@@ -16,11 +16,12 @@ from test_build import write_spec
 
 from spatialgen import pipeline, warmer
 from spatialgen.emit import EmitContext, emit
-from spatialgen.spec import load_spec_file
+from spatialgen.emit.base import Emitted
+from spatialgen.spec import Operation, load_spec_file
 from spatialgen.verify import verify
 
 
-def _emitted(tmp_path: Path) -> tuple[Path, list, dict]:  # type: ignore[type-arg]
+def _emitted(tmp_path: Path) -> tuple[Path, list[Emitted], dict[str, Operation]]:
     ops = load_spec_file(write_spec(tmp_path / "ops.py"))
     units = pipeline.schedule_kernels([pipeline.compile_operation(op) for op in ops],
                                       [pipeline.compile_operation(op, precision="float32").kernel
@@ -33,7 +34,7 @@ def _emitted(tmp_path: Path) -> tuple[Path, list, dict]:  # type: ignore[type-ar
     return folder, emission.entries, {op.name: op for op in ops}
 
 
-def _job(folder: Path, entries: list, ops: dict) -> str:  # type: ignore[type-arg]
+def _job(folder: Path, entries: list[Emitted], ops: dict[str, Operation]) -> str:
     return json.dumps({
         "folder": str(folder), "package": "spatialkernels", "parent": os.getpid(),
         "entries": [dataclasses.asdict(e) for e in entries],
