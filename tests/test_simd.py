@@ -38,7 +38,7 @@ from spatialgen.emit.unit import Unit
 from spatialgen.ir import Kernel
 from spatialgen.pipeline import compile_operation, default_operations
 from spatialgen.samples import sample_inputs
-from spatialgen.verify import relative_error
+from spatialgen.verify import TOLERANCES, relative_error
 
 OPS = default_operations()
 # (kernel, input) whose batch converts that input first when it is broadcast: from n on
@@ -301,7 +301,7 @@ def test_soa_and_blocked_batch_are_the_scalar_kernel_bit_for_bit(
             got = _batch(lib, name, tail, n, given, strides, 0)
             if (name, p.name) in ROUTED and n >= ROUTED[name, p.name]:
                 # converted first (tests/test_broadcast.py checks the route's bits)
-                tol = 2e-5 if dtype == np.float32 else 1e-12
+                tol = TOLERANCES[precision]
                 assert all(relative_error(g, w.astype(np.float64)) <= tol
                            for g, w in zip(got, want_one, strict=True)), (name, n, p.name)
                 continue

@@ -202,8 +202,7 @@ def _blocks(parts: _BatchParts, name: str, block: int, printer: Printer, taken: 
     1.0-1.3x): GCC copies them 2 values at a time, and the vector loop's 4-value
     loads cannot be forwarded from those stores."""
     k, real = parts.kernel, parts.real
-    locals_ = {o.base for o in parts.operands} | {o.stride for o in parts.operands}
-    names = locals_ | set(port_names(k)) | {parts.count}
+    names = parts.names()
     helper = fresh(f"{name}_blocks", taken | names)
     taken.add(helper)
     blocks = fresh("blocks", names)
@@ -279,6 +278,11 @@ class _BatchParts:
                   for o in self.operands if o.port.name not in broadcast]  # fmt: skip
         return [*lines, *(f"    {s}" for s in body), "}"]
 
+    def names(self) -> set[str]:
+        """Every name the batch function's parameters and loop take (the ports too)."""
+        return {self.count, self.index, *port_names(self.kernel)} | {
+            name for o in self.operands for name in (o.base, o.stride)}  # fmt: skip
+
     def params(self, broadcast: str = "") -> str:
         """The parameters: n, then each operand's base and stride (none for ``broadcast``)."""
         return ", ".join([f"ptrdiff_t {self.count}"] + [
@@ -320,8 +324,7 @@ def _broadcast(
     public function's branch to it, and the line of its doc that states its counts."""
     (port,) = s.broadcast
     b = next(o for o in parts.operands if o.port.name == port)
-    locals_ = {o.base for o in parts.operands} | {o.stride for o in parts.operands}
-    helper = fresh(f"{name}_{port}_once", taken | locals_ | set(port_names(parts.kernel)))
+    helper = fresh(f"{name}_{port}_once", taken | parts.names())
     taken.add(helper)
     costs = "; ".join(cost_phrase(s, c)
                       + ("" if c is PAPER else f" ({c.name} convention)")
@@ -359,8 +362,7 @@ def _converted(parts: _BatchParts, conversion: Conversion, kernels: Mapping[str,
     names a kernel's batch function of this precision); and the line of the doc."""
     route, port = conversion.route, conversion.port
     b = next(o for o in parts.operands if o.port.name == port)
-    taken = {parts.count, parts.index} | {o.base for o in parts.operands} | {
-        o.stride for o in parts.operands} | set(port_names(parts.kernel))  # fmt: skip
+    taken = parts.names()
     branch = [f"if ({b.stride} == 0 && {parts.count} >= {conversion.from_n}) {{"]
     value = b.base
     for j, name in enumerate(route.convert):
@@ -463,11 +465,8 @@ class CTarget:
         kernels32 = {u.name: u.float32 for u in units}
         routes = conversions(kernels64)
 
-        def batch_of(kernel: str) -> str:
-            return ctx.c_symbol(kernel) + BATCH_SUFFIX
-
-        def batch_of_f32(kernel: str) -> str:
-            return ctx.c_symbol(kernel) + BATCH_SUFFIX + F32_SUFFIX
+        def batch_of(suffix: str) -> Callable[[str], str]:
+            return lambda kernel: ctx.c_symbol(kernel) + BATCH_SUFFIX + suffix
 
         def add(form: str, unit: Unit, view: FunctionView, precision: str, kind: str = "",
                 procs: int | None = None) -> None:  # fmt: skip
@@ -487,8 +486,8 @@ class CTarget:
                                          [f32], body32), base.FLOAT32, "scalar")  # fmt: skip
             batch = name + BATCH_SUFFIX
             route = routes.get(k.name)
-            via64 = None if route is None else (route, kernels64, batch_of)
-            via32 = None if route is None else (route, kernels32, batch_of_f32)
+            via64 = None if route is None else (route, kernels64, batch_of(""))
+            via32 = None if route is None else (route, kernels32, batch_of(F32_SUFFIX))
             add("batch", u, _batch(k, batch, "double", restrict, omp_min, printer, body64,
                                    taken, ctx.convention, via64), base.FLOAT64)  # fmt: skip
             add("batch", u, _batch(u.float32, batch + F32_SUFFIX, "float", restrict, omp_min,
