@@ -1,7 +1,8 @@
 """The Numba batch forms as the emitter now writes them (issue 12): the
 structure-of-arrays ``k_soa`` loops vectorize across elements and give the
 gufuncs' results bit for bit; the gufunc loops run the element body inline (no
-call per element); both check their arguments.
+call per element) and, over C-contiguous elements, vectorize across elements too;
+both check their arguments.
 
 The package under test is emitted afresh from a few operations (not the committed
 ``generated/``), so that these tests follow the templates and the runtime.
@@ -178,6 +179,22 @@ def test_gufunc_loop_runs_the_body_inline(batch: ModuleType) -> None:
         # the C callback's entry calls the loop; the error path calls Python's C API
         others = {c for c in called if "loop" not in c and not c.startswith(("Py", "numba_"))}
         assert others == set(), others
+
+
+@pytest.mark.parametrize("dtype", DTYPES)
+@pytest.mark.parametrize("name", VECTORIZED)
+def test_gufunc_loop_over_packed_elements_is_vectorized(
+    batch: ModuleType, name: str, dtype: type
+) -> None:
+    """Operands of C-contiguous elements (the common case) take a loop at constant
+    steps, which LLVM vectorizes across elements: the optimized IR of the loop holds
+    vectors of its real type. (With the steps read at run time it held none.)"""
+    suffix = "_f32" if dtype == np.float32 else ""
+    loop = numba.cfunc(_LOOP(batch), error_model="numpy")(
+        getattr(batch, f"__loop_{name}{suffix}")
+    )
+    widths = {int(w) for w in re.findall(rf"<(\d+) x {REAL[dtype]}>", loop.inspect_llvm())}
+    assert widths and max(widths) >= 2, f"{name}'s gufunc loop ({dtype.__name__}) is scalar"
 
 
 def test_soa_agrees_with_the_reference_in_float32(batch: ModuleType) -> None:

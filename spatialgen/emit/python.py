@@ -315,8 +315,10 @@ def _sign_test(name: str, k: Kernel, element: Callable[[str, int], str]) -> list
 def _gufunc_loop(k: Kernel, name: str, element: str, missing: Sequence[Port], real: str,
                  itemsize: int, message: str) -> list[str]:  # fmt: skip
     """The statements of numpy's inner loop over ``element``: the sizes checked once,
-    then one call per element on views of its operands, at constant offsets when each
-    element's values are contiguous (the common case) and at the given steps otherwise."""
+    then one call per element on views of its operands: at constant offsets and steps
+    when the elements lie back to back (C-contiguous operands, the common case: with
+    constant steps LLVM vectorizes the loop across elements), at the given steps
+    otherwise."""
     args = [*k.inputs, *missing, *k.outputs]
     symbols = list(dict.fromkeys(dim_symbol(p) for p in args))
     templates = range(len(k.inputs), len(k.inputs) + len(missing))
@@ -330,8 +332,8 @@ def _gufunc_loop(k: Kernel, name: str, element: str, missing: Sequence[Port], re
               for j, _ in operands]  # fmt: skip
     position = {p.name: j for j, p in operands}
 
-    def body(stride: Callable[[int], str]) -> list[str]:
-        views = [f"    _x{j} = _view(_a{j}, _i * _s{j}, {p.layout.size}, {stride(j)}, {real})"
+    def body(step: Callable[[int], str], stride: Callable[[int], str]) -> list[str]:
+        views = [f"    _x{j} = _view(_a{j}, _i * {step(j)}, {p.layout.size}, {stride(j)}, {real})"
                  for j, p in operands]  # fmt: skip
         signs = []
         for test, text in _sign_test(name, k, lambda port, i: f"_x{position[port]}[{i}]"):
@@ -339,9 +341,12 @@ def _gufunc_loop(k: Kernel, name: str, element: str, missing: Sequence[Port], re
         call = f"    {element}({', '.join(f'_x{j}' for j, _ in operands)})"
         return ["for _i in range(_dims[0]):", *views, *signs, call]
 
-    contiguous = " and ".join(f"_c{j} == {itemsize}" for j, _ in operands)
-    lines += [f"if {contiguous}:", *(f"    {x}" for x in body(lambda j: str(itemsize)))]
-    lines += ["else:", *(f"    {x}" for x in body(lambda j: f"_c{j}"))]
+    size = dict(operands)
+    packed = [f"_c{j} == {itemsize} and _s{j} == {p.layout.size * itemsize}" for j, p in operands]
+    lines += [f"if {' and '.join(packed)}:",
+              *(f"    {x}" for x in body(lambda j: str(size[j].layout.size * itemsize),
+                                         lambda j: str(itemsize)))]  # fmt: skip
+    lines += ["else:", *(f"    {x}" for x in body(lambda j: f"_s{j}", lambda j: f"_c{j}"))]
     return lines
 
 

@@ -25,7 +25,9 @@ Divisions follow IEEE 754 (a zero operator gives NaN), as in the scalar kernels.
 
 Each element is the scalar kernel's body, unchanged: the cost per element is
 the one its docstring states. A gufunc's loop is compiled as one machine loop
-with the body inlined (no call per element); the ``_soa`` loop is the body on
+with the body inlined (no call per element); over C-contiguous ``(N, size)``
+operands it runs at constant steps, and LLVM vectorizes it across elements (the
+same instructions per element: the same bits). The ``_soa`` loop is the body on
 ``X[k, i]``, and its results are the gufunc's bit for bit.
 
 A kernel whose output layout is none of its inputs' (``ht_from_qv``: QV in,
@@ -114,11 +116,11 @@ def __loop_ht_apply(_args, _dims, _steps, _data):
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[4]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 8 and _c1 == 8 and _c2 == 8:
+    if _c0 == 8 and _s0 == 72 and _c1 == 8 and _s1 == 24 and _c2 == 8 and _s2 == 24:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 9, 8, np.float64)
-            _x1 = _view(_a1, _i * _s1, 3, 8, np.float64)
-            _x2 = _view(_a2, _i * _s2, 3, 8, np.float64)
+            _x0 = _view(_a0, _i * 72, 9, 8, np.float64)
+            _x1 = _view(_a1, _i * 24, 3, 8, np.float64)
+            _x2 = _view(_a2, _i * 24, 3, 8, np.float64)
             _ht_apply(_x0, _x1, _x2)
     else:
         for _i in range(_dims[0]):
@@ -256,11 +258,11 @@ def __loop_ht_apply_f32(_args, _dims, _steps, _data):
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[4]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 4 and _c1 == 4 and _c2 == 4:
+    if _c0 == 4 and _s0 == 36 and _c1 == 4 and _s1 == 12 and _c2 == 4 and _s2 == 12:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 9, 4, _F)
-            _x1 = _view(_a1, _i * _s1, 3, 4, _F)
-            _x2 = _view(_a2, _i * _s2, 3, 4, _F)
+            _x0 = _view(_a0, _i * 36, 9, 4, _F)
+            _x1 = _view(_a1, _i * 12, 3, 4, _F)
+            _x2 = _view(_a2, _i * 12, 3, 4, _F)
             _ht_apply_f32(_x0, _x1, _x2)
     else:
         for _i in range(_dims[0]):
@@ -426,11 +428,11 @@ def __loop_ht_compose(_args, _dims, _steps, _data):
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[4]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 8 and _c1 == 8 and _c2 == 8:
+    if _c0 == 8 and _s0 == 72 and _c1 == 8 and _s1 == 72 and _c2 == 8 and _s2 == 72:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 9, 8, np.float64)
-            _x1 = _view(_a1, _i * _s1, 9, 8, np.float64)
-            _x2 = _view(_a2, _i * _s2, 9, 8, np.float64)
+            _x0 = _view(_a0, _i * 72, 9, 8, np.float64)
+            _x1 = _view(_a1, _i * 72, 9, 8, np.float64)
+            _x2 = _view(_a2, _i * 72, 9, 8, np.float64)
             _ht_compose(_x0, _x1, _x2)
     else:
         for _i in range(_dims[0]):
@@ -652,11 +654,11 @@ def __loop_ht_compose_f32(_args, _dims, _steps, _data):
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[4]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 4 and _c1 == 4 and _c2 == 4:
+    if _c0 == 4 and _s0 == 36 and _c1 == 4 and _s1 == 36 and _c2 == 4 and _s2 == 36:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 9, 4, _F)
-            _x1 = _view(_a1, _i * _s1, 9, 4, _F)
-            _x2 = _view(_a2, _i * _s2, 9, 4, _F)
+            _x0 = _view(_a0, _i * 36, 9, 4, _F)
+            _x1 = _view(_a1, _i * 36, 9, 4, _F)
+            _x2 = _view(_a2, _i * 36, 9, 4, _F)
             _ht_compose_f32(_x0, _x1, _x2)
     else:
         for _i in range(_dims[0]):
@@ -823,10 +825,10 @@ def __loop_ht_inverse(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[2]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[3]
-    if _c0 == 8 and _c1 == 8:
+    if _c0 == 8 and _s0 == 72 and _c1 == 8 and _s1 == 72:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 9, 8, np.float64)
-            _x1 = _view(_a1, _i * _s1, 9, 8, np.float64)
+            _x0 = _view(_a0, _i * 72, 9, 8, np.float64)
+            _x1 = _view(_a1, _i * 72, 9, 8, np.float64)
             _ht_inverse(_x0, _x1)
     else:
         for _i in range(_dims[0]):
@@ -967,10 +969,10 @@ def __loop_ht_inverse_f32(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[2]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[3]
-    if _c0 == 4 and _c1 == 4:
+    if _c0 == 4 and _s0 == 36 and _c1 == 4 and _s1 == 36:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 9, 4, _F)
-            _x1 = _view(_a1, _i * _s1, 9, 4, _F)
+            _x0 = _view(_a0, _i * 36, 9, 4, _F)
+            _x1 = _view(_a1, _i * 36, 9, 4, _F)
             _ht_inverse_f32(_x0, _x1)
     else:
         for _i in range(_dims[0]):
@@ -1118,10 +1120,10 @@ def __loop_ht_normalize(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[2]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[3]
-    if _c0 == 8 and _c1 == 8:
+    if _c0 == 8 and _s0 == 72 and _c1 == 8 and _s1 == 72:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 9, 8, np.float64)
-            _x1 = _view(_a1, _i * _s1, 9, 8, np.float64)
+            _x0 = _view(_a0, _i * 72, 9, 8, np.float64)
+            _x1 = _view(_a1, _i * 72, 9, 8, np.float64)
             _ht_normalize(_x0, _x1)
     else:
         for _i in range(_dims[0]):
@@ -1304,10 +1306,10 @@ def __loop_ht_normalize_f32(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[2]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[3]
-    if _c0 == 4 and _c1 == 4:
+    if _c0 == 4 and _s0 == 36 and _c1 == 4 and _s1 == 36:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 9, 4, _F)
-            _x1 = _view(_a1, _i * _s1, 9, 4, _F)
+            _x0 = _view(_a0, _i * 36, 9, 4, _F)
+            _x1 = _view(_a1, _i * 36, 9, 4, _F)
             _ht_normalize_f32(_x0, _x1)
     else:
         for _i in range(_dims[0]):
@@ -1502,11 +1504,11 @@ def __loop_ht_apply_normalized(_args, _dims, _steps, _data):
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[4]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 8 and _c1 == 8 and _c2 == 8:
+    if _c0 == 8 and _s0 == 72 and _c1 == 8 and _s1 == 24 and _c2 == 8 and _s2 == 24:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 9, 8, np.float64)
-            _x1 = _view(_a1, _i * _s1, 3, 8, np.float64)
-            _x2 = _view(_a2, _i * _s2, 3, 8, np.float64)
+            _x0 = _view(_a0, _i * 72, 9, 8, np.float64)
+            _x1 = _view(_a1, _i * 24, 3, 8, np.float64)
+            _x2 = _view(_a2, _i * 24, 3, 8, np.float64)
             _ht_apply_normalized(_x0, _x1, _x2)
     else:
         for _i in range(_dims[0]):
@@ -1740,11 +1742,11 @@ def __loop_ht_apply_normalized_f32(_args, _dims, _steps, _data):
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[4]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 4 and _c1 == 4 and _c2 == 4:
+    if _c0 == 4 and _s0 == 36 and _c1 == 4 and _s1 == 12 and _c2 == 4 and _s2 == 12:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 9, 4, _F)
-            _x1 = _view(_a1, _i * _s1, 3, 4, _F)
-            _x2 = _view(_a2, _i * _s2, 3, 4, _F)
+            _x0 = _view(_a0, _i * 36, 9, 4, _F)
+            _x1 = _view(_a1, _i * 12, 3, 4, _F)
+            _x2 = _view(_a2, _i * 12, 3, 4, _F)
             _ht_apply_normalized_f32(_x0, _x1, _x2)
     else:
         for _i in range(_dims[0]):
@@ -2006,11 +2008,11 @@ def __loop_ht_compose_normalized(_args, _dims, _steps, _data):
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[4]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 8 and _c1 == 8 and _c2 == 8:
+    if _c0 == 8 and _s0 == 72 and _c1 == 8 and _s1 == 72 and _c2 == 8 and _s2 == 72:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 9, 8, np.float64)
-            _x1 = _view(_a1, _i * _s1, 9, 8, np.float64)
-            _x2 = _view(_a2, _i * _s2, 9, 8, np.float64)
+            _x0 = _view(_a0, _i * 72, 9, 8, np.float64)
+            _x1 = _view(_a1, _i * 72, 9, 8, np.float64)
+            _x2 = _view(_a2, _i * 72, 9, 8, np.float64)
             _ht_compose_normalized(_x0, _x1, _x2)
     else:
         for _i in range(_dims[0]):
@@ -2328,11 +2330,11 @@ def __loop_ht_compose_normalized_f32(_args, _dims, _steps, _data):
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[4]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 4 and _c1 == 4 and _c2 == 4:
+    if _c0 == 4 and _s0 == 36 and _c1 == 4 and _s1 == 36 and _c2 == 4 and _s2 == 36:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 9, 4, _F)
-            _x1 = _view(_a1, _i * _s1, 9, 4, _F)
-            _x2 = _view(_a2, _i * _s2, 9, 4, _F)
+            _x0 = _view(_a0, _i * 36, 9, 4, _F)
+            _x1 = _view(_a1, _i * 36, 9, 4, _F)
+            _x2 = _view(_a2, _i * 36, 9, 4, _F)
             _ht_compose_normalized_f32(_x0, _x1, _x2)
     else:
         for _i in range(_dims[0]):
@@ -2595,10 +2597,10 @@ def __loop_ht_inverse_normalized(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[2]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[3]
-    if _c0 == 8 and _c1 == 8:
+    if _c0 == 8 and _s0 == 72 and _c1 == 8 and _s1 == 72:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 9, 8, np.float64)
-            _x1 = _view(_a1, _i * _s1, 9, 8, np.float64)
+            _x0 = _view(_a0, _i * 72, 9, 8, np.float64)
+            _x1 = _view(_a1, _i * 72, 9, 8, np.float64)
             _ht_inverse_normalized(_x0, _x1)
     else:
         for _i in range(_dims[0]):
@@ -2835,10 +2837,10 @@ def __loop_ht_inverse_normalized_f32(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[2]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[3]
-    if _c0 == 4 and _c1 == 4:
+    if _c0 == 4 and _s0 == 36 and _c1 == 4 and _s1 == 36:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 9, 4, _F)
-            _x1 = _view(_a1, _i * _s1, 9, 4, _F)
+            _x0 = _view(_a0, _i * 36, 9, 4, _F)
+            _x1 = _view(_a1, _i * 36, 9, 4, _F)
             _ht_inverse_normalized_f32(_x0, _x1)
     else:
         for _i in range(_dims[0]):
@@ -3016,11 +3018,11 @@ def __loop_quat_rotate(_args, _dims, _steps, _data):
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[4]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 8 and _c1 == 8 and _c2 == 8:
+    if _c0 == 8 and _s0 == 32 and _c1 == 8 and _s1 == 24 and _c2 == 8 and _s2 == 24:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 4, 8, np.float64)
-            _x1 = _view(_a1, _i * _s1, 3, 8, np.float64)
-            _x2 = _view(_a2, _i * _s2, 3, 8, np.float64)
+            _x0 = _view(_a0, _i * 32, 4, 8, np.float64)
+            _x1 = _view(_a1, _i * 24, 3, 8, np.float64)
+            _x2 = _view(_a2, _i * 24, 3, 8, np.float64)
             _quat_rotate(_x0, _x1, _x2)
     else:
         for _i in range(_dims[0]):
@@ -3166,11 +3168,11 @@ def __loop_quat_rotate_f32(_args, _dims, _steps, _data):
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[4]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 4 and _c1 == 4 and _c2 == 4:
+    if _c0 == 4 and _s0 == 16 and _c1 == 4 and _s1 == 12 and _c2 == 4 and _s2 == 12:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 4, 4, _F)
-            _x1 = _view(_a1, _i * _s1, 3, 4, _F)
-            _x2 = _view(_a2, _i * _s2, 3, 4, _F)
+            _x0 = _view(_a0, _i * 16, 4, 4, _F)
+            _x1 = _view(_a1, _i * 12, 3, 4, _F)
+            _x2 = _view(_a2, _i * 12, 3, 4, _F)
             _quat_rotate_f32(_x0, _x1, _x2)
     else:
         for _i in range(_dims[0]):
@@ -3296,11 +3298,11 @@ def __loop_quat_mul(_args, _dims, _steps, _data):
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[4]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 8 and _c1 == 8 and _c2 == 8:
+    if _c0 == 8 and _s0 == 32 and _c1 == 8 and _s1 == 32 and _c2 == 8 and _s2 == 32:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 4, 8, np.float64)
-            _x1 = _view(_a1, _i * _s1, 4, 8, np.float64)
-            _x2 = _view(_a2, _i * _s2, 4, 8, np.float64)
+            _x0 = _view(_a0, _i * 32, 4, 8, np.float64)
+            _x1 = _view(_a1, _i * 32, 4, 8, np.float64)
+            _x2 = _view(_a2, _i * 32, 4, 8, np.float64)
             _quat_mul(_x0, _x1, _x2)
     else:
         for _i in range(_dims[0]):
@@ -3434,11 +3436,11 @@ def __loop_quat_mul_f32(_args, _dims, _steps, _data):
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[4]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 4 and _c1 == 4 and _c2 == 4:
+    if _c0 == 4 and _s0 == 16 and _c1 == 4 and _s1 == 16 and _c2 == 4 and _s2 == 16:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 4, 4, _F)
-            _x1 = _view(_a1, _i * _s1, 4, 4, _F)
-            _x2 = _view(_a2, _i * _s2, 4, 4, _F)
+            _x0 = _view(_a0, _i * 16, 4, 4, _F)
+            _x1 = _view(_a1, _i * 16, 4, 4, _F)
+            _x2 = _view(_a2, _i * 16, 4, 4, _F)
             _quat_mul_f32(_x0, _x1, _x2)
     else:
         for _i in range(_dims[0]):
@@ -3536,10 +3538,10 @@ def __loop_quat_normalize(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[2]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[3]
-    if _c0 == 8 and _c1 == 8:
+    if _c0 == 8 and _s0 == 32 and _c1 == 8 and _s1 == 32:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 4, 8, np.float64)
-            _x1 = _view(_a1, _i * _s1, 4, 8, np.float64)
+            _x0 = _view(_a0, _i * 32, 4, 8, np.float64)
+            _x1 = _view(_a1, _i * 32, 4, 8, np.float64)
             _quat_normalize(_x0, _x1)
     else:
         for _i in range(_dims[0]):
@@ -3630,10 +3632,10 @@ def __loop_quat_normalize_f32(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[2]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[3]
-    if _c0 == 4 and _c1 == 4:
+    if _c0 == 4 and _s0 == 16 and _c1 == 4 and _s1 == 16:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 4, 4, _F)
-            _x1 = _view(_a1, _i * _s1, 4, 4, _F)
+            _x0 = _view(_a0, _i * 16, 4, 4, _F)
+            _x1 = _view(_a1, _i * 16, 4, 4, _F)
             _quat_normalize_f32(_x0, _x1)
     else:
         for _i in range(_dims[0]):
@@ -3744,11 +3746,11 @@ def __loop_qv_apply(_args, _dims, _steps, _data):
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[4]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 8 and _c1 == 8 and _c2 == 8:
+    if _c0 == 8 and _s0 == 56 and _c1 == 8 and _s1 == 24 and _c2 == 8 and _s2 == 24:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 7, 8, np.float64)
-            _x1 = _view(_a1, _i * _s1, 3, 8, np.float64)
-            _x2 = _view(_a2, _i * _s2, 3, 8, np.float64)
+            _x0 = _view(_a0, _i * 56, 7, 8, np.float64)
+            _x1 = _view(_a1, _i * 24, 3, 8, np.float64)
+            _x2 = _view(_a2, _i * 24, 3, 8, np.float64)
             _qv_apply(_x0, _x1, _x2)
     else:
         for _i in range(_dims[0]):
@@ -3906,11 +3908,11 @@ def __loop_qv_apply_f32(_args, _dims, _steps, _data):
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[4]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 4 and _c1 == 4 and _c2 == 4:
+    if _c0 == 4 and _s0 == 28 and _c1 == 4 and _s1 == 12 and _c2 == 4 and _s2 == 12:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 7, 4, _F)
-            _x1 = _view(_a1, _i * _s1, 3, 4, _F)
-            _x2 = _view(_a2, _i * _s2, 3, 4, _F)
+            _x0 = _view(_a0, _i * 28, 7, 4, _F)
+            _x1 = _view(_a1, _i * 12, 3, 4, _F)
+            _x2 = _view(_a2, _i * 12, 3, 4, _F)
             _qv_apply_f32(_x0, _x1, _x2)
     else:
         for _i in range(_dims[0]):
@@ -4090,11 +4092,11 @@ def __loop_qv_compose(_args, _dims, _steps, _data):
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[4]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 8 and _c1 == 8 and _c2 == 8:
+    if _c0 == 8 and _s0 == 56 and _c1 == 8 and _s1 == 56 and _c2 == 8 and _s2 == 56:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 7, 8, np.float64)
-            _x1 = _view(_a1, _i * _s1, 7, 8, np.float64)
-            _x2 = _view(_a2, _i * _s2, 7, 8, np.float64)
+            _x0 = _view(_a0, _i * 56, 7, 8, np.float64)
+            _x1 = _view(_a1, _i * 56, 7, 8, np.float64)
+            _x2 = _view(_a2, _i * 56, 7, 8, np.float64)
             _qv_compose(_x0, _x1, _x2)
     else:
         for _i in range(_dims[0]):
@@ -4324,11 +4326,11 @@ def __loop_qv_compose_f32(_args, _dims, _steps, _data):
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[4]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 4 and _c1 == 4 and _c2 == 4:
+    if _c0 == 4 and _s0 == 28 and _c1 == 4 and _s1 == 28 and _c2 == 4 and _s2 == 28:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 7, 4, _F)
-            _x1 = _view(_a1, _i * _s1, 7, 4, _F)
-            _x2 = _view(_a2, _i * _s2, 7, 4, _F)
+            _x0 = _view(_a0, _i * 28, 7, 4, _F)
+            _x1 = _view(_a1, _i * 28, 7, 4, _F)
+            _x2 = _view(_a2, _i * 28, 7, 4, _F)
             _qv_compose_f32(_x0, _x1, _x2)
     else:
         for _i in range(_dims[0]):
@@ -4507,10 +4509,10 @@ def __loop_qv_inverse(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[2]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[3]
-    if _c0 == 8 and _c1 == 8:
+    if _c0 == 8 and _s0 == 56 and _c1 == 8 and _s1 == 56:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 7, 8, np.float64)
-            _x1 = _view(_a1, _i * _s1, 7, 8, np.float64)
+            _x0 = _view(_a0, _i * 56, 7, 8, np.float64)
+            _x1 = _view(_a1, _i * 56, 7, 8, np.float64)
             _qv_inverse(_x0, _x1)
     else:
         for _i in range(_dims[0]):
@@ -4667,10 +4669,10 @@ def __loop_qv_inverse_f32(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[2]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[3]
-    if _c0 == 4 and _c1 == 4:
+    if _c0 == 4 and _s0 == 28 and _c1 == 4 and _s1 == 28:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 7, 4, _F)
-            _x1 = _view(_a1, _i * _s1, 7, 4, _F)
+            _x0 = _view(_a0, _i * 28, 7, 4, _F)
+            _x1 = _view(_a1, _i * 28, 7, 4, _F)
             _qv_inverse_f32(_x0, _x1)
     else:
         for _i in range(_dims[0]):
@@ -4826,11 +4828,11 @@ def __loop_qv_apply_normalized(_args, _dims, _steps, _data):
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[4]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 8 and _c1 == 8 and _c2 == 8:
+    if _c0 == 8 and _s0 == 56 and _c1 == 8 and _s1 == 24 and _c2 == 8 and _s2 == 24:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 7, 8, np.float64)
-            _x1 = _view(_a1, _i * _s1, 3, 8, np.float64)
-            _x2 = _view(_a2, _i * _s2, 3, 8, np.float64)
+            _x0 = _view(_a0, _i * 56, 7, 8, np.float64)
+            _x1 = _view(_a1, _i * 24, 3, 8, np.float64)
+            _x2 = _view(_a2, _i * 24, 3, 8, np.float64)
             _qv_apply_normalized(_x0, _x1, _x2)
     else:
         for _i in range(_dims[0]):
@@ -5012,11 +5014,11 @@ def __loop_qv_apply_normalized_f32(_args, _dims, _steps, _data):
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[4]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 4 and _c1 == 4 and _c2 == 4:
+    if _c0 == 4 and _s0 == 28 and _c1 == 4 and _s1 == 12 and _c2 == 4 and _s2 == 12:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 7, 4, _F)
-            _x1 = _view(_a1, _i * _s1, 3, 4, _F)
-            _x2 = _view(_a2, _i * _s2, 3, 4, _F)
+            _x0 = _view(_a0, _i * 28, 7, 4, _F)
+            _x1 = _view(_a1, _i * 12, 3, 4, _F)
+            _x2 = _view(_a2, _i * 12, 3, 4, _F)
             _qv_apply_normalized_f32(_x0, _x1, _x2)
     else:
         for _i in range(_dims[0]):
@@ -5220,11 +5222,11 @@ def __loop_qv_compose_normalized(_args, _dims, _steps, _data):
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[4]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 8 and _c1 == 8 and _c2 == 8:
+    if _c0 == 8 and _s0 == 56 and _c1 == 8 and _s1 == 56 and _c2 == 8 and _s2 == 56:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 7, 8, np.float64)
-            _x1 = _view(_a1, _i * _s1, 7, 8, np.float64)
-            _x2 = _view(_a2, _i * _s2, 7, 8, np.float64)
+            _x0 = _view(_a0, _i * 56, 7, 8, np.float64)
+            _x1 = _view(_a1, _i * 56, 7, 8, np.float64)
+            _x2 = _view(_a2, _i * 56, 7, 8, np.float64)
             _qv_compose_normalized(_x0, _x1, _x2)
     else:
         for _i in range(_dims[0]):
@@ -5478,11 +5480,11 @@ def __loop_qv_compose_normalized_f32(_args, _dims, _steps, _data):
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[4]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 4 and _c1 == 4 and _c2 == 4:
+    if _c0 == 4 and _s0 == 28 and _c1 == 4 and _s1 == 28 and _c2 == 4 and _s2 == 28:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 7, 4, _F)
-            _x1 = _view(_a1, _i * _s1, 7, 4, _F)
-            _x2 = _view(_a2, _i * _s2, 7, 4, _F)
+            _x0 = _view(_a0, _i * 28, 7, 4, _F)
+            _x1 = _view(_a1, _i * 28, 7, 4, _F)
+            _x2 = _view(_a2, _i * 28, 7, 4, _F)
             _qv_compose_normalized_f32(_x0, _x1, _x2)
     else:
         for _i in range(_dims[0]):
@@ -5685,10 +5687,10 @@ def __loop_qv_inverse_normalized(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[2]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[3]
-    if _c0 == 8 and _c1 == 8:
+    if _c0 == 8 and _s0 == 56 and _c1 == 8 and _s1 == 56:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 7, 8, np.float64)
-            _x1 = _view(_a1, _i * _s1, 7, 8, np.float64)
+            _x0 = _view(_a0, _i * 56, 7, 8, np.float64)
+            _x1 = _view(_a1, _i * 56, 7, 8, np.float64)
             _qv_inverse_normalized(_x0, _x1)
     else:
         for _i in range(_dims[0]):
@@ -5869,10 +5871,10 @@ def __loop_qv_inverse_normalized_f32(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[2]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[3]
-    if _c0 == 4 and _c1 == 4:
+    if _c0 == 4 and _s0 == 28 and _c1 == 4 and _s1 == 28:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 7, 4, _F)
-            _x1 = _view(_a1, _i * _s1, 7, 4, _F)
+            _x0 = _view(_a0, _i * 28, 7, 4, _F)
+            _x1 = _view(_a1, _i * 28, 7, 4, _F)
             _qv_inverse_normalized_f32(_x0, _x1)
     else:
         for _i in range(_dims[0]):
@@ -6080,10 +6082,10 @@ def __loop_ht_normalize_scaled(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[2]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[3]
-    if _c0 == 8 and _c1 == 8:
+    if _c0 == 8 and _s0 == 72 and _c1 == 8 and _s1 == 72:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 9, 8, np.float64)
-            _x1 = _view(_a1, _i * _s1, 9, 8, np.float64)
+            _x0 = _view(_a0, _i * 72, 9, 8, np.float64)
+            _x1 = _view(_a1, _i * 72, 9, 8, np.float64)
             _ht_normalize_scaled(_x0, _x1)
     else:
         for _i in range(_dims[0]):
@@ -6346,10 +6348,10 @@ def __loop_ht_normalize_scaled_f32(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[2]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[3]
-    if _c0 == 4 and _c1 == 4:
+    if _c0 == 4 and _s0 == 36 and _c1 == 4 and _s1 == 36:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 9, 4, _F)
-            _x1 = _view(_a1, _i * _s1, 9, 4, _F)
+            _x0 = _view(_a0, _i * 36, 9, 4, _F)
+            _x1 = _view(_a1, _i * 36, 9, 4, _F)
             _ht_normalize_scaled_f32(_x0, _x1)
     else:
         for _i in range(_dims[0]):
@@ -6623,11 +6625,11 @@ def __loop_ht_apply_normalized_scaled(_args, _dims, _steps, _data):
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[4]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 8 and _c1 == 8 and _c2 == 8:
+    if _c0 == 8 and _s0 == 72 and _c1 == 8 and _s1 == 24 and _c2 == 8 and _s2 == 24:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 9, 8, np.float64)
-            _x1 = _view(_a1, _i * _s1, 3, 8, np.float64)
-            _x2 = _view(_a2, _i * _s2, 3, 8, np.float64)
+            _x0 = _view(_a0, _i * 72, 9, 8, np.float64)
+            _x1 = _view(_a1, _i * 24, 3, 8, np.float64)
+            _x2 = _view(_a2, _i * 24, 3, 8, np.float64)
             _ht_apply_normalized_scaled(_x0, _x1, _x2)
     else:
         for _i in range(_dims[0]):
@@ -6939,11 +6941,11 @@ def __loop_ht_apply_normalized_scaled_f32(_args, _dims, _steps, _data):
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[4]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 4 and _c1 == 4 and _c2 == 4:
+    if _c0 == 4 and _s0 == 36 and _c1 == 4 and _s1 == 12 and _c2 == 4 and _s2 == 12:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 9, 4, _F)
-            _x1 = _view(_a1, _i * _s1, 3, 4, _F)
-            _x2 = _view(_a2, _i * _s2, 3, 4, _F)
+            _x0 = _view(_a0, _i * 36, 9, 4, _F)
+            _x1 = _view(_a1, _i * 12, 3, 4, _F)
+            _x2 = _view(_a2, _i * 12, 3, 4, _F)
             _ht_apply_normalized_scaled_f32(_x0, _x1, _x2)
     else:
         for _i in range(_dims[0]):
@@ -7284,11 +7286,11 @@ def __loop_ht_compose_normalized_scaled(_args, _dims, _steps, _data):
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[4]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 8 and _c1 == 8 and _c2 == 8:
+    if _c0 == 8 and _s0 == 72 and _c1 == 8 and _s1 == 72 and _c2 == 8 and _s2 == 72:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 9, 8, np.float64)
-            _x1 = _view(_a1, _i * _s1, 9, 8, np.float64)
-            _x2 = _view(_a2, _i * _s2, 9, 8, np.float64)
+            _x0 = _view(_a0, _i * 72, 9, 8, np.float64)
+            _x1 = _view(_a1, _i * 72, 9, 8, np.float64)
+            _x2 = _view(_a2, _i * 72, 9, 8, np.float64)
             _ht_compose_normalized_scaled(_x0, _x1, _x2)
     else:
         for _i in range(_dims[0]):
@@ -7686,11 +7688,11 @@ def __loop_ht_compose_normalized_scaled_f32(_args, _dims, _steps, _data):
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[4]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 4 and _c1 == 4 and _c2 == 4:
+    if _c0 == 4 and _s0 == 36 and _c1 == 4 and _s1 == 36 and _c2 == 4 and _s2 == 36:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 9, 4, _F)
-            _x1 = _view(_a1, _i * _s1, 9, 4, _F)
-            _x2 = _view(_a2, _i * _s2, 9, 4, _F)
+            _x0 = _view(_a0, _i * 36, 9, 4, _F)
+            _x1 = _view(_a1, _i * 36, 9, 4, _F)
+            _x2 = _view(_a2, _i * 36, 9, 4, _F)
             _ht_compose_normalized_scaled_f32(_x0, _x1, _x2)
     else:
         for _i in range(_dims[0]):
@@ -8032,10 +8034,10 @@ def __loop_ht_inverse_normalized_scaled(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[2]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[3]
-    if _c0 == 8 and _c1 == 8:
+    if _c0 == 8 and _s0 == 72 and _c1 == 8 and _s1 == 72:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 9, 8, np.float64)
-            _x1 = _view(_a1, _i * _s1, 9, 8, np.float64)
+            _x0 = _view(_a0, _i * 72, 9, 8, np.float64)
+            _x1 = _view(_a1, _i * 72, 9, 8, np.float64)
             _ht_inverse_normalized_scaled(_x0, _x1)
     else:
         for _i in range(_dims[0]):
@@ -8350,10 +8352,10 @@ def __loop_ht_inverse_normalized_scaled_f32(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[2]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[3]
-    if _c0 == 4 and _c1 == 4:
+    if _c0 == 4 and _s0 == 36 and _c1 == 4 and _s1 == 36:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 9, 4, _F)
-            _x1 = _view(_a1, _i * _s1, 9, 4, _F)
+            _x0 = _view(_a0, _i * 36, 9, 4, _F)
+            _x1 = _view(_a1, _i * 36, 9, 4, _F)
             _ht_inverse_normalized_scaled_f32(_x0, _x1)
     else:
         for _i in range(_dims[0]):
@@ -8553,10 +8555,10 @@ def __loop_quat_normalize_scaled(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[2]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[3]
-    if _c0 == 8 and _c1 == 8:
+    if _c0 == 8 and _s0 == 32 and _c1 == 8 and _s1 == 32:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 4, 8, np.float64)
-            _x1 = _view(_a1, _i * _s1, 4, 8, np.float64)
+            _x0 = _view(_a0, _i * 32, 4, 8, np.float64)
+            _x1 = _view(_a1, _i * 32, 4, 8, np.float64)
             _quat_normalize_scaled(_x0, _x1)
     else:
         for _i in range(_dims[0]):
@@ -8669,10 +8671,10 @@ def __loop_quat_normalize_scaled_f32(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[2]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[3]
-    if _c0 == 4 and _c1 == 4:
+    if _c0 == 4 and _s0 == 16 and _c1 == 4 and _s1 == 16:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 4, 4, _F)
-            _x1 = _view(_a1, _i * _s1, 4, 4, _F)
+            _x0 = _view(_a0, _i * 16, 4, 4, _F)
+            _x1 = _view(_a1, _i * 16, 4, 4, _F)
             _quat_normalize_scaled_f32(_x0, _x1)
     else:
         for _i in range(_dims[0]):
@@ -8817,11 +8819,11 @@ def __loop_qv_apply_normalized_scaled(_args, _dims, _steps, _data):
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[4]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 8 and _c1 == 8 and _c2 == 8:
+    if _c0 == 8 and _s0 == 56 and _c1 == 8 and _s1 == 24 and _c2 == 8 and _s2 == 24:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 7, 8, np.float64)
-            _x1 = _view(_a1, _i * _s1, 3, 8, np.float64)
-            _x2 = _view(_a2, _i * _s2, 3, 8, np.float64)
+            _x0 = _view(_a0, _i * 56, 7, 8, np.float64)
+            _x1 = _view(_a1, _i * 24, 3, 8, np.float64)
+            _x2 = _view(_a2, _i * 24, 3, 8, np.float64)
             _qv_apply_normalized_scaled(_x0, _x1, _x2)
     else:
         for _i in range(_dims[0]):
@@ -9025,11 +9027,11 @@ def __loop_qv_apply_normalized_scaled_f32(_args, _dims, _steps, _data):
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[4]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 4 and _c1 == 4 and _c2 == 4:
+    if _c0 == 4 and _s0 == 28 and _c1 == 4 and _s1 == 12 and _c2 == 4 and _s2 == 12:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 7, 4, _F)
-            _x1 = _view(_a1, _i * _s1, 3, 4, _F)
-            _x2 = _view(_a2, _i * _s2, 3, 4, _F)
+            _x0 = _view(_a0, _i * 28, 7, 4, _F)
+            _x1 = _view(_a1, _i * 12, 3, 4, _F)
+            _x2 = _view(_a2, _i * 12, 3, 4, _F)
             _qv_apply_normalized_scaled_f32(_x0, _x1, _x2)
     else:
         for _i in range(_dims[0]):
@@ -9255,11 +9257,11 @@ def __loop_qv_compose_normalized_scaled(_args, _dims, _steps, _data):
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[4]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 8 and _c1 == 8 and _c2 == 8:
+    if _c0 == 8 and _s0 == 56 and _c1 == 8 and _s1 == 56 and _c2 == 8 and _s2 == 56:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 7, 8, np.float64)
-            _x1 = _view(_a1, _i * _s1, 7, 8, np.float64)
-            _x2 = _view(_a2, _i * _s2, 7, 8, np.float64)
+            _x0 = _view(_a0, _i * 56, 7, 8, np.float64)
+            _x1 = _view(_a1, _i * 56, 7, 8, np.float64)
+            _x2 = _view(_a2, _i * 56, 7, 8, np.float64)
             _qv_compose_normalized_scaled(_x0, _x1, _x2)
     else:
         for _i in range(_dims[0]):
@@ -9535,11 +9537,11 @@ def __loop_qv_compose_normalized_scaled_f32(_args, _dims, _steps, _data):
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[4]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 4 and _c1 == 4 and _c2 == 4:
+    if _c0 == 4 and _s0 == 28 and _c1 == 4 and _s1 == 28 and _c2 == 4 and _s2 == 28:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 7, 4, _F)
-            _x1 = _view(_a1, _i * _s1, 7, 4, _F)
-            _x2 = _view(_a2, _i * _s2, 7, 4, _F)
+            _x0 = _view(_a0, _i * 28, 7, 4, _F)
+            _x1 = _view(_a1, _i * 28, 7, 4, _F)
+            _x2 = _view(_a2, _i * 28, 7, 4, _F)
             _qv_compose_normalized_scaled_f32(_x0, _x1, _x2)
     else:
         for _i in range(_dims[0]):
@@ -9764,10 +9766,10 @@ def __loop_qv_inverse_normalized_scaled(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[2]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[3]
-    if _c0 == 8 and _c1 == 8:
+    if _c0 == 8 and _s0 == 56 and _c1 == 8 and _s1 == 56:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 7, 8, np.float64)
-            _x1 = _view(_a1, _i * _s1, 7, 8, np.float64)
+            _x0 = _view(_a0, _i * 56, 7, 8, np.float64)
+            _x1 = _view(_a1, _i * 56, 7, 8, np.float64)
             _qv_inverse_normalized_scaled(_x0, _x1)
     else:
         for _i in range(_dims[0]):
@@ -9970,10 +9972,10 @@ def __loop_qv_inverse_normalized_scaled_f32(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[2]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[3]
-    if _c0 == 4 and _c1 == 4:
+    if _c0 == 4 and _s0 == 28 and _c1 == 4 and _s1 == 28:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 7, 4, _F)
-            _x1 = _view(_a1, _i * _s1, 7, 4, _F)
+            _x0 = _view(_a0, _i * 28, 7, 4, _F)
+            _x1 = _view(_a1, _i * 28, 7, 4, _F)
             _qv_inverse_normalized_scaled_f32(_x0, _x1)
     else:
         for _i in range(_dims[0]):
@@ -10122,11 +10124,11 @@ def __loop_ht_from_axis_angle(_args, _dims, _steps, _data):
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[4]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[5]
     _a3, _s3, _c3 = _args[3], _steps[3], _steps[7]
-    if _c0 == 8 and _c1 == 8 and _c3 == 8:
+    if _c0 == 8 and _s0 == 24 and _c1 == 8 and _s1 == 8 and _c3 == 8 and _s3 == 72:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 3, 8, np.float64)
-            _x1 = _view(_a1, _i * _s1, 1, 8, np.float64)
-            _x3 = _view(_a3, _i * _s3, 9, 8, np.float64)
+            _x0 = _view(_a0, _i * 24, 3, 8, np.float64)
+            _x1 = _view(_a1, _i * 8, 1, 8, np.float64)
+            _x3 = _view(_a3, _i * 72, 9, 8, np.float64)
             _ht_from_axis_angle(_x0, _x1, _x3)
     else:
         for _i in range(_dims[0]):
@@ -10248,11 +10250,11 @@ def __loop_ht_from_axis_angle_f32(_args, _dims, _steps, _data):
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[4]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[5]
     _a3, _s3, _c3 = _args[3], _steps[3], _steps[7]
-    if _c0 == 4 and _c1 == 4 and _c3 == 4:
+    if _c0 == 4 and _s0 == 12 and _c1 == 4 and _s1 == 4 and _c3 == 4 and _s3 == 36:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 3, 4, _F)
-            _x1 = _view(_a1, _i * _s1, 1, 4, _F)
-            _x3 = _view(_a3, _i * _s3, 9, 4, _F)
+            _x0 = _view(_a0, _i * 12, 3, 4, _F)
+            _x1 = _view(_a1, _i * 4, 1, 4, _F)
+            _x3 = _view(_a3, _i * 36, 9, 4, _F)
             _ht_from_axis_angle_f32(_x0, _x1, _x3)
     else:
         for _i in range(_dims[0]):
@@ -10340,11 +10342,11 @@ def __loop_quat_from_axis_angle(_args, _dims, _steps, _data):
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[4]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[5]
     _a3, _s3, _c3 = _args[3], _steps[3], _steps[7]
-    if _c0 == 8 and _c1 == 8 and _c3 == 8:
+    if _c0 == 8 and _s0 == 24 and _c1 == 8 and _s1 == 8 and _c3 == 8 and _s3 == 32:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 3, 8, np.float64)
-            _x1 = _view(_a1, _i * _s1, 1, 8, np.float64)
-            _x3 = _view(_a3, _i * _s3, 4, 8, np.float64)
+            _x0 = _view(_a0, _i * 24, 3, 8, np.float64)
+            _x1 = _view(_a1, _i * 8, 1, 8, np.float64)
+            _x3 = _view(_a3, _i * 32, 4, 8, np.float64)
             _quat_from_axis_angle(_x0, _x1, _x3)
     else:
         for _i in range(_dims[0]):
@@ -10426,11 +10428,11 @@ def __loop_quat_from_axis_angle_f32(_args, _dims, _steps, _data):
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[4]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[5]
     _a3, _s3, _c3 = _args[3], _steps[3], _steps[7]
-    if _c0 == 4 and _c1 == 4 and _c3 == 4:
+    if _c0 == 4 and _s0 == 12 and _c1 == 4 and _s1 == 4 and _c3 == 4 and _s3 == 16:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 3, 4, _F)
-            _x1 = _view(_a1, _i * _s1, 1, 4, _F)
-            _x3 = _view(_a3, _i * _s3, 4, 4, _F)
+            _x0 = _view(_a0, _i * 12, 3, 4, _F)
+            _x1 = _view(_a1, _i * 4, 1, 4, _F)
+            _x3 = _view(_a3, _i * 16, 4, 4, _F)
             _quat_from_axis_angle_f32(_x0, _x1, _x3)
     else:
         for _i in range(_dims[0]):
@@ -10523,10 +10525,10 @@ def __loop_ht_from_qv(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 8 and _c2 == 8:
+    if _c0 == 8 and _s0 == 56 and _c2 == 8 and _s2 == 72:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 7, 8, np.float64)
-            _x2 = _view(_a2, _i * _s2, 9, 8, np.float64)
+            _x0 = _view(_a0, _i * 56, 7, 8, np.float64)
+            _x2 = _view(_a2, _i * 72, 9, 8, np.float64)
             _ht_from_qv(_x0, _x2)
     else:
         for _i in range(_dims[0]):
@@ -10659,10 +10661,10 @@ def __loop_ht_from_qv_f32(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 4 and _c2 == 4:
+    if _c0 == 4 and _s0 == 28 and _c2 == 4 and _s2 == 36:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 7, 4, _F)
-            _x2 = _view(_a2, _i * _s2, 9, 4, _F)
+            _x0 = _view(_a0, _i * 28, 7, 4, _F)
+            _x2 = _view(_a2, _i * 36, 9, 4, _F)
             _ht_from_qv_f32(_x0, _x2)
     else:
         for _i in range(_dims[0]):
@@ -10828,10 +10830,10 @@ def __loop_qv_from_ht(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 8 and _c2 == 8:
+    if _c0 == 8 and _s0 == 72 and _c2 == 8 and _s2 == 56:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 9, 8, np.float64)
-            _x2 = _view(_a2, _i * _s2, 7, 8, np.float64)
+            _x0 = _view(_a0, _i * 72, 9, 8, np.float64)
+            _x2 = _view(_a2, _i * 56, 7, 8, np.float64)
             _qv_from_ht(_x0, _x2)
     else:
         for _i in range(_dims[0]):
@@ -11058,10 +11060,10 @@ def __loop_qv_from_ht_f32(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 4 and _c2 == 4:
+    if _c0 == 4 and _s0 == 36 and _c2 == 4 and _s2 == 28:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 9, 4, _F)
-            _x2 = _view(_a2, _i * _s2, 7, 4, _F)
+            _x0 = _view(_a0, _i * 36, 9, 4, _F)
+            _x2 = _view(_a2, _i * 28, 7, 4, _F)
             _qv_from_ht_f32(_x0, _x2)
     else:
         for _i in range(_dims[0]):
@@ -11216,10 +11218,10 @@ def __loop_ht_to_mat34(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 8 and _c2 == 8:
+    if _c0 == 8 and _s0 == 72 and _c2 == 8 and _s2 == 96:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 9, 8, np.float64)
-            _x2 = _view(_a2, _i * _s2, 12, 8, np.float64)
+            _x0 = _view(_a0, _i * 72, 9, 8, np.float64)
+            _x2 = _view(_a2, _i * 96, 12, 8, np.float64)
             _ht_to_mat34(_x0, _x2)
     else:
         for _i in range(_dims[0]):
@@ -11330,10 +11332,10 @@ def __loop_ht_to_mat34_f32(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 4 and _c2 == 4:
+    if _c0 == 4 and _s0 == 36 and _c2 == 4 and _s2 == 48:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 9, 4, _F)
-            _x2 = _view(_a2, _i * _s2, 12, 4, _F)
+            _x0 = _view(_a0, _i * 36, 9, 4, _F)
+            _x2 = _view(_a2, _i * 48, 12, 4, _F)
             _ht_to_mat34_f32(_x0, _x2)
     else:
         for _i in range(_dims[0]):
@@ -11418,10 +11420,10 @@ def __loop_ht_from_mat34(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 8 and _c2 == 8:
+    if _c0 == 8 and _s0 == 96 and _c2 == 8 and _s2 == 72:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 12, 8, np.float64)
-            _x2 = _view(_a2, _i * _s2, 9, 8, np.float64)
+            _x0 = _view(_a0, _i * 96, 12, 8, np.float64)
+            _x2 = _view(_a2, _i * 72, 9, 8, np.float64)
             _ht_from_mat34(_x0, _x2)
     else:
         for _i in range(_dims[0]):
@@ -11508,10 +11510,10 @@ def __loop_ht_from_mat34_f32(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 4 and _c2 == 4:
+    if _c0 == 4 and _s0 == 48 and _c2 == 4 and _s2 == 36:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 12, 4, _F)
-            _x2 = _view(_a2, _i * _s2, 9, 4, _F)
+            _x0 = _view(_a0, _i * 48, 12, 4, _F)
+            _x2 = _view(_a2, _i * 36, 9, 4, _F)
             _ht_from_mat34_f32(_x0, _x2)
     else:
         for _i in range(_dims[0]):
@@ -11616,10 +11618,10 @@ def __loop_qv_to_mat34(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 8 and _c2 == 8:
+    if _c0 == 8 and _s0 == 56 and _c2 == 8 and _s2 == 96:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 7, 8, np.float64)
-            _x2 = _view(_a2, _i * _s2, 12, 8, np.float64)
+            _x0 = _view(_a0, _i * 56, 7, 8, np.float64)
+            _x2 = _view(_a2, _i * 96, 12, 8, np.float64)
             _qv_to_mat34(_x0, _x2)
     else:
         for _i in range(_dims[0]):
@@ -11770,10 +11772,10 @@ def __loop_qv_to_mat34_f32(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 4 and _c2 == 4:
+    if _c0 == 4 and _s0 == 28 and _c2 == 4 and _s2 == 48:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 7, 4, _F)
-            _x2 = _view(_a2, _i * _s2, 12, 4, _F)
+            _x0 = _view(_a0, _i * 28, 7, 4, _F)
+            _x2 = _view(_a2, _i * 48, 12, 4, _F)
             _qv_to_mat34_f32(_x0, _x2)
     else:
         for _i in range(_dims[0]):
@@ -11939,10 +11941,10 @@ def __loop_qv_from_mat34(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 8 and _c2 == 8:
+    if _c0 == 8 and _s0 == 96 and _c2 == 8 and _s2 == 56:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 12, 8, np.float64)
-            _x2 = _view(_a2, _i * _s2, 7, 8, np.float64)
+            _x0 = _view(_a0, _i * 96, 12, 8, np.float64)
+            _x2 = _view(_a2, _i * 56, 7, 8, np.float64)
             _qv_from_mat34(_x0, _x2)
     else:
         for _i in range(_dims[0]):
@@ -12151,10 +12153,10 @@ def __loop_qv_from_mat34_f32(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 4 and _c2 == 4:
+    if _c0 == 4 and _s0 == 48 and _c2 == 4 and _s2 == 28:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 12, 4, _F)
-            _x2 = _view(_a2, _i * _s2, 7, 4, _F)
+            _x0 = _view(_a0, _i * 48, 12, 4, _F)
+            _x2 = _view(_a2, _i * 28, 7, 4, _F)
             _qv_from_mat34_f32(_x0, _x2)
     else:
         for _i in range(_dims[0]):
@@ -12294,10 +12296,10 @@ def __loop_quat_normalize_first_order(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[2]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[3]
-    if _c0 == 8 and _c1 == 8:
+    if _c0 == 8 and _s0 == 32 and _c1 == 8 and _s1 == 32:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 4, 8, np.float64)
-            _x1 = _view(_a1, _i * _s1, 4, 8, np.float64)
+            _x0 = _view(_a0, _i * 32, 4, 8, np.float64)
+            _x1 = _view(_a1, _i * 32, 4, 8, np.float64)
             _quat_normalize_first_order(_x0, _x1)
     else:
         for _i in range(_dims[0]):
@@ -12396,10 +12398,10 @@ def __loop_quat_normalize_first_order_f32(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[2]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[3]
-    if _c0 == 4 and _c1 == 4:
+    if _c0 == 4 and _s0 == 16 and _c1 == 4 and _s1 == 16:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 4, 4, _F)
-            _x1 = _view(_a1, _i * _s1, 4, 4, _F)
+            _x0 = _view(_a0, _i * 16, 4, 4, _F)
+            _x1 = _view(_a1, _i * 16, 4, 4, _F)
             _quat_normalize_first_order_f32(_x0, _x1)
     else:
         for _i in range(_dims[0]):
@@ -12525,10 +12527,10 @@ def __loop_ht_normalize_first_order(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[2]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[3]
-    if _c0 == 8 and _c1 == 8:
+    if _c0 == 8 and _s0 == 72 and _c1 == 8 and _s1 == 72:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 9, 8, np.float64)
-            _x1 = _view(_a1, _i * _s1, 9, 8, np.float64)
+            _x0 = _view(_a0, _i * 72, 9, 8, np.float64)
+            _x1 = _view(_a1, _i * 72, 9, 8, np.float64)
             _ht_normalize_first_order(_x0, _x1)
     else:
         for _i in range(_dims[0]):
@@ -12709,10 +12711,10 @@ def __loop_ht_normalize_first_order_f32(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[2]
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[3]
-    if _c0 == 4 and _c1 == 4:
+    if _c0 == 4 and _s0 == 36 and _c1 == 4 and _s1 == 36:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 9, 4, _F)
-            _x1 = _view(_a1, _i * _s1, 9, 4, _F)
+            _x0 = _view(_a0, _i * 36, 9, 4, _F)
+            _x1 = _view(_a1, _i * 36, 9, 4, _F)
             _ht_normalize_first_order_f32(_x0, _x1)
     else:
         for _i in range(_dims[0]):
@@ -12904,10 +12906,10 @@ def __loop_puma_fk_ht(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 8 and _c2 == 8:
+    if _c0 == 8 and _s0 == 48 and _c2 == 8 and _s2 == 72:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 6, 8, np.float64)
-            _x2 = _view(_a2, _i * _s2, 9, 8, np.float64)
+            _x0 = _view(_a0, _i * 48, 6, 8, np.float64)
+            _x2 = _view(_a2, _i * 72, 9, 8, np.float64)
             _puma_fk_ht(_x0, _x2)
     else:
         for _i in range(_dims[0]):
@@ -13138,10 +13140,10 @@ def __loop_puma_fk_ht_f32(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 4 and _c2 == 4:
+    if _c0 == 4 and _s0 == 24 and _c2 == 4 and _s2 == 36:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 6, 4, _F)
-            _x2 = _view(_a2, _i * _s2, 9, 4, _F)
+            _x0 = _view(_a0, _i * 24, 6, 4, _F)
+            _x2 = _view(_a2, _i * 36, 9, 4, _F)
             _puma_fk_ht_f32(_x0, _x2)
     else:
         for _i in range(_dims[0]):
@@ -13385,10 +13387,10 @@ def __loop_puma_fk_qv(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 8 and _c2 == 8:
+    if _c0 == 8 and _s0 == 48 and _c2 == 8 and _s2 == 56:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 6, 8, np.float64)
-            _x2 = _view(_a2, _i * _s2, 7, 8, np.float64)
+            _x0 = _view(_a0, _i * 48, 6, 8, np.float64)
+            _x2 = _view(_a2, _i * 56, 7, 8, np.float64)
             _puma_fk_qv(_x0, _x2)
     else:
         for _i in range(_dims[0]):
@@ -13673,10 +13675,10 @@ def __loop_puma_fk_qv_f32(_args, _dims, _steps, _data):
         return
     _a0, _s0, _c0 = _args[0], _steps[0], _steps[3]
     _a2, _s2, _c2 = _args[2], _steps[2], _steps[5]
-    if _c0 == 4 and _c2 == 4:
+    if _c0 == 4 and _s0 == 24 and _c2 == 4 and _s2 == 28:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 6, 4, _F)
-            _x2 = _view(_a2, _i * _s2, 7, 4, _F)
+            _x0 = _view(_a0, _i * 24, 6, 4, _F)
+            _x2 = _view(_a2, _i * 28, 7, 4, _F)
             _puma_fk_qv_f32(_x0, _x2)
     else:
         for _i in range(_dims[0]):
@@ -13962,12 +13964,12 @@ def __loop_puma_ik(_args, _dims, _steps, _data):
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[7]
     _a4, _s4, _c4 = _args[4], _steps[4], _steps[10]
     _a5, _s5, _c5 = _args[5], _steps[5], _steps[11]
-    if _c0 == 8 and _c1 == 8 and _c4 == 8 and _c5 == 8:
+    if _c0 == 8 and _s0 == 56 and _c1 == 8 and _s1 == 24 and _c4 == 8 and _s4 == 48 and _c5 == 8 and _s5 == 16:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 7, 8, np.float64)
-            _x1 = _view(_a1, _i * _s1, 3, 8, np.float64)
-            _x4 = _view(_a4, _i * _s4, 6, 8, np.float64)
-            _x5 = _view(_a5, _i * _s5, 2, 8, np.float64)
+            _x0 = _view(_a0, _i * 56, 7, 8, np.float64)
+            _x1 = _view(_a1, _i * 24, 3, 8, np.float64)
+            _x4 = _view(_a4, _i * 48, 6, 8, np.float64)
+            _x5 = _view(_a5, _i * 16, 2, 8, np.float64)
             if not (_sign(_x1[0]) and _sign(_x1[1]) and _sign(_x1[2])):
                 _fail('puma_ik: each element of config must be +1.0 or -1.0')
                 return
@@ -14288,12 +14290,12 @@ def __loop_puma_ik_f32(_args, _dims, _steps, _data):
     _a1, _s1, _c1 = _args[1], _steps[1], _steps[7]
     _a4, _s4, _c4 = _args[4], _steps[4], _steps[10]
     _a5, _s5, _c5 = _args[5], _steps[5], _steps[11]
-    if _c0 == 4 and _c1 == 4 and _c4 == 4 and _c5 == 4:
+    if _c0 == 4 and _s0 == 28 and _c1 == 4 and _s1 == 12 and _c4 == 4 and _s4 == 24 and _c5 == 4 and _s5 == 8:
         for _i in range(_dims[0]):
-            _x0 = _view(_a0, _i * _s0, 7, 4, _F)
-            _x1 = _view(_a1, _i * _s1, 3, 4, _F)
-            _x4 = _view(_a4, _i * _s4, 6, 4, _F)
-            _x5 = _view(_a5, _i * _s5, 2, 4, _F)
+            _x0 = _view(_a0, _i * 28, 7, 4, _F)
+            _x1 = _view(_a1, _i * 12, 3, 4, _F)
+            _x4 = _view(_a4, _i * 24, 6, 4, _F)
+            _x5 = _view(_a5, _i * 8, 2, 4, _F)
             if not (_sign(_x1[0]) and _sign(_x1[1]) and _sign(_x1[2])):
                 _fail('puma_ik_f32: each element of config must be +1.0 or -1.0')
                 return
