@@ -1,16 +1,19 @@
 #!/usr/bin/env python3
-"""SIMD across elements in the C batch kernels: git HEAD's ``_batch`` (its C with
+"""SIMD across elements in the C batch kernels: a git revision's ``_batch`` (its C with
 its flags, and with the new flags) against the new blocked ``_batch`` and the
 ``_soa`` forms, float64 and float32, at N = 1e3 (in cache) and 1e6, every
 contender of a kernel timed in turn, round by round,
 printed as median ratios (the median over rounds of a contender's time over old
 ``_batch``'s in the same round).
 
-    python scripts/bench_simd.py [--new DIR/c] [--n 1000,1000000] [--rounds 15]
+    python scripts/bench_simd.py [--new DIR/c] [--old REV] [--n 1000,1000000] [--rounds 15]
+
+``--old`` is the revision whose ``_batch`` is the baseline (default HEAD; the
+batch before issue 12's work is ``709e565^``, "today's batch" in its text).
 
 Without ``--new`` the new C is built first (``spatialgen build --out`` a
 temporary folder, 20-60 s). The new C is compiled with :data:`spatialgen.cbatch.FLAGS`,
-HEAD's with HEAD's ``FLAGS`` (what it shipped) and with the new ones (which let
+the old one with its revision's ``FLAGS`` (what it shipped) and with the new ones (which let
 GCC vectorize some of its loops too: -fno-math-errno).
 Each timing is a loop in C (a small harness calls the kernel ``reps`` times,
 so ctypes' overhead is not measured) over contiguous operands: ``(n, size)``
@@ -71,25 +74,25 @@ double sg_repeat(void (*fn)(void), int soa, int ports, long reps, ptrdiff_t n,
 """
 
 
-def _old_sources(folder: Path) -> Path:
-    """git HEAD's generated/c, written to ``folder``."""
+def _old_sources(folder: Path, rev: str) -> Path:
+    """Revision ``rev``'s generated/c, written to ``folder``."""
     for stem in STEMS:
-        text = subprocess.run(["git", "-C", str(REPO), "show", f"HEAD:generated/c/{stem}"],
+        text = subprocess.run(["git", "-C", str(REPO), "show", f"{rev}:generated/c/{stem}"],
                               capture_output=True, text=True, check=True).stdout  # fmt: skip
         (folder / stem).write_text(text)
     return folder
 
 
-def _head_flags() -> tuple[str, ...]:
-    """``FLAGS`` of git HEAD's spatialgen/cbatch.py."""
-    text = subprocess.run(["git", "-C", str(REPO), "show", "HEAD:spatialgen/cbatch.py"],
+def _old_flags(rev: str) -> tuple[str, ...]:
+    """``FLAGS`` of revision ``rev``'s spatialgen/cbatch.py."""
+    text = subprocess.run(["git", "-C", str(REPO), "show", f"{rev}:spatialgen/cbatch.py"],
                           capture_output=True, text=True, check=True).stdout  # fmt: skip
     for node in ast.parse(text).body:
         if isinstance(node, ast.Assign) and any(
             isinstance(t, ast.Name) and t.id == "FLAGS" for t in node.targets
         ):
             return tuple(ast.literal_eval(node.value))
-    raise SystemExit("no FLAGS in HEAD's spatialgen/cbatch.py")
+    raise SystemExit(f"no FLAGS in {rev}'s spatialgen/cbatch.py")
 
 
 def _build_new(folder: Path) -> Path:
@@ -177,6 +180,7 @@ def measure(harness: ctypes.CDLL, libs: dict[str, ctypes.CDLL], name: str, n: in
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--new", type=Path, default=None, help="the new build's c/ folder")
+    parser.add_argument("--old", default="HEAD", help="the baseline's git revision")
     parser.add_argument("--n", default="1000,1000000", help="comma-separated element counts")
     parser.add_argument("--rounds", type=int, default=15, help="samples per figure (median)")
     parser.add_argument("--kernels", default=",".join(KERNELS))
@@ -188,15 +192,15 @@ def main() -> None:
         new_dir = args.new or _build_new(root / "new")
         if args.new is None:
             print(f"built the new C in {time.perf_counter() - started:.0f} s")
-        old_dir = _old_sources(root / "old")
-        head = _head_flags()
+        old_dir = _old_sources(root / "old", args.old)
+        head = _old_flags(args.old)
         libs = {
             "old": ctypes.CDLL(str(cbatch.compile_library(root / "old", old_dir, flags=head))),
             "old, new flags": ctypes.CDLL(str(cbatch.compile_library(root / "old+", old_dir))),
             "new": ctypes.CDLL(str(cbatch.compile_library(root / "new-lib", new_dir))),
         }
         harness = _harness(root)
-        print(f"new flags: {' '.join(cbatch.FLAGS)}\nHEAD's flags: {' '.join(head)}")
+        print(f"new flags: {' '.join(cbatch.FLAGS)}\n{args.old}'s flags: {' '.join(head)}")
         print(
             "| kernel | N | precision | old _batch ns/element | old, new flags / old "
             "| new _batch / old | _soa / old | f32 speed-up over f64 (old _batch, new _batch, "
