@@ -11,9 +11,12 @@ The C is emitted afresh from the kernels (not read from the committed
   the block loop of every blocked ``_batch`` vectorized, except the kernels
   :func:`~spatialgen.emit.batch.blocked` leaves out (their ``_soa`` at full vector
   width, in packed instructions in its disassembly), and no FMA anywhere;
+* the transposed path of ``_batch`` (contiguous operands, AVX): compiled for AVX2
+  in packed arithmetic with no call, left out for AVX-512;
 * the results: ``_soa`` and ``_batch`` bit for bit the scalar C kernel on every
   element, for every kernel in float64 and float32, for batch sizes around the
-  block size, with contiguous, strided and broadcast (stride 0) operands.
+  block size, with contiguous, strided and broadcast (stride 0) operands, with the
+  transposed path (where the machine has AVX) and without it.
 """
 
 from __future__ import annotations
@@ -32,7 +35,7 @@ import pytest
 from spatialgen import cbatch
 from spatialgen.cost import costed
 from spatialgen.emit.base import FLOAT32, FLOAT64, EmitContext
-from spatialgen.emit.batch import BLOCK, blocked, conversions
+from spatialgen.emit.batch import BLOCK, blocked, conversions, transposed
 from spatialgen.emit.c import CTarget
 from spatialgen.emit.unit import Unit
 from spatialgen.ir import Kernel
@@ -144,7 +147,11 @@ def _gcc() -> str:
 def _compile(c_dir: Path, out: Path, target: str) -> str:
     """Compile the batch file for ``target``; GCC's report of the loops it vectorized."""
     shipped = [f for f in cbatch.FLAGS if f not in ("-march=native", "-shared", "-fPIC")]
-    cmd = [_gcc(), *shipped, *TARGETS[target], "-fopt-info-vec-optimized", "-c",
+    # each file-local loop function its own symbol in the disassembly, not inlined
+    # (the helpers declared inline still are)
+    keep = ("-fno-inline-functions-called-once", "-fno-inline-small-functions",
+            "-fno-inline-functions")  # fmt: skip
+    cmd = [_gcc(), *shipped, *TARGETS[target], *keep, "-fopt-info-vec-optimized", "-c",
            "-I", str(c_dir), str(c_dir / "spatialkernels_batch.c"), "-o", str(out)]  # fmt: skip
     done = subprocess.run(cmd, capture_output=True, text=True, check=False)
     assert done.returncode == 0, done.stderr
@@ -204,6 +211,19 @@ def test_soa_and_block_loops_vectorize_without_fma(
             loops = {_line_of(c_dir, helper, f"for (ptrdiff_t {x}") for x in "jb"}
             if not loops & set(found.get(helper, {})):
                 missing.append(helper)
+            # the transposed path: AVX2 only, packed arithmetic, no call
+            helper = f"{PREFIX}{name}_batch{tail}_transposed"
+            if not transposed(kernels[name][precision == FLOAT32]):
+                continue
+            if target == "avx512":  # left out: the blocked loops use the wider vectors
+                if helper in bodies:
+                    missing.append(f"{helper} (compiled for AVX-512)")
+                continue
+            arithmetic = rf"\tv(?:mul|add|sub)p{'s' if tail else 'd'}\s.*%ymm"
+            if not re.search(arithmetic, bodies.get(helper, "")):
+                missing.append(f"{helper} (no packed arithmetic on ymm)")
+            elif re.search(r"\tcall", bodies[helper]):
+                missing.append(f"{helper} (calls a function)")
     assert not missing, f"not vectorized for {target}: {', '.join(missing)}"
     fused = re.findall(r"\tv(?:fn?m(?:add|sub)\w*)\s", disassembly)
     assert not fused, f"FMA instructions in the batch code: {sorted(set(fused))}"
@@ -212,9 +232,15 @@ def test_soa_and_block_loops_vectorize_without_fma(
 # ---- the results: bit for bit the scalar kernel --------------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def lib(c_dir: Path) -> ctypes.CDLL:
-    return cbatch.load(source_dir=c_dir).cdll
+# the batch file compiled as shipped (on an AVX machine: the transposed path for
+# contiguous operands) and with the transposed path left out (the blocked loops alone)
+PATHS = {"as shipped": (), "blocked only": ("-DSPATIALKERNELS_TRANSPOSE=0",)}
+
+
+@pytest.fixture(scope="module", params=list(PATHS))
+def lib(c_dir: Path, request: pytest.FixtureRequest) -> ctypes.CDLL:
+    flags = (*cbatch.FLAGS, *PATHS[request.param])
+    return cbatch.load(source_dir=c_dir, flags=flags).cdll
 
 
 def _inputs(name: str, n: int, dtype: type) -> list[np.ndarray]:

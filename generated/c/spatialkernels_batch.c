@@ -10,6 +10,86 @@
 #define SPATIALKERNELS_OMP_MIN_N 16384
 #endif
 
+/* The transposed path of the batch functions over contiguous operands (see the
+   header): AVX's 256-bit vectors with GCC's or Clang's arithmetic on them; not with
+   AVX-512, where the blocked loops use the wider vectors. -DSPATIALKERNELS_TRANSPOSE=0 leaves
+   it out (the blocked loops then take every batch). */
+#ifndef SPATIALKERNELS_TRANSPOSE
+#if defined(__AVX__) && !defined(__AVX512F__) && (defined(__GNUC__) || defined(__clang__))
+#define SPATIALKERNELS_TRANSPOSE 1
+#else
+#define SPATIALKERNELS_TRANSPOSE 0
+#endif
+#endif
+
+#if SPATIALKERNELS_TRANSPOSE
+#include <immintrin.h>
+
+/* r[0..3] transposed in place: lane j of r[c] becomes lane c of r[j]. */
+static inline void spatialkernels_transpose_pd(__m256d *r)
+{
+    const __m256d t0 = _mm256_unpacklo_pd(r[0], r[1]), t1 = _mm256_unpackhi_pd(r[0], r[1]);
+    const __m256d t2 = _mm256_unpacklo_pd(r[2], r[3]), t3 = _mm256_unpackhi_pd(r[2], r[3]);
+    r[0] = _mm256_permute2f128_pd(t0, t2, 0x20);
+    r[1] = _mm256_permute2f128_pd(t1, t3, 0x20);
+    r[2] = _mm256_permute2f128_pd(t0, t2, 0x31);
+    r[3] = _mm256_permute2f128_pd(t1, t3, 0x31);
+}
+
+/* r[0..7] transposed in place: lane j of r[c] becomes lane c of r[j]. */
+static inline void spatialkernels_transpose_ps(__m256 *r)
+{
+    const __m256 t0 = _mm256_unpacklo_ps(r[0], r[1]), t1 = _mm256_unpackhi_ps(r[0], r[1]);
+    const __m256 t2 = _mm256_unpacklo_ps(r[2], r[3]), t3 = _mm256_unpackhi_ps(r[2], r[3]);
+    const __m256 t4 = _mm256_unpacklo_ps(r[4], r[5]), t5 = _mm256_unpackhi_ps(r[4], r[5]);
+    const __m256 t6 = _mm256_unpacklo_ps(r[6], r[7]), t7 = _mm256_unpackhi_ps(r[6], r[7]);
+    const __m256 u0 = _mm256_shuffle_ps(t0, t2, 0x44), u1 = _mm256_shuffle_ps(t0, t2, 0xEE);
+    const __m256 u2 = _mm256_shuffle_ps(t1, t3, 0x44), u3 = _mm256_shuffle_ps(t1, t3, 0xEE);
+    const __m256 u4 = _mm256_shuffle_ps(t4, t6, 0x44), u5 = _mm256_shuffle_ps(t4, t6, 0xEE);
+    const __m256 u6 = _mm256_shuffle_ps(t5, t7, 0x44), u7 = _mm256_shuffle_ps(t5, t7, 0xEE);
+    r[0] = _mm256_permute2f128_ps(u0, u4, 0x20);
+    r[1] = _mm256_permute2f128_ps(u1, u5, 0x20);
+    r[2] = _mm256_permute2f128_ps(u2, u6, 0x20);
+    r[3] = _mm256_permute2f128_ps(u3, u7, 0x20);
+    r[4] = _mm256_permute2f128_ps(u0, u4, 0x31);
+    r[5] = _mm256_permute2f128_ps(u1, u5, 0x31);
+    r[6] = _mm256_permute2f128_ps(u2, u6, 0x31);
+    r[7] = _mm256_permute2f128_ps(u3, u7, 0x31);
+}
+
+/* The first `lanes` values of r stored at p, by 128-, 64- and 32-bit stores (a masked
+   store took longer: qv_apply's output of 3 values, on AMD Zen 3). */
+static inline void spatialkernels_store_pd(double *p, __m256d r, int lanes)
+{
+    __m128d half = _mm256_castpd256_pd128(r);
+    if (lanes >= 2) {
+        _mm_storeu_pd(p, half);
+        half = _mm256_extractf128_pd(r, 1);
+        p += 2;
+        lanes -= 2;
+    }
+    if (lanes == 1) _mm_store_sd(p, half);
+}
+
+static inline void spatialkernels_store_ps(float *p, __m256 r, int lanes)
+{
+    __m128 half = _mm256_castps256_ps128(r);
+    if (lanes >= 4) {
+        _mm_storeu_ps(p, half);
+        half = _mm256_extractf128_ps(r, 1);
+        p += 4;
+        lanes -= 4;
+    }
+    if (lanes >= 2) {
+        _mm_storel_pi((__m64 *)p, half);
+        half = _mm_movehl_ps(half, half);
+        p += 2;
+        lanes -= 2;
+    }
+    if (lanes == 1) _mm_store_ss(p, half);
+}
+#endif
+
 void spatialkernels_ht_apply_f32(const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT v, float *SPATIALKERNELS_RESTRICT out)
 {
     const float _t0 = T[0] * v[1];
@@ -140,6 +220,81 @@ static void spatialkernels_ht_apply_batch_v_once(ptrdiff_t n, const double *SPAT
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_ht_apply_batch on n elements (a multiple of 4) of contiguous operands, 4 at a time, transposed
+ * in registers: one __m256d holds one component of 4 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_ht_apply_batch_transposed(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, const double *SPATIALKERNELS_RESTRICT v_base, double *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 4) {
+        __m256d T_tile[12];
+        __m256d v_tile[4];
+        __m256d out_tile[4];
+        T_tile[0] = _mm256_loadu_pd(T_base + (i + 0) * 9);
+        T_tile[1] = _mm256_loadu_pd(T_base + (i + 1) * 9);
+        T_tile[2] = _mm256_loadu_pd(T_base + (i + 2) * 9);
+        T_tile[3] = _mm256_loadu_pd(T_base + (i + 3) * 9);
+        spatialkernels_transpose_pd(T_tile + 0);
+        T_tile[4] = _mm256_loadu_pd(T_base + (i + 0) * 9 + 4);
+        T_tile[5] = _mm256_loadu_pd(T_base + (i + 1) * 9 + 4);
+        T_tile[6] = _mm256_loadu_pd(T_base + (i + 2) * 9 + 4);
+        T_tile[7] = _mm256_loadu_pd(T_base + (i + 3) * 9 + 4);
+        spatialkernels_transpose_pd(T_tile + 4);
+        T_tile[8] = _mm256_loadu_pd(T_base + (i + 0) * 9 + 8);
+        T_tile[9] = _mm256_loadu_pd(T_base + (i + 1) * 9 + 8);
+        T_tile[10] = _mm256_loadu_pd(T_base + (i + 2) * 9 + 8);
+        T_tile[11] = _mm256_maskload_pd(T_base + (i + 3) * 9 + 8, _mm256_setr_epi64x(-1, 0, 0, 0));
+        spatialkernels_transpose_pd(T_tile + 8);
+        v_tile[0] = _mm256_loadu_pd(v_base + (i + 0) * 3);
+        v_tile[1] = _mm256_loadu_pd(v_base + (i + 1) * 3);
+        v_tile[2] = _mm256_loadu_pd(v_base + (i + 2) * 3);
+        v_tile[3] = _mm256_maskload_pd(v_base + (i + 3) * 3, _mm256_setr_epi64x(-1, -1, -1, 0));
+        spatialkernels_transpose_pd(v_tile + 0);
+        const __m256d _t0 = T_tile[0] * v_tile[1];
+        const __m256d _t1 = T_tile[3] * v_tile[2];
+        const __m256d _t2 = T_tile[1] * T_tile[5];
+        const __m256d _t3 = T_tile[2] * T_tile[4];
+        const __m256d _t4 = _t2 - _t3;
+        const __m256d _t5 = v_tile[0] * _t4;
+        const __m256d _t6 = T_tile[6] + _t1;
+        const __m256d _t7 = _t0 + _t6;
+        const __m256d _t8 = _t5 + _t7;
+        const __m256d _t9 = T_tile[1] * v_tile[1];
+        const __m256d _t10 = T_tile[4] * v_tile[2];
+        const __m256d _t11 = T_tile[2] * T_tile[3];
+        const __m256d _t12 = T_tile[0] * T_tile[5];
+        const __m256d _t13 = _t11 - _t12;
+        const __m256d _t14 = v_tile[0] * _t13;
+        const __m256d _t15 = T_tile[7] + _t10;
+        const __m256d _t16 = _t9 + _t15;
+        const __m256d _t17 = _t14 + _t16;
+        const __m256d _t18 = T_tile[2] * v_tile[1];
+        const __m256d _t19 = T_tile[5] * v_tile[2];
+        const __m256d _t20 = T_tile[0] * T_tile[4];
+        const __m256d _t21 = T_tile[1] * T_tile[3];
+        const __m256d _t22 = _t20 - _t21;
+        const __m256d _t23 = v_tile[0] * _t22;
+        const __m256d _t24 = T_tile[8] + _t19;
+        const __m256d _t25 = _t18 + _t24;
+        const __m256d _t26 = _t23 + _t25;
+        out_tile[0] = _t8;
+        out_tile[1] = _t17;
+        out_tile[2] = _t26;
+        out_tile[3] = _mm256_setzero_pd();
+        spatialkernels_transpose_pd(out_tile + 0);
+        _mm256_storeu_pd(out_base + (i + 0) * 3, out_tile[0]);
+        _mm256_storeu_pd(out_base + (i + 1) * 3, out_tile[1]);
+        _mm256_storeu_pd(out_base + (i + 2) * 3, out_tile[2]);
+        spatialkernels_store_pd(out_base + (i + 3) * 3, out_tile[3], 3);
+    }
+}
+#endif
+
 /*
  * spatialkernels_ht_apply_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -211,6 +366,16 @@ void spatialkernels_ht_apply_batch(ptrdiff_t n, const double *SPATIALKERNELS_RES
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (T_stride == 9 && v_stride == 3 && out_stride == 3 && n >= 4) {
+        const ptrdiff_t whole = n - n % 4;
+        spatialkernels_ht_apply_batch_transposed(whole, T_base, v_base, out_base);
+        n -= whole;
+        T_base += whole * 9;
+        v_base += whole * 3;
+        out_base += whole * 3;
+    }
+    #endif
     spatialkernels_ht_apply_batch_blocks(n, T_base, T_stride, v_base, v_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const T = T_base + i * T_stride;
@@ -345,6 +510,96 @@ static void spatialkernels_ht_apply_batch_f32_v_once(ptrdiff_t n, const float *S
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_ht_apply_batch_f32 on n elements (a multiple of 8) of contiguous operands, 8 at a time, transposed
+ * in registers: one __m256 holds one component of 8 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_ht_apply_batch_f32_transposed(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, const float *SPATIALKERNELS_RESTRICT v_base, float *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 8) {
+        __m256 T_tile[16];
+        __m256 v_tile[8];
+        __m256 out_tile[8];
+        T_tile[0] = _mm256_loadu_ps(T_base + (i + 0) * 9);
+        T_tile[1] = _mm256_loadu_ps(T_base + (i + 1) * 9);
+        T_tile[2] = _mm256_loadu_ps(T_base + (i + 2) * 9);
+        T_tile[3] = _mm256_loadu_ps(T_base + (i + 3) * 9);
+        T_tile[4] = _mm256_loadu_ps(T_base + (i + 4) * 9);
+        T_tile[5] = _mm256_loadu_ps(T_base + (i + 5) * 9);
+        T_tile[6] = _mm256_loadu_ps(T_base + (i + 6) * 9);
+        T_tile[7] = _mm256_loadu_ps(T_base + (i + 7) * 9);
+        spatialkernels_transpose_ps(T_tile + 0);
+        T_tile[8] = _mm256_loadu_ps(T_base + (i + 0) * 9 + 8);
+        T_tile[9] = _mm256_loadu_ps(T_base + (i + 1) * 9 + 8);
+        T_tile[10] = _mm256_loadu_ps(T_base + (i + 2) * 9 + 8);
+        T_tile[11] = _mm256_loadu_ps(T_base + (i + 3) * 9 + 8);
+        T_tile[12] = _mm256_loadu_ps(T_base + (i + 4) * 9 + 8);
+        T_tile[13] = _mm256_loadu_ps(T_base + (i + 5) * 9 + 8);
+        T_tile[14] = _mm256_loadu_ps(T_base + (i + 6) * 9 + 8);
+        T_tile[15] = _mm256_maskload_ps(T_base + (i + 7) * 9 + 8, _mm256_setr_epi32(-1, 0, 0, 0, 0, 0, 0, 0));
+        spatialkernels_transpose_ps(T_tile + 8);
+        v_tile[0] = _mm256_loadu_ps(v_base + (i + 0) * 3);
+        v_tile[1] = _mm256_loadu_ps(v_base + (i + 1) * 3);
+        v_tile[2] = _mm256_loadu_ps(v_base + (i + 2) * 3);
+        v_tile[3] = _mm256_loadu_ps(v_base + (i + 3) * 3);
+        v_tile[4] = _mm256_loadu_ps(v_base + (i + 4) * 3);
+        v_tile[5] = _mm256_loadu_ps(v_base + (i + 5) * 3);
+        v_tile[6] = _mm256_maskload_ps(v_base + (i + 6) * 3, _mm256_setr_epi32(-1, -1, -1, -1, -1, -1, 0, 0));
+        v_tile[7] = _mm256_maskload_ps(v_base + (i + 7) * 3, _mm256_setr_epi32(-1, -1, -1, 0, 0, 0, 0, 0));
+        spatialkernels_transpose_ps(v_tile + 0);
+        const __m256 _t0 = T_tile[0] * v_tile[1];
+        const __m256 _t1 = T_tile[3] * v_tile[2];
+        const __m256 _t2 = T_tile[1] * T_tile[5];
+        const __m256 _t3 = T_tile[2] * T_tile[4];
+        const __m256 _t4 = _t2 - _t3;
+        const __m256 _t5 = v_tile[0] * _t4;
+        const __m256 _t6 = T_tile[6] + _t1;
+        const __m256 _t7 = _t0 + _t6;
+        const __m256 _t8 = _t5 + _t7;
+        const __m256 _t9 = T_tile[1] * v_tile[1];
+        const __m256 _t10 = T_tile[4] * v_tile[2];
+        const __m256 _t11 = T_tile[2] * T_tile[3];
+        const __m256 _t12 = T_tile[0] * T_tile[5];
+        const __m256 _t13 = _t11 - _t12;
+        const __m256 _t14 = v_tile[0] * _t13;
+        const __m256 _t15 = T_tile[7] + _t10;
+        const __m256 _t16 = _t9 + _t15;
+        const __m256 _t17 = _t14 + _t16;
+        const __m256 _t18 = T_tile[2] * v_tile[1];
+        const __m256 _t19 = T_tile[5] * v_tile[2];
+        const __m256 _t20 = T_tile[0] * T_tile[4];
+        const __m256 _t21 = T_tile[1] * T_tile[3];
+        const __m256 _t22 = _t20 - _t21;
+        const __m256 _t23 = v_tile[0] * _t22;
+        const __m256 _t24 = T_tile[8] + _t19;
+        const __m256 _t25 = _t18 + _t24;
+        const __m256 _t26 = _t23 + _t25;
+        out_tile[0] = _t8;
+        out_tile[1] = _t17;
+        out_tile[2] = _t26;
+        out_tile[3] = _mm256_setzero_ps();
+        out_tile[4] = _mm256_setzero_ps();
+        out_tile[5] = _mm256_setzero_ps();
+        out_tile[6] = _mm256_setzero_ps();
+        out_tile[7] = _mm256_setzero_ps();
+        spatialkernels_transpose_ps(out_tile + 0);
+        _mm256_storeu_ps(out_base + (i + 0) * 3, out_tile[0]);
+        _mm256_storeu_ps(out_base + (i + 1) * 3, out_tile[1]);
+        _mm256_storeu_ps(out_base + (i + 2) * 3, out_tile[2]);
+        _mm256_storeu_ps(out_base + (i + 3) * 3, out_tile[3]);
+        _mm256_storeu_ps(out_base + (i + 4) * 3, out_tile[4]);
+        _mm256_storeu_ps(out_base + (i + 5) * 3, out_tile[5]);
+        spatialkernels_store_ps(out_base + (i + 6) * 3, out_tile[6], 6);
+        spatialkernels_store_ps(out_base + (i + 7) * 3, out_tile[7], 3);
+    }
+}
+#endif
+
 /*
  * spatialkernels_ht_apply_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -416,6 +671,16 @@ void spatialkernels_ht_apply_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (T_stride == 9 && v_stride == 3 && out_stride == 3 && n >= 8) {
+        const ptrdiff_t whole = n - n % 8;
+        spatialkernels_ht_apply_batch_f32_transposed(whole, T_base, v_base, out_base);
+        n -= whole;
+        T_base += whole * 9;
+        v_base += whole * 3;
+        out_base += whole * 3;
+    }
+    #endif
     spatialkernels_ht_apply_batch_f32_blocks(n, T_base, T_stride, v_base, v_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const T = T_base + i * T_stride;
@@ -778,6 +1043,139 @@ static void spatialkernels_ht_compose_batch_U_once(ptrdiff_t n, const double *SP
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_ht_compose_batch on n elements (a multiple of 4) of contiguous operands, 4 at a time, transposed
+ * in registers: one __m256d holds one component of 4 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_ht_compose_batch_transposed(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, const double *SPATIALKERNELS_RESTRICT U_base, double *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 4) {
+        __m256d T_tile[12];
+        __m256d U_tile[12];
+        __m256d out_tile[12];
+        T_tile[0] = _mm256_loadu_pd(T_base + (i + 0) * 9);
+        T_tile[1] = _mm256_loadu_pd(T_base + (i + 1) * 9);
+        T_tile[2] = _mm256_loadu_pd(T_base + (i + 2) * 9);
+        T_tile[3] = _mm256_loadu_pd(T_base + (i + 3) * 9);
+        spatialkernels_transpose_pd(T_tile + 0);
+        T_tile[4] = _mm256_loadu_pd(T_base + (i + 0) * 9 + 4);
+        T_tile[5] = _mm256_loadu_pd(T_base + (i + 1) * 9 + 4);
+        T_tile[6] = _mm256_loadu_pd(T_base + (i + 2) * 9 + 4);
+        T_tile[7] = _mm256_loadu_pd(T_base + (i + 3) * 9 + 4);
+        spatialkernels_transpose_pd(T_tile + 4);
+        T_tile[8] = _mm256_loadu_pd(T_base + (i + 0) * 9 + 8);
+        T_tile[9] = _mm256_loadu_pd(T_base + (i + 1) * 9 + 8);
+        T_tile[10] = _mm256_loadu_pd(T_base + (i + 2) * 9 + 8);
+        T_tile[11] = _mm256_maskload_pd(T_base + (i + 3) * 9 + 8, _mm256_setr_epi64x(-1, 0, 0, 0));
+        spatialkernels_transpose_pd(T_tile + 8);
+        U_tile[0] = _mm256_loadu_pd(U_base + (i + 0) * 9);
+        U_tile[1] = _mm256_loadu_pd(U_base + (i + 1) * 9);
+        U_tile[2] = _mm256_loadu_pd(U_base + (i + 2) * 9);
+        U_tile[3] = _mm256_loadu_pd(U_base + (i + 3) * 9);
+        spatialkernels_transpose_pd(U_tile + 0);
+        U_tile[4] = _mm256_loadu_pd(U_base + (i + 0) * 9 + 4);
+        U_tile[5] = _mm256_loadu_pd(U_base + (i + 1) * 9 + 4);
+        U_tile[6] = _mm256_loadu_pd(U_base + (i + 2) * 9 + 4);
+        U_tile[7] = _mm256_loadu_pd(U_base + (i + 3) * 9 + 4);
+        spatialkernels_transpose_pd(U_tile + 4);
+        U_tile[8] = _mm256_loadu_pd(U_base + (i + 0) * 9 + 8);
+        U_tile[9] = _mm256_loadu_pd(U_base + (i + 1) * 9 + 8);
+        U_tile[10] = _mm256_loadu_pd(U_base + (i + 2) * 9 + 8);
+        U_tile[11] = _mm256_maskload_pd(U_base + (i + 3) * 9 + 8, _mm256_setr_epi64x(-1, 0, 0, 0));
+        spatialkernels_transpose_pd(U_tile + 8);
+        const __m256d _t0 = T_tile[1] * T_tile[5];
+        const __m256d _t1 = T_tile[2] * T_tile[4];
+        const __m256d _t2 = _t0 - _t1;
+        const __m256d _t3 = U_tile[0] * _t2;
+        const __m256d _t4 = T_tile[0] * U_tile[1];
+        const __m256d _t5 = T_tile[3] * U_tile[2];
+        const __m256d _t6 = _t5 + _t4;
+        const __m256d _t7 = _t6 + _t3;
+        const __m256d _t8 = T_tile[2] * T_tile[3];
+        const __m256d _t9 = T_tile[0] * T_tile[5];
+        const __m256d _t10 = _t8 - _t9;
+        const __m256d _t11 = U_tile[0] * _t10;
+        const __m256d _t12 = T_tile[1] * U_tile[1];
+        const __m256d _t13 = T_tile[4] * U_tile[2];
+        const __m256d _t14 = _t13 + _t12;
+        const __m256d _t15 = _t14 + _t11;
+        const __m256d _t16 = T_tile[0] * T_tile[4];
+        const __m256d _t17 = T_tile[1] * T_tile[3];
+        const __m256d _t18 = _t16 - _t17;
+        const __m256d _t19 = U_tile[0] * _t18;
+        const __m256d _t20 = T_tile[2] * U_tile[1];
+        const __m256d _t21 = T_tile[5] * U_tile[2];
+        const __m256d _t22 = _t21 + _t20;
+        const __m256d _t23 = _t22 + _t19;
+        const __m256d _t24 = U_tile[3] * _t2;
+        const __m256d _t25 = T_tile[0] * U_tile[4];
+        const __m256d _t26 = T_tile[3] * U_tile[5];
+        const __m256d _t27 = _t26 + _t25;
+        const __m256d _t28 = _t27 + _t24;
+        const __m256d _t29 = U_tile[3] * _t10;
+        const __m256d _t30 = T_tile[1] * U_tile[4];
+        const __m256d _t31 = T_tile[4] * U_tile[5];
+        const __m256d _t32 = _t31 + _t30;
+        const __m256d _t33 = _t32 + _t29;
+        const __m256d _t34 = U_tile[3] * _t18;
+        const __m256d _t35 = T_tile[2] * U_tile[4];
+        const __m256d _t36 = T_tile[5] * U_tile[5];
+        const __m256d _t37 = _t36 + _t35;
+        const __m256d _t38 = _t37 + _t34;
+        const __m256d _t39 = U_tile[6] * _t2;
+        const __m256d _t40 = T_tile[0] * U_tile[7];
+        const __m256d _t41 = T_tile[3] * U_tile[8];
+        const __m256d _t42 = T_tile[6] + _t41;
+        const __m256d _t43 = _t40 + _t42;
+        const __m256d _t44 = _t39 + _t43;
+        const __m256d _t45 = U_tile[6] * _t10;
+        const __m256d _t46 = T_tile[1] * U_tile[7];
+        const __m256d _t47 = T_tile[4] * U_tile[8];
+        const __m256d _t48 = T_tile[7] + _t47;
+        const __m256d _t49 = _t46 + _t48;
+        const __m256d _t50 = _t45 + _t49;
+        const __m256d _t51 = U_tile[6] * _t18;
+        const __m256d _t52 = T_tile[2] * U_tile[7];
+        const __m256d _t53 = T_tile[5] * U_tile[8];
+        const __m256d _t54 = T_tile[8] + _t53;
+        const __m256d _t55 = _t52 + _t54;
+        const __m256d _t56 = _t51 + _t55;
+        out_tile[0] = _t7;
+        out_tile[1] = _t15;
+        out_tile[2] = _t23;
+        out_tile[3] = _t28;
+        out_tile[4] = _t33;
+        out_tile[5] = _t38;
+        out_tile[6] = _t44;
+        out_tile[7] = _t50;
+        out_tile[8] = _t56;
+        out_tile[9] = _mm256_setzero_pd();
+        out_tile[10] = _mm256_setzero_pd();
+        out_tile[11] = _mm256_setzero_pd();
+        spatialkernels_transpose_pd(out_tile + 0);
+        spatialkernels_transpose_pd(out_tile + 4);
+        spatialkernels_transpose_pd(out_tile + 8);
+        _mm256_storeu_pd(out_base + (i + 0) * 9, out_tile[0]);
+        _mm256_storeu_pd(out_base + (i + 0) * 9 + 4, out_tile[4]);
+        _mm256_storeu_pd(out_base + (i + 0) * 9 + 8, out_tile[8]);
+        _mm256_storeu_pd(out_base + (i + 1) * 9, out_tile[1]);
+        _mm256_storeu_pd(out_base + (i + 1) * 9 + 4, out_tile[5]);
+        _mm256_storeu_pd(out_base + (i + 1) * 9 + 8, out_tile[9]);
+        _mm256_storeu_pd(out_base + (i + 2) * 9, out_tile[2]);
+        _mm256_storeu_pd(out_base + (i + 2) * 9 + 4, out_tile[6]);
+        _mm256_storeu_pd(out_base + (i + 2) * 9 + 8, out_tile[10]);
+        _mm256_storeu_pd(out_base + (i + 3) * 9, out_tile[3]);
+        _mm256_storeu_pd(out_base + (i + 3) * 9 + 4, out_tile[7]);
+        spatialkernels_store_pd(out_base + (i + 3) * 9 + 8, out_tile[11], 1);
+    }
+}
+#endif
+
 /*
  * spatialkernels_ht_compose_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -891,6 +1289,16 @@ void spatialkernels_ht_compose_batch(ptrdiff_t n, const double *SPATIALKERNELS_R
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (T_stride == 9 && U_stride == 9 && out_stride == 9 && n >= 4) {
+        const ptrdiff_t whole = n - n % 4;
+        spatialkernels_ht_compose_batch_transposed(whole, T_base, U_base, out_base);
+        n -= whole;
+        T_base += whole * 9;
+        U_base += whole * 9;
+        out_base += whole * 9;
+    }
+    #endif
     spatialkernels_ht_compose_batch_blocks(n, T_base, T_stride, U_base, U_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const T = T_base + i * T_stride;
@@ -1133,6 +1541,152 @@ static void spatialkernels_ht_compose_batch_f32_U_once(ptrdiff_t n, const float 
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_ht_compose_batch_f32 on n elements (a multiple of 8) of contiguous operands, 8 at a time, transposed
+ * in registers: one __m256 holds one component of 8 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_ht_compose_batch_f32_transposed(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, const float *SPATIALKERNELS_RESTRICT U_base, float *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 8) {
+        __m256 T_tile[16];
+        __m256 U_tile[16];
+        __m256 out_tile[16];
+        T_tile[0] = _mm256_loadu_ps(T_base + (i + 0) * 9);
+        T_tile[1] = _mm256_loadu_ps(T_base + (i + 1) * 9);
+        T_tile[2] = _mm256_loadu_ps(T_base + (i + 2) * 9);
+        T_tile[3] = _mm256_loadu_ps(T_base + (i + 3) * 9);
+        T_tile[4] = _mm256_loadu_ps(T_base + (i + 4) * 9);
+        T_tile[5] = _mm256_loadu_ps(T_base + (i + 5) * 9);
+        T_tile[6] = _mm256_loadu_ps(T_base + (i + 6) * 9);
+        T_tile[7] = _mm256_loadu_ps(T_base + (i + 7) * 9);
+        spatialkernels_transpose_ps(T_tile + 0);
+        T_tile[8] = _mm256_loadu_ps(T_base + (i + 0) * 9 + 8);
+        T_tile[9] = _mm256_loadu_ps(T_base + (i + 1) * 9 + 8);
+        T_tile[10] = _mm256_loadu_ps(T_base + (i + 2) * 9 + 8);
+        T_tile[11] = _mm256_loadu_ps(T_base + (i + 3) * 9 + 8);
+        T_tile[12] = _mm256_loadu_ps(T_base + (i + 4) * 9 + 8);
+        T_tile[13] = _mm256_loadu_ps(T_base + (i + 5) * 9 + 8);
+        T_tile[14] = _mm256_loadu_ps(T_base + (i + 6) * 9 + 8);
+        T_tile[15] = _mm256_maskload_ps(T_base + (i + 7) * 9 + 8, _mm256_setr_epi32(-1, 0, 0, 0, 0, 0, 0, 0));
+        spatialkernels_transpose_ps(T_tile + 8);
+        U_tile[0] = _mm256_loadu_ps(U_base + (i + 0) * 9);
+        U_tile[1] = _mm256_loadu_ps(U_base + (i + 1) * 9);
+        U_tile[2] = _mm256_loadu_ps(U_base + (i + 2) * 9);
+        U_tile[3] = _mm256_loadu_ps(U_base + (i + 3) * 9);
+        U_tile[4] = _mm256_loadu_ps(U_base + (i + 4) * 9);
+        U_tile[5] = _mm256_loadu_ps(U_base + (i + 5) * 9);
+        U_tile[6] = _mm256_loadu_ps(U_base + (i + 6) * 9);
+        U_tile[7] = _mm256_loadu_ps(U_base + (i + 7) * 9);
+        spatialkernels_transpose_ps(U_tile + 0);
+        U_tile[8] = _mm256_loadu_ps(U_base + (i + 0) * 9 + 8);
+        U_tile[9] = _mm256_loadu_ps(U_base + (i + 1) * 9 + 8);
+        U_tile[10] = _mm256_loadu_ps(U_base + (i + 2) * 9 + 8);
+        U_tile[11] = _mm256_loadu_ps(U_base + (i + 3) * 9 + 8);
+        U_tile[12] = _mm256_loadu_ps(U_base + (i + 4) * 9 + 8);
+        U_tile[13] = _mm256_loadu_ps(U_base + (i + 5) * 9 + 8);
+        U_tile[14] = _mm256_loadu_ps(U_base + (i + 6) * 9 + 8);
+        U_tile[15] = _mm256_maskload_ps(U_base + (i + 7) * 9 + 8, _mm256_setr_epi32(-1, 0, 0, 0, 0, 0, 0, 0));
+        spatialkernels_transpose_ps(U_tile + 8);
+        const __m256 _t0 = T_tile[1] * T_tile[5];
+        const __m256 _t1 = T_tile[2] * T_tile[4];
+        const __m256 _t2 = _t0 - _t1;
+        const __m256 _t3 = U_tile[0] * _t2;
+        const __m256 _t4 = T_tile[0] * U_tile[1];
+        const __m256 _t5 = T_tile[3] * U_tile[2];
+        const __m256 _t6 = _t5 + _t4;
+        const __m256 _t7 = _t6 + _t3;
+        const __m256 _t8 = T_tile[2] * T_tile[3];
+        const __m256 _t9 = T_tile[0] * T_tile[5];
+        const __m256 _t10 = _t8 - _t9;
+        const __m256 _t11 = U_tile[0] * _t10;
+        const __m256 _t12 = T_tile[1] * U_tile[1];
+        const __m256 _t13 = T_tile[4] * U_tile[2];
+        const __m256 _t14 = _t13 + _t12;
+        const __m256 _t15 = _t14 + _t11;
+        const __m256 _t16 = T_tile[0] * T_tile[4];
+        const __m256 _t17 = T_tile[1] * T_tile[3];
+        const __m256 _t18 = _t16 - _t17;
+        const __m256 _t19 = U_tile[0] * _t18;
+        const __m256 _t20 = T_tile[2] * U_tile[1];
+        const __m256 _t21 = T_tile[5] * U_tile[2];
+        const __m256 _t22 = _t21 + _t20;
+        const __m256 _t23 = _t22 + _t19;
+        const __m256 _t24 = U_tile[3] * _t2;
+        const __m256 _t25 = T_tile[0] * U_tile[4];
+        const __m256 _t26 = T_tile[3] * U_tile[5];
+        const __m256 _t27 = _t26 + _t25;
+        const __m256 _t28 = _t27 + _t24;
+        const __m256 _t29 = U_tile[3] * _t10;
+        const __m256 _t30 = T_tile[1] * U_tile[4];
+        const __m256 _t31 = T_tile[4] * U_tile[5];
+        const __m256 _t32 = _t31 + _t30;
+        const __m256 _t33 = _t32 + _t29;
+        const __m256 _t34 = U_tile[3] * _t18;
+        const __m256 _t35 = T_tile[2] * U_tile[4];
+        const __m256 _t36 = T_tile[5] * U_tile[5];
+        const __m256 _t37 = _t36 + _t35;
+        const __m256 _t38 = _t37 + _t34;
+        const __m256 _t39 = U_tile[6] * _t2;
+        const __m256 _t40 = T_tile[0] * U_tile[7];
+        const __m256 _t41 = T_tile[3] * U_tile[8];
+        const __m256 _t42 = T_tile[6] + _t41;
+        const __m256 _t43 = _t40 + _t42;
+        const __m256 _t44 = _t39 + _t43;
+        const __m256 _t45 = U_tile[6] * _t10;
+        const __m256 _t46 = T_tile[1] * U_tile[7];
+        const __m256 _t47 = T_tile[4] * U_tile[8];
+        const __m256 _t48 = T_tile[7] + _t47;
+        const __m256 _t49 = _t46 + _t48;
+        const __m256 _t50 = _t45 + _t49;
+        const __m256 _t51 = U_tile[6] * _t18;
+        const __m256 _t52 = T_tile[2] * U_tile[7];
+        const __m256 _t53 = T_tile[5] * U_tile[8];
+        const __m256 _t54 = T_tile[8] + _t53;
+        const __m256 _t55 = _t52 + _t54;
+        const __m256 _t56 = _t51 + _t55;
+        out_tile[0] = _t7;
+        out_tile[1] = _t15;
+        out_tile[2] = _t23;
+        out_tile[3] = _t28;
+        out_tile[4] = _t33;
+        out_tile[5] = _t38;
+        out_tile[6] = _t44;
+        out_tile[7] = _t50;
+        out_tile[8] = _t56;
+        out_tile[9] = _mm256_setzero_ps();
+        out_tile[10] = _mm256_setzero_ps();
+        out_tile[11] = _mm256_setzero_ps();
+        out_tile[12] = _mm256_setzero_ps();
+        out_tile[13] = _mm256_setzero_ps();
+        out_tile[14] = _mm256_setzero_ps();
+        out_tile[15] = _mm256_setzero_ps();
+        spatialkernels_transpose_ps(out_tile + 0);
+        spatialkernels_transpose_ps(out_tile + 8);
+        _mm256_storeu_ps(out_base + (i + 0) * 9, out_tile[0]);
+        _mm256_storeu_ps(out_base + (i + 0) * 9 + 8, out_tile[8]);
+        _mm256_storeu_ps(out_base + (i + 1) * 9, out_tile[1]);
+        _mm256_storeu_ps(out_base + (i + 1) * 9 + 8, out_tile[9]);
+        _mm256_storeu_ps(out_base + (i + 2) * 9, out_tile[2]);
+        _mm256_storeu_ps(out_base + (i + 2) * 9 + 8, out_tile[10]);
+        _mm256_storeu_ps(out_base + (i + 3) * 9, out_tile[3]);
+        _mm256_storeu_ps(out_base + (i + 3) * 9 + 8, out_tile[11]);
+        _mm256_storeu_ps(out_base + (i + 4) * 9, out_tile[4]);
+        _mm256_storeu_ps(out_base + (i + 4) * 9 + 8, out_tile[12]);
+        _mm256_storeu_ps(out_base + (i + 5) * 9, out_tile[5]);
+        _mm256_storeu_ps(out_base + (i + 5) * 9 + 8, out_tile[13]);
+        _mm256_storeu_ps(out_base + (i + 6) * 9, out_tile[6]);
+        _mm256_storeu_ps(out_base + (i + 6) * 9 + 8, out_tile[14]);
+        _mm256_storeu_ps(out_base + (i + 7) * 9, out_tile[7]);
+        spatialkernels_store_ps(out_base + (i + 7) * 9 + 8, out_tile[15], 1);
+    }
+}
+#endif
+
 /*
  * spatialkernels_ht_compose_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -1246,6 +1800,16 @@ void spatialkernels_ht_compose_batch_f32(ptrdiff_t n, const float *SPATIALKERNEL
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (T_stride == 9 && U_stride == 9 && out_stride == 9 && n >= 8) {
+        const ptrdiff_t whole = n - n % 8;
+        spatialkernels_ht_compose_batch_f32_transposed(whole, T_base, U_base, out_base);
+        n -= whole;
+        T_base += whole * 9;
+        U_base += whole * 9;
+        out_base += whole * 9;
+    }
+    #endif
     spatialkernels_ht_compose_batch_f32_blocks(n, T_base, T_stride, U_base, U_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const T = T_base + i * T_stride;
@@ -1571,6 +2135,93 @@ static void spatialkernels_ht_inverse_batch_T_once(ptrdiff_t n, const double *SP
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_ht_inverse_batch on n elements (a multiple of 4) of contiguous operands, 4 at a time, transposed
+ * in registers: one __m256d holds one component of 4 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_ht_inverse_batch_transposed(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, double *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 4) {
+        __m256d T_tile[12];
+        __m256d out_tile[12];
+        T_tile[0] = _mm256_loadu_pd(T_base + (i + 0) * 9);
+        T_tile[1] = _mm256_loadu_pd(T_base + (i + 1) * 9);
+        T_tile[2] = _mm256_loadu_pd(T_base + (i + 2) * 9);
+        T_tile[3] = _mm256_loadu_pd(T_base + (i + 3) * 9);
+        spatialkernels_transpose_pd(T_tile + 0);
+        T_tile[4] = _mm256_loadu_pd(T_base + (i + 0) * 9 + 4);
+        T_tile[5] = _mm256_loadu_pd(T_base + (i + 1) * 9 + 4);
+        T_tile[6] = _mm256_loadu_pd(T_base + (i + 2) * 9 + 4);
+        T_tile[7] = _mm256_loadu_pd(T_base + (i + 3) * 9 + 4);
+        spatialkernels_transpose_pd(T_tile + 4);
+        T_tile[8] = _mm256_loadu_pd(T_base + (i + 0) * 9 + 8);
+        T_tile[9] = _mm256_loadu_pd(T_base + (i + 1) * 9 + 8);
+        T_tile[10] = _mm256_loadu_pd(T_base + (i + 2) * 9 + 8);
+        T_tile[11] = _mm256_maskload_pd(T_base + (i + 3) * 9 + 8, _mm256_setr_epi64x(-1, 0, 0, 0));
+        spatialkernels_transpose_pd(T_tile + 8);
+        const __m256d _t0 = T_tile[2] * T_tile[3];
+        const __m256d _t1 = T_tile[0] * T_tile[5];
+        const __m256d _t2 = _t0 - _t1;
+        const __m256d _t3 = T_tile[0] * T_tile[4];
+        const __m256d _t4 = T_tile[1] * T_tile[3];
+        const __m256d _t5 = _t3 - _t4;
+        const __m256d _t6 = T_tile[7] * _t2;
+        const __m256d _t7 = T_tile[8] * _t5;
+        const __m256d _t8 = T_tile[1] * T_tile[5];
+        const __m256d _t9 = T_tile[2] * T_tile[4];
+        const __m256d _t10 = _t8 - _t9;
+        const __m256d _t11 = T_tile[6] * _t10;
+        const __m256d _t12 = _t11 + _t6;
+        const __m256d _t13 = _t7 + _t12;
+        const __m256d _t14 = T_tile[0] * T_tile[6];
+        const __m256d _t15 = T_tile[1] * T_tile[7];
+        const __m256d _t16 = T_tile[2] * T_tile[8];
+        const __m256d _t17 = _t16 + _t14;
+        const __m256d _t18 = _t15 + _t17;
+        const __m256d _t19 = T_tile[3] * T_tile[6];
+        const __m256d _t20 = T_tile[4] * T_tile[7];
+        const __m256d _t21 = T_tile[5] * T_tile[8];
+        const __m256d _t22 = _t21 + _t19;
+        const __m256d _t23 = _t20 + _t22;
+        const __m256d _t24 = -_t13;
+        const __m256d _t25 = -_t18;
+        const __m256d _t26 = -_t23;
+        out_tile[0] = _t2;
+        out_tile[1] = T_tile[1];
+        out_tile[2] = T_tile[4];
+        out_tile[3] = _t5;
+        out_tile[4] = T_tile[2];
+        out_tile[5] = T_tile[5];
+        out_tile[6] = _t24;
+        out_tile[7] = _t25;
+        out_tile[8] = _t26;
+        out_tile[9] = _mm256_setzero_pd();
+        out_tile[10] = _mm256_setzero_pd();
+        out_tile[11] = _mm256_setzero_pd();
+        spatialkernels_transpose_pd(out_tile + 0);
+        spatialkernels_transpose_pd(out_tile + 4);
+        spatialkernels_transpose_pd(out_tile + 8);
+        _mm256_storeu_pd(out_base + (i + 0) * 9, out_tile[0]);
+        _mm256_storeu_pd(out_base + (i + 0) * 9 + 4, out_tile[4]);
+        _mm256_storeu_pd(out_base + (i + 0) * 9 + 8, out_tile[8]);
+        _mm256_storeu_pd(out_base + (i + 1) * 9, out_tile[1]);
+        _mm256_storeu_pd(out_base + (i + 1) * 9 + 4, out_tile[5]);
+        _mm256_storeu_pd(out_base + (i + 1) * 9 + 8, out_tile[9]);
+        _mm256_storeu_pd(out_base + (i + 2) * 9, out_tile[2]);
+        _mm256_storeu_pd(out_base + (i + 2) * 9 + 4, out_tile[6]);
+        _mm256_storeu_pd(out_base + (i + 2) * 9 + 8, out_tile[10]);
+        _mm256_storeu_pd(out_base + (i + 3) * 9, out_tile[3]);
+        _mm256_storeu_pd(out_base + (i + 3) * 9 + 4, out_tile[7]);
+        spatialkernels_store_pd(out_base + (i + 3) * 9 + 8, out_tile[11], 1);
+    }
+}
+#endif
+
 /*
  * spatialkernels_ht_inverse_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -1646,6 +2297,15 @@ void spatialkernels_ht_inverse_batch(ptrdiff_t n, const double *SPATIALKERNELS_R
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (T_stride == 9 && out_stride == 9 && n >= 4) {
+        const ptrdiff_t whole = n - n % 4;
+        spatialkernels_ht_inverse_batch_transposed(whole, T_base, out_base);
+        n -= whole;
+        T_base += whole * 9;
+        out_base += whole * 9;
+    }
+    #endif
     spatialkernels_ht_inverse_batch_blocks(n, T_base, T_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const T = T_base + i * T_stride;
@@ -1742,6 +2402,103 @@ static void spatialkernels_ht_inverse_batch_f32_T_once(ptrdiff_t n, const float 
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_ht_inverse_batch_f32 on n elements (a multiple of 8) of contiguous operands, 8 at a time, transposed
+ * in registers: one __m256 holds one component of 8 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_ht_inverse_batch_f32_transposed(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, float *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 8) {
+        __m256 T_tile[16];
+        __m256 out_tile[16];
+        T_tile[0] = _mm256_loadu_ps(T_base + (i + 0) * 9);
+        T_tile[1] = _mm256_loadu_ps(T_base + (i + 1) * 9);
+        T_tile[2] = _mm256_loadu_ps(T_base + (i + 2) * 9);
+        T_tile[3] = _mm256_loadu_ps(T_base + (i + 3) * 9);
+        T_tile[4] = _mm256_loadu_ps(T_base + (i + 4) * 9);
+        T_tile[5] = _mm256_loadu_ps(T_base + (i + 5) * 9);
+        T_tile[6] = _mm256_loadu_ps(T_base + (i + 6) * 9);
+        T_tile[7] = _mm256_loadu_ps(T_base + (i + 7) * 9);
+        spatialkernels_transpose_ps(T_tile + 0);
+        T_tile[8] = _mm256_loadu_ps(T_base + (i + 0) * 9 + 8);
+        T_tile[9] = _mm256_loadu_ps(T_base + (i + 1) * 9 + 8);
+        T_tile[10] = _mm256_loadu_ps(T_base + (i + 2) * 9 + 8);
+        T_tile[11] = _mm256_loadu_ps(T_base + (i + 3) * 9 + 8);
+        T_tile[12] = _mm256_loadu_ps(T_base + (i + 4) * 9 + 8);
+        T_tile[13] = _mm256_loadu_ps(T_base + (i + 5) * 9 + 8);
+        T_tile[14] = _mm256_loadu_ps(T_base + (i + 6) * 9 + 8);
+        T_tile[15] = _mm256_maskload_ps(T_base + (i + 7) * 9 + 8, _mm256_setr_epi32(-1, 0, 0, 0, 0, 0, 0, 0));
+        spatialkernels_transpose_ps(T_tile + 8);
+        const __m256 _t0 = T_tile[2] * T_tile[3];
+        const __m256 _t1 = T_tile[0] * T_tile[5];
+        const __m256 _t2 = _t0 - _t1;
+        const __m256 _t3 = T_tile[0] * T_tile[4];
+        const __m256 _t4 = T_tile[1] * T_tile[3];
+        const __m256 _t5 = _t3 - _t4;
+        const __m256 _t6 = T_tile[7] * _t2;
+        const __m256 _t7 = T_tile[8] * _t5;
+        const __m256 _t8 = T_tile[1] * T_tile[5];
+        const __m256 _t9 = T_tile[2] * T_tile[4];
+        const __m256 _t10 = _t8 - _t9;
+        const __m256 _t11 = T_tile[6] * _t10;
+        const __m256 _t12 = _t11 + _t6;
+        const __m256 _t13 = _t7 + _t12;
+        const __m256 _t14 = T_tile[0] * T_tile[6];
+        const __m256 _t15 = T_tile[1] * T_tile[7];
+        const __m256 _t16 = T_tile[2] * T_tile[8];
+        const __m256 _t17 = _t16 + _t14;
+        const __m256 _t18 = _t15 + _t17;
+        const __m256 _t19 = T_tile[3] * T_tile[6];
+        const __m256 _t20 = T_tile[4] * T_tile[7];
+        const __m256 _t21 = T_tile[5] * T_tile[8];
+        const __m256 _t22 = _t21 + _t19;
+        const __m256 _t23 = _t20 + _t22;
+        const __m256 _t24 = -_t13;
+        const __m256 _t25 = -_t18;
+        const __m256 _t26 = -_t23;
+        out_tile[0] = _t2;
+        out_tile[1] = T_tile[1];
+        out_tile[2] = T_tile[4];
+        out_tile[3] = _t5;
+        out_tile[4] = T_tile[2];
+        out_tile[5] = T_tile[5];
+        out_tile[6] = _t24;
+        out_tile[7] = _t25;
+        out_tile[8] = _t26;
+        out_tile[9] = _mm256_setzero_ps();
+        out_tile[10] = _mm256_setzero_ps();
+        out_tile[11] = _mm256_setzero_ps();
+        out_tile[12] = _mm256_setzero_ps();
+        out_tile[13] = _mm256_setzero_ps();
+        out_tile[14] = _mm256_setzero_ps();
+        out_tile[15] = _mm256_setzero_ps();
+        spatialkernels_transpose_ps(out_tile + 0);
+        spatialkernels_transpose_ps(out_tile + 8);
+        _mm256_storeu_ps(out_base + (i + 0) * 9, out_tile[0]);
+        _mm256_storeu_ps(out_base + (i + 0) * 9 + 8, out_tile[8]);
+        _mm256_storeu_ps(out_base + (i + 1) * 9, out_tile[1]);
+        _mm256_storeu_ps(out_base + (i + 1) * 9 + 8, out_tile[9]);
+        _mm256_storeu_ps(out_base + (i + 2) * 9, out_tile[2]);
+        _mm256_storeu_ps(out_base + (i + 2) * 9 + 8, out_tile[10]);
+        _mm256_storeu_ps(out_base + (i + 3) * 9, out_tile[3]);
+        _mm256_storeu_ps(out_base + (i + 3) * 9 + 8, out_tile[11]);
+        _mm256_storeu_ps(out_base + (i + 4) * 9, out_tile[4]);
+        _mm256_storeu_ps(out_base + (i + 4) * 9 + 8, out_tile[12]);
+        _mm256_storeu_ps(out_base + (i + 5) * 9, out_tile[5]);
+        _mm256_storeu_ps(out_base + (i + 5) * 9 + 8, out_tile[13]);
+        _mm256_storeu_ps(out_base + (i + 6) * 9, out_tile[6]);
+        _mm256_storeu_ps(out_base + (i + 6) * 9 + 8, out_tile[14]);
+        _mm256_storeu_ps(out_base + (i + 7) * 9, out_tile[7]);
+        spatialkernels_store_ps(out_base + (i + 7) * 9 + 8, out_tile[15], 1);
+    }
+}
+#endif
+
 /*
  * spatialkernels_ht_inverse_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -1817,6 +2574,15 @@ void spatialkernels_ht_inverse_batch_f32(ptrdiff_t n, const float *SPATIALKERNEL
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (T_stride == 9 && out_stride == 9 && n >= 8) {
+        const ptrdiff_t whole = n - n % 8;
+        spatialkernels_ht_inverse_batch_f32_transposed(whole, T_base, out_base);
+        n -= whole;
+        T_base += whole * 9;
+        out_base += whole * 9;
+    }
+    #endif
     spatialkernels_ht_inverse_batch_f32_blocks(n, T_base, T_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const T = T_base + i * T_stride;
@@ -2093,6 +2859,114 @@ static void spatialkernels_ht_normalize_batch_T_once(ptrdiff_t n, const double *
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_ht_normalize_batch on n elements (a multiple of 4) of contiguous operands, 4 at a time, transposed
+ * in registers: one __m256d holds one component of 4 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_ht_normalize_batch_transposed(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, double *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 4) {
+        __m256d T_tile[12];
+        __m256d out_tile[12];
+        T_tile[0] = _mm256_loadu_pd(T_base + (i + 0) * 9);
+        T_tile[1] = _mm256_loadu_pd(T_base + (i + 1) * 9);
+        T_tile[2] = _mm256_loadu_pd(T_base + (i + 2) * 9);
+        T_tile[3] = _mm256_loadu_pd(T_base + (i + 3) * 9);
+        spatialkernels_transpose_pd(T_tile + 0);
+        T_tile[4] = _mm256_loadu_pd(T_base + (i + 0) * 9 + 4);
+        T_tile[5] = _mm256_loadu_pd(T_base + (i + 1) * 9 + 4);
+        T_tile[6] = _mm256_loadu_pd(T_base + (i + 2) * 9 + 4);
+        T_tile[7] = _mm256_loadu_pd(T_base + (i + 3) * 9 + 4);
+        spatialkernels_transpose_pd(T_tile + 4);
+        T_tile[8] = _mm256_loadu_pd(T_base + (i + 0) * 9 + 8);
+        T_tile[9] = _mm256_loadu_pd(T_base + (i + 1) * 9 + 8);
+        T_tile[10] = _mm256_loadu_pd(T_base + (i + 2) * 9 + 8);
+        T_tile[11] = _mm256_maskload_pd(T_base + (i + 3) * 9 + 8, _mm256_setr_epi64x(-1, 0, 0, 0));
+        spatialkernels_transpose_pd(T_tile + 8);
+        const __m256d _t0 = T_tile[0] * T_tile[4];
+        const __m256d _t1 = T_tile[1] * T_tile[3];
+        const __m256d _t2 = _t0 - _t1;
+        const __m256d _t3 = T_tile[0] * _t2;
+        const __m256d _t4 = T_tile[1] * T_tile[5];
+        const __m256d _t5 = T_tile[2] * T_tile[4];
+        const __m256d _t6 = _t4 - _t5;
+        const __m256d _t7 = T_tile[2] * _t6;
+        const __m256d _t8 = T_tile[4] + _t3;
+        const __m256d _t9 = _t8 - _t7;
+        const __m256d _t10 = _t2 * _t9;
+        const __m256d _t11 = T_tile[2] * T_tile[3];
+        const __m256d _t12 = T_tile[0] * T_tile[5];
+        const __m256d _t13 = _t11 - _t12;
+        const __m256d _t14 = T_tile[1] * _t6;
+        const __m256d _t15 = T_tile[0] * _t13;
+        const __m256d _t16 = T_tile[5] + _t14;
+        const __m256d _t17 = _t16 - _t15;
+        const __m256d _t18 = _t13 * _t17;
+        const __m256d _t19 = _t10 - _t18;
+        const __m256d _t20 = _t19 * _t19;
+        const __m256d _t21 = _t6 * _t17;
+        const __m256d _t22 = T_tile[2] * _t13;
+        const __m256d _t23 = T_tile[1] * _t2;
+        const __m256d _t24 = T_tile[3] + _t22;
+        const __m256d _t25 = _t24 - _t23;
+        const __m256d _t26 = _t2 * _t25;
+        const __m256d _t27 = _t21 - _t26;
+        const __m256d _t28 = _t27 * _t27;
+        const __m256d _t29 = _t13 * _t25;
+        const __m256d _t30 = _t6 * _t9;
+        const __m256d _t31 = _t29 - _t30;
+        const __m256d _t32 = _t31 * _t31;
+        const __m256d _t33 = _t32 + _t20;
+        const __m256d _t34 = _t28 + _t33;
+        const __m256d _t35 = _mm256_sqrt_pd(_t34);
+        const __m256d _t36 = _t19 / _t35;
+        const __m256d _t37 = _t27 / _t35;
+        const __m256d _t38 = _t31 / _t35;
+        const __m256d _t39 = _t9 * _t9;
+        const __m256d _t40 = _t17 * _t17;
+        const __m256d _t41 = _t25 * _t25;
+        const __m256d _t42 = _t41 + _t39;
+        const __m256d _t43 = _t40 + _t42;
+        const __m256d _t44 = _mm256_sqrt_pd(_t43);
+        const __m256d _t45 = _t25 / _t44;
+        const __m256d _t46 = _t9 / _t44;
+        const __m256d _t47 = _t17 / _t44;
+        out_tile[0] = _t36;
+        out_tile[1] = _t37;
+        out_tile[2] = _t38;
+        out_tile[3] = _t45;
+        out_tile[4] = _t46;
+        out_tile[5] = _t47;
+        out_tile[6] = T_tile[6];
+        out_tile[7] = T_tile[7];
+        out_tile[8] = T_tile[8];
+        out_tile[9] = _mm256_setzero_pd();
+        out_tile[10] = _mm256_setzero_pd();
+        out_tile[11] = _mm256_setzero_pd();
+        spatialkernels_transpose_pd(out_tile + 0);
+        spatialkernels_transpose_pd(out_tile + 4);
+        spatialkernels_transpose_pd(out_tile + 8);
+        _mm256_storeu_pd(out_base + (i + 0) * 9, out_tile[0]);
+        _mm256_storeu_pd(out_base + (i + 0) * 9 + 4, out_tile[4]);
+        _mm256_storeu_pd(out_base + (i + 0) * 9 + 8, out_tile[8]);
+        _mm256_storeu_pd(out_base + (i + 1) * 9, out_tile[1]);
+        _mm256_storeu_pd(out_base + (i + 1) * 9 + 4, out_tile[5]);
+        _mm256_storeu_pd(out_base + (i + 1) * 9 + 8, out_tile[9]);
+        _mm256_storeu_pd(out_base + (i + 2) * 9, out_tile[2]);
+        _mm256_storeu_pd(out_base + (i + 2) * 9 + 4, out_tile[6]);
+        _mm256_storeu_pd(out_base + (i + 2) * 9 + 8, out_tile[10]);
+        _mm256_storeu_pd(out_base + (i + 3) * 9, out_tile[3]);
+        _mm256_storeu_pd(out_base + (i + 3) * 9 + 4, out_tile[7]);
+        spatialkernels_store_pd(out_base + (i + 3) * 9 + 8, out_tile[11], 1);
+    }
+}
+#endif
+
 /*
  * spatialkernels_ht_normalize_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -2189,6 +3063,15 @@ void spatialkernels_ht_normalize_batch(ptrdiff_t n, const double *SPATIALKERNELS
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (T_stride == 9 && out_stride == 9 && n >= 4) {
+        const ptrdiff_t whole = n - n % 4;
+        spatialkernels_ht_normalize_batch_transposed(whole, T_base, out_base);
+        n -= whole;
+        T_base += whole * 9;
+        out_base += whole * 9;
+    }
+    #endif
     spatialkernels_ht_normalize_batch_blocks(n, T_base, T_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const T = T_base + i * T_stride;
@@ -2327,6 +3210,124 @@ static void spatialkernels_ht_normalize_batch_f32_T_once(ptrdiff_t n, const floa
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_ht_normalize_batch_f32 on n elements (a multiple of 8) of contiguous operands, 8 at a time, transposed
+ * in registers: one __m256 holds one component of 8 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_ht_normalize_batch_f32_transposed(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, float *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 8) {
+        __m256 T_tile[16];
+        __m256 out_tile[16];
+        T_tile[0] = _mm256_loadu_ps(T_base + (i + 0) * 9);
+        T_tile[1] = _mm256_loadu_ps(T_base + (i + 1) * 9);
+        T_tile[2] = _mm256_loadu_ps(T_base + (i + 2) * 9);
+        T_tile[3] = _mm256_loadu_ps(T_base + (i + 3) * 9);
+        T_tile[4] = _mm256_loadu_ps(T_base + (i + 4) * 9);
+        T_tile[5] = _mm256_loadu_ps(T_base + (i + 5) * 9);
+        T_tile[6] = _mm256_loadu_ps(T_base + (i + 6) * 9);
+        T_tile[7] = _mm256_loadu_ps(T_base + (i + 7) * 9);
+        spatialkernels_transpose_ps(T_tile + 0);
+        T_tile[8] = _mm256_loadu_ps(T_base + (i + 0) * 9 + 8);
+        T_tile[9] = _mm256_loadu_ps(T_base + (i + 1) * 9 + 8);
+        T_tile[10] = _mm256_loadu_ps(T_base + (i + 2) * 9 + 8);
+        T_tile[11] = _mm256_loadu_ps(T_base + (i + 3) * 9 + 8);
+        T_tile[12] = _mm256_loadu_ps(T_base + (i + 4) * 9 + 8);
+        T_tile[13] = _mm256_loadu_ps(T_base + (i + 5) * 9 + 8);
+        T_tile[14] = _mm256_loadu_ps(T_base + (i + 6) * 9 + 8);
+        T_tile[15] = _mm256_maskload_ps(T_base + (i + 7) * 9 + 8, _mm256_setr_epi32(-1, 0, 0, 0, 0, 0, 0, 0));
+        spatialkernels_transpose_ps(T_tile + 8);
+        const __m256 _t0 = T_tile[0] * T_tile[4];
+        const __m256 _t1 = T_tile[1] * T_tile[3];
+        const __m256 _t2 = _t0 - _t1;
+        const __m256 _t3 = T_tile[0] * _t2;
+        const __m256 _t4 = T_tile[1] * T_tile[5];
+        const __m256 _t5 = T_tile[2] * T_tile[4];
+        const __m256 _t6 = _t4 - _t5;
+        const __m256 _t7 = T_tile[2] * _t6;
+        const __m256 _t8 = T_tile[4] + _t3;
+        const __m256 _t9 = _t8 - _t7;
+        const __m256 _t10 = _t2 * _t9;
+        const __m256 _t11 = T_tile[2] * T_tile[3];
+        const __m256 _t12 = T_tile[0] * T_tile[5];
+        const __m256 _t13 = _t11 - _t12;
+        const __m256 _t14 = T_tile[1] * _t6;
+        const __m256 _t15 = T_tile[0] * _t13;
+        const __m256 _t16 = T_tile[5] + _t14;
+        const __m256 _t17 = _t16 - _t15;
+        const __m256 _t18 = _t13 * _t17;
+        const __m256 _t19 = _t10 - _t18;
+        const __m256 _t20 = _t19 * _t19;
+        const __m256 _t21 = _t6 * _t17;
+        const __m256 _t22 = T_tile[2] * _t13;
+        const __m256 _t23 = T_tile[1] * _t2;
+        const __m256 _t24 = T_tile[3] + _t22;
+        const __m256 _t25 = _t24 - _t23;
+        const __m256 _t26 = _t2 * _t25;
+        const __m256 _t27 = _t21 - _t26;
+        const __m256 _t28 = _t27 * _t27;
+        const __m256 _t29 = _t13 * _t25;
+        const __m256 _t30 = _t6 * _t9;
+        const __m256 _t31 = _t29 - _t30;
+        const __m256 _t32 = _t31 * _t31;
+        const __m256 _t33 = _t32 + _t20;
+        const __m256 _t34 = _t28 + _t33;
+        const __m256 _t35 = _mm256_sqrt_ps(_t34);
+        const __m256 _t36 = _t19 / _t35;
+        const __m256 _t37 = _t27 / _t35;
+        const __m256 _t38 = _t31 / _t35;
+        const __m256 _t39 = _t9 * _t9;
+        const __m256 _t40 = _t17 * _t17;
+        const __m256 _t41 = _t25 * _t25;
+        const __m256 _t42 = _t41 + _t39;
+        const __m256 _t43 = _t40 + _t42;
+        const __m256 _t44 = _mm256_sqrt_ps(_t43);
+        const __m256 _t45 = _t25 / _t44;
+        const __m256 _t46 = _t9 / _t44;
+        const __m256 _t47 = _t17 / _t44;
+        out_tile[0] = _t36;
+        out_tile[1] = _t37;
+        out_tile[2] = _t38;
+        out_tile[3] = _t45;
+        out_tile[4] = _t46;
+        out_tile[5] = _t47;
+        out_tile[6] = T_tile[6];
+        out_tile[7] = T_tile[7];
+        out_tile[8] = T_tile[8];
+        out_tile[9] = _mm256_setzero_ps();
+        out_tile[10] = _mm256_setzero_ps();
+        out_tile[11] = _mm256_setzero_ps();
+        out_tile[12] = _mm256_setzero_ps();
+        out_tile[13] = _mm256_setzero_ps();
+        out_tile[14] = _mm256_setzero_ps();
+        out_tile[15] = _mm256_setzero_ps();
+        spatialkernels_transpose_ps(out_tile + 0);
+        spatialkernels_transpose_ps(out_tile + 8);
+        _mm256_storeu_ps(out_base + (i + 0) * 9, out_tile[0]);
+        _mm256_storeu_ps(out_base + (i + 0) * 9 + 8, out_tile[8]);
+        _mm256_storeu_ps(out_base + (i + 1) * 9, out_tile[1]);
+        _mm256_storeu_ps(out_base + (i + 1) * 9 + 8, out_tile[9]);
+        _mm256_storeu_ps(out_base + (i + 2) * 9, out_tile[2]);
+        _mm256_storeu_ps(out_base + (i + 2) * 9 + 8, out_tile[10]);
+        _mm256_storeu_ps(out_base + (i + 3) * 9, out_tile[3]);
+        _mm256_storeu_ps(out_base + (i + 3) * 9 + 8, out_tile[11]);
+        _mm256_storeu_ps(out_base + (i + 4) * 9, out_tile[4]);
+        _mm256_storeu_ps(out_base + (i + 4) * 9 + 8, out_tile[12]);
+        _mm256_storeu_ps(out_base + (i + 5) * 9, out_tile[5]);
+        _mm256_storeu_ps(out_base + (i + 5) * 9 + 8, out_tile[13]);
+        _mm256_storeu_ps(out_base + (i + 6) * 9, out_tile[6]);
+        _mm256_storeu_ps(out_base + (i + 6) * 9 + 8, out_tile[14]);
+        _mm256_storeu_ps(out_base + (i + 7) * 9, out_tile[7]);
+        spatialkernels_store_ps(out_base + (i + 7) * 9 + 8, out_tile[15], 1);
+    }
+}
+#endif
+
 /*
  * spatialkernels_ht_normalize_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -2423,6 +3424,15 @@ void spatialkernels_ht_normalize_batch_f32(ptrdiff_t n, const float *SPATIALKERN
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (T_stride == 9 && out_stride == 9 && n >= 8) {
+        const ptrdiff_t whole = n - n % 8;
+        spatialkernels_ht_normalize_batch_f32_transposed(whole, T_base, out_base);
+        n -= whole;
+        T_base += whole * 9;
+        out_base += whole * 9;
+    }
+    #endif
     spatialkernels_ht_normalize_batch_f32_blocks(n, T_base, T_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const T = T_base + i * T_stride;
@@ -2901,6 +3911,129 @@ static void spatialkernels_ht_apply_normalized_batch_v_once(ptrdiff_t n, const d
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_ht_apply_normalized_batch on n elements (a multiple of 4) of contiguous operands, 4 at a time, transposed
+ * in registers: one __m256d holds one component of 4 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_ht_apply_normalized_batch_transposed(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, const double *SPATIALKERNELS_RESTRICT v_base, double *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 4) {
+        __m256d T_tile[12];
+        __m256d v_tile[4];
+        __m256d out_tile[4];
+        T_tile[0] = _mm256_loadu_pd(T_base + (i + 0) * 9);
+        T_tile[1] = _mm256_loadu_pd(T_base + (i + 1) * 9);
+        T_tile[2] = _mm256_loadu_pd(T_base + (i + 2) * 9);
+        T_tile[3] = _mm256_loadu_pd(T_base + (i + 3) * 9);
+        spatialkernels_transpose_pd(T_tile + 0);
+        T_tile[4] = _mm256_loadu_pd(T_base + (i + 0) * 9 + 4);
+        T_tile[5] = _mm256_loadu_pd(T_base + (i + 1) * 9 + 4);
+        T_tile[6] = _mm256_loadu_pd(T_base + (i + 2) * 9 + 4);
+        T_tile[7] = _mm256_loadu_pd(T_base + (i + 3) * 9 + 4);
+        spatialkernels_transpose_pd(T_tile + 4);
+        T_tile[8] = _mm256_loadu_pd(T_base + (i + 0) * 9 + 8);
+        T_tile[9] = _mm256_loadu_pd(T_base + (i + 1) * 9 + 8);
+        T_tile[10] = _mm256_loadu_pd(T_base + (i + 2) * 9 + 8);
+        T_tile[11] = _mm256_maskload_pd(T_base + (i + 3) * 9 + 8, _mm256_setr_epi64x(-1, 0, 0, 0));
+        spatialkernels_transpose_pd(T_tile + 8);
+        v_tile[0] = _mm256_loadu_pd(v_base + (i + 0) * 3);
+        v_tile[1] = _mm256_loadu_pd(v_base + (i + 1) * 3);
+        v_tile[2] = _mm256_loadu_pd(v_base + (i + 2) * 3);
+        v_tile[3] = _mm256_maskload_pd(v_base + (i + 3) * 3, _mm256_setr_epi64x(-1, -1, -1, 0));
+        spatialkernels_transpose_pd(v_tile + 0);
+        const __m256d _t0 = T_tile[0] * T_tile[4];
+        const __m256d _t1 = T_tile[1] * T_tile[3];
+        const __m256d _t2 = _t0 - _t1;
+        const __m256d _t3 = T_tile[0] * _t2;
+        const __m256d _t4 = T_tile[1] * T_tile[5];
+        const __m256d _t5 = T_tile[2] * T_tile[4];
+        const __m256d _t6 = _t4 - _t5;
+        const __m256d _t7 = T_tile[2] * _t6;
+        const __m256d _t8 = T_tile[4] + _t3;
+        const __m256d _t9 = _t8 - _t7;
+        const __m256d _t10 = _t2 * _t9;
+        const __m256d _t11 = T_tile[2] * T_tile[3];
+        const __m256d _t12 = T_tile[0] * T_tile[5];
+        const __m256d _t13 = _t11 - _t12;
+        const __m256d _t14 = T_tile[1] * _t6;
+        const __m256d _t15 = T_tile[0] * _t13;
+        const __m256d _t16 = T_tile[5] + _t14;
+        const __m256d _t17 = _t16 - _t15;
+        const __m256d _t18 = _t13 * _t17;
+        const __m256d _t19 = _t10 - _t18;
+        const __m256d _t20 = _t19 * _t19;
+        const __m256d _t21 = _t6 * _t17;
+        const __m256d _t22 = T_tile[2] * _t13;
+        const __m256d _t23 = T_tile[1] * _t2;
+        const __m256d _t24 = T_tile[3] + _t22;
+        const __m256d _t25 = _t24 - _t23;
+        const __m256d _t26 = _t2 * _t25;
+        const __m256d _t27 = _t21 - _t26;
+        const __m256d _t28 = _t27 * _t27;
+        const __m256d _t29 = _t13 * _t25;
+        const __m256d _t30 = _t6 * _t9;
+        const __m256d _t31 = _t29 - _t30;
+        const __m256d _t32 = _t31 * _t31;
+        const __m256d _t33 = _t32 + _t20;
+        const __m256d _t34 = _t28 + _t33;
+        const __m256d _t35 = _mm256_sqrt_pd(_t34);
+        const __m256d _t36 = _t19 / _t35;
+        const __m256d _t37 = v_tile[1] * _t36;
+        const __m256d _t38 = _t9 * _t9;
+        const __m256d _t39 = _t17 * _t17;
+        const __m256d _t40 = _t25 * _t25;
+        const __m256d _t41 = _t40 + _t38;
+        const __m256d _t42 = _t39 + _t41;
+        const __m256d _t43 = _mm256_sqrt_pd(_t42);
+        const __m256d _t44 = _t25 / _t43;
+        const __m256d _t45 = v_tile[2] * _t44;
+        const __m256d _t46 = _t27 / _t35;
+        const __m256d _t47 = _t17 / _t43;
+        const __m256d _t48 = _t47 * _t46;
+        const __m256d _t49 = _t31 / _t35;
+        const __m256d _t50 = _t9 / _t43;
+        const __m256d _t51 = _t50 * _t49;
+        const __m256d _t52 = _t48 - _t51;
+        const __m256d _t53 = v_tile[0] * _t52;
+        const __m256d _t54 = T_tile[6] + _t45;
+        const __m256d _t55 = _t54 + _t37;
+        const __m256d _t56 = _t55 + _t53;
+        const __m256d _t57 = v_tile[1] * _t46;
+        const __m256d _t58 = v_tile[2] * _t50;
+        const __m256d _t59 = _t44 * _t49;
+        const __m256d _t60 = _t47 * _t36;
+        const __m256d _t61 = _t59 - _t60;
+        const __m256d _t62 = v_tile[0] * _t61;
+        const __m256d _t63 = T_tile[7] + _t58;
+        const __m256d _t64 = _t63 + _t57;
+        const __m256d _t65 = _t64 + _t62;
+        const __m256d _t66 = v_tile[1] * _t49;
+        const __m256d _t67 = v_tile[2] * _t47;
+        const __m256d _t68 = _t50 * _t36;
+        const __m256d _t69 = _t44 * _t46;
+        const __m256d _t70 = _t68 - _t69;
+        const __m256d _t71 = v_tile[0] * _t70;
+        const __m256d _t72 = T_tile[8] + _t67;
+        const __m256d _t73 = _t72 + _t66;
+        const __m256d _t74 = _t73 + _t71;
+        out_tile[0] = _t56;
+        out_tile[1] = _t65;
+        out_tile[2] = _t74;
+        out_tile[3] = _mm256_setzero_pd();
+        spatialkernels_transpose_pd(out_tile + 0);
+        _mm256_storeu_pd(out_base + (i + 0) * 3, out_tile[0]);
+        _mm256_storeu_pd(out_base + (i + 1) * 3, out_tile[1]);
+        _mm256_storeu_pd(out_base + (i + 2) * 3, out_tile[2]);
+        spatialkernels_store_pd(out_base + (i + 3) * 3, out_tile[3], 3);
+    }
+}
+#endif
+
 /*
  * spatialkernels_ht_apply_normalized_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -3020,6 +4153,16 @@ void spatialkernels_ht_apply_normalized_batch(ptrdiff_t n, const double *SPATIAL
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (T_stride == 9 && v_stride == 3 && out_stride == 3 && n >= 4) {
+        const ptrdiff_t whole = n - n % 4;
+        spatialkernels_ht_apply_normalized_batch_transposed(whole, T_base, v_base, out_base);
+        n -= whole;
+        T_base += whole * 9;
+        v_base += whole * 3;
+        out_base += whole * 3;
+    }
+    #endif
     spatialkernels_ht_apply_normalized_batch_blocks(n, T_base, T_stride, v_base, v_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const T = T_base + i * T_stride;
@@ -3298,6 +4441,144 @@ static void spatialkernels_ht_apply_normalized_batch_f32_v_once(ptrdiff_t n, con
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_ht_apply_normalized_batch_f32 on n elements (a multiple of 8) of contiguous operands, 8 at a time, transposed
+ * in registers: one __m256 holds one component of 8 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_ht_apply_normalized_batch_f32_transposed(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, const float *SPATIALKERNELS_RESTRICT v_base, float *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 8) {
+        __m256 T_tile[16];
+        __m256 v_tile[8];
+        __m256 out_tile[8];
+        T_tile[0] = _mm256_loadu_ps(T_base + (i + 0) * 9);
+        T_tile[1] = _mm256_loadu_ps(T_base + (i + 1) * 9);
+        T_tile[2] = _mm256_loadu_ps(T_base + (i + 2) * 9);
+        T_tile[3] = _mm256_loadu_ps(T_base + (i + 3) * 9);
+        T_tile[4] = _mm256_loadu_ps(T_base + (i + 4) * 9);
+        T_tile[5] = _mm256_loadu_ps(T_base + (i + 5) * 9);
+        T_tile[6] = _mm256_loadu_ps(T_base + (i + 6) * 9);
+        T_tile[7] = _mm256_loadu_ps(T_base + (i + 7) * 9);
+        spatialkernels_transpose_ps(T_tile + 0);
+        T_tile[8] = _mm256_loadu_ps(T_base + (i + 0) * 9 + 8);
+        T_tile[9] = _mm256_loadu_ps(T_base + (i + 1) * 9 + 8);
+        T_tile[10] = _mm256_loadu_ps(T_base + (i + 2) * 9 + 8);
+        T_tile[11] = _mm256_loadu_ps(T_base + (i + 3) * 9 + 8);
+        T_tile[12] = _mm256_loadu_ps(T_base + (i + 4) * 9 + 8);
+        T_tile[13] = _mm256_loadu_ps(T_base + (i + 5) * 9 + 8);
+        T_tile[14] = _mm256_loadu_ps(T_base + (i + 6) * 9 + 8);
+        T_tile[15] = _mm256_maskload_ps(T_base + (i + 7) * 9 + 8, _mm256_setr_epi32(-1, 0, 0, 0, 0, 0, 0, 0));
+        spatialkernels_transpose_ps(T_tile + 8);
+        v_tile[0] = _mm256_loadu_ps(v_base + (i + 0) * 3);
+        v_tile[1] = _mm256_loadu_ps(v_base + (i + 1) * 3);
+        v_tile[2] = _mm256_loadu_ps(v_base + (i + 2) * 3);
+        v_tile[3] = _mm256_loadu_ps(v_base + (i + 3) * 3);
+        v_tile[4] = _mm256_loadu_ps(v_base + (i + 4) * 3);
+        v_tile[5] = _mm256_loadu_ps(v_base + (i + 5) * 3);
+        v_tile[6] = _mm256_maskload_ps(v_base + (i + 6) * 3, _mm256_setr_epi32(-1, -1, -1, -1, -1, -1, 0, 0));
+        v_tile[7] = _mm256_maskload_ps(v_base + (i + 7) * 3, _mm256_setr_epi32(-1, -1, -1, 0, 0, 0, 0, 0));
+        spatialkernels_transpose_ps(v_tile + 0);
+        const __m256 _t0 = T_tile[0] * T_tile[4];
+        const __m256 _t1 = T_tile[1] * T_tile[3];
+        const __m256 _t2 = _t0 - _t1;
+        const __m256 _t3 = T_tile[0] * _t2;
+        const __m256 _t4 = T_tile[1] * T_tile[5];
+        const __m256 _t5 = T_tile[2] * T_tile[4];
+        const __m256 _t6 = _t4 - _t5;
+        const __m256 _t7 = T_tile[2] * _t6;
+        const __m256 _t8 = T_tile[4] + _t3;
+        const __m256 _t9 = _t8 - _t7;
+        const __m256 _t10 = _t2 * _t9;
+        const __m256 _t11 = T_tile[2] * T_tile[3];
+        const __m256 _t12 = T_tile[0] * T_tile[5];
+        const __m256 _t13 = _t11 - _t12;
+        const __m256 _t14 = T_tile[1] * _t6;
+        const __m256 _t15 = T_tile[0] * _t13;
+        const __m256 _t16 = T_tile[5] + _t14;
+        const __m256 _t17 = _t16 - _t15;
+        const __m256 _t18 = _t13 * _t17;
+        const __m256 _t19 = _t10 - _t18;
+        const __m256 _t20 = _t19 * _t19;
+        const __m256 _t21 = _t6 * _t17;
+        const __m256 _t22 = T_tile[2] * _t13;
+        const __m256 _t23 = T_tile[1] * _t2;
+        const __m256 _t24 = T_tile[3] + _t22;
+        const __m256 _t25 = _t24 - _t23;
+        const __m256 _t26 = _t2 * _t25;
+        const __m256 _t27 = _t21 - _t26;
+        const __m256 _t28 = _t27 * _t27;
+        const __m256 _t29 = _t13 * _t25;
+        const __m256 _t30 = _t6 * _t9;
+        const __m256 _t31 = _t29 - _t30;
+        const __m256 _t32 = _t31 * _t31;
+        const __m256 _t33 = _t32 + _t20;
+        const __m256 _t34 = _t28 + _t33;
+        const __m256 _t35 = _mm256_sqrt_ps(_t34);
+        const __m256 _t36 = _t19 / _t35;
+        const __m256 _t37 = v_tile[1] * _t36;
+        const __m256 _t38 = _t9 * _t9;
+        const __m256 _t39 = _t17 * _t17;
+        const __m256 _t40 = _t25 * _t25;
+        const __m256 _t41 = _t40 + _t38;
+        const __m256 _t42 = _t39 + _t41;
+        const __m256 _t43 = _mm256_sqrt_ps(_t42);
+        const __m256 _t44 = _t25 / _t43;
+        const __m256 _t45 = v_tile[2] * _t44;
+        const __m256 _t46 = _t27 / _t35;
+        const __m256 _t47 = _t17 / _t43;
+        const __m256 _t48 = _t47 * _t46;
+        const __m256 _t49 = _t31 / _t35;
+        const __m256 _t50 = _t9 / _t43;
+        const __m256 _t51 = _t50 * _t49;
+        const __m256 _t52 = _t48 - _t51;
+        const __m256 _t53 = v_tile[0] * _t52;
+        const __m256 _t54 = T_tile[6] + _t45;
+        const __m256 _t55 = _t54 + _t37;
+        const __m256 _t56 = _t55 + _t53;
+        const __m256 _t57 = v_tile[1] * _t46;
+        const __m256 _t58 = v_tile[2] * _t50;
+        const __m256 _t59 = _t44 * _t49;
+        const __m256 _t60 = _t47 * _t36;
+        const __m256 _t61 = _t59 - _t60;
+        const __m256 _t62 = v_tile[0] * _t61;
+        const __m256 _t63 = T_tile[7] + _t58;
+        const __m256 _t64 = _t63 + _t57;
+        const __m256 _t65 = _t64 + _t62;
+        const __m256 _t66 = v_tile[1] * _t49;
+        const __m256 _t67 = v_tile[2] * _t47;
+        const __m256 _t68 = _t50 * _t36;
+        const __m256 _t69 = _t44 * _t46;
+        const __m256 _t70 = _t68 - _t69;
+        const __m256 _t71 = v_tile[0] * _t70;
+        const __m256 _t72 = T_tile[8] + _t67;
+        const __m256 _t73 = _t72 + _t66;
+        const __m256 _t74 = _t73 + _t71;
+        out_tile[0] = _t56;
+        out_tile[1] = _t65;
+        out_tile[2] = _t74;
+        out_tile[3] = _mm256_setzero_ps();
+        out_tile[4] = _mm256_setzero_ps();
+        out_tile[5] = _mm256_setzero_ps();
+        out_tile[6] = _mm256_setzero_ps();
+        out_tile[7] = _mm256_setzero_ps();
+        spatialkernels_transpose_ps(out_tile + 0);
+        _mm256_storeu_ps(out_base + (i + 0) * 3, out_tile[0]);
+        _mm256_storeu_ps(out_base + (i + 1) * 3, out_tile[1]);
+        _mm256_storeu_ps(out_base + (i + 2) * 3, out_tile[2]);
+        _mm256_storeu_ps(out_base + (i + 3) * 3, out_tile[3]);
+        _mm256_storeu_ps(out_base + (i + 4) * 3, out_tile[4]);
+        _mm256_storeu_ps(out_base + (i + 5) * 3, out_tile[5]);
+        spatialkernels_store_ps(out_base + (i + 6) * 3, out_tile[6], 6);
+        spatialkernels_store_ps(out_base + (i + 7) * 3, out_tile[7], 3);
+    }
+}
+#endif
+
 /*
  * spatialkernels_ht_apply_normalized_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -3417,6 +4698,16 @@ void spatialkernels_ht_apply_normalized_batch_f32(ptrdiff_t n, const float *SPAT
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (T_stride == 9 && v_stride == 3 && out_stride == 3 && n >= 8) {
+        const ptrdiff_t whole = n - n % 8;
+        spatialkernels_ht_apply_normalized_batch_f32_transposed(whole, T_base, v_base, out_base);
+        n -= whole;
+        T_base += whole * 9;
+        v_base += whole * 3;
+        out_base += whole * 3;
+    }
+    #endif
     spatialkernels_ht_apply_normalized_batch_f32_blocks(n, T_base, T_stride, v_base, v_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const T = T_base + i * T_stride;
@@ -4067,6 +5358,187 @@ static void spatialkernels_ht_compose_normalized_batch_U_once(ptrdiff_t n, const
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_ht_compose_normalized_batch on n elements (a multiple of 4) of contiguous operands, 4 at a time, transposed
+ * in registers: one __m256d holds one component of 4 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_ht_compose_normalized_batch_transposed(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, const double *SPATIALKERNELS_RESTRICT U_base, double *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 4) {
+        __m256d T_tile[12];
+        __m256d U_tile[12];
+        __m256d out_tile[12];
+        T_tile[0] = _mm256_loadu_pd(T_base + (i + 0) * 9);
+        T_tile[1] = _mm256_loadu_pd(T_base + (i + 1) * 9);
+        T_tile[2] = _mm256_loadu_pd(T_base + (i + 2) * 9);
+        T_tile[3] = _mm256_loadu_pd(T_base + (i + 3) * 9);
+        spatialkernels_transpose_pd(T_tile + 0);
+        T_tile[4] = _mm256_loadu_pd(T_base + (i + 0) * 9 + 4);
+        T_tile[5] = _mm256_loadu_pd(T_base + (i + 1) * 9 + 4);
+        T_tile[6] = _mm256_loadu_pd(T_base + (i + 2) * 9 + 4);
+        T_tile[7] = _mm256_loadu_pd(T_base + (i + 3) * 9 + 4);
+        spatialkernels_transpose_pd(T_tile + 4);
+        T_tile[8] = _mm256_loadu_pd(T_base + (i + 0) * 9 + 8);
+        T_tile[9] = _mm256_loadu_pd(T_base + (i + 1) * 9 + 8);
+        T_tile[10] = _mm256_loadu_pd(T_base + (i + 2) * 9 + 8);
+        T_tile[11] = _mm256_maskload_pd(T_base + (i + 3) * 9 + 8, _mm256_setr_epi64x(-1, 0, 0, 0));
+        spatialkernels_transpose_pd(T_tile + 8);
+        U_tile[0] = _mm256_loadu_pd(U_base + (i + 0) * 9);
+        U_tile[1] = _mm256_loadu_pd(U_base + (i + 1) * 9);
+        U_tile[2] = _mm256_loadu_pd(U_base + (i + 2) * 9);
+        U_tile[3] = _mm256_loadu_pd(U_base + (i + 3) * 9);
+        spatialkernels_transpose_pd(U_tile + 0);
+        U_tile[4] = _mm256_loadu_pd(U_base + (i + 0) * 9 + 4);
+        U_tile[5] = _mm256_loadu_pd(U_base + (i + 1) * 9 + 4);
+        U_tile[6] = _mm256_loadu_pd(U_base + (i + 2) * 9 + 4);
+        U_tile[7] = _mm256_loadu_pd(U_base + (i + 3) * 9 + 4);
+        spatialkernels_transpose_pd(U_tile + 4);
+        U_tile[8] = _mm256_loadu_pd(U_base + (i + 0) * 9 + 8);
+        U_tile[9] = _mm256_loadu_pd(U_base + (i + 1) * 9 + 8);
+        U_tile[10] = _mm256_loadu_pd(U_base + (i + 2) * 9 + 8);
+        U_tile[11] = _mm256_maskload_pd(U_base + (i + 3) * 9 + 8, _mm256_setr_epi64x(-1, 0, 0, 0));
+        spatialkernels_transpose_pd(U_tile + 8);
+        const __m256d _t0 = T_tile[2] * T_tile[3];
+        const __m256d _t1 = T_tile[0] * T_tile[5];
+        const __m256d _t2 = _t0 - _t1;
+        const __m256d _t3 = U_tile[3] * _t2;
+        const __m256d _t4 = T_tile[1] * U_tile[4];
+        const __m256d _t5 = T_tile[4] * U_tile[5];
+        const __m256d _t6 = _t5 + _t4;
+        const __m256d _t7 = _t6 + _t3;
+        const __m256d _t8 = T_tile[1] * T_tile[5];
+        const __m256d _t9 = T_tile[2] * T_tile[4];
+        const __m256d _t10 = _t8 - _t9;
+        const __m256d _t11 = U_tile[0] * _t10;
+        const __m256d _t12 = T_tile[0] * U_tile[1];
+        const __m256d _t13 = T_tile[3] * U_tile[2];
+        const __m256d _t14 = _t13 + _t12;
+        const __m256d _t15 = _t14 + _t11;
+        const __m256d _t16 = _t7 * _t15;
+        const __m256d _t17 = U_tile[3] * _t10;
+        const __m256d _t18 = T_tile[0] * U_tile[4];
+        const __m256d _t19 = T_tile[3] * U_tile[5];
+        const __m256d _t20 = _t19 + _t18;
+        const __m256d _t21 = _t20 + _t17;
+        const __m256d _t22 = U_tile[0] * _t2;
+        const __m256d _t23 = T_tile[1] * U_tile[1];
+        const __m256d _t24 = T_tile[4] * U_tile[2];
+        const __m256d _t25 = _t24 + _t23;
+        const __m256d _t26 = _t25 + _t22;
+        const __m256d _t27 = _t21 * _t26;
+        const __m256d _t28 = _t16 - _t27;
+        const __m256d _t29 = _t15 * _t28;
+        const __m256d _t30 = T_tile[0] * T_tile[4];
+        const __m256d _t31 = T_tile[1] * T_tile[3];
+        const __m256d _t32 = _t30 - _t31;
+        const __m256d _t33 = U_tile[3] * _t32;
+        const __m256d _t34 = T_tile[2] * U_tile[4];
+        const __m256d _t35 = T_tile[5] * U_tile[5];
+        const __m256d _t36 = _t35 + _t34;
+        const __m256d _t37 = _t36 + _t33;
+        const __m256d _t38 = _t26 * _t37;
+        const __m256d _t39 = U_tile[0] * _t32;
+        const __m256d _t40 = T_tile[2] * U_tile[1];
+        const __m256d _t41 = T_tile[5] * U_tile[2];
+        const __m256d _t42 = _t41 + _t40;
+        const __m256d _t43 = _t42 + _t39;
+        const __m256d _t44 = _t7 * _t43;
+        const __m256d _t45 = _t38 - _t44;
+        const __m256d _t46 = _t43 * _t45;
+        const __m256d _t47 = _t7 + _t29;
+        const __m256d _t48 = _t47 - _t46;
+        const __m256d _t49 = _t28 * _t48;
+        const __m256d _t50 = _t21 * _t43;
+        const __m256d _t51 = _t15 * _t37;
+        const __m256d _t52 = _t50 - _t51;
+        const __m256d _t53 = _t26 * _t45;
+        const __m256d _t54 = _t15 * _t52;
+        const __m256d _t55 = _t37 + _t53;
+        const __m256d _t56 = _t55 - _t54;
+        const __m256d _t57 = _t52 * _t56;
+        const __m256d _t58 = _t49 - _t57;
+        const __m256d _t59 = _t58 * _t58;
+        const __m256d _t60 = _t45 * _t56;
+        const __m256d _t61 = _t43 * _t52;
+        const __m256d _t62 = _t26 * _t28;
+        const __m256d _t63 = _t21 + _t61;
+        const __m256d _t64 = _t63 - _t62;
+        const __m256d _t65 = _t28 * _t64;
+        const __m256d _t66 = _t60 - _t65;
+        const __m256d _t67 = _t66 * _t66;
+        const __m256d _t68 = _t52 * _t64;
+        const __m256d _t69 = _t45 * _t48;
+        const __m256d _t70 = _t68 - _t69;
+        const __m256d _t71 = _t70 * _t70;
+        const __m256d _t72 = _t71 + _t59;
+        const __m256d _t73 = _t67 + _t72;
+        const __m256d _t74 = _mm256_sqrt_pd(_t73);
+        const __m256d _t75 = _t58 / _t74;
+        const __m256d _t76 = _t66 / _t74;
+        const __m256d _t77 = _t70 / _t74;
+        const __m256d _t78 = _t48 * _t48;
+        const __m256d _t79 = _t56 * _t56;
+        const __m256d _t80 = _t64 * _t64;
+        const __m256d _t81 = _t80 + _t78;
+        const __m256d _t82 = _t79 + _t81;
+        const __m256d _t83 = _mm256_sqrt_pd(_t82);
+        const __m256d _t84 = _t64 / _t83;
+        const __m256d _t85 = _t48 / _t83;
+        const __m256d _t86 = _t56 / _t83;
+        const __m256d _t87 = U_tile[6] * _t10;
+        const __m256d _t88 = T_tile[0] * U_tile[7];
+        const __m256d _t89 = T_tile[3] * U_tile[8];
+        const __m256d _t90 = T_tile[6] + _t89;
+        const __m256d _t91 = _t88 + _t90;
+        const __m256d _t92 = _t87 + _t91;
+        const __m256d _t93 = U_tile[6] * _t2;
+        const __m256d _t94 = T_tile[1] * U_tile[7];
+        const __m256d _t95 = T_tile[4] * U_tile[8];
+        const __m256d _t96 = T_tile[7] + _t95;
+        const __m256d _t97 = _t94 + _t96;
+        const __m256d _t98 = _t93 + _t97;
+        const __m256d _t99 = U_tile[6] * _t32;
+        const __m256d _t100 = T_tile[2] * U_tile[7];
+        const __m256d _t101 = T_tile[5] * U_tile[8];
+        const __m256d _t102 = T_tile[8] + _t101;
+        const __m256d _t103 = _t100 + _t102;
+        const __m256d _t104 = _t99 + _t103;
+        out_tile[0] = _t75;
+        out_tile[1] = _t76;
+        out_tile[2] = _t77;
+        out_tile[3] = _t84;
+        out_tile[4] = _t85;
+        out_tile[5] = _t86;
+        out_tile[6] = _t92;
+        out_tile[7] = _t98;
+        out_tile[8] = _t104;
+        out_tile[9] = _mm256_setzero_pd();
+        out_tile[10] = _mm256_setzero_pd();
+        out_tile[11] = _mm256_setzero_pd();
+        spatialkernels_transpose_pd(out_tile + 0);
+        spatialkernels_transpose_pd(out_tile + 4);
+        spatialkernels_transpose_pd(out_tile + 8);
+        _mm256_storeu_pd(out_base + (i + 0) * 9, out_tile[0]);
+        _mm256_storeu_pd(out_base + (i + 0) * 9 + 4, out_tile[4]);
+        _mm256_storeu_pd(out_base + (i + 0) * 9 + 8, out_tile[8]);
+        _mm256_storeu_pd(out_base + (i + 1) * 9, out_tile[1]);
+        _mm256_storeu_pd(out_base + (i + 1) * 9 + 4, out_tile[5]);
+        _mm256_storeu_pd(out_base + (i + 1) * 9 + 8, out_tile[9]);
+        _mm256_storeu_pd(out_base + (i + 2) * 9, out_tile[2]);
+        _mm256_storeu_pd(out_base + (i + 2) * 9 + 4, out_tile[6]);
+        _mm256_storeu_pd(out_base + (i + 2) * 9 + 8, out_tile[10]);
+        _mm256_storeu_pd(out_base + (i + 3) * 9, out_tile[3]);
+        _mm256_storeu_pd(out_base + (i + 3) * 9 + 4, out_tile[7]);
+        spatialkernels_store_pd(out_base + (i + 3) * 9 + 8, out_tile[11], 1);
+    }
+}
+#endif
+
 /*
  * spatialkernels_ht_compose_normalized_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -4228,6 +5700,16 @@ void spatialkernels_ht_compose_normalized_batch(ptrdiff_t n, const double *SPATI
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (T_stride == 9 && U_stride == 9 && out_stride == 9 && n >= 4) {
+        const ptrdiff_t whole = n - n % 4;
+        spatialkernels_ht_compose_normalized_batch_transposed(whole, T_base, U_base, out_base);
+        n -= whole;
+        T_base += whole * 9;
+        U_base += whole * 9;
+        out_base += whole * 9;
+    }
+    #endif
     spatialkernels_ht_compose_normalized_batch_blocks(n, T_base, T_stride, U_base, U_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const T = T_base + i * T_stride;
@@ -4614,6 +6096,200 @@ static void spatialkernels_ht_compose_normalized_batch_f32_U_once(ptrdiff_t n, c
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_ht_compose_normalized_batch_f32 on n elements (a multiple of 8) of contiguous operands, 8 at a time, transposed
+ * in registers: one __m256 holds one component of 8 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_ht_compose_normalized_batch_f32_transposed(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, const float *SPATIALKERNELS_RESTRICT U_base, float *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 8) {
+        __m256 T_tile[16];
+        __m256 U_tile[16];
+        __m256 out_tile[16];
+        T_tile[0] = _mm256_loadu_ps(T_base + (i + 0) * 9);
+        T_tile[1] = _mm256_loadu_ps(T_base + (i + 1) * 9);
+        T_tile[2] = _mm256_loadu_ps(T_base + (i + 2) * 9);
+        T_tile[3] = _mm256_loadu_ps(T_base + (i + 3) * 9);
+        T_tile[4] = _mm256_loadu_ps(T_base + (i + 4) * 9);
+        T_tile[5] = _mm256_loadu_ps(T_base + (i + 5) * 9);
+        T_tile[6] = _mm256_loadu_ps(T_base + (i + 6) * 9);
+        T_tile[7] = _mm256_loadu_ps(T_base + (i + 7) * 9);
+        spatialkernels_transpose_ps(T_tile + 0);
+        T_tile[8] = _mm256_loadu_ps(T_base + (i + 0) * 9 + 8);
+        T_tile[9] = _mm256_loadu_ps(T_base + (i + 1) * 9 + 8);
+        T_tile[10] = _mm256_loadu_ps(T_base + (i + 2) * 9 + 8);
+        T_tile[11] = _mm256_loadu_ps(T_base + (i + 3) * 9 + 8);
+        T_tile[12] = _mm256_loadu_ps(T_base + (i + 4) * 9 + 8);
+        T_tile[13] = _mm256_loadu_ps(T_base + (i + 5) * 9 + 8);
+        T_tile[14] = _mm256_loadu_ps(T_base + (i + 6) * 9 + 8);
+        T_tile[15] = _mm256_maskload_ps(T_base + (i + 7) * 9 + 8, _mm256_setr_epi32(-1, 0, 0, 0, 0, 0, 0, 0));
+        spatialkernels_transpose_ps(T_tile + 8);
+        U_tile[0] = _mm256_loadu_ps(U_base + (i + 0) * 9);
+        U_tile[1] = _mm256_loadu_ps(U_base + (i + 1) * 9);
+        U_tile[2] = _mm256_loadu_ps(U_base + (i + 2) * 9);
+        U_tile[3] = _mm256_loadu_ps(U_base + (i + 3) * 9);
+        U_tile[4] = _mm256_loadu_ps(U_base + (i + 4) * 9);
+        U_tile[5] = _mm256_loadu_ps(U_base + (i + 5) * 9);
+        U_tile[6] = _mm256_loadu_ps(U_base + (i + 6) * 9);
+        U_tile[7] = _mm256_loadu_ps(U_base + (i + 7) * 9);
+        spatialkernels_transpose_ps(U_tile + 0);
+        U_tile[8] = _mm256_loadu_ps(U_base + (i + 0) * 9 + 8);
+        U_tile[9] = _mm256_loadu_ps(U_base + (i + 1) * 9 + 8);
+        U_tile[10] = _mm256_loadu_ps(U_base + (i + 2) * 9 + 8);
+        U_tile[11] = _mm256_loadu_ps(U_base + (i + 3) * 9 + 8);
+        U_tile[12] = _mm256_loadu_ps(U_base + (i + 4) * 9 + 8);
+        U_tile[13] = _mm256_loadu_ps(U_base + (i + 5) * 9 + 8);
+        U_tile[14] = _mm256_loadu_ps(U_base + (i + 6) * 9 + 8);
+        U_tile[15] = _mm256_maskload_ps(U_base + (i + 7) * 9 + 8, _mm256_setr_epi32(-1, 0, 0, 0, 0, 0, 0, 0));
+        spatialkernels_transpose_ps(U_tile + 8);
+        const __m256 _t0 = T_tile[2] * T_tile[3];
+        const __m256 _t1 = T_tile[0] * T_tile[5];
+        const __m256 _t2 = _t0 - _t1;
+        const __m256 _t3 = U_tile[3] * _t2;
+        const __m256 _t4 = T_tile[1] * U_tile[4];
+        const __m256 _t5 = T_tile[4] * U_tile[5];
+        const __m256 _t6 = _t5 + _t4;
+        const __m256 _t7 = _t6 + _t3;
+        const __m256 _t8 = T_tile[1] * T_tile[5];
+        const __m256 _t9 = T_tile[2] * T_tile[4];
+        const __m256 _t10 = _t8 - _t9;
+        const __m256 _t11 = U_tile[0] * _t10;
+        const __m256 _t12 = T_tile[0] * U_tile[1];
+        const __m256 _t13 = T_tile[3] * U_tile[2];
+        const __m256 _t14 = _t13 + _t12;
+        const __m256 _t15 = _t14 + _t11;
+        const __m256 _t16 = _t7 * _t15;
+        const __m256 _t17 = U_tile[3] * _t10;
+        const __m256 _t18 = T_tile[0] * U_tile[4];
+        const __m256 _t19 = T_tile[3] * U_tile[5];
+        const __m256 _t20 = _t19 + _t18;
+        const __m256 _t21 = _t20 + _t17;
+        const __m256 _t22 = U_tile[0] * _t2;
+        const __m256 _t23 = T_tile[1] * U_tile[1];
+        const __m256 _t24 = T_tile[4] * U_tile[2];
+        const __m256 _t25 = _t24 + _t23;
+        const __m256 _t26 = _t25 + _t22;
+        const __m256 _t27 = _t21 * _t26;
+        const __m256 _t28 = _t16 - _t27;
+        const __m256 _t29 = _t15 * _t28;
+        const __m256 _t30 = T_tile[0] * T_tile[4];
+        const __m256 _t31 = T_tile[1] * T_tile[3];
+        const __m256 _t32 = _t30 - _t31;
+        const __m256 _t33 = U_tile[3] * _t32;
+        const __m256 _t34 = T_tile[2] * U_tile[4];
+        const __m256 _t35 = T_tile[5] * U_tile[5];
+        const __m256 _t36 = _t35 + _t34;
+        const __m256 _t37 = _t36 + _t33;
+        const __m256 _t38 = _t26 * _t37;
+        const __m256 _t39 = U_tile[0] * _t32;
+        const __m256 _t40 = T_tile[2] * U_tile[1];
+        const __m256 _t41 = T_tile[5] * U_tile[2];
+        const __m256 _t42 = _t41 + _t40;
+        const __m256 _t43 = _t42 + _t39;
+        const __m256 _t44 = _t7 * _t43;
+        const __m256 _t45 = _t38 - _t44;
+        const __m256 _t46 = _t43 * _t45;
+        const __m256 _t47 = _t7 + _t29;
+        const __m256 _t48 = _t47 - _t46;
+        const __m256 _t49 = _t28 * _t48;
+        const __m256 _t50 = _t21 * _t43;
+        const __m256 _t51 = _t15 * _t37;
+        const __m256 _t52 = _t50 - _t51;
+        const __m256 _t53 = _t26 * _t45;
+        const __m256 _t54 = _t15 * _t52;
+        const __m256 _t55 = _t37 + _t53;
+        const __m256 _t56 = _t55 - _t54;
+        const __m256 _t57 = _t52 * _t56;
+        const __m256 _t58 = _t49 - _t57;
+        const __m256 _t59 = _t58 * _t58;
+        const __m256 _t60 = _t45 * _t56;
+        const __m256 _t61 = _t43 * _t52;
+        const __m256 _t62 = _t26 * _t28;
+        const __m256 _t63 = _t21 + _t61;
+        const __m256 _t64 = _t63 - _t62;
+        const __m256 _t65 = _t28 * _t64;
+        const __m256 _t66 = _t60 - _t65;
+        const __m256 _t67 = _t66 * _t66;
+        const __m256 _t68 = _t52 * _t64;
+        const __m256 _t69 = _t45 * _t48;
+        const __m256 _t70 = _t68 - _t69;
+        const __m256 _t71 = _t70 * _t70;
+        const __m256 _t72 = _t71 + _t59;
+        const __m256 _t73 = _t67 + _t72;
+        const __m256 _t74 = _mm256_sqrt_ps(_t73);
+        const __m256 _t75 = _t58 / _t74;
+        const __m256 _t76 = _t66 / _t74;
+        const __m256 _t77 = _t70 / _t74;
+        const __m256 _t78 = _t48 * _t48;
+        const __m256 _t79 = _t56 * _t56;
+        const __m256 _t80 = _t64 * _t64;
+        const __m256 _t81 = _t80 + _t78;
+        const __m256 _t82 = _t79 + _t81;
+        const __m256 _t83 = _mm256_sqrt_ps(_t82);
+        const __m256 _t84 = _t64 / _t83;
+        const __m256 _t85 = _t48 / _t83;
+        const __m256 _t86 = _t56 / _t83;
+        const __m256 _t87 = U_tile[6] * _t10;
+        const __m256 _t88 = T_tile[0] * U_tile[7];
+        const __m256 _t89 = T_tile[3] * U_tile[8];
+        const __m256 _t90 = T_tile[6] + _t89;
+        const __m256 _t91 = _t88 + _t90;
+        const __m256 _t92 = _t87 + _t91;
+        const __m256 _t93 = U_tile[6] * _t2;
+        const __m256 _t94 = T_tile[1] * U_tile[7];
+        const __m256 _t95 = T_tile[4] * U_tile[8];
+        const __m256 _t96 = T_tile[7] + _t95;
+        const __m256 _t97 = _t94 + _t96;
+        const __m256 _t98 = _t93 + _t97;
+        const __m256 _t99 = U_tile[6] * _t32;
+        const __m256 _t100 = T_tile[2] * U_tile[7];
+        const __m256 _t101 = T_tile[5] * U_tile[8];
+        const __m256 _t102 = T_tile[8] + _t101;
+        const __m256 _t103 = _t100 + _t102;
+        const __m256 _t104 = _t99 + _t103;
+        out_tile[0] = _t75;
+        out_tile[1] = _t76;
+        out_tile[2] = _t77;
+        out_tile[3] = _t84;
+        out_tile[4] = _t85;
+        out_tile[5] = _t86;
+        out_tile[6] = _t92;
+        out_tile[7] = _t98;
+        out_tile[8] = _t104;
+        out_tile[9] = _mm256_setzero_ps();
+        out_tile[10] = _mm256_setzero_ps();
+        out_tile[11] = _mm256_setzero_ps();
+        out_tile[12] = _mm256_setzero_ps();
+        out_tile[13] = _mm256_setzero_ps();
+        out_tile[14] = _mm256_setzero_ps();
+        out_tile[15] = _mm256_setzero_ps();
+        spatialkernels_transpose_ps(out_tile + 0);
+        spatialkernels_transpose_ps(out_tile + 8);
+        _mm256_storeu_ps(out_base + (i + 0) * 9, out_tile[0]);
+        _mm256_storeu_ps(out_base + (i + 0) * 9 + 8, out_tile[8]);
+        _mm256_storeu_ps(out_base + (i + 1) * 9, out_tile[1]);
+        _mm256_storeu_ps(out_base + (i + 1) * 9 + 8, out_tile[9]);
+        _mm256_storeu_ps(out_base + (i + 2) * 9, out_tile[2]);
+        _mm256_storeu_ps(out_base + (i + 2) * 9 + 8, out_tile[10]);
+        _mm256_storeu_ps(out_base + (i + 3) * 9, out_tile[3]);
+        _mm256_storeu_ps(out_base + (i + 3) * 9 + 8, out_tile[11]);
+        _mm256_storeu_ps(out_base + (i + 4) * 9, out_tile[4]);
+        _mm256_storeu_ps(out_base + (i + 4) * 9 + 8, out_tile[12]);
+        _mm256_storeu_ps(out_base + (i + 5) * 9, out_tile[5]);
+        _mm256_storeu_ps(out_base + (i + 5) * 9 + 8, out_tile[13]);
+        _mm256_storeu_ps(out_base + (i + 6) * 9, out_tile[6]);
+        _mm256_storeu_ps(out_base + (i + 6) * 9 + 8, out_tile[14]);
+        _mm256_storeu_ps(out_base + (i + 7) * 9, out_tile[7]);
+        spatialkernels_store_ps(out_base + (i + 7) * 9 + 8, out_tile[15], 1);
+    }
+}
+#endif
+
 /*
  * spatialkernels_ht_compose_normalized_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -4775,6 +6451,16 @@ void spatialkernels_ht_compose_normalized_batch_f32(ptrdiff_t n, const float *SP
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (T_stride == 9 && U_stride == 9 && out_stride == 9 && n >= 8) {
+        const ptrdiff_t whole = n - n % 8;
+        spatialkernels_ht_compose_normalized_batch_f32_transposed(whole, T_base, U_base, out_base);
+        n -= whole;
+        T_base += whole * 9;
+        U_base += whole * 9;
+        out_base += whole * 9;
+    }
+    #endif
     spatialkernels_ht_compose_normalized_batch_f32_blocks(n, T_base, T_stride, U_base, U_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const T = T_base + i * T_stride;
@@ -5340,6 +7026,141 @@ static void spatialkernels_ht_inverse_normalized_batch_T_once(ptrdiff_t n, const
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_ht_inverse_normalized_batch on n elements (a multiple of 4) of contiguous operands, 4 at a time, transposed
+ * in registers: one __m256d holds one component of 4 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_ht_inverse_normalized_batch_transposed(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, double *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 4) {
+        __m256d T_tile[12];
+        __m256d out_tile[12];
+        T_tile[0] = _mm256_loadu_pd(T_base + (i + 0) * 9);
+        T_tile[1] = _mm256_loadu_pd(T_base + (i + 1) * 9);
+        T_tile[2] = _mm256_loadu_pd(T_base + (i + 2) * 9);
+        T_tile[3] = _mm256_loadu_pd(T_base + (i + 3) * 9);
+        spatialkernels_transpose_pd(T_tile + 0);
+        T_tile[4] = _mm256_loadu_pd(T_base + (i + 0) * 9 + 4);
+        T_tile[5] = _mm256_loadu_pd(T_base + (i + 1) * 9 + 4);
+        T_tile[6] = _mm256_loadu_pd(T_base + (i + 2) * 9 + 4);
+        T_tile[7] = _mm256_loadu_pd(T_base + (i + 3) * 9 + 4);
+        spatialkernels_transpose_pd(T_tile + 4);
+        T_tile[8] = _mm256_loadu_pd(T_base + (i + 0) * 9 + 8);
+        T_tile[9] = _mm256_loadu_pd(T_base + (i + 1) * 9 + 8);
+        T_tile[10] = _mm256_loadu_pd(T_base + (i + 2) * 9 + 8);
+        T_tile[11] = _mm256_maskload_pd(T_base + (i + 3) * 9 + 8, _mm256_setr_epi64x(-1, 0, 0, 0));
+        spatialkernels_transpose_pd(T_tile + 8);
+        const __m256d _t0 = T_tile[2] * T_tile[3];
+        const __m256d _t1 = T_tile[0] * T_tile[5];
+        const __m256d _t2 = _t0 - _t1;
+        const __m256d _t3 = T_tile[2] * _t2;
+        const __m256d _t4 = T_tile[0] * T_tile[4];
+        const __m256d _t5 = T_tile[1] * T_tile[3];
+        const __m256d _t6 = _t4 - _t5;
+        const __m256d _t7 = T_tile[1] * _t6;
+        const __m256d _t8 = T_tile[3] + _t3;
+        const __m256d _t9 = _t8 - _t7;
+        const __m256d _t10 = _t2 * _t9;
+        const __m256d _t11 = T_tile[1] * T_tile[5];
+        const __m256d _t12 = T_tile[2] * T_tile[4];
+        const __m256d _t13 = _t11 - _t12;
+        const __m256d _t14 = T_tile[0] * _t6;
+        const __m256d _t15 = T_tile[2] * _t13;
+        const __m256d _t16 = T_tile[4] + _t14;
+        const __m256d _t17 = _t16 - _t15;
+        const __m256d _t18 = _t13 * _t17;
+        const __m256d _t19 = _t10 - _t18;
+        const __m256d _t20 = _t6 * _t17;
+        const __m256d _t21 = T_tile[1] * _t13;
+        const __m256d _t22 = T_tile[0] * _t2;
+        const __m256d _t23 = T_tile[5] + _t21;
+        const __m256d _t24 = _t23 - _t22;
+        const __m256d _t25 = _t2 * _t24;
+        const __m256d _t26 = _t20 - _t25;
+        const __m256d _t27 = _t26 * _t26;
+        const __m256d _t28 = _t13 * _t24;
+        const __m256d _t29 = _t6 * _t9;
+        const __m256d _t30 = _t28 - _t29;
+        const __m256d _t31 = _t30 * _t30;
+        const __m256d _t32 = _t19 * _t19;
+        const __m256d _t33 = _t32 + _t27;
+        const __m256d _t34 = _t31 + _t33;
+        const __m256d _t35 = _mm256_sqrt_pd(_t34);
+        const __m256d _t36 = _t19 / _t35;
+        const __m256d _t37 = _t17 * _t17;
+        const __m256d _t38 = _t24 * _t24;
+        const __m256d _t39 = _t9 * _t9;
+        const __m256d _t40 = _t39 + _t37;
+        const __m256d _t41 = _t38 + _t40;
+        const __m256d _t42 = _mm256_sqrt_pd(_t41);
+        const __m256d _t43 = _t9 / _t42;
+        const __m256d _t44 = _t43 * _t36;
+        const __m256d _t45 = _t26 / _t35;
+        const __m256d _t46 = _t24 / _t42;
+        const __m256d _t47 = _t46 * _t45;
+        const __m256d _t48 = _t44 - _t47;
+        const __m256d _t49 = _t30 / _t35;
+        const __m256d _t50 = _t17 / _t42;
+        const __m256d _t51 = _t50 * _t45;
+        const __m256d _t52 = _t43 * _t49;
+        const __m256d _t53 = _t51 - _t52;
+        const __m256d _t54 = T_tile[7] * _t48;
+        const __m256d _t55 = T_tile[8] * _t53;
+        const __m256d _t56 = _t46 * _t49;
+        const __m256d _t57 = _t50 * _t36;
+        const __m256d _t58 = _t56 - _t57;
+        const __m256d _t59 = T_tile[6] * _t58;
+        const __m256d _t60 = _t59 + _t54;
+        const __m256d _t61 = _t55 + _t60;
+        const __m256d _t62 = T_tile[6] * _t45;
+        const __m256d _t63 = T_tile[7] * _t49;
+        const __m256d _t64 = T_tile[8] * _t36;
+        const __m256d _t65 = _t64 + _t62;
+        const __m256d _t66 = _t63 + _t65;
+        const __m256d _t67 = T_tile[6] * _t43;
+        const __m256d _t68 = T_tile[7] * _t50;
+        const __m256d _t69 = T_tile[8] * _t46;
+        const __m256d _t70 = _t69 + _t67;
+        const __m256d _t71 = _t68 + _t70;
+        const __m256d _t72 = -_t61;
+        const __m256d _t73 = -_t66;
+        const __m256d _t74 = -_t71;
+        out_tile[0] = _t48;
+        out_tile[1] = _t49;
+        out_tile[2] = _t50;
+        out_tile[3] = _t53;
+        out_tile[4] = _t36;
+        out_tile[5] = _t46;
+        out_tile[6] = _t72;
+        out_tile[7] = _t73;
+        out_tile[8] = _t74;
+        out_tile[9] = _mm256_setzero_pd();
+        out_tile[10] = _mm256_setzero_pd();
+        out_tile[11] = _mm256_setzero_pd();
+        spatialkernels_transpose_pd(out_tile + 0);
+        spatialkernels_transpose_pd(out_tile + 4);
+        spatialkernels_transpose_pd(out_tile + 8);
+        _mm256_storeu_pd(out_base + (i + 0) * 9, out_tile[0]);
+        _mm256_storeu_pd(out_base + (i + 0) * 9 + 4, out_tile[4]);
+        _mm256_storeu_pd(out_base + (i + 0) * 9 + 8, out_tile[8]);
+        _mm256_storeu_pd(out_base + (i + 1) * 9, out_tile[1]);
+        _mm256_storeu_pd(out_base + (i + 1) * 9 + 4, out_tile[5]);
+        _mm256_storeu_pd(out_base + (i + 1) * 9 + 8, out_tile[9]);
+        _mm256_storeu_pd(out_base + (i + 2) * 9, out_tile[2]);
+        _mm256_storeu_pd(out_base + (i + 2) * 9 + 4, out_tile[6]);
+        _mm256_storeu_pd(out_base + (i + 2) * 9 + 8, out_tile[10]);
+        _mm256_storeu_pd(out_base + (i + 3) * 9, out_tile[3]);
+        _mm256_storeu_pd(out_base + (i + 3) * 9 + 4, out_tile[7]);
+        spatialkernels_store_pd(out_base + (i + 3) * 9 + 8, out_tile[11], 1);
+    }
+}
+#endif
+
 /*
  * spatialkernels_ht_inverse_normalized_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -5463,6 +7284,15 @@ void spatialkernels_ht_inverse_normalized_batch(ptrdiff_t n, const double *SPATI
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (T_stride == 9 && out_stride == 9 && n >= 4) {
+        const ptrdiff_t whole = n - n % 4;
+        spatialkernels_ht_inverse_normalized_batch_transposed(whole, T_base, out_base);
+        n -= whole;
+        T_base += whole * 9;
+        out_base += whole * 9;
+    }
+    #endif
     spatialkernels_ht_inverse_normalized_batch_blocks(n, T_base, T_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const T = T_base + i * T_stride;
@@ -5655,6 +7485,151 @@ static void spatialkernels_ht_inverse_normalized_batch_f32_T_once(ptrdiff_t n, c
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_ht_inverse_normalized_batch_f32 on n elements (a multiple of 8) of contiguous operands, 8 at a time, transposed
+ * in registers: one __m256 holds one component of 8 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_ht_inverse_normalized_batch_f32_transposed(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, float *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 8) {
+        __m256 T_tile[16];
+        __m256 out_tile[16];
+        T_tile[0] = _mm256_loadu_ps(T_base + (i + 0) * 9);
+        T_tile[1] = _mm256_loadu_ps(T_base + (i + 1) * 9);
+        T_tile[2] = _mm256_loadu_ps(T_base + (i + 2) * 9);
+        T_tile[3] = _mm256_loadu_ps(T_base + (i + 3) * 9);
+        T_tile[4] = _mm256_loadu_ps(T_base + (i + 4) * 9);
+        T_tile[5] = _mm256_loadu_ps(T_base + (i + 5) * 9);
+        T_tile[6] = _mm256_loadu_ps(T_base + (i + 6) * 9);
+        T_tile[7] = _mm256_loadu_ps(T_base + (i + 7) * 9);
+        spatialkernels_transpose_ps(T_tile + 0);
+        T_tile[8] = _mm256_loadu_ps(T_base + (i + 0) * 9 + 8);
+        T_tile[9] = _mm256_loadu_ps(T_base + (i + 1) * 9 + 8);
+        T_tile[10] = _mm256_loadu_ps(T_base + (i + 2) * 9 + 8);
+        T_tile[11] = _mm256_loadu_ps(T_base + (i + 3) * 9 + 8);
+        T_tile[12] = _mm256_loadu_ps(T_base + (i + 4) * 9 + 8);
+        T_tile[13] = _mm256_loadu_ps(T_base + (i + 5) * 9 + 8);
+        T_tile[14] = _mm256_loadu_ps(T_base + (i + 6) * 9 + 8);
+        T_tile[15] = _mm256_maskload_ps(T_base + (i + 7) * 9 + 8, _mm256_setr_epi32(-1, 0, 0, 0, 0, 0, 0, 0));
+        spatialkernels_transpose_ps(T_tile + 8);
+        const __m256 _t0 = T_tile[2] * T_tile[3];
+        const __m256 _t1 = T_tile[0] * T_tile[5];
+        const __m256 _t2 = _t0 - _t1;
+        const __m256 _t3 = T_tile[2] * _t2;
+        const __m256 _t4 = T_tile[0] * T_tile[4];
+        const __m256 _t5 = T_tile[1] * T_tile[3];
+        const __m256 _t6 = _t4 - _t5;
+        const __m256 _t7 = T_tile[1] * _t6;
+        const __m256 _t8 = T_tile[3] + _t3;
+        const __m256 _t9 = _t8 - _t7;
+        const __m256 _t10 = _t2 * _t9;
+        const __m256 _t11 = T_tile[1] * T_tile[5];
+        const __m256 _t12 = T_tile[2] * T_tile[4];
+        const __m256 _t13 = _t11 - _t12;
+        const __m256 _t14 = T_tile[0] * _t6;
+        const __m256 _t15 = T_tile[2] * _t13;
+        const __m256 _t16 = T_tile[4] + _t14;
+        const __m256 _t17 = _t16 - _t15;
+        const __m256 _t18 = _t13 * _t17;
+        const __m256 _t19 = _t10 - _t18;
+        const __m256 _t20 = _t6 * _t17;
+        const __m256 _t21 = T_tile[1] * _t13;
+        const __m256 _t22 = T_tile[0] * _t2;
+        const __m256 _t23 = T_tile[5] + _t21;
+        const __m256 _t24 = _t23 - _t22;
+        const __m256 _t25 = _t2 * _t24;
+        const __m256 _t26 = _t20 - _t25;
+        const __m256 _t27 = _t26 * _t26;
+        const __m256 _t28 = _t13 * _t24;
+        const __m256 _t29 = _t6 * _t9;
+        const __m256 _t30 = _t28 - _t29;
+        const __m256 _t31 = _t30 * _t30;
+        const __m256 _t32 = _t19 * _t19;
+        const __m256 _t33 = _t32 + _t27;
+        const __m256 _t34 = _t31 + _t33;
+        const __m256 _t35 = _mm256_sqrt_ps(_t34);
+        const __m256 _t36 = _t19 / _t35;
+        const __m256 _t37 = _t17 * _t17;
+        const __m256 _t38 = _t24 * _t24;
+        const __m256 _t39 = _t9 * _t9;
+        const __m256 _t40 = _t39 + _t37;
+        const __m256 _t41 = _t38 + _t40;
+        const __m256 _t42 = _mm256_sqrt_ps(_t41);
+        const __m256 _t43 = _t9 / _t42;
+        const __m256 _t44 = _t43 * _t36;
+        const __m256 _t45 = _t26 / _t35;
+        const __m256 _t46 = _t24 / _t42;
+        const __m256 _t47 = _t46 * _t45;
+        const __m256 _t48 = _t44 - _t47;
+        const __m256 _t49 = _t30 / _t35;
+        const __m256 _t50 = _t17 / _t42;
+        const __m256 _t51 = _t50 * _t45;
+        const __m256 _t52 = _t43 * _t49;
+        const __m256 _t53 = _t51 - _t52;
+        const __m256 _t54 = T_tile[7] * _t48;
+        const __m256 _t55 = T_tile[8] * _t53;
+        const __m256 _t56 = _t46 * _t49;
+        const __m256 _t57 = _t50 * _t36;
+        const __m256 _t58 = _t56 - _t57;
+        const __m256 _t59 = T_tile[6] * _t58;
+        const __m256 _t60 = _t59 + _t54;
+        const __m256 _t61 = _t55 + _t60;
+        const __m256 _t62 = T_tile[6] * _t45;
+        const __m256 _t63 = T_tile[7] * _t49;
+        const __m256 _t64 = T_tile[8] * _t36;
+        const __m256 _t65 = _t64 + _t62;
+        const __m256 _t66 = _t63 + _t65;
+        const __m256 _t67 = T_tile[6] * _t43;
+        const __m256 _t68 = T_tile[7] * _t50;
+        const __m256 _t69 = T_tile[8] * _t46;
+        const __m256 _t70 = _t69 + _t67;
+        const __m256 _t71 = _t68 + _t70;
+        const __m256 _t72 = -_t61;
+        const __m256 _t73 = -_t66;
+        const __m256 _t74 = -_t71;
+        out_tile[0] = _t48;
+        out_tile[1] = _t49;
+        out_tile[2] = _t50;
+        out_tile[3] = _t53;
+        out_tile[4] = _t36;
+        out_tile[5] = _t46;
+        out_tile[6] = _t72;
+        out_tile[7] = _t73;
+        out_tile[8] = _t74;
+        out_tile[9] = _mm256_setzero_ps();
+        out_tile[10] = _mm256_setzero_ps();
+        out_tile[11] = _mm256_setzero_ps();
+        out_tile[12] = _mm256_setzero_ps();
+        out_tile[13] = _mm256_setzero_ps();
+        out_tile[14] = _mm256_setzero_ps();
+        out_tile[15] = _mm256_setzero_ps();
+        spatialkernels_transpose_ps(out_tile + 0);
+        spatialkernels_transpose_ps(out_tile + 8);
+        _mm256_storeu_ps(out_base + (i + 0) * 9, out_tile[0]);
+        _mm256_storeu_ps(out_base + (i + 0) * 9 + 8, out_tile[8]);
+        _mm256_storeu_ps(out_base + (i + 1) * 9, out_tile[1]);
+        _mm256_storeu_ps(out_base + (i + 1) * 9 + 8, out_tile[9]);
+        _mm256_storeu_ps(out_base + (i + 2) * 9, out_tile[2]);
+        _mm256_storeu_ps(out_base + (i + 2) * 9 + 8, out_tile[10]);
+        _mm256_storeu_ps(out_base + (i + 3) * 9, out_tile[3]);
+        _mm256_storeu_ps(out_base + (i + 3) * 9 + 8, out_tile[11]);
+        _mm256_storeu_ps(out_base + (i + 4) * 9, out_tile[4]);
+        _mm256_storeu_ps(out_base + (i + 4) * 9 + 8, out_tile[12]);
+        _mm256_storeu_ps(out_base + (i + 5) * 9, out_tile[5]);
+        _mm256_storeu_ps(out_base + (i + 5) * 9 + 8, out_tile[13]);
+        _mm256_storeu_ps(out_base + (i + 6) * 9, out_tile[6]);
+        _mm256_storeu_ps(out_base + (i + 6) * 9 + 8, out_tile[14]);
+        _mm256_storeu_ps(out_base + (i + 7) * 9, out_tile[7]);
+        spatialkernels_store_ps(out_base + (i + 7) * 9 + 8, out_tile[15], 1);
+    }
+}
+#endif
+
 /*
  * spatialkernels_ht_inverse_normalized_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -5778,6 +7753,15 @@ void spatialkernels_ht_inverse_normalized_batch_f32(ptrdiff_t n, const float *SP
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (T_stride == 9 && out_stride == 9 && n >= 8) {
+        const ptrdiff_t whole = n - n % 8;
+        spatialkernels_ht_inverse_normalized_batch_f32_transposed(whole, T_base, out_base);
+        n -= whole;
+        T_base += whole * 9;
+        out_base += whole * 9;
+    }
+    #endif
     spatialkernels_ht_inverse_normalized_batch_f32_blocks(n, T_base, T_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const T = T_base + i * T_stride;
@@ -6220,6 +8204,80 @@ static void spatialkernels_quat_rotate_batch_v_once(ptrdiff_t n, const double *S
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_quat_rotate_batch on n elements (a multiple of 4) of contiguous operands, 4 at a time, transposed
+ * in registers: one __m256d holds one component of 4 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_quat_rotate_batch_transposed(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT q_base, const double *SPATIALKERNELS_RESTRICT v_base, double *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 4) {
+        __m256d q_tile[4];
+        __m256d v_tile[4];
+        __m256d out_tile[4];
+        q_tile[0] = _mm256_loadu_pd(q_base + (i + 0) * 4);
+        q_tile[1] = _mm256_loadu_pd(q_base + (i + 1) * 4);
+        q_tile[2] = _mm256_loadu_pd(q_base + (i + 2) * 4);
+        q_tile[3] = _mm256_loadu_pd(q_base + (i + 3) * 4);
+        spatialkernels_transpose_pd(q_tile + 0);
+        v_tile[0] = _mm256_loadu_pd(v_base + (i + 0) * 3);
+        v_tile[1] = _mm256_loadu_pd(v_base + (i + 1) * 3);
+        v_tile[2] = _mm256_loadu_pd(v_base + (i + 2) * 3);
+        v_tile[3] = _mm256_maskload_pd(v_base + (i + 3) * 3, _mm256_setr_epi64x(-1, -1, -1, 0));
+        spatialkernels_transpose_pd(v_tile + 0);
+        const __m256d _t0 = q_tile[3] * v_tile[1];
+        const __m256d _t1 = q_tile[2] * v_tile[2];
+        const __m256d _t2 = _t1 - _t0;
+        const __m256d _t3 = q_tile[0] * _t2;
+        const __m256d _t4 = q_tile[2] * v_tile[0];
+        const __m256d _t5 = q_tile[1] * v_tile[1];
+        const __m256d _t6 = _t5 - _t4;
+        const __m256d _t7 = q_tile[2] * _t6;
+        const __m256d _t8 = q_tile[1] * v_tile[2];
+        const __m256d _t9 = q_tile[3] * v_tile[0];
+        const __m256d _t10 = _t9 - _t8;
+        const __m256d _t11 = q_tile[3] * _t10;
+        const __m256d _t12 = 2.0 * _t3;
+        const __m256d _t13 = 2.0 * _t7;
+        const __m256d _t14 = 2.0 * _t11;
+        const __m256d _t15 = v_tile[0] + _t12;
+        const __m256d _t16 = _t13 - _t14;
+        const __m256d _t17 = _t15 + _t16;
+        const __m256d _t18 = q_tile[3] * _t2;
+        const __m256d _t19 = q_tile[0] * _t10;
+        const __m256d _t20 = q_tile[1] * _t6;
+        const __m256d _t21 = 2.0 * _t18;
+        const __m256d _t22 = 2.0 * _t19;
+        const __m256d _t23 = 2.0 * _t20;
+        const __m256d _t24 = v_tile[1] + _t21;
+        const __m256d _t25 = _t22 - _t23;
+        const __m256d _t26 = _t24 + _t25;
+        const __m256d _t27 = q_tile[0] * _t6;
+        const __m256d _t28 = q_tile[1] * _t10;
+        const __m256d _t29 = q_tile[2] * _t2;
+        const __m256d _t30 = 2.0 * _t27;
+        const __m256d _t31 = 2.0 * _t28;
+        const __m256d _t32 = 2.0 * _t29;
+        const __m256d _t33 = v_tile[2] + _t30;
+        const __m256d _t34 = _t31 - _t32;
+        const __m256d _t35 = _t33 + _t34;
+        out_tile[0] = _t17;
+        out_tile[1] = _t26;
+        out_tile[2] = _t35;
+        out_tile[3] = _mm256_setzero_pd();
+        spatialkernels_transpose_pd(out_tile + 0);
+        _mm256_storeu_pd(out_base + (i + 0) * 3, out_tile[0]);
+        _mm256_storeu_pd(out_base + (i + 1) * 3, out_tile[1]);
+        _mm256_storeu_pd(out_base + (i + 2) * 3, out_tile[2]);
+        spatialkernels_store_pd(out_base + (i + 3) * 3, out_tile[3], 3);
+    }
+}
+#endif
+
 /*
  * spatialkernels_quat_rotate_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -6300,6 +8358,16 @@ void spatialkernels_quat_rotate_batch(ptrdiff_t n, const double *SPATIALKERNELS_
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (q_stride == 4 && v_stride == 3 && out_stride == 3 && n >= 4) {
+        const ptrdiff_t whole = n - n % 4;
+        spatialkernels_quat_rotate_batch_transposed(whole, q_base, v_base, out_base);
+        n -= whole;
+        q_base += whole * 4;
+        v_base += whole * 3;
+        out_base += whole * 3;
+    }
+    #endif
     spatialkernels_quat_rotate_batch_blocks(n, q_base, q_stride, v_base, v_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const q = q_base + i * q_stride;
@@ -6461,6 +8529,96 @@ static void spatialkernels_quat_rotate_batch_f32_v_once(ptrdiff_t n, const float
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_quat_rotate_batch_f32 on n elements (a multiple of 8) of contiguous operands, 8 at a time, transposed
+ * in registers: one __m256 holds one component of 8 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_quat_rotate_batch_f32_transposed(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT q_base, const float *SPATIALKERNELS_RESTRICT v_base, float *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 8) {
+        __m256 q_tile[8];
+        __m256 v_tile[8];
+        __m256 out_tile[8];
+        q_tile[0] = _mm256_loadu_ps(q_base + (i + 0) * 4);
+        q_tile[1] = _mm256_loadu_ps(q_base + (i + 1) * 4);
+        q_tile[2] = _mm256_loadu_ps(q_base + (i + 2) * 4);
+        q_tile[3] = _mm256_loadu_ps(q_base + (i + 3) * 4);
+        q_tile[4] = _mm256_loadu_ps(q_base + (i + 4) * 4);
+        q_tile[5] = _mm256_loadu_ps(q_base + (i + 5) * 4);
+        q_tile[6] = _mm256_loadu_ps(q_base + (i + 6) * 4);
+        q_tile[7] = _mm256_maskload_ps(q_base + (i + 7) * 4, _mm256_setr_epi32(-1, -1, -1, -1, 0, 0, 0, 0));
+        spatialkernels_transpose_ps(q_tile + 0);
+        v_tile[0] = _mm256_loadu_ps(v_base + (i + 0) * 3);
+        v_tile[1] = _mm256_loadu_ps(v_base + (i + 1) * 3);
+        v_tile[2] = _mm256_loadu_ps(v_base + (i + 2) * 3);
+        v_tile[3] = _mm256_loadu_ps(v_base + (i + 3) * 3);
+        v_tile[4] = _mm256_loadu_ps(v_base + (i + 4) * 3);
+        v_tile[5] = _mm256_loadu_ps(v_base + (i + 5) * 3);
+        v_tile[6] = _mm256_maskload_ps(v_base + (i + 6) * 3, _mm256_setr_epi32(-1, -1, -1, -1, -1, -1, 0, 0));
+        v_tile[7] = _mm256_maskload_ps(v_base + (i + 7) * 3, _mm256_setr_epi32(-1, -1, -1, 0, 0, 0, 0, 0));
+        spatialkernels_transpose_ps(v_tile + 0);
+        const __m256 _t0 = q_tile[3] * v_tile[1];
+        const __m256 _t1 = q_tile[2] * v_tile[2];
+        const __m256 _t2 = _t1 - _t0;
+        const __m256 _t3 = q_tile[0] * _t2;
+        const __m256 _t4 = q_tile[2] * v_tile[0];
+        const __m256 _t5 = q_tile[1] * v_tile[1];
+        const __m256 _t6 = _t5 - _t4;
+        const __m256 _t7 = q_tile[2] * _t6;
+        const __m256 _t8 = q_tile[1] * v_tile[2];
+        const __m256 _t9 = q_tile[3] * v_tile[0];
+        const __m256 _t10 = _t9 - _t8;
+        const __m256 _t11 = q_tile[3] * _t10;
+        const __m256 _t12 = 2.0f * _t3;
+        const __m256 _t13 = 2.0f * _t7;
+        const __m256 _t14 = 2.0f * _t11;
+        const __m256 _t15 = v_tile[0] + _t12;
+        const __m256 _t16 = _t13 - _t14;
+        const __m256 _t17 = _t15 + _t16;
+        const __m256 _t18 = q_tile[3] * _t2;
+        const __m256 _t19 = q_tile[0] * _t10;
+        const __m256 _t20 = q_tile[1] * _t6;
+        const __m256 _t21 = 2.0f * _t18;
+        const __m256 _t22 = 2.0f * _t19;
+        const __m256 _t23 = 2.0f * _t20;
+        const __m256 _t24 = v_tile[1] + _t21;
+        const __m256 _t25 = _t22 - _t23;
+        const __m256 _t26 = _t24 + _t25;
+        const __m256 _t27 = q_tile[0] * _t6;
+        const __m256 _t28 = q_tile[1] * _t10;
+        const __m256 _t29 = q_tile[2] * _t2;
+        const __m256 _t30 = 2.0f * _t27;
+        const __m256 _t31 = 2.0f * _t28;
+        const __m256 _t32 = 2.0f * _t29;
+        const __m256 _t33 = v_tile[2] + _t30;
+        const __m256 _t34 = _t31 - _t32;
+        const __m256 _t35 = _t33 + _t34;
+        out_tile[0] = _t17;
+        out_tile[1] = _t26;
+        out_tile[2] = _t35;
+        out_tile[3] = _mm256_setzero_ps();
+        out_tile[4] = _mm256_setzero_ps();
+        out_tile[5] = _mm256_setzero_ps();
+        out_tile[6] = _mm256_setzero_ps();
+        out_tile[7] = _mm256_setzero_ps();
+        spatialkernels_transpose_ps(out_tile + 0);
+        _mm256_storeu_ps(out_base + (i + 0) * 3, out_tile[0]);
+        _mm256_storeu_ps(out_base + (i + 1) * 3, out_tile[1]);
+        _mm256_storeu_ps(out_base + (i + 2) * 3, out_tile[2]);
+        _mm256_storeu_ps(out_base + (i + 3) * 3, out_tile[3]);
+        _mm256_storeu_ps(out_base + (i + 4) * 3, out_tile[4]);
+        _mm256_storeu_ps(out_base + (i + 5) * 3, out_tile[5]);
+        spatialkernels_store_ps(out_base + (i + 6) * 3, out_tile[6], 6);
+        spatialkernels_store_ps(out_base + (i + 7) * 3, out_tile[7], 3);
+    }
+}
+#endif
+
 /*
  * spatialkernels_quat_rotate_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -6541,6 +8699,16 @@ void spatialkernels_quat_rotate_batch_f32(ptrdiff_t n, const float *SPATIALKERNE
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (q_stride == 4 && v_stride == 3 && out_stride == 3 && n >= 8) {
+        const ptrdiff_t whole = n - n % 8;
+        spatialkernels_quat_rotate_batch_f32_transposed(whole, q_base, v_base, out_base);
+        n -= whole;
+        q_base += whole * 4;
+        v_base += whole * 3;
+        out_base += whole * 3;
+    }
+    #endif
     spatialkernels_quat_rotate_batch_f32_blocks(n, q_base, q_stride, v_base, v_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const q = q_base + i * q_stride;
@@ -6828,6 +8996,72 @@ static void spatialkernels_quat_mul_batch_r_once(ptrdiff_t n, const double *SPAT
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_quat_mul_batch on n elements (a multiple of 4) of contiguous operands, 4 at a time, transposed
+ * in registers: one __m256d holds one component of 4 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_quat_mul_batch_transposed(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT q_base, const double *SPATIALKERNELS_RESTRICT r_base, double *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 4) {
+        __m256d q_tile[4];
+        __m256d r_tile[4];
+        __m256d out_tile[4];
+        q_tile[0] = _mm256_loadu_pd(q_base + (i + 0) * 4);
+        q_tile[1] = _mm256_loadu_pd(q_base + (i + 1) * 4);
+        q_tile[2] = _mm256_loadu_pd(q_base + (i + 2) * 4);
+        q_tile[3] = _mm256_loadu_pd(q_base + (i + 3) * 4);
+        spatialkernels_transpose_pd(q_tile + 0);
+        r_tile[0] = _mm256_loadu_pd(r_base + (i + 0) * 4);
+        r_tile[1] = _mm256_loadu_pd(r_base + (i + 1) * 4);
+        r_tile[2] = _mm256_loadu_pd(r_base + (i + 2) * 4);
+        r_tile[3] = _mm256_loadu_pd(r_base + (i + 3) * 4);
+        spatialkernels_transpose_pd(r_tile + 0);
+        const __m256d _t0 = q_tile[0] * r_tile[0];
+        const __m256d _t1 = q_tile[1] * r_tile[1];
+        const __m256d _t2 = q_tile[2] * r_tile[2];
+        const __m256d _t3 = q_tile[3] * r_tile[3];
+        const __m256d _t4 = _t0 - _t1;
+        const __m256d _t5 = _t2 + _t3;
+        const __m256d _t6 = _t4 - _t5;
+        const __m256d _t7 = q_tile[0] * r_tile[1];
+        const __m256d _t8 = q_tile[1] * r_tile[0];
+        const __m256d _t9 = q_tile[2] * r_tile[3];
+        const __m256d _t10 = q_tile[3] * r_tile[2];
+        const __m256d _t11 = _t9 + _t7;
+        const __m256d _t12 = _t8 - _t10;
+        const __m256d _t13 = _t11 + _t12;
+        const __m256d _t14 = q_tile[0] * r_tile[2];
+        const __m256d _t15 = q_tile[2] * r_tile[0];
+        const __m256d _t16 = q_tile[3] * r_tile[1];
+        const __m256d _t17 = q_tile[1] * r_tile[3];
+        const __m256d _t18 = _t16 + _t14;
+        const __m256d _t19 = _t15 - _t17;
+        const __m256d _t20 = _t18 + _t19;
+        const __m256d _t21 = q_tile[0] * r_tile[3];
+        const __m256d _t22 = q_tile[1] * r_tile[2];
+        const __m256d _t23 = q_tile[3] * r_tile[0];
+        const __m256d _t24 = q_tile[2] * r_tile[1];
+        const __m256d _t25 = _t23 + _t21;
+        const __m256d _t26 = _t22 - _t24;
+        const __m256d _t27 = _t25 + _t26;
+        out_tile[0] = _t6;
+        out_tile[1] = _t13;
+        out_tile[2] = _t20;
+        out_tile[3] = _t27;
+        spatialkernels_transpose_pd(out_tile + 0);
+        _mm256_storeu_pd(out_base + (i + 0) * 4, out_tile[0]);
+        _mm256_storeu_pd(out_base + (i + 1) * 4, out_tile[1]);
+        _mm256_storeu_pd(out_base + (i + 2) * 4, out_tile[2]);
+        _mm256_storeu_pd(out_base + (i + 3) * 4, out_tile[3]);
+    }
+}
+#endif
+
 /*
  * spatialkernels_quat_mul_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -6902,6 +9136,16 @@ void spatialkernels_quat_mul_batch(ptrdiff_t n, const double *SPATIALKERNELS_RES
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (q_stride == 4 && r_stride == 4 && out_stride == 4 && n >= 4) {
+        const ptrdiff_t whole = n - n % 4;
+        spatialkernels_quat_mul_batch_transposed(whole, q_base, r_base, out_base);
+        n -= whole;
+        q_base += whole * 4;
+        r_base += whole * 4;
+        out_base += whole * 4;
+    }
+    #endif
     spatialkernels_quat_mul_batch_blocks(n, q_base, q_stride, r_base, r_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const q = q_base + i * q_stride;
@@ -7042,6 +9286,88 @@ static void spatialkernels_quat_mul_batch_f32_r_once(ptrdiff_t n, const float *S
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_quat_mul_batch_f32 on n elements (a multiple of 8) of contiguous operands, 8 at a time, transposed
+ * in registers: one __m256 holds one component of 8 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_quat_mul_batch_f32_transposed(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT q_base, const float *SPATIALKERNELS_RESTRICT r_base, float *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 8) {
+        __m256 q_tile[8];
+        __m256 r_tile[8];
+        __m256 out_tile[8];
+        q_tile[0] = _mm256_loadu_ps(q_base + (i + 0) * 4);
+        q_tile[1] = _mm256_loadu_ps(q_base + (i + 1) * 4);
+        q_tile[2] = _mm256_loadu_ps(q_base + (i + 2) * 4);
+        q_tile[3] = _mm256_loadu_ps(q_base + (i + 3) * 4);
+        q_tile[4] = _mm256_loadu_ps(q_base + (i + 4) * 4);
+        q_tile[5] = _mm256_loadu_ps(q_base + (i + 5) * 4);
+        q_tile[6] = _mm256_loadu_ps(q_base + (i + 6) * 4);
+        q_tile[7] = _mm256_maskload_ps(q_base + (i + 7) * 4, _mm256_setr_epi32(-1, -1, -1, -1, 0, 0, 0, 0));
+        spatialkernels_transpose_ps(q_tile + 0);
+        r_tile[0] = _mm256_loadu_ps(r_base + (i + 0) * 4);
+        r_tile[1] = _mm256_loadu_ps(r_base + (i + 1) * 4);
+        r_tile[2] = _mm256_loadu_ps(r_base + (i + 2) * 4);
+        r_tile[3] = _mm256_loadu_ps(r_base + (i + 3) * 4);
+        r_tile[4] = _mm256_loadu_ps(r_base + (i + 4) * 4);
+        r_tile[5] = _mm256_loadu_ps(r_base + (i + 5) * 4);
+        r_tile[6] = _mm256_loadu_ps(r_base + (i + 6) * 4);
+        r_tile[7] = _mm256_maskload_ps(r_base + (i + 7) * 4, _mm256_setr_epi32(-1, -1, -1, -1, 0, 0, 0, 0));
+        spatialkernels_transpose_ps(r_tile + 0);
+        const __m256 _t0 = q_tile[0] * r_tile[0];
+        const __m256 _t1 = q_tile[1] * r_tile[1];
+        const __m256 _t2 = q_tile[2] * r_tile[2];
+        const __m256 _t3 = q_tile[3] * r_tile[3];
+        const __m256 _t4 = _t0 - _t1;
+        const __m256 _t5 = _t2 + _t3;
+        const __m256 _t6 = _t4 - _t5;
+        const __m256 _t7 = q_tile[0] * r_tile[1];
+        const __m256 _t8 = q_tile[1] * r_tile[0];
+        const __m256 _t9 = q_tile[2] * r_tile[3];
+        const __m256 _t10 = q_tile[3] * r_tile[2];
+        const __m256 _t11 = _t9 + _t7;
+        const __m256 _t12 = _t8 - _t10;
+        const __m256 _t13 = _t11 + _t12;
+        const __m256 _t14 = q_tile[0] * r_tile[2];
+        const __m256 _t15 = q_tile[2] * r_tile[0];
+        const __m256 _t16 = q_tile[3] * r_tile[1];
+        const __m256 _t17 = q_tile[1] * r_tile[3];
+        const __m256 _t18 = _t16 + _t14;
+        const __m256 _t19 = _t15 - _t17;
+        const __m256 _t20 = _t18 + _t19;
+        const __m256 _t21 = q_tile[0] * r_tile[3];
+        const __m256 _t22 = q_tile[1] * r_tile[2];
+        const __m256 _t23 = q_tile[3] * r_tile[0];
+        const __m256 _t24 = q_tile[2] * r_tile[1];
+        const __m256 _t25 = _t23 + _t21;
+        const __m256 _t26 = _t22 - _t24;
+        const __m256 _t27 = _t25 + _t26;
+        out_tile[0] = _t6;
+        out_tile[1] = _t13;
+        out_tile[2] = _t20;
+        out_tile[3] = _t27;
+        out_tile[4] = _mm256_setzero_ps();
+        out_tile[5] = _mm256_setzero_ps();
+        out_tile[6] = _mm256_setzero_ps();
+        out_tile[7] = _mm256_setzero_ps();
+        spatialkernels_transpose_ps(out_tile + 0);
+        _mm256_storeu_ps(out_base + (i + 0) * 4, out_tile[0]);
+        _mm256_storeu_ps(out_base + (i + 1) * 4, out_tile[1]);
+        _mm256_storeu_ps(out_base + (i + 2) * 4, out_tile[2]);
+        _mm256_storeu_ps(out_base + (i + 3) * 4, out_tile[3]);
+        _mm256_storeu_ps(out_base + (i + 4) * 4, out_tile[4]);
+        _mm256_storeu_ps(out_base + (i + 5) * 4, out_tile[5]);
+        _mm256_storeu_ps(out_base + (i + 6) * 4, out_tile[6]);
+        spatialkernels_store_ps(out_base + (i + 7) * 4, out_tile[7], 4);
+    }
+}
+#endif
+
 /*
  * spatialkernels_quat_mul_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -7116,6 +9442,16 @@ void spatialkernels_quat_mul_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (q_stride == 4 && r_stride == 4 && out_stride == 4 && n >= 8) {
+        const ptrdiff_t whole = n - n % 8;
+        spatialkernels_quat_mul_batch_f32_transposed(whole, q_base, r_base, out_base);
+        n -= whole;
+        q_base += whole * 4;
+        r_base += whole * 4;
+        out_base += whole * 4;
+    }
+    #endif
     spatialkernels_quat_mul_batch_f32_blocks(n, q_base, q_stride, r_base, r_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const q = q_base + i * q_stride;
@@ -7299,6 +9635,50 @@ static void spatialkernels_quat_normalize_batch_q_once(ptrdiff_t n, const double
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_quat_normalize_batch on n elements (a multiple of 4) of contiguous operands, 4 at a time, transposed
+ * in registers: one __m256d holds one component of 4 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_quat_normalize_batch_transposed(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT q_base, double *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 4) {
+        __m256d q_tile[4];
+        __m256d out_tile[4];
+        q_tile[0] = _mm256_loadu_pd(q_base + (i + 0) * 4);
+        q_tile[1] = _mm256_loadu_pd(q_base + (i + 1) * 4);
+        q_tile[2] = _mm256_loadu_pd(q_base + (i + 2) * 4);
+        q_tile[3] = _mm256_loadu_pd(q_base + (i + 3) * 4);
+        spatialkernels_transpose_pd(q_tile + 0);
+        const __m256d _t0 = q_tile[0] * q_tile[0];
+        const __m256d _t1 = q_tile[1] * q_tile[1];
+        const __m256d _t2 = q_tile[2] * q_tile[2];
+        const __m256d _t3 = q_tile[3] * q_tile[3];
+        const __m256d _t4 = _t3 + _t2;
+        const __m256d _t5 = _t0 + _t1;
+        const __m256d _t6 = _t4 + _t5;
+        const __m256d _t7 = _mm256_sqrt_pd(_t6);
+        const __m256d _t8 = q_tile[0] / _t7;
+        const __m256d _t9 = q_tile[1] / _t7;
+        const __m256d _t10 = q_tile[2] / _t7;
+        const __m256d _t11 = q_tile[3] / _t7;
+        out_tile[0] = _t8;
+        out_tile[1] = _t9;
+        out_tile[2] = _t10;
+        out_tile[3] = _t11;
+        spatialkernels_transpose_pd(out_tile + 0);
+        _mm256_storeu_pd(out_base + (i + 0) * 4, out_tile[0]);
+        _mm256_storeu_pd(out_base + (i + 1) * 4, out_tile[1]);
+        _mm256_storeu_pd(out_base + (i + 2) * 4, out_tile[2]);
+        _mm256_storeu_pd(out_base + (i + 3) * 4, out_tile[3]);
+    }
+}
+#endif
+
 /*
  * spatialkernels_quat_normalize_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -7349,6 +9729,15 @@ void spatialkernels_quat_normalize_batch(ptrdiff_t n, const double *SPATIALKERNE
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (q_stride == 4 && out_stride == 4 && n >= 4) {
+        const ptrdiff_t whole = n - n % 4;
+        spatialkernels_quat_normalize_batch_transposed(whole, q_base, out_base);
+        n -= whole;
+        q_base += whole * 4;
+        out_base += whole * 4;
+    }
+    #endif
     spatialkernels_quat_normalize_batch_blocks(n, q_base, q_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const q = q_base + i * q_stride;
@@ -7405,6 +9794,62 @@ static void spatialkernels_quat_normalize_batch_f32_q_once(ptrdiff_t n, const fl
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_quat_normalize_batch_f32 on n elements (a multiple of 8) of contiguous operands, 8 at a time, transposed
+ * in registers: one __m256 holds one component of 8 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_quat_normalize_batch_f32_transposed(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT q_base, float *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 8) {
+        __m256 q_tile[8];
+        __m256 out_tile[8];
+        q_tile[0] = _mm256_loadu_ps(q_base + (i + 0) * 4);
+        q_tile[1] = _mm256_loadu_ps(q_base + (i + 1) * 4);
+        q_tile[2] = _mm256_loadu_ps(q_base + (i + 2) * 4);
+        q_tile[3] = _mm256_loadu_ps(q_base + (i + 3) * 4);
+        q_tile[4] = _mm256_loadu_ps(q_base + (i + 4) * 4);
+        q_tile[5] = _mm256_loadu_ps(q_base + (i + 5) * 4);
+        q_tile[6] = _mm256_loadu_ps(q_base + (i + 6) * 4);
+        q_tile[7] = _mm256_maskload_ps(q_base + (i + 7) * 4, _mm256_setr_epi32(-1, -1, -1, -1, 0, 0, 0, 0));
+        spatialkernels_transpose_ps(q_tile + 0);
+        const __m256 _t0 = q_tile[0] * q_tile[0];
+        const __m256 _t1 = q_tile[1] * q_tile[1];
+        const __m256 _t2 = q_tile[2] * q_tile[2];
+        const __m256 _t3 = q_tile[3] * q_tile[3];
+        const __m256 _t4 = _t3 + _t2;
+        const __m256 _t5 = _t0 + _t1;
+        const __m256 _t6 = _t4 + _t5;
+        const __m256 _t7 = _mm256_sqrt_ps(_t6);
+        const __m256 _t8 = q_tile[0] / _t7;
+        const __m256 _t9 = q_tile[1] / _t7;
+        const __m256 _t10 = q_tile[2] / _t7;
+        const __m256 _t11 = q_tile[3] / _t7;
+        out_tile[0] = _t8;
+        out_tile[1] = _t9;
+        out_tile[2] = _t10;
+        out_tile[3] = _t11;
+        out_tile[4] = _mm256_setzero_ps();
+        out_tile[5] = _mm256_setzero_ps();
+        out_tile[6] = _mm256_setzero_ps();
+        out_tile[7] = _mm256_setzero_ps();
+        spatialkernels_transpose_ps(out_tile + 0);
+        _mm256_storeu_ps(out_base + (i + 0) * 4, out_tile[0]);
+        _mm256_storeu_ps(out_base + (i + 1) * 4, out_tile[1]);
+        _mm256_storeu_ps(out_base + (i + 2) * 4, out_tile[2]);
+        _mm256_storeu_ps(out_base + (i + 3) * 4, out_tile[3]);
+        _mm256_storeu_ps(out_base + (i + 4) * 4, out_tile[4]);
+        _mm256_storeu_ps(out_base + (i + 5) * 4, out_tile[5]);
+        _mm256_storeu_ps(out_base + (i + 6) * 4, out_tile[6]);
+        spatialkernels_store_ps(out_base + (i + 7) * 4, out_tile[7], 4);
+    }
+}
+#endif
+
 /*
  * spatialkernels_quat_normalize_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -7455,6 +9900,15 @@ void spatialkernels_quat_normalize_batch_f32(ptrdiff_t n, const float *SPATIALKE
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (q_stride == 4 && out_stride == 4 && n >= 8) {
+        const ptrdiff_t whole = n - n % 8;
+        spatialkernels_quat_normalize_batch_f32_transposed(whole, q_base, out_base);
+        n -= whole;
+        q_base += whole * 4;
+        out_base += whole * 4;
+    }
+    #endif
     spatialkernels_quat_normalize_batch_f32_blocks(n, q_base, q_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const q = q_base + i * q_stride;
@@ -7702,6 +10156,88 @@ static void spatialkernels_qv_apply_batch_v_once(ptrdiff_t n, const double *SPAT
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_qv_apply_batch on n elements (a multiple of 4) of contiguous operands, 4 at a time, transposed
+ * in registers: one __m256d holds one component of 4 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_qv_apply_batch_transposed(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, const double *SPATIALKERNELS_RESTRICT v_base, double *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 4) {
+        __m256d T_tile[8];
+        __m256d v_tile[4];
+        __m256d out_tile[4];
+        T_tile[0] = _mm256_loadu_pd(T_base + (i + 0) * 7);
+        T_tile[1] = _mm256_loadu_pd(T_base + (i + 1) * 7);
+        T_tile[2] = _mm256_loadu_pd(T_base + (i + 2) * 7);
+        T_tile[3] = _mm256_loadu_pd(T_base + (i + 3) * 7);
+        spatialkernels_transpose_pd(T_tile + 0);
+        T_tile[4] = _mm256_loadu_pd(T_base + (i + 0) * 7 + 4);
+        T_tile[5] = _mm256_loadu_pd(T_base + (i + 1) * 7 + 4);
+        T_tile[6] = _mm256_loadu_pd(T_base + (i + 2) * 7 + 4);
+        T_tile[7] = _mm256_maskload_pd(T_base + (i + 3) * 7 + 4, _mm256_setr_epi64x(-1, -1, -1, 0));
+        spatialkernels_transpose_pd(T_tile + 4);
+        v_tile[0] = _mm256_loadu_pd(v_base + (i + 0) * 3);
+        v_tile[1] = _mm256_loadu_pd(v_base + (i + 1) * 3);
+        v_tile[2] = _mm256_loadu_pd(v_base + (i + 2) * 3);
+        v_tile[3] = _mm256_maskload_pd(v_base + (i + 3) * 3, _mm256_setr_epi64x(-1, -1, -1, 0));
+        spatialkernels_transpose_pd(v_tile + 0);
+        const __m256d _t0 = T_tile[3] * v_tile[1];
+        const __m256d _t1 = T_tile[2] * v_tile[2];
+        const __m256d _t2 = _t1 - _t0;
+        const __m256d _t3 = T_tile[0] * _t2;
+        const __m256d _t4 = T_tile[2] * v_tile[0];
+        const __m256d _t5 = T_tile[1] * v_tile[1];
+        const __m256d _t6 = _t5 - _t4;
+        const __m256d _t7 = T_tile[2] * _t6;
+        const __m256d _t8 = T_tile[1] * v_tile[2];
+        const __m256d _t9 = T_tile[3] * v_tile[0];
+        const __m256d _t10 = _t9 - _t8;
+        const __m256d _t11 = T_tile[3] * _t10;
+        const __m256d _t12 = 2.0 * _t3;
+        const __m256d _t13 = 2.0 * _t7;
+        const __m256d _t14 = 2.0 * _t11;
+        const __m256d _t15 = T_tile[4] + v_tile[0];
+        const __m256d _t16 = _t15 + _t12;
+        const __m256d _t17 = _t13 - _t14;
+        const __m256d _t18 = _t16 + _t17;
+        const __m256d _t19 = T_tile[3] * _t2;
+        const __m256d _t20 = T_tile[0] * _t10;
+        const __m256d _t21 = T_tile[1] * _t6;
+        const __m256d _t22 = 2.0 * _t19;
+        const __m256d _t23 = 2.0 * _t20;
+        const __m256d _t24 = 2.0 * _t21;
+        const __m256d _t25 = T_tile[5] + v_tile[1];
+        const __m256d _t26 = _t25 + _t22;
+        const __m256d _t27 = _t23 - _t24;
+        const __m256d _t28 = _t26 + _t27;
+        const __m256d _t29 = T_tile[0] * _t6;
+        const __m256d _t30 = T_tile[1] * _t10;
+        const __m256d _t31 = T_tile[2] * _t2;
+        const __m256d _t32 = 2.0 * _t29;
+        const __m256d _t33 = 2.0 * _t30;
+        const __m256d _t34 = 2.0 * _t31;
+        const __m256d _t35 = T_tile[6] + v_tile[2];
+        const __m256d _t36 = _t35 + _t32;
+        const __m256d _t37 = _t33 - _t34;
+        const __m256d _t38 = _t36 + _t37;
+        out_tile[0] = _t18;
+        out_tile[1] = _t28;
+        out_tile[2] = _t38;
+        out_tile[3] = _mm256_setzero_pd();
+        spatialkernels_transpose_pd(out_tile + 0);
+        _mm256_storeu_pd(out_base + (i + 0) * 3, out_tile[0]);
+        _mm256_storeu_pd(out_base + (i + 1) * 3, out_tile[1]);
+        _mm256_storeu_pd(out_base + (i + 2) * 3, out_tile[2]);
+        spatialkernels_store_pd(out_base + (i + 3) * 3, out_tile[3], 3);
+    }
+}
+#endif
+
 /*
  * spatialkernels_qv_apply_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -7791,6 +10327,16 @@ void spatialkernels_qv_apply_batch(ptrdiff_t n, const double *SPATIALKERNELS_RES
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (T_stride == 7 && v_stride == 3 && out_stride == 3 && n >= 4) {
+        const ptrdiff_t whole = n - n % 4;
+        spatialkernels_qv_apply_batch_transposed(whole, T_base, v_base, out_base);
+        n -= whole;
+        T_base += whole * 7;
+        v_base += whole * 3;
+        out_base += whole * 3;
+    }
+    #endif
     spatialkernels_qv_apply_batch_blocks(n, T_base, T_stride, v_base, v_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const T = T_base + i * T_stride;
@@ -7961,6 +10507,99 @@ static void spatialkernels_qv_apply_batch_f32_v_once(ptrdiff_t n, const float *S
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_qv_apply_batch_f32 on n elements (a multiple of 8) of contiguous operands, 8 at a time, transposed
+ * in registers: one __m256 holds one component of 8 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_qv_apply_batch_f32_transposed(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, const float *SPATIALKERNELS_RESTRICT v_base, float *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 8) {
+        __m256 T_tile[8];
+        __m256 v_tile[8];
+        __m256 out_tile[8];
+        T_tile[0] = _mm256_loadu_ps(T_base + (i + 0) * 7);
+        T_tile[1] = _mm256_loadu_ps(T_base + (i + 1) * 7);
+        T_tile[2] = _mm256_loadu_ps(T_base + (i + 2) * 7);
+        T_tile[3] = _mm256_loadu_ps(T_base + (i + 3) * 7);
+        T_tile[4] = _mm256_loadu_ps(T_base + (i + 4) * 7);
+        T_tile[5] = _mm256_loadu_ps(T_base + (i + 5) * 7);
+        T_tile[6] = _mm256_loadu_ps(T_base + (i + 6) * 7);
+        T_tile[7] = _mm256_maskload_ps(T_base + (i + 7) * 7, _mm256_setr_epi32(-1, -1, -1, -1, -1, -1, -1, 0));
+        spatialkernels_transpose_ps(T_tile + 0);
+        v_tile[0] = _mm256_loadu_ps(v_base + (i + 0) * 3);
+        v_tile[1] = _mm256_loadu_ps(v_base + (i + 1) * 3);
+        v_tile[2] = _mm256_loadu_ps(v_base + (i + 2) * 3);
+        v_tile[3] = _mm256_loadu_ps(v_base + (i + 3) * 3);
+        v_tile[4] = _mm256_loadu_ps(v_base + (i + 4) * 3);
+        v_tile[5] = _mm256_loadu_ps(v_base + (i + 5) * 3);
+        v_tile[6] = _mm256_maskload_ps(v_base + (i + 6) * 3, _mm256_setr_epi32(-1, -1, -1, -1, -1, -1, 0, 0));
+        v_tile[7] = _mm256_maskload_ps(v_base + (i + 7) * 3, _mm256_setr_epi32(-1, -1, -1, 0, 0, 0, 0, 0));
+        spatialkernels_transpose_ps(v_tile + 0);
+        const __m256 _t0 = T_tile[3] * v_tile[1];
+        const __m256 _t1 = T_tile[2] * v_tile[2];
+        const __m256 _t2 = _t1 - _t0;
+        const __m256 _t3 = T_tile[0] * _t2;
+        const __m256 _t4 = T_tile[2] * v_tile[0];
+        const __m256 _t5 = T_tile[1] * v_tile[1];
+        const __m256 _t6 = _t5 - _t4;
+        const __m256 _t7 = T_tile[2] * _t6;
+        const __m256 _t8 = T_tile[1] * v_tile[2];
+        const __m256 _t9 = T_tile[3] * v_tile[0];
+        const __m256 _t10 = _t9 - _t8;
+        const __m256 _t11 = T_tile[3] * _t10;
+        const __m256 _t12 = 2.0f * _t3;
+        const __m256 _t13 = 2.0f * _t7;
+        const __m256 _t14 = 2.0f * _t11;
+        const __m256 _t15 = T_tile[4] + v_tile[0];
+        const __m256 _t16 = _t15 + _t12;
+        const __m256 _t17 = _t13 - _t14;
+        const __m256 _t18 = _t16 + _t17;
+        const __m256 _t19 = T_tile[3] * _t2;
+        const __m256 _t20 = T_tile[0] * _t10;
+        const __m256 _t21 = T_tile[1] * _t6;
+        const __m256 _t22 = 2.0f * _t19;
+        const __m256 _t23 = 2.0f * _t20;
+        const __m256 _t24 = 2.0f * _t21;
+        const __m256 _t25 = T_tile[5] + v_tile[1];
+        const __m256 _t26 = _t25 + _t22;
+        const __m256 _t27 = _t23 - _t24;
+        const __m256 _t28 = _t26 + _t27;
+        const __m256 _t29 = T_tile[0] * _t6;
+        const __m256 _t30 = T_tile[1] * _t10;
+        const __m256 _t31 = T_tile[2] * _t2;
+        const __m256 _t32 = 2.0f * _t29;
+        const __m256 _t33 = 2.0f * _t30;
+        const __m256 _t34 = 2.0f * _t31;
+        const __m256 _t35 = T_tile[6] + v_tile[2];
+        const __m256 _t36 = _t35 + _t32;
+        const __m256 _t37 = _t33 - _t34;
+        const __m256 _t38 = _t36 + _t37;
+        out_tile[0] = _t18;
+        out_tile[1] = _t28;
+        out_tile[2] = _t38;
+        out_tile[3] = _mm256_setzero_ps();
+        out_tile[4] = _mm256_setzero_ps();
+        out_tile[5] = _mm256_setzero_ps();
+        out_tile[6] = _mm256_setzero_ps();
+        out_tile[7] = _mm256_setzero_ps();
+        spatialkernels_transpose_ps(out_tile + 0);
+        _mm256_storeu_ps(out_base + (i + 0) * 3, out_tile[0]);
+        _mm256_storeu_ps(out_base + (i + 1) * 3, out_tile[1]);
+        _mm256_storeu_ps(out_base + (i + 2) * 3, out_tile[2]);
+        _mm256_storeu_ps(out_base + (i + 3) * 3, out_tile[3]);
+        _mm256_storeu_ps(out_base + (i + 4) * 3, out_tile[4]);
+        _mm256_storeu_ps(out_base + (i + 5) * 3, out_tile[5]);
+        spatialkernels_store_ps(out_base + (i + 6) * 3, out_tile[6], 6);
+        spatialkernels_store_ps(out_base + (i + 7) * 3, out_tile[7], 3);
+    }
+}
+#endif
+
 /*
  * spatialkernels_qv_apply_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -8050,6 +10689,16 @@ void spatialkernels_qv_apply_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (T_stride == 7 && v_stride == 3 && out_stride == 3 && n >= 8) {
+        const ptrdiff_t whole = n - n % 8;
+        spatialkernels_qv_apply_batch_f32_transposed(whole, T_base, v_base, out_base);
+        n -= whole;
+        T_base += whole * 7;
+        v_base += whole * 3;
+        out_base += whole * 3;
+    }
+    #endif
     spatialkernels_qv_apply_batch_f32_blocks(n, T_base, T_stride, v_base, v_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const T = T_base + i * T_stride;
@@ -8472,6 +11121,130 @@ static void spatialkernels_qv_compose_batch_B_once(ptrdiff_t n, const double *SP
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_qv_compose_batch on n elements (a multiple of 4) of contiguous operands, 4 at a time, transposed
+ * in registers: one __m256d holds one component of 4 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_qv_compose_batch_transposed(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT A_base, const double *SPATIALKERNELS_RESTRICT B_base, double *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 4) {
+        __m256d A_tile[8];
+        __m256d B_tile[8];
+        __m256d out_tile[8];
+        A_tile[0] = _mm256_loadu_pd(A_base + (i + 0) * 7);
+        A_tile[1] = _mm256_loadu_pd(A_base + (i + 1) * 7);
+        A_tile[2] = _mm256_loadu_pd(A_base + (i + 2) * 7);
+        A_tile[3] = _mm256_loadu_pd(A_base + (i + 3) * 7);
+        spatialkernels_transpose_pd(A_tile + 0);
+        A_tile[4] = _mm256_loadu_pd(A_base + (i + 0) * 7 + 4);
+        A_tile[5] = _mm256_loadu_pd(A_base + (i + 1) * 7 + 4);
+        A_tile[6] = _mm256_loadu_pd(A_base + (i + 2) * 7 + 4);
+        A_tile[7] = _mm256_maskload_pd(A_base + (i + 3) * 7 + 4, _mm256_setr_epi64x(-1, -1, -1, 0));
+        spatialkernels_transpose_pd(A_tile + 4);
+        B_tile[0] = _mm256_loadu_pd(B_base + (i + 0) * 7);
+        B_tile[1] = _mm256_loadu_pd(B_base + (i + 1) * 7);
+        B_tile[2] = _mm256_loadu_pd(B_base + (i + 2) * 7);
+        B_tile[3] = _mm256_loadu_pd(B_base + (i + 3) * 7);
+        spatialkernels_transpose_pd(B_tile + 0);
+        B_tile[4] = _mm256_loadu_pd(B_base + (i + 0) * 7 + 4);
+        B_tile[5] = _mm256_loadu_pd(B_base + (i + 1) * 7 + 4);
+        B_tile[6] = _mm256_loadu_pd(B_base + (i + 2) * 7 + 4);
+        B_tile[7] = _mm256_maskload_pd(B_base + (i + 3) * 7 + 4, _mm256_setr_epi64x(-1, -1, -1, 0));
+        spatialkernels_transpose_pd(B_tile + 4);
+        const __m256d _t0 = A_tile[0] * B_tile[0];
+        const __m256d _t1 = A_tile[1] * B_tile[1];
+        const __m256d _t2 = A_tile[2] * B_tile[2];
+        const __m256d _t3 = A_tile[3] * B_tile[3];
+        const __m256d _t4 = _t0 - _t1;
+        const __m256d _t5 = _t2 + _t3;
+        const __m256d _t6 = _t4 - _t5;
+        const __m256d _t7 = A_tile[0] * B_tile[1];
+        const __m256d _t8 = A_tile[1] * B_tile[0];
+        const __m256d _t9 = A_tile[2] * B_tile[3];
+        const __m256d _t10 = A_tile[3] * B_tile[2];
+        const __m256d _t11 = _t9 + _t7;
+        const __m256d _t12 = _t8 - _t10;
+        const __m256d _t13 = _t11 + _t12;
+        const __m256d _t14 = A_tile[0] * B_tile[2];
+        const __m256d _t15 = A_tile[2] * B_tile[0];
+        const __m256d _t16 = A_tile[3] * B_tile[1];
+        const __m256d _t17 = A_tile[1] * B_tile[3];
+        const __m256d _t18 = _t16 + _t14;
+        const __m256d _t19 = _t15 - _t17;
+        const __m256d _t20 = _t18 + _t19;
+        const __m256d _t21 = A_tile[0] * B_tile[3];
+        const __m256d _t22 = A_tile[1] * B_tile[2];
+        const __m256d _t23 = A_tile[3] * B_tile[0];
+        const __m256d _t24 = A_tile[2] * B_tile[1];
+        const __m256d _t25 = _t23 + _t21;
+        const __m256d _t26 = _t22 - _t24;
+        const __m256d _t27 = _t25 + _t26;
+        const __m256d _t28 = A_tile[3] * B_tile[5];
+        const __m256d _t29 = A_tile[2] * B_tile[6];
+        const __m256d _t30 = _t29 - _t28;
+        const __m256d _t31 = A_tile[0] * _t30;
+        const __m256d _t32 = A_tile[2] * B_tile[4];
+        const __m256d _t33 = A_tile[1] * B_tile[5];
+        const __m256d _t34 = _t33 - _t32;
+        const __m256d _t35 = A_tile[2] * _t34;
+        const __m256d _t36 = A_tile[1] * B_tile[6];
+        const __m256d _t37 = A_tile[3] * B_tile[4];
+        const __m256d _t38 = _t37 - _t36;
+        const __m256d _t39 = A_tile[3] * _t38;
+        const __m256d _t40 = 2.0 * _t31;
+        const __m256d _t41 = 2.0 * _t35;
+        const __m256d _t42 = 2.0 * _t39;
+        const __m256d _t43 = A_tile[4] + B_tile[4];
+        const __m256d _t44 = _t43 + _t40;
+        const __m256d _t45 = _t41 - _t42;
+        const __m256d _t46 = _t44 + _t45;
+        const __m256d _t47 = A_tile[3] * _t30;
+        const __m256d _t48 = A_tile[0] * _t38;
+        const __m256d _t49 = A_tile[1] * _t34;
+        const __m256d _t50 = 2.0 * _t47;
+        const __m256d _t51 = 2.0 * _t48;
+        const __m256d _t52 = 2.0 * _t49;
+        const __m256d _t53 = A_tile[5] + B_tile[5];
+        const __m256d _t54 = _t53 + _t50;
+        const __m256d _t55 = _t51 - _t52;
+        const __m256d _t56 = _t54 + _t55;
+        const __m256d _t57 = A_tile[0] * _t34;
+        const __m256d _t58 = A_tile[1] * _t38;
+        const __m256d _t59 = A_tile[2] * _t30;
+        const __m256d _t60 = 2.0 * _t57;
+        const __m256d _t61 = 2.0 * _t58;
+        const __m256d _t62 = 2.0 * _t59;
+        const __m256d _t63 = A_tile[6] + B_tile[6];
+        const __m256d _t64 = _t63 + _t60;
+        const __m256d _t65 = _t61 - _t62;
+        const __m256d _t66 = _t64 + _t65;
+        out_tile[0] = _t6;
+        out_tile[1] = _t13;
+        out_tile[2] = _t20;
+        out_tile[3] = _t27;
+        out_tile[4] = _t46;
+        out_tile[5] = _t56;
+        out_tile[6] = _t66;
+        out_tile[7] = _mm256_setzero_pd();
+        spatialkernels_transpose_pd(out_tile + 0);
+        spatialkernels_transpose_pd(out_tile + 4);
+        _mm256_storeu_pd(out_base + (i + 0) * 7, out_tile[0]);
+        _mm256_storeu_pd(out_base + (i + 0) * 7 + 4, out_tile[4]);
+        _mm256_storeu_pd(out_base + (i + 1) * 7, out_tile[1]);
+        _mm256_storeu_pd(out_base + (i + 1) * 7 + 4, out_tile[5]);
+        _mm256_storeu_pd(out_base + (i + 2) * 7, out_tile[2]);
+        _mm256_storeu_pd(out_base + (i + 2) * 7 + 4, out_tile[6]);
+        _mm256_storeu_pd(out_base + (i + 3) * 7, out_tile[3]);
+        spatialkernels_store_pd(out_base + (i + 3) * 7 + 4, out_tile[7], 3);
+    }
+}
+#endif
+
 /*
  * spatialkernels_qv_compose_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -8591,6 +11364,16 @@ void spatialkernels_qv_compose_batch(ptrdiff_t n, const double *SPATIALKERNELS_R
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (A_stride == 7 && B_stride == 7 && out_stride == 7 && n >= 4) {
+        const ptrdiff_t whole = n - n % 4;
+        spatialkernels_qv_compose_batch_transposed(whole, A_base, B_base, out_base);
+        n -= whole;
+        A_base += whole * 7;
+        B_base += whole * 7;
+        out_base += whole * 7;
+    }
+    #endif
     spatialkernels_qv_compose_batch_blocks(n, A_base, A_stride, B_base, B_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const A = A_base + i * A_stride;
@@ -8857,6 +11640,127 @@ static void spatialkernels_qv_compose_batch_f32_B_once(ptrdiff_t n, const float 
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_qv_compose_batch_f32 on n elements (a multiple of 8) of contiguous operands, 8 at a time, transposed
+ * in registers: one __m256 holds one component of 8 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_qv_compose_batch_f32_transposed(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT A_base, const float *SPATIALKERNELS_RESTRICT B_base, float *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 8) {
+        __m256 A_tile[8];
+        __m256 B_tile[8];
+        __m256 out_tile[8];
+        A_tile[0] = _mm256_loadu_ps(A_base + (i + 0) * 7);
+        A_tile[1] = _mm256_loadu_ps(A_base + (i + 1) * 7);
+        A_tile[2] = _mm256_loadu_ps(A_base + (i + 2) * 7);
+        A_tile[3] = _mm256_loadu_ps(A_base + (i + 3) * 7);
+        A_tile[4] = _mm256_loadu_ps(A_base + (i + 4) * 7);
+        A_tile[5] = _mm256_loadu_ps(A_base + (i + 5) * 7);
+        A_tile[6] = _mm256_loadu_ps(A_base + (i + 6) * 7);
+        A_tile[7] = _mm256_maskload_ps(A_base + (i + 7) * 7, _mm256_setr_epi32(-1, -1, -1, -1, -1, -1, -1, 0));
+        spatialkernels_transpose_ps(A_tile + 0);
+        B_tile[0] = _mm256_loadu_ps(B_base + (i + 0) * 7);
+        B_tile[1] = _mm256_loadu_ps(B_base + (i + 1) * 7);
+        B_tile[2] = _mm256_loadu_ps(B_base + (i + 2) * 7);
+        B_tile[3] = _mm256_loadu_ps(B_base + (i + 3) * 7);
+        B_tile[4] = _mm256_loadu_ps(B_base + (i + 4) * 7);
+        B_tile[5] = _mm256_loadu_ps(B_base + (i + 5) * 7);
+        B_tile[6] = _mm256_loadu_ps(B_base + (i + 6) * 7);
+        B_tile[7] = _mm256_maskload_ps(B_base + (i + 7) * 7, _mm256_setr_epi32(-1, -1, -1, -1, -1, -1, -1, 0));
+        spatialkernels_transpose_ps(B_tile + 0);
+        const __m256 _t0 = A_tile[0] * B_tile[0];
+        const __m256 _t1 = A_tile[1] * B_tile[1];
+        const __m256 _t2 = A_tile[2] * B_tile[2];
+        const __m256 _t3 = A_tile[3] * B_tile[3];
+        const __m256 _t4 = _t0 - _t1;
+        const __m256 _t5 = _t2 + _t3;
+        const __m256 _t6 = _t4 - _t5;
+        const __m256 _t7 = A_tile[0] * B_tile[1];
+        const __m256 _t8 = A_tile[1] * B_tile[0];
+        const __m256 _t9 = A_tile[2] * B_tile[3];
+        const __m256 _t10 = A_tile[3] * B_tile[2];
+        const __m256 _t11 = _t9 + _t7;
+        const __m256 _t12 = _t8 - _t10;
+        const __m256 _t13 = _t11 + _t12;
+        const __m256 _t14 = A_tile[0] * B_tile[2];
+        const __m256 _t15 = A_tile[2] * B_tile[0];
+        const __m256 _t16 = A_tile[3] * B_tile[1];
+        const __m256 _t17 = A_tile[1] * B_tile[3];
+        const __m256 _t18 = _t16 + _t14;
+        const __m256 _t19 = _t15 - _t17;
+        const __m256 _t20 = _t18 + _t19;
+        const __m256 _t21 = A_tile[0] * B_tile[3];
+        const __m256 _t22 = A_tile[1] * B_tile[2];
+        const __m256 _t23 = A_tile[3] * B_tile[0];
+        const __m256 _t24 = A_tile[2] * B_tile[1];
+        const __m256 _t25 = _t23 + _t21;
+        const __m256 _t26 = _t22 - _t24;
+        const __m256 _t27 = _t25 + _t26;
+        const __m256 _t28 = A_tile[3] * B_tile[5];
+        const __m256 _t29 = A_tile[2] * B_tile[6];
+        const __m256 _t30 = _t29 - _t28;
+        const __m256 _t31 = A_tile[0] * _t30;
+        const __m256 _t32 = A_tile[2] * B_tile[4];
+        const __m256 _t33 = A_tile[1] * B_tile[5];
+        const __m256 _t34 = _t33 - _t32;
+        const __m256 _t35 = A_tile[2] * _t34;
+        const __m256 _t36 = A_tile[1] * B_tile[6];
+        const __m256 _t37 = A_tile[3] * B_tile[4];
+        const __m256 _t38 = _t37 - _t36;
+        const __m256 _t39 = A_tile[3] * _t38;
+        const __m256 _t40 = 2.0f * _t31;
+        const __m256 _t41 = 2.0f * _t35;
+        const __m256 _t42 = 2.0f * _t39;
+        const __m256 _t43 = A_tile[4] + B_tile[4];
+        const __m256 _t44 = _t43 + _t40;
+        const __m256 _t45 = _t41 - _t42;
+        const __m256 _t46 = _t44 + _t45;
+        const __m256 _t47 = A_tile[3] * _t30;
+        const __m256 _t48 = A_tile[0] * _t38;
+        const __m256 _t49 = A_tile[1] * _t34;
+        const __m256 _t50 = 2.0f * _t47;
+        const __m256 _t51 = 2.0f * _t48;
+        const __m256 _t52 = 2.0f * _t49;
+        const __m256 _t53 = A_tile[5] + B_tile[5];
+        const __m256 _t54 = _t53 + _t50;
+        const __m256 _t55 = _t51 - _t52;
+        const __m256 _t56 = _t54 + _t55;
+        const __m256 _t57 = A_tile[0] * _t34;
+        const __m256 _t58 = A_tile[1] * _t38;
+        const __m256 _t59 = A_tile[2] * _t30;
+        const __m256 _t60 = 2.0f * _t57;
+        const __m256 _t61 = 2.0f * _t58;
+        const __m256 _t62 = 2.0f * _t59;
+        const __m256 _t63 = A_tile[6] + B_tile[6];
+        const __m256 _t64 = _t63 + _t60;
+        const __m256 _t65 = _t61 - _t62;
+        const __m256 _t66 = _t64 + _t65;
+        out_tile[0] = _t6;
+        out_tile[1] = _t13;
+        out_tile[2] = _t20;
+        out_tile[3] = _t27;
+        out_tile[4] = _t46;
+        out_tile[5] = _t56;
+        out_tile[6] = _t66;
+        out_tile[7] = _mm256_setzero_ps();
+        spatialkernels_transpose_ps(out_tile + 0);
+        _mm256_storeu_ps(out_base + (i + 0) * 7, out_tile[0]);
+        _mm256_storeu_ps(out_base + (i + 1) * 7, out_tile[1]);
+        _mm256_storeu_ps(out_base + (i + 2) * 7, out_tile[2]);
+        _mm256_storeu_ps(out_base + (i + 3) * 7, out_tile[3]);
+        _mm256_storeu_ps(out_base + (i + 4) * 7, out_tile[4]);
+        _mm256_storeu_ps(out_base + (i + 5) * 7, out_tile[5]);
+        _mm256_storeu_ps(out_base + (i + 6) * 7, out_tile[6]);
+        spatialkernels_store_ps(out_base + (i + 7) * 7, out_tile[7], 7);
+    }
+}
+#endif
+
 /*
  * spatialkernels_qv_compose_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -8976,6 +11880,16 @@ void spatialkernels_qv_compose_batch_f32(ptrdiff_t n, const float *SPATIALKERNEL
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (A_stride == 7 && B_stride == 7 && out_stride == 7 && n >= 8) {
+        const ptrdiff_t whole = n - n % 8;
+        spatialkernels_qv_compose_batch_f32_transposed(whole, A_base, B_base, out_base);
+        n -= whole;
+        A_base += whole * 7;
+        B_base += whole * 7;
+        out_base += whole * 7;
+    }
+    #endif
     spatialkernels_qv_compose_batch_f32_blocks(n, A_base, A_stride, B_base, B_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const A = A_base + i * A_stride;
@@ -9345,6 +12259,91 @@ static void spatialkernels_qv_inverse_batch_A_once(ptrdiff_t n, const double *SP
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_qv_inverse_batch on n elements (a multiple of 4) of contiguous operands, 4 at a time, transposed
+ * in registers: one __m256d holds one component of 4 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_qv_inverse_batch_transposed(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT A_base, double *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 4) {
+        __m256d A_tile[8];
+        __m256d out_tile[8];
+        A_tile[0] = _mm256_loadu_pd(A_base + (i + 0) * 7);
+        A_tile[1] = _mm256_loadu_pd(A_base + (i + 1) * 7);
+        A_tile[2] = _mm256_loadu_pd(A_base + (i + 2) * 7);
+        A_tile[3] = _mm256_loadu_pd(A_base + (i + 3) * 7);
+        spatialkernels_transpose_pd(A_tile + 0);
+        A_tile[4] = _mm256_loadu_pd(A_base + (i + 0) * 7 + 4);
+        A_tile[5] = _mm256_loadu_pd(A_base + (i + 1) * 7 + 4);
+        A_tile[6] = _mm256_loadu_pd(A_base + (i + 2) * 7 + 4);
+        A_tile[7] = _mm256_maskload_pd(A_base + (i + 3) * 7 + 4, _mm256_setr_epi64x(-1, -1, -1, 0));
+        spatialkernels_transpose_pd(A_tile + 4);
+        const __m256d _t0 = A_tile[3] * A_tile[5];
+        const __m256d _t1 = A_tile[2] * A_tile[6];
+        const __m256d _t2 = _t0 - _t1;
+        const __m256d _t3 = A_tile[0] * _t2;
+        const __m256d _t4 = A_tile[1] * A_tile[6];
+        const __m256d _t5 = A_tile[3] * A_tile[4];
+        const __m256d _t6 = _t4 - _t5;
+        const __m256d _t7 = A_tile[3] * _t6;
+        const __m256d _t8 = A_tile[2] * A_tile[4];
+        const __m256d _t9 = A_tile[1] * A_tile[5];
+        const __m256d _t10 = _t8 - _t9;
+        const __m256d _t11 = A_tile[2] * _t10;
+        const __m256d _t12 = 2.0 * _t3;
+        const __m256d _t13 = 2.0 * _t7;
+        const __m256d _t14 = 2.0 * _t11;
+        const __m256d _t15 = _t14 - A_tile[4];
+        const __m256d _t16 = _t12 + _t13;
+        const __m256d _t17 = _t15 - _t16;
+        const __m256d _t18 = A_tile[0] * _t6;
+        const __m256d _t19 = A_tile[1] * _t10;
+        const __m256d _t20 = A_tile[3] * _t2;
+        const __m256d _t21 = 2.0 * _t18;
+        const __m256d _t22 = 2.0 * _t19;
+        const __m256d _t23 = 2.0 * _t20;
+        const __m256d _t24 = _t23 - A_tile[5];
+        const __m256d _t25 = _t21 + _t22;
+        const __m256d _t26 = _t24 - _t25;
+        const __m256d _t27 = A_tile[0] * _t10;
+        const __m256d _t28 = A_tile[2] * _t2;
+        const __m256d _t29 = A_tile[1] * _t6;
+        const __m256d _t30 = 2.0 * _t27;
+        const __m256d _t31 = 2.0 * _t28;
+        const __m256d _t32 = 2.0 * _t29;
+        const __m256d _t33 = _t32 - A_tile[6];
+        const __m256d _t34 = _t30 + _t31;
+        const __m256d _t35 = _t33 - _t34;
+        const __m256d _t36 = -A_tile[1];
+        const __m256d _t37 = -A_tile[2];
+        const __m256d _t38 = -A_tile[3];
+        out_tile[0] = A_tile[0];
+        out_tile[1] = _t36;
+        out_tile[2] = _t37;
+        out_tile[3] = _t38;
+        out_tile[4] = _t17;
+        out_tile[5] = _t26;
+        out_tile[6] = _t35;
+        out_tile[7] = _mm256_setzero_pd();
+        spatialkernels_transpose_pd(out_tile + 0);
+        spatialkernels_transpose_pd(out_tile + 4);
+        _mm256_storeu_pd(out_base + (i + 0) * 7, out_tile[0]);
+        _mm256_storeu_pd(out_base + (i + 0) * 7 + 4, out_tile[4]);
+        _mm256_storeu_pd(out_base + (i + 1) * 7, out_tile[1]);
+        _mm256_storeu_pd(out_base + (i + 1) * 7 + 4, out_tile[5]);
+        _mm256_storeu_pd(out_base + (i + 2) * 7, out_tile[2]);
+        _mm256_storeu_pd(out_base + (i + 2) * 7 + 4, out_tile[6]);
+        _mm256_storeu_pd(out_base + (i + 3) * 7, out_tile[3]);
+        spatialkernels_store_pd(out_base + (i + 3) * 7 + 4, out_tile[7], 3);
+    }
+}
+#endif
+
 /*
  * spatialkernels_qv_inverse_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -9428,6 +12427,15 @@ void spatialkernels_qv_inverse_batch(ptrdiff_t n, const double *SPATIALKERNELS_R
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (A_stride == 7 && out_stride == 7 && n >= 4) {
+        const ptrdiff_t whole = n - n % 4;
+        spatialkernels_qv_inverse_batch_transposed(whole, A_base, out_base);
+        n -= whole;
+        A_base += whole * 7;
+        out_base += whole * 7;
+    }
+    #endif
     spatialkernels_qv_inverse_batch_blocks(n, A_base, A_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const A = A_base + i * A_stride;
@@ -9544,6 +12552,89 @@ static void spatialkernels_qv_inverse_batch_f32_A_once(ptrdiff_t n, const float 
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_qv_inverse_batch_f32 on n elements (a multiple of 8) of contiguous operands, 8 at a time, transposed
+ * in registers: one __m256 holds one component of 8 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_qv_inverse_batch_f32_transposed(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT A_base, float *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 8) {
+        __m256 A_tile[8];
+        __m256 out_tile[8];
+        A_tile[0] = _mm256_loadu_ps(A_base + (i + 0) * 7);
+        A_tile[1] = _mm256_loadu_ps(A_base + (i + 1) * 7);
+        A_tile[2] = _mm256_loadu_ps(A_base + (i + 2) * 7);
+        A_tile[3] = _mm256_loadu_ps(A_base + (i + 3) * 7);
+        A_tile[4] = _mm256_loadu_ps(A_base + (i + 4) * 7);
+        A_tile[5] = _mm256_loadu_ps(A_base + (i + 5) * 7);
+        A_tile[6] = _mm256_loadu_ps(A_base + (i + 6) * 7);
+        A_tile[7] = _mm256_maskload_ps(A_base + (i + 7) * 7, _mm256_setr_epi32(-1, -1, -1, -1, -1, -1, -1, 0));
+        spatialkernels_transpose_ps(A_tile + 0);
+        const __m256 _t0 = A_tile[3] * A_tile[5];
+        const __m256 _t1 = A_tile[2] * A_tile[6];
+        const __m256 _t2 = _t0 - _t1;
+        const __m256 _t3 = A_tile[0] * _t2;
+        const __m256 _t4 = A_tile[1] * A_tile[6];
+        const __m256 _t5 = A_tile[3] * A_tile[4];
+        const __m256 _t6 = _t4 - _t5;
+        const __m256 _t7 = A_tile[3] * _t6;
+        const __m256 _t8 = A_tile[2] * A_tile[4];
+        const __m256 _t9 = A_tile[1] * A_tile[5];
+        const __m256 _t10 = _t8 - _t9;
+        const __m256 _t11 = A_tile[2] * _t10;
+        const __m256 _t12 = 2.0f * _t3;
+        const __m256 _t13 = 2.0f * _t7;
+        const __m256 _t14 = 2.0f * _t11;
+        const __m256 _t15 = _t14 - A_tile[4];
+        const __m256 _t16 = _t12 + _t13;
+        const __m256 _t17 = _t15 - _t16;
+        const __m256 _t18 = A_tile[0] * _t6;
+        const __m256 _t19 = A_tile[1] * _t10;
+        const __m256 _t20 = A_tile[3] * _t2;
+        const __m256 _t21 = 2.0f * _t18;
+        const __m256 _t22 = 2.0f * _t19;
+        const __m256 _t23 = 2.0f * _t20;
+        const __m256 _t24 = _t23 - A_tile[5];
+        const __m256 _t25 = _t21 + _t22;
+        const __m256 _t26 = _t24 - _t25;
+        const __m256 _t27 = A_tile[0] * _t10;
+        const __m256 _t28 = A_tile[2] * _t2;
+        const __m256 _t29 = A_tile[1] * _t6;
+        const __m256 _t30 = 2.0f * _t27;
+        const __m256 _t31 = 2.0f * _t28;
+        const __m256 _t32 = 2.0f * _t29;
+        const __m256 _t33 = _t32 - A_tile[6];
+        const __m256 _t34 = _t30 + _t31;
+        const __m256 _t35 = _t33 - _t34;
+        const __m256 _t36 = -A_tile[1];
+        const __m256 _t37 = -A_tile[2];
+        const __m256 _t38 = -A_tile[3];
+        out_tile[0] = A_tile[0];
+        out_tile[1] = _t36;
+        out_tile[2] = _t37;
+        out_tile[3] = _t38;
+        out_tile[4] = _t17;
+        out_tile[5] = _t26;
+        out_tile[6] = _t35;
+        out_tile[7] = _mm256_setzero_ps();
+        spatialkernels_transpose_ps(out_tile + 0);
+        _mm256_storeu_ps(out_base + (i + 0) * 7, out_tile[0]);
+        _mm256_storeu_ps(out_base + (i + 1) * 7, out_tile[1]);
+        _mm256_storeu_ps(out_base + (i + 2) * 7, out_tile[2]);
+        _mm256_storeu_ps(out_base + (i + 3) * 7, out_tile[3]);
+        _mm256_storeu_ps(out_base + (i + 4) * 7, out_tile[4]);
+        _mm256_storeu_ps(out_base + (i + 5) * 7, out_tile[5]);
+        _mm256_storeu_ps(out_base + (i + 6) * 7, out_tile[6]);
+        spatialkernels_store_ps(out_base + (i + 7) * 7, out_tile[7], 7);
+    }
+}
+#endif
+
 /*
  * spatialkernels_qv_inverse_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -9627,6 +12718,15 @@ void spatialkernels_qv_inverse_batch_f32(ptrdiff_t n, const float *SPATIALKERNEL
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (A_stride == 7 && out_stride == 7 && n >= 8) {
+        const ptrdiff_t whole = n - n % 8;
+        spatialkernels_qv_inverse_batch_f32_transposed(whole, A_base, out_base);
+        n -= whole;
+        A_base += whole * 7;
+        out_base += whole * 7;
+    }
+    #endif
     spatialkernels_qv_inverse_batch_f32_blocks(n, A_base, A_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const A = A_base + i * A_stride;
@@ -10000,6 +13100,100 @@ static void spatialkernels_qv_apply_normalized_batch_v_once(ptrdiff_t n, const d
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_qv_apply_normalized_batch on n elements (a multiple of 4) of contiguous operands, 4 at a time, transposed
+ * in registers: one __m256d holds one component of 4 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_qv_apply_normalized_batch_transposed(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, const double *SPATIALKERNELS_RESTRICT v_base, double *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 4) {
+        __m256d T_tile[8];
+        __m256d v_tile[4];
+        __m256d out_tile[4];
+        T_tile[0] = _mm256_loadu_pd(T_base + (i + 0) * 7);
+        T_tile[1] = _mm256_loadu_pd(T_base + (i + 1) * 7);
+        T_tile[2] = _mm256_loadu_pd(T_base + (i + 2) * 7);
+        T_tile[3] = _mm256_loadu_pd(T_base + (i + 3) * 7);
+        spatialkernels_transpose_pd(T_tile + 0);
+        T_tile[4] = _mm256_loadu_pd(T_base + (i + 0) * 7 + 4);
+        T_tile[5] = _mm256_loadu_pd(T_base + (i + 1) * 7 + 4);
+        T_tile[6] = _mm256_loadu_pd(T_base + (i + 2) * 7 + 4);
+        T_tile[7] = _mm256_maskload_pd(T_base + (i + 3) * 7 + 4, _mm256_setr_epi64x(-1, -1, -1, 0));
+        spatialkernels_transpose_pd(T_tile + 4);
+        v_tile[0] = _mm256_loadu_pd(v_base + (i + 0) * 3);
+        v_tile[1] = _mm256_loadu_pd(v_base + (i + 1) * 3);
+        v_tile[2] = _mm256_loadu_pd(v_base + (i + 2) * 3);
+        v_tile[3] = _mm256_maskload_pd(v_base + (i + 3) * 3, _mm256_setr_epi64x(-1, -1, -1, 0));
+        spatialkernels_transpose_pd(v_tile + 0);
+        const __m256d _t0 = T_tile[0] * T_tile[0];
+        const __m256d _t1 = T_tile[1] * T_tile[1];
+        const __m256d _t2 = T_tile[2] * T_tile[2];
+        const __m256d _t3 = T_tile[3] * T_tile[3];
+        const __m256d _t4 = _t3 + _t2;
+        const __m256d _t5 = _t0 + _t1;
+        const __m256d _t6 = _t4 + _t5;
+        const __m256d _t7 = _mm256_sqrt_pd(_t6);
+        const __m256d _t8 = T_tile[3] / _t7;
+        const __m256d _t9 = v_tile[1] * _t8;
+        const __m256d _t10 = T_tile[2] / _t7;
+        const __m256d _t11 = v_tile[2] * _t10;
+        const __m256d _t12 = _t11 - _t9;
+        const __m256d _t13 = T_tile[0] / _t7;
+        const __m256d _t14 = _t13 * _t12;
+        const __m256d _t15 = v_tile[0] * _t10;
+        const __m256d _t16 = T_tile[1] / _t7;
+        const __m256d _t17 = v_tile[1] * _t16;
+        const __m256d _t18 = _t17 - _t15;
+        const __m256d _t19 = _t10 * _t18;
+        const __m256d _t20 = v_tile[2] * _t16;
+        const __m256d _t21 = v_tile[0] * _t8;
+        const __m256d _t22 = _t21 - _t20;
+        const __m256d _t23 = _t8 * _t22;
+        const __m256d _t24 = 2.0 * _t14;
+        const __m256d _t25 = 2.0 * _t19;
+        const __m256d _t26 = 2.0 * _t23;
+        const __m256d _t27 = T_tile[4] + v_tile[0];
+        const __m256d _t28 = _t27 + _t24;
+        const __m256d _t29 = _t25 - _t26;
+        const __m256d _t30 = _t28 + _t29;
+        const __m256d _t31 = _t8 * _t12;
+        const __m256d _t32 = _t13 * _t22;
+        const __m256d _t33 = _t16 * _t18;
+        const __m256d _t34 = 2.0 * _t31;
+        const __m256d _t35 = 2.0 * _t32;
+        const __m256d _t36 = 2.0 * _t33;
+        const __m256d _t37 = T_tile[5] + v_tile[1];
+        const __m256d _t38 = _t37 + _t34;
+        const __m256d _t39 = _t35 - _t36;
+        const __m256d _t40 = _t38 + _t39;
+        const __m256d _t41 = _t13 * _t18;
+        const __m256d _t42 = _t16 * _t22;
+        const __m256d _t43 = _t10 * _t12;
+        const __m256d _t44 = 2.0 * _t41;
+        const __m256d _t45 = 2.0 * _t42;
+        const __m256d _t46 = 2.0 * _t43;
+        const __m256d _t47 = T_tile[6] + v_tile[2];
+        const __m256d _t48 = _t47 + _t44;
+        const __m256d _t49 = _t45 - _t46;
+        const __m256d _t50 = _t48 + _t49;
+        out_tile[0] = _t30;
+        out_tile[1] = _t40;
+        out_tile[2] = _t50;
+        out_tile[3] = _mm256_setzero_pd();
+        spatialkernels_transpose_pd(out_tile + 0);
+        _mm256_storeu_pd(out_base + (i + 0) * 3, out_tile[0]);
+        _mm256_storeu_pd(out_base + (i + 1) * 3, out_tile[1]);
+        _mm256_storeu_pd(out_base + (i + 2) * 3, out_tile[2]);
+        spatialkernels_store_pd(out_base + (i + 3) * 3, out_tile[3], 3);
+    }
+}
+#endif
+
 /*
  * spatialkernels_qv_apply_normalized_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -10095,6 +13289,16 @@ void spatialkernels_qv_apply_normalized_batch(ptrdiff_t n, const double *SPATIAL
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (T_stride == 7 && v_stride == 3 && out_stride == 3 && n >= 4) {
+        const ptrdiff_t whole = n - n % 4;
+        spatialkernels_qv_apply_normalized_batch_transposed(whole, T_base, v_base, out_base);
+        n -= whole;
+        T_base += whole * 7;
+        v_base += whole * 3;
+        out_base += whole * 3;
+    }
+    #endif
     spatialkernels_qv_apply_normalized_batch_blocks(n, T_base, T_stride, v_base, v_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const T = T_base + i * T_stride;
@@ -10301,6 +13505,111 @@ static void spatialkernels_qv_apply_normalized_batch_f32_v_once(ptrdiff_t n, con
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_qv_apply_normalized_batch_f32 on n elements (a multiple of 8) of contiguous operands, 8 at a time, transposed
+ * in registers: one __m256 holds one component of 8 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_qv_apply_normalized_batch_f32_transposed(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, const float *SPATIALKERNELS_RESTRICT v_base, float *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 8) {
+        __m256 T_tile[8];
+        __m256 v_tile[8];
+        __m256 out_tile[8];
+        T_tile[0] = _mm256_loadu_ps(T_base + (i + 0) * 7);
+        T_tile[1] = _mm256_loadu_ps(T_base + (i + 1) * 7);
+        T_tile[2] = _mm256_loadu_ps(T_base + (i + 2) * 7);
+        T_tile[3] = _mm256_loadu_ps(T_base + (i + 3) * 7);
+        T_tile[4] = _mm256_loadu_ps(T_base + (i + 4) * 7);
+        T_tile[5] = _mm256_loadu_ps(T_base + (i + 5) * 7);
+        T_tile[6] = _mm256_loadu_ps(T_base + (i + 6) * 7);
+        T_tile[7] = _mm256_maskload_ps(T_base + (i + 7) * 7, _mm256_setr_epi32(-1, -1, -1, -1, -1, -1, -1, 0));
+        spatialkernels_transpose_ps(T_tile + 0);
+        v_tile[0] = _mm256_loadu_ps(v_base + (i + 0) * 3);
+        v_tile[1] = _mm256_loadu_ps(v_base + (i + 1) * 3);
+        v_tile[2] = _mm256_loadu_ps(v_base + (i + 2) * 3);
+        v_tile[3] = _mm256_loadu_ps(v_base + (i + 3) * 3);
+        v_tile[4] = _mm256_loadu_ps(v_base + (i + 4) * 3);
+        v_tile[5] = _mm256_loadu_ps(v_base + (i + 5) * 3);
+        v_tile[6] = _mm256_maskload_ps(v_base + (i + 6) * 3, _mm256_setr_epi32(-1, -1, -1, -1, -1, -1, 0, 0));
+        v_tile[7] = _mm256_maskload_ps(v_base + (i + 7) * 3, _mm256_setr_epi32(-1, -1, -1, 0, 0, 0, 0, 0));
+        spatialkernels_transpose_ps(v_tile + 0);
+        const __m256 _t0 = T_tile[0] * T_tile[0];
+        const __m256 _t1 = T_tile[1] * T_tile[1];
+        const __m256 _t2 = T_tile[2] * T_tile[2];
+        const __m256 _t3 = T_tile[3] * T_tile[3];
+        const __m256 _t4 = _t3 + _t2;
+        const __m256 _t5 = _t0 + _t1;
+        const __m256 _t6 = _t4 + _t5;
+        const __m256 _t7 = _mm256_sqrt_ps(_t6);
+        const __m256 _t8 = T_tile[3] / _t7;
+        const __m256 _t9 = v_tile[1] * _t8;
+        const __m256 _t10 = T_tile[2] / _t7;
+        const __m256 _t11 = v_tile[2] * _t10;
+        const __m256 _t12 = _t11 - _t9;
+        const __m256 _t13 = T_tile[0] / _t7;
+        const __m256 _t14 = _t13 * _t12;
+        const __m256 _t15 = v_tile[0] * _t10;
+        const __m256 _t16 = T_tile[1] / _t7;
+        const __m256 _t17 = v_tile[1] * _t16;
+        const __m256 _t18 = _t17 - _t15;
+        const __m256 _t19 = _t10 * _t18;
+        const __m256 _t20 = v_tile[2] * _t16;
+        const __m256 _t21 = v_tile[0] * _t8;
+        const __m256 _t22 = _t21 - _t20;
+        const __m256 _t23 = _t8 * _t22;
+        const __m256 _t24 = 2.0f * _t14;
+        const __m256 _t25 = 2.0f * _t19;
+        const __m256 _t26 = 2.0f * _t23;
+        const __m256 _t27 = T_tile[4] + v_tile[0];
+        const __m256 _t28 = _t27 + _t24;
+        const __m256 _t29 = _t25 - _t26;
+        const __m256 _t30 = _t28 + _t29;
+        const __m256 _t31 = _t8 * _t12;
+        const __m256 _t32 = _t13 * _t22;
+        const __m256 _t33 = _t16 * _t18;
+        const __m256 _t34 = 2.0f * _t31;
+        const __m256 _t35 = 2.0f * _t32;
+        const __m256 _t36 = 2.0f * _t33;
+        const __m256 _t37 = T_tile[5] + v_tile[1];
+        const __m256 _t38 = _t37 + _t34;
+        const __m256 _t39 = _t35 - _t36;
+        const __m256 _t40 = _t38 + _t39;
+        const __m256 _t41 = _t13 * _t18;
+        const __m256 _t42 = _t16 * _t22;
+        const __m256 _t43 = _t10 * _t12;
+        const __m256 _t44 = 2.0f * _t41;
+        const __m256 _t45 = 2.0f * _t42;
+        const __m256 _t46 = 2.0f * _t43;
+        const __m256 _t47 = T_tile[6] + v_tile[2];
+        const __m256 _t48 = _t47 + _t44;
+        const __m256 _t49 = _t45 - _t46;
+        const __m256 _t50 = _t48 + _t49;
+        out_tile[0] = _t30;
+        out_tile[1] = _t40;
+        out_tile[2] = _t50;
+        out_tile[3] = _mm256_setzero_ps();
+        out_tile[4] = _mm256_setzero_ps();
+        out_tile[5] = _mm256_setzero_ps();
+        out_tile[6] = _mm256_setzero_ps();
+        out_tile[7] = _mm256_setzero_ps();
+        spatialkernels_transpose_ps(out_tile + 0);
+        _mm256_storeu_ps(out_base + (i + 0) * 3, out_tile[0]);
+        _mm256_storeu_ps(out_base + (i + 1) * 3, out_tile[1]);
+        _mm256_storeu_ps(out_base + (i + 2) * 3, out_tile[2]);
+        _mm256_storeu_ps(out_base + (i + 3) * 3, out_tile[3]);
+        _mm256_storeu_ps(out_base + (i + 4) * 3, out_tile[4]);
+        _mm256_storeu_ps(out_base + (i + 5) * 3, out_tile[5]);
+        spatialkernels_store_ps(out_base + (i + 6) * 3, out_tile[6], 6);
+        spatialkernels_store_ps(out_base + (i + 7) * 3, out_tile[7], 3);
+    }
+}
+#endif
+
 /*
  * spatialkernels_qv_apply_normalized_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -10396,6 +13705,16 @@ void spatialkernels_qv_apply_normalized_batch_f32(ptrdiff_t n, const float *SPAT
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (T_stride == 7 && v_stride == 3 && out_stride == 3 && n >= 8) {
+        const ptrdiff_t whole = n - n % 8;
+        spatialkernels_qv_apply_normalized_batch_f32_transposed(whole, T_base, v_base, out_base);
+        n -= whole;
+        T_base += whole * 7;
+        v_base += whole * 3;
+        out_base += whole * 3;
+    }
+    #endif
     spatialkernels_qv_apply_normalized_batch_f32_blocks(n, T_base, T_stride, v_base, v_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const T = T_base + i * T_stride;
@@ -10890,6 +14209,142 @@ static void spatialkernels_qv_compose_normalized_batch_B_once(ptrdiff_t n, const
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_qv_compose_normalized_batch on n elements (a multiple of 4) of contiguous operands, 4 at a time, transposed
+ * in registers: one __m256d holds one component of 4 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_qv_compose_normalized_batch_transposed(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT A_base, const double *SPATIALKERNELS_RESTRICT B_base, double *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 4) {
+        __m256d A_tile[8];
+        __m256d B_tile[8];
+        __m256d out_tile[8];
+        A_tile[0] = _mm256_loadu_pd(A_base + (i + 0) * 7);
+        A_tile[1] = _mm256_loadu_pd(A_base + (i + 1) * 7);
+        A_tile[2] = _mm256_loadu_pd(A_base + (i + 2) * 7);
+        A_tile[3] = _mm256_loadu_pd(A_base + (i + 3) * 7);
+        spatialkernels_transpose_pd(A_tile + 0);
+        A_tile[4] = _mm256_loadu_pd(A_base + (i + 0) * 7 + 4);
+        A_tile[5] = _mm256_loadu_pd(A_base + (i + 1) * 7 + 4);
+        A_tile[6] = _mm256_loadu_pd(A_base + (i + 2) * 7 + 4);
+        A_tile[7] = _mm256_maskload_pd(A_base + (i + 3) * 7 + 4, _mm256_setr_epi64x(-1, -1, -1, 0));
+        spatialkernels_transpose_pd(A_tile + 4);
+        B_tile[0] = _mm256_loadu_pd(B_base + (i + 0) * 7);
+        B_tile[1] = _mm256_loadu_pd(B_base + (i + 1) * 7);
+        B_tile[2] = _mm256_loadu_pd(B_base + (i + 2) * 7);
+        B_tile[3] = _mm256_loadu_pd(B_base + (i + 3) * 7);
+        spatialkernels_transpose_pd(B_tile + 0);
+        B_tile[4] = _mm256_loadu_pd(B_base + (i + 0) * 7 + 4);
+        B_tile[5] = _mm256_loadu_pd(B_base + (i + 1) * 7 + 4);
+        B_tile[6] = _mm256_loadu_pd(B_base + (i + 2) * 7 + 4);
+        B_tile[7] = _mm256_maskload_pd(B_base + (i + 3) * 7 + 4, _mm256_setr_epi64x(-1, -1, -1, 0));
+        spatialkernels_transpose_pd(B_tile + 4);
+        const __m256d _t0 = A_tile[0] * B_tile[0];
+        const __m256d _t1 = A_tile[1] * B_tile[1];
+        const __m256d _t2 = A_tile[2] * B_tile[2];
+        const __m256d _t3 = A_tile[3] * B_tile[3];
+        const __m256d _t4 = _t0 - _t1;
+        const __m256d _t5 = _t2 + _t3;
+        const __m256d _t6 = _t4 - _t5;
+        const __m256d _t7 = _t6 * _t6;
+        const __m256d _t8 = A_tile[0] * B_tile[1];
+        const __m256d _t9 = A_tile[1] * B_tile[0];
+        const __m256d _t10 = A_tile[2] * B_tile[3];
+        const __m256d _t11 = A_tile[3] * B_tile[2];
+        const __m256d _t12 = _t10 + _t8;
+        const __m256d _t13 = _t9 - _t11;
+        const __m256d _t14 = _t12 + _t13;
+        const __m256d _t15 = _t14 * _t14;
+        const __m256d _t16 = A_tile[0] * B_tile[2];
+        const __m256d _t17 = A_tile[2] * B_tile[0];
+        const __m256d _t18 = A_tile[3] * B_tile[1];
+        const __m256d _t19 = A_tile[1] * B_tile[3];
+        const __m256d _t20 = _t18 + _t16;
+        const __m256d _t21 = _t17 - _t19;
+        const __m256d _t22 = _t20 + _t21;
+        const __m256d _t23 = _t22 * _t22;
+        const __m256d _t24 = A_tile[0] * B_tile[3];
+        const __m256d _t25 = A_tile[1] * B_tile[2];
+        const __m256d _t26 = A_tile[3] * B_tile[0];
+        const __m256d _t27 = A_tile[2] * B_tile[1];
+        const __m256d _t28 = _t26 + _t24;
+        const __m256d _t29 = _t25 - _t27;
+        const __m256d _t30 = _t28 + _t29;
+        const __m256d _t31 = _t30 * _t30;
+        const __m256d _t32 = _t31 + _t23;
+        const __m256d _t33 = _t7 + _t15;
+        const __m256d _t34 = _t32 + _t33;
+        const __m256d _t35 = _mm256_sqrt_pd(_t34);
+        const __m256d _t36 = _t6 / _t35;
+        const __m256d _t37 = _t14 / _t35;
+        const __m256d _t38 = _t22 / _t35;
+        const __m256d _t39 = _t30 / _t35;
+        const __m256d _t40 = A_tile[3] * B_tile[5];
+        const __m256d _t41 = A_tile[2] * B_tile[6];
+        const __m256d _t42 = _t41 - _t40;
+        const __m256d _t43 = A_tile[0] * _t42;
+        const __m256d _t44 = A_tile[2] * B_tile[4];
+        const __m256d _t45 = A_tile[1] * B_tile[5];
+        const __m256d _t46 = _t45 - _t44;
+        const __m256d _t47 = A_tile[2] * _t46;
+        const __m256d _t48 = A_tile[1] * B_tile[6];
+        const __m256d _t49 = A_tile[3] * B_tile[4];
+        const __m256d _t50 = _t49 - _t48;
+        const __m256d _t51 = A_tile[3] * _t50;
+        const __m256d _t52 = 2.0 * _t43;
+        const __m256d _t53 = 2.0 * _t47;
+        const __m256d _t54 = 2.0 * _t51;
+        const __m256d _t55 = A_tile[4] + B_tile[4];
+        const __m256d _t56 = _t55 + _t52;
+        const __m256d _t57 = _t53 - _t54;
+        const __m256d _t58 = _t56 + _t57;
+        const __m256d _t59 = A_tile[3] * _t42;
+        const __m256d _t60 = A_tile[0] * _t50;
+        const __m256d _t61 = A_tile[1] * _t46;
+        const __m256d _t62 = 2.0 * _t59;
+        const __m256d _t63 = 2.0 * _t60;
+        const __m256d _t64 = 2.0 * _t61;
+        const __m256d _t65 = A_tile[5] + B_tile[5];
+        const __m256d _t66 = _t65 + _t62;
+        const __m256d _t67 = _t63 - _t64;
+        const __m256d _t68 = _t66 + _t67;
+        const __m256d _t69 = A_tile[0] * _t46;
+        const __m256d _t70 = A_tile[1] * _t50;
+        const __m256d _t71 = A_tile[2] * _t42;
+        const __m256d _t72 = 2.0 * _t69;
+        const __m256d _t73 = 2.0 * _t70;
+        const __m256d _t74 = 2.0 * _t71;
+        const __m256d _t75 = A_tile[6] + B_tile[6];
+        const __m256d _t76 = _t75 + _t72;
+        const __m256d _t77 = _t73 - _t74;
+        const __m256d _t78 = _t76 + _t77;
+        out_tile[0] = _t36;
+        out_tile[1] = _t37;
+        out_tile[2] = _t38;
+        out_tile[3] = _t39;
+        out_tile[4] = _t58;
+        out_tile[5] = _t68;
+        out_tile[6] = _t78;
+        out_tile[7] = _mm256_setzero_pd();
+        spatialkernels_transpose_pd(out_tile + 0);
+        spatialkernels_transpose_pd(out_tile + 4);
+        _mm256_storeu_pd(out_base + (i + 0) * 7, out_tile[0]);
+        _mm256_storeu_pd(out_base + (i + 0) * 7 + 4, out_tile[4]);
+        _mm256_storeu_pd(out_base + (i + 1) * 7, out_tile[1]);
+        _mm256_storeu_pd(out_base + (i + 1) * 7 + 4, out_tile[5]);
+        _mm256_storeu_pd(out_base + (i + 2) * 7, out_tile[2]);
+        _mm256_storeu_pd(out_base + (i + 2) * 7 + 4, out_tile[6]);
+        _mm256_storeu_pd(out_base + (i + 3) * 7, out_tile[3]);
+        spatialkernels_store_pd(out_base + (i + 3) * 7 + 4, out_tile[7], 3);
+    }
+}
+#endif
+
 /*
  * spatialkernels_qv_compose_normalized_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -11021,6 +14476,16 @@ void spatialkernels_qv_compose_normalized_batch(ptrdiff_t n, const double *SPATI
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (A_stride == 7 && B_stride == 7 && out_stride == 7 && n >= 4) {
+        const ptrdiff_t whole = n - n % 4;
+        spatialkernels_qv_compose_normalized_batch_transposed(whole, A_base, B_base, out_base);
+        n -= whole;
+        A_base += whole * 7;
+        B_base += whole * 7;
+        out_base += whole * 7;
+    }
+    #endif
     spatialkernels_qv_compose_normalized_batch_blocks(n, A_base, A_stride, B_base, B_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const A = A_base + i * A_stride;
@@ -11323,6 +14788,139 @@ static void spatialkernels_qv_compose_normalized_batch_f32_B_once(ptrdiff_t n, c
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_qv_compose_normalized_batch_f32 on n elements (a multiple of 8) of contiguous operands, 8 at a time, transposed
+ * in registers: one __m256 holds one component of 8 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_qv_compose_normalized_batch_f32_transposed(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT A_base, const float *SPATIALKERNELS_RESTRICT B_base, float *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 8) {
+        __m256 A_tile[8];
+        __m256 B_tile[8];
+        __m256 out_tile[8];
+        A_tile[0] = _mm256_loadu_ps(A_base + (i + 0) * 7);
+        A_tile[1] = _mm256_loadu_ps(A_base + (i + 1) * 7);
+        A_tile[2] = _mm256_loadu_ps(A_base + (i + 2) * 7);
+        A_tile[3] = _mm256_loadu_ps(A_base + (i + 3) * 7);
+        A_tile[4] = _mm256_loadu_ps(A_base + (i + 4) * 7);
+        A_tile[5] = _mm256_loadu_ps(A_base + (i + 5) * 7);
+        A_tile[6] = _mm256_loadu_ps(A_base + (i + 6) * 7);
+        A_tile[7] = _mm256_maskload_ps(A_base + (i + 7) * 7, _mm256_setr_epi32(-1, -1, -1, -1, -1, -1, -1, 0));
+        spatialkernels_transpose_ps(A_tile + 0);
+        B_tile[0] = _mm256_loadu_ps(B_base + (i + 0) * 7);
+        B_tile[1] = _mm256_loadu_ps(B_base + (i + 1) * 7);
+        B_tile[2] = _mm256_loadu_ps(B_base + (i + 2) * 7);
+        B_tile[3] = _mm256_loadu_ps(B_base + (i + 3) * 7);
+        B_tile[4] = _mm256_loadu_ps(B_base + (i + 4) * 7);
+        B_tile[5] = _mm256_loadu_ps(B_base + (i + 5) * 7);
+        B_tile[6] = _mm256_loadu_ps(B_base + (i + 6) * 7);
+        B_tile[7] = _mm256_maskload_ps(B_base + (i + 7) * 7, _mm256_setr_epi32(-1, -1, -1, -1, -1, -1, -1, 0));
+        spatialkernels_transpose_ps(B_tile + 0);
+        const __m256 _t0 = A_tile[0] * B_tile[0];
+        const __m256 _t1 = A_tile[1] * B_tile[1];
+        const __m256 _t2 = A_tile[2] * B_tile[2];
+        const __m256 _t3 = A_tile[3] * B_tile[3];
+        const __m256 _t4 = _t0 - _t1;
+        const __m256 _t5 = _t2 + _t3;
+        const __m256 _t6 = _t4 - _t5;
+        const __m256 _t7 = _t6 * _t6;
+        const __m256 _t8 = A_tile[0] * B_tile[1];
+        const __m256 _t9 = A_tile[1] * B_tile[0];
+        const __m256 _t10 = A_tile[2] * B_tile[3];
+        const __m256 _t11 = A_tile[3] * B_tile[2];
+        const __m256 _t12 = _t10 + _t8;
+        const __m256 _t13 = _t9 - _t11;
+        const __m256 _t14 = _t12 + _t13;
+        const __m256 _t15 = _t14 * _t14;
+        const __m256 _t16 = A_tile[0] * B_tile[2];
+        const __m256 _t17 = A_tile[2] * B_tile[0];
+        const __m256 _t18 = A_tile[3] * B_tile[1];
+        const __m256 _t19 = A_tile[1] * B_tile[3];
+        const __m256 _t20 = _t18 + _t16;
+        const __m256 _t21 = _t17 - _t19;
+        const __m256 _t22 = _t20 + _t21;
+        const __m256 _t23 = _t22 * _t22;
+        const __m256 _t24 = A_tile[0] * B_tile[3];
+        const __m256 _t25 = A_tile[1] * B_tile[2];
+        const __m256 _t26 = A_tile[3] * B_tile[0];
+        const __m256 _t27 = A_tile[2] * B_tile[1];
+        const __m256 _t28 = _t26 + _t24;
+        const __m256 _t29 = _t25 - _t27;
+        const __m256 _t30 = _t28 + _t29;
+        const __m256 _t31 = _t30 * _t30;
+        const __m256 _t32 = _t31 + _t23;
+        const __m256 _t33 = _t7 + _t15;
+        const __m256 _t34 = _t32 + _t33;
+        const __m256 _t35 = _mm256_sqrt_ps(_t34);
+        const __m256 _t36 = _t6 / _t35;
+        const __m256 _t37 = _t14 / _t35;
+        const __m256 _t38 = _t22 / _t35;
+        const __m256 _t39 = _t30 / _t35;
+        const __m256 _t40 = A_tile[3] * B_tile[5];
+        const __m256 _t41 = A_tile[2] * B_tile[6];
+        const __m256 _t42 = _t41 - _t40;
+        const __m256 _t43 = A_tile[0] * _t42;
+        const __m256 _t44 = A_tile[2] * B_tile[4];
+        const __m256 _t45 = A_tile[1] * B_tile[5];
+        const __m256 _t46 = _t45 - _t44;
+        const __m256 _t47 = A_tile[2] * _t46;
+        const __m256 _t48 = A_tile[1] * B_tile[6];
+        const __m256 _t49 = A_tile[3] * B_tile[4];
+        const __m256 _t50 = _t49 - _t48;
+        const __m256 _t51 = A_tile[3] * _t50;
+        const __m256 _t52 = 2.0f * _t43;
+        const __m256 _t53 = 2.0f * _t47;
+        const __m256 _t54 = 2.0f * _t51;
+        const __m256 _t55 = A_tile[4] + B_tile[4];
+        const __m256 _t56 = _t55 + _t52;
+        const __m256 _t57 = _t53 - _t54;
+        const __m256 _t58 = _t56 + _t57;
+        const __m256 _t59 = A_tile[3] * _t42;
+        const __m256 _t60 = A_tile[0] * _t50;
+        const __m256 _t61 = A_tile[1] * _t46;
+        const __m256 _t62 = 2.0f * _t59;
+        const __m256 _t63 = 2.0f * _t60;
+        const __m256 _t64 = 2.0f * _t61;
+        const __m256 _t65 = A_tile[5] + B_tile[5];
+        const __m256 _t66 = _t65 + _t62;
+        const __m256 _t67 = _t63 - _t64;
+        const __m256 _t68 = _t66 + _t67;
+        const __m256 _t69 = A_tile[0] * _t46;
+        const __m256 _t70 = A_tile[1] * _t50;
+        const __m256 _t71 = A_tile[2] * _t42;
+        const __m256 _t72 = 2.0f * _t69;
+        const __m256 _t73 = 2.0f * _t70;
+        const __m256 _t74 = 2.0f * _t71;
+        const __m256 _t75 = A_tile[6] + B_tile[6];
+        const __m256 _t76 = _t75 + _t72;
+        const __m256 _t77 = _t73 - _t74;
+        const __m256 _t78 = _t76 + _t77;
+        out_tile[0] = _t36;
+        out_tile[1] = _t37;
+        out_tile[2] = _t38;
+        out_tile[3] = _t39;
+        out_tile[4] = _t58;
+        out_tile[5] = _t68;
+        out_tile[6] = _t78;
+        out_tile[7] = _mm256_setzero_ps();
+        spatialkernels_transpose_ps(out_tile + 0);
+        _mm256_storeu_ps(out_base + (i + 0) * 7, out_tile[0]);
+        _mm256_storeu_ps(out_base + (i + 1) * 7, out_tile[1]);
+        _mm256_storeu_ps(out_base + (i + 2) * 7, out_tile[2]);
+        _mm256_storeu_ps(out_base + (i + 3) * 7, out_tile[3]);
+        _mm256_storeu_ps(out_base + (i + 4) * 7, out_tile[4]);
+        _mm256_storeu_ps(out_base + (i + 5) * 7, out_tile[5]);
+        _mm256_storeu_ps(out_base + (i + 6) * 7, out_tile[6]);
+        spatialkernels_store_ps(out_base + (i + 7) * 7, out_tile[7], 7);
+    }
+}
+#endif
+
 /*
  * spatialkernels_qv_compose_normalized_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -11454,6 +15052,16 @@ void spatialkernels_qv_compose_normalized_batch_f32(ptrdiff_t n, const float *SP
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (A_stride == 7 && B_stride == 7 && out_stride == 7 && n >= 8) {
+        const ptrdiff_t whole = n - n % 8;
+        spatialkernels_qv_compose_normalized_batch_f32_transposed(whole, A_base, B_base, out_base);
+        n -= whole;
+        A_base += whole * 7;
+        B_base += whole * 7;
+        out_base += whole * 7;
+    }
+    #endif
     spatialkernels_qv_compose_normalized_batch_f32_blocks(n, A_base, A_stride, B_base, B_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const A = A_base + i * A_stride;
@@ -11883,6 +15491,103 @@ static void spatialkernels_qv_inverse_normalized_batch_A_once(ptrdiff_t n, const
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_qv_inverse_normalized_batch on n elements (a multiple of 4) of contiguous operands, 4 at a time, transposed
+ * in registers: one __m256d holds one component of 4 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_qv_inverse_normalized_batch_transposed(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT A_base, double *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 4) {
+        __m256d A_tile[8];
+        __m256d out_tile[8];
+        A_tile[0] = _mm256_loadu_pd(A_base + (i + 0) * 7);
+        A_tile[1] = _mm256_loadu_pd(A_base + (i + 1) * 7);
+        A_tile[2] = _mm256_loadu_pd(A_base + (i + 2) * 7);
+        A_tile[3] = _mm256_loadu_pd(A_base + (i + 3) * 7);
+        spatialkernels_transpose_pd(A_tile + 0);
+        A_tile[4] = _mm256_loadu_pd(A_base + (i + 0) * 7 + 4);
+        A_tile[5] = _mm256_loadu_pd(A_base + (i + 1) * 7 + 4);
+        A_tile[6] = _mm256_loadu_pd(A_base + (i + 2) * 7 + 4);
+        A_tile[7] = _mm256_maskload_pd(A_base + (i + 3) * 7 + 4, _mm256_setr_epi64x(-1, -1, -1, 0));
+        spatialkernels_transpose_pd(A_tile + 4);
+        const __m256d _t0 = A_tile[0] * A_tile[0];
+        const __m256d _t1 = A_tile[1] * A_tile[1];
+        const __m256d _t2 = A_tile[2] * A_tile[2];
+        const __m256d _t3 = A_tile[3] * A_tile[3];
+        const __m256d _t4 = _t3 + _t2;
+        const __m256d _t5 = _t0 + _t1;
+        const __m256d _t6 = _t4 + _t5;
+        const __m256d _t7 = _mm256_sqrt_pd(_t6);
+        const __m256d _t8 = A_tile[0] / _t7;
+        const __m256d _t9 = A_tile[1] / _t7;
+        const __m256d _t10 = A_tile[2] / _t7;
+        const __m256d _t11 = A_tile[3] / _t7;
+        const __m256d _t12 = A_tile[5] * _t11;
+        const __m256d _t13 = A_tile[6] * _t10;
+        const __m256d _t14 = _t12 - _t13;
+        const __m256d _t15 = _t8 * _t14;
+        const __m256d _t16 = A_tile[6] * _t9;
+        const __m256d _t17 = A_tile[4] * _t11;
+        const __m256d _t18 = _t16 - _t17;
+        const __m256d _t19 = _t11 * _t18;
+        const __m256d _t20 = A_tile[4] * _t10;
+        const __m256d _t21 = A_tile[5] * _t9;
+        const __m256d _t22 = _t20 - _t21;
+        const __m256d _t23 = _t10 * _t22;
+        const __m256d _t24 = 2.0 * _t15;
+        const __m256d _t25 = 2.0 * _t19;
+        const __m256d _t26 = 2.0 * _t23;
+        const __m256d _t27 = _t26 - A_tile[4];
+        const __m256d _t28 = _t24 + _t25;
+        const __m256d _t29 = _t27 - _t28;
+        const __m256d _t30 = _t8 * _t18;
+        const __m256d _t31 = _t9 * _t22;
+        const __m256d _t32 = _t11 * _t14;
+        const __m256d _t33 = 2.0 * _t30;
+        const __m256d _t34 = 2.0 * _t31;
+        const __m256d _t35 = 2.0 * _t32;
+        const __m256d _t36 = _t35 - A_tile[5];
+        const __m256d _t37 = _t33 + _t34;
+        const __m256d _t38 = _t36 - _t37;
+        const __m256d _t39 = _t8 * _t22;
+        const __m256d _t40 = _t10 * _t14;
+        const __m256d _t41 = _t9 * _t18;
+        const __m256d _t42 = 2.0 * _t39;
+        const __m256d _t43 = 2.0 * _t40;
+        const __m256d _t44 = 2.0 * _t41;
+        const __m256d _t45 = _t44 - A_tile[6];
+        const __m256d _t46 = _t42 + _t43;
+        const __m256d _t47 = _t45 - _t46;
+        const __m256d _t48 = -_t9;
+        const __m256d _t49 = -_t10;
+        const __m256d _t50 = -_t11;
+        out_tile[0] = _t8;
+        out_tile[1] = _t48;
+        out_tile[2] = _t49;
+        out_tile[3] = _t50;
+        out_tile[4] = _t29;
+        out_tile[5] = _t38;
+        out_tile[6] = _t47;
+        out_tile[7] = _mm256_setzero_pd();
+        spatialkernels_transpose_pd(out_tile + 0);
+        spatialkernels_transpose_pd(out_tile + 4);
+        _mm256_storeu_pd(out_base + (i + 0) * 7, out_tile[0]);
+        _mm256_storeu_pd(out_base + (i + 0) * 7 + 4, out_tile[4]);
+        _mm256_storeu_pd(out_base + (i + 1) * 7, out_tile[1]);
+        _mm256_storeu_pd(out_base + (i + 1) * 7 + 4, out_tile[5]);
+        _mm256_storeu_pd(out_base + (i + 2) * 7, out_tile[2]);
+        _mm256_storeu_pd(out_base + (i + 2) * 7 + 4, out_tile[6]);
+        _mm256_storeu_pd(out_base + (i + 3) * 7, out_tile[3]);
+        spatialkernels_store_pd(out_base + (i + 3) * 7 + 4, out_tile[7], 3);
+    }
+}
+#endif
+
 /*
  * spatialkernels_qv_inverse_normalized_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -11978,6 +15683,15 @@ void spatialkernels_qv_inverse_normalized_batch(ptrdiff_t n, const double *SPATI
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (A_stride == 7 && out_stride == 7 && n >= 4) {
+        const ptrdiff_t whole = n - n % 4;
+        spatialkernels_qv_inverse_normalized_batch_transposed(whole, A_base, out_base);
+        n -= whole;
+        A_base += whole * 7;
+        out_base += whole * 7;
+    }
+    #endif
     spatialkernels_qv_inverse_normalized_batch_blocks(n, A_base, A_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const A = A_base + i * A_stride;
@@ -12118,6 +15832,101 @@ static void spatialkernels_qv_inverse_normalized_batch_f32_A_once(ptrdiff_t n, c
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_qv_inverse_normalized_batch_f32 on n elements (a multiple of 8) of contiguous operands, 8 at a time, transposed
+ * in registers: one __m256 holds one component of 8 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_qv_inverse_normalized_batch_f32_transposed(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT A_base, float *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 8) {
+        __m256 A_tile[8];
+        __m256 out_tile[8];
+        A_tile[0] = _mm256_loadu_ps(A_base + (i + 0) * 7);
+        A_tile[1] = _mm256_loadu_ps(A_base + (i + 1) * 7);
+        A_tile[2] = _mm256_loadu_ps(A_base + (i + 2) * 7);
+        A_tile[3] = _mm256_loadu_ps(A_base + (i + 3) * 7);
+        A_tile[4] = _mm256_loadu_ps(A_base + (i + 4) * 7);
+        A_tile[5] = _mm256_loadu_ps(A_base + (i + 5) * 7);
+        A_tile[6] = _mm256_loadu_ps(A_base + (i + 6) * 7);
+        A_tile[7] = _mm256_maskload_ps(A_base + (i + 7) * 7, _mm256_setr_epi32(-1, -1, -1, -1, -1, -1, -1, 0));
+        spatialkernels_transpose_ps(A_tile + 0);
+        const __m256 _t0 = A_tile[0] * A_tile[0];
+        const __m256 _t1 = A_tile[1] * A_tile[1];
+        const __m256 _t2 = A_tile[2] * A_tile[2];
+        const __m256 _t3 = A_tile[3] * A_tile[3];
+        const __m256 _t4 = _t3 + _t2;
+        const __m256 _t5 = _t0 + _t1;
+        const __m256 _t6 = _t4 + _t5;
+        const __m256 _t7 = _mm256_sqrt_ps(_t6);
+        const __m256 _t8 = A_tile[0] / _t7;
+        const __m256 _t9 = A_tile[1] / _t7;
+        const __m256 _t10 = A_tile[2] / _t7;
+        const __m256 _t11 = A_tile[3] / _t7;
+        const __m256 _t12 = A_tile[5] * _t11;
+        const __m256 _t13 = A_tile[6] * _t10;
+        const __m256 _t14 = _t12 - _t13;
+        const __m256 _t15 = _t8 * _t14;
+        const __m256 _t16 = A_tile[6] * _t9;
+        const __m256 _t17 = A_tile[4] * _t11;
+        const __m256 _t18 = _t16 - _t17;
+        const __m256 _t19 = _t11 * _t18;
+        const __m256 _t20 = A_tile[4] * _t10;
+        const __m256 _t21 = A_tile[5] * _t9;
+        const __m256 _t22 = _t20 - _t21;
+        const __m256 _t23 = _t10 * _t22;
+        const __m256 _t24 = 2.0f * _t15;
+        const __m256 _t25 = 2.0f * _t19;
+        const __m256 _t26 = 2.0f * _t23;
+        const __m256 _t27 = _t26 - A_tile[4];
+        const __m256 _t28 = _t24 + _t25;
+        const __m256 _t29 = _t27 - _t28;
+        const __m256 _t30 = _t8 * _t18;
+        const __m256 _t31 = _t9 * _t22;
+        const __m256 _t32 = _t11 * _t14;
+        const __m256 _t33 = 2.0f * _t30;
+        const __m256 _t34 = 2.0f * _t31;
+        const __m256 _t35 = 2.0f * _t32;
+        const __m256 _t36 = _t35 - A_tile[5];
+        const __m256 _t37 = _t33 + _t34;
+        const __m256 _t38 = _t36 - _t37;
+        const __m256 _t39 = _t8 * _t22;
+        const __m256 _t40 = _t10 * _t14;
+        const __m256 _t41 = _t9 * _t18;
+        const __m256 _t42 = 2.0f * _t39;
+        const __m256 _t43 = 2.0f * _t40;
+        const __m256 _t44 = 2.0f * _t41;
+        const __m256 _t45 = _t44 - A_tile[6];
+        const __m256 _t46 = _t42 + _t43;
+        const __m256 _t47 = _t45 - _t46;
+        const __m256 _t48 = -_t9;
+        const __m256 _t49 = -_t10;
+        const __m256 _t50 = -_t11;
+        out_tile[0] = _t8;
+        out_tile[1] = _t48;
+        out_tile[2] = _t49;
+        out_tile[3] = _t50;
+        out_tile[4] = _t29;
+        out_tile[5] = _t38;
+        out_tile[6] = _t47;
+        out_tile[7] = _mm256_setzero_ps();
+        spatialkernels_transpose_ps(out_tile + 0);
+        _mm256_storeu_ps(out_base + (i + 0) * 7, out_tile[0]);
+        _mm256_storeu_ps(out_base + (i + 1) * 7, out_tile[1]);
+        _mm256_storeu_ps(out_base + (i + 2) * 7, out_tile[2]);
+        _mm256_storeu_ps(out_base + (i + 3) * 7, out_tile[3]);
+        _mm256_storeu_ps(out_base + (i + 4) * 7, out_tile[4]);
+        _mm256_storeu_ps(out_base + (i + 5) * 7, out_tile[5]);
+        _mm256_storeu_ps(out_base + (i + 6) * 7, out_tile[6]);
+        spatialkernels_store_ps(out_base + (i + 7) * 7, out_tile[7], 7);
+    }
+}
+#endif
+
 /*
  * spatialkernels_qv_inverse_normalized_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -12213,6 +16022,15 @@ void spatialkernels_qv_inverse_normalized_batch_f32(ptrdiff_t n, const float *SP
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (A_stride == 7 && out_stride == 7 && n >= 8) {
+        const ptrdiff_t whole = n - n % 8;
+        spatialkernels_qv_inverse_normalized_batch_f32_transposed(whole, A_base, out_base);
+        n -= whole;
+        A_base += whole * 7;
+        out_base += whole * 7;
+    }
+    #endif
     spatialkernels_qv_inverse_normalized_batch_f32_blocks(n, A_base, A_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const A = A_base + i * A_stride;
@@ -20334,6 +24152,86 @@ static void spatialkernels_ht_from_qv_batch_T_once(ptrdiff_t n, const double *SP
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_ht_from_qv_batch on n elements (a multiple of 4) of contiguous operands, 4 at a time, transposed
+ * in registers: one __m256d holds one component of 4 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_ht_from_qv_batch_transposed(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, double *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 4) {
+        __m256d T_tile[8];
+        __m256d out_tile[12];
+        T_tile[0] = _mm256_loadu_pd(T_base + (i + 0) * 7);
+        T_tile[1] = _mm256_loadu_pd(T_base + (i + 1) * 7);
+        T_tile[2] = _mm256_loadu_pd(T_base + (i + 2) * 7);
+        T_tile[3] = _mm256_loadu_pd(T_base + (i + 3) * 7);
+        spatialkernels_transpose_pd(T_tile + 0);
+        T_tile[4] = _mm256_loadu_pd(T_base + (i + 0) * 7 + 4);
+        T_tile[5] = _mm256_loadu_pd(T_base + (i + 1) * 7 + 4);
+        T_tile[6] = _mm256_loadu_pd(T_base + (i + 2) * 7 + 4);
+        T_tile[7] = _mm256_maskload_pd(T_base + (i + 3) * 7 + 4, _mm256_setr_epi64x(-1, -1, -1, 0));
+        spatialkernels_transpose_pd(T_tile + 4);
+        const __m256d _t0 = T_tile[0] * T_tile[3];
+        const __m256d _t1 = T_tile[1] * T_tile[2];
+        const __m256d _t2 = _t1 - _t0;
+        const __m256d _t3 = T_tile[1] * T_tile[1];
+        const __m256d _t4 = 2.0 * _t3;
+        const __m256d _t5 = _t4 - 1.0;
+        const __m256d _t6 = T_tile[3] * T_tile[3];
+        const __m256d _t7 = 2.0 * _t6;
+        const __m256d _t8 = _t7 + _t5;
+        const __m256d _t9 = T_tile[0] * T_tile[1];
+        const __m256d _t10 = T_tile[2] * T_tile[3];
+        const __m256d _t11 = _t9 + _t10;
+        const __m256d _t12 = T_tile[0] * T_tile[2];
+        const __m256d _t13 = T_tile[1] * T_tile[3];
+        const __m256d _t14 = _t12 + _t13;
+        const __m256d _t15 = _t10 - _t9;
+        const __m256d _t16 = T_tile[2] * T_tile[2];
+        const __m256d _t17 = 2.0 * _t16;
+        const __m256d _t18 = _t17 + _t5;
+        const __m256d _t19 = 2.0 * _t2;
+        const __m256d _t20 = -_t8;
+        const __m256d _t21 = 2.0 * _t11;
+        const __m256d _t22 = 2.0 * _t14;
+        const __m256d _t23 = 2.0 * _t15;
+        const __m256d _t24 = -_t18;
+        out_tile[0] = _t19;
+        out_tile[1] = _t20;
+        out_tile[2] = _t21;
+        out_tile[3] = _t22;
+        out_tile[4] = _t23;
+        out_tile[5] = _t24;
+        out_tile[6] = T_tile[4];
+        out_tile[7] = T_tile[5];
+        out_tile[8] = T_tile[6];
+        out_tile[9] = _mm256_setzero_pd();
+        out_tile[10] = _mm256_setzero_pd();
+        out_tile[11] = _mm256_setzero_pd();
+        spatialkernels_transpose_pd(out_tile + 0);
+        spatialkernels_transpose_pd(out_tile + 4);
+        spatialkernels_transpose_pd(out_tile + 8);
+        _mm256_storeu_pd(out_base + (i + 0) * 9, out_tile[0]);
+        _mm256_storeu_pd(out_base + (i + 0) * 9 + 4, out_tile[4]);
+        _mm256_storeu_pd(out_base + (i + 0) * 9 + 8, out_tile[8]);
+        _mm256_storeu_pd(out_base + (i + 1) * 9, out_tile[1]);
+        _mm256_storeu_pd(out_base + (i + 1) * 9 + 4, out_tile[5]);
+        _mm256_storeu_pd(out_base + (i + 1) * 9 + 8, out_tile[9]);
+        _mm256_storeu_pd(out_base + (i + 2) * 9, out_tile[2]);
+        _mm256_storeu_pd(out_base + (i + 2) * 9 + 4, out_tile[6]);
+        _mm256_storeu_pd(out_base + (i + 2) * 9 + 8, out_tile[10]);
+        _mm256_storeu_pd(out_base + (i + 3) * 9, out_tile[3]);
+        _mm256_storeu_pd(out_base + (i + 3) * 9 + 4, out_tile[7]);
+        spatialkernels_store_pd(out_base + (i + 3) * 9 + 8, out_tile[11], 1);
+    }
+}
+#endif
+
 /*
  * spatialkernels_ht_from_qv_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -20407,6 +24305,15 @@ void spatialkernels_ht_from_qv_batch(ptrdiff_t n, const double *SPATIALKERNELS_R
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (T_stride == 7 && out_stride == 9 && n >= 4) {
+        const ptrdiff_t whole = n - n % 4;
+        spatialkernels_ht_from_qv_batch_transposed(whole, T_base, out_base);
+        n -= whole;
+        T_base += whole * 7;
+        out_base += whole * 9;
+    }
+    #endif
     spatialkernels_ht_from_qv_batch_blocks(n, T_base, T_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const T = T_base + i * T_stride;
@@ -20499,6 +24406,92 @@ static void spatialkernels_ht_from_qv_batch_f32_T_once(ptrdiff_t n, const float 
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_ht_from_qv_batch_f32 on n elements (a multiple of 8) of contiguous operands, 8 at a time, transposed
+ * in registers: one __m256 holds one component of 8 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_ht_from_qv_batch_f32_transposed(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, float *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 8) {
+        __m256 T_tile[8];
+        __m256 out_tile[16];
+        T_tile[0] = _mm256_loadu_ps(T_base + (i + 0) * 7);
+        T_tile[1] = _mm256_loadu_ps(T_base + (i + 1) * 7);
+        T_tile[2] = _mm256_loadu_ps(T_base + (i + 2) * 7);
+        T_tile[3] = _mm256_loadu_ps(T_base + (i + 3) * 7);
+        T_tile[4] = _mm256_loadu_ps(T_base + (i + 4) * 7);
+        T_tile[5] = _mm256_loadu_ps(T_base + (i + 5) * 7);
+        T_tile[6] = _mm256_loadu_ps(T_base + (i + 6) * 7);
+        T_tile[7] = _mm256_maskload_ps(T_base + (i + 7) * 7, _mm256_setr_epi32(-1, -1, -1, -1, -1, -1, -1, 0));
+        spatialkernels_transpose_ps(T_tile + 0);
+        const __m256 _t0 = T_tile[0] * T_tile[3];
+        const __m256 _t1 = T_tile[1] * T_tile[2];
+        const __m256 _t2 = _t1 - _t0;
+        const __m256 _t3 = T_tile[1] * T_tile[1];
+        const __m256 _t4 = 2.0f * _t3;
+        const __m256 _t5 = _t4 - 1.0f;
+        const __m256 _t6 = T_tile[3] * T_tile[3];
+        const __m256 _t7 = 2.0f * _t6;
+        const __m256 _t8 = _t7 + _t5;
+        const __m256 _t9 = T_tile[0] * T_tile[1];
+        const __m256 _t10 = T_tile[2] * T_tile[3];
+        const __m256 _t11 = _t9 + _t10;
+        const __m256 _t12 = T_tile[0] * T_tile[2];
+        const __m256 _t13 = T_tile[1] * T_tile[3];
+        const __m256 _t14 = _t12 + _t13;
+        const __m256 _t15 = _t10 - _t9;
+        const __m256 _t16 = T_tile[2] * T_tile[2];
+        const __m256 _t17 = 2.0f * _t16;
+        const __m256 _t18 = _t17 + _t5;
+        const __m256 _t19 = 2.0f * _t2;
+        const __m256 _t20 = -_t8;
+        const __m256 _t21 = 2.0f * _t11;
+        const __m256 _t22 = 2.0f * _t14;
+        const __m256 _t23 = 2.0f * _t15;
+        const __m256 _t24 = -_t18;
+        out_tile[0] = _t19;
+        out_tile[1] = _t20;
+        out_tile[2] = _t21;
+        out_tile[3] = _t22;
+        out_tile[4] = _t23;
+        out_tile[5] = _t24;
+        out_tile[6] = T_tile[4];
+        out_tile[7] = T_tile[5];
+        out_tile[8] = T_tile[6];
+        out_tile[9] = _mm256_setzero_ps();
+        out_tile[10] = _mm256_setzero_ps();
+        out_tile[11] = _mm256_setzero_ps();
+        out_tile[12] = _mm256_setzero_ps();
+        out_tile[13] = _mm256_setzero_ps();
+        out_tile[14] = _mm256_setzero_ps();
+        out_tile[15] = _mm256_setzero_ps();
+        spatialkernels_transpose_ps(out_tile + 0);
+        spatialkernels_transpose_ps(out_tile + 8);
+        _mm256_storeu_ps(out_base + (i + 0) * 9, out_tile[0]);
+        _mm256_storeu_ps(out_base + (i + 0) * 9 + 8, out_tile[8]);
+        _mm256_storeu_ps(out_base + (i + 1) * 9, out_tile[1]);
+        _mm256_storeu_ps(out_base + (i + 1) * 9 + 8, out_tile[9]);
+        _mm256_storeu_ps(out_base + (i + 2) * 9, out_tile[2]);
+        _mm256_storeu_ps(out_base + (i + 2) * 9 + 8, out_tile[10]);
+        _mm256_storeu_ps(out_base + (i + 3) * 9, out_tile[3]);
+        _mm256_storeu_ps(out_base + (i + 3) * 9 + 8, out_tile[11]);
+        _mm256_storeu_ps(out_base + (i + 4) * 9, out_tile[4]);
+        _mm256_storeu_ps(out_base + (i + 4) * 9 + 8, out_tile[12]);
+        _mm256_storeu_ps(out_base + (i + 5) * 9, out_tile[5]);
+        _mm256_storeu_ps(out_base + (i + 5) * 9 + 8, out_tile[13]);
+        _mm256_storeu_ps(out_base + (i + 6) * 9, out_tile[6]);
+        _mm256_storeu_ps(out_base + (i + 6) * 9 + 8, out_tile[14]);
+        _mm256_storeu_ps(out_base + (i + 7) * 9, out_tile[7]);
+        spatialkernels_store_ps(out_base + (i + 7) * 9 + 8, out_tile[15], 1);
+    }
+}
+#endif
+
 /*
  * spatialkernels_ht_from_qv_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -20572,6 +24565,15 @@ void spatialkernels_ht_from_qv_batch_f32(ptrdiff_t n, const float *SPATIALKERNEL
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (T_stride == 7 && out_stride == 9 && n >= 8) {
+        const ptrdiff_t whole = n - n % 8;
+        spatialkernels_ht_from_qv_batch_f32_transposed(whole, T_base, out_base);
+        n -= whole;
+        T_base += whole * 7;
+        out_base += whole * 9;
+    }
+    #endif
     spatialkernels_ht_from_qv_batch_f32_blocks(n, T_base, T_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const T = T_base + i * T_stride;
@@ -21633,6 +25635,75 @@ static void spatialkernels_ht_to_mat34_batch_T_once(ptrdiff_t n, const double *S
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_ht_to_mat34_batch on n elements (a multiple of 4) of contiguous operands, 4 at a time, transposed
+ * in registers: one __m256d holds one component of 4 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_ht_to_mat34_batch_transposed(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, double *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 4) {
+        __m256d T_tile[12];
+        __m256d out_tile[12];
+        T_tile[0] = _mm256_loadu_pd(T_base + (i + 0) * 9);
+        T_tile[1] = _mm256_loadu_pd(T_base + (i + 1) * 9);
+        T_tile[2] = _mm256_loadu_pd(T_base + (i + 2) * 9);
+        T_tile[3] = _mm256_loadu_pd(T_base + (i + 3) * 9);
+        spatialkernels_transpose_pd(T_tile + 0);
+        T_tile[4] = _mm256_loadu_pd(T_base + (i + 0) * 9 + 4);
+        T_tile[5] = _mm256_loadu_pd(T_base + (i + 1) * 9 + 4);
+        T_tile[6] = _mm256_loadu_pd(T_base + (i + 2) * 9 + 4);
+        T_tile[7] = _mm256_loadu_pd(T_base + (i + 3) * 9 + 4);
+        spatialkernels_transpose_pd(T_tile + 4);
+        T_tile[8] = _mm256_loadu_pd(T_base + (i + 0) * 9 + 8);
+        T_tile[9] = _mm256_loadu_pd(T_base + (i + 1) * 9 + 8);
+        T_tile[10] = _mm256_loadu_pd(T_base + (i + 2) * 9 + 8);
+        T_tile[11] = _mm256_maskload_pd(T_base + (i + 3) * 9 + 8, _mm256_setr_epi64x(-1, 0, 0, 0));
+        spatialkernels_transpose_pd(T_tile + 8);
+        const __m256d _t0 = T_tile[1] * T_tile[5];
+        const __m256d _t1 = T_tile[2] * T_tile[4];
+        const __m256d _t2 = _t0 - _t1;
+        const __m256d _t3 = T_tile[2] * T_tile[3];
+        const __m256d _t4 = T_tile[0] * T_tile[5];
+        const __m256d _t5 = _t3 - _t4;
+        const __m256d _t6 = T_tile[0] * T_tile[4];
+        const __m256d _t7 = T_tile[1] * T_tile[3];
+        const __m256d _t8 = _t6 - _t7;
+        out_tile[0] = _t2;
+        out_tile[1] = T_tile[0];
+        out_tile[2] = T_tile[3];
+        out_tile[3] = T_tile[6];
+        out_tile[4] = _t5;
+        out_tile[5] = T_tile[1];
+        out_tile[6] = T_tile[4];
+        out_tile[7] = T_tile[7];
+        out_tile[8] = _t8;
+        out_tile[9] = T_tile[2];
+        out_tile[10] = T_tile[5];
+        out_tile[11] = T_tile[8];
+        spatialkernels_transpose_pd(out_tile + 0);
+        spatialkernels_transpose_pd(out_tile + 4);
+        spatialkernels_transpose_pd(out_tile + 8);
+        _mm256_storeu_pd(out_base + (i + 0) * 12, out_tile[0]);
+        _mm256_storeu_pd(out_base + (i + 0) * 12 + 4, out_tile[4]);
+        _mm256_storeu_pd(out_base + (i + 0) * 12 + 8, out_tile[8]);
+        _mm256_storeu_pd(out_base + (i + 1) * 12, out_tile[1]);
+        _mm256_storeu_pd(out_base + (i + 1) * 12 + 4, out_tile[5]);
+        _mm256_storeu_pd(out_base + (i + 1) * 12 + 8, out_tile[9]);
+        _mm256_storeu_pd(out_base + (i + 2) * 12, out_tile[2]);
+        _mm256_storeu_pd(out_base + (i + 2) * 12 + 4, out_tile[6]);
+        _mm256_storeu_pd(out_base + (i + 2) * 12 + 8, out_tile[10]);
+        _mm256_storeu_pd(out_base + (i + 3) * 12, out_tile[3]);
+        _mm256_storeu_pd(out_base + (i + 3) * 12 + 4, out_tile[7]);
+        _mm256_storeu_pd(out_base + (i + 3) * 12 + 8, out_tile[11]);
+    }
+}
+#endif
+
 /*
  * spatialkernels_ht_to_mat34_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -21696,6 +25767,15 @@ void spatialkernels_ht_to_mat34_batch(ptrdiff_t n, const double *SPATIALKERNELS_
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (T_stride == 9 && out_stride == 12 && n >= 4) {
+        const ptrdiff_t whole = n - n % 4;
+        spatialkernels_ht_to_mat34_batch_transposed(whole, T_base, out_base);
+        n -= whole;
+        T_base += whole * 9;
+        out_base += whole * 12;
+    }
+    #endif
     spatialkernels_ht_to_mat34_batch_blocks(n, T_base, T_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const T = T_base + i * T_stride;
@@ -21762,6 +25842,85 @@ static void spatialkernels_ht_to_mat34_batch_f32_T_once(ptrdiff_t n, const float
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_ht_to_mat34_batch_f32 on n elements (a multiple of 8) of contiguous operands, 8 at a time, transposed
+ * in registers: one __m256 holds one component of 8 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_ht_to_mat34_batch_f32_transposed(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, float *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 8) {
+        __m256 T_tile[16];
+        __m256 out_tile[16];
+        T_tile[0] = _mm256_loadu_ps(T_base + (i + 0) * 9);
+        T_tile[1] = _mm256_loadu_ps(T_base + (i + 1) * 9);
+        T_tile[2] = _mm256_loadu_ps(T_base + (i + 2) * 9);
+        T_tile[3] = _mm256_loadu_ps(T_base + (i + 3) * 9);
+        T_tile[4] = _mm256_loadu_ps(T_base + (i + 4) * 9);
+        T_tile[5] = _mm256_loadu_ps(T_base + (i + 5) * 9);
+        T_tile[6] = _mm256_loadu_ps(T_base + (i + 6) * 9);
+        T_tile[7] = _mm256_loadu_ps(T_base + (i + 7) * 9);
+        spatialkernels_transpose_ps(T_tile + 0);
+        T_tile[8] = _mm256_loadu_ps(T_base + (i + 0) * 9 + 8);
+        T_tile[9] = _mm256_loadu_ps(T_base + (i + 1) * 9 + 8);
+        T_tile[10] = _mm256_loadu_ps(T_base + (i + 2) * 9 + 8);
+        T_tile[11] = _mm256_loadu_ps(T_base + (i + 3) * 9 + 8);
+        T_tile[12] = _mm256_loadu_ps(T_base + (i + 4) * 9 + 8);
+        T_tile[13] = _mm256_loadu_ps(T_base + (i + 5) * 9 + 8);
+        T_tile[14] = _mm256_loadu_ps(T_base + (i + 6) * 9 + 8);
+        T_tile[15] = _mm256_maskload_ps(T_base + (i + 7) * 9 + 8, _mm256_setr_epi32(-1, 0, 0, 0, 0, 0, 0, 0));
+        spatialkernels_transpose_ps(T_tile + 8);
+        const __m256 _t0 = T_tile[1] * T_tile[5];
+        const __m256 _t1 = T_tile[2] * T_tile[4];
+        const __m256 _t2 = _t0 - _t1;
+        const __m256 _t3 = T_tile[2] * T_tile[3];
+        const __m256 _t4 = T_tile[0] * T_tile[5];
+        const __m256 _t5 = _t3 - _t4;
+        const __m256 _t6 = T_tile[0] * T_tile[4];
+        const __m256 _t7 = T_tile[1] * T_tile[3];
+        const __m256 _t8 = _t6 - _t7;
+        out_tile[0] = _t2;
+        out_tile[1] = T_tile[0];
+        out_tile[2] = T_tile[3];
+        out_tile[3] = T_tile[6];
+        out_tile[4] = _t5;
+        out_tile[5] = T_tile[1];
+        out_tile[6] = T_tile[4];
+        out_tile[7] = T_tile[7];
+        out_tile[8] = _t8;
+        out_tile[9] = T_tile[2];
+        out_tile[10] = T_tile[5];
+        out_tile[11] = T_tile[8];
+        out_tile[12] = _mm256_setzero_ps();
+        out_tile[13] = _mm256_setzero_ps();
+        out_tile[14] = _mm256_setzero_ps();
+        out_tile[15] = _mm256_setzero_ps();
+        spatialkernels_transpose_ps(out_tile + 0);
+        spatialkernels_transpose_ps(out_tile + 8);
+        _mm256_storeu_ps(out_base + (i + 0) * 12, out_tile[0]);
+        _mm256_storeu_ps(out_base + (i + 0) * 12 + 8, out_tile[8]);
+        _mm256_storeu_ps(out_base + (i + 1) * 12, out_tile[1]);
+        _mm256_storeu_ps(out_base + (i + 1) * 12 + 8, out_tile[9]);
+        _mm256_storeu_ps(out_base + (i + 2) * 12, out_tile[2]);
+        _mm256_storeu_ps(out_base + (i + 2) * 12 + 8, out_tile[10]);
+        _mm256_storeu_ps(out_base + (i + 3) * 12, out_tile[3]);
+        _mm256_storeu_ps(out_base + (i + 3) * 12 + 8, out_tile[11]);
+        _mm256_storeu_ps(out_base + (i + 4) * 12, out_tile[4]);
+        _mm256_storeu_ps(out_base + (i + 4) * 12 + 8, out_tile[12]);
+        _mm256_storeu_ps(out_base + (i + 5) * 12, out_tile[5]);
+        _mm256_storeu_ps(out_base + (i + 5) * 12 + 8, out_tile[13]);
+        _mm256_storeu_ps(out_base + (i + 6) * 12, out_tile[6]);
+        _mm256_storeu_ps(out_base + (i + 6) * 12 + 8, out_tile[14]);
+        _mm256_storeu_ps(out_base + (i + 7) * 12, out_tile[7]);
+        spatialkernels_store_ps(out_base + (i + 7) * 12 + 8, out_tile[15], 4);
+    }
+}
+#endif
+
 /*
  * spatialkernels_ht_to_mat34_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -21825,6 +25984,15 @@ void spatialkernels_ht_to_mat34_batch_f32(ptrdiff_t n, const float *SPATIALKERNE
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (T_stride == 9 && out_stride == 12 && n >= 8) {
+        const ptrdiff_t whole = n - n % 8;
+        spatialkernels_ht_to_mat34_batch_f32_transposed(whole, T_base, out_base);
+        n -= whole;
+        T_base += whole * 9;
+        out_base += whole * 12;
+    }
+    #endif
     spatialkernels_ht_to_mat34_batch_f32_blocks(n, T_base, T_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const T = T_base + i * T_stride;
@@ -22193,6 +26361,92 @@ static void spatialkernels_qv_to_mat34_batch_T_once(ptrdiff_t n, const double *S
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_qv_to_mat34_batch on n elements (a multiple of 4) of contiguous operands, 4 at a time, transposed
+ * in registers: one __m256d holds one component of 4 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_qv_to_mat34_batch_transposed(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, double *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 4) {
+        __m256d T_tile[8];
+        __m256d out_tile[12];
+        T_tile[0] = _mm256_loadu_pd(T_base + (i + 0) * 7);
+        T_tile[1] = _mm256_loadu_pd(T_base + (i + 1) * 7);
+        T_tile[2] = _mm256_loadu_pd(T_base + (i + 2) * 7);
+        T_tile[3] = _mm256_loadu_pd(T_base + (i + 3) * 7);
+        spatialkernels_transpose_pd(T_tile + 0);
+        T_tile[4] = _mm256_loadu_pd(T_base + (i + 0) * 7 + 4);
+        T_tile[5] = _mm256_loadu_pd(T_base + (i + 1) * 7 + 4);
+        T_tile[6] = _mm256_loadu_pd(T_base + (i + 2) * 7 + 4);
+        T_tile[7] = _mm256_maskload_pd(T_base + (i + 3) * 7 + 4, _mm256_setr_epi64x(-1, -1, -1, 0));
+        spatialkernels_transpose_pd(T_tile + 4);
+        const __m256d _t0 = T_tile[2] * T_tile[2];
+        const __m256d _t1 = T_tile[3] * T_tile[3];
+        const __m256d _t2 = 2.0 * _t1;
+        const __m256d _t3 = _t2 - 1.0;
+        const __m256d _t4 = 2.0 * _t0;
+        const __m256d _t5 = _t4 + _t3;
+        const __m256d _t6 = T_tile[0] * T_tile[3];
+        const __m256d _t7 = T_tile[1] * T_tile[2];
+        const __m256d _t8 = _t7 - _t6;
+        const __m256d _t9 = T_tile[0] * T_tile[2];
+        const __m256d _t10 = T_tile[1] * T_tile[3];
+        const __m256d _t11 = _t9 + _t10;
+        const __m256d _t12 = _t6 + _t7;
+        const __m256d _t13 = T_tile[1] * T_tile[1];
+        const __m256d _t14 = 2.0 * _t13;
+        const __m256d _t15 = _t14 + _t3;
+        const __m256d _t16 = T_tile[0] * T_tile[1];
+        const __m256d _t17 = T_tile[2] * T_tile[3];
+        const __m256d _t18 = _t17 - _t16;
+        const __m256d _t19 = _t10 - _t9;
+        const __m256d _t20 = _t16 + _t17;
+        const __m256d _t21 = 1.0 - _t4;
+        const __m256d _t22 = _t21 - _t14;
+        const __m256d _t23 = -_t5;
+        const __m256d _t24 = 2.0 * _t8;
+        const __m256d _t25 = 2.0 * _t11;
+        const __m256d _t26 = 2.0 * _t12;
+        const __m256d _t27 = -_t15;
+        const __m256d _t28 = 2.0 * _t18;
+        const __m256d _t29 = 2.0 * _t19;
+        const __m256d _t30 = 2.0 * _t20;
+        out_tile[0] = _t23;
+        out_tile[1] = _t24;
+        out_tile[2] = _t25;
+        out_tile[3] = T_tile[4];
+        out_tile[4] = _t26;
+        out_tile[5] = _t27;
+        out_tile[6] = _t28;
+        out_tile[7] = T_tile[5];
+        out_tile[8] = _t29;
+        out_tile[9] = _t30;
+        out_tile[10] = _t22;
+        out_tile[11] = T_tile[6];
+        spatialkernels_transpose_pd(out_tile + 0);
+        spatialkernels_transpose_pd(out_tile + 4);
+        spatialkernels_transpose_pd(out_tile + 8);
+        _mm256_storeu_pd(out_base + (i + 0) * 12, out_tile[0]);
+        _mm256_storeu_pd(out_base + (i + 0) * 12 + 4, out_tile[4]);
+        _mm256_storeu_pd(out_base + (i + 0) * 12 + 8, out_tile[8]);
+        _mm256_storeu_pd(out_base + (i + 1) * 12, out_tile[1]);
+        _mm256_storeu_pd(out_base + (i + 1) * 12 + 4, out_tile[5]);
+        _mm256_storeu_pd(out_base + (i + 1) * 12 + 8, out_tile[9]);
+        _mm256_storeu_pd(out_base + (i + 2) * 12, out_tile[2]);
+        _mm256_storeu_pd(out_base + (i + 2) * 12 + 4, out_tile[6]);
+        _mm256_storeu_pd(out_base + (i + 2) * 12 + 8, out_tile[10]);
+        _mm256_storeu_pd(out_base + (i + 3) * 12, out_tile[3]);
+        _mm256_storeu_pd(out_base + (i + 3) * 12 + 4, out_tile[7]);
+        _mm256_storeu_pd(out_base + (i + 3) * 12 + 8, out_tile[11]);
+    }
+}
+#endif
+
 /*
  * spatialkernels_qv_to_mat34_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -22278,6 +26532,15 @@ void spatialkernels_qv_to_mat34_batch(ptrdiff_t n, const double *SPATIALKERNELS_
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (T_stride == 7 && out_stride == 12 && n >= 4) {
+        const ptrdiff_t whole = n - n % 4;
+        spatialkernels_qv_to_mat34_batch_transposed(whole, T_base, out_base);
+        n -= whole;
+        T_base += whole * 7;
+        out_base += whole * 12;
+    }
+    #endif
     spatialkernels_qv_to_mat34_batch_blocks(n, T_base, T_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const T = T_base + i * T_stride;
@@ -22388,6 +26651,98 @@ static void spatialkernels_qv_to_mat34_batch_f32_T_once(ptrdiff_t n, const float
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_qv_to_mat34_batch_f32 on n elements (a multiple of 8) of contiguous operands, 8 at a time, transposed
+ * in registers: one __m256 holds one component of 8 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_qv_to_mat34_batch_f32_transposed(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, float *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 8) {
+        __m256 T_tile[8];
+        __m256 out_tile[16];
+        T_tile[0] = _mm256_loadu_ps(T_base + (i + 0) * 7);
+        T_tile[1] = _mm256_loadu_ps(T_base + (i + 1) * 7);
+        T_tile[2] = _mm256_loadu_ps(T_base + (i + 2) * 7);
+        T_tile[3] = _mm256_loadu_ps(T_base + (i + 3) * 7);
+        T_tile[4] = _mm256_loadu_ps(T_base + (i + 4) * 7);
+        T_tile[5] = _mm256_loadu_ps(T_base + (i + 5) * 7);
+        T_tile[6] = _mm256_loadu_ps(T_base + (i + 6) * 7);
+        T_tile[7] = _mm256_maskload_ps(T_base + (i + 7) * 7, _mm256_setr_epi32(-1, -1, -1, -1, -1, -1, -1, 0));
+        spatialkernels_transpose_ps(T_tile + 0);
+        const __m256 _t0 = T_tile[2] * T_tile[2];
+        const __m256 _t1 = T_tile[3] * T_tile[3];
+        const __m256 _t2 = 2.0f * _t1;
+        const __m256 _t3 = _t2 - 1.0f;
+        const __m256 _t4 = 2.0f * _t0;
+        const __m256 _t5 = _t4 + _t3;
+        const __m256 _t6 = T_tile[0] * T_tile[3];
+        const __m256 _t7 = T_tile[1] * T_tile[2];
+        const __m256 _t8 = _t7 - _t6;
+        const __m256 _t9 = T_tile[0] * T_tile[2];
+        const __m256 _t10 = T_tile[1] * T_tile[3];
+        const __m256 _t11 = _t9 + _t10;
+        const __m256 _t12 = _t6 + _t7;
+        const __m256 _t13 = T_tile[1] * T_tile[1];
+        const __m256 _t14 = 2.0f * _t13;
+        const __m256 _t15 = _t14 + _t3;
+        const __m256 _t16 = T_tile[0] * T_tile[1];
+        const __m256 _t17 = T_tile[2] * T_tile[3];
+        const __m256 _t18 = _t17 - _t16;
+        const __m256 _t19 = _t10 - _t9;
+        const __m256 _t20 = _t16 + _t17;
+        const __m256 _t21 = 1.0f - _t4;
+        const __m256 _t22 = _t21 - _t14;
+        const __m256 _t23 = -_t5;
+        const __m256 _t24 = 2.0f * _t8;
+        const __m256 _t25 = 2.0f * _t11;
+        const __m256 _t26 = 2.0f * _t12;
+        const __m256 _t27 = -_t15;
+        const __m256 _t28 = 2.0f * _t18;
+        const __m256 _t29 = 2.0f * _t19;
+        const __m256 _t30 = 2.0f * _t20;
+        out_tile[0] = _t23;
+        out_tile[1] = _t24;
+        out_tile[2] = _t25;
+        out_tile[3] = T_tile[4];
+        out_tile[4] = _t26;
+        out_tile[5] = _t27;
+        out_tile[6] = _t28;
+        out_tile[7] = T_tile[5];
+        out_tile[8] = _t29;
+        out_tile[9] = _t30;
+        out_tile[10] = _t22;
+        out_tile[11] = T_tile[6];
+        out_tile[12] = _mm256_setzero_ps();
+        out_tile[13] = _mm256_setzero_ps();
+        out_tile[14] = _mm256_setzero_ps();
+        out_tile[15] = _mm256_setzero_ps();
+        spatialkernels_transpose_ps(out_tile + 0);
+        spatialkernels_transpose_ps(out_tile + 8);
+        _mm256_storeu_ps(out_base + (i + 0) * 12, out_tile[0]);
+        _mm256_storeu_ps(out_base + (i + 0) * 12 + 8, out_tile[8]);
+        _mm256_storeu_ps(out_base + (i + 1) * 12, out_tile[1]);
+        _mm256_storeu_ps(out_base + (i + 1) * 12 + 8, out_tile[9]);
+        _mm256_storeu_ps(out_base + (i + 2) * 12, out_tile[2]);
+        _mm256_storeu_ps(out_base + (i + 2) * 12 + 8, out_tile[10]);
+        _mm256_storeu_ps(out_base + (i + 3) * 12, out_tile[3]);
+        _mm256_storeu_ps(out_base + (i + 3) * 12 + 8, out_tile[11]);
+        _mm256_storeu_ps(out_base + (i + 4) * 12, out_tile[4]);
+        _mm256_storeu_ps(out_base + (i + 4) * 12 + 8, out_tile[12]);
+        _mm256_storeu_ps(out_base + (i + 5) * 12, out_tile[5]);
+        _mm256_storeu_ps(out_base + (i + 5) * 12 + 8, out_tile[13]);
+        _mm256_storeu_ps(out_base + (i + 6) * 12, out_tile[6]);
+        _mm256_storeu_ps(out_base + (i + 6) * 12 + 8, out_tile[14]);
+        _mm256_storeu_ps(out_base + (i + 7) * 12, out_tile[7]);
+        spatialkernels_store_ps(out_base + (i + 7) * 12 + 8, out_tile[15], 4);
+    }
+}
+#endif
+
 /*
  * spatialkernels_qv_to_mat34_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -22473,6 +26828,15 @@ void spatialkernels_qv_to_mat34_batch_f32(ptrdiff_t n, const float *SPATIALKERNE
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (T_stride == 7 && out_stride == 12 && n >= 8) {
+        const ptrdiff_t whole = n - n % 8;
+        spatialkernels_qv_to_mat34_batch_f32_transposed(whole, T_base, out_base);
+        n -= whole;
+        T_base += whole * 7;
+        out_base += whole * 12;
+    }
+    #endif
     spatialkernels_qv_to_mat34_batch_f32_blocks(n, T_base, T_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const T = T_base + i * T_stride;
@@ -23451,6 +27815,54 @@ static void spatialkernels_quat_normalize_first_order_batch_q_once(ptrdiff_t n, 
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_quat_normalize_first_order_batch on n elements (a multiple of 4) of contiguous operands, 4 at a time, transposed
+ * in registers: one __m256d holds one component of 4 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_quat_normalize_first_order_batch_transposed(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT q_base, double *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 4) {
+        __m256d q_tile[4];
+        __m256d out_tile[4];
+        q_tile[0] = _mm256_loadu_pd(q_base + (i + 0) * 4);
+        q_tile[1] = _mm256_loadu_pd(q_base + (i + 1) * 4);
+        q_tile[2] = _mm256_loadu_pd(q_base + (i + 2) * 4);
+        q_tile[3] = _mm256_loadu_pd(q_base + (i + 3) * 4);
+        spatialkernels_transpose_pd(q_tile + 0);
+        const __m256d _t0 = q_tile[0] * q_tile[0];
+        const __m256d _t1 = q_tile[1] * q_tile[1];
+        const __m256d _t2 = q_tile[2] * q_tile[2];
+        const __m256d _t3 = q_tile[3] * q_tile[3];
+        const __m256d _t4 = 0.5 * _t0;
+        const __m256d _t5 = 0.5 * _t1;
+        const __m256d _t6 = 0.5 * _t2;
+        const __m256d _t7 = 0.5 * _t3;
+        const __m256d _t8 = 1.5 - _t4;
+        const __m256d _t9 = _t5 + _t6;
+        const __m256d _t10 = _t8 - _t7;
+        const __m256d _t11 = _t10 - _t9;
+        const __m256d _t12 = q_tile[0] * _t11;
+        const __m256d _t13 = q_tile[1] * _t11;
+        const __m256d _t14 = q_tile[2] * _t11;
+        const __m256d _t15 = q_tile[3] * _t11;
+        out_tile[0] = _t12;
+        out_tile[1] = _t13;
+        out_tile[2] = _t14;
+        out_tile[3] = _t15;
+        spatialkernels_transpose_pd(out_tile + 0);
+        _mm256_storeu_pd(out_base + (i + 0) * 4, out_tile[0]);
+        _mm256_storeu_pd(out_base + (i + 1) * 4, out_tile[1]);
+        _mm256_storeu_pd(out_base + (i + 2) * 4, out_tile[2]);
+        _mm256_storeu_pd(out_base + (i + 3) * 4, out_tile[3]);
+    }
+}
+#endif
+
 /*
  * spatialkernels_quat_normalize_first_order_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -23505,6 +27917,15 @@ void spatialkernels_quat_normalize_first_order_batch(ptrdiff_t n, const double *
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (q_stride == 4 && out_stride == 4 && n >= 4) {
+        const ptrdiff_t whole = n - n % 4;
+        spatialkernels_quat_normalize_first_order_batch_transposed(whole, q_base, out_base);
+        n -= whole;
+        q_base += whole * 4;
+        out_base += whole * 4;
+    }
+    #endif
     spatialkernels_quat_normalize_first_order_batch_blocks(n, q_base, q_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const q = q_base + i * q_stride;
@@ -23569,6 +27990,66 @@ static void spatialkernels_quat_normalize_first_order_batch_f32_q_once(ptrdiff_t
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_quat_normalize_first_order_batch_f32 on n elements (a multiple of 8) of contiguous operands, 8 at a time, transposed
+ * in registers: one __m256 holds one component of 8 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_quat_normalize_first_order_batch_f32_transposed(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT q_base, float *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 8) {
+        __m256 q_tile[8];
+        __m256 out_tile[8];
+        q_tile[0] = _mm256_loadu_ps(q_base + (i + 0) * 4);
+        q_tile[1] = _mm256_loadu_ps(q_base + (i + 1) * 4);
+        q_tile[2] = _mm256_loadu_ps(q_base + (i + 2) * 4);
+        q_tile[3] = _mm256_loadu_ps(q_base + (i + 3) * 4);
+        q_tile[4] = _mm256_loadu_ps(q_base + (i + 4) * 4);
+        q_tile[5] = _mm256_loadu_ps(q_base + (i + 5) * 4);
+        q_tile[6] = _mm256_loadu_ps(q_base + (i + 6) * 4);
+        q_tile[7] = _mm256_maskload_ps(q_base + (i + 7) * 4, _mm256_setr_epi32(-1, -1, -1, -1, 0, 0, 0, 0));
+        spatialkernels_transpose_ps(q_tile + 0);
+        const __m256 _t0 = q_tile[0] * q_tile[0];
+        const __m256 _t1 = q_tile[1] * q_tile[1];
+        const __m256 _t2 = q_tile[2] * q_tile[2];
+        const __m256 _t3 = q_tile[3] * q_tile[3];
+        const __m256 _t4 = 0.5f * _t0;
+        const __m256 _t5 = 0.5f * _t1;
+        const __m256 _t6 = 0.5f * _t2;
+        const __m256 _t7 = 0.5f * _t3;
+        const __m256 _t8 = 1.5f - _t4;
+        const __m256 _t9 = _t5 + _t6;
+        const __m256 _t10 = _t8 - _t7;
+        const __m256 _t11 = _t10 - _t9;
+        const __m256 _t12 = q_tile[0] * _t11;
+        const __m256 _t13 = q_tile[1] * _t11;
+        const __m256 _t14 = q_tile[2] * _t11;
+        const __m256 _t15 = q_tile[3] * _t11;
+        out_tile[0] = _t12;
+        out_tile[1] = _t13;
+        out_tile[2] = _t14;
+        out_tile[3] = _t15;
+        out_tile[4] = _mm256_setzero_ps();
+        out_tile[5] = _mm256_setzero_ps();
+        out_tile[6] = _mm256_setzero_ps();
+        out_tile[7] = _mm256_setzero_ps();
+        spatialkernels_transpose_ps(out_tile + 0);
+        _mm256_storeu_ps(out_base + (i + 0) * 4, out_tile[0]);
+        _mm256_storeu_ps(out_base + (i + 1) * 4, out_tile[1]);
+        _mm256_storeu_ps(out_base + (i + 2) * 4, out_tile[2]);
+        _mm256_storeu_ps(out_base + (i + 3) * 4, out_tile[3]);
+        _mm256_storeu_ps(out_base + (i + 4) * 4, out_tile[4]);
+        _mm256_storeu_ps(out_base + (i + 5) * 4, out_tile[5]);
+        _mm256_storeu_ps(out_base + (i + 6) * 4, out_tile[6]);
+        spatialkernels_store_ps(out_base + (i + 7) * 4, out_tile[7], 4);
+    }
+}
+#endif
+
 /*
  * spatialkernels_quat_normalize_first_order_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -23623,6 +28104,15 @@ void spatialkernels_quat_normalize_first_order_batch_f32(ptrdiff_t n, const floa
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (q_stride == 4 && out_stride == 4 && n >= 8) {
+        const ptrdiff_t whole = n - n % 8;
+        spatialkernels_quat_normalize_first_order_batch_f32_transposed(whole, q_base, out_base);
+        n -= whole;
+        q_base += whole * 4;
+        out_base += whole * 4;
+    }
+    #endif
     spatialkernels_quat_normalize_first_order_batch_f32_blocks(n, q_base, q_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const q = q_base + i * q_stride;
@@ -23849,6 +28339,113 @@ static void spatialkernels_ht_normalize_first_order_batch_T_once(ptrdiff_t n, co
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_ht_normalize_first_order_batch on n elements (a multiple of 4) of contiguous operands, 4 at a time, transposed
+ * in registers: one __m256d holds one component of 4 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_ht_normalize_first_order_batch_transposed(ptrdiff_t n, const double *SPATIALKERNELS_RESTRICT T_base, double *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 4) {
+        __m256d T_tile[12];
+        __m256d out_tile[12];
+        T_tile[0] = _mm256_loadu_pd(T_base + (i + 0) * 9);
+        T_tile[1] = _mm256_loadu_pd(T_base + (i + 1) * 9);
+        T_tile[2] = _mm256_loadu_pd(T_base + (i + 2) * 9);
+        T_tile[3] = _mm256_loadu_pd(T_base + (i + 3) * 9);
+        spatialkernels_transpose_pd(T_tile + 0);
+        T_tile[4] = _mm256_loadu_pd(T_base + (i + 0) * 9 + 4);
+        T_tile[5] = _mm256_loadu_pd(T_base + (i + 1) * 9 + 4);
+        T_tile[6] = _mm256_loadu_pd(T_base + (i + 2) * 9 + 4);
+        T_tile[7] = _mm256_loadu_pd(T_base + (i + 3) * 9 + 4);
+        spatialkernels_transpose_pd(T_tile + 4);
+        T_tile[8] = _mm256_loadu_pd(T_base + (i + 0) * 9 + 8);
+        T_tile[9] = _mm256_loadu_pd(T_base + (i + 1) * 9 + 8);
+        T_tile[10] = _mm256_loadu_pd(T_base + (i + 2) * 9 + 8);
+        T_tile[11] = _mm256_maskload_pd(T_base + (i + 3) * 9 + 8, _mm256_setr_epi64x(-1, 0, 0, 0));
+        spatialkernels_transpose_pd(T_tile + 8);
+        const __m256d _t0 = T_tile[0] * T_tile[0];
+        const __m256d _t1 = T_tile[1] * T_tile[1];
+        const __m256d _t2 = T_tile[2] * T_tile[2];
+        const __m256d _t3 = 0.5 * _t0;
+        const __m256d _t4 = 0.5 * _t1;
+        const __m256d _t5 = 0.5 * _t2;
+        const __m256d _t6 = 1.5 - _t3;
+        const __m256d _t7 = _t4 + _t5;
+        const __m256d _t8 = _t6 - _t7;
+        const __m256d _t9 = T_tile[0] * _t8;
+        const __m256d _t10 = T_tile[0] * T_tile[3];
+        const __m256d _t11 = T_tile[1] * T_tile[4];
+        const __m256d _t12 = T_tile[2] * T_tile[5];
+        const __m256d _t13 = _t12 + _t10;
+        const __m256d _t14 = _t11 + _t13;
+        const __m256d _t15 = T_tile[3] * _t14;
+        const __m256d _t16 = 0.5 * _t15;
+        const __m256d _t17 = _t9 - _t16;
+        const __m256d _t18 = T_tile[1] * _t8;
+        const __m256d _t19 = T_tile[4] * _t14;
+        const __m256d _t20 = 0.5 * _t19;
+        const __m256d _t21 = _t18 - _t20;
+        const __m256d _t22 = T_tile[2] * _t8;
+        const __m256d _t23 = T_tile[5] * _t14;
+        const __m256d _t24 = 0.5 * _t23;
+        const __m256d _t25 = _t22 - _t24;
+        const __m256d _t26 = T_tile[3] * T_tile[3];
+        const __m256d _t27 = T_tile[4] * T_tile[4];
+        const __m256d _t28 = T_tile[5] * T_tile[5];
+        const __m256d _t29 = 0.5 * _t26;
+        const __m256d _t30 = 0.5 * _t27;
+        const __m256d _t31 = 0.5 * _t28;
+        const __m256d _t32 = 1.5 - _t29;
+        const __m256d _t33 = _t30 + _t31;
+        const __m256d _t34 = _t32 - _t33;
+        const __m256d _t35 = T_tile[3] * _t34;
+        const __m256d _t36 = T_tile[0] * _t14;
+        const __m256d _t37 = 0.5 * _t36;
+        const __m256d _t38 = _t35 - _t37;
+        const __m256d _t39 = T_tile[4] * _t34;
+        const __m256d _t40 = T_tile[1] * _t14;
+        const __m256d _t41 = 0.5 * _t40;
+        const __m256d _t42 = _t39 - _t41;
+        const __m256d _t43 = T_tile[5] * _t34;
+        const __m256d _t44 = T_tile[2] * _t14;
+        const __m256d _t45 = 0.5 * _t44;
+        const __m256d _t46 = _t43 - _t45;
+        out_tile[0] = _t17;
+        out_tile[1] = _t21;
+        out_tile[2] = _t25;
+        out_tile[3] = _t38;
+        out_tile[4] = _t42;
+        out_tile[5] = _t46;
+        out_tile[6] = T_tile[6];
+        out_tile[7] = T_tile[7];
+        out_tile[8] = T_tile[8];
+        out_tile[9] = _mm256_setzero_pd();
+        out_tile[10] = _mm256_setzero_pd();
+        out_tile[11] = _mm256_setzero_pd();
+        spatialkernels_transpose_pd(out_tile + 0);
+        spatialkernels_transpose_pd(out_tile + 4);
+        spatialkernels_transpose_pd(out_tile + 8);
+        _mm256_storeu_pd(out_base + (i + 0) * 9, out_tile[0]);
+        _mm256_storeu_pd(out_base + (i + 0) * 9 + 4, out_tile[4]);
+        _mm256_storeu_pd(out_base + (i + 0) * 9 + 8, out_tile[8]);
+        _mm256_storeu_pd(out_base + (i + 1) * 9, out_tile[1]);
+        _mm256_storeu_pd(out_base + (i + 1) * 9 + 4, out_tile[5]);
+        _mm256_storeu_pd(out_base + (i + 1) * 9 + 8, out_tile[9]);
+        _mm256_storeu_pd(out_base + (i + 2) * 9, out_tile[2]);
+        _mm256_storeu_pd(out_base + (i + 2) * 9 + 4, out_tile[6]);
+        _mm256_storeu_pd(out_base + (i + 2) * 9 + 8, out_tile[10]);
+        _mm256_storeu_pd(out_base + (i + 3) * 9, out_tile[3]);
+        _mm256_storeu_pd(out_base + (i + 3) * 9 + 4, out_tile[7]);
+        spatialkernels_store_pd(out_base + (i + 3) * 9 + 8, out_tile[11], 1);
+    }
+}
+#endif
+
 /*
  * spatialkernels_ht_normalize_first_order_batch on the first n - n % 8 elements, in blocks of 8: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -23944,6 +28541,15 @@ void spatialkernels_ht_normalize_first_order_batch(ptrdiff_t n, const double *SP
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (T_stride == 9 && out_stride == 9 && n >= 4) {
+        const ptrdiff_t whole = n - n % 4;
+        spatialkernels_ht_normalize_first_order_batch_transposed(whole, T_base, out_base);
+        n -= whole;
+        T_base += whole * 9;
+        out_base += whole * 9;
+    }
+    #endif
     spatialkernels_ht_normalize_first_order_batch_blocks(n, T_base, T_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 8; i < n; ++i) {
         const double *const T = T_base + i * T_stride;
@@ -24080,6 +28686,123 @@ static void spatialkernels_ht_normalize_first_order_batch_f32_T_once(ptrdiff_t n
     }
 }
 
+#if SPATIALKERNELS_TRANSPOSE
+/*
+ * spatialkernels_ht_normalize_first_order_batch_f32 on n elements (a multiple of 8) of contiguous operands, 8 at a time, transposed
+ * in registers: one __m256 holds one component of 8 elements, and the scalar body runs on them
+ * instruction by instruction (the same operations per element: the same results bit for bit).
+ */
+static void spatialkernels_ht_normalize_first_order_batch_f32_transposed(ptrdiff_t n, const float *SPATIALKERNELS_RESTRICT T_base, float *SPATIALKERNELS_RESTRICT out_base)
+{
+    #ifdef _OPENMP
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
+    #endif
+    for (ptrdiff_t i = 0; i < n; i += 8) {
+        __m256 T_tile[16];
+        __m256 out_tile[16];
+        T_tile[0] = _mm256_loadu_ps(T_base + (i + 0) * 9);
+        T_tile[1] = _mm256_loadu_ps(T_base + (i + 1) * 9);
+        T_tile[2] = _mm256_loadu_ps(T_base + (i + 2) * 9);
+        T_tile[3] = _mm256_loadu_ps(T_base + (i + 3) * 9);
+        T_tile[4] = _mm256_loadu_ps(T_base + (i + 4) * 9);
+        T_tile[5] = _mm256_loadu_ps(T_base + (i + 5) * 9);
+        T_tile[6] = _mm256_loadu_ps(T_base + (i + 6) * 9);
+        T_tile[7] = _mm256_loadu_ps(T_base + (i + 7) * 9);
+        spatialkernels_transpose_ps(T_tile + 0);
+        T_tile[8] = _mm256_loadu_ps(T_base + (i + 0) * 9 + 8);
+        T_tile[9] = _mm256_loadu_ps(T_base + (i + 1) * 9 + 8);
+        T_tile[10] = _mm256_loadu_ps(T_base + (i + 2) * 9 + 8);
+        T_tile[11] = _mm256_loadu_ps(T_base + (i + 3) * 9 + 8);
+        T_tile[12] = _mm256_loadu_ps(T_base + (i + 4) * 9 + 8);
+        T_tile[13] = _mm256_loadu_ps(T_base + (i + 5) * 9 + 8);
+        T_tile[14] = _mm256_loadu_ps(T_base + (i + 6) * 9 + 8);
+        T_tile[15] = _mm256_maskload_ps(T_base + (i + 7) * 9 + 8, _mm256_setr_epi32(-1, 0, 0, 0, 0, 0, 0, 0));
+        spatialkernels_transpose_ps(T_tile + 8);
+        const __m256 _t0 = T_tile[0] * T_tile[0];
+        const __m256 _t1 = T_tile[1] * T_tile[1];
+        const __m256 _t2 = T_tile[2] * T_tile[2];
+        const __m256 _t3 = 0.5f * _t0;
+        const __m256 _t4 = 0.5f * _t1;
+        const __m256 _t5 = 0.5f * _t2;
+        const __m256 _t6 = 1.5f - _t3;
+        const __m256 _t7 = _t4 + _t5;
+        const __m256 _t8 = _t6 - _t7;
+        const __m256 _t9 = T_tile[0] * _t8;
+        const __m256 _t10 = T_tile[0] * T_tile[3];
+        const __m256 _t11 = T_tile[1] * T_tile[4];
+        const __m256 _t12 = T_tile[2] * T_tile[5];
+        const __m256 _t13 = _t12 + _t10;
+        const __m256 _t14 = _t11 + _t13;
+        const __m256 _t15 = T_tile[3] * _t14;
+        const __m256 _t16 = 0.5f * _t15;
+        const __m256 _t17 = _t9 - _t16;
+        const __m256 _t18 = T_tile[1] * _t8;
+        const __m256 _t19 = T_tile[4] * _t14;
+        const __m256 _t20 = 0.5f * _t19;
+        const __m256 _t21 = _t18 - _t20;
+        const __m256 _t22 = T_tile[2] * _t8;
+        const __m256 _t23 = T_tile[5] * _t14;
+        const __m256 _t24 = 0.5f * _t23;
+        const __m256 _t25 = _t22 - _t24;
+        const __m256 _t26 = T_tile[3] * T_tile[3];
+        const __m256 _t27 = T_tile[4] * T_tile[4];
+        const __m256 _t28 = T_tile[5] * T_tile[5];
+        const __m256 _t29 = 0.5f * _t26;
+        const __m256 _t30 = 0.5f * _t27;
+        const __m256 _t31 = 0.5f * _t28;
+        const __m256 _t32 = 1.5f - _t29;
+        const __m256 _t33 = _t30 + _t31;
+        const __m256 _t34 = _t32 - _t33;
+        const __m256 _t35 = T_tile[3] * _t34;
+        const __m256 _t36 = T_tile[0] * _t14;
+        const __m256 _t37 = 0.5f * _t36;
+        const __m256 _t38 = _t35 - _t37;
+        const __m256 _t39 = T_tile[4] * _t34;
+        const __m256 _t40 = T_tile[1] * _t14;
+        const __m256 _t41 = 0.5f * _t40;
+        const __m256 _t42 = _t39 - _t41;
+        const __m256 _t43 = T_tile[5] * _t34;
+        const __m256 _t44 = T_tile[2] * _t14;
+        const __m256 _t45 = 0.5f * _t44;
+        const __m256 _t46 = _t43 - _t45;
+        out_tile[0] = _t17;
+        out_tile[1] = _t21;
+        out_tile[2] = _t25;
+        out_tile[3] = _t38;
+        out_tile[4] = _t42;
+        out_tile[5] = _t46;
+        out_tile[6] = T_tile[6];
+        out_tile[7] = T_tile[7];
+        out_tile[8] = T_tile[8];
+        out_tile[9] = _mm256_setzero_ps();
+        out_tile[10] = _mm256_setzero_ps();
+        out_tile[11] = _mm256_setzero_ps();
+        out_tile[12] = _mm256_setzero_ps();
+        out_tile[13] = _mm256_setzero_ps();
+        out_tile[14] = _mm256_setzero_ps();
+        out_tile[15] = _mm256_setzero_ps();
+        spatialkernels_transpose_ps(out_tile + 0);
+        spatialkernels_transpose_ps(out_tile + 8);
+        _mm256_storeu_ps(out_base + (i + 0) * 9, out_tile[0]);
+        _mm256_storeu_ps(out_base + (i + 0) * 9 + 8, out_tile[8]);
+        _mm256_storeu_ps(out_base + (i + 1) * 9, out_tile[1]);
+        _mm256_storeu_ps(out_base + (i + 1) * 9 + 8, out_tile[9]);
+        _mm256_storeu_ps(out_base + (i + 2) * 9, out_tile[2]);
+        _mm256_storeu_ps(out_base + (i + 2) * 9 + 8, out_tile[10]);
+        _mm256_storeu_ps(out_base + (i + 3) * 9, out_tile[3]);
+        _mm256_storeu_ps(out_base + (i + 3) * 9 + 8, out_tile[11]);
+        _mm256_storeu_ps(out_base + (i + 4) * 9, out_tile[4]);
+        _mm256_storeu_ps(out_base + (i + 4) * 9 + 8, out_tile[12]);
+        _mm256_storeu_ps(out_base + (i + 5) * 9, out_tile[5]);
+        _mm256_storeu_ps(out_base + (i + 5) * 9 + 8, out_tile[13]);
+        _mm256_storeu_ps(out_base + (i + 6) * 9, out_tile[6]);
+        _mm256_storeu_ps(out_base + (i + 6) * 9 + 8, out_tile[14]);
+        _mm256_storeu_ps(out_base + (i + 7) * 9, out_tile[7]);
+        spatialkernels_store_ps(out_base + (i + 7) * 9 + 8, out_tile[15], 1);
+    }
+}
+#endif
+
 /*
  * spatialkernels_ht_normalize_first_order_batch_f32 on the first n - n % 16 elements, in blocks of 16: the scalar body in a loop over
  * a block that vectorizes (the same operations per element, so the same results
@@ -24175,6 +28898,15 @@ void spatialkernels_ht_normalize_first_order_batch_f32(ptrdiff_t n, const float 
         }
         return;
     }
+    #if SPATIALKERNELS_TRANSPOSE
+    if (T_stride == 9 && out_stride == 9 && n >= 8) {
+        const ptrdiff_t whole = n - n % 8;
+        spatialkernels_ht_normalize_first_order_batch_f32_transposed(whole, T_base, out_base);
+        n -= whole;
+        T_base += whole * 9;
+        out_base += whole * 9;
+    }
+    #endif
     spatialkernels_ht_normalize_first_order_batch_f32_blocks(n, T_base, T_stride, out_base, out_stride);
     for (ptrdiff_t i = n - n % 16; i < n; ++i) {
         const float *const T = T_base + i * T_stride;

@@ -41,6 +41,14 @@ extern "C" {
  * kernels that call a function that does not vectorize (atan2, cos, fmax, fmin, sin), and
  * those that compute nothing (permutations of their inputs), run the plain loop.
  *
+ * With contiguous operands (each stride its operand's size) and AVX (the library
+ * compiled with -mavx2 or -march=native on such a machine; not with AVX-512, whose
+ * wider vectors the blocked loops use), whole groups of 4 elements (8 in float)
+ * go first: each operand is read a vector at a time and transposed in registers, so
+ * that one vector holds one component of 4 (8) elements, and the scalar body runs
+ * on those vectors instruction by instruction; the kernels that compare, select or
+ * take an absolute value do not. -DSPATIALKERNELS_TRANSPOSE=0 leaves this path out.
+ *
  * spatialkernels_k_soa(n, X, ..., out, ...) takes each operand as a structure of arrays,
  * component-major: component c of element i of X is X[c * n + i], so X holds n * size
  * values (an (n, size) array transposed: numpy's ascontiguousarray(X.T)). Its loop
@@ -67,6 +75,8 @@ void spatialkernels_ht_apply_f32(const float *SPATIALKERNELS_RESTRICT T, const f
  * with an input broadcast, what depends on it alone is computed once:
  * T_stride == 0 (T broadcast): 6 mul, 3 add once; 9 mul, 9 add per element.
  * v_stride == 0 (v broadcast): only its loads once; 15 mul, 12 add per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 4 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 8 elements run in a loop that vectorizes across elements,
  * the last n % 8 elements one by one (the same results bit for bit).
  */
@@ -79,6 +89,8 @@ void spatialkernels_ht_apply_batch(ptrdiff_t n, const double *SPATIALKERNELS_RES
  * with an input broadcast, what depends on it alone is computed once:
  * T_stride == 0 (T broadcast): 6 mul, 3 add once; 9 mul, 9 add per element.
  * v_stride == 0 (v broadcast): only its loads once; 15 mul, 12 add per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 8 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 16 elements run in a loop that vectorizes across elements,
  * the last n % 16 elements one by one (the same results bit for bit).
  */
@@ -112,6 +124,8 @@ void spatialkernels_ht_compose_f32(const float *SPATIALKERNELS_RESTRICT T, const
  * with an input broadcast, what depends on it alone is computed once:
  * T_stride == 0 (T broadcast): 6 mul, 3 add once; 27 mul, 21 add per element.
  * U_stride == 0 (U broadcast): only its loads once; 33 mul, 24 add per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 4 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 8 elements run in a loop that vectorizes across elements,
  * the last n % 8 elements one by one (the same results bit for bit).
  */
@@ -124,6 +138,8 @@ void spatialkernels_ht_compose_batch(ptrdiff_t n, const double *SPATIALKERNELS_R
  * with an input broadcast, what depends on it alone is computed once:
  * T_stride == 0 (T broadcast): 6 mul, 3 add once; 27 mul, 21 add per element.
  * U_stride == 0 (U broadcast): only its loads once; 33 mul, 24 add per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 8 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 16 elements run in a loop that vectorizes across elements,
  * the last n % 16 elements one by one (the same results bit for bit).
  */
@@ -156,6 +172,8 @@ void spatialkernels_ht_inverse_f32(const float *SPATIALKERNELS_RESTRICT T, float
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel;
  * with an input broadcast, what depends on it alone is computed once:
  * T_stride == 0 (T broadcast): 15 mul, 9 add once; 0 ops per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 4 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 8 elements run in a loop that vectorizes across elements,
  * the last n % 8 elements one by one (the same results bit for bit).
  */
@@ -167,6 +185,8 @@ void spatialkernels_ht_inverse_batch(ptrdiff_t n, const double *SPATIALKERNELS_R
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel;
  * with an input broadcast, what depends on it alone is computed once:
  * T_stride == 0 (T broadcast): 15 mul, 9 add once; 0 ops per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 8 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 16 elements run in a loop that vectorizes across elements,
  * the last n % 16 elements one by one (the same results bit for bit).
  */
@@ -199,6 +219,8 @@ void spatialkernels_ht_normalize_f32(const float *SPATIALKERNELS_RESTRICT T, flo
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel;
  * with an input broadcast, what depends on it alone is computed once:
  * T_stride == 0 (T broadcast): 30 mul, 16 add, 2 sqrt once; 0 ops per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 4 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 8 elements run in a loop that vectorizes across elements,
  * the last n % 8 elements one by one (the same results bit for bit).
  */
@@ -210,6 +232,8 @@ void spatialkernels_ht_normalize_batch(ptrdiff_t n, const double *SPATIALKERNELS
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel;
  * with an input broadcast, what depends on it alone is computed once:
  * T_stride == 0 (T broadcast): 30 mul, 16 add, 2 sqrt once; 0 ops per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 8 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 16 elements run in a loop that vectorizes across elements,
  * the last n % 16 elements one by one (the same results bit for bit).
  */
@@ -243,6 +267,8 @@ void spatialkernels_ht_apply_normalized_f32(const float *SPATIALKERNELS_RESTRICT
  * with an input broadcast, what depends on it alone is computed once:
  * T_stride == 0 (T broadcast): 36 mul, 19 add, 2 sqrt once; 9 mul, 9 add per element.
  * v_stride == 0 (v broadcast): only its loads once; 45 mul, 28 add, 2 sqrt per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 4 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 8 elements run in a loop that vectorizes across elements,
  * the last n % 8 elements one by one (the same results bit for bit).
  */
@@ -255,6 +281,8 @@ void spatialkernels_ht_apply_normalized_batch(ptrdiff_t n, const double *SPATIAL
  * with an input broadcast, what depends on it alone is computed once:
  * T_stride == 0 (T broadcast): 36 mul, 19 add, 2 sqrt once; 9 mul, 9 add per element.
  * v_stride == 0 (v broadcast): only its loads once; 45 mul, 28 add, 2 sqrt per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 8 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 16 elements run in a loop that vectorizes across elements,
  * the last n % 16 elements one by one (the same results bit for bit).
  */
@@ -288,6 +316,8 @@ void spatialkernels_ht_compose_normalized_f32(const float *SPATIALKERNELS_RESTRI
  * with an input broadcast, what depends on it alone is computed once:
  * T_stride == 0 (T broadcast): 6 mul, 3 add once; 57 mul, 37 add, 2 sqrt per element.
  * U_stride == 0 (U broadcast): only its loads once; 63 mul, 40 add, 2 sqrt per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 4 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 8 elements run in a loop that vectorizes across elements,
  * the last n % 8 elements one by one (the same results bit for bit).
  */
@@ -300,6 +330,8 @@ void spatialkernels_ht_compose_normalized_batch(ptrdiff_t n, const double *SPATI
  * with an input broadcast, what depends on it alone is computed once:
  * T_stride == 0 (T broadcast): 6 mul, 3 add once; 57 mul, 37 add, 2 sqrt per element.
  * U_stride == 0 (U broadcast): only its loads once; 63 mul, 40 add, 2 sqrt per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 8 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 16 elements run in a loop that vectorizes across elements,
  * the last n % 16 elements one by one (the same results bit for bit).
  */
@@ -332,6 +364,8 @@ void spatialkernels_ht_inverse_normalized_f32(const float *SPATIALKERNELS_RESTRI
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel;
  * with an input broadcast, what depends on it alone is computed once:
  * T_stride == 0 (T broadcast): 45 mul, 25 add, 2 sqrt once; 0 ops per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 4 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 8 elements run in a loop that vectorizes across elements,
  * the last n % 8 elements one by one (the same results bit for bit).
  */
@@ -343,6 +377,8 @@ void spatialkernels_ht_inverse_normalized_batch(ptrdiff_t n, const double *SPATI
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel;
  * with an input broadcast, what depends on it alone is computed once:
  * T_stride == 0 (T broadcast): 45 mul, 25 add, 2 sqrt once; 0 ops per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 8 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 16 elements run in a loop that vectorizes across elements,
  * the last n % 16 elements one by one (the same results bit for bit).
  */
@@ -376,6 +412,8 @@ void spatialkernels_quat_rotate_f32(const float *SPATIALKERNELS_RESTRICT q, cons
  * with an input broadcast, what depends on it alone is computed once:
  * q_stride == 0 (q broadcast): only its loads once; 15 mul, 12 add per element.
  * v_stride == 0 (v broadcast): only its loads once; 15 mul, 12 add per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 4 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 8 elements run in a loop that vectorizes across elements,
  * the last n % 8 elements one by one (the same results bit for bit).
  */
@@ -388,6 +426,8 @@ void spatialkernels_quat_rotate_batch(ptrdiff_t n, const double *SPATIALKERNELS_
  * with an input broadcast, what depends on it alone is computed once:
  * q_stride == 0 (q broadcast): only its loads once; 15 mul, 12 add per element.
  * v_stride == 0 (v broadcast): only its loads once; 15 mul, 12 add per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 8 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 16 elements run in a loop that vectorizes across elements,
  * the last n % 16 elements one by one (the same results bit for bit).
  */
@@ -421,6 +461,8 @@ void spatialkernels_quat_mul_f32(const float *SPATIALKERNELS_RESTRICT q, const f
  * with an input broadcast, what depends on it alone is computed once:
  * q_stride == 0 (q broadcast): only its loads once; 16 mul, 12 add per element.
  * r_stride == 0 (r broadcast): only its loads once; 16 mul, 12 add per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 4 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 8 elements run in a loop that vectorizes across elements,
  * the last n % 8 elements one by one (the same results bit for bit).
  */
@@ -433,6 +475,8 @@ void spatialkernels_quat_mul_batch(ptrdiff_t n, const double *SPATIALKERNELS_RES
  * with an input broadcast, what depends on it alone is computed once:
  * q_stride == 0 (q broadcast): only its loads once; 16 mul, 12 add per element.
  * r_stride == 0 (r broadcast): only its loads once; 16 mul, 12 add per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 8 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 16 elements run in a loop that vectorizes across elements,
  * the last n % 16 elements one by one (the same results bit for bit).
  */
@@ -465,6 +509,8 @@ void spatialkernels_quat_normalize_f32(const float *SPATIALKERNELS_RESTRICT q, f
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel;
  * with an input broadcast, what depends on it alone is computed once:
  * q_stride == 0 (q broadcast): 8 mul, 3 add, 1 sqrt once; 0 ops per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 4 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 8 elements run in a loop that vectorizes across elements,
  * the last n % 8 elements one by one (the same results bit for bit).
  */
@@ -476,6 +522,8 @@ void spatialkernels_quat_normalize_batch(ptrdiff_t n, const double *SPATIALKERNE
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel;
  * with an input broadcast, what depends on it alone is computed once:
  * q_stride == 0 (q broadcast): 8 mul, 3 add, 1 sqrt once; 0 ops per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 8 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 16 elements run in a loop that vectorizes across elements,
  * the last n % 16 elements one by one (the same results bit for bit).
  */
@@ -510,6 +558,8 @@ void spatialkernels_qv_apply_f32(const float *SPATIALKERNELS_RESTRICT T, const f
  * T_stride == 0 and n >= 3: T converted once (ht_from_qv_batch), then ht_apply_batch with it broadcast: 15 mul, 10 add once; 9 mul, 9 add per element (fewer operations than below from 3 elements on); the results agree with the loops below to rounding, not bit for bit.
  * T_stride == 0 (T broadcast): only its loads once; 15 mul, 15 add per element.
  * v_stride == 0 (v broadcast): only its loads once; 15 mul, 15 add per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 4 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 8 elements run in a loop that vectorizes across elements,
  * the last n % 8 elements one by one (the same results bit for bit).
  */
@@ -523,6 +573,8 @@ void spatialkernels_qv_apply_batch(ptrdiff_t n, const double *SPATIALKERNELS_RES
  * T_stride == 0 and n >= 3: T converted once (ht_from_qv_batch), then ht_apply_batch with it broadcast: 15 mul, 10 add once; 9 mul, 9 add per element (fewer operations than below from 3 elements on); the results agree with the loops below to rounding, not bit for bit.
  * T_stride == 0 (T broadcast): only its loads once; 15 mul, 15 add per element.
  * v_stride == 0 (v broadcast): only its loads once; 15 mul, 15 add per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 8 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 16 elements run in a loop that vectorizes across elements,
  * the last n % 16 elements one by one (the same results bit for bit).
  */
@@ -556,6 +608,8 @@ void spatialkernels_qv_compose_f32(const float *SPATIALKERNELS_RESTRICT A, const
  * with an input broadcast, what depends on it alone is computed once:
  * A_stride == 0 (A broadcast): only its loads once; 31 mul, 27 add per element.
  * B_stride == 0 (B broadcast): only its loads once; 31 mul, 27 add per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 4 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 8 elements run in a loop that vectorizes across elements,
  * the last n % 8 elements one by one (the same results bit for bit).
  */
@@ -568,6 +622,8 @@ void spatialkernels_qv_compose_batch(ptrdiff_t n, const double *SPATIALKERNELS_R
  * with an input broadcast, what depends on it alone is computed once:
  * A_stride == 0 (A broadcast): only its loads once; 31 mul, 27 add per element.
  * B_stride == 0 (B broadcast): only its loads once; 31 mul, 27 add per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 8 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 16 elements run in a loop that vectorizes across elements,
  * the last n % 16 elements one by one (the same results bit for bit).
  */
@@ -600,6 +656,8 @@ void spatialkernels_qv_inverse_f32(const float *SPATIALKERNELS_RESTRICT A, float
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel;
  * with an input broadcast, what depends on it alone is computed once:
  * A_stride == 0 (A broadcast): 15 mul, 12 add once; 0 ops per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 4 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 8 elements run in a loop that vectorizes across elements,
  * the last n % 8 elements one by one (the same results bit for bit).
  */
@@ -611,6 +669,8 @@ void spatialkernels_qv_inverse_batch(ptrdiff_t n, const double *SPATIALKERNELS_R
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel;
  * with an input broadcast, what depends on it alone is computed once:
  * A_stride == 0 (A broadcast): 15 mul, 12 add once; 0 ops per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 8 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 16 elements run in a loop that vectorizes across elements,
  * the last n % 16 elements one by one (the same results bit for bit).
  */
@@ -644,6 +704,8 @@ void spatialkernels_qv_apply_normalized_f32(const float *SPATIALKERNELS_RESTRICT
  * with an input broadcast, what depends on it alone is computed once:
  * T_stride == 0 (T broadcast): 8 mul, 3 add, 1 sqrt once; 15 mul, 15 add per element.
  * v_stride == 0 (v broadcast): only its loads once; 23 mul, 18 add, 1 sqrt per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 4 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 8 elements run in a loop that vectorizes across elements,
  * the last n % 8 elements one by one (the same results bit for bit).
  */
@@ -656,6 +718,8 @@ void spatialkernels_qv_apply_normalized_batch(ptrdiff_t n, const double *SPATIAL
  * with an input broadcast, what depends on it alone is computed once:
  * T_stride == 0 (T broadcast): 8 mul, 3 add, 1 sqrt once; 15 mul, 15 add per element.
  * v_stride == 0 (v broadcast): only its loads once; 23 mul, 18 add, 1 sqrt per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 8 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 16 elements run in a loop that vectorizes across elements,
  * the last n % 16 elements one by one (the same results bit for bit).
  */
@@ -689,6 +753,8 @@ void spatialkernels_qv_compose_normalized_f32(const float *SPATIALKERNELS_RESTRI
  * with an input broadcast, what depends on it alone is computed once:
  * A_stride == 0 (A broadcast): only its loads once; 39 mul, 30 add, 1 sqrt per element.
  * B_stride == 0 (B broadcast): only its loads once; 39 mul, 30 add, 1 sqrt per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 4 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 8 elements run in a loop that vectorizes across elements,
  * the last n % 8 elements one by one (the same results bit for bit).
  */
@@ -701,6 +767,8 @@ void spatialkernels_qv_compose_normalized_batch(ptrdiff_t n, const double *SPATI
  * with an input broadcast, what depends on it alone is computed once:
  * A_stride == 0 (A broadcast): only its loads once; 39 mul, 30 add, 1 sqrt per element.
  * B_stride == 0 (B broadcast): only its loads once; 39 mul, 30 add, 1 sqrt per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 8 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 16 elements run in a loop that vectorizes across elements,
  * the last n % 16 elements one by one (the same results bit for bit).
  */
@@ -733,6 +801,8 @@ void spatialkernels_qv_inverse_normalized_f32(const float *SPATIALKERNELS_RESTRI
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel;
  * with an input broadcast, what depends on it alone is computed once:
  * A_stride == 0 (A broadcast): 23 mul, 15 add, 1 sqrt once; 0 ops per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 4 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 8 elements run in a loop that vectorizes across elements,
  * the last n % 8 elements one by one (the same results bit for bit).
  */
@@ -744,6 +814,8 @@ void spatialkernels_qv_inverse_normalized_batch(ptrdiff_t n, const double *SPATI
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel;
  * with an input broadcast, what depends on it alone is computed once:
  * A_stride == 0 (A broadcast): 23 mul, 15 add, 1 sqrt once; 0 ops per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 8 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 16 elements run in a loop that vectorizes across elements,
  * the last n % 16 elements one by one (the same results bit for bit).
  */
@@ -1178,6 +1250,8 @@ void spatialkernels_ht_from_qv_f32(const float *SPATIALKERNELS_RESTRICT T, float
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel;
  * with an input broadcast, what depends on it alone is computed once:
  * T_stride == 0 (T broadcast): 9 mul, 7 add once; 0 ops per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 4 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 8 elements run in a loop that vectorizes across elements,
  * the last n % 8 elements one by one (the same results bit for bit).
  */
@@ -1189,6 +1263,8 @@ void spatialkernels_ht_from_qv_batch(ptrdiff_t n, const double *SPATIALKERNELS_R
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel;
  * with an input broadcast, what depends on it alone is computed once:
  * T_stride == 0 (T broadcast): 9 mul, 7 add once; 0 ops per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 8 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 16 elements run in a loop that vectorizes across elements,
  * the last n % 16 elements one by one (the same results bit for bit).
  */
@@ -1264,6 +1340,8 @@ void spatialkernels_ht_to_mat34_f32(const float *SPATIALKERNELS_RESTRICT T, floa
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel;
  * with an input broadcast, what depends on it alone is computed once:
  * T_stride == 0 (T broadcast): 6 mul, 3 add once; 0 ops per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 4 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 8 elements run in a loop that vectorizes across elements,
  * the last n % 8 elements one by one (the same results bit for bit).
  */
@@ -1275,6 +1353,8 @@ void spatialkernels_ht_to_mat34_batch(ptrdiff_t n, const double *SPATIALKERNELS_
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel;
  * with an input broadcast, what depends on it alone is computed once:
  * T_stride == 0 (T broadcast): 6 mul, 3 add once; 0 ops per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 8 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 16 elements run in a loop that vectorizes across elements,
  * the last n % 16 elements one by one (the same results bit for bit).
  */
@@ -1346,6 +1426,8 @@ void spatialkernels_qv_to_mat34_f32(const float *SPATIALKERNELS_RESTRICT T, floa
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel;
  * with an input broadcast, what depends on it alone is computed once:
  * T_stride == 0 (T broadcast): 9 mul, 11 add once; 0 ops per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 4 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 8 elements run in a loop that vectorizes across elements,
  * the last n % 8 elements one by one (the same results bit for bit).
  */
@@ -1357,6 +1439,8 @@ void spatialkernels_qv_to_mat34_batch(ptrdiff_t n, const double *SPATIALKERNELS_
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel;
  * with an input broadcast, what depends on it alone is computed once:
  * T_stride == 0 (T broadcast): 9 mul, 11 add once; 0 ops per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 8 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 16 elements run in a loop that vectorizes across elements,
  * the last n % 16 elements one by one (the same results bit for bit).
  */
@@ -1432,6 +1516,8 @@ void spatialkernels_quat_normalize_first_order_f32(const float *SPATIALKERNELS_R
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel;
  * with an input broadcast, what depends on it alone is computed once:
  * q_stride == 0 (q broadcast): 8 mul, 4 add once; 0 ops per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 4 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 8 elements run in a loop that vectorizes across elements,
  * the last n % 8 elements one by one (the same results bit for bit).
  */
@@ -1443,6 +1529,8 @@ void spatialkernels_quat_normalize_first_order_batch(ptrdiff_t n, const double *
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel;
  * with an input broadcast, what depends on it alone is computed once:
  * q_stride == 0 (q broadcast): 8 mul, 4 add once; 0 ops per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 8 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 16 elements run in a loop that vectorizes across elements,
  * the last n % 16 elements one by one (the same results bit for bit).
  */
@@ -1475,6 +1563,8 @@ void spatialkernels_ht_normalize_first_order_f32(const float *SPATIALKERNELS_RES
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel;
  * with an input broadcast, what depends on it alone is computed once:
  * T_stride == 0 (T broadcast): 21 mul, 14 add once; 0 ops per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 4 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 8 elements run in a loop that vectorizes across elements,
  * the last n % 8 elements one by one (the same results bit for bit).
  */
@@ -1486,6 +1576,8 @@ void spatialkernels_ht_normalize_first_order_batch(ptrdiff_t n, const double *SP
  * Outputs must not overlap inputs or each other. Cost per element: as the scalar kernel;
  * with an input broadcast, what depends on it alone is computed once:
  * T_stride == 0 (T broadcast): 21 mul, 14 add once; 0 ops per element.
+ * With contiguous operands (each stride its operand's size) and AVX, whole groups of 8 elements
+ * are transposed in registers first (see the header), then the rest as below.
  * Without a broadcast, blocks of 16 elements run in a loop that vectorizes across elements,
  * the last n % 16 elements one by one (the same results bit for bit).
  */

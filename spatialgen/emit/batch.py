@@ -51,6 +51,25 @@ BLOCK = {FLOAT64: 8, FLOAT32: 16}
 SCALAR_ONLY = frozenset({Op.SIN, Op.COS, Op.ATAN2, Op.MAX, Op.MIN})
 
 
+# Elements per group of the C batch's transposed path (AVX: one 256-bit vector of
+# each precision), and the operations its vector body prints (GCC's and Clang's
+# vector arithmetic, and the square root's intrinsic).
+LANES = {FLOAT64: 4, FLOAT32: 8}
+VECTOR_OPS = frozenset({Op.ADD, Op.SUB, Op.MUL, Op.DIV, Op.SCALE, Op.SQRT})
+
+
+def transposed(kernel: Kernel) -> bool:
+    """Whether the C batch function has the transposed path for ``kernel``: it is
+    :func:`blocked`, every instruction is of :data:`VECTOR_OPS`, and every output is
+    an instruction's value or an input's (not a literal, which a vector would need
+    broadcast)."""
+    return (
+        blocked(kernel)
+        and all(ins.op in VECTOR_OPS for ins in kernel.body)
+        and not any(isinstance(value, float) for _, _, value in kernel.results)
+    )
+
+
 def blocked(kernel: Kernel) -> bool:
     """Whether the C batch function runs ``kernel`` in blocks: whether it computes
     anything (a kernel without instructions permutes its inputs: ht_from_mat34,

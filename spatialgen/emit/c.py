@@ -40,6 +40,7 @@ from spatialgen.emit.batch import (
     BATCH_SUFFIX,
     BLOCK,
     F32_SUFFIX,
+    LANES,
     SCALAR_ONLY,
     SOA_SUFFIX,
     Conversion,
@@ -52,6 +53,7 @@ from spatialgen.emit.batch import (
     fresh,
     port_names,
     route_cost,
+    transposed,
 )
 from spatialgen.emit.body import Body, Store, scheduled, sequential
 from spatialgen.emit.unit import Emission, Unit
@@ -70,6 +72,18 @@ C_OPS_F32: OpTable = {
     **op_table({**ARITHMETIC, Op.DIV: "/", Op.AND: "&&"}, {op: f + "f" for op, f in _LIBM.items()}),
     **_C_EXTRA,
 }
+
+
+# The transposed path's vector body (see _transposed): GCC's and Clang's vector
+# arithmetic on AVX's types, the square root's intrinsic; nothing else is transposed.
+_VECTOR = {"double": ("__m256d", "pd"), "float": ("__m256", "ps")}
+
+
+def _vector_printer(real: str) -> Printer:
+    suffix = _VECTOR[real][1]
+    ops = op_table({Op.ADD: "+", Op.SUB: "-", Op.MUL: "*", Op.DIV: "/"},
+                   {Op.SQRT: f"_mm256_sqrt_{suffix}"})  # fmt: skip
+    return Printer(ops, f32_literal) if real == "float" else Printer(ops)
 
 
 def _syntax(real: str) -> Syntax:
@@ -93,6 +107,8 @@ class FunctionView:
     # file-local functions the source defines before this one (a batch function's
     # broadcast loops); the header does not declare them
     helpers: tuple[FunctionView, ...] = ()
+    # the preprocessor condition a file-local function is compiled under ("": always)
+    guard: str = ""
 
 
 def _params(k: Kernel, restrict: str, real: str = "double") -> str:
@@ -245,6 +261,100 @@ def _blocks(parts: _BatchParts, name: str, block: int, printer: Printer, taken: 
     return view, call
 
 
+def _transposed(parts: _BatchParts, name: str, guard: str, prefix: str, taken: set[str]
+                 ) -> tuple[FunctionView, list[str]]:  # fmt: skip
+    """The file-local function that runs ``name`` on whole groups of W elements of
+    contiguous operands (W = :data:`~spatialgen.emit.batch.LANES`: one AVX vector),
+    compiled under ``guard``, and the public function's branch to it.
+
+    Each input is read W values at a time, element by element (a chunk of W
+    components of one element), and each W x W tile of chunks is transposed in
+    registers (``<prefix>transpose_pd``, ``_ps``: helpers of the batch file), so
+    that one vector holds one component of W elements; the scalar body then runs on
+    those vectors, instruction by instruction; the outputs are transposed back and
+    stored. A chunk that would reach past the group's last value is read under a
+    mask and written in parts (``<prefix>store_pd``, ``_ps``); one that reaches
+    into the next element is written before that element's own values, which
+    overwrite it. (GCC builds the blocked loop's vectors one inserted value at a
+    time; a transpose takes 2 shuffles per vector of W values.)"""
+    k, real = parts.kernel, parts.real
+    vector, suffix = _VECTOR[real]
+    transpose = f"{prefix}transpose_{suffix}"
+    width = LANES[base.FLOAT32 if real == "float" else base.FLOAT64]
+    names = parts.names()
+    helper = fresh(f"{name}_transposed", taken | names)
+    taken.add(helper)
+    i = parts.index
+    tiles = {o.port.name: fresh(f"{o.port.name}_tile", names) for o in parts.operands}
+    names |= set(tiles.values())
+
+    def chunks(size: int) -> range:
+        return range((size + width - 1) // width)
+
+    def mask(lanes: int) -> str:
+        bits = ", ".join("-1" if x < lanes else "0" for x in range(width))
+        return f"{'_mm256_setr_epi64x' if real == 'double' else '_mm256_setr_epi32'}({bits})"
+
+    def reach(size: int, j: int, c: int) -> int:
+        """How many of the W values at component c * W of element j lie in the group."""
+        return min(width, width * size - (j * size + c * width))
+
+    def tile(port: str, c: int) -> str:
+        return f"{tiles[port]}[{c}]"
+
+    body = [f"for (ptrdiff_t {i} = 0; {i} < {parts.count}; {i} += {width}) {{"]
+    for o in parts.operands:
+        size = o.port.layout.size
+        body.append(f"    {vector} {tiles[o.port.name]}[{len(chunks(size)) * width}];")
+    for o in (x for x in parts.operands if x.const):
+        size = o.port.layout.size
+        for c in chunks(size):
+            for j in range(width):
+                at = f"{o.base} + ({i} + {j}) * {size}{f' + {c * width}' if c else ''}"
+                lanes = reach(size, j, c)
+                load = (f"_mm256_loadu_{suffix}({at})" if lanes == width
+                        else f"_mm256_maskload_{suffix}({at}, {mask(lanes)})")
+                body.append(f"    {tiles[o.port.name]}[{c * width + j}] = {load};")
+            body.append(f"    {transpose}({tiles[o.port.name]} + {c * width});")
+    body += [f"    {x}" for x in _element_statements(k, _vector_printer(real), vector, tile)]
+    for o in (x for x in parts.operands if not x.const):
+        size = o.port.layout.size
+        for c in range(size, len(chunks(size)) * width):  # lanes past the last component
+            body.append(f"    {tiles[o.port.name]}[{c}] = _mm256_setzero_{suffix}();")
+        for c in chunks(size):
+            body.append(f"    {transpose}({tiles[o.port.name]} + {c * width});")
+        for j in range(width):  # element by element: a chunk's overreach is overwritten
+            for c in chunks(size):
+                at = f"{o.base} + ({i} + {j}) * {size}{f' + {c * width}' if c else ''}"
+                lanes, value = reach(size, j, c), f"{tiles[o.port.name]}[{c * width + j}]"
+                body.append(f"    _mm256_storeu_{suffix}({at}, {value});" if lanes == width
+                            else f"    {prefix}store_{suffix}({at}, {value}, {lanes});")
+    body.append("}")
+    body = [*_parallel(parts.count, parts.omp_min), *body]
+    doc = [
+        f"{name} on {parts.count} elements (a multiple of {width}) of contiguous operands, "
+        f"{width} at a time, transposed",
+        f"in registers: one {vector} holds one component of {width} elements, and the scalar "
+        "body runs on them",
+        "instruction by instruction (the same operations per element: the same results bit "
+        "for bit).",
+    ]
+    params = ", ".join([f"ptrdiff_t {parts.count}"] + [
+        f"{o.const}{real} *{parts.restrict} {o.base}" for o in parts.operands])  # fmt: skip
+    view = FunctionView(helper, params, doc, body, guard=guard)
+    contiguous = " && ".join(f"{o.stride} == {o.port.layout.size}" for o in parts.operands)
+    whole = fresh("whole", names)
+    branch = [f"#if {guard}",
+              f"if ({contiguous} && {parts.count} >= {width}) {{",
+              f"    const ptrdiff_t {whole} = {parts.count} - {parts.count} % {width};",
+              f"    {helper}({', '.join([whole] + [o.base for o in parts.operands])});",
+              f"    {parts.count} -= {whole};",
+              *(f"    {o.base} += {whole} * {o.port.layout.size};" for o in parts.operands),
+              "}",
+              "#endif"]  # fmt: skip
+    return view, branch
+
+
 @dataclass(frozen=True)
 class _Operand:
     """One pointer argument of a batch function: its port and how the C names it."""
@@ -393,7 +503,7 @@ def _converted(parts: _BatchParts, conversion: Conversion, kernels: Mapping[str,
 
 def _batch(
     k: Kernel, name: str, real: str, restrict: str, omp_min: str, printer: Printer,
-    body: list[str], taken: set[str], convention: str,
+    body: list[str], taken: set[str], convention: str, transpose: tuple[str, str],
     converted: tuple[Conversion, Mapping[str, Kernel], Callable[[str], str]] | None = None,
 ) -> FunctionView:  # fmt: skip
     """``<name>_batch<suffix>(n, X, X_stride, ...)``: the scalar body in a loop whose
@@ -404,7 +514,8 @@ def _batch(
     file-local function of the same arguments (less that stride) computes what
     depends on it alone once, then loops over the rest of the body. ``body``: the
     scalar kernel's statements; ``taken``: the names the file defines, to which the
-    new functions' names are added."""
+    new functions' names are added; ``transpose``: the transposed path's guard macro
+    and the prefix of its helpers (see :func:`_transposed`)."""
     parts = _parts(k, real, restrict, omp_min)
     sizes = ", ".join(f"{p.name} {p.layout.size}" for p in (*k.inputs, *k.outputs))
     doc = [
@@ -426,6 +537,15 @@ def _batch(
         helpers.append(view)
         dispatch += branch
         doc.append(what)
+    if transposed(k):  # contiguous operands: whole groups transposed in registers first
+        view, branch = _transposed(parts, name, *transpose, taken)
+        helpers.append(view)
+        dispatch += branch
+        width = LANES[base.FLOAT32 if real == "float" else base.FLOAT64]
+        doc.append(f"With contiguous operands (each stride its operand's size) and AVX, whole "
+                   f"groups of {width} elements")
+        doc.append("are transposed in registers first (see the header), then the rest as "
+                   "below.")
     if blocked(k):  # the whole blocks, then the rest element by element
         block = BLOCK[base.FLOAT32 if real == "float" else base.FLOAT64]
         view, call = _blocks(parts, name, block, printer, taken)
@@ -451,6 +571,7 @@ class CTarget:
         printer, printer32 = Printer(C_OPS), Printer(C_OPS_F32, literal=f32_literal)
         macro = ctx.package.upper()
         restrict, omp_min = f"{macro}_RESTRICT", f"{macro}_OMP_MIN_N"
+        transpose = (f"{macro}_TRANSPOSE", ctx.c_symbol(""))
         stems = {form: f"{ctx.package}{tail}" for form, tail in
                  (("scalar", ""), ("batch", "_batch"), ("scheduled", "_scheduled"))}  # fmt: skip
         functions: dict[str, list[FunctionView]] = {form: [] for form in stems}
@@ -489,9 +610,10 @@ class CTarget:
             via64 = None if route is None else (route, kernels64, batch_of(""))
             via32 = None if route is None else (route, kernels32, batch_of(F32_SUFFIX))
             add("batch", u, _batch(k, batch, "double", restrict, omp_min, printer, body64,
-                                   taken, ctx.convention, via64), base.FLOAT64)  # fmt: skip
+                                   taken, ctx.convention, transpose, via64),
+                base.FLOAT64)  # fmt: skip
             add("batch", u, _batch(u.float32, batch + F32_SUFFIX, "float", restrict, omp_min,
-                                   printer32, body32, taken, ctx.convention, via32),
+                                   printer32, body32, taken, ctx.convention, transpose, via32),
                 base.FLOAT32)  # fmt: skip
             soa = name + SOA_SUFFIX
             add("batch", u, _soa(k, soa, "double", restrict, omp_min, printer), base.FLOAT64,
@@ -513,6 +635,8 @@ class CTarget:
             layout: dict[str, object] = {
                 "package": ctx.package, "stem": stem, "restrict": restrict,
                 "block64": BLOCK[base.FLOAT64], "block32": BLOCK[base.FLOAT32],
+                "transpose": transpose[0], "lanes64": LANES[base.FLOAT64],
+                "lanes32": LANES[base.FLOAT32],
                 "scalar_only": ", ".join(sorted(_LIBM[op] for op in SCALAR_ONLY)),
                 "guard": f"{stem.upper()}_H", "omp_min": omp_min, "kernels": functions[form],
                 "prefix": ctx.c_symbol(""),
