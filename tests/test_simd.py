@@ -349,3 +349,18 @@ def test_python_soa_call_path(c_dir: Path) -> None:
         assert np.array_equal(out, got), name
         with pytest.raises(ValueError, match="C-contiguous"):
             k.soa(*[a.T for a in ins])  # transposed views: not C-contiguous
+
+
+def test_batch_file_compiles_with_clang_under_werror(c_dir: Path, tmp_path: Path) -> None:
+    """The shipped flags (-Werror among them) with Clang: no pragma asks it to vectorize
+    a loop it cannot (it warned on the soa loops that call atan2), and the transposed
+    path's vector arithmetic is Clang's too."""
+    clang = shutil.which("clang")
+    if clang is None:
+        pytest.skip("no clang on this machine")
+    flags = [f for f in cbatch.FLAGS if f not in ("-shared", "-fPIC")]
+    for openmp in ((), ("-fopenmp",)):
+        cmd = [clang, *flags, *openmp, "-c", "-I", str(c_dir),
+               str(c_dir / "spatialkernels_batch.c"), "-o", str(tmp_path / "batch.o")]  # fmt: skip
+        done = subprocess.run(cmd, capture_output=True, text=True, check=False)
+        assert done.returncode == 0, done.stderr[-2000:]

@@ -16802,11 +16802,7 @@ void spatialkernels_ht_normalize_scaled_batch_f32(ptrdiff_t n, const float *SPAT
 void spatialkernels_ht_normalize_scaled_soa(size_t n, const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out)
 {
     #ifdef _OPENMP
-    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #elif defined(__clang__)
-    #pragma clang loop vectorize(assume_safety)
-    #elif defined(__GNUC__)
-    #pragma GCC ivdep
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (size_t i = 0; i < n; ++i) {
         const double _t0 = fabs(T[i]);
@@ -16912,11 +16908,7 @@ void spatialkernels_ht_normalize_scaled_soa(size_t n, const double *SPATIALKERNE
 void spatialkernels_ht_normalize_scaled_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out)
 {
     #ifdef _OPENMP
-    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #elif defined(__clang__)
-    #pragma clang loop vectorize(assume_safety)
-    #elif defined(__GNUC__)
-    #pragma GCC ivdep
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (size_t i = 0; i < n; ++i) {
         const float _t0 = fabsf(T[i]);
@@ -17973,11 +17965,7 @@ void spatialkernels_ht_apply_normalized_scaled_batch_f32(ptrdiff_t n, const floa
 void spatialkernels_ht_apply_normalized_scaled_soa(size_t n, const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out)
 {
     #ifdef _OPENMP
-    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #elif defined(__clang__)
-    #pragma clang loop vectorize(assume_safety)
-    #elif defined(__GNUC__)
-    #pragma GCC ivdep
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (size_t i = 0; i < n; ++i) {
         const double _t0 = fabs(T[i]);
@@ -18103,11 +18091,7 @@ void spatialkernels_ht_apply_normalized_scaled_soa(size_t n, const double *SPATI
 void spatialkernels_ht_apply_normalized_scaled_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT v, float *SPATIALKERNELS_RESTRICT out)
 {
     #ifdef _OPENMP
-    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #elif defined(__clang__)
-    #pragma clang loop vectorize(assume_safety)
-    #elif defined(__GNUC__)
-    #pragma GCC ivdep
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (size_t i = 0; i < n; ++i) {
         const float _t0 = fabsf(T[i]);
@@ -19443,11 +19427,7 @@ void spatialkernels_ht_compose_normalized_scaled_batch_f32(ptrdiff_t n, const fl
 void spatialkernels_ht_compose_normalized_scaled_soa(size_t n, const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT U, double *SPATIALKERNELS_RESTRICT out)
 {
     #ifdef _OPENMP
-    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #elif defined(__clang__)
-    #pragma clang loop vectorize(assume_safety)
-    #elif defined(__GNUC__)
-    #pragma GCC ivdep
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (size_t i = 0; i < n; ++i) {
         const double _t0 = T[1 * n + i] * T[5 * n + i];
@@ -19610,11 +19590,7 @@ void spatialkernels_ht_compose_normalized_scaled_soa(size_t n, const double *SPA
 void spatialkernels_ht_compose_normalized_scaled_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT U, float *SPATIALKERNELS_RESTRICT out)
 {
     #ifdef _OPENMP
-    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #elif defined(__clang__)
-    #pragma clang loop vectorize(assume_safety)
-    #elif defined(__GNUC__)
-    #pragma GCC ivdep
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (size_t i = 0; i < n; ++i) {
         const float _t0 = T[1 * n + i] * T[5 * n + i];
@@ -20468,11 +20444,7 @@ void spatialkernels_ht_inverse_normalized_scaled_batch_f32(ptrdiff_t n, const fl
 void spatialkernels_ht_inverse_normalized_scaled_soa(size_t n, const double *SPATIALKERNELS_RESTRICT T, double *SPATIALKERNELS_RESTRICT out)
 {
     #ifdef _OPENMP
-    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #elif defined(__clang__)
-    #pragma clang loop vectorize(assume_safety)
-    #elif defined(__GNUC__)
-    #pragma GCC ivdep
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (size_t i = 0; i < n; ++i) {
         const double _t0 = fabs(T[i]);
@@ -20604,11 +20576,7 @@ void spatialkernels_ht_inverse_normalized_scaled_soa(size_t n, const double *SPA
 void spatialkernels_ht_inverse_normalized_scaled_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT T, float *SPATIALKERNELS_RESTRICT out)
 {
     #ifdef _OPENMP
-    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #elif defined(__clang__)
-    #pragma clang loop vectorize(assume_safety)
-    #elif defined(__GNUC__)
-    #pragma GCC ivdep
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (size_t i = 0; i < n; ++i) {
         const float _t0 = fabsf(T[i]);
@@ -20951,11 +20919,7 @@ void spatialkernels_quat_normalize_scaled_batch_f32(ptrdiff_t n, const float *SP
 void spatialkernels_quat_normalize_scaled_soa(size_t n, const double *SPATIALKERNELS_RESTRICT q, double *SPATIALKERNELS_RESTRICT out)
 {
     #ifdef _OPENMP
-    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #elif defined(__clang__)
-    #pragma clang loop vectorize(assume_safety)
-    #elif defined(__GNUC__)
-    #pragma GCC ivdep
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (size_t i = 0; i < n; ++i) {
         const double _t0 = fabs(q[i]);
@@ -20991,11 +20955,7 @@ void spatialkernels_quat_normalize_scaled_soa(size_t n, const double *SPATIALKER
 void spatialkernels_quat_normalize_scaled_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT q, float *SPATIALKERNELS_RESTRICT out)
 {
     #ifdef _OPENMP
-    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #elif defined(__clang__)
-    #pragma clang loop vectorize(assume_safety)
-    #elif defined(__GNUC__)
-    #pragma GCC ivdep
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (size_t i = 0; i < n; ++i) {
         const float _t0 = fabsf(q[i]);
@@ -21618,11 +21578,7 @@ void spatialkernels_qv_apply_normalized_scaled_batch_f32(ptrdiff_t n, const floa
 void spatialkernels_qv_apply_normalized_scaled_soa(size_t n, const double *SPATIALKERNELS_RESTRICT T, const double *SPATIALKERNELS_RESTRICT v, double *SPATIALKERNELS_RESTRICT out)
 {
     #ifdef _OPENMP
-    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #elif defined(__clang__)
-    #pragma clang loop vectorize(assume_safety)
-    #elif defined(__GNUC__)
-    #pragma GCC ivdep
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (size_t i = 0; i < n; ++i) {
         const double _t0 = fabs(T[i]);
@@ -21696,11 +21652,7 @@ void spatialkernels_qv_apply_normalized_scaled_soa(size_t n, const double *SPATI
 void spatialkernels_qv_apply_normalized_scaled_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT T, const float *SPATIALKERNELS_RESTRICT v, float *SPATIALKERNELS_RESTRICT out)
 {
     #ifdef _OPENMP
-    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #elif defined(__clang__)
-    #pragma clang loop vectorize(assume_safety)
-    #elif defined(__GNUC__)
-    #pragma GCC ivdep
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (size_t i = 0; i < n; ++i) {
         const float _t0 = fabsf(T[i]);
@@ -22585,11 +22537,7 @@ void spatialkernels_qv_compose_normalized_scaled_batch_f32(ptrdiff_t n, const fl
 void spatialkernels_qv_compose_normalized_scaled_soa(size_t n, const double *SPATIALKERNELS_RESTRICT A, const double *SPATIALKERNELS_RESTRICT B, double *SPATIALKERNELS_RESTRICT out)
 {
     #ifdef _OPENMP
-    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #elif defined(__clang__)
-    #pragma clang loop vectorize(assume_safety)
-    #elif defined(__GNUC__)
-    #pragma GCC ivdep
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (size_t i = 0; i < n; ++i) {
         const double _t0 = A[i] * B[i];
@@ -22695,11 +22643,7 @@ void spatialkernels_qv_compose_normalized_scaled_soa(size_t n, const double *SPA
 void spatialkernels_qv_compose_normalized_scaled_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT A, const float *SPATIALKERNELS_RESTRICT B, float *SPATIALKERNELS_RESTRICT out)
 {
     #ifdef _OPENMP
-    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #elif defined(__clang__)
-    #pragma clang loop vectorize(assume_safety)
-    #elif defined(__GNUC__)
-    #pragma GCC ivdep
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (size_t i = 0; i < n; ++i) {
         const float _t0 = A[i] * B[i];
@@ -23226,11 +23170,7 @@ void spatialkernels_qv_inverse_normalized_scaled_batch_f32(ptrdiff_t n, const fl
 void spatialkernels_qv_inverse_normalized_scaled_soa(size_t n, const double *SPATIALKERNELS_RESTRICT A, double *SPATIALKERNELS_RESTRICT out)
 {
     #ifdef _OPENMP
-    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #elif defined(__clang__)
-    #pragma clang loop vectorize(assume_safety)
-    #elif defined(__GNUC__)
-    #pragma GCC ivdep
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (size_t i = 0; i < n; ++i) {
         const double _t0 = fabs(A[i]);
@@ -23308,11 +23248,7 @@ void spatialkernels_qv_inverse_normalized_scaled_soa(size_t n, const double *SPA
 void spatialkernels_qv_inverse_normalized_scaled_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT A, float *SPATIALKERNELS_RESTRICT out)
 {
     #ifdef _OPENMP
-    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #elif defined(__clang__)
-    #pragma clang loop vectorize(assume_safety)
-    #elif defined(__GNUC__)
-    #pragma GCC ivdep
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (size_t i = 0; i < n; ++i) {
         const float _t0 = fabsf(A[i]);
@@ -23732,11 +23668,7 @@ void spatialkernels_ht_from_axis_angle_batch_f32(ptrdiff_t n, const float *SPATI
 void spatialkernels_ht_from_axis_angle_soa(size_t n, const double *SPATIALKERNELS_RESTRICT k, const double *SPATIALKERNELS_RESTRICT theta, double *SPATIALKERNELS_RESTRICT out)
 {
     #ifdef _OPENMP
-    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #elif defined(__clang__)
-    #pragma clang loop vectorize(assume_safety)
-    #elif defined(__GNUC__)
-    #pragma GCC ivdep
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (size_t i = 0; i < n; ++i) {
         const double _t0 = cos(theta[i]);
@@ -23775,11 +23707,7 @@ void spatialkernels_ht_from_axis_angle_soa(size_t n, const double *SPATIALKERNEL
 void spatialkernels_ht_from_axis_angle_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT k, const float *SPATIALKERNELS_RESTRICT theta, float *SPATIALKERNELS_RESTRICT out)
 {
     #ifdef _OPENMP
-    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #elif defined(__clang__)
-    #pragma clang loop vectorize(assume_safety)
-    #elif defined(__GNUC__)
-    #pragma GCC ivdep
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (size_t i = 0; i < n; ++i) {
         const float _t0 = cosf(theta[i]);
@@ -24020,11 +23948,7 @@ void spatialkernels_quat_from_axis_angle_batch_f32(ptrdiff_t n, const float *SPA
 void spatialkernels_quat_from_axis_angle_soa(size_t n, const double *SPATIALKERNELS_RESTRICT k, const double *SPATIALKERNELS_RESTRICT theta, double *SPATIALKERNELS_RESTRICT out)
 {
     #ifdef _OPENMP
-    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #elif defined(__clang__)
-    #pragma clang loop vectorize(assume_safety)
-    #elif defined(__GNUC__)
-    #pragma GCC ivdep
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (size_t i = 0; i < n; ++i) {
         const double _t0 = 0.5 * theta[i];
@@ -24043,11 +23967,7 @@ void spatialkernels_quat_from_axis_angle_soa(size_t n, const double *SPATIALKERN
 void spatialkernels_quat_from_axis_angle_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT k, const float *SPATIALKERNELS_RESTRICT theta, float *SPATIALKERNELS_RESTRICT out)
 {
     #ifdef _OPENMP
-    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #elif defined(__clang__)
-    #pragma clang loop vectorize(assume_safety)
-    #elif defined(__GNUC__)
-    #pragma GCC ivdep
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (size_t i = 0; i < n; ++i) {
         const float _t0 = 0.5f * theta[i];
@@ -29607,11 +29527,7 @@ void spatialkernels_puma_fk_ht_batch_f32(ptrdiff_t n, const float *SPATIALKERNEL
 void spatialkernels_puma_fk_ht_soa(size_t n, const double *SPATIALKERNELS_RESTRICT theta, double *SPATIALKERNELS_RESTRICT out)
 {
     #ifdef _OPENMP
-    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #elif defined(__clang__)
-    #pragma clang loop vectorize(assume_safety)
-    #elif defined(__GNUC__)
-    #pragma GCC ivdep
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (size_t i = 0; i < n; ++i) {
         const double _t0 = cos(theta[2 * n + i]);
@@ -29704,11 +29620,7 @@ void spatialkernels_puma_fk_ht_soa(size_t n, const double *SPATIALKERNELS_RESTRI
 void spatialkernels_puma_fk_ht_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT theta, float *SPATIALKERNELS_RESTRICT out)
 {
     #ifdef _OPENMP
-    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #elif defined(__clang__)
-    #pragma clang loop vectorize(assume_safety)
-    #elif defined(__GNUC__)
-    #pragma GCC ivdep
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (size_t i = 0; i < n; ++i) {
         const float _t0 = cosf(theta[2 * n + i]);
@@ -30432,11 +30344,7 @@ void spatialkernels_puma_fk_qv_batch_f32(ptrdiff_t n, const float *SPATIALKERNEL
 void spatialkernels_puma_fk_qv_soa(size_t n, const double *SPATIALKERNELS_RESTRICT theta, double *SPATIALKERNELS_RESTRICT out)
 {
     #ifdef _OPENMP
-    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #elif defined(__clang__)
-    #pragma clang loop vectorize(assume_safety)
-    #elif defined(__GNUC__)
-    #pragma GCC ivdep
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (size_t i = 0; i < n; ++i) {
         const double _t0 = 0.5 * theta[i];
@@ -30556,11 +30464,7 @@ void spatialkernels_puma_fk_qv_soa(size_t n, const double *SPATIALKERNELS_RESTRI
 void spatialkernels_puma_fk_qv_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT theta, float *SPATIALKERNELS_RESTRICT out)
 {
     #ifdef _OPENMP
-    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #elif defined(__clang__)
-    #pragma clang loop vectorize(assume_safety)
-    #elif defined(__GNUC__)
-    #pragma GCC ivdep
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (size_t i = 0; i < n; ++i) {
         const float _t0 = 0.5f * theta[i];
@@ -31644,11 +31548,7 @@ void spatialkernels_puma_ik_batch_f32(ptrdiff_t n, const float *SPATIALKERNELS_R
 void spatialkernels_puma_ik_soa(size_t n, const double *SPATIALKERNELS_RESTRICT pose, const double *SPATIALKERNELS_RESTRICT config, double *SPATIALKERNELS_RESTRICT theta, double *SPATIALKERNELS_RESTRICT flags)
 {
     #ifdef _OPENMP
-    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #elif defined(__clang__)
-    #pragma clang loop vectorize(assume_safety)
-    #elif defined(__GNUC__)
-    #pragma GCC ivdep
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (size_t i = 0; i < n; ++i) {
         const double _t0 = pose[4 * n + i] * pose[4 * n + i];
@@ -31775,11 +31675,7 @@ void spatialkernels_puma_ik_soa(size_t n, const double *SPATIALKERNELS_RESTRICT 
 void spatialkernels_puma_ik_soa_f32(size_t n, const float *SPATIALKERNELS_RESTRICT pose, const float *SPATIALKERNELS_RESTRICT config, float *SPATIALKERNELS_RESTRICT theta, float *SPATIALKERNELS_RESTRICT flags)
 {
     #ifdef _OPENMP
-    #pragma omp parallel for simd schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
-    #elif defined(__clang__)
-    #pragma clang loop vectorize(assume_safety)
-    #elif defined(__GNUC__)
-    #pragma GCC ivdep
+    #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (size_t i = 0; i < n; ++i) {
         const float _t0 = pose[4 * n + i] * pose[4 * n + i];

@@ -126,12 +126,16 @@ def _parallel(count: str, omp_min: str) -> list[str]:
             "#endif"]  # fmt: skip
 
 
-def _independent(count: str, omp_min: str) -> list[str]:
+def _independent(count: str, omp_min: str, vectorizes: bool) -> list[str]:
     """The pragmas before a loop whose iterations are independent (an SoA loop):
-    split across threads with OpenMP, vectorized in any case. The loop writes each
-    output's components through one pointer at distances the compiler cannot
-    bound; without the pragma GCC checks each pair at run time, and gives up
-    beyond 10 pairs (5 components): ht_compose's 9 would stay scalar."""
+    split across threads with OpenMP, vectorized where the body ``vectorizes``. The
+    loop writes each output's components through one pointer at distances the
+    compiler cannot bound; without the pragma GCC checks each pair at run time, and
+    gives up beyond 10 pairs (5 components): ht_compose's 9 would stay scalar. A
+    loop that calls a function of :data:`~spatialgen.emit.batch.SCALAR_ONLY` asks for
+    no vectorization: Clang warns where it cannot, an error under -Werror."""
+    if not vectorizes:
+        return _parallel(count, omp_min)
     return ["#ifdef _OPENMP",
             f"#pragma omp parallel for simd schedule(static) if ({count} >= {omp_min})",
             "#elif defined(__clang__)",
@@ -197,7 +201,8 @@ def _soa(k: Kernel, name: str, real: str, restrict: str, omp_min: str,
     params = ", ".join([f"size_t {count}"]
                        + [f"const {real} *{restrict} {p.name}" for p in k.inputs]
                        + [f"{real} *{restrict} {p.name}" for p in k.outputs])  # fmt: skip
-    body = [*_unread(k), *_independent(count, omp_min),
+    vectorizes = not any(ins.op in SCALAR_ONLY for ins in k.body)
+    body = [*_unread(k), *_independent(count, omp_min, vectorizes),
             f"for (size_t {index} = 0; {index} < {count}; ++{index}) {{",
             *(f"    {x}" for x in _element_statements(k, printer, real, address)),
             "}"]  # fmt: skip
