@@ -57,36 +57,102 @@ static inline void spatialkernels_transpose_ps(__m256 *r)
     r[7] = _mm256_permute2f128_ps(u3, u7, 0x31);
 }
 
+/* The last components of an operand, 2 (4 in float) or fewer: half-width rows h[j]
+   of one element each, 4 (8) elements, into 2 (4) vectors of one component each:
+   rows j and j + 2 (j + 4) side by side, then transposed within each 128-bit lane. */
+static inline void spatialkernels_gather_half_pd(__m256d *c, __m128d h0, __m128d h1, __m128d h2,
+                                          __m128d h3)
+{
+    const __m256d a0 = _mm256_insertf128_pd(_mm256_castpd128_pd256(h0), h2, 1);
+    const __m256d a1 = _mm256_insertf128_pd(_mm256_castpd128_pd256(h1), h3, 1);
+    c[0] = _mm256_unpacklo_pd(a0, a1);
+    c[1] = _mm256_unpackhi_pd(a0, a1);
+}
+
+/* The inverse: 2 component vectors of 4 elements into the elements' half rows h[0..3]. */
+static inline void spatialkernels_scatter_half_pd(const __m256d *c, __m128d *h)
+{
+    const __m256d a0 = _mm256_unpacklo_pd(c[0], c[1]), a1 = _mm256_unpackhi_pd(c[0], c[1]);
+    h[0] = _mm256_castpd256_pd128(a0);
+    h[1] = _mm256_castpd256_pd128(a1);
+    h[2] = _mm256_extractf128_pd(a0, 1);
+    h[3] = _mm256_extractf128_pd(a1, 1);
+}
+
+static inline void spatialkernels_gather_half_ps(__m256 *c, __m128 h0, __m128 h1, __m128 h2,
+                                          __m128 h3, __m128 h4, __m128 h5, __m128 h6,
+                                          __m128 h7)
+{
+    const __m256 a0 = _mm256_insertf128_ps(_mm256_castps128_ps256(h0), h4, 1);
+    const __m256 a1 = _mm256_insertf128_ps(_mm256_castps128_ps256(h1), h5, 1);
+    const __m256 a2 = _mm256_insertf128_ps(_mm256_castps128_ps256(h2), h6, 1);
+    const __m256 a3 = _mm256_insertf128_ps(_mm256_castps128_ps256(h3), h7, 1);
+    const __m256 t0 = _mm256_unpacklo_ps(a0, a1), t1 = _mm256_unpackhi_ps(a0, a1);
+    const __m256 t2 = _mm256_unpacklo_ps(a2, a3), t3 = _mm256_unpackhi_ps(a2, a3);
+    c[0] = _mm256_shuffle_ps(t0, t2, 0x44);
+    c[1] = _mm256_shuffle_ps(t0, t2, 0xEE);
+    c[2] = _mm256_shuffle_ps(t1, t3, 0x44);
+    c[3] = _mm256_shuffle_ps(t1, t3, 0xEE);
+}
+
+static inline void spatialkernels_scatter_half_ps(const __m256 *c, __m128 *h)
+{
+    const __m256 t0 = _mm256_unpacklo_ps(c[0], c[1]), t1 = _mm256_unpackhi_ps(c[0], c[1]);
+    const __m256 t2 = _mm256_unpacklo_ps(c[2], c[3]), t3 = _mm256_unpackhi_ps(c[2], c[3]);
+    const __m256 a0 = _mm256_shuffle_ps(t0, t2, 0x44), a1 = _mm256_shuffle_ps(t0, t2, 0xEE);
+    const __m256 a2 = _mm256_shuffle_ps(t1, t3, 0x44), a3 = _mm256_shuffle_ps(t1, t3, 0xEE);
+    h[0] = _mm256_castps256_ps128(a0);
+    h[1] = _mm256_castps256_ps128(a1);
+    h[2] = _mm256_castps256_ps128(a2);
+    h[3] = _mm256_castps256_ps128(a3);
+    h[4] = _mm256_extractf128_ps(a0, 1);
+    h[5] = _mm256_extractf128_ps(a1, 1);
+    h[6] = _mm256_extractf128_ps(a2, 1);
+    h[7] = _mm256_extractf128_ps(a3, 1);
+}
+
+/* The first `lanes` values of a half row h stored at p, by 64- and 32-bit stores. */
+static inline void spatialkernels_store_half_pd(double *p, __m128d h, int lanes)
+{
+    if (lanes == 2) _mm_storeu_pd(p, h);
+    if (lanes == 1) _mm_store_sd(p, h);
+}
+
+static inline void spatialkernels_store_half_ps(float *p, __m128 h, int lanes)
+{
+    if (lanes == 4) {
+        _mm_storeu_ps(p, h);
+        return;
+    }
+    if (lanes >= 2) {
+        _mm_storel_pi((__m64 *)p, h);
+        h = _mm_movehl_ps(h, h);
+        p += 2;
+        lanes -= 2;
+    }
+    if (lanes == 1) _mm_store_ss(p, h);
+}
+
 /* The first `lanes` values of r stored at p, by 128-, 64- and 32-bit stores (a masked
    store took longer: qv_apply's output of 3 values, on AMD Zen 3). */
 static inline void spatialkernels_store_pd(double *p, __m256d r, int lanes)
 {
-    __m128d half = _mm256_castpd256_pd128(r);
     if (lanes >= 2) {
-        _mm_storeu_pd(p, half);
-        half = _mm256_extractf128_pd(r, 1);
-        p += 2;
-        lanes -= 2;
+        _mm_storeu_pd(p, _mm256_castpd256_pd128(r));
+        spatialkernels_store_half_pd(p + 2, _mm256_extractf128_pd(r, 1), lanes - 2);
+    } else {
+        spatialkernels_store_half_pd(p, _mm256_castpd256_pd128(r), lanes);
     }
-    if (lanes == 1) _mm_store_sd(p, half);
 }
 
 static inline void spatialkernels_store_ps(float *p, __m256 r, int lanes)
 {
-    __m128 half = _mm256_castps256_ps128(r);
     if (lanes >= 4) {
-        _mm_storeu_ps(p, half);
-        half = _mm256_extractf128_ps(r, 1);
-        p += 4;
-        lanes -= 4;
+        _mm_storeu_ps(p, _mm256_castps256_ps128(r));
+        spatialkernels_store_half_ps(p + 4, _mm256_extractf128_ps(r, 1), lanes - 4);
+    } else {
+        spatialkernels_store_half_ps(p, _mm256_castps256_ps128(r), lanes);
     }
-    if (lanes >= 2) {
-        _mm_storel_pi((__m64 *)p, half);
-        half = _mm_movehl_ps(half, half);
-        p += 2;
-        lanes -= 2;
-    }
-    if (lanes == 1) _mm_store_ss(p, half);
 }
 #endif
 
@@ -232,7 +298,7 @@ static void spatialkernels_ht_apply_batch_transposed(ptrdiff_t n, const double *
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (ptrdiff_t i = 0; i < n; i += 4) {
-        __m256d T_tile[12];
+        __m256d T_tile[10];
         __m256d v_tile[4];
         __m256d out_tile[4];
         T_tile[0] = _mm256_loadu_pd(T_base + (i + 0) * 9);
@@ -245,11 +311,11 @@ static void spatialkernels_ht_apply_batch_transposed(ptrdiff_t n, const double *
         T_tile[6] = _mm256_loadu_pd(T_base + (i + 2) * 9 + 4);
         T_tile[7] = _mm256_loadu_pd(T_base + (i + 3) * 9 + 4);
         spatialkernels_transpose_pd(T_tile + 4);
-        T_tile[8] = _mm256_loadu_pd(T_base + (i + 0) * 9 + 8);
-        T_tile[9] = _mm256_loadu_pd(T_base + (i + 1) * 9 + 8);
-        T_tile[10] = _mm256_loadu_pd(T_base + (i + 2) * 9 + 8);
-        T_tile[11] = _mm256_maskload_pd(T_base + (i + 3) * 9 + 8, _mm256_setr_epi64x(-1, 0, 0, 0));
-        spatialkernels_transpose_pd(T_tile + 8);
+        spatialkernels_gather_half_pd(T_tile + 8,
+            _mm_loadu_pd(T_base + (i + 0) * 9 + 8),
+            _mm_loadu_pd(T_base + (i + 1) * 9 + 8),
+            _mm_loadu_pd(T_base + (i + 2) * 9 + 8),
+            _mm_maskload_pd(T_base + (i + 3) * 9 + 8, _mm_set_epi64x(0, -1)));
         v_tile[0] = _mm256_loadu_pd(v_base + (i + 0) * 3);
         v_tile[1] = _mm256_loadu_pd(v_base + (i + 1) * 3);
         v_tile[2] = _mm256_loadu_pd(v_base + (i + 2) * 3);
@@ -522,9 +588,9 @@ static void spatialkernels_ht_apply_batch_f32_transposed(ptrdiff_t n, const floa
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (ptrdiff_t i = 0; i < n; i += 8) {
-        __m256 T_tile[16];
-        __m256 v_tile[8];
-        __m256 out_tile[8];
+        __m256 T_tile[12];
+        __m256 v_tile[4];
+        __m256 out_tile[4];
         T_tile[0] = _mm256_loadu_ps(T_base + (i + 0) * 9);
         T_tile[1] = _mm256_loadu_ps(T_base + (i + 1) * 9);
         T_tile[2] = _mm256_loadu_ps(T_base + (i + 2) * 9);
@@ -534,24 +600,24 @@ static void spatialkernels_ht_apply_batch_f32_transposed(ptrdiff_t n, const floa
         T_tile[6] = _mm256_loadu_ps(T_base + (i + 6) * 9);
         T_tile[7] = _mm256_loadu_ps(T_base + (i + 7) * 9);
         spatialkernels_transpose_ps(T_tile + 0);
-        T_tile[8] = _mm256_loadu_ps(T_base + (i + 0) * 9 + 8);
-        T_tile[9] = _mm256_loadu_ps(T_base + (i + 1) * 9 + 8);
-        T_tile[10] = _mm256_loadu_ps(T_base + (i + 2) * 9 + 8);
-        T_tile[11] = _mm256_loadu_ps(T_base + (i + 3) * 9 + 8);
-        T_tile[12] = _mm256_loadu_ps(T_base + (i + 4) * 9 + 8);
-        T_tile[13] = _mm256_loadu_ps(T_base + (i + 5) * 9 + 8);
-        T_tile[14] = _mm256_loadu_ps(T_base + (i + 6) * 9 + 8);
-        T_tile[15] = _mm256_maskload_ps(T_base + (i + 7) * 9 + 8, _mm256_setr_epi32(-1, 0, 0, 0, 0, 0, 0, 0));
-        spatialkernels_transpose_ps(T_tile + 8);
-        v_tile[0] = _mm256_loadu_ps(v_base + (i + 0) * 3);
-        v_tile[1] = _mm256_loadu_ps(v_base + (i + 1) * 3);
-        v_tile[2] = _mm256_loadu_ps(v_base + (i + 2) * 3);
-        v_tile[3] = _mm256_loadu_ps(v_base + (i + 3) * 3);
-        v_tile[4] = _mm256_loadu_ps(v_base + (i + 4) * 3);
-        v_tile[5] = _mm256_loadu_ps(v_base + (i + 5) * 3);
-        v_tile[6] = _mm256_maskload_ps(v_base + (i + 6) * 3, _mm256_setr_epi32(-1, -1, -1, -1, -1, -1, 0, 0));
-        v_tile[7] = _mm256_maskload_ps(v_base + (i + 7) * 3, _mm256_setr_epi32(-1, -1, -1, 0, 0, 0, 0, 0));
-        spatialkernels_transpose_ps(v_tile + 0);
+        spatialkernels_gather_half_ps(T_tile + 8,
+            _mm_loadu_ps(T_base + (i + 0) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 1) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 2) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 3) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 4) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 5) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 6) * 9 + 8),
+            _mm_maskload_ps(T_base + (i + 7) * 9 + 8, _mm_setr_epi32(-1, 0, 0, 0)));
+        spatialkernels_gather_half_ps(v_tile + 0,
+            _mm_loadu_ps(v_base + (i + 0) * 3),
+            _mm_loadu_ps(v_base + (i + 1) * 3),
+            _mm_loadu_ps(v_base + (i + 2) * 3),
+            _mm_loadu_ps(v_base + (i + 3) * 3),
+            _mm_loadu_ps(v_base + (i + 4) * 3),
+            _mm_loadu_ps(v_base + (i + 5) * 3),
+            _mm_loadu_ps(v_base + (i + 6) * 3),
+            _mm_maskload_ps(v_base + (i + 7) * 3, _mm_setr_epi32(-1, -1, -1, 0)));
         const __m256 _t0 = T_tile[0] * v_tile[1];
         const __m256 _t1 = T_tile[3] * v_tile[2];
         const __m256 _t2 = T_tile[1] * T_tile[5];
@@ -583,19 +649,16 @@ static void spatialkernels_ht_apply_batch_f32_transposed(ptrdiff_t n, const floa
         out_tile[1] = _t17;
         out_tile[2] = _t26;
         out_tile[3] = _mm256_setzero_ps();
-        out_tile[4] = _mm256_setzero_ps();
-        out_tile[5] = _mm256_setzero_ps();
-        out_tile[6] = _mm256_setzero_ps();
-        out_tile[7] = _mm256_setzero_ps();
-        spatialkernels_transpose_ps(out_tile + 0);
-        _mm256_storeu_ps(out_base + (i + 0) * 3, out_tile[0]);
-        _mm256_storeu_ps(out_base + (i + 1) * 3, out_tile[1]);
-        _mm256_storeu_ps(out_base + (i + 2) * 3, out_tile[2]);
-        _mm256_storeu_ps(out_base + (i + 3) * 3, out_tile[3]);
-        _mm256_storeu_ps(out_base + (i + 4) * 3, out_tile[4]);
-        _mm256_storeu_ps(out_base + (i + 5) * 3, out_tile[5]);
-        spatialkernels_store_ps(out_base + (i + 6) * 3, out_tile[6], 6);
-        spatialkernels_store_ps(out_base + (i + 7) * 3, out_tile[7], 3);
+        __m128 out_rows[8];
+        spatialkernels_scatter_half_ps(out_tile + 0, out_rows);
+        _mm_storeu_ps(out_base + (i + 0) * 3, out_rows[0]);
+        _mm_storeu_ps(out_base + (i + 1) * 3, out_rows[1]);
+        _mm_storeu_ps(out_base + (i + 2) * 3, out_rows[2]);
+        _mm_storeu_ps(out_base + (i + 3) * 3, out_rows[3]);
+        _mm_storeu_ps(out_base + (i + 4) * 3, out_rows[4]);
+        _mm_storeu_ps(out_base + (i + 5) * 3, out_rows[5]);
+        _mm_storeu_ps(out_base + (i + 6) * 3, out_rows[6]);
+        spatialkernels_store_half_ps(out_base + (i + 7) * 3, out_rows[7], 3);
     }
 }
 #endif
@@ -1055,9 +1118,9 @@ static void spatialkernels_ht_compose_batch_transposed(ptrdiff_t n, const double
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (ptrdiff_t i = 0; i < n; i += 4) {
-        __m256d T_tile[12];
-        __m256d U_tile[12];
-        __m256d out_tile[12];
+        __m256d T_tile[10];
+        __m256d U_tile[10];
+        __m256d out_tile[10];
         T_tile[0] = _mm256_loadu_pd(T_base + (i + 0) * 9);
         T_tile[1] = _mm256_loadu_pd(T_base + (i + 1) * 9);
         T_tile[2] = _mm256_loadu_pd(T_base + (i + 2) * 9);
@@ -1068,11 +1131,11 @@ static void spatialkernels_ht_compose_batch_transposed(ptrdiff_t n, const double
         T_tile[6] = _mm256_loadu_pd(T_base + (i + 2) * 9 + 4);
         T_tile[7] = _mm256_loadu_pd(T_base + (i + 3) * 9 + 4);
         spatialkernels_transpose_pd(T_tile + 4);
-        T_tile[8] = _mm256_loadu_pd(T_base + (i + 0) * 9 + 8);
-        T_tile[9] = _mm256_loadu_pd(T_base + (i + 1) * 9 + 8);
-        T_tile[10] = _mm256_loadu_pd(T_base + (i + 2) * 9 + 8);
-        T_tile[11] = _mm256_maskload_pd(T_base + (i + 3) * 9 + 8, _mm256_setr_epi64x(-1, 0, 0, 0));
-        spatialkernels_transpose_pd(T_tile + 8);
+        spatialkernels_gather_half_pd(T_tile + 8,
+            _mm_loadu_pd(T_base + (i + 0) * 9 + 8),
+            _mm_loadu_pd(T_base + (i + 1) * 9 + 8),
+            _mm_loadu_pd(T_base + (i + 2) * 9 + 8),
+            _mm_maskload_pd(T_base + (i + 3) * 9 + 8, _mm_set_epi64x(0, -1)));
         U_tile[0] = _mm256_loadu_pd(U_base + (i + 0) * 9);
         U_tile[1] = _mm256_loadu_pd(U_base + (i + 1) * 9);
         U_tile[2] = _mm256_loadu_pd(U_base + (i + 2) * 9);
@@ -1083,11 +1146,11 @@ static void spatialkernels_ht_compose_batch_transposed(ptrdiff_t n, const double
         U_tile[6] = _mm256_loadu_pd(U_base + (i + 2) * 9 + 4);
         U_tile[7] = _mm256_loadu_pd(U_base + (i + 3) * 9 + 4);
         spatialkernels_transpose_pd(U_tile + 4);
-        U_tile[8] = _mm256_loadu_pd(U_base + (i + 0) * 9 + 8);
-        U_tile[9] = _mm256_loadu_pd(U_base + (i + 1) * 9 + 8);
-        U_tile[10] = _mm256_loadu_pd(U_base + (i + 2) * 9 + 8);
-        U_tile[11] = _mm256_maskload_pd(U_base + (i + 3) * 9 + 8, _mm256_setr_epi64x(-1, 0, 0, 0));
-        spatialkernels_transpose_pd(U_tile + 8);
+        spatialkernels_gather_half_pd(U_tile + 8,
+            _mm_loadu_pd(U_base + (i + 0) * 9 + 8),
+            _mm_loadu_pd(U_base + (i + 1) * 9 + 8),
+            _mm_loadu_pd(U_base + (i + 2) * 9 + 8),
+            _mm_maskload_pd(U_base + (i + 3) * 9 + 8, _mm_set_epi64x(0, -1)));
         const __m256d _t0 = T_tile[1] * T_tile[5];
         const __m256d _t1 = T_tile[2] * T_tile[4];
         const __m256d _t2 = _t0 - _t1;
@@ -1155,23 +1218,22 @@ static void spatialkernels_ht_compose_batch_transposed(ptrdiff_t n, const double
         out_tile[7] = _t50;
         out_tile[8] = _t56;
         out_tile[9] = _mm256_setzero_pd();
-        out_tile[10] = _mm256_setzero_pd();
-        out_tile[11] = _mm256_setzero_pd();
         spatialkernels_transpose_pd(out_tile + 0);
         spatialkernels_transpose_pd(out_tile + 4);
-        spatialkernels_transpose_pd(out_tile + 8);
+        __m128d out_rows[4];
+        spatialkernels_scatter_half_pd(out_tile + 8, out_rows);
         _mm256_storeu_pd(out_base + (i + 0) * 9, out_tile[0]);
         _mm256_storeu_pd(out_base + (i + 0) * 9 + 4, out_tile[4]);
-        _mm256_storeu_pd(out_base + (i + 0) * 9 + 8, out_tile[8]);
+        _mm_storeu_pd(out_base + (i + 0) * 9 + 8, out_rows[0]);
         _mm256_storeu_pd(out_base + (i + 1) * 9, out_tile[1]);
         _mm256_storeu_pd(out_base + (i + 1) * 9 + 4, out_tile[5]);
-        _mm256_storeu_pd(out_base + (i + 1) * 9 + 8, out_tile[9]);
+        _mm_storeu_pd(out_base + (i + 1) * 9 + 8, out_rows[1]);
         _mm256_storeu_pd(out_base + (i + 2) * 9, out_tile[2]);
         _mm256_storeu_pd(out_base + (i + 2) * 9 + 4, out_tile[6]);
-        _mm256_storeu_pd(out_base + (i + 2) * 9 + 8, out_tile[10]);
+        _mm_storeu_pd(out_base + (i + 2) * 9 + 8, out_rows[2]);
         _mm256_storeu_pd(out_base + (i + 3) * 9, out_tile[3]);
         _mm256_storeu_pd(out_base + (i + 3) * 9 + 4, out_tile[7]);
-        spatialkernels_store_pd(out_base + (i + 3) * 9 + 8, out_tile[11], 1);
+        spatialkernels_store_half_pd(out_base + (i + 3) * 9 + 8, out_rows[3], 1);
     }
 }
 #endif
@@ -1553,9 +1615,9 @@ static void spatialkernels_ht_compose_batch_f32_transposed(ptrdiff_t n, const fl
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (ptrdiff_t i = 0; i < n; i += 8) {
-        __m256 T_tile[16];
-        __m256 U_tile[16];
-        __m256 out_tile[16];
+        __m256 T_tile[12];
+        __m256 U_tile[12];
+        __m256 out_tile[12];
         T_tile[0] = _mm256_loadu_ps(T_base + (i + 0) * 9);
         T_tile[1] = _mm256_loadu_ps(T_base + (i + 1) * 9);
         T_tile[2] = _mm256_loadu_ps(T_base + (i + 2) * 9);
@@ -1565,15 +1627,15 @@ static void spatialkernels_ht_compose_batch_f32_transposed(ptrdiff_t n, const fl
         T_tile[6] = _mm256_loadu_ps(T_base + (i + 6) * 9);
         T_tile[7] = _mm256_loadu_ps(T_base + (i + 7) * 9);
         spatialkernels_transpose_ps(T_tile + 0);
-        T_tile[8] = _mm256_loadu_ps(T_base + (i + 0) * 9 + 8);
-        T_tile[9] = _mm256_loadu_ps(T_base + (i + 1) * 9 + 8);
-        T_tile[10] = _mm256_loadu_ps(T_base + (i + 2) * 9 + 8);
-        T_tile[11] = _mm256_loadu_ps(T_base + (i + 3) * 9 + 8);
-        T_tile[12] = _mm256_loadu_ps(T_base + (i + 4) * 9 + 8);
-        T_tile[13] = _mm256_loadu_ps(T_base + (i + 5) * 9 + 8);
-        T_tile[14] = _mm256_loadu_ps(T_base + (i + 6) * 9 + 8);
-        T_tile[15] = _mm256_maskload_ps(T_base + (i + 7) * 9 + 8, _mm256_setr_epi32(-1, 0, 0, 0, 0, 0, 0, 0));
-        spatialkernels_transpose_ps(T_tile + 8);
+        spatialkernels_gather_half_ps(T_tile + 8,
+            _mm_loadu_ps(T_base + (i + 0) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 1) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 2) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 3) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 4) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 5) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 6) * 9 + 8),
+            _mm_maskload_ps(T_base + (i + 7) * 9 + 8, _mm_setr_epi32(-1, 0, 0, 0)));
         U_tile[0] = _mm256_loadu_ps(U_base + (i + 0) * 9);
         U_tile[1] = _mm256_loadu_ps(U_base + (i + 1) * 9);
         U_tile[2] = _mm256_loadu_ps(U_base + (i + 2) * 9);
@@ -1583,15 +1645,15 @@ static void spatialkernels_ht_compose_batch_f32_transposed(ptrdiff_t n, const fl
         U_tile[6] = _mm256_loadu_ps(U_base + (i + 6) * 9);
         U_tile[7] = _mm256_loadu_ps(U_base + (i + 7) * 9);
         spatialkernels_transpose_ps(U_tile + 0);
-        U_tile[8] = _mm256_loadu_ps(U_base + (i + 0) * 9 + 8);
-        U_tile[9] = _mm256_loadu_ps(U_base + (i + 1) * 9 + 8);
-        U_tile[10] = _mm256_loadu_ps(U_base + (i + 2) * 9 + 8);
-        U_tile[11] = _mm256_loadu_ps(U_base + (i + 3) * 9 + 8);
-        U_tile[12] = _mm256_loadu_ps(U_base + (i + 4) * 9 + 8);
-        U_tile[13] = _mm256_loadu_ps(U_base + (i + 5) * 9 + 8);
-        U_tile[14] = _mm256_loadu_ps(U_base + (i + 6) * 9 + 8);
-        U_tile[15] = _mm256_maskload_ps(U_base + (i + 7) * 9 + 8, _mm256_setr_epi32(-1, 0, 0, 0, 0, 0, 0, 0));
-        spatialkernels_transpose_ps(U_tile + 8);
+        spatialkernels_gather_half_ps(U_tile + 8,
+            _mm_loadu_ps(U_base + (i + 0) * 9 + 8),
+            _mm_loadu_ps(U_base + (i + 1) * 9 + 8),
+            _mm_loadu_ps(U_base + (i + 2) * 9 + 8),
+            _mm_loadu_ps(U_base + (i + 3) * 9 + 8),
+            _mm_loadu_ps(U_base + (i + 4) * 9 + 8),
+            _mm_loadu_ps(U_base + (i + 5) * 9 + 8),
+            _mm_loadu_ps(U_base + (i + 6) * 9 + 8),
+            _mm_maskload_ps(U_base + (i + 7) * 9 + 8, _mm_setr_epi32(-1, 0, 0, 0)));
         const __m256 _t0 = T_tile[1] * T_tile[5];
         const __m256 _t1 = T_tile[2] * T_tile[4];
         const __m256 _t2 = _t0 - _t1;
@@ -1661,28 +1723,25 @@ static void spatialkernels_ht_compose_batch_f32_transposed(ptrdiff_t n, const fl
         out_tile[9] = _mm256_setzero_ps();
         out_tile[10] = _mm256_setzero_ps();
         out_tile[11] = _mm256_setzero_ps();
-        out_tile[12] = _mm256_setzero_ps();
-        out_tile[13] = _mm256_setzero_ps();
-        out_tile[14] = _mm256_setzero_ps();
-        out_tile[15] = _mm256_setzero_ps();
         spatialkernels_transpose_ps(out_tile + 0);
-        spatialkernels_transpose_ps(out_tile + 8);
+        __m128 out_rows[8];
+        spatialkernels_scatter_half_ps(out_tile + 8, out_rows);
         _mm256_storeu_ps(out_base + (i + 0) * 9, out_tile[0]);
-        _mm256_storeu_ps(out_base + (i + 0) * 9 + 8, out_tile[8]);
+        _mm_storeu_ps(out_base + (i + 0) * 9 + 8, out_rows[0]);
         _mm256_storeu_ps(out_base + (i + 1) * 9, out_tile[1]);
-        _mm256_storeu_ps(out_base + (i + 1) * 9 + 8, out_tile[9]);
+        _mm_storeu_ps(out_base + (i + 1) * 9 + 8, out_rows[1]);
         _mm256_storeu_ps(out_base + (i + 2) * 9, out_tile[2]);
-        _mm256_storeu_ps(out_base + (i + 2) * 9 + 8, out_tile[10]);
+        _mm_storeu_ps(out_base + (i + 2) * 9 + 8, out_rows[2]);
         _mm256_storeu_ps(out_base + (i + 3) * 9, out_tile[3]);
-        _mm256_storeu_ps(out_base + (i + 3) * 9 + 8, out_tile[11]);
+        _mm_storeu_ps(out_base + (i + 3) * 9 + 8, out_rows[3]);
         _mm256_storeu_ps(out_base + (i + 4) * 9, out_tile[4]);
-        _mm256_storeu_ps(out_base + (i + 4) * 9 + 8, out_tile[12]);
+        _mm_storeu_ps(out_base + (i + 4) * 9 + 8, out_rows[4]);
         _mm256_storeu_ps(out_base + (i + 5) * 9, out_tile[5]);
-        _mm256_storeu_ps(out_base + (i + 5) * 9 + 8, out_tile[13]);
+        _mm_storeu_ps(out_base + (i + 5) * 9 + 8, out_rows[5]);
         _mm256_storeu_ps(out_base + (i + 6) * 9, out_tile[6]);
-        _mm256_storeu_ps(out_base + (i + 6) * 9 + 8, out_tile[14]);
+        _mm_storeu_ps(out_base + (i + 6) * 9 + 8, out_rows[6]);
         _mm256_storeu_ps(out_base + (i + 7) * 9, out_tile[7]);
-        spatialkernels_store_ps(out_base + (i + 7) * 9 + 8, out_tile[15], 1);
+        spatialkernels_store_half_ps(out_base + (i + 7) * 9 + 8, out_rows[7], 1);
     }
 }
 #endif
@@ -2147,8 +2206,8 @@ static void spatialkernels_ht_inverse_batch_transposed(ptrdiff_t n, const double
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (ptrdiff_t i = 0; i < n; i += 4) {
-        __m256d T_tile[12];
-        __m256d out_tile[12];
+        __m256d T_tile[10];
+        __m256d out_tile[10];
         T_tile[0] = _mm256_loadu_pd(T_base + (i + 0) * 9);
         T_tile[1] = _mm256_loadu_pd(T_base + (i + 1) * 9);
         T_tile[2] = _mm256_loadu_pd(T_base + (i + 2) * 9);
@@ -2159,11 +2218,11 @@ static void spatialkernels_ht_inverse_batch_transposed(ptrdiff_t n, const double
         T_tile[6] = _mm256_loadu_pd(T_base + (i + 2) * 9 + 4);
         T_tile[7] = _mm256_loadu_pd(T_base + (i + 3) * 9 + 4);
         spatialkernels_transpose_pd(T_tile + 4);
-        T_tile[8] = _mm256_loadu_pd(T_base + (i + 0) * 9 + 8);
-        T_tile[9] = _mm256_loadu_pd(T_base + (i + 1) * 9 + 8);
-        T_tile[10] = _mm256_loadu_pd(T_base + (i + 2) * 9 + 8);
-        T_tile[11] = _mm256_maskload_pd(T_base + (i + 3) * 9 + 8, _mm256_setr_epi64x(-1, 0, 0, 0));
-        spatialkernels_transpose_pd(T_tile + 8);
+        spatialkernels_gather_half_pd(T_tile + 8,
+            _mm_loadu_pd(T_base + (i + 0) * 9 + 8),
+            _mm_loadu_pd(T_base + (i + 1) * 9 + 8),
+            _mm_loadu_pd(T_base + (i + 2) * 9 + 8),
+            _mm_maskload_pd(T_base + (i + 3) * 9 + 8, _mm_set_epi64x(0, -1)));
         const __m256d _t0 = T_tile[2] * T_tile[3];
         const __m256d _t1 = T_tile[0] * T_tile[5];
         const __m256d _t2 = _t0 - _t1;
@@ -2201,23 +2260,22 @@ static void spatialkernels_ht_inverse_batch_transposed(ptrdiff_t n, const double
         out_tile[7] = _t25;
         out_tile[8] = _t26;
         out_tile[9] = _mm256_setzero_pd();
-        out_tile[10] = _mm256_setzero_pd();
-        out_tile[11] = _mm256_setzero_pd();
         spatialkernels_transpose_pd(out_tile + 0);
         spatialkernels_transpose_pd(out_tile + 4);
-        spatialkernels_transpose_pd(out_tile + 8);
+        __m128d out_rows[4];
+        spatialkernels_scatter_half_pd(out_tile + 8, out_rows);
         _mm256_storeu_pd(out_base + (i + 0) * 9, out_tile[0]);
         _mm256_storeu_pd(out_base + (i + 0) * 9 + 4, out_tile[4]);
-        _mm256_storeu_pd(out_base + (i + 0) * 9 + 8, out_tile[8]);
+        _mm_storeu_pd(out_base + (i + 0) * 9 + 8, out_rows[0]);
         _mm256_storeu_pd(out_base + (i + 1) * 9, out_tile[1]);
         _mm256_storeu_pd(out_base + (i + 1) * 9 + 4, out_tile[5]);
-        _mm256_storeu_pd(out_base + (i + 1) * 9 + 8, out_tile[9]);
+        _mm_storeu_pd(out_base + (i + 1) * 9 + 8, out_rows[1]);
         _mm256_storeu_pd(out_base + (i + 2) * 9, out_tile[2]);
         _mm256_storeu_pd(out_base + (i + 2) * 9 + 4, out_tile[6]);
-        _mm256_storeu_pd(out_base + (i + 2) * 9 + 8, out_tile[10]);
+        _mm_storeu_pd(out_base + (i + 2) * 9 + 8, out_rows[2]);
         _mm256_storeu_pd(out_base + (i + 3) * 9, out_tile[3]);
         _mm256_storeu_pd(out_base + (i + 3) * 9 + 4, out_tile[7]);
-        spatialkernels_store_pd(out_base + (i + 3) * 9 + 8, out_tile[11], 1);
+        spatialkernels_store_half_pd(out_base + (i + 3) * 9 + 8, out_rows[3], 1);
     }
 }
 #endif
@@ -2414,8 +2472,8 @@ static void spatialkernels_ht_inverse_batch_f32_transposed(ptrdiff_t n, const fl
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (ptrdiff_t i = 0; i < n; i += 8) {
-        __m256 T_tile[16];
-        __m256 out_tile[16];
+        __m256 T_tile[12];
+        __m256 out_tile[12];
         T_tile[0] = _mm256_loadu_ps(T_base + (i + 0) * 9);
         T_tile[1] = _mm256_loadu_ps(T_base + (i + 1) * 9);
         T_tile[2] = _mm256_loadu_ps(T_base + (i + 2) * 9);
@@ -2425,15 +2483,15 @@ static void spatialkernels_ht_inverse_batch_f32_transposed(ptrdiff_t n, const fl
         T_tile[6] = _mm256_loadu_ps(T_base + (i + 6) * 9);
         T_tile[7] = _mm256_loadu_ps(T_base + (i + 7) * 9);
         spatialkernels_transpose_ps(T_tile + 0);
-        T_tile[8] = _mm256_loadu_ps(T_base + (i + 0) * 9 + 8);
-        T_tile[9] = _mm256_loadu_ps(T_base + (i + 1) * 9 + 8);
-        T_tile[10] = _mm256_loadu_ps(T_base + (i + 2) * 9 + 8);
-        T_tile[11] = _mm256_loadu_ps(T_base + (i + 3) * 9 + 8);
-        T_tile[12] = _mm256_loadu_ps(T_base + (i + 4) * 9 + 8);
-        T_tile[13] = _mm256_loadu_ps(T_base + (i + 5) * 9 + 8);
-        T_tile[14] = _mm256_loadu_ps(T_base + (i + 6) * 9 + 8);
-        T_tile[15] = _mm256_maskload_ps(T_base + (i + 7) * 9 + 8, _mm256_setr_epi32(-1, 0, 0, 0, 0, 0, 0, 0));
-        spatialkernels_transpose_ps(T_tile + 8);
+        spatialkernels_gather_half_ps(T_tile + 8,
+            _mm_loadu_ps(T_base + (i + 0) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 1) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 2) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 3) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 4) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 5) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 6) * 9 + 8),
+            _mm_maskload_ps(T_base + (i + 7) * 9 + 8, _mm_setr_epi32(-1, 0, 0, 0)));
         const __m256 _t0 = T_tile[2] * T_tile[3];
         const __m256 _t1 = T_tile[0] * T_tile[5];
         const __m256 _t2 = _t0 - _t1;
@@ -2473,28 +2531,25 @@ static void spatialkernels_ht_inverse_batch_f32_transposed(ptrdiff_t n, const fl
         out_tile[9] = _mm256_setzero_ps();
         out_tile[10] = _mm256_setzero_ps();
         out_tile[11] = _mm256_setzero_ps();
-        out_tile[12] = _mm256_setzero_ps();
-        out_tile[13] = _mm256_setzero_ps();
-        out_tile[14] = _mm256_setzero_ps();
-        out_tile[15] = _mm256_setzero_ps();
         spatialkernels_transpose_ps(out_tile + 0);
-        spatialkernels_transpose_ps(out_tile + 8);
+        __m128 out_rows[8];
+        spatialkernels_scatter_half_ps(out_tile + 8, out_rows);
         _mm256_storeu_ps(out_base + (i + 0) * 9, out_tile[0]);
-        _mm256_storeu_ps(out_base + (i + 0) * 9 + 8, out_tile[8]);
+        _mm_storeu_ps(out_base + (i + 0) * 9 + 8, out_rows[0]);
         _mm256_storeu_ps(out_base + (i + 1) * 9, out_tile[1]);
-        _mm256_storeu_ps(out_base + (i + 1) * 9 + 8, out_tile[9]);
+        _mm_storeu_ps(out_base + (i + 1) * 9 + 8, out_rows[1]);
         _mm256_storeu_ps(out_base + (i + 2) * 9, out_tile[2]);
-        _mm256_storeu_ps(out_base + (i + 2) * 9 + 8, out_tile[10]);
+        _mm_storeu_ps(out_base + (i + 2) * 9 + 8, out_rows[2]);
         _mm256_storeu_ps(out_base + (i + 3) * 9, out_tile[3]);
-        _mm256_storeu_ps(out_base + (i + 3) * 9 + 8, out_tile[11]);
+        _mm_storeu_ps(out_base + (i + 3) * 9 + 8, out_rows[3]);
         _mm256_storeu_ps(out_base + (i + 4) * 9, out_tile[4]);
-        _mm256_storeu_ps(out_base + (i + 4) * 9 + 8, out_tile[12]);
+        _mm_storeu_ps(out_base + (i + 4) * 9 + 8, out_rows[4]);
         _mm256_storeu_ps(out_base + (i + 5) * 9, out_tile[5]);
-        _mm256_storeu_ps(out_base + (i + 5) * 9 + 8, out_tile[13]);
+        _mm_storeu_ps(out_base + (i + 5) * 9 + 8, out_rows[5]);
         _mm256_storeu_ps(out_base + (i + 6) * 9, out_tile[6]);
-        _mm256_storeu_ps(out_base + (i + 6) * 9 + 8, out_tile[14]);
+        _mm_storeu_ps(out_base + (i + 6) * 9 + 8, out_rows[6]);
         _mm256_storeu_ps(out_base + (i + 7) * 9, out_tile[7]);
-        spatialkernels_store_ps(out_base + (i + 7) * 9 + 8, out_tile[15], 1);
+        spatialkernels_store_half_ps(out_base + (i + 7) * 9 + 8, out_rows[7], 1);
     }
 }
 #endif
@@ -2871,8 +2926,8 @@ static void spatialkernels_ht_normalize_batch_transposed(ptrdiff_t n, const doub
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (ptrdiff_t i = 0; i < n; i += 4) {
-        __m256d T_tile[12];
-        __m256d out_tile[12];
+        __m256d T_tile[10];
+        __m256d out_tile[10];
         T_tile[0] = _mm256_loadu_pd(T_base + (i + 0) * 9);
         T_tile[1] = _mm256_loadu_pd(T_base + (i + 1) * 9);
         T_tile[2] = _mm256_loadu_pd(T_base + (i + 2) * 9);
@@ -2883,11 +2938,11 @@ static void spatialkernels_ht_normalize_batch_transposed(ptrdiff_t n, const doub
         T_tile[6] = _mm256_loadu_pd(T_base + (i + 2) * 9 + 4);
         T_tile[7] = _mm256_loadu_pd(T_base + (i + 3) * 9 + 4);
         spatialkernels_transpose_pd(T_tile + 4);
-        T_tile[8] = _mm256_loadu_pd(T_base + (i + 0) * 9 + 8);
-        T_tile[9] = _mm256_loadu_pd(T_base + (i + 1) * 9 + 8);
-        T_tile[10] = _mm256_loadu_pd(T_base + (i + 2) * 9 + 8);
-        T_tile[11] = _mm256_maskload_pd(T_base + (i + 3) * 9 + 8, _mm256_setr_epi64x(-1, 0, 0, 0));
-        spatialkernels_transpose_pd(T_tile + 8);
+        spatialkernels_gather_half_pd(T_tile + 8,
+            _mm_loadu_pd(T_base + (i + 0) * 9 + 8),
+            _mm_loadu_pd(T_base + (i + 1) * 9 + 8),
+            _mm_loadu_pd(T_base + (i + 2) * 9 + 8),
+            _mm_maskload_pd(T_base + (i + 3) * 9 + 8, _mm_set_epi64x(0, -1)));
         const __m256d _t0 = T_tile[0] * T_tile[4];
         const __m256d _t1 = T_tile[1] * T_tile[3];
         const __m256d _t2 = _t0 - _t1;
@@ -2946,23 +3001,22 @@ static void spatialkernels_ht_normalize_batch_transposed(ptrdiff_t n, const doub
         out_tile[7] = T_tile[7];
         out_tile[8] = T_tile[8];
         out_tile[9] = _mm256_setzero_pd();
-        out_tile[10] = _mm256_setzero_pd();
-        out_tile[11] = _mm256_setzero_pd();
         spatialkernels_transpose_pd(out_tile + 0);
         spatialkernels_transpose_pd(out_tile + 4);
-        spatialkernels_transpose_pd(out_tile + 8);
+        __m128d out_rows[4];
+        spatialkernels_scatter_half_pd(out_tile + 8, out_rows);
         _mm256_storeu_pd(out_base + (i + 0) * 9, out_tile[0]);
         _mm256_storeu_pd(out_base + (i + 0) * 9 + 4, out_tile[4]);
-        _mm256_storeu_pd(out_base + (i + 0) * 9 + 8, out_tile[8]);
+        _mm_storeu_pd(out_base + (i + 0) * 9 + 8, out_rows[0]);
         _mm256_storeu_pd(out_base + (i + 1) * 9, out_tile[1]);
         _mm256_storeu_pd(out_base + (i + 1) * 9 + 4, out_tile[5]);
-        _mm256_storeu_pd(out_base + (i + 1) * 9 + 8, out_tile[9]);
+        _mm_storeu_pd(out_base + (i + 1) * 9 + 8, out_rows[1]);
         _mm256_storeu_pd(out_base + (i + 2) * 9, out_tile[2]);
         _mm256_storeu_pd(out_base + (i + 2) * 9 + 4, out_tile[6]);
-        _mm256_storeu_pd(out_base + (i + 2) * 9 + 8, out_tile[10]);
+        _mm_storeu_pd(out_base + (i + 2) * 9 + 8, out_rows[2]);
         _mm256_storeu_pd(out_base + (i + 3) * 9, out_tile[3]);
         _mm256_storeu_pd(out_base + (i + 3) * 9 + 4, out_tile[7]);
-        spatialkernels_store_pd(out_base + (i + 3) * 9 + 8, out_tile[11], 1);
+        spatialkernels_store_half_pd(out_base + (i + 3) * 9 + 8, out_rows[3], 1);
     }
 }
 #endif
@@ -3222,8 +3276,8 @@ static void spatialkernels_ht_normalize_batch_f32_transposed(ptrdiff_t n, const 
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (ptrdiff_t i = 0; i < n; i += 8) {
-        __m256 T_tile[16];
-        __m256 out_tile[16];
+        __m256 T_tile[12];
+        __m256 out_tile[12];
         T_tile[0] = _mm256_loadu_ps(T_base + (i + 0) * 9);
         T_tile[1] = _mm256_loadu_ps(T_base + (i + 1) * 9);
         T_tile[2] = _mm256_loadu_ps(T_base + (i + 2) * 9);
@@ -3233,15 +3287,15 @@ static void spatialkernels_ht_normalize_batch_f32_transposed(ptrdiff_t n, const 
         T_tile[6] = _mm256_loadu_ps(T_base + (i + 6) * 9);
         T_tile[7] = _mm256_loadu_ps(T_base + (i + 7) * 9);
         spatialkernels_transpose_ps(T_tile + 0);
-        T_tile[8] = _mm256_loadu_ps(T_base + (i + 0) * 9 + 8);
-        T_tile[9] = _mm256_loadu_ps(T_base + (i + 1) * 9 + 8);
-        T_tile[10] = _mm256_loadu_ps(T_base + (i + 2) * 9 + 8);
-        T_tile[11] = _mm256_loadu_ps(T_base + (i + 3) * 9 + 8);
-        T_tile[12] = _mm256_loadu_ps(T_base + (i + 4) * 9 + 8);
-        T_tile[13] = _mm256_loadu_ps(T_base + (i + 5) * 9 + 8);
-        T_tile[14] = _mm256_loadu_ps(T_base + (i + 6) * 9 + 8);
-        T_tile[15] = _mm256_maskload_ps(T_base + (i + 7) * 9 + 8, _mm256_setr_epi32(-1, 0, 0, 0, 0, 0, 0, 0));
-        spatialkernels_transpose_ps(T_tile + 8);
+        spatialkernels_gather_half_ps(T_tile + 8,
+            _mm_loadu_ps(T_base + (i + 0) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 1) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 2) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 3) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 4) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 5) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 6) * 9 + 8),
+            _mm_maskload_ps(T_base + (i + 7) * 9 + 8, _mm_setr_epi32(-1, 0, 0, 0)));
         const __m256 _t0 = T_tile[0] * T_tile[4];
         const __m256 _t1 = T_tile[1] * T_tile[3];
         const __m256 _t2 = _t0 - _t1;
@@ -3302,28 +3356,25 @@ static void spatialkernels_ht_normalize_batch_f32_transposed(ptrdiff_t n, const 
         out_tile[9] = _mm256_setzero_ps();
         out_tile[10] = _mm256_setzero_ps();
         out_tile[11] = _mm256_setzero_ps();
-        out_tile[12] = _mm256_setzero_ps();
-        out_tile[13] = _mm256_setzero_ps();
-        out_tile[14] = _mm256_setzero_ps();
-        out_tile[15] = _mm256_setzero_ps();
         spatialkernels_transpose_ps(out_tile + 0);
-        spatialkernels_transpose_ps(out_tile + 8);
+        __m128 out_rows[8];
+        spatialkernels_scatter_half_ps(out_tile + 8, out_rows);
         _mm256_storeu_ps(out_base + (i + 0) * 9, out_tile[0]);
-        _mm256_storeu_ps(out_base + (i + 0) * 9 + 8, out_tile[8]);
+        _mm_storeu_ps(out_base + (i + 0) * 9 + 8, out_rows[0]);
         _mm256_storeu_ps(out_base + (i + 1) * 9, out_tile[1]);
-        _mm256_storeu_ps(out_base + (i + 1) * 9 + 8, out_tile[9]);
+        _mm_storeu_ps(out_base + (i + 1) * 9 + 8, out_rows[1]);
         _mm256_storeu_ps(out_base + (i + 2) * 9, out_tile[2]);
-        _mm256_storeu_ps(out_base + (i + 2) * 9 + 8, out_tile[10]);
+        _mm_storeu_ps(out_base + (i + 2) * 9 + 8, out_rows[2]);
         _mm256_storeu_ps(out_base + (i + 3) * 9, out_tile[3]);
-        _mm256_storeu_ps(out_base + (i + 3) * 9 + 8, out_tile[11]);
+        _mm_storeu_ps(out_base + (i + 3) * 9 + 8, out_rows[3]);
         _mm256_storeu_ps(out_base + (i + 4) * 9, out_tile[4]);
-        _mm256_storeu_ps(out_base + (i + 4) * 9 + 8, out_tile[12]);
+        _mm_storeu_ps(out_base + (i + 4) * 9 + 8, out_rows[4]);
         _mm256_storeu_ps(out_base + (i + 5) * 9, out_tile[5]);
-        _mm256_storeu_ps(out_base + (i + 5) * 9 + 8, out_tile[13]);
+        _mm_storeu_ps(out_base + (i + 5) * 9 + 8, out_rows[5]);
         _mm256_storeu_ps(out_base + (i + 6) * 9, out_tile[6]);
-        _mm256_storeu_ps(out_base + (i + 6) * 9 + 8, out_tile[14]);
+        _mm_storeu_ps(out_base + (i + 6) * 9 + 8, out_rows[6]);
         _mm256_storeu_ps(out_base + (i + 7) * 9, out_tile[7]);
-        spatialkernels_store_ps(out_base + (i + 7) * 9 + 8, out_tile[15], 1);
+        spatialkernels_store_half_ps(out_base + (i + 7) * 9 + 8, out_rows[7], 1);
     }
 }
 #endif
@@ -3923,7 +3974,7 @@ static void spatialkernels_ht_apply_normalized_batch_transposed(ptrdiff_t n, con
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (ptrdiff_t i = 0; i < n; i += 4) {
-        __m256d T_tile[12];
+        __m256d T_tile[10];
         __m256d v_tile[4];
         __m256d out_tile[4];
         T_tile[0] = _mm256_loadu_pd(T_base + (i + 0) * 9);
@@ -3936,11 +3987,11 @@ static void spatialkernels_ht_apply_normalized_batch_transposed(ptrdiff_t n, con
         T_tile[6] = _mm256_loadu_pd(T_base + (i + 2) * 9 + 4);
         T_tile[7] = _mm256_loadu_pd(T_base + (i + 3) * 9 + 4);
         spatialkernels_transpose_pd(T_tile + 4);
-        T_tile[8] = _mm256_loadu_pd(T_base + (i + 0) * 9 + 8);
-        T_tile[9] = _mm256_loadu_pd(T_base + (i + 1) * 9 + 8);
-        T_tile[10] = _mm256_loadu_pd(T_base + (i + 2) * 9 + 8);
-        T_tile[11] = _mm256_maskload_pd(T_base + (i + 3) * 9 + 8, _mm256_setr_epi64x(-1, 0, 0, 0));
-        spatialkernels_transpose_pd(T_tile + 8);
+        spatialkernels_gather_half_pd(T_tile + 8,
+            _mm_loadu_pd(T_base + (i + 0) * 9 + 8),
+            _mm_loadu_pd(T_base + (i + 1) * 9 + 8),
+            _mm_loadu_pd(T_base + (i + 2) * 9 + 8),
+            _mm_maskload_pd(T_base + (i + 3) * 9 + 8, _mm_set_epi64x(0, -1)));
         v_tile[0] = _mm256_loadu_pd(v_base + (i + 0) * 3);
         v_tile[1] = _mm256_loadu_pd(v_base + (i + 1) * 3);
         v_tile[2] = _mm256_loadu_pd(v_base + (i + 2) * 3);
@@ -4453,9 +4504,9 @@ static void spatialkernels_ht_apply_normalized_batch_f32_transposed(ptrdiff_t n,
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (ptrdiff_t i = 0; i < n; i += 8) {
-        __m256 T_tile[16];
-        __m256 v_tile[8];
-        __m256 out_tile[8];
+        __m256 T_tile[12];
+        __m256 v_tile[4];
+        __m256 out_tile[4];
         T_tile[0] = _mm256_loadu_ps(T_base + (i + 0) * 9);
         T_tile[1] = _mm256_loadu_ps(T_base + (i + 1) * 9);
         T_tile[2] = _mm256_loadu_ps(T_base + (i + 2) * 9);
@@ -4465,24 +4516,24 @@ static void spatialkernels_ht_apply_normalized_batch_f32_transposed(ptrdiff_t n,
         T_tile[6] = _mm256_loadu_ps(T_base + (i + 6) * 9);
         T_tile[7] = _mm256_loadu_ps(T_base + (i + 7) * 9);
         spatialkernels_transpose_ps(T_tile + 0);
-        T_tile[8] = _mm256_loadu_ps(T_base + (i + 0) * 9 + 8);
-        T_tile[9] = _mm256_loadu_ps(T_base + (i + 1) * 9 + 8);
-        T_tile[10] = _mm256_loadu_ps(T_base + (i + 2) * 9 + 8);
-        T_tile[11] = _mm256_loadu_ps(T_base + (i + 3) * 9 + 8);
-        T_tile[12] = _mm256_loadu_ps(T_base + (i + 4) * 9 + 8);
-        T_tile[13] = _mm256_loadu_ps(T_base + (i + 5) * 9 + 8);
-        T_tile[14] = _mm256_loadu_ps(T_base + (i + 6) * 9 + 8);
-        T_tile[15] = _mm256_maskload_ps(T_base + (i + 7) * 9 + 8, _mm256_setr_epi32(-1, 0, 0, 0, 0, 0, 0, 0));
-        spatialkernels_transpose_ps(T_tile + 8);
-        v_tile[0] = _mm256_loadu_ps(v_base + (i + 0) * 3);
-        v_tile[1] = _mm256_loadu_ps(v_base + (i + 1) * 3);
-        v_tile[2] = _mm256_loadu_ps(v_base + (i + 2) * 3);
-        v_tile[3] = _mm256_loadu_ps(v_base + (i + 3) * 3);
-        v_tile[4] = _mm256_loadu_ps(v_base + (i + 4) * 3);
-        v_tile[5] = _mm256_loadu_ps(v_base + (i + 5) * 3);
-        v_tile[6] = _mm256_maskload_ps(v_base + (i + 6) * 3, _mm256_setr_epi32(-1, -1, -1, -1, -1, -1, 0, 0));
-        v_tile[7] = _mm256_maskload_ps(v_base + (i + 7) * 3, _mm256_setr_epi32(-1, -1, -1, 0, 0, 0, 0, 0));
-        spatialkernels_transpose_ps(v_tile + 0);
+        spatialkernels_gather_half_ps(T_tile + 8,
+            _mm_loadu_ps(T_base + (i + 0) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 1) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 2) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 3) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 4) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 5) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 6) * 9 + 8),
+            _mm_maskload_ps(T_base + (i + 7) * 9 + 8, _mm_setr_epi32(-1, 0, 0, 0)));
+        spatialkernels_gather_half_ps(v_tile + 0,
+            _mm_loadu_ps(v_base + (i + 0) * 3),
+            _mm_loadu_ps(v_base + (i + 1) * 3),
+            _mm_loadu_ps(v_base + (i + 2) * 3),
+            _mm_loadu_ps(v_base + (i + 3) * 3),
+            _mm_loadu_ps(v_base + (i + 4) * 3),
+            _mm_loadu_ps(v_base + (i + 5) * 3),
+            _mm_loadu_ps(v_base + (i + 6) * 3),
+            _mm_maskload_ps(v_base + (i + 7) * 3, _mm_setr_epi32(-1, -1, -1, 0)));
         const __m256 _t0 = T_tile[0] * T_tile[4];
         const __m256 _t1 = T_tile[1] * T_tile[3];
         const __m256 _t2 = _t0 - _t1;
@@ -4562,19 +4613,16 @@ static void spatialkernels_ht_apply_normalized_batch_f32_transposed(ptrdiff_t n,
         out_tile[1] = _t65;
         out_tile[2] = _t74;
         out_tile[3] = _mm256_setzero_ps();
-        out_tile[4] = _mm256_setzero_ps();
-        out_tile[5] = _mm256_setzero_ps();
-        out_tile[6] = _mm256_setzero_ps();
-        out_tile[7] = _mm256_setzero_ps();
-        spatialkernels_transpose_ps(out_tile + 0);
-        _mm256_storeu_ps(out_base + (i + 0) * 3, out_tile[0]);
-        _mm256_storeu_ps(out_base + (i + 1) * 3, out_tile[1]);
-        _mm256_storeu_ps(out_base + (i + 2) * 3, out_tile[2]);
-        _mm256_storeu_ps(out_base + (i + 3) * 3, out_tile[3]);
-        _mm256_storeu_ps(out_base + (i + 4) * 3, out_tile[4]);
-        _mm256_storeu_ps(out_base + (i + 5) * 3, out_tile[5]);
-        spatialkernels_store_ps(out_base + (i + 6) * 3, out_tile[6], 6);
-        spatialkernels_store_ps(out_base + (i + 7) * 3, out_tile[7], 3);
+        __m128 out_rows[8];
+        spatialkernels_scatter_half_ps(out_tile + 0, out_rows);
+        _mm_storeu_ps(out_base + (i + 0) * 3, out_rows[0]);
+        _mm_storeu_ps(out_base + (i + 1) * 3, out_rows[1]);
+        _mm_storeu_ps(out_base + (i + 2) * 3, out_rows[2]);
+        _mm_storeu_ps(out_base + (i + 3) * 3, out_rows[3]);
+        _mm_storeu_ps(out_base + (i + 4) * 3, out_rows[4]);
+        _mm_storeu_ps(out_base + (i + 5) * 3, out_rows[5]);
+        _mm_storeu_ps(out_base + (i + 6) * 3, out_rows[6]);
+        spatialkernels_store_half_ps(out_base + (i + 7) * 3, out_rows[7], 3);
     }
 }
 #endif
@@ -5370,9 +5418,9 @@ static void spatialkernels_ht_compose_normalized_batch_transposed(ptrdiff_t n, c
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (ptrdiff_t i = 0; i < n; i += 4) {
-        __m256d T_tile[12];
-        __m256d U_tile[12];
-        __m256d out_tile[12];
+        __m256d T_tile[10];
+        __m256d U_tile[10];
+        __m256d out_tile[10];
         T_tile[0] = _mm256_loadu_pd(T_base + (i + 0) * 9);
         T_tile[1] = _mm256_loadu_pd(T_base + (i + 1) * 9);
         T_tile[2] = _mm256_loadu_pd(T_base + (i + 2) * 9);
@@ -5383,11 +5431,11 @@ static void spatialkernels_ht_compose_normalized_batch_transposed(ptrdiff_t n, c
         T_tile[6] = _mm256_loadu_pd(T_base + (i + 2) * 9 + 4);
         T_tile[7] = _mm256_loadu_pd(T_base + (i + 3) * 9 + 4);
         spatialkernels_transpose_pd(T_tile + 4);
-        T_tile[8] = _mm256_loadu_pd(T_base + (i + 0) * 9 + 8);
-        T_tile[9] = _mm256_loadu_pd(T_base + (i + 1) * 9 + 8);
-        T_tile[10] = _mm256_loadu_pd(T_base + (i + 2) * 9 + 8);
-        T_tile[11] = _mm256_maskload_pd(T_base + (i + 3) * 9 + 8, _mm256_setr_epi64x(-1, 0, 0, 0));
-        spatialkernels_transpose_pd(T_tile + 8);
+        spatialkernels_gather_half_pd(T_tile + 8,
+            _mm_loadu_pd(T_base + (i + 0) * 9 + 8),
+            _mm_loadu_pd(T_base + (i + 1) * 9 + 8),
+            _mm_loadu_pd(T_base + (i + 2) * 9 + 8),
+            _mm_maskload_pd(T_base + (i + 3) * 9 + 8, _mm_set_epi64x(0, -1)));
         U_tile[0] = _mm256_loadu_pd(U_base + (i + 0) * 9);
         U_tile[1] = _mm256_loadu_pd(U_base + (i + 1) * 9);
         U_tile[2] = _mm256_loadu_pd(U_base + (i + 2) * 9);
@@ -5398,11 +5446,11 @@ static void spatialkernels_ht_compose_normalized_batch_transposed(ptrdiff_t n, c
         U_tile[6] = _mm256_loadu_pd(U_base + (i + 2) * 9 + 4);
         U_tile[7] = _mm256_loadu_pd(U_base + (i + 3) * 9 + 4);
         spatialkernels_transpose_pd(U_tile + 4);
-        U_tile[8] = _mm256_loadu_pd(U_base + (i + 0) * 9 + 8);
-        U_tile[9] = _mm256_loadu_pd(U_base + (i + 1) * 9 + 8);
-        U_tile[10] = _mm256_loadu_pd(U_base + (i + 2) * 9 + 8);
-        U_tile[11] = _mm256_maskload_pd(U_base + (i + 3) * 9 + 8, _mm256_setr_epi64x(-1, 0, 0, 0));
-        spatialkernels_transpose_pd(U_tile + 8);
+        spatialkernels_gather_half_pd(U_tile + 8,
+            _mm_loadu_pd(U_base + (i + 0) * 9 + 8),
+            _mm_loadu_pd(U_base + (i + 1) * 9 + 8),
+            _mm_loadu_pd(U_base + (i + 2) * 9 + 8),
+            _mm_maskload_pd(U_base + (i + 3) * 9 + 8, _mm_set_epi64x(0, -1)));
         const __m256d _t0 = T_tile[2] * T_tile[3];
         const __m256d _t1 = T_tile[0] * T_tile[5];
         const __m256d _t2 = _t0 - _t1;
@@ -5518,23 +5566,22 @@ static void spatialkernels_ht_compose_normalized_batch_transposed(ptrdiff_t n, c
         out_tile[7] = _t98;
         out_tile[8] = _t104;
         out_tile[9] = _mm256_setzero_pd();
-        out_tile[10] = _mm256_setzero_pd();
-        out_tile[11] = _mm256_setzero_pd();
         spatialkernels_transpose_pd(out_tile + 0);
         spatialkernels_transpose_pd(out_tile + 4);
-        spatialkernels_transpose_pd(out_tile + 8);
+        __m128d out_rows[4];
+        spatialkernels_scatter_half_pd(out_tile + 8, out_rows);
         _mm256_storeu_pd(out_base + (i + 0) * 9, out_tile[0]);
         _mm256_storeu_pd(out_base + (i + 0) * 9 + 4, out_tile[4]);
-        _mm256_storeu_pd(out_base + (i + 0) * 9 + 8, out_tile[8]);
+        _mm_storeu_pd(out_base + (i + 0) * 9 + 8, out_rows[0]);
         _mm256_storeu_pd(out_base + (i + 1) * 9, out_tile[1]);
         _mm256_storeu_pd(out_base + (i + 1) * 9 + 4, out_tile[5]);
-        _mm256_storeu_pd(out_base + (i + 1) * 9 + 8, out_tile[9]);
+        _mm_storeu_pd(out_base + (i + 1) * 9 + 8, out_rows[1]);
         _mm256_storeu_pd(out_base + (i + 2) * 9, out_tile[2]);
         _mm256_storeu_pd(out_base + (i + 2) * 9 + 4, out_tile[6]);
-        _mm256_storeu_pd(out_base + (i + 2) * 9 + 8, out_tile[10]);
+        _mm_storeu_pd(out_base + (i + 2) * 9 + 8, out_rows[2]);
         _mm256_storeu_pd(out_base + (i + 3) * 9, out_tile[3]);
         _mm256_storeu_pd(out_base + (i + 3) * 9 + 4, out_tile[7]);
-        spatialkernels_store_pd(out_base + (i + 3) * 9 + 8, out_tile[11], 1);
+        spatialkernels_store_half_pd(out_base + (i + 3) * 9 + 8, out_rows[3], 1);
     }
 }
 #endif
@@ -6108,9 +6155,9 @@ static void spatialkernels_ht_compose_normalized_batch_f32_transposed(ptrdiff_t 
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (ptrdiff_t i = 0; i < n; i += 8) {
-        __m256 T_tile[16];
-        __m256 U_tile[16];
-        __m256 out_tile[16];
+        __m256 T_tile[12];
+        __m256 U_tile[12];
+        __m256 out_tile[12];
         T_tile[0] = _mm256_loadu_ps(T_base + (i + 0) * 9);
         T_tile[1] = _mm256_loadu_ps(T_base + (i + 1) * 9);
         T_tile[2] = _mm256_loadu_ps(T_base + (i + 2) * 9);
@@ -6120,15 +6167,15 @@ static void spatialkernels_ht_compose_normalized_batch_f32_transposed(ptrdiff_t 
         T_tile[6] = _mm256_loadu_ps(T_base + (i + 6) * 9);
         T_tile[7] = _mm256_loadu_ps(T_base + (i + 7) * 9);
         spatialkernels_transpose_ps(T_tile + 0);
-        T_tile[8] = _mm256_loadu_ps(T_base + (i + 0) * 9 + 8);
-        T_tile[9] = _mm256_loadu_ps(T_base + (i + 1) * 9 + 8);
-        T_tile[10] = _mm256_loadu_ps(T_base + (i + 2) * 9 + 8);
-        T_tile[11] = _mm256_loadu_ps(T_base + (i + 3) * 9 + 8);
-        T_tile[12] = _mm256_loadu_ps(T_base + (i + 4) * 9 + 8);
-        T_tile[13] = _mm256_loadu_ps(T_base + (i + 5) * 9 + 8);
-        T_tile[14] = _mm256_loadu_ps(T_base + (i + 6) * 9 + 8);
-        T_tile[15] = _mm256_maskload_ps(T_base + (i + 7) * 9 + 8, _mm256_setr_epi32(-1, 0, 0, 0, 0, 0, 0, 0));
-        spatialkernels_transpose_ps(T_tile + 8);
+        spatialkernels_gather_half_ps(T_tile + 8,
+            _mm_loadu_ps(T_base + (i + 0) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 1) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 2) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 3) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 4) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 5) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 6) * 9 + 8),
+            _mm_maskload_ps(T_base + (i + 7) * 9 + 8, _mm_setr_epi32(-1, 0, 0, 0)));
         U_tile[0] = _mm256_loadu_ps(U_base + (i + 0) * 9);
         U_tile[1] = _mm256_loadu_ps(U_base + (i + 1) * 9);
         U_tile[2] = _mm256_loadu_ps(U_base + (i + 2) * 9);
@@ -6138,15 +6185,15 @@ static void spatialkernels_ht_compose_normalized_batch_f32_transposed(ptrdiff_t 
         U_tile[6] = _mm256_loadu_ps(U_base + (i + 6) * 9);
         U_tile[7] = _mm256_loadu_ps(U_base + (i + 7) * 9);
         spatialkernels_transpose_ps(U_tile + 0);
-        U_tile[8] = _mm256_loadu_ps(U_base + (i + 0) * 9 + 8);
-        U_tile[9] = _mm256_loadu_ps(U_base + (i + 1) * 9 + 8);
-        U_tile[10] = _mm256_loadu_ps(U_base + (i + 2) * 9 + 8);
-        U_tile[11] = _mm256_loadu_ps(U_base + (i + 3) * 9 + 8);
-        U_tile[12] = _mm256_loadu_ps(U_base + (i + 4) * 9 + 8);
-        U_tile[13] = _mm256_loadu_ps(U_base + (i + 5) * 9 + 8);
-        U_tile[14] = _mm256_loadu_ps(U_base + (i + 6) * 9 + 8);
-        U_tile[15] = _mm256_maskload_ps(U_base + (i + 7) * 9 + 8, _mm256_setr_epi32(-1, 0, 0, 0, 0, 0, 0, 0));
-        spatialkernels_transpose_ps(U_tile + 8);
+        spatialkernels_gather_half_ps(U_tile + 8,
+            _mm_loadu_ps(U_base + (i + 0) * 9 + 8),
+            _mm_loadu_ps(U_base + (i + 1) * 9 + 8),
+            _mm_loadu_ps(U_base + (i + 2) * 9 + 8),
+            _mm_loadu_ps(U_base + (i + 3) * 9 + 8),
+            _mm_loadu_ps(U_base + (i + 4) * 9 + 8),
+            _mm_loadu_ps(U_base + (i + 5) * 9 + 8),
+            _mm_loadu_ps(U_base + (i + 6) * 9 + 8),
+            _mm_maskload_ps(U_base + (i + 7) * 9 + 8, _mm_setr_epi32(-1, 0, 0, 0)));
         const __m256 _t0 = T_tile[2] * T_tile[3];
         const __m256 _t1 = T_tile[0] * T_tile[5];
         const __m256 _t2 = _t0 - _t1;
@@ -6264,28 +6311,25 @@ static void spatialkernels_ht_compose_normalized_batch_f32_transposed(ptrdiff_t 
         out_tile[9] = _mm256_setzero_ps();
         out_tile[10] = _mm256_setzero_ps();
         out_tile[11] = _mm256_setzero_ps();
-        out_tile[12] = _mm256_setzero_ps();
-        out_tile[13] = _mm256_setzero_ps();
-        out_tile[14] = _mm256_setzero_ps();
-        out_tile[15] = _mm256_setzero_ps();
         spatialkernels_transpose_ps(out_tile + 0);
-        spatialkernels_transpose_ps(out_tile + 8);
+        __m128 out_rows[8];
+        spatialkernels_scatter_half_ps(out_tile + 8, out_rows);
         _mm256_storeu_ps(out_base + (i + 0) * 9, out_tile[0]);
-        _mm256_storeu_ps(out_base + (i + 0) * 9 + 8, out_tile[8]);
+        _mm_storeu_ps(out_base + (i + 0) * 9 + 8, out_rows[0]);
         _mm256_storeu_ps(out_base + (i + 1) * 9, out_tile[1]);
-        _mm256_storeu_ps(out_base + (i + 1) * 9 + 8, out_tile[9]);
+        _mm_storeu_ps(out_base + (i + 1) * 9 + 8, out_rows[1]);
         _mm256_storeu_ps(out_base + (i + 2) * 9, out_tile[2]);
-        _mm256_storeu_ps(out_base + (i + 2) * 9 + 8, out_tile[10]);
+        _mm_storeu_ps(out_base + (i + 2) * 9 + 8, out_rows[2]);
         _mm256_storeu_ps(out_base + (i + 3) * 9, out_tile[3]);
-        _mm256_storeu_ps(out_base + (i + 3) * 9 + 8, out_tile[11]);
+        _mm_storeu_ps(out_base + (i + 3) * 9 + 8, out_rows[3]);
         _mm256_storeu_ps(out_base + (i + 4) * 9, out_tile[4]);
-        _mm256_storeu_ps(out_base + (i + 4) * 9 + 8, out_tile[12]);
+        _mm_storeu_ps(out_base + (i + 4) * 9 + 8, out_rows[4]);
         _mm256_storeu_ps(out_base + (i + 5) * 9, out_tile[5]);
-        _mm256_storeu_ps(out_base + (i + 5) * 9 + 8, out_tile[13]);
+        _mm_storeu_ps(out_base + (i + 5) * 9 + 8, out_rows[5]);
         _mm256_storeu_ps(out_base + (i + 6) * 9, out_tile[6]);
-        _mm256_storeu_ps(out_base + (i + 6) * 9 + 8, out_tile[14]);
+        _mm_storeu_ps(out_base + (i + 6) * 9 + 8, out_rows[6]);
         _mm256_storeu_ps(out_base + (i + 7) * 9, out_tile[7]);
-        spatialkernels_store_ps(out_base + (i + 7) * 9 + 8, out_tile[15], 1);
+        spatialkernels_store_half_ps(out_base + (i + 7) * 9 + 8, out_rows[7], 1);
     }
 }
 #endif
@@ -7038,8 +7082,8 @@ static void spatialkernels_ht_inverse_normalized_batch_transposed(ptrdiff_t n, c
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (ptrdiff_t i = 0; i < n; i += 4) {
-        __m256d T_tile[12];
-        __m256d out_tile[12];
+        __m256d T_tile[10];
+        __m256d out_tile[10];
         T_tile[0] = _mm256_loadu_pd(T_base + (i + 0) * 9);
         T_tile[1] = _mm256_loadu_pd(T_base + (i + 1) * 9);
         T_tile[2] = _mm256_loadu_pd(T_base + (i + 2) * 9);
@@ -7050,11 +7094,11 @@ static void spatialkernels_ht_inverse_normalized_batch_transposed(ptrdiff_t n, c
         T_tile[6] = _mm256_loadu_pd(T_base + (i + 2) * 9 + 4);
         T_tile[7] = _mm256_loadu_pd(T_base + (i + 3) * 9 + 4);
         spatialkernels_transpose_pd(T_tile + 4);
-        T_tile[8] = _mm256_loadu_pd(T_base + (i + 0) * 9 + 8);
-        T_tile[9] = _mm256_loadu_pd(T_base + (i + 1) * 9 + 8);
-        T_tile[10] = _mm256_loadu_pd(T_base + (i + 2) * 9 + 8);
-        T_tile[11] = _mm256_maskload_pd(T_base + (i + 3) * 9 + 8, _mm256_setr_epi64x(-1, 0, 0, 0));
-        spatialkernels_transpose_pd(T_tile + 8);
+        spatialkernels_gather_half_pd(T_tile + 8,
+            _mm_loadu_pd(T_base + (i + 0) * 9 + 8),
+            _mm_loadu_pd(T_base + (i + 1) * 9 + 8),
+            _mm_loadu_pd(T_base + (i + 2) * 9 + 8),
+            _mm_maskload_pd(T_base + (i + 3) * 9 + 8, _mm_set_epi64x(0, -1)));
         const __m256d _t0 = T_tile[2] * T_tile[3];
         const __m256d _t1 = T_tile[0] * T_tile[5];
         const __m256d _t2 = _t0 - _t1;
@@ -7140,23 +7184,22 @@ static void spatialkernels_ht_inverse_normalized_batch_transposed(ptrdiff_t n, c
         out_tile[7] = _t73;
         out_tile[8] = _t74;
         out_tile[9] = _mm256_setzero_pd();
-        out_tile[10] = _mm256_setzero_pd();
-        out_tile[11] = _mm256_setzero_pd();
         spatialkernels_transpose_pd(out_tile + 0);
         spatialkernels_transpose_pd(out_tile + 4);
-        spatialkernels_transpose_pd(out_tile + 8);
+        __m128d out_rows[4];
+        spatialkernels_scatter_half_pd(out_tile + 8, out_rows);
         _mm256_storeu_pd(out_base + (i + 0) * 9, out_tile[0]);
         _mm256_storeu_pd(out_base + (i + 0) * 9 + 4, out_tile[4]);
-        _mm256_storeu_pd(out_base + (i + 0) * 9 + 8, out_tile[8]);
+        _mm_storeu_pd(out_base + (i + 0) * 9 + 8, out_rows[0]);
         _mm256_storeu_pd(out_base + (i + 1) * 9, out_tile[1]);
         _mm256_storeu_pd(out_base + (i + 1) * 9 + 4, out_tile[5]);
-        _mm256_storeu_pd(out_base + (i + 1) * 9 + 8, out_tile[9]);
+        _mm_storeu_pd(out_base + (i + 1) * 9 + 8, out_rows[1]);
         _mm256_storeu_pd(out_base + (i + 2) * 9, out_tile[2]);
         _mm256_storeu_pd(out_base + (i + 2) * 9 + 4, out_tile[6]);
-        _mm256_storeu_pd(out_base + (i + 2) * 9 + 8, out_tile[10]);
+        _mm_storeu_pd(out_base + (i + 2) * 9 + 8, out_rows[2]);
         _mm256_storeu_pd(out_base + (i + 3) * 9, out_tile[3]);
         _mm256_storeu_pd(out_base + (i + 3) * 9 + 4, out_tile[7]);
-        spatialkernels_store_pd(out_base + (i + 3) * 9 + 8, out_tile[11], 1);
+        spatialkernels_store_half_pd(out_base + (i + 3) * 9 + 8, out_rows[3], 1);
     }
 }
 #endif
@@ -7497,8 +7540,8 @@ static void spatialkernels_ht_inverse_normalized_batch_f32_transposed(ptrdiff_t 
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (ptrdiff_t i = 0; i < n; i += 8) {
-        __m256 T_tile[16];
-        __m256 out_tile[16];
+        __m256 T_tile[12];
+        __m256 out_tile[12];
         T_tile[0] = _mm256_loadu_ps(T_base + (i + 0) * 9);
         T_tile[1] = _mm256_loadu_ps(T_base + (i + 1) * 9);
         T_tile[2] = _mm256_loadu_ps(T_base + (i + 2) * 9);
@@ -7508,15 +7551,15 @@ static void spatialkernels_ht_inverse_normalized_batch_f32_transposed(ptrdiff_t 
         T_tile[6] = _mm256_loadu_ps(T_base + (i + 6) * 9);
         T_tile[7] = _mm256_loadu_ps(T_base + (i + 7) * 9);
         spatialkernels_transpose_ps(T_tile + 0);
-        T_tile[8] = _mm256_loadu_ps(T_base + (i + 0) * 9 + 8);
-        T_tile[9] = _mm256_loadu_ps(T_base + (i + 1) * 9 + 8);
-        T_tile[10] = _mm256_loadu_ps(T_base + (i + 2) * 9 + 8);
-        T_tile[11] = _mm256_loadu_ps(T_base + (i + 3) * 9 + 8);
-        T_tile[12] = _mm256_loadu_ps(T_base + (i + 4) * 9 + 8);
-        T_tile[13] = _mm256_loadu_ps(T_base + (i + 5) * 9 + 8);
-        T_tile[14] = _mm256_loadu_ps(T_base + (i + 6) * 9 + 8);
-        T_tile[15] = _mm256_maskload_ps(T_base + (i + 7) * 9 + 8, _mm256_setr_epi32(-1, 0, 0, 0, 0, 0, 0, 0));
-        spatialkernels_transpose_ps(T_tile + 8);
+        spatialkernels_gather_half_ps(T_tile + 8,
+            _mm_loadu_ps(T_base + (i + 0) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 1) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 2) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 3) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 4) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 5) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 6) * 9 + 8),
+            _mm_maskload_ps(T_base + (i + 7) * 9 + 8, _mm_setr_epi32(-1, 0, 0, 0)));
         const __m256 _t0 = T_tile[2] * T_tile[3];
         const __m256 _t1 = T_tile[0] * T_tile[5];
         const __m256 _t2 = _t0 - _t1;
@@ -7604,28 +7647,25 @@ static void spatialkernels_ht_inverse_normalized_batch_f32_transposed(ptrdiff_t 
         out_tile[9] = _mm256_setzero_ps();
         out_tile[10] = _mm256_setzero_ps();
         out_tile[11] = _mm256_setzero_ps();
-        out_tile[12] = _mm256_setzero_ps();
-        out_tile[13] = _mm256_setzero_ps();
-        out_tile[14] = _mm256_setzero_ps();
-        out_tile[15] = _mm256_setzero_ps();
         spatialkernels_transpose_ps(out_tile + 0);
-        spatialkernels_transpose_ps(out_tile + 8);
+        __m128 out_rows[8];
+        spatialkernels_scatter_half_ps(out_tile + 8, out_rows);
         _mm256_storeu_ps(out_base + (i + 0) * 9, out_tile[0]);
-        _mm256_storeu_ps(out_base + (i + 0) * 9 + 8, out_tile[8]);
+        _mm_storeu_ps(out_base + (i + 0) * 9 + 8, out_rows[0]);
         _mm256_storeu_ps(out_base + (i + 1) * 9, out_tile[1]);
-        _mm256_storeu_ps(out_base + (i + 1) * 9 + 8, out_tile[9]);
+        _mm_storeu_ps(out_base + (i + 1) * 9 + 8, out_rows[1]);
         _mm256_storeu_ps(out_base + (i + 2) * 9, out_tile[2]);
-        _mm256_storeu_ps(out_base + (i + 2) * 9 + 8, out_tile[10]);
+        _mm_storeu_ps(out_base + (i + 2) * 9 + 8, out_rows[2]);
         _mm256_storeu_ps(out_base + (i + 3) * 9, out_tile[3]);
-        _mm256_storeu_ps(out_base + (i + 3) * 9 + 8, out_tile[11]);
+        _mm_storeu_ps(out_base + (i + 3) * 9 + 8, out_rows[3]);
         _mm256_storeu_ps(out_base + (i + 4) * 9, out_tile[4]);
-        _mm256_storeu_ps(out_base + (i + 4) * 9 + 8, out_tile[12]);
+        _mm_storeu_ps(out_base + (i + 4) * 9 + 8, out_rows[4]);
         _mm256_storeu_ps(out_base + (i + 5) * 9, out_tile[5]);
-        _mm256_storeu_ps(out_base + (i + 5) * 9 + 8, out_tile[13]);
+        _mm_storeu_ps(out_base + (i + 5) * 9 + 8, out_rows[5]);
         _mm256_storeu_ps(out_base + (i + 6) * 9, out_tile[6]);
-        _mm256_storeu_ps(out_base + (i + 6) * 9 + 8, out_tile[14]);
+        _mm_storeu_ps(out_base + (i + 6) * 9 + 8, out_rows[6]);
         _mm256_storeu_ps(out_base + (i + 7) * 9, out_tile[7]);
-        spatialkernels_store_ps(out_base + (i + 7) * 9 + 8, out_tile[15], 1);
+        spatialkernels_store_half_ps(out_base + (i + 7) * 9 + 8, out_rows[7], 1);
     }
 }
 #endif
@@ -8541,27 +8581,27 @@ static void spatialkernels_quat_rotate_batch_f32_transposed(ptrdiff_t n, const f
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (ptrdiff_t i = 0; i < n; i += 8) {
-        __m256 q_tile[8];
-        __m256 v_tile[8];
-        __m256 out_tile[8];
-        q_tile[0] = _mm256_loadu_ps(q_base + (i + 0) * 4);
-        q_tile[1] = _mm256_loadu_ps(q_base + (i + 1) * 4);
-        q_tile[2] = _mm256_loadu_ps(q_base + (i + 2) * 4);
-        q_tile[3] = _mm256_loadu_ps(q_base + (i + 3) * 4);
-        q_tile[4] = _mm256_loadu_ps(q_base + (i + 4) * 4);
-        q_tile[5] = _mm256_loadu_ps(q_base + (i + 5) * 4);
-        q_tile[6] = _mm256_loadu_ps(q_base + (i + 6) * 4);
-        q_tile[7] = _mm256_maskload_ps(q_base + (i + 7) * 4, _mm256_setr_epi32(-1, -1, -1, -1, 0, 0, 0, 0));
-        spatialkernels_transpose_ps(q_tile + 0);
-        v_tile[0] = _mm256_loadu_ps(v_base + (i + 0) * 3);
-        v_tile[1] = _mm256_loadu_ps(v_base + (i + 1) * 3);
-        v_tile[2] = _mm256_loadu_ps(v_base + (i + 2) * 3);
-        v_tile[3] = _mm256_loadu_ps(v_base + (i + 3) * 3);
-        v_tile[4] = _mm256_loadu_ps(v_base + (i + 4) * 3);
-        v_tile[5] = _mm256_loadu_ps(v_base + (i + 5) * 3);
-        v_tile[6] = _mm256_maskload_ps(v_base + (i + 6) * 3, _mm256_setr_epi32(-1, -1, -1, -1, -1, -1, 0, 0));
-        v_tile[7] = _mm256_maskload_ps(v_base + (i + 7) * 3, _mm256_setr_epi32(-1, -1, -1, 0, 0, 0, 0, 0));
-        spatialkernels_transpose_ps(v_tile + 0);
+        __m256 q_tile[4];
+        __m256 v_tile[4];
+        __m256 out_tile[4];
+        spatialkernels_gather_half_ps(q_tile + 0,
+            _mm_loadu_ps(q_base + (i + 0) * 4),
+            _mm_loadu_ps(q_base + (i + 1) * 4),
+            _mm_loadu_ps(q_base + (i + 2) * 4),
+            _mm_loadu_ps(q_base + (i + 3) * 4),
+            _mm_loadu_ps(q_base + (i + 4) * 4),
+            _mm_loadu_ps(q_base + (i + 5) * 4),
+            _mm_loadu_ps(q_base + (i + 6) * 4),
+            _mm_loadu_ps(q_base + (i + 7) * 4));
+        spatialkernels_gather_half_ps(v_tile + 0,
+            _mm_loadu_ps(v_base + (i + 0) * 3),
+            _mm_loadu_ps(v_base + (i + 1) * 3),
+            _mm_loadu_ps(v_base + (i + 2) * 3),
+            _mm_loadu_ps(v_base + (i + 3) * 3),
+            _mm_loadu_ps(v_base + (i + 4) * 3),
+            _mm_loadu_ps(v_base + (i + 5) * 3),
+            _mm_loadu_ps(v_base + (i + 6) * 3),
+            _mm_maskload_ps(v_base + (i + 7) * 3, _mm_setr_epi32(-1, -1, -1, 0)));
         const __m256 _t0 = q_tile[3] * v_tile[1];
         const __m256 _t1 = q_tile[2] * v_tile[2];
         const __m256 _t2 = _t1 - _t0;
@@ -8602,19 +8642,16 @@ static void spatialkernels_quat_rotate_batch_f32_transposed(ptrdiff_t n, const f
         out_tile[1] = _t26;
         out_tile[2] = _t35;
         out_tile[3] = _mm256_setzero_ps();
-        out_tile[4] = _mm256_setzero_ps();
-        out_tile[5] = _mm256_setzero_ps();
-        out_tile[6] = _mm256_setzero_ps();
-        out_tile[7] = _mm256_setzero_ps();
-        spatialkernels_transpose_ps(out_tile + 0);
-        _mm256_storeu_ps(out_base + (i + 0) * 3, out_tile[0]);
-        _mm256_storeu_ps(out_base + (i + 1) * 3, out_tile[1]);
-        _mm256_storeu_ps(out_base + (i + 2) * 3, out_tile[2]);
-        _mm256_storeu_ps(out_base + (i + 3) * 3, out_tile[3]);
-        _mm256_storeu_ps(out_base + (i + 4) * 3, out_tile[4]);
-        _mm256_storeu_ps(out_base + (i + 5) * 3, out_tile[5]);
-        spatialkernels_store_ps(out_base + (i + 6) * 3, out_tile[6], 6);
-        spatialkernels_store_ps(out_base + (i + 7) * 3, out_tile[7], 3);
+        __m128 out_rows[8];
+        spatialkernels_scatter_half_ps(out_tile + 0, out_rows);
+        _mm_storeu_ps(out_base + (i + 0) * 3, out_rows[0]);
+        _mm_storeu_ps(out_base + (i + 1) * 3, out_rows[1]);
+        _mm_storeu_ps(out_base + (i + 2) * 3, out_rows[2]);
+        _mm_storeu_ps(out_base + (i + 3) * 3, out_rows[3]);
+        _mm_storeu_ps(out_base + (i + 4) * 3, out_rows[4]);
+        _mm_storeu_ps(out_base + (i + 5) * 3, out_rows[5]);
+        _mm_storeu_ps(out_base + (i + 6) * 3, out_rows[6]);
+        spatialkernels_store_half_ps(out_base + (i + 7) * 3, out_rows[7], 3);
     }
 }
 #endif
@@ -9298,27 +9335,27 @@ static void spatialkernels_quat_mul_batch_f32_transposed(ptrdiff_t n, const floa
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (ptrdiff_t i = 0; i < n; i += 8) {
-        __m256 q_tile[8];
-        __m256 r_tile[8];
-        __m256 out_tile[8];
-        q_tile[0] = _mm256_loadu_ps(q_base + (i + 0) * 4);
-        q_tile[1] = _mm256_loadu_ps(q_base + (i + 1) * 4);
-        q_tile[2] = _mm256_loadu_ps(q_base + (i + 2) * 4);
-        q_tile[3] = _mm256_loadu_ps(q_base + (i + 3) * 4);
-        q_tile[4] = _mm256_loadu_ps(q_base + (i + 4) * 4);
-        q_tile[5] = _mm256_loadu_ps(q_base + (i + 5) * 4);
-        q_tile[6] = _mm256_loadu_ps(q_base + (i + 6) * 4);
-        q_tile[7] = _mm256_maskload_ps(q_base + (i + 7) * 4, _mm256_setr_epi32(-1, -1, -1, -1, 0, 0, 0, 0));
-        spatialkernels_transpose_ps(q_tile + 0);
-        r_tile[0] = _mm256_loadu_ps(r_base + (i + 0) * 4);
-        r_tile[1] = _mm256_loadu_ps(r_base + (i + 1) * 4);
-        r_tile[2] = _mm256_loadu_ps(r_base + (i + 2) * 4);
-        r_tile[3] = _mm256_loadu_ps(r_base + (i + 3) * 4);
-        r_tile[4] = _mm256_loadu_ps(r_base + (i + 4) * 4);
-        r_tile[5] = _mm256_loadu_ps(r_base + (i + 5) * 4);
-        r_tile[6] = _mm256_loadu_ps(r_base + (i + 6) * 4);
-        r_tile[7] = _mm256_maskload_ps(r_base + (i + 7) * 4, _mm256_setr_epi32(-1, -1, -1, -1, 0, 0, 0, 0));
-        spatialkernels_transpose_ps(r_tile + 0);
+        __m256 q_tile[4];
+        __m256 r_tile[4];
+        __m256 out_tile[4];
+        spatialkernels_gather_half_ps(q_tile + 0,
+            _mm_loadu_ps(q_base + (i + 0) * 4),
+            _mm_loadu_ps(q_base + (i + 1) * 4),
+            _mm_loadu_ps(q_base + (i + 2) * 4),
+            _mm_loadu_ps(q_base + (i + 3) * 4),
+            _mm_loadu_ps(q_base + (i + 4) * 4),
+            _mm_loadu_ps(q_base + (i + 5) * 4),
+            _mm_loadu_ps(q_base + (i + 6) * 4),
+            _mm_loadu_ps(q_base + (i + 7) * 4));
+        spatialkernels_gather_half_ps(r_tile + 0,
+            _mm_loadu_ps(r_base + (i + 0) * 4),
+            _mm_loadu_ps(r_base + (i + 1) * 4),
+            _mm_loadu_ps(r_base + (i + 2) * 4),
+            _mm_loadu_ps(r_base + (i + 3) * 4),
+            _mm_loadu_ps(r_base + (i + 4) * 4),
+            _mm_loadu_ps(r_base + (i + 5) * 4),
+            _mm_loadu_ps(r_base + (i + 6) * 4),
+            _mm_loadu_ps(r_base + (i + 7) * 4));
         const __m256 _t0 = q_tile[0] * r_tile[0];
         const __m256 _t1 = q_tile[1] * r_tile[1];
         const __m256 _t2 = q_tile[2] * r_tile[2];
@@ -9351,19 +9388,16 @@ static void spatialkernels_quat_mul_batch_f32_transposed(ptrdiff_t n, const floa
         out_tile[1] = _t13;
         out_tile[2] = _t20;
         out_tile[3] = _t27;
-        out_tile[4] = _mm256_setzero_ps();
-        out_tile[5] = _mm256_setzero_ps();
-        out_tile[6] = _mm256_setzero_ps();
-        out_tile[7] = _mm256_setzero_ps();
-        spatialkernels_transpose_ps(out_tile + 0);
-        _mm256_storeu_ps(out_base + (i + 0) * 4, out_tile[0]);
-        _mm256_storeu_ps(out_base + (i + 1) * 4, out_tile[1]);
-        _mm256_storeu_ps(out_base + (i + 2) * 4, out_tile[2]);
-        _mm256_storeu_ps(out_base + (i + 3) * 4, out_tile[3]);
-        _mm256_storeu_ps(out_base + (i + 4) * 4, out_tile[4]);
-        _mm256_storeu_ps(out_base + (i + 5) * 4, out_tile[5]);
-        _mm256_storeu_ps(out_base + (i + 6) * 4, out_tile[6]);
-        spatialkernels_store_ps(out_base + (i + 7) * 4, out_tile[7], 4);
+        __m128 out_rows[8];
+        spatialkernels_scatter_half_ps(out_tile + 0, out_rows);
+        _mm_storeu_ps(out_base + (i + 0) * 4, out_rows[0]);
+        _mm_storeu_ps(out_base + (i + 1) * 4, out_rows[1]);
+        _mm_storeu_ps(out_base + (i + 2) * 4, out_rows[2]);
+        _mm_storeu_ps(out_base + (i + 3) * 4, out_rows[3]);
+        _mm_storeu_ps(out_base + (i + 4) * 4, out_rows[4]);
+        _mm_storeu_ps(out_base + (i + 5) * 4, out_rows[5]);
+        _mm_storeu_ps(out_base + (i + 6) * 4, out_rows[6]);
+        _mm_storeu_ps(out_base + (i + 7) * 4, out_rows[7]);
     }
 }
 #endif
@@ -9806,17 +9840,17 @@ static void spatialkernels_quat_normalize_batch_f32_transposed(ptrdiff_t n, cons
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (ptrdiff_t i = 0; i < n; i += 8) {
-        __m256 q_tile[8];
-        __m256 out_tile[8];
-        q_tile[0] = _mm256_loadu_ps(q_base + (i + 0) * 4);
-        q_tile[1] = _mm256_loadu_ps(q_base + (i + 1) * 4);
-        q_tile[2] = _mm256_loadu_ps(q_base + (i + 2) * 4);
-        q_tile[3] = _mm256_loadu_ps(q_base + (i + 3) * 4);
-        q_tile[4] = _mm256_loadu_ps(q_base + (i + 4) * 4);
-        q_tile[5] = _mm256_loadu_ps(q_base + (i + 5) * 4);
-        q_tile[6] = _mm256_loadu_ps(q_base + (i + 6) * 4);
-        q_tile[7] = _mm256_maskload_ps(q_base + (i + 7) * 4, _mm256_setr_epi32(-1, -1, -1, -1, 0, 0, 0, 0));
-        spatialkernels_transpose_ps(q_tile + 0);
+        __m256 q_tile[4];
+        __m256 out_tile[4];
+        spatialkernels_gather_half_ps(q_tile + 0,
+            _mm_loadu_ps(q_base + (i + 0) * 4),
+            _mm_loadu_ps(q_base + (i + 1) * 4),
+            _mm_loadu_ps(q_base + (i + 2) * 4),
+            _mm_loadu_ps(q_base + (i + 3) * 4),
+            _mm_loadu_ps(q_base + (i + 4) * 4),
+            _mm_loadu_ps(q_base + (i + 5) * 4),
+            _mm_loadu_ps(q_base + (i + 6) * 4),
+            _mm_loadu_ps(q_base + (i + 7) * 4));
         const __m256 _t0 = q_tile[0] * q_tile[0];
         const __m256 _t1 = q_tile[1] * q_tile[1];
         const __m256 _t2 = q_tile[2] * q_tile[2];
@@ -9833,19 +9867,16 @@ static void spatialkernels_quat_normalize_batch_f32_transposed(ptrdiff_t n, cons
         out_tile[1] = _t9;
         out_tile[2] = _t10;
         out_tile[3] = _t11;
-        out_tile[4] = _mm256_setzero_ps();
-        out_tile[5] = _mm256_setzero_ps();
-        out_tile[6] = _mm256_setzero_ps();
-        out_tile[7] = _mm256_setzero_ps();
-        spatialkernels_transpose_ps(out_tile + 0);
-        _mm256_storeu_ps(out_base + (i + 0) * 4, out_tile[0]);
-        _mm256_storeu_ps(out_base + (i + 1) * 4, out_tile[1]);
-        _mm256_storeu_ps(out_base + (i + 2) * 4, out_tile[2]);
-        _mm256_storeu_ps(out_base + (i + 3) * 4, out_tile[3]);
-        _mm256_storeu_ps(out_base + (i + 4) * 4, out_tile[4]);
-        _mm256_storeu_ps(out_base + (i + 5) * 4, out_tile[5]);
-        _mm256_storeu_ps(out_base + (i + 6) * 4, out_tile[6]);
-        spatialkernels_store_ps(out_base + (i + 7) * 4, out_tile[7], 4);
+        __m128 out_rows[8];
+        spatialkernels_scatter_half_ps(out_tile + 0, out_rows);
+        _mm_storeu_ps(out_base + (i + 0) * 4, out_rows[0]);
+        _mm_storeu_ps(out_base + (i + 1) * 4, out_rows[1]);
+        _mm_storeu_ps(out_base + (i + 2) * 4, out_rows[2]);
+        _mm_storeu_ps(out_base + (i + 3) * 4, out_rows[3]);
+        _mm_storeu_ps(out_base + (i + 4) * 4, out_rows[4]);
+        _mm_storeu_ps(out_base + (i + 5) * 4, out_rows[5]);
+        _mm_storeu_ps(out_base + (i + 6) * 4, out_rows[6]);
+        _mm_storeu_ps(out_base + (i + 7) * 4, out_rows[7]);
     }
 }
 #endif
@@ -10520,8 +10551,8 @@ static void spatialkernels_qv_apply_batch_f32_transposed(ptrdiff_t n, const floa
     #endif
     for (ptrdiff_t i = 0; i < n; i += 8) {
         __m256 T_tile[8];
-        __m256 v_tile[8];
-        __m256 out_tile[8];
+        __m256 v_tile[4];
+        __m256 out_tile[4];
         T_tile[0] = _mm256_loadu_ps(T_base + (i + 0) * 7);
         T_tile[1] = _mm256_loadu_ps(T_base + (i + 1) * 7);
         T_tile[2] = _mm256_loadu_ps(T_base + (i + 2) * 7);
@@ -10531,15 +10562,15 @@ static void spatialkernels_qv_apply_batch_f32_transposed(ptrdiff_t n, const floa
         T_tile[6] = _mm256_loadu_ps(T_base + (i + 6) * 7);
         T_tile[7] = _mm256_maskload_ps(T_base + (i + 7) * 7, _mm256_setr_epi32(-1, -1, -1, -1, -1, -1, -1, 0));
         spatialkernels_transpose_ps(T_tile + 0);
-        v_tile[0] = _mm256_loadu_ps(v_base + (i + 0) * 3);
-        v_tile[1] = _mm256_loadu_ps(v_base + (i + 1) * 3);
-        v_tile[2] = _mm256_loadu_ps(v_base + (i + 2) * 3);
-        v_tile[3] = _mm256_loadu_ps(v_base + (i + 3) * 3);
-        v_tile[4] = _mm256_loadu_ps(v_base + (i + 4) * 3);
-        v_tile[5] = _mm256_loadu_ps(v_base + (i + 5) * 3);
-        v_tile[6] = _mm256_maskload_ps(v_base + (i + 6) * 3, _mm256_setr_epi32(-1, -1, -1, -1, -1, -1, 0, 0));
-        v_tile[7] = _mm256_maskload_ps(v_base + (i + 7) * 3, _mm256_setr_epi32(-1, -1, -1, 0, 0, 0, 0, 0));
-        spatialkernels_transpose_ps(v_tile + 0);
+        spatialkernels_gather_half_ps(v_tile + 0,
+            _mm_loadu_ps(v_base + (i + 0) * 3),
+            _mm_loadu_ps(v_base + (i + 1) * 3),
+            _mm_loadu_ps(v_base + (i + 2) * 3),
+            _mm_loadu_ps(v_base + (i + 3) * 3),
+            _mm_loadu_ps(v_base + (i + 4) * 3),
+            _mm_loadu_ps(v_base + (i + 5) * 3),
+            _mm_loadu_ps(v_base + (i + 6) * 3),
+            _mm_maskload_ps(v_base + (i + 7) * 3, _mm_setr_epi32(-1, -1, -1, 0)));
         const __m256 _t0 = T_tile[3] * v_tile[1];
         const __m256 _t1 = T_tile[2] * v_tile[2];
         const __m256 _t2 = _t1 - _t0;
@@ -10583,19 +10614,16 @@ static void spatialkernels_qv_apply_batch_f32_transposed(ptrdiff_t n, const floa
         out_tile[1] = _t28;
         out_tile[2] = _t38;
         out_tile[3] = _mm256_setzero_ps();
-        out_tile[4] = _mm256_setzero_ps();
-        out_tile[5] = _mm256_setzero_ps();
-        out_tile[6] = _mm256_setzero_ps();
-        out_tile[7] = _mm256_setzero_ps();
-        spatialkernels_transpose_ps(out_tile + 0);
-        _mm256_storeu_ps(out_base + (i + 0) * 3, out_tile[0]);
-        _mm256_storeu_ps(out_base + (i + 1) * 3, out_tile[1]);
-        _mm256_storeu_ps(out_base + (i + 2) * 3, out_tile[2]);
-        _mm256_storeu_ps(out_base + (i + 3) * 3, out_tile[3]);
-        _mm256_storeu_ps(out_base + (i + 4) * 3, out_tile[4]);
-        _mm256_storeu_ps(out_base + (i + 5) * 3, out_tile[5]);
-        spatialkernels_store_ps(out_base + (i + 6) * 3, out_tile[6], 6);
-        spatialkernels_store_ps(out_base + (i + 7) * 3, out_tile[7], 3);
+        __m128 out_rows[8];
+        spatialkernels_scatter_half_ps(out_tile + 0, out_rows);
+        _mm_storeu_ps(out_base + (i + 0) * 3, out_rows[0]);
+        _mm_storeu_ps(out_base + (i + 1) * 3, out_rows[1]);
+        _mm_storeu_ps(out_base + (i + 2) * 3, out_rows[2]);
+        _mm_storeu_ps(out_base + (i + 3) * 3, out_rows[3]);
+        _mm_storeu_ps(out_base + (i + 4) * 3, out_rows[4]);
+        _mm_storeu_ps(out_base + (i + 5) * 3, out_rows[5]);
+        _mm_storeu_ps(out_base + (i + 6) * 3, out_rows[6]);
+        spatialkernels_store_half_ps(out_base + (i + 7) * 3, out_rows[7], 3);
     }
 }
 #endif
@@ -13518,8 +13546,8 @@ static void spatialkernels_qv_apply_normalized_batch_f32_transposed(ptrdiff_t n,
     #endif
     for (ptrdiff_t i = 0; i < n; i += 8) {
         __m256 T_tile[8];
-        __m256 v_tile[8];
-        __m256 out_tile[8];
+        __m256 v_tile[4];
+        __m256 out_tile[4];
         T_tile[0] = _mm256_loadu_ps(T_base + (i + 0) * 7);
         T_tile[1] = _mm256_loadu_ps(T_base + (i + 1) * 7);
         T_tile[2] = _mm256_loadu_ps(T_base + (i + 2) * 7);
@@ -13529,15 +13557,15 @@ static void spatialkernels_qv_apply_normalized_batch_f32_transposed(ptrdiff_t n,
         T_tile[6] = _mm256_loadu_ps(T_base + (i + 6) * 7);
         T_tile[7] = _mm256_maskload_ps(T_base + (i + 7) * 7, _mm256_setr_epi32(-1, -1, -1, -1, -1, -1, -1, 0));
         spatialkernels_transpose_ps(T_tile + 0);
-        v_tile[0] = _mm256_loadu_ps(v_base + (i + 0) * 3);
-        v_tile[1] = _mm256_loadu_ps(v_base + (i + 1) * 3);
-        v_tile[2] = _mm256_loadu_ps(v_base + (i + 2) * 3);
-        v_tile[3] = _mm256_loadu_ps(v_base + (i + 3) * 3);
-        v_tile[4] = _mm256_loadu_ps(v_base + (i + 4) * 3);
-        v_tile[5] = _mm256_loadu_ps(v_base + (i + 5) * 3);
-        v_tile[6] = _mm256_maskload_ps(v_base + (i + 6) * 3, _mm256_setr_epi32(-1, -1, -1, -1, -1, -1, 0, 0));
-        v_tile[7] = _mm256_maskload_ps(v_base + (i + 7) * 3, _mm256_setr_epi32(-1, -1, -1, 0, 0, 0, 0, 0));
-        spatialkernels_transpose_ps(v_tile + 0);
+        spatialkernels_gather_half_ps(v_tile + 0,
+            _mm_loadu_ps(v_base + (i + 0) * 3),
+            _mm_loadu_ps(v_base + (i + 1) * 3),
+            _mm_loadu_ps(v_base + (i + 2) * 3),
+            _mm_loadu_ps(v_base + (i + 3) * 3),
+            _mm_loadu_ps(v_base + (i + 4) * 3),
+            _mm_loadu_ps(v_base + (i + 5) * 3),
+            _mm_loadu_ps(v_base + (i + 6) * 3),
+            _mm_maskload_ps(v_base + (i + 7) * 3, _mm_setr_epi32(-1, -1, -1, 0)));
         const __m256 _t0 = T_tile[0] * T_tile[0];
         const __m256 _t1 = T_tile[1] * T_tile[1];
         const __m256 _t2 = T_tile[2] * T_tile[2];
@@ -13593,19 +13621,16 @@ static void spatialkernels_qv_apply_normalized_batch_f32_transposed(ptrdiff_t n,
         out_tile[1] = _t40;
         out_tile[2] = _t50;
         out_tile[3] = _mm256_setzero_ps();
-        out_tile[4] = _mm256_setzero_ps();
-        out_tile[5] = _mm256_setzero_ps();
-        out_tile[6] = _mm256_setzero_ps();
-        out_tile[7] = _mm256_setzero_ps();
-        spatialkernels_transpose_ps(out_tile + 0);
-        _mm256_storeu_ps(out_base + (i + 0) * 3, out_tile[0]);
-        _mm256_storeu_ps(out_base + (i + 1) * 3, out_tile[1]);
-        _mm256_storeu_ps(out_base + (i + 2) * 3, out_tile[2]);
-        _mm256_storeu_ps(out_base + (i + 3) * 3, out_tile[3]);
-        _mm256_storeu_ps(out_base + (i + 4) * 3, out_tile[4]);
-        _mm256_storeu_ps(out_base + (i + 5) * 3, out_tile[5]);
-        spatialkernels_store_ps(out_base + (i + 6) * 3, out_tile[6], 6);
-        spatialkernels_store_ps(out_base + (i + 7) * 3, out_tile[7], 3);
+        __m128 out_rows[8];
+        spatialkernels_scatter_half_ps(out_tile + 0, out_rows);
+        _mm_storeu_ps(out_base + (i + 0) * 3, out_rows[0]);
+        _mm_storeu_ps(out_base + (i + 1) * 3, out_rows[1]);
+        _mm_storeu_ps(out_base + (i + 2) * 3, out_rows[2]);
+        _mm_storeu_ps(out_base + (i + 3) * 3, out_rows[3]);
+        _mm_storeu_ps(out_base + (i + 4) * 3, out_rows[4]);
+        _mm_storeu_ps(out_base + (i + 5) * 3, out_rows[5]);
+        _mm_storeu_ps(out_base + (i + 6) * 3, out_rows[6]);
+        spatialkernels_store_half_ps(out_base + (i + 7) * 3, out_rows[7], 3);
     }
 }
 #endif
@@ -24085,7 +24110,7 @@ static void spatialkernels_ht_from_qv_batch_transposed(ptrdiff_t n, const double
     #endif
     for (ptrdiff_t i = 0; i < n; i += 4) {
         __m256d T_tile[8];
-        __m256d out_tile[12];
+        __m256d out_tile[10];
         T_tile[0] = _mm256_loadu_pd(T_base + (i + 0) * 7);
         T_tile[1] = _mm256_loadu_pd(T_base + (i + 1) * 7);
         T_tile[2] = _mm256_loadu_pd(T_base + (i + 2) * 7);
@@ -24131,23 +24156,22 @@ static void spatialkernels_ht_from_qv_batch_transposed(ptrdiff_t n, const double
         out_tile[7] = T_tile[5];
         out_tile[8] = T_tile[6];
         out_tile[9] = _mm256_setzero_pd();
-        out_tile[10] = _mm256_setzero_pd();
-        out_tile[11] = _mm256_setzero_pd();
         spatialkernels_transpose_pd(out_tile + 0);
         spatialkernels_transpose_pd(out_tile + 4);
-        spatialkernels_transpose_pd(out_tile + 8);
+        __m128d out_rows[4];
+        spatialkernels_scatter_half_pd(out_tile + 8, out_rows);
         _mm256_storeu_pd(out_base + (i + 0) * 9, out_tile[0]);
         _mm256_storeu_pd(out_base + (i + 0) * 9 + 4, out_tile[4]);
-        _mm256_storeu_pd(out_base + (i + 0) * 9 + 8, out_tile[8]);
+        _mm_storeu_pd(out_base + (i + 0) * 9 + 8, out_rows[0]);
         _mm256_storeu_pd(out_base + (i + 1) * 9, out_tile[1]);
         _mm256_storeu_pd(out_base + (i + 1) * 9 + 4, out_tile[5]);
-        _mm256_storeu_pd(out_base + (i + 1) * 9 + 8, out_tile[9]);
+        _mm_storeu_pd(out_base + (i + 1) * 9 + 8, out_rows[1]);
         _mm256_storeu_pd(out_base + (i + 2) * 9, out_tile[2]);
         _mm256_storeu_pd(out_base + (i + 2) * 9 + 4, out_tile[6]);
-        _mm256_storeu_pd(out_base + (i + 2) * 9 + 8, out_tile[10]);
+        _mm_storeu_pd(out_base + (i + 2) * 9 + 8, out_rows[2]);
         _mm256_storeu_pd(out_base + (i + 3) * 9, out_tile[3]);
         _mm256_storeu_pd(out_base + (i + 3) * 9 + 4, out_tile[7]);
-        spatialkernels_store_pd(out_base + (i + 3) * 9 + 8, out_tile[11], 1);
+        spatialkernels_store_half_pd(out_base + (i + 3) * 9 + 8, out_rows[3], 1);
     }
 }
 #endif
@@ -24339,7 +24363,7 @@ static void spatialkernels_ht_from_qv_batch_f32_transposed(ptrdiff_t n, const fl
     #endif
     for (ptrdiff_t i = 0; i < n; i += 8) {
         __m256 T_tile[8];
-        __m256 out_tile[16];
+        __m256 out_tile[12];
         T_tile[0] = _mm256_loadu_ps(T_base + (i + 0) * 7);
         T_tile[1] = _mm256_loadu_ps(T_base + (i + 1) * 7);
         T_tile[2] = _mm256_loadu_ps(T_base + (i + 2) * 7);
@@ -24386,28 +24410,25 @@ static void spatialkernels_ht_from_qv_batch_f32_transposed(ptrdiff_t n, const fl
         out_tile[9] = _mm256_setzero_ps();
         out_tile[10] = _mm256_setzero_ps();
         out_tile[11] = _mm256_setzero_ps();
-        out_tile[12] = _mm256_setzero_ps();
-        out_tile[13] = _mm256_setzero_ps();
-        out_tile[14] = _mm256_setzero_ps();
-        out_tile[15] = _mm256_setzero_ps();
         spatialkernels_transpose_ps(out_tile + 0);
-        spatialkernels_transpose_ps(out_tile + 8);
+        __m128 out_rows[8];
+        spatialkernels_scatter_half_ps(out_tile + 8, out_rows);
         _mm256_storeu_ps(out_base + (i + 0) * 9, out_tile[0]);
-        _mm256_storeu_ps(out_base + (i + 0) * 9 + 8, out_tile[8]);
+        _mm_storeu_ps(out_base + (i + 0) * 9 + 8, out_rows[0]);
         _mm256_storeu_ps(out_base + (i + 1) * 9, out_tile[1]);
-        _mm256_storeu_ps(out_base + (i + 1) * 9 + 8, out_tile[9]);
+        _mm_storeu_ps(out_base + (i + 1) * 9 + 8, out_rows[1]);
         _mm256_storeu_ps(out_base + (i + 2) * 9, out_tile[2]);
-        _mm256_storeu_ps(out_base + (i + 2) * 9 + 8, out_tile[10]);
+        _mm_storeu_ps(out_base + (i + 2) * 9 + 8, out_rows[2]);
         _mm256_storeu_ps(out_base + (i + 3) * 9, out_tile[3]);
-        _mm256_storeu_ps(out_base + (i + 3) * 9 + 8, out_tile[11]);
+        _mm_storeu_ps(out_base + (i + 3) * 9 + 8, out_rows[3]);
         _mm256_storeu_ps(out_base + (i + 4) * 9, out_tile[4]);
-        _mm256_storeu_ps(out_base + (i + 4) * 9 + 8, out_tile[12]);
+        _mm_storeu_ps(out_base + (i + 4) * 9 + 8, out_rows[4]);
         _mm256_storeu_ps(out_base + (i + 5) * 9, out_tile[5]);
-        _mm256_storeu_ps(out_base + (i + 5) * 9 + 8, out_tile[13]);
+        _mm_storeu_ps(out_base + (i + 5) * 9 + 8, out_rows[5]);
         _mm256_storeu_ps(out_base + (i + 6) * 9, out_tile[6]);
-        _mm256_storeu_ps(out_base + (i + 6) * 9 + 8, out_tile[14]);
+        _mm_storeu_ps(out_base + (i + 6) * 9 + 8, out_rows[6]);
         _mm256_storeu_ps(out_base + (i + 7) * 9, out_tile[7]);
-        spatialkernels_store_ps(out_base + (i + 7) * 9 + 8, out_tile[15], 1);
+        spatialkernels_store_half_ps(out_base + (i + 7) * 9 + 8, out_rows[7], 1);
     }
 }
 #endif
@@ -25567,7 +25588,7 @@ static void spatialkernels_ht_to_mat34_batch_transposed(ptrdiff_t n, const doubl
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (ptrdiff_t i = 0; i < n; i += 4) {
-        __m256d T_tile[12];
+        __m256d T_tile[10];
         __m256d out_tile[12];
         T_tile[0] = _mm256_loadu_pd(T_base + (i + 0) * 9);
         T_tile[1] = _mm256_loadu_pd(T_base + (i + 1) * 9);
@@ -25579,11 +25600,11 @@ static void spatialkernels_ht_to_mat34_batch_transposed(ptrdiff_t n, const doubl
         T_tile[6] = _mm256_loadu_pd(T_base + (i + 2) * 9 + 4);
         T_tile[7] = _mm256_loadu_pd(T_base + (i + 3) * 9 + 4);
         spatialkernels_transpose_pd(T_tile + 4);
-        T_tile[8] = _mm256_loadu_pd(T_base + (i + 0) * 9 + 8);
-        T_tile[9] = _mm256_loadu_pd(T_base + (i + 1) * 9 + 8);
-        T_tile[10] = _mm256_loadu_pd(T_base + (i + 2) * 9 + 8);
-        T_tile[11] = _mm256_maskload_pd(T_base + (i + 3) * 9 + 8, _mm256_setr_epi64x(-1, 0, 0, 0));
-        spatialkernels_transpose_pd(T_tile + 8);
+        spatialkernels_gather_half_pd(T_tile + 8,
+            _mm_loadu_pd(T_base + (i + 0) * 9 + 8),
+            _mm_loadu_pd(T_base + (i + 1) * 9 + 8),
+            _mm_loadu_pd(T_base + (i + 2) * 9 + 8),
+            _mm_maskload_pd(T_base + (i + 3) * 9 + 8, _mm_set_epi64x(0, -1)));
         const __m256d _t0 = T_tile[1] * T_tile[5];
         const __m256d _t1 = T_tile[2] * T_tile[4];
         const __m256d _t2 = _t0 - _t1;
@@ -25774,8 +25795,8 @@ static void spatialkernels_ht_to_mat34_batch_f32_transposed(ptrdiff_t n, const f
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (ptrdiff_t i = 0; i < n; i += 8) {
-        __m256 T_tile[16];
-        __m256 out_tile[16];
+        __m256 T_tile[12];
+        __m256 out_tile[12];
         T_tile[0] = _mm256_loadu_ps(T_base + (i + 0) * 9);
         T_tile[1] = _mm256_loadu_ps(T_base + (i + 1) * 9);
         T_tile[2] = _mm256_loadu_ps(T_base + (i + 2) * 9);
@@ -25785,15 +25806,15 @@ static void spatialkernels_ht_to_mat34_batch_f32_transposed(ptrdiff_t n, const f
         T_tile[6] = _mm256_loadu_ps(T_base + (i + 6) * 9);
         T_tile[7] = _mm256_loadu_ps(T_base + (i + 7) * 9);
         spatialkernels_transpose_ps(T_tile + 0);
-        T_tile[8] = _mm256_loadu_ps(T_base + (i + 0) * 9 + 8);
-        T_tile[9] = _mm256_loadu_ps(T_base + (i + 1) * 9 + 8);
-        T_tile[10] = _mm256_loadu_ps(T_base + (i + 2) * 9 + 8);
-        T_tile[11] = _mm256_loadu_ps(T_base + (i + 3) * 9 + 8);
-        T_tile[12] = _mm256_loadu_ps(T_base + (i + 4) * 9 + 8);
-        T_tile[13] = _mm256_loadu_ps(T_base + (i + 5) * 9 + 8);
-        T_tile[14] = _mm256_loadu_ps(T_base + (i + 6) * 9 + 8);
-        T_tile[15] = _mm256_maskload_ps(T_base + (i + 7) * 9 + 8, _mm256_setr_epi32(-1, 0, 0, 0, 0, 0, 0, 0));
-        spatialkernels_transpose_ps(T_tile + 8);
+        spatialkernels_gather_half_ps(T_tile + 8,
+            _mm_loadu_ps(T_base + (i + 0) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 1) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 2) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 3) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 4) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 5) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 6) * 9 + 8),
+            _mm_maskload_ps(T_base + (i + 7) * 9 + 8, _mm_setr_epi32(-1, 0, 0, 0)));
         const __m256 _t0 = T_tile[1] * T_tile[5];
         const __m256 _t1 = T_tile[2] * T_tile[4];
         const __m256 _t2 = _t0 - _t1;
@@ -25815,28 +25836,25 @@ static void spatialkernels_ht_to_mat34_batch_f32_transposed(ptrdiff_t n, const f
         out_tile[9] = T_tile[2];
         out_tile[10] = T_tile[5];
         out_tile[11] = T_tile[8];
-        out_tile[12] = _mm256_setzero_ps();
-        out_tile[13] = _mm256_setzero_ps();
-        out_tile[14] = _mm256_setzero_ps();
-        out_tile[15] = _mm256_setzero_ps();
         spatialkernels_transpose_ps(out_tile + 0);
-        spatialkernels_transpose_ps(out_tile + 8);
+        __m128 out_rows[8];
+        spatialkernels_scatter_half_ps(out_tile + 8, out_rows);
         _mm256_storeu_ps(out_base + (i + 0) * 12, out_tile[0]);
-        _mm256_storeu_ps(out_base + (i + 0) * 12 + 8, out_tile[8]);
+        _mm_storeu_ps(out_base + (i + 0) * 12 + 8, out_rows[0]);
         _mm256_storeu_ps(out_base + (i + 1) * 12, out_tile[1]);
-        _mm256_storeu_ps(out_base + (i + 1) * 12 + 8, out_tile[9]);
+        _mm_storeu_ps(out_base + (i + 1) * 12 + 8, out_rows[1]);
         _mm256_storeu_ps(out_base + (i + 2) * 12, out_tile[2]);
-        _mm256_storeu_ps(out_base + (i + 2) * 12 + 8, out_tile[10]);
+        _mm_storeu_ps(out_base + (i + 2) * 12 + 8, out_rows[2]);
         _mm256_storeu_ps(out_base + (i + 3) * 12, out_tile[3]);
-        _mm256_storeu_ps(out_base + (i + 3) * 12 + 8, out_tile[11]);
+        _mm_storeu_ps(out_base + (i + 3) * 12 + 8, out_rows[3]);
         _mm256_storeu_ps(out_base + (i + 4) * 12, out_tile[4]);
-        _mm256_storeu_ps(out_base + (i + 4) * 12 + 8, out_tile[12]);
+        _mm_storeu_ps(out_base + (i + 4) * 12 + 8, out_rows[4]);
         _mm256_storeu_ps(out_base + (i + 5) * 12, out_tile[5]);
-        _mm256_storeu_ps(out_base + (i + 5) * 12 + 8, out_tile[13]);
+        _mm_storeu_ps(out_base + (i + 5) * 12 + 8, out_rows[5]);
         _mm256_storeu_ps(out_base + (i + 6) * 12, out_tile[6]);
-        _mm256_storeu_ps(out_base + (i + 6) * 12 + 8, out_tile[14]);
+        _mm_storeu_ps(out_base + (i + 6) * 12 + 8, out_rows[6]);
         _mm256_storeu_ps(out_base + (i + 7) * 12, out_tile[7]);
-        spatialkernels_store_ps(out_base + (i + 7) * 12 + 8, out_tile[15], 4);
+        _mm_storeu_ps(out_base + (i + 7) * 12 + 8, out_rows[7]);
     }
 }
 #endif
@@ -26584,7 +26602,7 @@ static void spatialkernels_qv_to_mat34_batch_f32_transposed(ptrdiff_t n, const f
     #endif
     for (ptrdiff_t i = 0; i < n; i += 8) {
         __m256 T_tile[8];
-        __m256 out_tile[16];
+        __m256 out_tile[12];
         T_tile[0] = _mm256_loadu_ps(T_base + (i + 0) * 7);
         T_tile[1] = _mm256_loadu_ps(T_base + (i + 1) * 7);
         T_tile[2] = _mm256_loadu_ps(T_base + (i + 2) * 7);
@@ -26637,28 +26655,25 @@ static void spatialkernels_qv_to_mat34_batch_f32_transposed(ptrdiff_t n, const f
         out_tile[9] = _t30;
         out_tile[10] = _t22;
         out_tile[11] = T_tile[6];
-        out_tile[12] = _mm256_setzero_ps();
-        out_tile[13] = _mm256_setzero_ps();
-        out_tile[14] = _mm256_setzero_ps();
-        out_tile[15] = _mm256_setzero_ps();
         spatialkernels_transpose_ps(out_tile + 0);
-        spatialkernels_transpose_ps(out_tile + 8);
+        __m128 out_rows[8];
+        spatialkernels_scatter_half_ps(out_tile + 8, out_rows);
         _mm256_storeu_ps(out_base + (i + 0) * 12, out_tile[0]);
-        _mm256_storeu_ps(out_base + (i + 0) * 12 + 8, out_tile[8]);
+        _mm_storeu_ps(out_base + (i + 0) * 12 + 8, out_rows[0]);
         _mm256_storeu_ps(out_base + (i + 1) * 12, out_tile[1]);
-        _mm256_storeu_ps(out_base + (i + 1) * 12 + 8, out_tile[9]);
+        _mm_storeu_ps(out_base + (i + 1) * 12 + 8, out_rows[1]);
         _mm256_storeu_ps(out_base + (i + 2) * 12, out_tile[2]);
-        _mm256_storeu_ps(out_base + (i + 2) * 12 + 8, out_tile[10]);
+        _mm_storeu_ps(out_base + (i + 2) * 12 + 8, out_rows[2]);
         _mm256_storeu_ps(out_base + (i + 3) * 12, out_tile[3]);
-        _mm256_storeu_ps(out_base + (i + 3) * 12 + 8, out_tile[11]);
+        _mm_storeu_ps(out_base + (i + 3) * 12 + 8, out_rows[3]);
         _mm256_storeu_ps(out_base + (i + 4) * 12, out_tile[4]);
-        _mm256_storeu_ps(out_base + (i + 4) * 12 + 8, out_tile[12]);
+        _mm_storeu_ps(out_base + (i + 4) * 12 + 8, out_rows[4]);
         _mm256_storeu_ps(out_base + (i + 5) * 12, out_tile[5]);
-        _mm256_storeu_ps(out_base + (i + 5) * 12 + 8, out_tile[13]);
+        _mm_storeu_ps(out_base + (i + 5) * 12 + 8, out_rows[5]);
         _mm256_storeu_ps(out_base + (i + 6) * 12, out_tile[6]);
-        _mm256_storeu_ps(out_base + (i + 6) * 12 + 8, out_tile[14]);
+        _mm_storeu_ps(out_base + (i + 6) * 12 + 8, out_rows[6]);
         _mm256_storeu_ps(out_base + (i + 7) * 12, out_tile[7]);
-        spatialkernels_store_ps(out_base + (i + 7) * 12 + 8, out_tile[15], 4);
+        _mm_storeu_ps(out_base + (i + 7) * 12 + 8, out_rows[7]);
     }
 }
 #endif
@@ -27922,17 +27937,17 @@ static void spatialkernels_quat_normalize_first_order_batch_f32_transposed(ptrdi
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (ptrdiff_t i = 0; i < n; i += 8) {
-        __m256 q_tile[8];
-        __m256 out_tile[8];
-        q_tile[0] = _mm256_loadu_ps(q_base + (i + 0) * 4);
-        q_tile[1] = _mm256_loadu_ps(q_base + (i + 1) * 4);
-        q_tile[2] = _mm256_loadu_ps(q_base + (i + 2) * 4);
-        q_tile[3] = _mm256_loadu_ps(q_base + (i + 3) * 4);
-        q_tile[4] = _mm256_loadu_ps(q_base + (i + 4) * 4);
-        q_tile[5] = _mm256_loadu_ps(q_base + (i + 5) * 4);
-        q_tile[6] = _mm256_loadu_ps(q_base + (i + 6) * 4);
-        q_tile[7] = _mm256_maskload_ps(q_base + (i + 7) * 4, _mm256_setr_epi32(-1, -1, -1, -1, 0, 0, 0, 0));
-        spatialkernels_transpose_ps(q_tile + 0);
+        __m256 q_tile[4];
+        __m256 out_tile[4];
+        spatialkernels_gather_half_ps(q_tile + 0,
+            _mm_loadu_ps(q_base + (i + 0) * 4),
+            _mm_loadu_ps(q_base + (i + 1) * 4),
+            _mm_loadu_ps(q_base + (i + 2) * 4),
+            _mm_loadu_ps(q_base + (i + 3) * 4),
+            _mm_loadu_ps(q_base + (i + 4) * 4),
+            _mm_loadu_ps(q_base + (i + 5) * 4),
+            _mm_loadu_ps(q_base + (i + 6) * 4),
+            _mm_loadu_ps(q_base + (i + 7) * 4));
         const __m256 _t0 = q_tile[0] * q_tile[0];
         const __m256 _t1 = q_tile[1] * q_tile[1];
         const __m256 _t2 = q_tile[2] * q_tile[2];
@@ -27953,19 +27968,16 @@ static void spatialkernels_quat_normalize_first_order_batch_f32_transposed(ptrdi
         out_tile[1] = _t13;
         out_tile[2] = _t14;
         out_tile[3] = _t15;
-        out_tile[4] = _mm256_setzero_ps();
-        out_tile[5] = _mm256_setzero_ps();
-        out_tile[6] = _mm256_setzero_ps();
-        out_tile[7] = _mm256_setzero_ps();
-        spatialkernels_transpose_ps(out_tile + 0);
-        _mm256_storeu_ps(out_base + (i + 0) * 4, out_tile[0]);
-        _mm256_storeu_ps(out_base + (i + 1) * 4, out_tile[1]);
-        _mm256_storeu_ps(out_base + (i + 2) * 4, out_tile[2]);
-        _mm256_storeu_ps(out_base + (i + 3) * 4, out_tile[3]);
-        _mm256_storeu_ps(out_base + (i + 4) * 4, out_tile[4]);
-        _mm256_storeu_ps(out_base + (i + 5) * 4, out_tile[5]);
-        _mm256_storeu_ps(out_base + (i + 6) * 4, out_tile[6]);
-        spatialkernels_store_ps(out_base + (i + 7) * 4, out_tile[7], 4);
+        __m128 out_rows[8];
+        spatialkernels_scatter_half_ps(out_tile + 0, out_rows);
+        _mm_storeu_ps(out_base + (i + 0) * 4, out_rows[0]);
+        _mm_storeu_ps(out_base + (i + 1) * 4, out_rows[1]);
+        _mm_storeu_ps(out_base + (i + 2) * 4, out_rows[2]);
+        _mm_storeu_ps(out_base + (i + 3) * 4, out_rows[3]);
+        _mm_storeu_ps(out_base + (i + 4) * 4, out_rows[4]);
+        _mm_storeu_ps(out_base + (i + 5) * 4, out_rows[5]);
+        _mm_storeu_ps(out_base + (i + 6) * 4, out_rows[6]);
+        _mm_storeu_ps(out_base + (i + 7) * 4, out_rows[7]);
     }
 }
 #endif
@@ -28271,8 +28283,8 @@ static void spatialkernels_ht_normalize_first_order_batch_transposed(ptrdiff_t n
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (ptrdiff_t i = 0; i < n; i += 4) {
-        __m256d T_tile[12];
-        __m256d out_tile[12];
+        __m256d T_tile[10];
+        __m256d out_tile[10];
         T_tile[0] = _mm256_loadu_pd(T_base + (i + 0) * 9);
         T_tile[1] = _mm256_loadu_pd(T_base + (i + 1) * 9);
         T_tile[2] = _mm256_loadu_pd(T_base + (i + 2) * 9);
@@ -28283,11 +28295,11 @@ static void spatialkernels_ht_normalize_first_order_batch_transposed(ptrdiff_t n
         T_tile[6] = _mm256_loadu_pd(T_base + (i + 2) * 9 + 4);
         T_tile[7] = _mm256_loadu_pd(T_base + (i + 3) * 9 + 4);
         spatialkernels_transpose_pd(T_tile + 4);
-        T_tile[8] = _mm256_loadu_pd(T_base + (i + 0) * 9 + 8);
-        T_tile[9] = _mm256_loadu_pd(T_base + (i + 1) * 9 + 8);
-        T_tile[10] = _mm256_loadu_pd(T_base + (i + 2) * 9 + 8);
-        T_tile[11] = _mm256_maskload_pd(T_base + (i + 3) * 9 + 8, _mm256_setr_epi64x(-1, 0, 0, 0));
-        spatialkernels_transpose_pd(T_tile + 8);
+        spatialkernels_gather_half_pd(T_tile + 8,
+            _mm_loadu_pd(T_base + (i + 0) * 9 + 8),
+            _mm_loadu_pd(T_base + (i + 1) * 9 + 8),
+            _mm_loadu_pd(T_base + (i + 2) * 9 + 8),
+            _mm_maskload_pd(T_base + (i + 3) * 9 + 8, _mm_set_epi64x(0, -1)));
         const __m256d _t0 = T_tile[0] * T_tile[0];
         const __m256d _t1 = T_tile[1] * T_tile[1];
         const __m256d _t2 = T_tile[2] * T_tile[2];
@@ -28345,23 +28357,22 @@ static void spatialkernels_ht_normalize_first_order_batch_transposed(ptrdiff_t n
         out_tile[7] = T_tile[7];
         out_tile[8] = T_tile[8];
         out_tile[9] = _mm256_setzero_pd();
-        out_tile[10] = _mm256_setzero_pd();
-        out_tile[11] = _mm256_setzero_pd();
         spatialkernels_transpose_pd(out_tile + 0);
         spatialkernels_transpose_pd(out_tile + 4);
-        spatialkernels_transpose_pd(out_tile + 8);
+        __m128d out_rows[4];
+        spatialkernels_scatter_half_pd(out_tile + 8, out_rows);
         _mm256_storeu_pd(out_base + (i + 0) * 9, out_tile[0]);
         _mm256_storeu_pd(out_base + (i + 0) * 9 + 4, out_tile[4]);
-        _mm256_storeu_pd(out_base + (i + 0) * 9 + 8, out_tile[8]);
+        _mm_storeu_pd(out_base + (i + 0) * 9 + 8, out_rows[0]);
         _mm256_storeu_pd(out_base + (i + 1) * 9, out_tile[1]);
         _mm256_storeu_pd(out_base + (i + 1) * 9 + 4, out_tile[5]);
-        _mm256_storeu_pd(out_base + (i + 1) * 9 + 8, out_tile[9]);
+        _mm_storeu_pd(out_base + (i + 1) * 9 + 8, out_rows[1]);
         _mm256_storeu_pd(out_base + (i + 2) * 9, out_tile[2]);
         _mm256_storeu_pd(out_base + (i + 2) * 9 + 4, out_tile[6]);
-        _mm256_storeu_pd(out_base + (i + 2) * 9 + 8, out_tile[10]);
+        _mm_storeu_pd(out_base + (i + 2) * 9 + 8, out_rows[2]);
         _mm256_storeu_pd(out_base + (i + 3) * 9, out_tile[3]);
         _mm256_storeu_pd(out_base + (i + 3) * 9 + 4, out_tile[7]);
-        spatialkernels_store_pd(out_base + (i + 3) * 9 + 8, out_tile[11], 1);
+        spatialkernels_store_half_pd(out_base + (i + 3) * 9 + 8, out_rows[3], 1);
     }
 }
 #endif
@@ -28618,8 +28629,8 @@ static void spatialkernels_ht_normalize_first_order_batch_f32_transposed(ptrdiff
     #pragma omp parallel for schedule(static) if (n >= SPATIALKERNELS_OMP_MIN_N)
     #endif
     for (ptrdiff_t i = 0; i < n; i += 8) {
-        __m256 T_tile[16];
-        __m256 out_tile[16];
+        __m256 T_tile[12];
+        __m256 out_tile[12];
         T_tile[0] = _mm256_loadu_ps(T_base + (i + 0) * 9);
         T_tile[1] = _mm256_loadu_ps(T_base + (i + 1) * 9);
         T_tile[2] = _mm256_loadu_ps(T_base + (i + 2) * 9);
@@ -28629,15 +28640,15 @@ static void spatialkernels_ht_normalize_first_order_batch_f32_transposed(ptrdiff
         T_tile[6] = _mm256_loadu_ps(T_base + (i + 6) * 9);
         T_tile[7] = _mm256_loadu_ps(T_base + (i + 7) * 9);
         spatialkernels_transpose_ps(T_tile + 0);
-        T_tile[8] = _mm256_loadu_ps(T_base + (i + 0) * 9 + 8);
-        T_tile[9] = _mm256_loadu_ps(T_base + (i + 1) * 9 + 8);
-        T_tile[10] = _mm256_loadu_ps(T_base + (i + 2) * 9 + 8);
-        T_tile[11] = _mm256_loadu_ps(T_base + (i + 3) * 9 + 8);
-        T_tile[12] = _mm256_loadu_ps(T_base + (i + 4) * 9 + 8);
-        T_tile[13] = _mm256_loadu_ps(T_base + (i + 5) * 9 + 8);
-        T_tile[14] = _mm256_loadu_ps(T_base + (i + 6) * 9 + 8);
-        T_tile[15] = _mm256_maskload_ps(T_base + (i + 7) * 9 + 8, _mm256_setr_epi32(-1, 0, 0, 0, 0, 0, 0, 0));
-        spatialkernels_transpose_ps(T_tile + 8);
+        spatialkernels_gather_half_ps(T_tile + 8,
+            _mm_loadu_ps(T_base + (i + 0) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 1) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 2) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 3) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 4) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 5) * 9 + 8),
+            _mm_loadu_ps(T_base + (i + 6) * 9 + 8),
+            _mm_maskload_ps(T_base + (i + 7) * 9 + 8, _mm_setr_epi32(-1, 0, 0, 0)));
         const __m256 _t0 = T_tile[0] * T_tile[0];
         const __m256 _t1 = T_tile[1] * T_tile[1];
         const __m256 _t2 = T_tile[2] * T_tile[2];
@@ -28697,28 +28708,25 @@ static void spatialkernels_ht_normalize_first_order_batch_f32_transposed(ptrdiff
         out_tile[9] = _mm256_setzero_ps();
         out_tile[10] = _mm256_setzero_ps();
         out_tile[11] = _mm256_setzero_ps();
-        out_tile[12] = _mm256_setzero_ps();
-        out_tile[13] = _mm256_setzero_ps();
-        out_tile[14] = _mm256_setzero_ps();
-        out_tile[15] = _mm256_setzero_ps();
         spatialkernels_transpose_ps(out_tile + 0);
-        spatialkernels_transpose_ps(out_tile + 8);
+        __m128 out_rows[8];
+        spatialkernels_scatter_half_ps(out_tile + 8, out_rows);
         _mm256_storeu_ps(out_base + (i + 0) * 9, out_tile[0]);
-        _mm256_storeu_ps(out_base + (i + 0) * 9 + 8, out_tile[8]);
+        _mm_storeu_ps(out_base + (i + 0) * 9 + 8, out_rows[0]);
         _mm256_storeu_ps(out_base + (i + 1) * 9, out_tile[1]);
-        _mm256_storeu_ps(out_base + (i + 1) * 9 + 8, out_tile[9]);
+        _mm_storeu_ps(out_base + (i + 1) * 9 + 8, out_rows[1]);
         _mm256_storeu_ps(out_base + (i + 2) * 9, out_tile[2]);
-        _mm256_storeu_ps(out_base + (i + 2) * 9 + 8, out_tile[10]);
+        _mm_storeu_ps(out_base + (i + 2) * 9 + 8, out_rows[2]);
         _mm256_storeu_ps(out_base + (i + 3) * 9, out_tile[3]);
-        _mm256_storeu_ps(out_base + (i + 3) * 9 + 8, out_tile[11]);
+        _mm_storeu_ps(out_base + (i + 3) * 9 + 8, out_rows[3]);
         _mm256_storeu_ps(out_base + (i + 4) * 9, out_tile[4]);
-        _mm256_storeu_ps(out_base + (i + 4) * 9 + 8, out_tile[12]);
+        _mm_storeu_ps(out_base + (i + 4) * 9 + 8, out_rows[4]);
         _mm256_storeu_ps(out_base + (i + 5) * 9, out_tile[5]);
-        _mm256_storeu_ps(out_base + (i + 5) * 9 + 8, out_tile[13]);
+        _mm_storeu_ps(out_base + (i + 5) * 9 + 8, out_rows[5]);
         _mm256_storeu_ps(out_base + (i + 6) * 9, out_tile[6]);
-        _mm256_storeu_ps(out_base + (i + 6) * 9 + 8, out_tile[14]);
+        _mm_storeu_ps(out_base + (i + 6) * 9 + 8, out_rows[6]);
         _mm256_storeu_ps(out_base + (i + 7) * 9, out_tile[7]);
-        spatialkernels_store_ps(out_base + (i + 7) * 9 + 8, out_tile[15], 1);
+        spatialkernels_store_half_ps(out_base + (i + 7) * 9 + 8, out_rows[7], 1);
     }
 }
 #endif

@@ -284,8 +284,10 @@ def _transposed(parts: _BatchParts, name: str, guard: str, prefix: str, taken: s
     time; a transpose takes 2 shuffles per vector of W values.)"""
     k, real = parts.kernel, parts.real
     vector, suffix = _VECTOR[real]
+    half_vector = {"double": "__m128d", "float": "__m128"}[real]
     transpose = f"{prefix}transpose_{suffix}"
     width = LANES[base.FLOAT32 if real == "float" else base.FLOAT64]
+    half = width // 2
     names = parts.names()
     helper = fresh(f"{name}_transposed", taken | names)
     taken.add(helper)
@@ -293,47 +295,75 @@ def _transposed(parts: _BatchParts, name: str, guard: str, prefix: str, taken: s
     tiles = {o.port.name: fresh(f"{o.port.name}_tile", names) for o in parts.operands}
     names |= set(tiles.values())
 
-    def chunks(size: int) -> range:
-        return range((size + width - 1) // width)
+    def chunks(size: int) -> list[tuple[int, int]]:
+        """(first component, span) of each chunk: whole vectors, then the last
+        components in a half-width chunk where they fit in one."""
+        whole, rest = divmod(size, width)
+        spans = [width] * whole + ([half if rest <= half else width] if rest else [])
+        return [(width * c, span) for c, span in enumerate(spans)]
 
-    def mask(lanes: int) -> str:
-        bits = ", ".join("-1" if x < lanes else "0" for x in range(width))
-        return f"{'_mm256_setr_epi64x' if real == 'double' else '_mm256_setr_epi32'}({bits})"
+    def mask(lanes: int, span: int) -> str:
+        if real == "double" and span == half:
+            return f"_mm_set_epi64x(0, {-1 if lanes else 0})"  # (high, low)
+        bits = ", ".join("-1" if x < lanes else "0" for x in range(span))
+        wide = "_mm256_setr_epi64x" if real == "double" else "_mm256_setr_epi32"
+        return f"{wide if span == width else '_mm_setr_epi32'}({bits})"
 
-    def reach(size: int, j: int, c: int) -> int:
-        """How many of the W values at component c * W of element j lie in the group."""
-        return min(width, width * size - (j * size + c * width))
+    def reach(size: int, j: int, first: int, span: int) -> int:
+        """How many of the span values at component ``first`` of element j lie in the group."""
+        return min(span, width * size - (j * size + first))
 
     def tile(port: str, c: int) -> str:
         return f"{tiles[port]}[{c}]"
 
+    def at(o: _Operand, j: int, first: int) -> str:
+        return f"{o.base} + ({i} + {j}) * {o.port.layout.size}{f' + {first}' if first else ''}"
+
     body = [f"for (ptrdiff_t {i} = 0; {i} < {parts.count}; {i} += {width}) {{"]
     for o in parts.operands:
-        size = o.port.layout.size
-        body.append(f"    {vector} {tiles[o.port.name]}[{len(chunks(size)) * width}];")
+        first, span = chunks(o.port.layout.size)[-1]
+        body.append(f"    {vector} {tiles[o.port.name]}[{first + span}];")
     for o in (x for x in parts.operands if x.const):
-        size = o.port.layout.size
-        for c in chunks(size):
+        size, array = o.port.layout.size, tiles[o.port.name]
+        for first, span in chunks(size):
+            wide = span == width
+            loads = []
             for j in range(width):
-                at = f"{o.base} + ({i} + {j}) * {size}{f' + {c * width}' if c else ''}"
-                lanes = reach(size, j, c)
-                load = (f"_mm256_loadu_{suffix}({at})" if lanes == width
-                        else f"_mm256_maskload_{suffix}({at}, {mask(lanes)})")
-                body.append(f"    {tiles[o.port.name]}[{c * width + j}] = {load};")
-            body.append(f"    {transpose}({tiles[o.port.name]} + {c * width});")
+                lanes, kind = reach(size, j, first, span), "_mm256" if wide else "_mm"
+                loads.append(f"{kind}_loadu_{suffix}({at(o, j, first)})" if lanes == span
+                             else f"{kind}_maskload_{suffix}({at(o, j, first)}, "
+                                  f"{mask(lanes, span)})")  # fmt: skip
+            if wide:
+                body += [f"    {array}[{first + j}] = {x};" for j, x in enumerate(loads)]
+                body.append(f"    {transpose}({array} + {first});")
+            else:
+                body.append(f"    {prefix}gather_half_{suffix}({array} + {first},")
+                ends = [","] * (width - 1) + [");"]
+                body += [f"        {x}{end}" for x, end in zip(loads, ends, strict=True)]
     body += [f"    {x}" for x in _element_statements(k, _vector_printer(real), vector, tile)]
     for o in (x for x in parts.operands if not x.const):
-        size = o.port.layout.size
-        for c in range(size, len(chunks(size)) * width):  # lanes past the last component
-            body.append(f"    {tiles[o.port.name]}[{c}] = _mm256_setzero_{suffix}();")
-        for c in chunks(size):
-            body.append(f"    {transpose}({tiles[o.port.name]} + {c * width});")
+        size, array = o.port.layout.size, tiles[o.port.name]
+        first, span = chunks(size)[-1]
+        for c in range(size, first + span):  # lanes past the last component
+            body.append(f"    {array}[{c}] = _mm256_setzero_{suffix}();")
+        rows = fresh(f"{o.port.name}_rows", names)
+        for first, span in chunks(size):
+            if span == width:
+                body.append(f"    {transpose}({array} + {first});")
+            else:
+                body += [f"    {half_vector} {rows}[{width}];",
+                         f"    {prefix}scatter_half_{suffix}({array} + {first}, {rows});"]
         for j in range(width):  # element by element: a chunk's overreach is overwritten
-            for c in chunks(size):
-                at = f"{o.base} + ({i} + {j}) * {size}{f' + {c * width}' if c else ''}"
-                lanes, value = reach(size, j, c), f"{tiles[o.port.name]}[{c * width + j}]"
-                body.append(f"    _mm256_storeu_{suffix}({at}, {value});" if lanes == width
-                            else f"    {prefix}store_{suffix}({at}, {value}, {lanes});")
+            for first, span in chunks(size):
+                lanes = reach(size, j, first, span)
+                value = f"{array}[{first + j}]" if span == width else f"{rows}[{j}]"
+                store = {(True, True): f"_mm256_storeu_{suffix}({at(o, j, first)}, {value})",
+                         (False, True): f"_mm_storeu_{suffix}({at(o, j, first)}, {value})",
+                         (True, False): f"{prefix}store_{suffix}({at(o, j, first)}, {value}, "
+                                        f"{lanes})",
+                         (False, False): f"{prefix}store_half_{suffix}({at(o, j, first)}, "
+                                         f"{value}, {lanes})"}  # fmt: skip
+                body.append(f"    {store[span == width, lanes == span]};")
     body.append("}")
     body = [*_parallel(parts.count, parts.omp_min), *body]
     doc = [
