@@ -80,6 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--build", type=Path, default=Path("/tmp/nsimd_out"))
     parser.add_argument("--rounds", type=int, default=15)
     args = parser.parse_args(argv)
+    args.build = args.build.resolve()  # the import's path is absolute
     _build(args.build)
     sys.path.insert(0, str(args.build / "python"))
     import numba
