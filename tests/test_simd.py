@@ -334,6 +334,25 @@ def test_soa_and_blocked_batch_are_the_scalar_kernel_bit_for_bit(
             assert _same(got, want_one), (name, n, p.name, "broadcast")
 
 
+def test_batch_into_an_output_off_a_16_byte_boundary(lib: ctypes.CDLL) -> None:
+    """Contiguous operands, the output 8 (4) bytes off a 16-byte boundary: the
+    transposed path's unaligned loads and stores give the scalar kernel's bits."""
+    for name, tail, dtype in (("qv_compose", "", np.float64), ("ht_apply", "_f32", np.float32)):
+        n, size = 29, OPS[name].outputs[0].layout.size
+        ins = _inputs(name, n, dtype)
+        (want,) = _scalar(lib, name, tail, ins)
+        raw = np.full(n * size + 4, np.nan, dtype)
+        skip = next(k for k in range(4) if raw[k:].ctypes.data % 16)
+        out = raw[skip : skip + n * size].reshape(n, size)
+        fn = getattr(lib, f"{PREFIX}{name}_batch{tail}")
+        fn.restype = None
+        args: list[object] = [ctypes.c_ssize_t(n)]
+        for a in (*ins, out):
+            args += [_pointer(a), ctypes.c_ssize_t(a.shape[1])]
+        fn(*args)
+        assert np.array_equal(out, want), name
+
+
 def test_python_soa_call_path(c_dir: Path) -> None:
     """``CBatchKernel.soa``: (size, n) arrays through the C ``_soa`` function, the
     results those of the AoS call; bad layouts named."""
