@@ -281,7 +281,8 @@ def _transposed(parts: _BatchParts, name: str, guard: str, prefix: str, taken: s
     mask and written in parts (``<prefix>store_pd``, ``_ps``); one that reaches
     into the next element is written before that element's own values, which
     overwrite it. (GCC builds the blocked loop's vectors one inserted value at a
-    time; a transpose takes 2 shuffles per vector of W values.)"""
+    time; a transpose takes 2 shuffles per vector of 4 doubles, 3 per vector of 8
+    floats.)"""
     k, real = parts.kernel, parts.real
     vector, suffix = _VECTOR[real]
     half_vector = {"double": "__m128d", "float": "__m128"}[real]
@@ -303,8 +304,8 @@ def _transposed(parts: _BatchParts, name: str, guard: str, prefix: str, taken: s
         return [(width * c, span) for c, span in enumerate(spans)]
 
     def mask(lanes: int, span: int) -> str:
-        if real == "double" and span == half:
-            return f"_mm_set_epi64x(0, {-1 if lanes else 0})"  # (high, low)
+        if real == "double" and span == half:  # a partial half chunk: its one lane
+            return "_mm_set_epi64x(0, -1)"  # (high, low)
         bits = ", ".join("-1" if x < lanes else "0" for x in range(span))
         wide = "_mm256_setr_epi64x" if real == "double" else "_mm256_setr_epi32"
         return f"{wide if span == width else '_mm_setr_epi32'}({bits})"
