@@ -111,19 +111,15 @@ static inline void spatialkernels_scatter_half_ps(const __m256 *c, __m128 *h)
     h[7] = _mm256_extractf128_ps(a3, 1);
 }
 
-/* The first `lanes` values of a half row h stored at p, by 64- and 32-bit stores. */
+/* The first `lanes` values of a half row h stored at p (fewer than a half row: a
+   whole one is one 128-bit store), by 64- and 32-bit stores. */
 static inline void spatialkernels_store_half_pd(double *p, __m128d h, int lanes)
 {
-    if (lanes == 2) _mm_storeu_pd(p, h);
     if (lanes == 1) _mm_store_sd(p, h);
 }
 
 static inline void spatialkernels_store_half_ps(float *p, __m128 h, int lanes)
 {
-    if (lanes == 4) {
-        _mm_storeu_ps(p, h);
-        return;
-    }
     if (lanes >= 2) {
         _mm_storel_pi((__m64 *)p, h);
         h = _mm_movehl_ps(h, h);

@@ -56,8 +56,25 @@ static void sg_store_copy(void *dst, const void *src, size_t nbytes)
     for (size_t i = 0; i < nbytes / 8; ++i) d[i] = s[i];
 }
 
+#ifdef __AVX__
+#include <immintrin.h>
+/* The same with 32-byte streaming (non-temporal) stores, which must be 32-byte aligned
+   (the first values are copied one by one up to such an address), then a fence. */
+static void sg_stream_copy(void *dst, const void *src, size_t nbytes)
+{
+    double *d = dst;
+    const double *s = src;
+    size_t i = 0, k = nbytes / 8;
+    for (; i < k && (uintptr_t)(d + i) % 32; ++i) d[i] = s[i];
+    for (; i + 4 <= k; i += 4) _mm256_stream_pd(d + i, _mm256_loadu_pd(s + i));
+    for (; i < k; ++i) d[i] = s[i];
+    _mm_sfence();
+}
+#endif
+
 /* The bandwidth floor: read `nread` bytes of src and write `nwrite` bytes of dst,
-   copying with memcpy or (`stores`) with ordinary stores. */
+   copying with memcpy (`stores` 0), ordinary stores (1) or streaming stores (2: AVX
+   only, else -1 is returned). */
 static uint64_t sg_sink;
 double sg_time_floor(const void *src, size_t nread, void *dst, size_t nwrite, long calls,
                      int stores)
@@ -65,8 +82,17 @@ double sg_time_floor(const void *src, size_t nread, void *dst, size_t nwrite, lo
     double t0 = sg_now();
     for (long c = 0; c < calls; ++c) {
         size_t copied = nread < nwrite ? nread : nwrite;
-        if (stores) sg_store_copy(dst, src, copied);
-        else memcpy(dst, src, copied);
+        if (stores == 2) {
+#ifdef __AVX__
+            sg_stream_copy(dst, src, copied);
+#else
+            return -1.0;
+#endif
+        } else if (stores) {
+            sg_store_copy(dst, src, copied);
+        } else {
+            memcpy(dst, src, copied);
+        }
         const uint64_t *rest = (const uint64_t *)src + copied / 8;
         uint64_t x = 0;
         for (size_t i = 0; i < (nread - copied) / 8; ++i) x ^= rest[i];

@@ -151,13 +151,19 @@ class Harness:
 
         return timer
 
-    def floor_timer(self, nread: int, nwrite: int, stores: bool = False) -> Callable[[int], float]:
-        """The copy floor: memcpy, or with ``stores`` a loop of ordinary stores."""
+    def floor_timer(self, nread: int, nwrite: int, stores: bool = False,
+                    streaming: bool = False) -> Callable[[int], float]:  # fmt: skip
+        """The copy floor: memcpy, or with ``stores`` a loop of ordinary stores, or with
+        ``streaming`` one of AVX streaming stores (ValueError without AVX)."""
         src = np.ones(max(nread, 8) // 8)
         dst = np.empty(max(nwrite, 8) // 8)
         floor = self.lib.sg_time_floor
+        mode = 2 if streaming else int(stores)
 
         def timer(calls: int) -> float:
-            return floor(src.ctypes.data, nread, dst.ctypes.data, nwrite, calls, int(stores))
+            t = floor(src.ctypes.data, nread, dst.ctypes.data, nwrite, calls, mode)
+            if t < 0:
+                raise ValueError("the streaming floor needs AVX (the harness compiled without)")
+            return t
 
         return timer

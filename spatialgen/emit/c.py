@@ -76,11 +76,13 @@ C_OPS_F32: OpTable = {
 
 # The transposed path's vector body (see _transposed): GCC's and Clang's vector
 # arithmetic on AVX's types, the square root's intrinsic; nothing else is transposed.
-_VECTOR = {"double": ("__m256d", "pd"), "float": ("__m256", "ps")}
+# C's real type -> (its vector, its half vector, the intrinsics' suffix)
+_VECTOR = {"double": ("__m256d", "__m128d", "pd"), "float": ("__m256", "__m128", "ps")}
+_PRECISION = {"double": base.FLOAT64, "float": base.FLOAT32}
 
 
 def _vector_printer(real: str) -> Printer:
-    suffix = _VECTOR[real][1]
+    suffix = _VECTOR[real][2]
     ops = op_table({Op.ADD: "+", Op.SUB: "-", Op.MUL: "*", Op.DIV: "/"},
                    {Op.SQRT: f"_mm256_sqrt_{suffix}"})  # fmt: skip
     return Printer(ops, f32_literal) if real == "float" else Printer(ops)
@@ -284,10 +286,9 @@ def _transposed(parts: _BatchParts, name: str, guard: str, prefix: str, taken: s
     time; a transpose takes 2 shuffles per vector of 4 doubles, 3 per vector of 8
     floats.)"""
     k, real = parts.kernel, parts.real
-    vector, suffix = _VECTOR[real]
-    half_vector = {"double": "__m128d", "float": "__m128"}[real]
+    vector, half_vector, suffix = _VECTOR[real]
     transpose = f"{prefix}transpose_{suffix}"
-    width = LANES[base.FLOAT32 if real == "float" else base.FLOAT64]
+    width = LANES[_PRECISION[real]]
     half = width // 2
     names = parts.names()
     helper = fresh(f"{name}_transposed", taken | names)
@@ -577,13 +578,13 @@ def _batch(
         view, branch = _transposed(parts, name, *transpose, taken)
         helpers.append(view)
         dispatch += branch
-        width = LANES[base.FLOAT32 if real == "float" else base.FLOAT64]
+        width = LANES[_PRECISION[real]]
         doc.append(f"With contiguous operands (each stride its operand's size) and AVX, whole "
                    f"groups of {width} elements")
         doc.append("are transposed in registers first (see the header), then the rest as "
                    "below.")
     if blocked(k):  # the whole blocks, then the rest element by element
-        block = BLOCK[base.FLOAT32 if real == "float" else base.FLOAT64]
+        block = BLOCK[_PRECISION[real]]
         view, call = _blocks(parts, name, block, printer, taken)
         helpers.append(view)
         c = parts.count
