@@ -207,6 +207,24 @@ def test_soa_agrees_with_the_reference_in_float32(batch: ModuleType) -> None:
     assert not np.array_equal(got, want.astype(np.float32))
 
 
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_parallel_forms_split_the_loop_and_give_its_bits(batch: ModuleType, dtype: type) -> None:
+    """``k_parallel`` runs the kernel's own loop on parts of the elements, one part per
+    thread: the same bits as ``k`` for many elements, leading dimensions, a broadcast
+    operand and strided ones; a bad core size is the same ValueError."""
+    A, B = _inputs("qv_compose", 60_000, dtype)
+    assert np.array_equal(batch.qv_compose_parallel(A, B), batch.qv_compose(A, B))
+    A3, B3 = A.reshape(30, 2000, 7), B.reshape(30, 2000, 7)
+    assert np.array_equal(batch.qv_compose_parallel(A3, B3), batch.qv_compose(A3, B3))
+    assert np.array_equal(batch.qv_compose_parallel(A[0], B), batch.qv_compose(A[0], B))
+    assert np.array_equal(batch.qv_compose_parallel(A[::-3], np.asfortranarray(B[::3])),
+                          batch.qv_compose(A[::-3], np.asfortranarray(B[::3])))  # fmt: skip
+    T = _inputs("ht_from_qv", 60_000, dtype)[0]
+    assert np.array_equal(batch.ht_from_qv_parallel(T), batch.ht_from_qv(T))
+    with pytest.raises(ValueError, match=re.escape("A: (..., 7) QV")):
+        batch.qv_compose_parallel(A[:, :6], B[:, :6])
+
+
 def _LOOP(batch: ModuleType) -> object:  # noqa: N802 - the runtime's constant
     """numpy's inner-loop signature, as the package's runtime declares it."""
     return importlib.import_module(f"{batch.__package__}._jit").LOOP

@@ -138,8 +138,9 @@ sum33 = operation(reference=lambda *xs: sum(xs))(body)
 
 
 def test_an_operation_of_over_30_operands_builds(tmp_path: Path) -> None:
-    """34 operands: CPython passes them to the element call as one tuple, which Numba
-    cannot inline into the gufunc loop; the build still writes and verifies every form."""
+    """34 operands: CPython passes them to the element call as one tuple (which Numba
+    could not inline at its own IR level; LLVM inlines it); the build still writes
+    and verifies every form."""
     (tmp_path / "many.py").write_text(MANY)
     done = spatialgen("build", "--spec", "many.py", "--out", "out", "--cases", "50",
                       cwd=tmp_path)  # fmt: skip

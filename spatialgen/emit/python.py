@@ -42,7 +42,7 @@ from spatialgen.emit.batch import (
     layout_phrase,
     public_signature,
 )
-from spatialgen.emit.body import Body, Store, scheduled, sequential
+from spatialgen.emit.body import Body, scheduled, sequential
 from spatialgen.emit.unit import Emission, Unit
 from spatialgen.ir import Input, Kernel, Op, Operand
 from spatialgen.layouts import Port
@@ -278,30 +278,6 @@ def _runtime_copy(module: str) -> str:
     )
 
 
-# CPython compiles a call with more arguments than this as a call with one tuple
-# (its STACK_USE_GUIDELINE), which Numba cannot inline: such an element function is
-# called from its loop instead (a call per element, for kernels of over 30 operands).
-_INLINED_ARGUMENTS = 30
-
-
-def _element_decorator(k: Kernel) -> str:
-    """The element function is inlined into the gufunc loop, unless the loop's call of
-    it has too many arguments to be inlined."""
-    return "@_jit" if len(k.inputs) + len(k.outputs) <= _INLINED_ARGUMENTS else "@_jit_called"
-
-
-def _soa_statements(body: Body, printer: Printer) -> list[str]:
-    """The body's statements on component-major operands: its inputs loaded from
-    ``X[k, _i]``, its stores to ``X[k, _i]``."""
-    out = _loads(body.kernel, lambda port, i: f"{port}[{i}, _i]")
-    for line in body.lines:
-        if isinstance(line, Store):
-            out.append(f"{line.port}[{line.index}, _i] = {printer.operand(line.value)}")
-        else:
-            out += statements(Body(body.name, body.kernel, (line,)), printer, PYTHON_SYNTAX)
-    return out
-
-
 def _sign_test(name: str, k: Kernel, element: Callable[[str, int], str]) -> list[tuple[str, str]]:
     """(condition, message) per input whose values must each be +1 or -1, with
     ``element(port, index)`` the expression of one value."""
@@ -350,14 +326,15 @@ def _gufunc_loop(k: Kernel, name: str, element: str, missing: Sequence[Port], re
     return lines
 
 
-def _soa_loop(k: Kernel, name: str, body: Body, printer: Printer) -> list[str]:
-    """The loop over the elements of component-major operands: the scalar body on
-    ``X[k, _i]``, which LLVM vectorizes across elements where the body allows."""
-    first = (*k.inputs, *k.outputs)[0].name
-    lines = [f"for _i in range({first}.shape[1]):"]
+def _soa_loop(k: Kernel, name: str, element: str) -> list[str]:
+    """The loop over the elements of component-major operands: the element function on
+    the columns ``X[:, _i]``, inlined by LLVM, which vectorizes the loop across
+    elements where the body allows."""
+    ports = [p.name for p in (*k.inputs, *k.outputs)]
+    lines = [f"for _i in range({ports[0]}.shape[1]):"]
     for test, text in _sign_test(name, k, lambda port, i: f"{port}[{i}, _i]"):
         lines += [f"    if not ({test}):", f"        raise ValueError({text!r})"]
-    return lines + [f"    {x}" for x in _soa_statements(body, printer)]
+    return lines + [f"    {element}({', '.join(f'_column({p}, _i)' for p in ports)})"]
 
 
 def _gufunc_view(u: Unit, ctx: EmitContext) -> GufuncView:
@@ -408,7 +385,7 @@ def _gufunc_view(u: Unit, ctx: EmitContext) -> GufuncView:
         lines = [*_loads(kernel, lambda port, i: f"{port}[{i}]"),
                  *statements(body, printer, PYTHON_SYNTAX)]  # fmt: skip
         functions.append(FunctionView(element, params, [_escape_doc(x) for x in edoc], lines,
-                                      _element_decorator(k)))  # fmt: skip
+                                      "@_jit"))  # fmt: skip
         loop_doc = doc if not suffix else [f"{name}: the gufunc loop of {k.name} in float32."]
         loops.append(f"__loop{element}")
         functions.append(FunctionView(
@@ -417,7 +394,7 @@ def _gufunc_view(u: Unit, ctx: EmitContext) -> GufuncView:
         ))  # fmt: skip
         sdoc = soa_doc if not suffix else [f"{k.name}{SOA_SUFFIX} in float32 (float32 operands)."]
         soa.append(f"__soa{element}")
-        lines = _soa_loop(k, k.name + SOA_SUFFIX, body, printer)
+        lines = _soa_loop(k, k.name + SOA_SUFFIX, element)
         functions.append(FunctionView(soa[-1], params, [_escape_doc(x) for x in sdoc], lines))
     described = [(p.name, p.layout.size, f"{p.layout.name} {p.layout.fields}") for p in ports]
     soa_ports = repr((tuple(described[: len(k.inputs)]), tuple(described[len(k.inputs):])))

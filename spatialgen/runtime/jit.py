@@ -21,23 +21,24 @@ from typing import Any
 
 import numba
 import numpy as np
+from llvmlite import ir as llvm
 from numba import types
 from numba.core import cgutils
 from numba.core.compiler import Compiler
 from numba.core.compiler_lock import global_compiler_lock
+from numba.core.registry import cpu_target
 from numba.extending import intrinsic, overload
 from numba.np.ufunc import _internal  # type: ignore[attr-defined] # numpy's ufunc from loops
-from numba.np.ufunc.parallel import _launch_threads, build_gufunc_kernel
+from numba.np.ufunc.parallel import _launch_threads
 from numba.np.ufunc.ufuncbuilder import parse_identity
-from numba.np.ufunc.wrappers import _wrapper_info
 
-# error_model="numpy": a division by zero gives inf or NaN, as in C. inline="always":
-# Numba inlines a kernel into a user's @njit loop whatever its size; left to LLVM, a
-# kernel that raises on bad arguments is no longer inlined (3x slower in a loop).
-jit = numba.njit(cache=True, error_model="numpy", inline="always")
-# The element function of a kernel with more operands than a call can pass one by one
-# (CPython then passes a tuple, which Numba does not inline): called, not inlined.
-jit_called = numba.njit(cache=True, error_model="numpy")
+# error_model="numpy": a division by zero gives inf or NaN, as in C. forceinline:
+# LLVM inlines a kernel into each caller (a user's @njit loop, a gufunc or soa loop)
+# whatever its size; left to its own judgement, it did not inline a kernel that
+# raises on bad arguments (3x slower in a loop). Inlined by LLVM, not by Numba
+# (inline="always"), a body is typed and lowered once per signature, not once per
+# call site: the verified forms of a build compile in about half the time.
+jit = numba.njit(cache=True, error_model="numpy", forceinline=True)
 
 F32_SUFFIX = "_f32"
 PARALLEL_SUFFIX = "_parallel"
@@ -97,6 +98,32 @@ def view(typingctx, base, offset, size, stride, dtype):  # type: ignore[no-untyp
         return ary._getvalue()
 
     return array(base, offset, size, stride, dtype), codegen
+
+
+@intrinsic
+def column(typingctx, matrix, index):  # type: ignore[no-untyped-def] # numba
+    """Column ``index`` of a two-dimensional array, as a one-dimensional array: the
+    values of element ``index`` of a structure-of-arrays operand, passed to the
+    element function as the same type as a gufunc loop's :func:`view` s (so that
+    the function is compiled once for both). Nothing is checked."""
+    if not (isinstance(matrix, types.Array) and matrix.ndim == 2):
+        return None
+    array = types.Array(matrix.dtype, 1, "A")
+
+    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+        matrix_v, index_v = args
+        src = context.make_array(signature.args[0])(context, builder, matrix_v)
+        i = context.cast(builder, index_v, signature.args[1], types.intp)
+        ary = context.make_array(array)(context, builder)
+        context.populate_array(
+            ary, data=builder.gep(src.data, [i]),
+            shape=cgutils.pack_array(builder, [cgutils.unpack_tuple(builder, src.shape)[0]]),
+            strides=cgutils.pack_array(builder, [cgutils.unpack_tuple(builder, src.strides)[0]]),
+            itemsize=src.itemsize, meminfo=None,
+        )  # fmt: skip
+        return ary._getvalue()
+
+    return array(matrix, index), codegen
 
 
 @intrinsic(prefer_literal=True)
@@ -318,15 +345,50 @@ def _arity(layout: str) -> tuple[int, int]:
     return nin, layout.count("(") - nin
 
 
-def _threaded(loop: Any, nargs: int, ndims: int) -> tuple[int, Any]:
-    """Numba's parallel gufunc kernel over the compiled ``loop``: it splits the elements
-    across threads and runs ``loop`` on each part. (Its address and its library.)"""
-    _launch_threads()
-    info = _wrapper_info(library=loop._library, env=loop, name=loop.native_name)
-    signature = types.void(*[types.float64[:]] * nargs)  # only the number of arguments is read
-    kernel = build_gufunc_kernel(loop._library, loop._targetdescr.target_context, info,
-                                 signature, ndims)  # fmt: skip
-    return kernel.library.get_pointer_to_function(kernel.name), kernel.library
+# (number of operands, core dimensions) -> the splitting loop's address and library
+_SPLITTERS: dict[tuple[int, int], tuple[int, Any]] = {}
+
+
+def _splitter(nargs: int, ndims: int) -> int:
+    """The address of a numpy inner loop that splits the elements across Numba's
+    threads and runs the loop whose address is its ``data`` on each part (what
+    Numba's parallel gufunc kernel does, with the loop taken from ``data`` instead
+    of linked in). Built once per process for each shape of loop: Numba's kernel,
+    built for each gufunc, linked and optimized the loop's whole module again
+    (0.2 s a kernel, at every first use, as no cache keeps it)."""
+    key = (nargs, ndims)
+    if key not in _SPLITTERS:
+        _launch_threads()  # registers numba_parallel_for and get_num_threads
+        context = cpu_target.target_context
+        library = context.codegen().create_library("spatialkernels_splitter")
+        module = library.create_ir_module("splitter")
+        byte_ptr = llvm.IntType(8).as_pointer()
+        intp = context.get_value_type(types.intp)
+        loop = llvm.FunctionType(llvm.VoidType(), [byte_ptr.as_pointer(), intp.as_pointer(),
+                                                    intp.as_pointer(), byte_ptr])  # fmt: skip
+        function = llvm.Function(module, loop, name=f"spatialkernels_split_{nargs}_{ndims}")
+        builder = llvm.IRBuilder(function.append_basic_block())
+        args, dims, steps, data = function.args
+        parallel_for = cgutils.get_or_insert_function(
+            module, llvm.FunctionType(llvm.VoidType(), [byte_ptr] * 5 + [intp] * 3),
+            "numba_parallel_for",
+        )  # fmt: skip
+        threads = cgutils.get_or_insert_function(
+            module, llvm.FunctionType(llvm.IntType(types.intp.bitwidth), []), "get_num_threads"
+        )
+        python = context.get_python_api(builder)
+        gil = python.gil_ensure()  # numpy may call with the GIL or without it
+        state = python.save_thread()
+        arrays = [builder.bitcast(a, byte_ptr) for a in (args, dims, steps)]
+        count = builder.call(threads, [])
+        builder.call(parallel_for, [data, *arrays, data, intp(ndims), intp(nargs), count])
+        python.restore_thread(state)
+        python.gil_release(gil)
+        builder.ret_void()
+        library.add_ir_module(module)
+        library.finalize()
+        _SPLITTERS[key] = (library.get_pointer_to_function(function.name), library)
+    return _SPLITTERS[key][0]
 
 
 @global_compiler_lock
@@ -339,19 +401,20 @@ def _ufunc(name: str, doc: str | None, layout: str, loops: tuple[Any, Any], ntem
     """
     nin, nout = _arity(layout)
     ndims = len({d.strip() for d in layout.replace("->", ",").strip("()").split("),(")})
-    ptrs, dtypes, keep = [], [], []
+    ptrs, data, dtypes, keep = [], [], [], []
     for fn, real in zip(loops, (np.float32, np.float64), strict=True):
         compiled = numba.cfunc(LOOP, cache=True, error_model="numpy")(fn)
-        ptr, alive = (compiled.address, None)
-        if parallel:
-            ptr, alive = _threaded(compiled, nin + nout, ndims)
+        if parallel:  # the splitter, given the loop as its data
+            ptrs.append(_splitter(nin + nout, ndims))
+            data.append(compiled.address)
+        else:
+            ptrs.append(compiled.address)
+            data.append(None)
         num, f32 = np.dtype(real).num, np.dtype(np.float32).num
-        ptrs.append(ptr)
         dtypes.append([num] * (nin - ntemplates) + [f32] * ntemplates + [num] * nout)
-        keep.append((compiled, alive))  # the machine code lives as long as the ufunc
+        keep.append(compiled)  # the machine code lives as long as the ufunc
     return _internal.fromfunc(
-        name, doc, ptrs, dtypes, nin, nout, [None] * len(ptrs), keep, parse_identity(None),
-        layout, (),
+        name, doc, ptrs, dtypes, nin, nout, data, keep, parse_identity(None), layout, (),
     )
 
 

@@ -27,8 +27,10 @@ Each element is the scalar kernel's body, unchanged: the cost per element is
 the one its docstring states. A gufunc's loop is compiled as one machine loop
 with the body inlined (no call per element); over C-contiguous ``(N, size)``
 operands it runs at constant steps, and LLVM vectorizes it across elements (the
-same instructions per element: the same bits). The ``_soa`` loop is the body on
-``X[k, i]``, and its results are the gufunc's bit for bit.
+same instructions per element: the same bits). The ``_soa`` loop runs the same
+element function on the columns ``X[:, i]``, and its results are the gufunc's bit
+for bit. Each element function is compiled once per dtype and inlined by LLVM into
+the loops that call it.
 
 A kernel whose output layout is none of its inputs' (``ht_from_qv``: QV in,
 HT out) is a ``BatchKernel``, a thin wrapper over a gufunc that takes one shape
@@ -41,9 +43,9 @@ import math
 
 import numpy as np
 
+from ._jit import column as _column
 from ._jit import fail as _fail
 from ._jit import jit as _jit
-from ._jit import jit_called as _jit_called
 from ._jit import lazy_namespace
 from ._jit import sign as _sign
 from ._jit import view as _view
@@ -155,48 +157,7 @@ def __soa_ht_apply(T, v, out):
     Cost per element (paper convention): 15 mul, 12 add.
     """
     for _i in range(T.shape[1]):
-        _T_0 = T[0, _i]
-        _T_1 = T[1, _i]
-        _T_2 = T[2, _i]
-        _T_3 = T[3, _i]
-        _T_4 = T[4, _i]
-        _T_5 = T[5, _i]
-        _T_6 = T[6, _i]
-        _T_7 = T[7, _i]
-        _T_8 = T[8, _i]
-        _v_0 = v[0, _i]
-        _v_1 = v[1, _i]
-        _v_2 = v[2, _i]
-        _t0 = _T_0 * _v_1
-        _t1 = _T_3 * _v_2
-        _t2 = _T_1 * _T_5
-        _t3 = _T_2 * _T_4
-        _t4 = _t2 - _t3
-        _t5 = _v_0 * _t4
-        _t6 = _T_6 + _t1
-        _t7 = _t0 + _t6
-        _t8 = _t5 + _t7
-        _t9 = _T_1 * _v_1
-        _t10 = _T_4 * _v_2
-        _t11 = _T_2 * _T_3
-        _t12 = _T_0 * _T_5
-        _t13 = _t11 - _t12
-        _t14 = _v_0 * _t13
-        _t15 = _T_7 + _t10
-        _t16 = _t9 + _t15
-        _t17 = _t14 + _t16
-        _t18 = _T_2 * _v_1
-        _t19 = _T_5 * _v_2
-        _t20 = _T_0 * _T_4
-        _t21 = _T_1 * _T_3
-        _t22 = _t20 - _t21
-        _t23 = _v_0 * _t22
-        _t24 = _T_8 + _t19
-        _t25 = _t18 + _t24
-        _t26 = _t23 + _t25
-        out[0, _i] = _t8
-        out[1, _i] = _t17
-        out[2, _i] = _t26
+        _ht_apply(_column(T, _i), _column(v, _i), _column(out, _i))
 
 
 @_jit
@@ -277,48 +238,7 @@ def __soa_ht_apply_f32(T, v, out):
     ht_apply_soa in float32 (float32 operands).
     """
     for _i in range(T.shape[1]):
-        _T_0 = T[0, _i]
-        _T_1 = T[1, _i]
-        _T_2 = T[2, _i]
-        _T_3 = T[3, _i]
-        _T_4 = T[4, _i]
-        _T_5 = T[5, _i]
-        _T_6 = T[6, _i]
-        _T_7 = T[7, _i]
-        _T_8 = T[8, _i]
-        _v_0 = v[0, _i]
-        _v_1 = v[1, _i]
-        _v_2 = v[2, _i]
-        _t0 = _T_0 * _v_1
-        _t1 = _T_3 * _v_2
-        _t2 = _T_1 * _T_5
-        _t3 = _T_2 * _T_4
-        _t4 = _t2 - _t3
-        _t5 = _v_0 * _t4
-        _t6 = _T_6 + _t1
-        _t7 = _t0 + _t6
-        _t8 = _t5 + _t7
-        _t9 = _T_1 * _v_1
-        _t10 = _T_4 * _v_2
-        _t11 = _T_2 * _T_3
-        _t12 = _T_0 * _T_5
-        _t13 = _t11 - _t12
-        _t14 = _v_0 * _t13
-        _t15 = _T_7 + _t10
-        _t16 = _t9 + _t15
-        _t17 = _t14 + _t16
-        _t18 = _T_2 * _v_1
-        _t19 = _T_5 * _v_2
-        _t20 = _T_0 * _T_4
-        _t21 = _T_1 * _T_3
-        _t22 = _t20 - _t21
-        _t23 = _v_0 * _t22
-        _t24 = _T_8 + _t19
-        _t25 = _t18 + _t24
-        _t26 = _t23 + _t25
-        out[0, _i] = _t8
-        out[1, _i] = _t17
-        out[2, _i] = _t26
+        _ht_apply_f32(_column(T, _i), _column(v, _i), _column(out, _i))
 
 
 @_jit
@@ -467,90 +387,7 @@ def __soa_ht_compose(T, U, out):
     Cost per element (paper convention): 33 mul, 24 add.
     """
     for _i in range(T.shape[1]):
-        _T_0 = T[0, _i]
-        _T_1 = T[1, _i]
-        _T_2 = T[2, _i]
-        _T_3 = T[3, _i]
-        _T_4 = T[4, _i]
-        _T_5 = T[5, _i]
-        _T_6 = T[6, _i]
-        _T_7 = T[7, _i]
-        _T_8 = T[8, _i]
-        _U_0 = U[0, _i]
-        _U_1 = U[1, _i]
-        _U_2 = U[2, _i]
-        _U_3 = U[3, _i]
-        _U_4 = U[4, _i]
-        _U_5 = U[5, _i]
-        _U_6 = U[6, _i]
-        _U_7 = U[7, _i]
-        _U_8 = U[8, _i]
-        _t0 = _T_1 * _T_5
-        _t1 = _T_2 * _T_4
-        _t2 = _t0 - _t1
-        _t3 = _U_0 * _t2
-        _t4 = _T_0 * _U_1
-        _t5 = _T_3 * _U_2
-        _t6 = _t5 + _t4
-        _t7 = _t6 + _t3
-        _t8 = _T_2 * _T_3
-        _t9 = _T_0 * _T_5
-        _t10 = _t8 - _t9
-        _t11 = _U_0 * _t10
-        _t12 = _T_1 * _U_1
-        _t13 = _T_4 * _U_2
-        _t14 = _t13 + _t12
-        _t15 = _t14 + _t11
-        _t16 = _T_0 * _T_4
-        _t17 = _T_1 * _T_3
-        _t18 = _t16 - _t17
-        _t19 = _U_0 * _t18
-        _t20 = _T_2 * _U_1
-        _t21 = _T_5 * _U_2
-        _t22 = _t21 + _t20
-        _t23 = _t22 + _t19
-        _t24 = _U_3 * _t2
-        _t25 = _T_0 * _U_4
-        _t26 = _T_3 * _U_5
-        _t27 = _t26 + _t25
-        _t28 = _t27 + _t24
-        _t29 = _U_3 * _t10
-        _t30 = _T_1 * _U_4
-        _t31 = _T_4 * _U_5
-        _t32 = _t31 + _t30
-        _t33 = _t32 + _t29
-        _t34 = _U_3 * _t18
-        _t35 = _T_2 * _U_4
-        _t36 = _T_5 * _U_5
-        _t37 = _t36 + _t35
-        _t38 = _t37 + _t34
-        _t39 = _U_6 * _t2
-        _t40 = _T_0 * _U_7
-        _t41 = _T_3 * _U_8
-        _t42 = _T_6 + _t41
-        _t43 = _t40 + _t42
-        _t44 = _t39 + _t43
-        _t45 = _U_6 * _t10
-        _t46 = _T_1 * _U_7
-        _t47 = _T_4 * _U_8
-        _t48 = _T_7 + _t47
-        _t49 = _t46 + _t48
-        _t50 = _t45 + _t49
-        _t51 = _U_6 * _t18
-        _t52 = _T_2 * _U_7
-        _t53 = _T_5 * _U_8
-        _t54 = _T_8 + _t53
-        _t55 = _t52 + _t54
-        _t56 = _t51 + _t55
-        out[0, _i] = _t7
-        out[1, _i] = _t15
-        out[2, _i] = _t23
-        out[3, _i] = _t28
-        out[4, _i] = _t33
-        out[5, _i] = _t38
-        out[6, _i] = _t44
-        out[7, _i] = _t50
-        out[8, _i] = _t56
+        _ht_compose(_column(T, _i), _column(U, _i), _column(out, _i))
 
 
 @_jit
@@ -673,90 +510,7 @@ def __soa_ht_compose_f32(T, U, out):
     ht_compose_soa in float32 (float32 operands).
     """
     for _i in range(T.shape[1]):
-        _T_0 = T[0, _i]
-        _T_1 = T[1, _i]
-        _T_2 = T[2, _i]
-        _T_3 = T[3, _i]
-        _T_4 = T[4, _i]
-        _T_5 = T[5, _i]
-        _T_6 = T[6, _i]
-        _T_7 = T[7, _i]
-        _T_8 = T[8, _i]
-        _U_0 = U[0, _i]
-        _U_1 = U[1, _i]
-        _U_2 = U[2, _i]
-        _U_3 = U[3, _i]
-        _U_4 = U[4, _i]
-        _U_5 = U[5, _i]
-        _U_6 = U[6, _i]
-        _U_7 = U[7, _i]
-        _U_8 = U[8, _i]
-        _t0 = _T_1 * _T_5
-        _t1 = _T_2 * _T_4
-        _t2 = _t0 - _t1
-        _t3 = _U_0 * _t2
-        _t4 = _T_0 * _U_1
-        _t5 = _T_3 * _U_2
-        _t6 = _t5 + _t4
-        _t7 = _t6 + _t3
-        _t8 = _T_2 * _T_3
-        _t9 = _T_0 * _T_5
-        _t10 = _t8 - _t9
-        _t11 = _U_0 * _t10
-        _t12 = _T_1 * _U_1
-        _t13 = _T_4 * _U_2
-        _t14 = _t13 + _t12
-        _t15 = _t14 + _t11
-        _t16 = _T_0 * _T_4
-        _t17 = _T_1 * _T_3
-        _t18 = _t16 - _t17
-        _t19 = _U_0 * _t18
-        _t20 = _T_2 * _U_1
-        _t21 = _T_5 * _U_2
-        _t22 = _t21 + _t20
-        _t23 = _t22 + _t19
-        _t24 = _U_3 * _t2
-        _t25 = _T_0 * _U_4
-        _t26 = _T_3 * _U_5
-        _t27 = _t26 + _t25
-        _t28 = _t27 + _t24
-        _t29 = _U_3 * _t10
-        _t30 = _T_1 * _U_4
-        _t31 = _T_4 * _U_5
-        _t32 = _t31 + _t30
-        _t33 = _t32 + _t29
-        _t34 = _U_3 * _t18
-        _t35 = _T_2 * _U_4
-        _t36 = _T_5 * _U_5
-        _t37 = _t36 + _t35
-        _t38 = _t37 + _t34
-        _t39 = _U_6 * _t2
-        _t40 = _T_0 * _U_7
-        _t41 = _T_3 * _U_8
-        _t42 = _T_6 + _t41
-        _t43 = _t40 + _t42
-        _t44 = _t39 + _t43
-        _t45 = _U_6 * _t10
-        _t46 = _T_1 * _U_7
-        _t47 = _T_4 * _U_8
-        _t48 = _T_7 + _t47
-        _t49 = _t46 + _t48
-        _t50 = _t45 + _t49
-        _t51 = _U_6 * _t18
-        _t52 = _T_2 * _U_7
-        _t53 = _T_5 * _U_8
-        _t54 = _T_8 + _t53
-        _t55 = _t52 + _t54
-        _t56 = _t51 + _t55
-        out[0, _i] = _t7
-        out[1, _i] = _t15
-        out[2, _i] = _t23
-        out[3, _i] = _t28
-        out[4, _i] = _t33
-        out[5, _i] = _t38
-        out[6, _i] = _t44
-        out[7, _i] = _t50
-        out[8, _i] = _t56
+        _ht_compose_f32(_column(T, _i), _column(U, _i), _column(out, _i))
 
 
 @_jit
@@ -861,51 +615,7 @@ def __soa_ht_inverse(T, out):
     Cost per element (paper convention): 15 mul, 9 add.
     """
     for _i in range(T.shape[1]):
-        _T_0 = T[0, _i]
-        _T_1 = T[1, _i]
-        _T_2 = T[2, _i]
-        _T_3 = T[3, _i]
-        _T_4 = T[4, _i]
-        _T_5 = T[5, _i]
-        _T_6 = T[6, _i]
-        _T_7 = T[7, _i]
-        _T_8 = T[8, _i]
-        _t0 = _T_2 * _T_3
-        _t1 = _T_0 * _T_5
-        _t2 = _t0 - _t1
-        _t3 = _T_0 * _T_4
-        _t4 = _T_1 * _T_3
-        _t5 = _t3 - _t4
-        _t6 = _T_7 * _t2
-        _t7 = _T_8 * _t5
-        _t8 = _T_1 * _T_5
-        _t9 = _T_2 * _T_4
-        _t10 = _t8 - _t9
-        _t11 = _T_6 * _t10
-        _t12 = _t11 + _t6
-        _t13 = _t7 + _t12
-        _t14 = _T_0 * _T_6
-        _t15 = _T_1 * _T_7
-        _t16 = _T_2 * _T_8
-        _t17 = _t16 + _t14
-        _t18 = _t15 + _t17
-        _t19 = _T_3 * _T_6
-        _t20 = _T_4 * _T_7
-        _t21 = _T_5 * _T_8
-        _t22 = _t21 + _t19
-        _t23 = _t20 + _t22
-        _t24 = -_t13
-        _t25 = -_t18
-        _t26 = -_t23
-        out[0, _i] = _t2
-        out[1, _i] = _T_1
-        out[2, _i] = _T_4
-        out[3, _i] = _t5
-        out[4, _i] = _T_2
-        out[5, _i] = _T_5
-        out[6, _i] = _t24
-        out[7, _i] = _t25
-        out[8, _i] = _t26
+        _ht_inverse(_column(T, _i), _column(out, _i))
 
 
 @_jit
@@ -986,51 +696,7 @@ def __soa_ht_inverse_f32(T, out):
     ht_inverse_soa in float32 (float32 operands).
     """
     for _i in range(T.shape[1]):
-        _T_0 = T[0, _i]
-        _T_1 = T[1, _i]
-        _T_2 = T[2, _i]
-        _T_3 = T[3, _i]
-        _T_4 = T[4, _i]
-        _T_5 = T[5, _i]
-        _T_6 = T[6, _i]
-        _T_7 = T[7, _i]
-        _T_8 = T[8, _i]
-        _t0 = _T_2 * _T_3
-        _t1 = _T_0 * _T_5
-        _t2 = _t0 - _t1
-        _t3 = _T_0 * _T_4
-        _t4 = _T_1 * _T_3
-        _t5 = _t3 - _t4
-        _t6 = _T_7 * _t2
-        _t7 = _T_8 * _t5
-        _t8 = _T_1 * _T_5
-        _t9 = _T_2 * _T_4
-        _t10 = _t8 - _t9
-        _t11 = _T_6 * _t10
-        _t12 = _t11 + _t6
-        _t13 = _t7 + _t12
-        _t14 = _T_0 * _T_6
-        _t15 = _T_1 * _T_7
-        _t16 = _T_2 * _T_8
-        _t17 = _t16 + _t14
-        _t18 = _t15 + _t17
-        _t19 = _T_3 * _T_6
-        _t20 = _T_4 * _T_7
-        _t21 = _T_5 * _T_8
-        _t22 = _t21 + _t19
-        _t23 = _t20 + _t22
-        _t24 = -_t13
-        _t25 = -_t18
-        _t26 = -_t23
-        out[0, _i] = _t2
-        out[1, _i] = _T_1
-        out[2, _i] = _T_4
-        out[3, _i] = _t5
-        out[4, _i] = _T_2
-        out[5, _i] = _T_5
-        out[6, _i] = _t24
-        out[7, _i] = _t25
-        out[8, _i] = _t26
+        _ht_inverse_f32(_column(T, _i), _column(out, _i))
 
 
 @_jit
@@ -1156,72 +822,7 @@ def __soa_ht_normalize(T, out):
     Cost per element (paper convention): 30 mul, 16 add, 2 sqrt.
     """
     for _i in range(T.shape[1]):
-        _T_0 = T[0, _i]
-        _T_1 = T[1, _i]
-        _T_2 = T[2, _i]
-        _T_3 = T[3, _i]
-        _T_4 = T[4, _i]
-        _T_5 = T[5, _i]
-        _T_6 = T[6, _i]
-        _T_7 = T[7, _i]
-        _T_8 = T[8, _i]
-        _t0 = _T_0 * _T_4
-        _t1 = _T_1 * _T_3
-        _t2 = _t0 - _t1
-        _t3 = _T_0 * _t2
-        _t4 = _T_1 * _T_5
-        _t5 = _T_2 * _T_4
-        _t6 = _t4 - _t5
-        _t7 = _T_2 * _t6
-        _t8 = _T_4 + _t3
-        _t9 = _t8 - _t7
-        _t10 = _t2 * _t9
-        _t11 = _T_2 * _T_3
-        _t12 = _T_0 * _T_5
-        _t13 = _t11 - _t12
-        _t14 = _T_1 * _t6
-        _t15 = _T_0 * _t13
-        _t16 = _T_5 + _t14
-        _t17 = _t16 - _t15
-        _t18 = _t13 * _t17
-        _t19 = _t10 - _t18
-        _t20 = _t19 * _t19
-        _t21 = _t6 * _t17
-        _t22 = _T_2 * _t13
-        _t23 = _T_1 * _t2
-        _t24 = _T_3 + _t22
-        _t25 = _t24 - _t23
-        _t26 = _t2 * _t25
-        _t27 = _t21 - _t26
-        _t28 = _t27 * _t27
-        _t29 = _t13 * _t25
-        _t30 = _t6 * _t9
-        _t31 = _t29 - _t30
-        _t32 = _t31 * _t31
-        _t33 = _t32 + _t20
-        _t34 = _t28 + _t33
-        _t35 = math.sqrt(_t34)
-        _t36 = _t19 / _t35
-        _t37 = _t27 / _t35
-        _t38 = _t31 / _t35
-        _t39 = _t9 * _t9
-        _t40 = _t17 * _t17
-        _t41 = _t25 * _t25
-        _t42 = _t41 + _t39
-        _t43 = _t40 + _t42
-        _t44 = math.sqrt(_t43)
-        _t45 = _t25 / _t44
-        _t46 = _t9 / _t44
-        _t47 = _t17 / _t44
-        out[0, _i] = _t36
-        out[1, _i] = _t37
-        out[2, _i] = _t38
-        out[3, _i] = _t45
-        out[4, _i] = _t46
-        out[5, _i] = _t47
-        out[6, _i] = _T_6
-        out[7, _i] = _T_7
-        out[8, _i] = _T_8
+        _ht_normalize(_column(T, _i), _column(out, _i))
 
 
 @_jit
@@ -1323,72 +924,7 @@ def __soa_ht_normalize_f32(T, out):
     ht_normalize_soa in float32 (float32 operands).
     """
     for _i in range(T.shape[1]):
-        _T_0 = T[0, _i]
-        _T_1 = T[1, _i]
-        _T_2 = T[2, _i]
-        _T_3 = T[3, _i]
-        _T_4 = T[4, _i]
-        _T_5 = T[5, _i]
-        _T_6 = T[6, _i]
-        _T_7 = T[7, _i]
-        _T_8 = T[8, _i]
-        _t0 = _T_0 * _T_4
-        _t1 = _T_1 * _T_3
-        _t2 = _t0 - _t1
-        _t3 = _T_0 * _t2
-        _t4 = _T_1 * _T_5
-        _t5 = _T_2 * _T_4
-        _t6 = _t4 - _t5
-        _t7 = _T_2 * _t6
-        _t8 = _T_4 + _t3
-        _t9 = _t8 - _t7
-        _t10 = _t2 * _t9
-        _t11 = _T_2 * _T_3
-        _t12 = _T_0 * _T_5
-        _t13 = _t11 - _t12
-        _t14 = _T_1 * _t6
-        _t15 = _T_0 * _t13
-        _t16 = _T_5 + _t14
-        _t17 = _t16 - _t15
-        _t18 = _t13 * _t17
-        _t19 = _t10 - _t18
-        _t20 = _t19 * _t19
-        _t21 = _t6 * _t17
-        _t22 = _T_2 * _t13
-        _t23 = _T_1 * _t2
-        _t24 = _T_3 + _t22
-        _t25 = _t24 - _t23
-        _t26 = _t2 * _t25
-        _t27 = _t21 - _t26
-        _t28 = _t27 * _t27
-        _t29 = _t13 * _t25
-        _t30 = _t6 * _t9
-        _t31 = _t29 - _t30
-        _t32 = _t31 * _t31
-        _t33 = _t32 + _t20
-        _t34 = _t28 + _t33
-        _t35 = np.sqrt(_t34)
-        _t36 = _t19 / _t35
-        _t37 = _t27 / _t35
-        _t38 = _t31 / _t35
-        _t39 = _t9 * _t9
-        _t40 = _t17 * _t17
-        _t41 = _t25 * _t25
-        _t42 = _t41 + _t39
-        _t43 = _t40 + _t42
-        _t44 = np.sqrt(_t43)
-        _t45 = _t25 / _t44
-        _t46 = _t9 / _t44
-        _t47 = _t17 / _t44
-        out[0, _i] = _t36
-        out[1, _i] = _t37
-        out[2, _i] = _t38
-        out[3, _i] = _t45
-        out[4, _i] = _t46
-        out[5, _i] = _t47
-        out[6, _i] = _T_6
-        out[7, _i] = _T_7
-        out[8, _i] = _T_8
+        _ht_normalize_f32(_column(T, _i), _column(out, _i))
 
 
 @_jit
@@ -1543,96 +1079,7 @@ def __soa_ht_apply_normalized(T, v, out):
     Cost per element (paper convention): 45 mul, 28 add, 2 sqrt.
     """
     for _i in range(T.shape[1]):
-        _T_0 = T[0, _i]
-        _T_1 = T[1, _i]
-        _T_2 = T[2, _i]
-        _T_3 = T[3, _i]
-        _T_4 = T[4, _i]
-        _T_5 = T[5, _i]
-        _T_6 = T[6, _i]
-        _T_7 = T[7, _i]
-        _T_8 = T[8, _i]
-        _v_0 = v[0, _i]
-        _v_1 = v[1, _i]
-        _v_2 = v[2, _i]
-        _t0 = _T_0 * _T_4
-        _t1 = _T_1 * _T_3
-        _t2 = _t0 - _t1
-        _t3 = _T_0 * _t2
-        _t4 = _T_1 * _T_5
-        _t5 = _T_2 * _T_4
-        _t6 = _t4 - _t5
-        _t7 = _T_2 * _t6
-        _t8 = _T_4 + _t3
-        _t9 = _t8 - _t7
-        _t10 = _t2 * _t9
-        _t11 = _T_2 * _T_3
-        _t12 = _T_0 * _T_5
-        _t13 = _t11 - _t12
-        _t14 = _T_1 * _t6
-        _t15 = _T_0 * _t13
-        _t16 = _T_5 + _t14
-        _t17 = _t16 - _t15
-        _t18 = _t13 * _t17
-        _t19 = _t10 - _t18
-        _t20 = _t19 * _t19
-        _t21 = _t6 * _t17
-        _t22 = _T_2 * _t13
-        _t23 = _T_1 * _t2
-        _t24 = _T_3 + _t22
-        _t25 = _t24 - _t23
-        _t26 = _t2 * _t25
-        _t27 = _t21 - _t26
-        _t28 = _t27 * _t27
-        _t29 = _t13 * _t25
-        _t30 = _t6 * _t9
-        _t31 = _t29 - _t30
-        _t32 = _t31 * _t31
-        _t33 = _t32 + _t20
-        _t34 = _t28 + _t33
-        _t35 = math.sqrt(_t34)
-        _t36 = _t19 / _t35
-        _t37 = _v_1 * _t36
-        _t38 = _t9 * _t9
-        _t39 = _t17 * _t17
-        _t40 = _t25 * _t25
-        _t41 = _t40 + _t38
-        _t42 = _t39 + _t41
-        _t43 = math.sqrt(_t42)
-        _t44 = _t25 / _t43
-        _t45 = _v_2 * _t44
-        _t46 = _t27 / _t35
-        _t47 = _t17 / _t43
-        _t48 = _t47 * _t46
-        _t49 = _t31 / _t35
-        _t50 = _t9 / _t43
-        _t51 = _t50 * _t49
-        _t52 = _t48 - _t51
-        _t53 = _v_0 * _t52
-        _t54 = _T_6 + _t45
-        _t55 = _t54 + _t37
-        _t56 = _t55 + _t53
-        _t57 = _v_1 * _t46
-        _t58 = _v_2 * _t50
-        _t59 = _t44 * _t49
-        _t60 = _t47 * _t36
-        _t61 = _t59 - _t60
-        _t62 = _v_0 * _t61
-        _t63 = _T_7 + _t58
-        _t64 = _t63 + _t57
-        _t65 = _t64 + _t62
-        _t66 = _v_1 * _t49
-        _t67 = _v_2 * _t47
-        _t68 = _t50 * _t36
-        _t69 = _t44 * _t46
-        _t70 = _t68 - _t69
-        _t71 = _v_0 * _t70
-        _t72 = _T_8 + _t67
-        _t73 = _t72 + _t66
-        _t74 = _t73 + _t71
-        out[0, _i] = _t56
-        out[1, _i] = _t65
-        out[2, _i] = _t74
+        _ht_apply_normalized(_column(T, _i), _column(v, _i), _column(out, _i))
 
 
 @_jit
@@ -1761,96 +1208,7 @@ def __soa_ht_apply_normalized_f32(T, v, out):
     ht_apply_normalized_soa in float32 (float32 operands).
     """
     for _i in range(T.shape[1]):
-        _T_0 = T[0, _i]
-        _T_1 = T[1, _i]
-        _T_2 = T[2, _i]
-        _T_3 = T[3, _i]
-        _T_4 = T[4, _i]
-        _T_5 = T[5, _i]
-        _T_6 = T[6, _i]
-        _T_7 = T[7, _i]
-        _T_8 = T[8, _i]
-        _v_0 = v[0, _i]
-        _v_1 = v[1, _i]
-        _v_2 = v[2, _i]
-        _t0 = _T_0 * _T_4
-        _t1 = _T_1 * _T_3
-        _t2 = _t0 - _t1
-        _t3 = _T_0 * _t2
-        _t4 = _T_1 * _T_5
-        _t5 = _T_2 * _T_4
-        _t6 = _t4 - _t5
-        _t7 = _T_2 * _t6
-        _t8 = _T_4 + _t3
-        _t9 = _t8 - _t7
-        _t10 = _t2 * _t9
-        _t11 = _T_2 * _T_3
-        _t12 = _T_0 * _T_5
-        _t13 = _t11 - _t12
-        _t14 = _T_1 * _t6
-        _t15 = _T_0 * _t13
-        _t16 = _T_5 + _t14
-        _t17 = _t16 - _t15
-        _t18 = _t13 * _t17
-        _t19 = _t10 - _t18
-        _t20 = _t19 * _t19
-        _t21 = _t6 * _t17
-        _t22 = _T_2 * _t13
-        _t23 = _T_1 * _t2
-        _t24 = _T_3 + _t22
-        _t25 = _t24 - _t23
-        _t26 = _t2 * _t25
-        _t27 = _t21 - _t26
-        _t28 = _t27 * _t27
-        _t29 = _t13 * _t25
-        _t30 = _t6 * _t9
-        _t31 = _t29 - _t30
-        _t32 = _t31 * _t31
-        _t33 = _t32 + _t20
-        _t34 = _t28 + _t33
-        _t35 = np.sqrt(_t34)
-        _t36 = _t19 / _t35
-        _t37 = _v_1 * _t36
-        _t38 = _t9 * _t9
-        _t39 = _t17 * _t17
-        _t40 = _t25 * _t25
-        _t41 = _t40 + _t38
-        _t42 = _t39 + _t41
-        _t43 = np.sqrt(_t42)
-        _t44 = _t25 / _t43
-        _t45 = _v_2 * _t44
-        _t46 = _t27 / _t35
-        _t47 = _t17 / _t43
-        _t48 = _t47 * _t46
-        _t49 = _t31 / _t35
-        _t50 = _t9 / _t43
-        _t51 = _t50 * _t49
-        _t52 = _t48 - _t51
-        _t53 = _v_0 * _t52
-        _t54 = _T_6 + _t45
-        _t55 = _t54 + _t37
-        _t56 = _t55 + _t53
-        _t57 = _v_1 * _t46
-        _t58 = _v_2 * _t50
-        _t59 = _t44 * _t49
-        _t60 = _t47 * _t36
-        _t61 = _t59 - _t60
-        _t62 = _v_0 * _t61
-        _t63 = _T_7 + _t58
-        _t64 = _t63 + _t57
-        _t65 = _t64 + _t62
-        _t66 = _v_1 * _t49
-        _t67 = _v_2 * _t47
-        _t68 = _t50 * _t36
-        _t69 = _t44 * _t46
-        _t70 = _t68 - _t69
-        _t71 = _v_0 * _t70
-        _t72 = _T_8 + _t67
-        _t73 = _t72 + _t66
-        _t74 = _t73 + _t71
-        out[0, _i] = _t56
-        out[1, _i] = _t65
-        out[2, _i] = _t74
+        _ht_apply_normalized_f32(_column(T, _i), _column(v, _i), _column(out, _i))
 
 
 @_jit
@@ -2047,138 +1405,7 @@ def __soa_ht_compose_normalized(T, U, out):
     Cost per element (paper convention): 63 mul, 40 add, 2 sqrt.
     """
     for _i in range(T.shape[1]):
-        _T_0 = T[0, _i]
-        _T_1 = T[1, _i]
-        _T_2 = T[2, _i]
-        _T_3 = T[3, _i]
-        _T_4 = T[4, _i]
-        _T_5 = T[5, _i]
-        _T_6 = T[6, _i]
-        _T_7 = T[7, _i]
-        _T_8 = T[8, _i]
-        _U_0 = U[0, _i]
-        _U_1 = U[1, _i]
-        _U_2 = U[2, _i]
-        _U_3 = U[3, _i]
-        _U_4 = U[4, _i]
-        _U_5 = U[5, _i]
-        _U_6 = U[6, _i]
-        _U_7 = U[7, _i]
-        _U_8 = U[8, _i]
-        _t0 = _T_2 * _T_3
-        _t1 = _T_0 * _T_5
-        _t2 = _t0 - _t1
-        _t3 = _U_3 * _t2
-        _t4 = _T_1 * _U_4
-        _t5 = _T_4 * _U_5
-        _t6 = _t5 + _t4
-        _t7 = _t6 + _t3
-        _t8 = _T_1 * _T_5
-        _t9 = _T_2 * _T_4
-        _t10 = _t8 - _t9
-        _t11 = _U_0 * _t10
-        _t12 = _T_0 * _U_1
-        _t13 = _T_3 * _U_2
-        _t14 = _t13 + _t12
-        _t15 = _t14 + _t11
-        _t16 = _t7 * _t15
-        _t17 = _U_3 * _t10
-        _t18 = _T_0 * _U_4
-        _t19 = _T_3 * _U_5
-        _t20 = _t19 + _t18
-        _t21 = _t20 + _t17
-        _t22 = _U_0 * _t2
-        _t23 = _T_1 * _U_1
-        _t24 = _T_4 * _U_2
-        _t25 = _t24 + _t23
-        _t26 = _t25 + _t22
-        _t27 = _t21 * _t26
-        _t28 = _t16 - _t27
-        _t29 = _t15 * _t28
-        _t30 = _T_0 * _T_4
-        _t31 = _T_1 * _T_3
-        _t32 = _t30 - _t31
-        _t33 = _U_3 * _t32
-        _t34 = _T_2 * _U_4
-        _t35 = _T_5 * _U_5
-        _t36 = _t35 + _t34
-        _t37 = _t36 + _t33
-        _t38 = _t26 * _t37
-        _t39 = _U_0 * _t32
-        _t40 = _T_2 * _U_1
-        _t41 = _T_5 * _U_2
-        _t42 = _t41 + _t40
-        _t43 = _t42 + _t39
-        _t44 = _t7 * _t43
-        _t45 = _t38 - _t44
-        _t46 = _t43 * _t45
-        _t47 = _t7 + _t29
-        _t48 = _t47 - _t46
-        _t49 = _t28 * _t48
-        _t50 = _t21 * _t43
-        _t51 = _t15 * _t37
-        _t52 = _t50 - _t51
-        _t53 = _t26 * _t45
-        _t54 = _t15 * _t52
-        _t55 = _t37 + _t53
-        _t56 = _t55 - _t54
-        _t57 = _t52 * _t56
-        _t58 = _t49 - _t57
-        _t59 = _t58 * _t58
-        _t60 = _t45 * _t56
-        _t61 = _t43 * _t52
-        _t62 = _t26 * _t28
-        _t63 = _t21 + _t61
-        _t64 = _t63 - _t62
-        _t65 = _t28 * _t64
-        _t66 = _t60 - _t65
-        _t67 = _t66 * _t66
-        _t68 = _t52 * _t64
-        _t69 = _t45 * _t48
-        _t70 = _t68 - _t69
-        _t71 = _t70 * _t70
-        _t72 = _t71 + _t59
-        _t73 = _t67 + _t72
-        _t74 = math.sqrt(_t73)
-        _t75 = _t58 / _t74
-        _t76 = _t66 / _t74
-        _t77 = _t70 / _t74
-        _t78 = _t48 * _t48
-        _t79 = _t56 * _t56
-        _t80 = _t64 * _t64
-        _t81 = _t80 + _t78
-        _t82 = _t79 + _t81
-        _t83 = math.sqrt(_t82)
-        _t84 = _t64 / _t83
-        _t85 = _t48 / _t83
-        _t86 = _t56 / _t83
-        _t87 = _U_6 * _t10
-        _t88 = _T_0 * _U_7
-        _t89 = _T_3 * _U_8
-        _t90 = _T_6 + _t89
-        _t91 = _t88 + _t90
-        _t92 = _t87 + _t91
-        _t93 = _U_6 * _t2
-        _t94 = _T_1 * _U_7
-        _t95 = _T_4 * _U_8
-        _t96 = _T_7 + _t95
-        _t97 = _t94 + _t96
-        _t98 = _t93 + _t97
-        _t99 = _U_6 * _t32
-        _t100 = _T_2 * _U_7
-        _t101 = _T_5 * _U_8
-        _t102 = _T_8 + _t101
-        _t103 = _t100 + _t102
-        _t104 = _t99 + _t103
-        out[0, _i] = _t75
-        out[1, _i] = _t76
-        out[2, _i] = _t77
-        out[3, _i] = _t84
-        out[4, _i] = _t85
-        out[5, _i] = _t86
-        out[6, _i] = _t92
-        out[7, _i] = _t98
-        out[8, _i] = _t104
+        _ht_compose_normalized(_column(T, _i), _column(U, _i), _column(out, _i))
 
 
 @_jit
@@ -2349,138 +1576,7 @@ def __soa_ht_compose_normalized_f32(T, U, out):
     ht_compose_normalized_soa in float32 (float32 operands).
     """
     for _i in range(T.shape[1]):
-        _T_0 = T[0, _i]
-        _T_1 = T[1, _i]
-        _T_2 = T[2, _i]
-        _T_3 = T[3, _i]
-        _T_4 = T[4, _i]
-        _T_5 = T[5, _i]
-        _T_6 = T[6, _i]
-        _T_7 = T[7, _i]
-        _T_8 = T[8, _i]
-        _U_0 = U[0, _i]
-        _U_1 = U[1, _i]
-        _U_2 = U[2, _i]
-        _U_3 = U[3, _i]
-        _U_4 = U[4, _i]
-        _U_5 = U[5, _i]
-        _U_6 = U[6, _i]
-        _U_7 = U[7, _i]
-        _U_8 = U[8, _i]
-        _t0 = _T_2 * _T_3
-        _t1 = _T_0 * _T_5
-        _t2 = _t0 - _t1
-        _t3 = _U_3 * _t2
-        _t4 = _T_1 * _U_4
-        _t5 = _T_4 * _U_5
-        _t6 = _t5 + _t4
-        _t7 = _t6 + _t3
-        _t8 = _T_1 * _T_5
-        _t9 = _T_2 * _T_4
-        _t10 = _t8 - _t9
-        _t11 = _U_0 * _t10
-        _t12 = _T_0 * _U_1
-        _t13 = _T_3 * _U_2
-        _t14 = _t13 + _t12
-        _t15 = _t14 + _t11
-        _t16 = _t7 * _t15
-        _t17 = _U_3 * _t10
-        _t18 = _T_0 * _U_4
-        _t19 = _T_3 * _U_5
-        _t20 = _t19 + _t18
-        _t21 = _t20 + _t17
-        _t22 = _U_0 * _t2
-        _t23 = _T_1 * _U_1
-        _t24 = _T_4 * _U_2
-        _t25 = _t24 + _t23
-        _t26 = _t25 + _t22
-        _t27 = _t21 * _t26
-        _t28 = _t16 - _t27
-        _t29 = _t15 * _t28
-        _t30 = _T_0 * _T_4
-        _t31 = _T_1 * _T_3
-        _t32 = _t30 - _t31
-        _t33 = _U_3 * _t32
-        _t34 = _T_2 * _U_4
-        _t35 = _T_5 * _U_5
-        _t36 = _t35 + _t34
-        _t37 = _t36 + _t33
-        _t38 = _t26 * _t37
-        _t39 = _U_0 * _t32
-        _t40 = _T_2 * _U_1
-        _t41 = _T_5 * _U_2
-        _t42 = _t41 + _t40
-        _t43 = _t42 + _t39
-        _t44 = _t7 * _t43
-        _t45 = _t38 - _t44
-        _t46 = _t43 * _t45
-        _t47 = _t7 + _t29
-        _t48 = _t47 - _t46
-        _t49 = _t28 * _t48
-        _t50 = _t21 * _t43
-        _t51 = _t15 * _t37
-        _t52 = _t50 - _t51
-        _t53 = _t26 * _t45
-        _t54 = _t15 * _t52
-        _t55 = _t37 + _t53
-        _t56 = _t55 - _t54
-        _t57 = _t52 * _t56
-        _t58 = _t49 - _t57
-        _t59 = _t58 * _t58
-        _t60 = _t45 * _t56
-        _t61 = _t43 * _t52
-        _t62 = _t26 * _t28
-        _t63 = _t21 + _t61
-        _t64 = _t63 - _t62
-        _t65 = _t28 * _t64
-        _t66 = _t60 - _t65
-        _t67 = _t66 * _t66
-        _t68 = _t52 * _t64
-        _t69 = _t45 * _t48
-        _t70 = _t68 - _t69
-        _t71 = _t70 * _t70
-        _t72 = _t71 + _t59
-        _t73 = _t67 + _t72
-        _t74 = np.sqrt(_t73)
-        _t75 = _t58 / _t74
-        _t76 = _t66 / _t74
-        _t77 = _t70 / _t74
-        _t78 = _t48 * _t48
-        _t79 = _t56 * _t56
-        _t80 = _t64 * _t64
-        _t81 = _t80 + _t78
-        _t82 = _t79 + _t81
-        _t83 = np.sqrt(_t82)
-        _t84 = _t64 / _t83
-        _t85 = _t48 / _t83
-        _t86 = _t56 / _t83
-        _t87 = _U_6 * _t10
-        _t88 = _T_0 * _U_7
-        _t89 = _T_3 * _U_8
-        _t90 = _T_6 + _t89
-        _t91 = _t88 + _t90
-        _t92 = _t87 + _t91
-        _t93 = _U_6 * _t2
-        _t94 = _T_1 * _U_7
-        _t95 = _T_4 * _U_8
-        _t96 = _T_7 + _t95
-        _t97 = _t94 + _t96
-        _t98 = _t93 + _t97
-        _t99 = _U_6 * _t32
-        _t100 = _T_2 * _U_7
-        _t101 = _T_5 * _U_8
-        _t102 = _T_8 + _t101
-        _t103 = _t100 + _t102
-        _t104 = _t99 + _t103
-        out[0, _i] = _t75
-        out[1, _i] = _t76
-        out[2, _i] = _t77
-        out[3, _i] = _t84
-        out[4, _i] = _t85
-        out[5, _i] = _t86
-        out[6, _i] = _t92
-        out[7, _i] = _t98
-        out[8, _i] = _t104
+        _ht_compose_normalized_f32(_column(T, _i), _column(U, _i), _column(out, _i))
 
 
 @_jit
@@ -2633,99 +1729,7 @@ def __soa_ht_inverse_normalized(T, out):
     Cost per element (paper convention): 45 mul, 25 add, 2 sqrt.
     """
     for _i in range(T.shape[1]):
-        _T_0 = T[0, _i]
-        _T_1 = T[1, _i]
-        _T_2 = T[2, _i]
-        _T_3 = T[3, _i]
-        _T_4 = T[4, _i]
-        _T_5 = T[5, _i]
-        _T_6 = T[6, _i]
-        _T_7 = T[7, _i]
-        _T_8 = T[8, _i]
-        _t0 = _T_2 * _T_3
-        _t1 = _T_0 * _T_5
-        _t2 = _t0 - _t1
-        _t3 = _T_2 * _t2
-        _t4 = _T_0 * _T_4
-        _t5 = _T_1 * _T_3
-        _t6 = _t4 - _t5
-        _t7 = _T_1 * _t6
-        _t8 = _T_3 + _t3
-        _t9 = _t8 - _t7
-        _t10 = _t2 * _t9
-        _t11 = _T_1 * _T_5
-        _t12 = _T_2 * _T_4
-        _t13 = _t11 - _t12
-        _t14 = _T_0 * _t6
-        _t15 = _T_2 * _t13
-        _t16 = _T_4 + _t14
-        _t17 = _t16 - _t15
-        _t18 = _t13 * _t17
-        _t19 = _t10 - _t18
-        _t20 = _t6 * _t17
-        _t21 = _T_1 * _t13
-        _t22 = _T_0 * _t2
-        _t23 = _T_5 + _t21
-        _t24 = _t23 - _t22
-        _t25 = _t2 * _t24
-        _t26 = _t20 - _t25
-        _t27 = _t26 * _t26
-        _t28 = _t13 * _t24
-        _t29 = _t6 * _t9
-        _t30 = _t28 - _t29
-        _t31 = _t30 * _t30
-        _t32 = _t19 * _t19
-        _t33 = _t32 + _t27
-        _t34 = _t31 + _t33
-        _t35 = math.sqrt(_t34)
-        _t36 = _t19 / _t35
-        _t37 = _t17 * _t17
-        _t38 = _t24 * _t24
-        _t39 = _t9 * _t9
-        _t40 = _t39 + _t37
-        _t41 = _t38 + _t40
-        _t42 = math.sqrt(_t41)
-        _t43 = _t9 / _t42
-        _t44 = _t43 * _t36
-        _t45 = _t26 / _t35
-        _t46 = _t24 / _t42
-        _t47 = _t46 * _t45
-        _t48 = _t44 - _t47
-        _t49 = _t30 / _t35
-        _t50 = _t17 / _t42
-        _t51 = _t50 * _t45
-        _t52 = _t43 * _t49
-        _t53 = _t51 - _t52
-        _t54 = _T_7 * _t48
-        _t55 = _T_8 * _t53
-        _t56 = _t46 * _t49
-        _t57 = _t50 * _t36
-        _t58 = _t56 - _t57
-        _t59 = _T_6 * _t58
-        _t60 = _t59 + _t54
-        _t61 = _t55 + _t60
-        _t62 = _T_6 * _t45
-        _t63 = _T_7 * _t49
-        _t64 = _T_8 * _t36
-        _t65 = _t64 + _t62
-        _t66 = _t63 + _t65
-        _t67 = _T_6 * _t43
-        _t68 = _T_7 * _t50
-        _t69 = _T_8 * _t46
-        _t70 = _t69 + _t67
-        _t71 = _t68 + _t70
-        _t72 = -_t61
-        _t73 = -_t66
-        _t74 = -_t71
-        out[0, _i] = _t48
-        out[1, _i] = _t49
-        out[2, _i] = _t50
-        out[3, _i] = _t53
-        out[4, _i] = _t36
-        out[5, _i] = _t46
-        out[6, _i] = _t72
-        out[7, _i] = _t73
-        out[8, _i] = _t74
+        _ht_inverse_normalized(_column(T, _i), _column(out, _i))
 
 
 @_jit
@@ -2854,99 +1858,7 @@ def __soa_ht_inverse_normalized_f32(T, out):
     ht_inverse_normalized_soa in float32 (float32 operands).
     """
     for _i in range(T.shape[1]):
-        _T_0 = T[0, _i]
-        _T_1 = T[1, _i]
-        _T_2 = T[2, _i]
-        _T_3 = T[3, _i]
-        _T_4 = T[4, _i]
-        _T_5 = T[5, _i]
-        _T_6 = T[6, _i]
-        _T_7 = T[7, _i]
-        _T_8 = T[8, _i]
-        _t0 = _T_2 * _T_3
-        _t1 = _T_0 * _T_5
-        _t2 = _t0 - _t1
-        _t3 = _T_2 * _t2
-        _t4 = _T_0 * _T_4
-        _t5 = _T_1 * _T_3
-        _t6 = _t4 - _t5
-        _t7 = _T_1 * _t6
-        _t8 = _T_3 + _t3
-        _t9 = _t8 - _t7
-        _t10 = _t2 * _t9
-        _t11 = _T_1 * _T_5
-        _t12 = _T_2 * _T_4
-        _t13 = _t11 - _t12
-        _t14 = _T_0 * _t6
-        _t15 = _T_2 * _t13
-        _t16 = _T_4 + _t14
-        _t17 = _t16 - _t15
-        _t18 = _t13 * _t17
-        _t19 = _t10 - _t18
-        _t20 = _t6 * _t17
-        _t21 = _T_1 * _t13
-        _t22 = _T_0 * _t2
-        _t23 = _T_5 + _t21
-        _t24 = _t23 - _t22
-        _t25 = _t2 * _t24
-        _t26 = _t20 - _t25
-        _t27 = _t26 * _t26
-        _t28 = _t13 * _t24
-        _t29 = _t6 * _t9
-        _t30 = _t28 - _t29
-        _t31 = _t30 * _t30
-        _t32 = _t19 * _t19
-        _t33 = _t32 + _t27
-        _t34 = _t31 + _t33
-        _t35 = np.sqrt(_t34)
-        _t36 = _t19 / _t35
-        _t37 = _t17 * _t17
-        _t38 = _t24 * _t24
-        _t39 = _t9 * _t9
-        _t40 = _t39 + _t37
-        _t41 = _t38 + _t40
-        _t42 = np.sqrt(_t41)
-        _t43 = _t9 / _t42
-        _t44 = _t43 * _t36
-        _t45 = _t26 / _t35
-        _t46 = _t24 / _t42
-        _t47 = _t46 * _t45
-        _t48 = _t44 - _t47
-        _t49 = _t30 / _t35
-        _t50 = _t17 / _t42
-        _t51 = _t50 * _t45
-        _t52 = _t43 * _t49
-        _t53 = _t51 - _t52
-        _t54 = _T_7 * _t48
-        _t55 = _T_8 * _t53
-        _t56 = _t46 * _t49
-        _t57 = _t50 * _t36
-        _t58 = _t56 - _t57
-        _t59 = _T_6 * _t58
-        _t60 = _t59 + _t54
-        _t61 = _t55 + _t60
-        _t62 = _T_6 * _t45
-        _t63 = _T_7 * _t49
-        _t64 = _T_8 * _t36
-        _t65 = _t64 + _t62
-        _t66 = _t63 + _t65
-        _t67 = _T_6 * _t43
-        _t68 = _T_7 * _t50
-        _t69 = _T_8 * _t46
-        _t70 = _t69 + _t67
-        _t71 = _t68 + _t70
-        _t72 = -_t61
-        _t73 = -_t66
-        _t74 = -_t71
-        out[0, _i] = _t48
-        out[1, _i] = _t49
-        out[2, _i] = _t50
-        out[3, _i] = _t53
-        out[4, _i] = _t36
-        out[5, _i] = _t46
-        out[6, _i] = _t72
-        out[7, _i] = _t73
-        out[8, _i] = _t74
+        _ht_inverse_normalized_f32(_column(T, _i), _column(out, _i))
 
 
 @_jit
@@ -3057,52 +1969,7 @@ def __soa_quat_rotate(q, v, out):
     Cost per element (paper convention): 15 mul, 12 add.
     """
     for _i in range(q.shape[1]):
-        _q_0 = q[0, _i]
-        _q_1 = q[1, _i]
-        _q_2 = q[2, _i]
-        _q_3 = q[3, _i]
-        _v_0 = v[0, _i]
-        _v_1 = v[1, _i]
-        _v_2 = v[2, _i]
-        _t0 = _q_3 * _v_1
-        _t1 = _q_2 * _v_2
-        _t2 = _t1 - _t0
-        _t3 = _q_0 * _t2
-        _t4 = _q_2 * _v_0
-        _t5 = _q_1 * _v_1
-        _t6 = _t5 - _t4
-        _t7 = _q_2 * _t6
-        _t8 = _q_1 * _v_2
-        _t9 = _q_3 * _v_0
-        _t10 = _t9 - _t8
-        _t11 = _q_3 * _t10
-        _t12 = 2.0 * _t3
-        _t13 = 2.0 * _t7
-        _t14 = 2.0 * _t11
-        _t15 = _v_0 + _t12
-        _t16 = _t13 - _t14
-        _t17 = _t15 + _t16
-        _t18 = _q_3 * _t2
-        _t19 = _q_0 * _t10
-        _t20 = _q_1 * _t6
-        _t21 = 2.0 * _t18
-        _t22 = 2.0 * _t19
-        _t23 = 2.0 * _t20
-        _t24 = _v_1 + _t21
-        _t25 = _t22 - _t23
-        _t26 = _t24 + _t25
-        _t27 = _q_0 * _t6
-        _t28 = _q_1 * _t10
-        _t29 = _q_2 * _t2
-        _t30 = 2.0 * _t27
-        _t31 = 2.0 * _t28
-        _t32 = 2.0 * _t29
-        _t33 = _v_2 + _t30
-        _t34 = _t31 - _t32
-        _t35 = _t33 + _t34
-        out[0, _i] = _t17
-        out[1, _i] = _t26
-        out[2, _i] = _t35
+        _quat_rotate(_column(q, _i), _column(v, _i), _column(out, _i))
 
 
 @_jit
@@ -3187,52 +2054,7 @@ def __soa_quat_rotate_f32(q, v, out):
     quat_rotate_soa in float32 (float32 operands).
     """
     for _i in range(q.shape[1]):
-        _q_0 = q[0, _i]
-        _q_1 = q[1, _i]
-        _q_2 = q[2, _i]
-        _q_3 = q[3, _i]
-        _v_0 = v[0, _i]
-        _v_1 = v[1, _i]
-        _v_2 = v[2, _i]
-        _t0 = _q_3 * _v_1
-        _t1 = _q_2 * _v_2
-        _t2 = _t1 - _t0
-        _t3 = _q_0 * _t2
-        _t4 = _q_2 * _v_0
-        _t5 = _q_1 * _v_1
-        _t6 = _t5 - _t4
-        _t7 = _q_2 * _t6
-        _t8 = _q_1 * _v_2
-        _t9 = _q_3 * _v_0
-        _t10 = _t9 - _t8
-        _t11 = _q_3 * _t10
-        _t12 = _F(2.0) * _t3
-        _t13 = _F(2.0) * _t7
-        _t14 = _F(2.0) * _t11
-        _t15 = _v_0 + _t12
-        _t16 = _t13 - _t14
-        _t17 = _t15 + _t16
-        _t18 = _q_3 * _t2
-        _t19 = _q_0 * _t10
-        _t20 = _q_1 * _t6
-        _t21 = _F(2.0) * _t18
-        _t22 = _F(2.0) * _t19
-        _t23 = _F(2.0) * _t20
-        _t24 = _v_1 + _t21
-        _t25 = _t22 - _t23
-        _t26 = _t24 + _t25
-        _t27 = _q_0 * _t6
-        _t28 = _q_1 * _t10
-        _t29 = _q_2 * _t2
-        _t30 = _F(2.0) * _t27
-        _t31 = _F(2.0) * _t28
-        _t32 = _F(2.0) * _t29
-        _t33 = _v_2 + _t30
-        _t34 = _t31 - _t32
-        _t35 = _t33 + _t34
-        out[0, _i] = _t17
-        out[1, _i] = _t26
-        out[2, _i] = _t35
+        _quat_rotate_f32(_column(q, _i), _column(v, _i), _column(out, _i))
 
 
 @_jit
@@ -3337,46 +2159,7 @@ def __soa_quat_mul(q, r, out):
     Cost per element (paper convention): 16 mul, 12 add.
     """
     for _i in range(q.shape[1]):
-        _q_0 = q[0, _i]
-        _q_1 = q[1, _i]
-        _q_2 = q[2, _i]
-        _q_3 = q[3, _i]
-        _r_0 = r[0, _i]
-        _r_1 = r[1, _i]
-        _r_2 = r[2, _i]
-        _r_3 = r[3, _i]
-        _t0 = _q_0 * _r_0
-        _t1 = _q_1 * _r_1
-        _t2 = _q_2 * _r_2
-        _t3 = _q_3 * _r_3
-        _t4 = _t0 - _t1
-        _t5 = _t2 + _t3
-        _t6 = _t4 - _t5
-        _t7 = _q_0 * _r_1
-        _t8 = _q_1 * _r_0
-        _t9 = _q_2 * _r_3
-        _t10 = _q_3 * _r_2
-        _t11 = _t9 + _t7
-        _t12 = _t8 - _t10
-        _t13 = _t11 + _t12
-        _t14 = _q_0 * _r_2
-        _t15 = _q_2 * _r_0
-        _t16 = _q_3 * _r_1
-        _t17 = _q_1 * _r_3
-        _t18 = _t16 + _t14
-        _t19 = _t15 - _t17
-        _t20 = _t18 + _t19
-        _t21 = _q_0 * _r_3
-        _t22 = _q_1 * _r_2
-        _t23 = _q_3 * _r_0
-        _t24 = _q_2 * _r_1
-        _t25 = _t23 + _t21
-        _t26 = _t22 - _t24
-        _t27 = _t25 + _t26
-        out[0, _i] = _t6
-        out[1, _i] = _t13
-        out[2, _i] = _t20
-        out[3, _i] = _t27
+        _quat_mul(_column(q, _i), _column(r, _i), _column(out, _i))
 
 
 @_jit
@@ -3455,46 +2238,7 @@ def __soa_quat_mul_f32(q, r, out):
     quat_mul_soa in float32 (float32 operands).
     """
     for _i in range(q.shape[1]):
-        _q_0 = q[0, _i]
-        _q_1 = q[1, _i]
-        _q_2 = q[2, _i]
-        _q_3 = q[3, _i]
-        _r_0 = r[0, _i]
-        _r_1 = r[1, _i]
-        _r_2 = r[2, _i]
-        _r_3 = r[3, _i]
-        _t0 = _q_0 * _r_0
-        _t1 = _q_1 * _r_1
-        _t2 = _q_2 * _r_2
-        _t3 = _q_3 * _r_3
-        _t4 = _t0 - _t1
-        _t5 = _t2 + _t3
-        _t6 = _t4 - _t5
-        _t7 = _q_0 * _r_1
-        _t8 = _q_1 * _r_0
-        _t9 = _q_2 * _r_3
-        _t10 = _q_3 * _r_2
-        _t11 = _t9 + _t7
-        _t12 = _t8 - _t10
-        _t13 = _t11 + _t12
-        _t14 = _q_0 * _r_2
-        _t15 = _q_2 * _r_0
-        _t16 = _q_3 * _r_1
-        _t17 = _q_1 * _r_3
-        _t18 = _t16 + _t14
-        _t19 = _t15 - _t17
-        _t20 = _t18 + _t19
-        _t21 = _q_0 * _r_3
-        _t22 = _q_1 * _r_2
-        _t23 = _q_3 * _r_0
-        _t24 = _q_2 * _r_1
-        _t25 = _t23 + _t21
-        _t26 = _t22 - _t24
-        _t27 = _t25 + _t26
-        out[0, _i] = _t6
-        out[1, _i] = _t13
-        out[2, _i] = _t20
-        out[3, _i] = _t27
+        _quat_mul_f32(_column(q, _i), _column(r, _i), _column(out, _i))
 
 
 @_jit
@@ -3574,26 +2318,7 @@ def __soa_quat_normalize(q, out):
     Cost per element (paper convention): 8 mul, 3 add, 1 sqrt.
     """
     for _i in range(q.shape[1]):
-        _q_0 = q[0, _i]
-        _q_1 = q[1, _i]
-        _q_2 = q[2, _i]
-        _q_3 = q[3, _i]
-        _t0 = _q_0 * _q_0
-        _t1 = _q_1 * _q_1
-        _t2 = _q_2 * _q_2
-        _t3 = _q_3 * _q_3
-        _t4 = _t3 + _t2
-        _t5 = _t0 + _t1
-        _t6 = _t4 + _t5
-        _t7 = math.sqrt(_t6)
-        _t8 = _q_0 / _t7
-        _t9 = _q_1 / _t7
-        _t10 = _q_2 / _t7
-        _t11 = _q_3 / _t7
-        out[0, _i] = _t8
-        out[1, _i] = _t9
-        out[2, _i] = _t10
-        out[3, _i] = _t11
+        _quat_normalize(_column(q, _i), _column(out, _i))
 
 
 @_jit
@@ -3649,26 +2374,7 @@ def __soa_quat_normalize_f32(q, out):
     quat_normalize_soa in float32 (float32 operands).
     """
     for _i in range(q.shape[1]):
-        _q_0 = q[0, _i]
-        _q_1 = q[1, _i]
-        _q_2 = q[2, _i]
-        _q_3 = q[3, _i]
-        _t0 = _q_0 * _q_0
-        _t1 = _q_1 * _q_1
-        _t2 = _q_2 * _q_2
-        _t3 = _q_3 * _q_3
-        _t4 = _t3 + _t2
-        _t5 = _t0 + _t1
-        _t6 = _t4 + _t5
-        _t7 = np.sqrt(_t6)
-        _t8 = _q_0 / _t7
-        _t9 = _q_1 / _t7
-        _t10 = _q_2 / _t7
-        _t11 = _q_3 / _t7
-        out[0, _i] = _t8
-        out[1, _i] = _t9
-        out[2, _i] = _t10
-        out[3, _i] = _t11
+        _quat_normalize_f32(_column(q, _i), _column(out, _i))
 
 
 @_jit
@@ -3785,58 +2491,7 @@ def __soa_qv_apply(T, v, out):
     Cost per element (paper convention): 15 mul, 15 add.
     """
     for _i in range(T.shape[1]):
-        _T_0 = T[0, _i]
-        _T_1 = T[1, _i]
-        _T_2 = T[2, _i]
-        _T_3 = T[3, _i]
-        _T_4 = T[4, _i]
-        _T_5 = T[5, _i]
-        _T_6 = T[6, _i]
-        _v_0 = v[0, _i]
-        _v_1 = v[1, _i]
-        _v_2 = v[2, _i]
-        _t0 = _T_3 * _v_1
-        _t1 = _T_2 * _v_2
-        _t2 = _t1 - _t0
-        _t3 = _T_0 * _t2
-        _t4 = _T_2 * _v_0
-        _t5 = _T_1 * _v_1
-        _t6 = _t5 - _t4
-        _t7 = _T_2 * _t6
-        _t8 = _T_1 * _v_2
-        _t9 = _T_3 * _v_0
-        _t10 = _t9 - _t8
-        _t11 = _T_3 * _t10
-        _t12 = 2.0 * _t3
-        _t13 = 2.0 * _t7
-        _t14 = 2.0 * _t11
-        _t15 = _T_4 + _v_0
-        _t16 = _t15 + _t12
-        _t17 = _t13 - _t14
-        _t18 = _t16 + _t17
-        _t19 = _T_3 * _t2
-        _t20 = _T_0 * _t10
-        _t21 = _T_1 * _t6
-        _t22 = 2.0 * _t19
-        _t23 = 2.0 * _t20
-        _t24 = 2.0 * _t21
-        _t25 = _T_5 + _v_1
-        _t26 = _t25 + _t22
-        _t27 = _t23 - _t24
-        _t28 = _t26 + _t27
-        _t29 = _T_0 * _t6
-        _t30 = _T_1 * _t10
-        _t31 = _T_2 * _t2
-        _t32 = 2.0 * _t29
-        _t33 = 2.0 * _t30
-        _t34 = 2.0 * _t31
-        _t35 = _T_6 + _v_2
-        _t36 = _t35 + _t32
-        _t37 = _t33 - _t34
-        _t38 = _t36 + _t37
-        out[0, _i] = _t18
-        out[1, _i] = _t28
-        out[2, _i] = _t38
+        _qv_apply(_column(T, _i), _column(v, _i), _column(out, _i))
 
 
 @_jit
@@ -3927,58 +2582,7 @@ def __soa_qv_apply_f32(T, v, out):
     qv_apply_soa in float32 (float32 operands).
     """
     for _i in range(T.shape[1]):
-        _T_0 = T[0, _i]
-        _T_1 = T[1, _i]
-        _T_2 = T[2, _i]
-        _T_3 = T[3, _i]
-        _T_4 = T[4, _i]
-        _T_5 = T[5, _i]
-        _T_6 = T[6, _i]
-        _v_0 = v[0, _i]
-        _v_1 = v[1, _i]
-        _v_2 = v[2, _i]
-        _t0 = _T_3 * _v_1
-        _t1 = _T_2 * _v_2
-        _t2 = _t1 - _t0
-        _t3 = _T_0 * _t2
-        _t4 = _T_2 * _v_0
-        _t5 = _T_1 * _v_1
-        _t6 = _t5 - _t4
-        _t7 = _T_2 * _t6
-        _t8 = _T_1 * _v_2
-        _t9 = _T_3 * _v_0
-        _t10 = _t9 - _t8
-        _t11 = _T_3 * _t10
-        _t12 = _F(2.0) * _t3
-        _t13 = _F(2.0) * _t7
-        _t14 = _F(2.0) * _t11
-        _t15 = _T_4 + _v_0
-        _t16 = _t15 + _t12
-        _t17 = _t13 - _t14
-        _t18 = _t16 + _t17
-        _t19 = _T_3 * _t2
-        _t20 = _T_0 * _t10
-        _t21 = _T_1 * _t6
-        _t22 = _F(2.0) * _t19
-        _t23 = _F(2.0) * _t20
-        _t24 = _F(2.0) * _t21
-        _t25 = _T_5 + _v_1
-        _t26 = _t25 + _t22
-        _t27 = _t23 - _t24
-        _t28 = _t26 + _t27
-        _t29 = _T_0 * _t6
-        _t30 = _T_1 * _t10
-        _t31 = _T_2 * _t2
-        _t32 = _F(2.0) * _t29
-        _t33 = _F(2.0) * _t30
-        _t34 = _F(2.0) * _t31
-        _t35 = _T_6 + _v_2
-        _t36 = _t35 + _t32
-        _t37 = _t33 - _t34
-        _t38 = _t36 + _t37
-        out[0, _i] = _t18
-        out[1, _i] = _t28
-        out[2, _i] = _t38
+        _qv_apply_f32(_column(T, _i), _column(v, _i), _column(out, _i))
 
 
 @_jit
@@ -4131,94 +2735,7 @@ def __soa_qv_compose(A, B, out):
     Cost per element (paper convention): 31 mul, 27 add.
     """
     for _i in range(A.shape[1]):
-        _A_0 = A[0, _i]
-        _A_1 = A[1, _i]
-        _A_2 = A[2, _i]
-        _A_3 = A[3, _i]
-        _A_4 = A[4, _i]
-        _A_5 = A[5, _i]
-        _A_6 = A[6, _i]
-        _B_0 = B[0, _i]
-        _B_1 = B[1, _i]
-        _B_2 = B[2, _i]
-        _B_3 = B[3, _i]
-        _B_4 = B[4, _i]
-        _B_5 = B[5, _i]
-        _B_6 = B[6, _i]
-        _t0 = _A_0 * _B_0
-        _t1 = _A_1 * _B_1
-        _t2 = _A_2 * _B_2
-        _t3 = _A_3 * _B_3
-        _t4 = _t0 - _t1
-        _t5 = _t2 + _t3
-        _t6 = _t4 - _t5
-        _t7 = _A_0 * _B_1
-        _t8 = _A_1 * _B_0
-        _t9 = _A_2 * _B_3
-        _t10 = _A_3 * _B_2
-        _t11 = _t9 + _t7
-        _t12 = _t8 - _t10
-        _t13 = _t11 + _t12
-        _t14 = _A_0 * _B_2
-        _t15 = _A_2 * _B_0
-        _t16 = _A_3 * _B_1
-        _t17 = _A_1 * _B_3
-        _t18 = _t16 + _t14
-        _t19 = _t15 - _t17
-        _t20 = _t18 + _t19
-        _t21 = _A_0 * _B_3
-        _t22 = _A_1 * _B_2
-        _t23 = _A_3 * _B_0
-        _t24 = _A_2 * _B_1
-        _t25 = _t23 + _t21
-        _t26 = _t22 - _t24
-        _t27 = _t25 + _t26
-        _t28 = _A_3 * _B_5
-        _t29 = _A_2 * _B_6
-        _t30 = _t29 - _t28
-        _t31 = _A_0 * _t30
-        _t32 = _A_2 * _B_4
-        _t33 = _A_1 * _B_5
-        _t34 = _t33 - _t32
-        _t35 = _A_2 * _t34
-        _t36 = _A_1 * _B_6
-        _t37 = _A_3 * _B_4
-        _t38 = _t37 - _t36
-        _t39 = _A_3 * _t38
-        _t40 = 2.0 * _t31
-        _t41 = 2.0 * _t35
-        _t42 = 2.0 * _t39
-        _t43 = _A_4 + _B_4
-        _t44 = _t43 + _t40
-        _t45 = _t41 - _t42
-        _t46 = _t44 + _t45
-        _t47 = _A_3 * _t30
-        _t48 = _A_0 * _t38
-        _t49 = _A_1 * _t34
-        _t50 = 2.0 * _t47
-        _t51 = 2.0 * _t48
-        _t52 = 2.0 * _t49
-        _t53 = _A_5 + _B_5
-        _t54 = _t53 + _t50
-        _t55 = _t51 - _t52
-        _t56 = _t54 + _t55
-        _t57 = _A_0 * _t34
-        _t58 = _A_1 * _t38
-        _t59 = _A_2 * _t30
-        _t60 = 2.0 * _t57
-        _t61 = 2.0 * _t58
-        _t62 = 2.0 * _t59
-        _t63 = _A_6 + _B_6
-        _t64 = _t63 + _t60
-        _t65 = _t61 - _t62
-        _t66 = _t64 + _t65
-        out[0, _i] = _t6
-        out[1, _i] = _t13
-        out[2, _i] = _t20
-        out[3, _i] = _t27
-        out[4, _i] = _t46
-        out[5, _i] = _t56
-        out[6, _i] = _t66
+        _qv_compose(_column(A, _i), _column(B, _i), _column(out, _i))
 
 
 @_jit
@@ -4345,94 +2862,7 @@ def __soa_qv_compose_f32(A, B, out):
     qv_compose_soa in float32 (float32 operands).
     """
     for _i in range(A.shape[1]):
-        _A_0 = A[0, _i]
-        _A_1 = A[1, _i]
-        _A_2 = A[2, _i]
-        _A_3 = A[3, _i]
-        _A_4 = A[4, _i]
-        _A_5 = A[5, _i]
-        _A_6 = A[6, _i]
-        _B_0 = B[0, _i]
-        _B_1 = B[1, _i]
-        _B_2 = B[2, _i]
-        _B_3 = B[3, _i]
-        _B_4 = B[4, _i]
-        _B_5 = B[5, _i]
-        _B_6 = B[6, _i]
-        _t0 = _A_0 * _B_0
-        _t1 = _A_1 * _B_1
-        _t2 = _A_2 * _B_2
-        _t3 = _A_3 * _B_3
-        _t4 = _t0 - _t1
-        _t5 = _t2 + _t3
-        _t6 = _t4 - _t5
-        _t7 = _A_0 * _B_1
-        _t8 = _A_1 * _B_0
-        _t9 = _A_2 * _B_3
-        _t10 = _A_3 * _B_2
-        _t11 = _t9 + _t7
-        _t12 = _t8 - _t10
-        _t13 = _t11 + _t12
-        _t14 = _A_0 * _B_2
-        _t15 = _A_2 * _B_0
-        _t16 = _A_3 * _B_1
-        _t17 = _A_1 * _B_3
-        _t18 = _t16 + _t14
-        _t19 = _t15 - _t17
-        _t20 = _t18 + _t19
-        _t21 = _A_0 * _B_3
-        _t22 = _A_1 * _B_2
-        _t23 = _A_3 * _B_0
-        _t24 = _A_2 * _B_1
-        _t25 = _t23 + _t21
-        _t26 = _t22 - _t24
-        _t27 = _t25 + _t26
-        _t28 = _A_3 * _B_5
-        _t29 = _A_2 * _B_6
-        _t30 = _t29 - _t28
-        _t31 = _A_0 * _t30
-        _t32 = _A_2 * _B_4
-        _t33 = _A_1 * _B_5
-        _t34 = _t33 - _t32
-        _t35 = _A_2 * _t34
-        _t36 = _A_1 * _B_6
-        _t37 = _A_3 * _B_4
-        _t38 = _t37 - _t36
-        _t39 = _A_3 * _t38
-        _t40 = _F(2.0) * _t31
-        _t41 = _F(2.0) * _t35
-        _t42 = _F(2.0) * _t39
-        _t43 = _A_4 + _B_4
-        _t44 = _t43 + _t40
-        _t45 = _t41 - _t42
-        _t46 = _t44 + _t45
-        _t47 = _A_3 * _t30
-        _t48 = _A_0 * _t38
-        _t49 = _A_1 * _t34
-        _t50 = _F(2.0) * _t47
-        _t51 = _F(2.0) * _t48
-        _t52 = _F(2.0) * _t49
-        _t53 = _A_5 + _B_5
-        _t54 = _t53 + _t50
-        _t55 = _t51 - _t52
-        _t56 = _t54 + _t55
-        _t57 = _A_0 * _t34
-        _t58 = _A_1 * _t38
-        _t59 = _A_2 * _t30
-        _t60 = _F(2.0) * _t57
-        _t61 = _F(2.0) * _t58
-        _t62 = _F(2.0) * _t59
-        _t63 = _A_6 + _B_6
-        _t64 = _t63 + _t60
-        _t65 = _t61 - _t62
-        _t66 = _t64 + _t65
-        out[0, _i] = _t6
-        out[1, _i] = _t13
-        out[2, _i] = _t20
-        out[3, _i] = _t27
-        out[4, _i] = _t46
-        out[5, _i] = _t56
-        out[6, _i] = _t66
+        _qv_compose_f32(_column(A, _i), _column(B, _i), _column(out, _i))
 
 
 @_jit
@@ -4545,59 +2975,7 @@ def __soa_qv_inverse(A, out):
     Cost per element (paper convention): 15 mul, 12 add.
     """
     for _i in range(A.shape[1]):
-        _A_0 = A[0, _i]
-        _A_1 = A[1, _i]
-        _A_2 = A[2, _i]
-        _A_3 = A[3, _i]
-        _A_4 = A[4, _i]
-        _A_5 = A[5, _i]
-        _A_6 = A[6, _i]
-        _t0 = _A_3 * _A_5
-        _t1 = _A_2 * _A_6
-        _t2 = _t0 - _t1
-        _t3 = _A_0 * _t2
-        _t4 = _A_1 * _A_6
-        _t5 = _A_3 * _A_4
-        _t6 = _t4 - _t5
-        _t7 = _A_3 * _t6
-        _t8 = _A_2 * _A_4
-        _t9 = _A_1 * _A_5
-        _t10 = _t8 - _t9
-        _t11 = _A_2 * _t10
-        _t12 = 2.0 * _t3
-        _t13 = 2.0 * _t7
-        _t14 = 2.0 * _t11
-        _t15 = _t14 - _A_4
-        _t16 = _t12 + _t13
-        _t17 = _t15 - _t16
-        _t18 = _A_0 * _t6
-        _t19 = _A_1 * _t10
-        _t20 = _A_3 * _t2
-        _t21 = 2.0 * _t18
-        _t22 = 2.0 * _t19
-        _t23 = 2.0 * _t20
-        _t24 = _t23 - _A_5
-        _t25 = _t21 + _t22
-        _t26 = _t24 - _t25
-        _t27 = _A_0 * _t10
-        _t28 = _A_2 * _t2
-        _t29 = _A_1 * _t6
-        _t30 = 2.0 * _t27
-        _t31 = 2.0 * _t28
-        _t32 = 2.0 * _t29
-        _t33 = _t32 - _A_6
-        _t34 = _t30 + _t31
-        _t35 = _t33 - _t34
-        _t36 = -_A_1
-        _t37 = -_A_2
-        _t38 = -_A_3
-        out[0, _i] = _A_0
-        out[1, _i] = _t36
-        out[2, _i] = _t37
-        out[3, _i] = _t38
-        out[4, _i] = _t17
-        out[5, _i] = _t26
-        out[6, _i] = _t35
+        _qv_inverse(_column(A, _i), _column(out, _i))
 
 
 @_jit
@@ -4686,59 +3064,7 @@ def __soa_qv_inverse_f32(A, out):
     qv_inverse_soa in float32 (float32 operands).
     """
     for _i in range(A.shape[1]):
-        _A_0 = A[0, _i]
-        _A_1 = A[1, _i]
-        _A_2 = A[2, _i]
-        _A_3 = A[3, _i]
-        _A_4 = A[4, _i]
-        _A_5 = A[5, _i]
-        _A_6 = A[6, _i]
-        _t0 = _A_3 * _A_5
-        _t1 = _A_2 * _A_6
-        _t2 = _t0 - _t1
-        _t3 = _A_0 * _t2
-        _t4 = _A_1 * _A_6
-        _t5 = _A_3 * _A_4
-        _t6 = _t4 - _t5
-        _t7 = _A_3 * _t6
-        _t8 = _A_2 * _A_4
-        _t9 = _A_1 * _A_5
-        _t10 = _t8 - _t9
-        _t11 = _A_2 * _t10
-        _t12 = _F(2.0) * _t3
-        _t13 = _F(2.0) * _t7
-        _t14 = _F(2.0) * _t11
-        _t15 = _t14 - _A_4
-        _t16 = _t12 + _t13
-        _t17 = _t15 - _t16
-        _t18 = _A_0 * _t6
-        _t19 = _A_1 * _t10
-        _t20 = _A_3 * _t2
-        _t21 = _F(2.0) * _t18
-        _t22 = _F(2.0) * _t19
-        _t23 = _F(2.0) * _t20
-        _t24 = _t23 - _A_5
-        _t25 = _t21 + _t22
-        _t26 = _t24 - _t25
-        _t27 = _A_0 * _t10
-        _t28 = _A_2 * _t2
-        _t29 = _A_1 * _t6
-        _t30 = _F(2.0) * _t27
-        _t31 = _F(2.0) * _t28
-        _t32 = _F(2.0) * _t29
-        _t33 = _t32 - _A_6
-        _t34 = _t30 + _t31
-        _t35 = _t33 - _t34
-        _t36 = -_A_1
-        _t37 = -_A_2
-        _t38 = -_A_3
-        out[0, _i] = _A_0
-        out[1, _i] = _t36
-        out[2, _i] = _t37
-        out[3, _i] = _t38
-        out[4, _i] = _t17
-        out[5, _i] = _t26
-        out[6, _i] = _t35
+        _qv_inverse_f32(_column(A, _i), _column(out, _i))
 
 
 @_jit
@@ -4867,70 +3193,7 @@ def __soa_qv_apply_normalized(T, v, out):
     Cost per element (paper convention): 23 mul, 18 add, 1 sqrt.
     """
     for _i in range(T.shape[1]):
-        _T_0 = T[0, _i]
-        _T_1 = T[1, _i]
-        _T_2 = T[2, _i]
-        _T_3 = T[3, _i]
-        _T_4 = T[4, _i]
-        _T_5 = T[5, _i]
-        _T_6 = T[6, _i]
-        _v_0 = v[0, _i]
-        _v_1 = v[1, _i]
-        _v_2 = v[2, _i]
-        _t0 = _T_0 * _T_0
-        _t1 = _T_1 * _T_1
-        _t2 = _T_2 * _T_2
-        _t3 = _T_3 * _T_3
-        _t4 = _t3 + _t2
-        _t5 = _t0 + _t1
-        _t6 = _t4 + _t5
-        _t7 = math.sqrt(_t6)
-        _t8 = _T_3 / _t7
-        _t9 = _v_1 * _t8
-        _t10 = _T_2 / _t7
-        _t11 = _v_2 * _t10
-        _t12 = _t11 - _t9
-        _t13 = _T_0 / _t7
-        _t14 = _t13 * _t12
-        _t15 = _v_0 * _t10
-        _t16 = _T_1 / _t7
-        _t17 = _v_1 * _t16
-        _t18 = _t17 - _t15
-        _t19 = _t10 * _t18
-        _t20 = _v_2 * _t16
-        _t21 = _v_0 * _t8
-        _t22 = _t21 - _t20
-        _t23 = _t8 * _t22
-        _t24 = 2.0 * _t14
-        _t25 = 2.0 * _t19
-        _t26 = 2.0 * _t23
-        _t27 = _T_4 + _v_0
-        _t28 = _t27 + _t24
-        _t29 = _t25 - _t26
-        _t30 = _t28 + _t29
-        _t31 = _t8 * _t12
-        _t32 = _t13 * _t22
-        _t33 = _t16 * _t18
-        _t34 = 2.0 * _t31
-        _t35 = 2.0 * _t32
-        _t36 = 2.0 * _t33
-        _t37 = _T_5 + _v_1
-        _t38 = _t37 + _t34
-        _t39 = _t35 - _t36
-        _t40 = _t38 + _t39
-        _t41 = _t13 * _t18
-        _t42 = _t16 * _t22
-        _t43 = _t10 * _t12
-        _t44 = 2.0 * _t41
-        _t45 = 2.0 * _t42
-        _t46 = 2.0 * _t43
-        _t47 = _T_6 + _v_2
-        _t48 = _t47 + _t44
-        _t49 = _t45 - _t46
-        _t50 = _t48 + _t49
-        out[0, _i] = _t30
-        out[1, _i] = _t40
-        out[2, _i] = _t50
+        _qv_apply_normalized(_column(T, _i), _column(v, _i), _column(out, _i))
 
 
 @_jit
@@ -5033,70 +3296,7 @@ def __soa_qv_apply_normalized_f32(T, v, out):
     qv_apply_normalized_soa in float32 (float32 operands).
     """
     for _i in range(T.shape[1]):
-        _T_0 = T[0, _i]
-        _T_1 = T[1, _i]
-        _T_2 = T[2, _i]
-        _T_3 = T[3, _i]
-        _T_4 = T[4, _i]
-        _T_5 = T[5, _i]
-        _T_6 = T[6, _i]
-        _v_0 = v[0, _i]
-        _v_1 = v[1, _i]
-        _v_2 = v[2, _i]
-        _t0 = _T_0 * _T_0
-        _t1 = _T_1 * _T_1
-        _t2 = _T_2 * _T_2
-        _t3 = _T_3 * _T_3
-        _t4 = _t3 + _t2
-        _t5 = _t0 + _t1
-        _t6 = _t4 + _t5
-        _t7 = np.sqrt(_t6)
-        _t8 = _T_3 / _t7
-        _t9 = _v_1 * _t8
-        _t10 = _T_2 / _t7
-        _t11 = _v_2 * _t10
-        _t12 = _t11 - _t9
-        _t13 = _T_0 / _t7
-        _t14 = _t13 * _t12
-        _t15 = _v_0 * _t10
-        _t16 = _T_1 / _t7
-        _t17 = _v_1 * _t16
-        _t18 = _t17 - _t15
-        _t19 = _t10 * _t18
-        _t20 = _v_2 * _t16
-        _t21 = _v_0 * _t8
-        _t22 = _t21 - _t20
-        _t23 = _t8 * _t22
-        _t24 = _F(2.0) * _t14
-        _t25 = _F(2.0) * _t19
-        _t26 = _F(2.0) * _t23
-        _t27 = _T_4 + _v_0
-        _t28 = _t27 + _t24
-        _t29 = _t25 - _t26
-        _t30 = _t28 + _t29
-        _t31 = _t8 * _t12
-        _t32 = _t13 * _t22
-        _t33 = _t16 * _t18
-        _t34 = _F(2.0) * _t31
-        _t35 = _F(2.0) * _t32
-        _t36 = _F(2.0) * _t33
-        _t37 = _T_5 + _v_1
-        _t38 = _t37 + _t34
-        _t39 = _t35 - _t36
-        _t40 = _t38 + _t39
-        _t41 = _t13 * _t18
-        _t42 = _t16 * _t22
-        _t43 = _t10 * _t12
-        _t44 = _F(2.0) * _t41
-        _t45 = _F(2.0) * _t42
-        _t46 = _F(2.0) * _t43
-        _t47 = _T_6 + _v_2
-        _t48 = _t47 + _t44
-        _t49 = _t45 - _t46
-        _t50 = _t48 + _t49
-        out[0, _i] = _t30
-        out[1, _i] = _t40
-        out[2, _i] = _t50
+        _qv_apply_normalized_f32(_column(T, _i), _column(v, _i), _column(out, _i))
 
 
 @_jit
@@ -5261,106 +3461,7 @@ def __soa_qv_compose_normalized(A, B, out):
     Cost per element (paper convention): 39 mul, 30 add, 1 sqrt.
     """
     for _i in range(A.shape[1]):
-        _A_0 = A[0, _i]
-        _A_1 = A[1, _i]
-        _A_2 = A[2, _i]
-        _A_3 = A[3, _i]
-        _A_4 = A[4, _i]
-        _A_5 = A[5, _i]
-        _A_6 = A[6, _i]
-        _B_0 = B[0, _i]
-        _B_1 = B[1, _i]
-        _B_2 = B[2, _i]
-        _B_3 = B[3, _i]
-        _B_4 = B[4, _i]
-        _B_5 = B[5, _i]
-        _B_6 = B[6, _i]
-        _t0 = _A_0 * _B_0
-        _t1 = _A_1 * _B_1
-        _t2 = _A_2 * _B_2
-        _t3 = _A_3 * _B_3
-        _t4 = _t0 - _t1
-        _t5 = _t2 + _t3
-        _t6 = _t4 - _t5
-        _t7 = _t6 * _t6
-        _t8 = _A_0 * _B_1
-        _t9 = _A_1 * _B_0
-        _t10 = _A_2 * _B_3
-        _t11 = _A_3 * _B_2
-        _t12 = _t10 + _t8
-        _t13 = _t9 - _t11
-        _t14 = _t12 + _t13
-        _t15 = _t14 * _t14
-        _t16 = _A_0 * _B_2
-        _t17 = _A_2 * _B_0
-        _t18 = _A_3 * _B_1
-        _t19 = _A_1 * _B_3
-        _t20 = _t18 + _t16
-        _t21 = _t17 - _t19
-        _t22 = _t20 + _t21
-        _t23 = _t22 * _t22
-        _t24 = _A_0 * _B_3
-        _t25 = _A_1 * _B_2
-        _t26 = _A_3 * _B_0
-        _t27 = _A_2 * _B_1
-        _t28 = _t26 + _t24
-        _t29 = _t25 - _t27
-        _t30 = _t28 + _t29
-        _t31 = _t30 * _t30
-        _t32 = _t31 + _t23
-        _t33 = _t7 + _t15
-        _t34 = _t32 + _t33
-        _t35 = math.sqrt(_t34)
-        _t36 = _t6 / _t35
-        _t37 = _t14 / _t35
-        _t38 = _t22 / _t35
-        _t39 = _t30 / _t35
-        _t40 = _A_3 * _B_5
-        _t41 = _A_2 * _B_6
-        _t42 = _t41 - _t40
-        _t43 = _A_0 * _t42
-        _t44 = _A_2 * _B_4
-        _t45 = _A_1 * _B_5
-        _t46 = _t45 - _t44
-        _t47 = _A_2 * _t46
-        _t48 = _A_1 * _B_6
-        _t49 = _A_3 * _B_4
-        _t50 = _t49 - _t48
-        _t51 = _A_3 * _t50
-        _t52 = 2.0 * _t43
-        _t53 = 2.0 * _t47
-        _t54 = 2.0 * _t51
-        _t55 = _A_4 + _B_4
-        _t56 = _t55 + _t52
-        _t57 = _t53 - _t54
-        _t58 = _t56 + _t57
-        _t59 = _A_3 * _t42
-        _t60 = _A_0 * _t50
-        _t61 = _A_1 * _t46
-        _t62 = 2.0 * _t59
-        _t63 = 2.0 * _t60
-        _t64 = 2.0 * _t61
-        _t65 = _A_5 + _B_5
-        _t66 = _t65 + _t62
-        _t67 = _t63 - _t64
-        _t68 = _t66 + _t67
-        _t69 = _A_0 * _t46
-        _t70 = _A_1 * _t50
-        _t71 = _A_2 * _t42
-        _t72 = 2.0 * _t69
-        _t73 = 2.0 * _t70
-        _t74 = 2.0 * _t71
-        _t75 = _A_6 + _B_6
-        _t76 = _t75 + _t72
-        _t77 = _t73 - _t74
-        _t78 = _t76 + _t77
-        out[0, _i] = _t36
-        out[1, _i] = _t37
-        out[2, _i] = _t38
-        out[3, _i] = _t39
-        out[4, _i] = _t58
-        out[5, _i] = _t68
-        out[6, _i] = _t78
+        _qv_compose_normalized(_column(A, _i), _column(B, _i), _column(out, _i))
 
 
 @_jit
@@ -5499,106 +3600,7 @@ def __soa_qv_compose_normalized_f32(A, B, out):
     qv_compose_normalized_soa in float32 (float32 operands).
     """
     for _i in range(A.shape[1]):
-        _A_0 = A[0, _i]
-        _A_1 = A[1, _i]
-        _A_2 = A[2, _i]
-        _A_3 = A[3, _i]
-        _A_4 = A[4, _i]
-        _A_5 = A[5, _i]
-        _A_6 = A[6, _i]
-        _B_0 = B[0, _i]
-        _B_1 = B[1, _i]
-        _B_2 = B[2, _i]
-        _B_3 = B[3, _i]
-        _B_4 = B[4, _i]
-        _B_5 = B[5, _i]
-        _B_6 = B[6, _i]
-        _t0 = _A_0 * _B_0
-        _t1 = _A_1 * _B_1
-        _t2 = _A_2 * _B_2
-        _t3 = _A_3 * _B_3
-        _t4 = _t0 - _t1
-        _t5 = _t2 + _t3
-        _t6 = _t4 - _t5
-        _t7 = _t6 * _t6
-        _t8 = _A_0 * _B_1
-        _t9 = _A_1 * _B_0
-        _t10 = _A_2 * _B_3
-        _t11 = _A_3 * _B_2
-        _t12 = _t10 + _t8
-        _t13 = _t9 - _t11
-        _t14 = _t12 + _t13
-        _t15 = _t14 * _t14
-        _t16 = _A_0 * _B_2
-        _t17 = _A_2 * _B_0
-        _t18 = _A_3 * _B_1
-        _t19 = _A_1 * _B_3
-        _t20 = _t18 + _t16
-        _t21 = _t17 - _t19
-        _t22 = _t20 + _t21
-        _t23 = _t22 * _t22
-        _t24 = _A_0 * _B_3
-        _t25 = _A_1 * _B_2
-        _t26 = _A_3 * _B_0
-        _t27 = _A_2 * _B_1
-        _t28 = _t26 + _t24
-        _t29 = _t25 - _t27
-        _t30 = _t28 + _t29
-        _t31 = _t30 * _t30
-        _t32 = _t31 + _t23
-        _t33 = _t7 + _t15
-        _t34 = _t32 + _t33
-        _t35 = np.sqrt(_t34)
-        _t36 = _t6 / _t35
-        _t37 = _t14 / _t35
-        _t38 = _t22 / _t35
-        _t39 = _t30 / _t35
-        _t40 = _A_3 * _B_5
-        _t41 = _A_2 * _B_6
-        _t42 = _t41 - _t40
-        _t43 = _A_0 * _t42
-        _t44 = _A_2 * _B_4
-        _t45 = _A_1 * _B_5
-        _t46 = _t45 - _t44
-        _t47 = _A_2 * _t46
-        _t48 = _A_1 * _B_6
-        _t49 = _A_3 * _B_4
-        _t50 = _t49 - _t48
-        _t51 = _A_3 * _t50
-        _t52 = _F(2.0) * _t43
-        _t53 = _F(2.0) * _t47
-        _t54 = _F(2.0) * _t51
-        _t55 = _A_4 + _B_4
-        _t56 = _t55 + _t52
-        _t57 = _t53 - _t54
-        _t58 = _t56 + _t57
-        _t59 = _A_3 * _t42
-        _t60 = _A_0 * _t50
-        _t61 = _A_1 * _t46
-        _t62 = _F(2.0) * _t59
-        _t63 = _F(2.0) * _t60
-        _t64 = _F(2.0) * _t61
-        _t65 = _A_5 + _B_5
-        _t66 = _t65 + _t62
-        _t67 = _t63 - _t64
-        _t68 = _t66 + _t67
-        _t69 = _A_0 * _t46
-        _t70 = _A_1 * _t50
-        _t71 = _A_2 * _t42
-        _t72 = _F(2.0) * _t69
-        _t73 = _F(2.0) * _t70
-        _t74 = _F(2.0) * _t71
-        _t75 = _A_6 + _B_6
-        _t76 = _t75 + _t72
-        _t77 = _t73 - _t74
-        _t78 = _t76 + _t77
-        out[0, _i] = _t36
-        out[1, _i] = _t37
-        out[2, _i] = _t38
-        out[3, _i] = _t39
-        out[4, _i] = _t58
-        out[5, _i] = _t68
-        out[6, _i] = _t78
+        _qv_compose_normalized_f32(_column(A, _i), _column(B, _i), _column(out, _i))
 
 
 @_jit
@@ -5723,71 +3725,7 @@ def __soa_qv_inverse_normalized(A, out):
     Cost per element (paper convention): 23 mul, 15 add, 1 sqrt.
     """
     for _i in range(A.shape[1]):
-        _A_0 = A[0, _i]
-        _A_1 = A[1, _i]
-        _A_2 = A[2, _i]
-        _A_3 = A[3, _i]
-        _A_4 = A[4, _i]
-        _A_5 = A[5, _i]
-        _A_6 = A[6, _i]
-        _t0 = _A_0 * _A_0
-        _t1 = _A_1 * _A_1
-        _t2 = _A_2 * _A_2
-        _t3 = _A_3 * _A_3
-        _t4 = _t3 + _t2
-        _t5 = _t0 + _t1
-        _t6 = _t4 + _t5
-        _t7 = math.sqrt(_t6)
-        _t8 = _A_0 / _t7
-        _t9 = _A_1 / _t7
-        _t10 = _A_2 / _t7
-        _t11 = _A_3 / _t7
-        _t12 = _A_5 * _t11
-        _t13 = _A_6 * _t10
-        _t14 = _t12 - _t13
-        _t15 = _t8 * _t14
-        _t16 = _A_6 * _t9
-        _t17 = _A_4 * _t11
-        _t18 = _t16 - _t17
-        _t19 = _t11 * _t18
-        _t20 = _A_4 * _t10
-        _t21 = _A_5 * _t9
-        _t22 = _t20 - _t21
-        _t23 = _t10 * _t22
-        _t24 = 2.0 * _t15
-        _t25 = 2.0 * _t19
-        _t26 = 2.0 * _t23
-        _t27 = _t26 - _A_4
-        _t28 = _t24 + _t25
-        _t29 = _t27 - _t28
-        _t30 = _t8 * _t18
-        _t31 = _t9 * _t22
-        _t32 = _t11 * _t14
-        _t33 = 2.0 * _t30
-        _t34 = 2.0 * _t31
-        _t35 = 2.0 * _t32
-        _t36 = _t35 - _A_5
-        _t37 = _t33 + _t34
-        _t38 = _t36 - _t37
-        _t39 = _t8 * _t22
-        _t40 = _t10 * _t14
-        _t41 = _t9 * _t18
-        _t42 = 2.0 * _t39
-        _t43 = 2.0 * _t40
-        _t44 = 2.0 * _t41
-        _t45 = _t44 - _A_6
-        _t46 = _t42 + _t43
-        _t47 = _t45 - _t46
-        _t48 = -_t9
-        _t49 = -_t10
-        _t50 = -_t11
-        out[0, _i] = _t8
-        out[1, _i] = _t48
-        out[2, _i] = _t49
-        out[3, _i] = _t50
-        out[4, _i] = _t29
-        out[5, _i] = _t38
-        out[6, _i] = _t47
+        _qv_inverse_normalized(_column(A, _i), _column(out, _i))
 
 
 @_jit
@@ -5888,71 +3826,7 @@ def __soa_qv_inverse_normalized_f32(A, out):
     qv_inverse_normalized_soa in float32 (float32 operands).
     """
     for _i in range(A.shape[1]):
-        _A_0 = A[0, _i]
-        _A_1 = A[1, _i]
-        _A_2 = A[2, _i]
-        _A_3 = A[3, _i]
-        _A_4 = A[4, _i]
-        _A_5 = A[5, _i]
-        _A_6 = A[6, _i]
-        _t0 = _A_0 * _A_0
-        _t1 = _A_1 * _A_1
-        _t2 = _A_2 * _A_2
-        _t3 = _A_3 * _A_3
-        _t4 = _t3 + _t2
-        _t5 = _t0 + _t1
-        _t6 = _t4 + _t5
-        _t7 = np.sqrt(_t6)
-        _t8 = _A_0 / _t7
-        _t9 = _A_1 / _t7
-        _t10 = _A_2 / _t7
-        _t11 = _A_3 / _t7
-        _t12 = _A_5 * _t11
-        _t13 = _A_6 * _t10
-        _t14 = _t12 - _t13
-        _t15 = _t8 * _t14
-        _t16 = _A_6 * _t9
-        _t17 = _A_4 * _t11
-        _t18 = _t16 - _t17
-        _t19 = _t11 * _t18
-        _t20 = _A_4 * _t10
-        _t21 = _A_5 * _t9
-        _t22 = _t20 - _t21
-        _t23 = _t10 * _t22
-        _t24 = _F(2.0) * _t15
-        _t25 = _F(2.0) * _t19
-        _t26 = _F(2.0) * _t23
-        _t27 = _t26 - _A_4
-        _t28 = _t24 + _t25
-        _t29 = _t27 - _t28
-        _t30 = _t8 * _t18
-        _t31 = _t9 * _t22
-        _t32 = _t11 * _t14
-        _t33 = _F(2.0) * _t30
-        _t34 = _F(2.0) * _t31
-        _t35 = _F(2.0) * _t32
-        _t36 = _t35 - _A_5
-        _t37 = _t33 + _t34
-        _t38 = _t36 - _t37
-        _t39 = _t8 * _t22
-        _t40 = _t10 * _t14
-        _t41 = _t9 * _t18
-        _t42 = _F(2.0) * _t39
-        _t43 = _F(2.0) * _t40
-        _t44 = _F(2.0) * _t41
-        _t45 = _t44 - _A_6
-        _t46 = _t42 + _t43
-        _t47 = _t45 - _t46
-        _t48 = -_t9
-        _t49 = -_t10
-        _t50 = -_t11
-        out[0, _i] = _t8
-        out[1, _i] = _t48
-        out[2, _i] = _t49
-        out[3, _i] = _t50
-        out[4, _i] = _t29
-        out[5, _i] = _t38
-        out[6, _i] = _t47
+        _qv_inverse_normalized_f32(_column(A, _i), _column(out, _i))
 
 
 @_jit
@@ -6118,112 +3992,7 @@ def __soa_ht_normalize_scaled(T, out):
     Cost per element (paper convention): 42 mul, 18 add, 2 sqrt, 25 cmp.
     """
     for _i in range(T.shape[1]):
-        _T_0 = T[0, _i]
-        _T_1 = T[1, _i]
-        _T_2 = T[2, _i]
-        _T_3 = T[3, _i]
-        _T_4 = T[4, _i]
-        _T_5 = T[5, _i]
-        _T_6 = T[6, _i]
-        _T_7 = T[7, _i]
-        _T_8 = T[8, _i]
-        _t0 = abs(_T_0)
-        _t1 = abs(_T_1)
-        _t2 = abs(_T_2)
-        _t3 = abs(_T_3)
-        _t4 = abs(_T_4)
-        _t5 = abs(_T_5)
-        _t6 = max(_t0, _t1)
-        _t7 = max(_t2, _t6)
-        _t8 = max(_t3, _t7)
-        _t9 = max(_t4, _t8)
-        _t10 = max(_t5, _t9)
-        _t11 = _T_0 / _t10
-        _t12 = _T_4 / _t10
-        _t13 = _t11 * _t12
-        _t14 = _T_1 / _t10
-        _t15 = _T_3 / _t10
-        _t16 = _t14 * _t15
-        _t17 = _t13 - _t16
-        _t18 = _t11 * _t17
-        _t19 = _T_5 / _t10
-        _t20 = _t14 * _t19
-        _t21 = _T_2 / _t10
-        _t22 = _t12 * _t21
-        _t23 = _t20 - _t22
-        _t24 = _t21 * _t23
-        _t25 = _t12 + _t18
-        _t26 = _t25 - _t24
-        _t27 = _t17 * _t26
-        _t28 = _t11 * _t19
-        _t29 = _t15 * _t21
-        _t30 = _t28 - _t29
-        _t31 = _t14 * _t23
-        _t32 = _t11 * _t30
-        _t33 = _t19 + _t32
-        _t34 = _t31 + _t33
-        _t35 = _t30 * _t34
-        _t36 = _t27 + _t35
-        _t37 = _t23 * _t34
-        _t38 = _t14 * _t17
-        _t39 = _t21 * _t30
-        _t40 = _t15 - _t38
-        _t41 = _t40 - _t39
-        _t42 = _t17 * _t41
-        _t43 = _t37 - _t42
-        _t44 = abs(_t43)
-        _t45 = _t30 * _t41
-        _t46 = _t23 * _t26
-        _t47 = _t45 + _t46
-        _t48 = abs(_t47)
-        _t49 = abs(_t36)
-        _t50 = max(_t44, _t48)
-        _t51 = max(_t49, _t50)
-        _t52 = _t51 > 2.2737367544323206e-13
-        _t53 = _t51 if _t52 else 0.0
-        _t54 = _t36 / _t53
-        _t55 = _t43 / _t53
-        _t56 = _t55 * _t55
-        _t57 = _t47 / _t53
-        _t58 = _t57 * _t57
-        _t59 = _t54 * _t54
-        _t60 = _t59 + _t56
-        _t61 = _t58 + _t60
-        _t62 = math.sqrt(_t61)
-        _t63 = _t54 / _t62
-        _t64 = _t55 / _t62
-        _t65 = _t57 / _t62
-        _t66 = abs(_t26)
-        _t67 = abs(_t34)
-        _t68 = _t39 - _t15
-        _t69 = _t38 + _t68
-        _t70 = abs(_t69)
-        _t71 = max(_t66, _t67)
-        _t72 = max(_t70, _t71)
-        _t73 = _t41 / _t72
-        _t74 = _t63 >= (-2.0)
-        _t75 = _t73 * _t73
-        _t76 = _t26 / _t72
-        _t77 = _t76 * _t76
-        _t78 = _t34 / _t72
-        _t79 = _t78 * _t78
-        _t80 = _t79 + _t75
-        _t81 = _t77 + _t80
-        _t82 = math.sqrt(_t81)
-        _t83 = _t82 if _t74 else _t63
-        _t84 = _t73 / _t83
-        _t85 = _t76 / _t83
-        _t86 = _t78 / _t83
-        _t87 = -_t65
-        out[0, _i] = _t63
-        out[1, _i] = _t64
-        out[2, _i] = _t87
-        out[3, _i] = _t84
-        out[4, _i] = _t85
-        out[5, _i] = _t86
-        out[6, _i] = _T_6
-        out[7, _i] = _T_7
-        out[8, _i] = _T_8
+        _ht_normalize_scaled(_column(T, _i), _column(out, _i))
 
 
 @_jit
@@ -6365,112 +4134,7 @@ def __soa_ht_normalize_scaled_f32(T, out):
     ht_normalize_scaled_soa in float32 (float32 operands).
     """
     for _i in range(T.shape[1]):
-        _T_0 = T[0, _i]
-        _T_1 = T[1, _i]
-        _T_2 = T[2, _i]
-        _T_3 = T[3, _i]
-        _T_4 = T[4, _i]
-        _T_5 = T[5, _i]
-        _T_6 = T[6, _i]
-        _T_7 = T[7, _i]
-        _T_8 = T[8, _i]
-        _t0 = abs(_T_0)
-        _t1 = abs(_T_1)
-        _t2 = abs(_T_2)
-        _t3 = abs(_T_3)
-        _t4 = abs(_T_4)
-        _t5 = abs(_T_5)
-        _t6 = max(_t0, _t1)
-        _t7 = max(_t2, _t6)
-        _t8 = max(_t3, _t7)
-        _t9 = max(_t4, _t8)
-        _t10 = max(_t5, _t9)
-        _t11 = _T_0 / _t10
-        _t12 = _T_4 / _t10
-        _t13 = _t11 * _t12
-        _t14 = _T_1 / _t10
-        _t15 = _T_3 / _t10
-        _t16 = _t14 * _t15
-        _t17 = _t13 - _t16
-        _t18 = _t11 * _t17
-        _t19 = _T_5 / _t10
-        _t20 = _t14 * _t19
-        _t21 = _T_2 / _t10
-        _t22 = _t12 * _t21
-        _t23 = _t20 - _t22
-        _t24 = _t21 * _t23
-        _t25 = _t12 + _t18
-        _t26 = _t25 - _t24
-        _t27 = _t17 * _t26
-        _t28 = _t11 * _t19
-        _t29 = _t15 * _t21
-        _t30 = _t28 - _t29
-        _t31 = _t14 * _t23
-        _t32 = _t11 * _t30
-        _t33 = _t19 + _t32
-        _t34 = _t31 + _t33
-        _t35 = _t30 * _t34
-        _t36 = _t27 + _t35
-        _t37 = _t23 * _t34
-        _t38 = _t14 * _t17
-        _t39 = _t21 * _t30
-        _t40 = _t15 - _t38
-        _t41 = _t40 - _t39
-        _t42 = _t17 * _t41
-        _t43 = _t37 - _t42
-        _t44 = abs(_t43)
-        _t45 = _t30 * _t41
-        _t46 = _t23 * _t26
-        _t47 = _t45 + _t46
-        _t48 = abs(_t47)
-        _t49 = abs(_t36)
-        _t50 = max(_t44, _t48)
-        _t51 = max(_t49, _t50)
-        _t52 = _t51 > _F(0.0001220703125)
-        _t53 = _t51 if _t52 else _F(0.0)
-        _t54 = _t36 / _t53
-        _t55 = _t43 / _t53
-        _t56 = _t55 * _t55
-        _t57 = _t47 / _t53
-        _t58 = _t57 * _t57
-        _t59 = _t54 * _t54
-        _t60 = _t59 + _t56
-        _t61 = _t58 + _t60
-        _t62 = np.sqrt(_t61)
-        _t63 = _t54 / _t62
-        _t64 = _t55 / _t62
-        _t65 = _t57 / _t62
-        _t66 = abs(_t26)
-        _t67 = abs(_t34)
-        _t68 = _t39 - _t15
-        _t69 = _t38 + _t68
-        _t70 = abs(_t69)
-        _t71 = max(_t66, _t67)
-        _t72 = max(_t70, _t71)
-        _t73 = _t41 / _t72
-        _t74 = _t63 >= _F(-2.0)
-        _t75 = _t73 * _t73
-        _t76 = _t26 / _t72
-        _t77 = _t76 * _t76
-        _t78 = _t34 / _t72
-        _t79 = _t78 * _t78
-        _t80 = _t79 + _t75
-        _t81 = _t77 + _t80
-        _t82 = np.sqrt(_t81)
-        _t83 = _t82 if _t74 else _t63
-        _t84 = _t73 / _t83
-        _t85 = _t76 / _t83
-        _t86 = _t78 / _t83
-        _t87 = -_t65
-        out[0, _i] = _t63
-        out[1, _i] = _t64
-        out[2, _i] = _t87
-        out[3, _i] = _t84
-        out[4, _i] = _t85
-        out[5, _i] = _t86
-        out[6, _i] = _T_6
-        out[7, _i] = _T_7
-        out[8, _i] = _T_8
+        _ht_normalize_scaled_f32(_column(T, _i), _column(out, _i))
 
 
 @_jit
@@ -6664,135 +4328,7 @@ def __soa_ht_apply_normalized_scaled(T, v, out):
     Cost per element (paper convention): 57 mul, 30 add, 2 sqrt, 25 cmp.
     """
     for _i in range(T.shape[1]):
-        _T_0 = T[0, _i]
-        _T_1 = T[1, _i]
-        _T_2 = T[2, _i]
-        _T_3 = T[3, _i]
-        _T_4 = T[4, _i]
-        _T_5 = T[5, _i]
-        _T_6 = T[6, _i]
-        _T_7 = T[7, _i]
-        _T_8 = T[8, _i]
-        _v_0 = v[0, _i]
-        _v_1 = v[1, _i]
-        _v_2 = v[2, _i]
-        _t0 = abs(_T_0)
-        _t1 = abs(_T_1)
-        _t2 = abs(_T_2)
-        _t3 = abs(_T_3)
-        _t4 = abs(_T_4)
-        _t5 = abs(_T_5)
-        _t6 = max(_t0, _t1)
-        _t7 = max(_t2, _t6)
-        _t8 = max(_t3, _t7)
-        _t9 = max(_t4, _t8)
-        _t10 = max(_t5, _t9)
-        _t11 = _T_0 / _t10
-        _t12 = _T_4 / _t10
-        _t13 = _t11 * _t12
-        _t14 = _T_1 / _t10
-        _t15 = _T_3 / _t10
-        _t16 = _t14 * _t15
-        _t17 = _t13 - _t16
-        _t18 = _t11 * _t17
-        _t19 = _T_5 / _t10
-        _t20 = _t14 * _t19
-        _t21 = _T_2 / _t10
-        _t22 = _t12 * _t21
-        _t23 = _t20 - _t22
-        _t24 = _t21 * _t23
-        _t25 = _t12 + _t18
-        _t26 = _t25 - _t24
-        _t27 = _t17 * _t26
-        _t28 = _t11 * _t19
-        _t29 = _t15 * _t21
-        _t30 = _t28 - _t29
-        _t31 = _t14 * _t23
-        _t32 = _t11 * _t30
-        _t33 = _t19 + _t32
-        _t34 = _t31 + _t33
-        _t35 = _t30 * _t34
-        _t36 = _t27 + _t35
-        _t37 = _t23 * _t34
-        _t38 = _t14 * _t17
-        _t39 = _t21 * _t30
-        _t40 = _t15 - _t38
-        _t41 = _t40 - _t39
-        _t42 = _t17 * _t41
-        _t43 = _t37 - _t42
-        _t44 = abs(_t43)
-        _t45 = _t30 * _t41
-        _t46 = _t23 * _t26
-        _t47 = _t45 + _t46
-        _t48 = abs(_t47)
-        _t49 = abs(_t36)
-        _t50 = max(_t44, _t48)
-        _t51 = max(_t49, _t50)
-        _t52 = _t51 > 2.2737367544323206e-13
-        _t53 = _t51 if _t52 else 0.0
-        _t54 = _t36 / _t53
-        _t55 = _t43 / _t53
-        _t56 = _t55 * _t55
-        _t57 = _t47 / _t53
-        _t58 = _t57 * _t57
-        _t59 = _t54 * _t54
-        _t60 = _t59 + _t56
-        _t61 = _t58 + _t60
-        _t62 = math.sqrt(_t61)
-        _t63 = _t54 / _t62
-        _t64 = _v_1 * _t63
-        _t65 = abs(_t26)
-        _t66 = abs(_t34)
-        _t67 = _t39 - _t15
-        _t68 = _t38 + _t67
-        _t69 = abs(_t68)
-        _t70 = max(_t65, _t66)
-        _t71 = max(_t69, _t70)
-        _t72 = _t41 / _t71
-        _t73 = _t63 >= (-2.0)
-        _t74 = _t72 * _t72
-        _t75 = _t26 / _t71
-        _t76 = _t75 * _t75
-        _t77 = _t34 / _t71
-        _t78 = _t77 * _t77
-        _t79 = _t78 + _t74
-        _t80 = _t76 + _t79
-        _t81 = math.sqrt(_t80)
-        _t82 = _t81 if _t73 else _t63
-        _t83 = _t72 / _t82
-        _t84 = _v_2 * _t83
-        _t85 = _t55 / _t62
-        _t86 = _t77 / _t82
-        _t87 = _t85 * _t86
-        _t88 = _t57 / _t62
-        _t89 = _t75 / _t82
-        _t90 = _t88 * _t89
-        _t91 = _t87 + _t90
-        _t92 = _v_0 * _t91
-        _t93 = _T_6 + _t64
-        _t94 = _t93 + _t84
-        _t95 = _t94 + _t92
-        _t96 = _v_1 * _t85
-        _t97 = _v_2 * _t89
-        _t98 = _t88 * _t83
-        _t99 = _t63 * _t86
-        _t100 = _t98 + _t99
-        _t101 = _v_0 * _t100
-        _t102 = _T_7 + _t96
-        _t103 = _t102 + _t97
-        _t104 = _t103 - _t101
-        _t105 = _v_1 * _t88
-        _t106 = _v_2 * _t86
-        _t107 = _t63 * _t89
-        _t108 = _t85 * _t83
-        _t109 = _t107 - _t108
-        _t110 = _v_0 * _t109
-        _t111 = _T_8 - _t105
-        _t112 = _t111 + _t106
-        _t113 = _t112 + _t110
-        out[0, _i] = _t95
-        out[1, _i] = _t104
-        out[2, _i] = _t113
+        _ht_apply_normalized_scaled(_column(T, _i), _column(v, _i), _column(out, _i))
 
 
 @_jit
@@ -6960,135 +4496,7 @@ def __soa_ht_apply_normalized_scaled_f32(T, v, out):
     ht_apply_normalized_scaled_soa in float32 (float32 operands).
     """
     for _i in range(T.shape[1]):
-        _T_0 = T[0, _i]
-        _T_1 = T[1, _i]
-        _T_2 = T[2, _i]
-        _T_3 = T[3, _i]
-        _T_4 = T[4, _i]
-        _T_5 = T[5, _i]
-        _T_6 = T[6, _i]
-        _T_7 = T[7, _i]
-        _T_8 = T[8, _i]
-        _v_0 = v[0, _i]
-        _v_1 = v[1, _i]
-        _v_2 = v[2, _i]
-        _t0 = abs(_T_0)
-        _t1 = abs(_T_1)
-        _t2 = abs(_T_2)
-        _t3 = abs(_T_3)
-        _t4 = abs(_T_4)
-        _t5 = abs(_T_5)
-        _t6 = max(_t0, _t1)
-        _t7 = max(_t2, _t6)
-        _t8 = max(_t3, _t7)
-        _t9 = max(_t4, _t8)
-        _t10 = max(_t5, _t9)
-        _t11 = _T_0 / _t10
-        _t12 = _T_4 / _t10
-        _t13 = _t11 * _t12
-        _t14 = _T_1 / _t10
-        _t15 = _T_3 / _t10
-        _t16 = _t14 * _t15
-        _t17 = _t13 - _t16
-        _t18 = _t11 * _t17
-        _t19 = _T_5 / _t10
-        _t20 = _t14 * _t19
-        _t21 = _T_2 / _t10
-        _t22 = _t12 * _t21
-        _t23 = _t20 - _t22
-        _t24 = _t21 * _t23
-        _t25 = _t12 + _t18
-        _t26 = _t25 - _t24
-        _t27 = _t17 * _t26
-        _t28 = _t11 * _t19
-        _t29 = _t15 * _t21
-        _t30 = _t28 - _t29
-        _t31 = _t14 * _t23
-        _t32 = _t11 * _t30
-        _t33 = _t19 + _t32
-        _t34 = _t31 + _t33
-        _t35 = _t30 * _t34
-        _t36 = _t27 + _t35
-        _t37 = _t23 * _t34
-        _t38 = _t14 * _t17
-        _t39 = _t21 * _t30
-        _t40 = _t15 - _t38
-        _t41 = _t40 - _t39
-        _t42 = _t17 * _t41
-        _t43 = _t37 - _t42
-        _t44 = abs(_t43)
-        _t45 = _t30 * _t41
-        _t46 = _t23 * _t26
-        _t47 = _t45 + _t46
-        _t48 = abs(_t47)
-        _t49 = abs(_t36)
-        _t50 = max(_t44, _t48)
-        _t51 = max(_t49, _t50)
-        _t52 = _t51 > _F(0.0001220703125)
-        _t53 = _t51 if _t52 else _F(0.0)
-        _t54 = _t36 / _t53
-        _t55 = _t43 / _t53
-        _t56 = _t55 * _t55
-        _t57 = _t47 / _t53
-        _t58 = _t57 * _t57
-        _t59 = _t54 * _t54
-        _t60 = _t59 + _t56
-        _t61 = _t58 + _t60
-        _t62 = np.sqrt(_t61)
-        _t63 = _t54 / _t62
-        _t64 = _v_1 * _t63
-        _t65 = abs(_t26)
-        _t66 = abs(_t34)
-        _t67 = _t39 - _t15
-        _t68 = _t38 + _t67
-        _t69 = abs(_t68)
-        _t70 = max(_t65, _t66)
-        _t71 = max(_t69, _t70)
-        _t72 = _t41 / _t71
-        _t73 = _t63 >= _F(-2.0)
-        _t74 = _t72 * _t72
-        _t75 = _t26 / _t71
-        _t76 = _t75 * _t75
-        _t77 = _t34 / _t71
-        _t78 = _t77 * _t77
-        _t79 = _t78 + _t74
-        _t80 = _t76 + _t79
-        _t81 = np.sqrt(_t80)
-        _t82 = _t81 if _t73 else _t63
-        _t83 = _t72 / _t82
-        _t84 = _v_2 * _t83
-        _t85 = _t55 / _t62
-        _t86 = _t77 / _t82
-        _t87 = _t85 * _t86
-        _t88 = _t57 / _t62
-        _t89 = _t75 / _t82
-        _t90 = _t88 * _t89
-        _t91 = _t87 + _t90
-        _t92 = _v_0 * _t91
-        _t93 = _T_6 + _t64
-        _t94 = _t93 + _t84
-        _t95 = _t94 + _t92
-        _t96 = _v_1 * _t85
-        _t97 = _v_2 * _t89
-        _t98 = _t88 * _t83
-        _t99 = _t63 * _t86
-        _t100 = _t98 + _t99
-        _t101 = _v_0 * _t100
-        _t102 = _T_7 + _t96
-        _t103 = _t102 + _t97
-        _t104 = _t103 - _t101
-        _t105 = _v_1 * _t88
-        _t106 = _v_2 * _t86
-        _t107 = _t63 * _t89
-        _t108 = _t85 * _t83
-        _t109 = _t107 - _t108
-        _t110 = _v_0 * _t109
-        _t111 = _T_8 - _t105
-        _t112 = _t111 + _t106
-        _t113 = _t112 + _t110
-        out[0, _i] = _t95
-        out[1, _i] = _t104
-        out[2, _i] = _t113
+        _ht_apply_normalized_scaled_f32(_column(T, _i), _column(v, _i), _column(out, _i))
 
 
 @_jit
@@ -7325,178 +4733,7 @@ def __soa_ht_compose_normalized_scaled(T, U, out):
     Cost per element (paper convention): 75 mul, 42 add, 2 sqrt, 25 cmp.
     """
     for _i in range(T.shape[1]):
-        _T_0 = T[0, _i]
-        _T_1 = T[1, _i]
-        _T_2 = T[2, _i]
-        _T_3 = T[3, _i]
-        _T_4 = T[4, _i]
-        _T_5 = T[5, _i]
-        _T_6 = T[6, _i]
-        _T_7 = T[7, _i]
-        _T_8 = T[8, _i]
-        _U_0 = U[0, _i]
-        _U_1 = U[1, _i]
-        _U_2 = U[2, _i]
-        _U_3 = U[3, _i]
-        _U_4 = U[4, _i]
-        _U_5 = U[5, _i]
-        _U_6 = U[6, _i]
-        _U_7 = U[7, _i]
-        _U_8 = U[8, _i]
-        _t0 = _T_1 * _T_5
-        _t1 = _T_2 * _T_4
-        _t2 = _t0 - _t1
-        _t3 = _U_0 * _t2
-        _t4 = _T_0 * _U_1
-        _t5 = _T_3 * _U_2
-        _t6 = _t5 + _t4
-        _t7 = _t6 + _t3
-        _t8 = abs(_t7)
-        _t9 = _U_3 * _t2
-        _t10 = _T_0 * _U_4
-        _t11 = _T_3 * _U_5
-        _t12 = _t11 + _t10
-        _t13 = _t12 + _t9
-        _t14 = abs(_t13)
-        _t15 = _T_2 * _T_3
-        _t16 = _T_0 * _T_5
-        _t17 = _t15 - _t16
-        _t18 = _U_0 * _t17
-        _t19 = _T_1 * _U_1
-        _t20 = _T_4 * _U_2
-        _t21 = _t20 + _t19
-        _t22 = _t21 + _t18
-        _t23 = abs(_t22)
-        _t24 = _U_3 * _t17
-        _t25 = _T_1 * _U_4
-        _t26 = _T_4 * _U_5
-        _t27 = _t26 + _t25
-        _t28 = _t27 + _t24
-        _t29 = abs(_t28)
-        _t30 = _T_0 * _T_4
-        _t31 = _T_1 * _T_3
-        _t32 = _t30 - _t31
-        _t33 = _U_0 * _t32
-        _t34 = _T_2 * _U_1
-        _t35 = _T_5 * _U_2
-        _t36 = _t35 + _t34
-        _t37 = _t36 + _t33
-        _t38 = abs(_t37)
-        _t39 = _U_3 * _t32
-        _t40 = _T_2 * _U_4
-        _t41 = _T_5 * _U_5
-        _t42 = _t41 + _t40
-        _t43 = _t42 + _t39
-        _t44 = abs(_t43)
-        _t45 = max(_t8, _t14)
-        _t46 = max(_t23, _t45)
-        _t47 = max(_t29, _t46)
-        _t48 = max(_t38, _t47)
-        _t49 = max(_t44, _t48)
-        _t50 = _t7 / _t49
-        _t51 = _t28 / _t49
-        _t52 = _t50 * _t51
-        _t53 = _t22 / _t49
-        _t54 = _t13 / _t49
-        _t55 = _t53 * _t54
-        _t56 = _t52 - _t55
-        _t57 = _t50 * _t56
-        _t58 = _t43 / _t49
-        _t59 = _t53 * _t58
-        _t60 = _t37 / _t49
-        _t61 = _t51 * _t60
-        _t62 = _t59 - _t61
-        _t63 = _t60 * _t62
-        _t64 = _t51 + _t57
-        _t65 = _t64 - _t63
-        _t66 = _t56 * _t65
-        _t67 = _t50 * _t58
-        _t68 = _t54 * _t60
-        _t69 = _t67 - _t68
-        _t70 = _t53 * _t62
-        _t71 = _t50 * _t69
-        _t72 = _t58 + _t71
-        _t73 = _t70 + _t72
-        _t74 = _t69 * _t73
-        _t75 = _t66 + _t74
-        _t76 = abs(_t75)
-        _t77 = _t62 * _t73
-        _t78 = _t53 * _t56
-        _t79 = _t60 * _t69
-        _t80 = _t54 - _t78
-        _t81 = _t80 - _t79
-        _t82 = _t56 * _t81
-        _t83 = _t77 - _t82
-        _t84 = abs(_t83)
-        _t85 = _t69 * _t81
-        _t86 = _t62 * _t65
-        _t87 = _t85 + _t86
-        _t88 = abs(_t87)
-        _t89 = max(_t76, _t84)
-        _t90 = max(_t88, _t89)
-        _t91 = _t90 > 2.2737367544323206e-13
-        _t92 = _t90 if _t91 else 0.0
-        _t93 = _t75 / _t92
-        _t94 = _t83 / _t92
-        _t95 = _t94 * _t94
-        _t96 = _t87 / _t92
-        _t97 = _t96 * _t96
-        _t98 = _t93 * _t93
-        _t99 = _t98 + _t95
-        _t100 = _t97 + _t99
-        _t101 = math.sqrt(_t100)
-        _t102 = _t93 / _t101
-        _t103 = _t94 / _t101
-        _t104 = _t96 / _t101
-        _t105 = abs(_t65)
-        _t106 = abs(_t73)
-        _t107 = _t79 - _t54
-        _t108 = _t78 + _t107
-        _t109 = abs(_t108)
-        _t110 = max(_t105, _t106)
-        _t111 = max(_t109, _t110)
-        _t112 = _t81 / _t111
-        _t113 = _t102 >= (-2.0)
-        _t114 = _t112 * _t112
-        _t115 = _t65 / _t111
-        _t116 = _t115 * _t115
-        _t117 = _t73 / _t111
-        _t118 = _t117 * _t117
-        _t119 = _t118 + _t114
-        _t120 = _t116 + _t119
-        _t121 = math.sqrt(_t120)
-        _t122 = _t121 if _t113 else _t102
-        _t123 = _t112 / _t122
-        _t124 = _t115 / _t122
-        _t125 = _t117 / _t122
-        _t126 = _U_6 * _t2
-        _t127 = _T_0 * _U_7
-        _t128 = _T_3 * _U_8
-        _t129 = _T_6 + _t128
-        _t130 = _t127 + _t129
-        _t131 = _t126 + _t130
-        _t132 = _U_6 * _t17
-        _t133 = _T_1 * _U_7
-        _t134 = _T_4 * _U_8
-        _t135 = _T_7 + _t134
-        _t136 = _t133 + _t135
-        _t137 = _t132 + _t136
-        _t138 = _U_6 * _t32
-        _t139 = _T_2 * _U_7
-        _t140 = _T_5 * _U_8
-        _t141 = _T_8 + _t140
-        _t142 = _t139 + _t141
-        _t143 = _t138 + _t142
-        _t144 = -_t104
-        out[0, _i] = _t102
-        out[1, _i] = _t103
-        out[2, _i] = _t144
-        out[3, _i] = _t123
-        out[4, _i] = _t124
-        out[5, _i] = _t125
-        out[6, _i] = _t131
-        out[7, _i] = _t137
-        out[8, _i] = _t143
+        _ht_compose_normalized_scaled(_column(T, _i), _column(U, _i), _column(out, _i))
 
 
 @_jit
@@ -7707,178 +4944,7 @@ def __soa_ht_compose_normalized_scaled_f32(T, U, out):
     ht_compose_normalized_scaled_soa in float32 (float32 operands).
     """
     for _i in range(T.shape[1]):
-        _T_0 = T[0, _i]
-        _T_1 = T[1, _i]
-        _T_2 = T[2, _i]
-        _T_3 = T[3, _i]
-        _T_4 = T[4, _i]
-        _T_5 = T[5, _i]
-        _T_6 = T[6, _i]
-        _T_7 = T[7, _i]
-        _T_8 = T[8, _i]
-        _U_0 = U[0, _i]
-        _U_1 = U[1, _i]
-        _U_2 = U[2, _i]
-        _U_3 = U[3, _i]
-        _U_4 = U[4, _i]
-        _U_5 = U[5, _i]
-        _U_6 = U[6, _i]
-        _U_7 = U[7, _i]
-        _U_8 = U[8, _i]
-        _t0 = _T_1 * _T_5
-        _t1 = _T_2 * _T_4
-        _t2 = _t0 - _t1
-        _t3 = _U_0 * _t2
-        _t4 = _T_0 * _U_1
-        _t5 = _T_3 * _U_2
-        _t6 = _t5 + _t4
-        _t7 = _t6 + _t3
-        _t8 = abs(_t7)
-        _t9 = _U_3 * _t2
-        _t10 = _T_0 * _U_4
-        _t11 = _T_3 * _U_5
-        _t12 = _t11 + _t10
-        _t13 = _t12 + _t9
-        _t14 = abs(_t13)
-        _t15 = _T_2 * _T_3
-        _t16 = _T_0 * _T_5
-        _t17 = _t15 - _t16
-        _t18 = _U_0 * _t17
-        _t19 = _T_1 * _U_1
-        _t20 = _T_4 * _U_2
-        _t21 = _t20 + _t19
-        _t22 = _t21 + _t18
-        _t23 = abs(_t22)
-        _t24 = _U_3 * _t17
-        _t25 = _T_1 * _U_4
-        _t26 = _T_4 * _U_5
-        _t27 = _t26 + _t25
-        _t28 = _t27 + _t24
-        _t29 = abs(_t28)
-        _t30 = _T_0 * _T_4
-        _t31 = _T_1 * _T_3
-        _t32 = _t30 - _t31
-        _t33 = _U_0 * _t32
-        _t34 = _T_2 * _U_1
-        _t35 = _T_5 * _U_2
-        _t36 = _t35 + _t34
-        _t37 = _t36 + _t33
-        _t38 = abs(_t37)
-        _t39 = _U_3 * _t32
-        _t40 = _T_2 * _U_4
-        _t41 = _T_5 * _U_5
-        _t42 = _t41 + _t40
-        _t43 = _t42 + _t39
-        _t44 = abs(_t43)
-        _t45 = max(_t8, _t14)
-        _t46 = max(_t23, _t45)
-        _t47 = max(_t29, _t46)
-        _t48 = max(_t38, _t47)
-        _t49 = max(_t44, _t48)
-        _t50 = _t7 / _t49
-        _t51 = _t28 / _t49
-        _t52 = _t50 * _t51
-        _t53 = _t22 / _t49
-        _t54 = _t13 / _t49
-        _t55 = _t53 * _t54
-        _t56 = _t52 - _t55
-        _t57 = _t50 * _t56
-        _t58 = _t43 / _t49
-        _t59 = _t53 * _t58
-        _t60 = _t37 / _t49
-        _t61 = _t51 * _t60
-        _t62 = _t59 - _t61
-        _t63 = _t60 * _t62
-        _t64 = _t51 + _t57
-        _t65 = _t64 - _t63
-        _t66 = _t56 * _t65
-        _t67 = _t50 * _t58
-        _t68 = _t54 * _t60
-        _t69 = _t67 - _t68
-        _t70 = _t53 * _t62
-        _t71 = _t50 * _t69
-        _t72 = _t58 + _t71
-        _t73 = _t70 + _t72
-        _t74 = _t69 * _t73
-        _t75 = _t66 + _t74
-        _t76 = abs(_t75)
-        _t77 = _t62 * _t73
-        _t78 = _t53 * _t56
-        _t79 = _t60 * _t69
-        _t80 = _t54 - _t78
-        _t81 = _t80 - _t79
-        _t82 = _t56 * _t81
-        _t83 = _t77 - _t82
-        _t84 = abs(_t83)
-        _t85 = _t69 * _t81
-        _t86 = _t62 * _t65
-        _t87 = _t85 + _t86
-        _t88 = abs(_t87)
-        _t89 = max(_t76, _t84)
-        _t90 = max(_t88, _t89)
-        _t91 = _t90 > _F(0.0001220703125)
-        _t92 = _t90 if _t91 else _F(0.0)
-        _t93 = _t75 / _t92
-        _t94 = _t83 / _t92
-        _t95 = _t94 * _t94
-        _t96 = _t87 / _t92
-        _t97 = _t96 * _t96
-        _t98 = _t93 * _t93
-        _t99 = _t98 + _t95
-        _t100 = _t97 + _t99
-        _t101 = np.sqrt(_t100)
-        _t102 = _t93 / _t101
-        _t103 = _t94 / _t101
-        _t104 = _t96 / _t101
-        _t105 = abs(_t65)
-        _t106 = abs(_t73)
-        _t107 = _t79 - _t54
-        _t108 = _t78 + _t107
-        _t109 = abs(_t108)
-        _t110 = max(_t105, _t106)
-        _t111 = max(_t109, _t110)
-        _t112 = _t81 / _t111
-        _t113 = _t102 >= _F(-2.0)
-        _t114 = _t112 * _t112
-        _t115 = _t65 / _t111
-        _t116 = _t115 * _t115
-        _t117 = _t73 / _t111
-        _t118 = _t117 * _t117
-        _t119 = _t118 + _t114
-        _t120 = _t116 + _t119
-        _t121 = np.sqrt(_t120)
-        _t122 = _t121 if _t113 else _t102
-        _t123 = _t112 / _t122
-        _t124 = _t115 / _t122
-        _t125 = _t117 / _t122
-        _t126 = _U_6 * _t2
-        _t127 = _T_0 * _U_7
-        _t128 = _T_3 * _U_8
-        _t129 = _T_6 + _t128
-        _t130 = _t127 + _t129
-        _t131 = _t126 + _t130
-        _t132 = _U_6 * _t17
-        _t133 = _T_1 * _U_7
-        _t134 = _T_4 * _U_8
-        _t135 = _T_7 + _t134
-        _t136 = _t133 + _t135
-        _t137 = _t132 + _t136
-        _t138 = _U_6 * _t32
-        _t139 = _T_2 * _U_7
-        _t140 = _T_5 * _U_8
-        _t141 = _T_8 + _t140
-        _t142 = _t139 + _t141
-        _t143 = _t138 + _t142
-        _t144 = -_t104
-        out[0, _i] = _t102
-        out[1, _i] = _t103
-        out[2, _i] = _t144
-        out[3, _i] = _t123
-        out[4, _i] = _t124
-        out[5, _i] = _t125
-        out[6, _i] = _t131
-        out[7, _i] = _t137
-        out[8, _i] = _t143
+        _ht_compose_normalized_scaled_f32(_column(T, _i), _column(U, _i), _column(out, _i))
 
 
 @_jit
@@ -8070,138 +5136,7 @@ def __soa_ht_inverse_normalized_scaled(T, out):
     Cost per element (paper convention): 57 mul, 27 add, 2 sqrt, 25 cmp.
     """
     for _i in range(T.shape[1]):
-        _T_0 = T[0, _i]
-        _T_1 = T[1, _i]
-        _T_2 = T[2, _i]
-        _T_3 = T[3, _i]
-        _T_4 = T[4, _i]
-        _T_5 = T[5, _i]
-        _T_6 = T[6, _i]
-        _T_7 = T[7, _i]
-        _T_8 = T[8, _i]
-        _t0 = abs(_T_0)
-        _t1 = abs(_T_1)
-        _t2 = abs(_T_2)
-        _t3 = abs(_T_3)
-        _t4 = abs(_T_4)
-        _t5 = abs(_T_5)
-        _t6 = max(_t0, _t1)
-        _t7 = max(_t2, _t6)
-        _t8 = max(_t3, _t7)
-        _t9 = max(_t4, _t8)
-        _t10 = max(_t5, _t9)
-        _t11 = _T_0 / _t10
-        _t12 = _T_5 / _t10
-        _t13 = _t11 * _t12
-        _t14 = _T_2 / _t10
-        _t15 = _T_3 / _t10
-        _t16 = _t14 * _t15
-        _t17 = _t13 - _t16
-        _t18 = _T_4 / _t10
-        _t19 = _t11 * _t18
-        _t20 = _T_1 / _t10
-        _t21 = _t15 * _t20
-        _t22 = _t19 - _t21
-        _t23 = _t20 * _t22
-        _t24 = _t14 * _t17
-        _t25 = _t15 - _t23
-        _t26 = _t25 - _t24
-        _t27 = _t17 * _t26
-        _t28 = _t12 * _t20
-        _t29 = _t14 * _t18
-        _t30 = _t28 - _t29
-        _t31 = _t11 * _t22
-        _t32 = _t14 * _t30
-        _t33 = _t18 + _t31
-        _t34 = _t33 - _t32
-        _t35 = _t30 * _t34
-        _t36 = _t27 + _t35
-        _t37 = _t20 * _t30
-        _t38 = _t11 * _t17
-        _t39 = _t12 + _t38
-        _t40 = _t37 + _t39
-        _t41 = _t30 * _t40
-        _t42 = _t22 * _t26
-        _t43 = _t41 - _t42
-        _t44 = abs(_t43)
-        _t45 = abs(_t36)
-        _t46 = _t22 * _t34
-        _t47 = _t17 * _t40
-        _t48 = _t46 + _t47
-        _t49 = abs(_t48)
-        _t50 = max(_t44, _t45)
-        _t51 = max(_t49, _t50)
-        _t52 = _t51 > 2.2737367544323206e-13
-        _t53 = _t51 if _t52 else 0.0
-        _t54 = _t36 / _t53
-        _t55 = _t43 / _t53
-        _t56 = _t55 * _t55
-        _t57 = _t54 * _t54
-        _t58 = _t48 / _t53
-        _t59 = _t58 * _t58
-        _t60 = _t59 + _t56
-        _t61 = _t57 + _t60
-        _t62 = math.sqrt(_t61)
-        _t63 = _t54 / _t62
-        _t64 = abs(_t34)
-        _t65 = abs(_t40)
-        _t66 = _t24 - _t15
-        _t67 = _t23 + _t66
-        _t68 = abs(_t67)
-        _t69 = max(_t64, _t65)
-        _t70 = max(_t68, _t69)
-        _t71 = _t26 / _t70
-        _t72 = _t58 / _t62
-        _t73 = _t72 >= (-2.0)
-        _t74 = _t71 * _t71
-        _t75 = _t34 / _t70
-        _t76 = _t75 * _t75
-        _t77 = _t40 / _t70
-        _t78 = _t77 * _t77
-        _t79 = _t78 + _t74
-        _t80 = _t76 + _t79
-        _t81 = math.sqrt(_t80)
-        _t82 = _t81 if _t73 else _t72
-        _t83 = _t71 / _t82
-        _t84 = _t63 * _t83
-        _t85 = _t77 / _t82
-        _t86 = _t72 * _t85
-        _t87 = _t84 + _t86
-        _t88 = _t55 / _t62
-        _t89 = _t75 / _t82
-        _t90 = _t72 * _t89
-        _t91 = _t88 * _t83
-        _t92 = _t90 - _t91
-        _t93 = _T_7 * _t87
-        _t94 = _T_8 * _t92
-        _t95 = _t88 * _t85
-        _t96 = _t63 * _t89
-        _t97 = _t95 + _t96
-        _t98 = _T_6 * _t97
-        _t99 = _t93 - _t94
-        _t100 = _t99 - _t98
-        _t101 = _T_6 * _t72
-        _t102 = _T_7 * _t88
-        _t103 = _T_8 * _t63
-        _t104 = _t103 - _t101
-        _t105 = _t104 - _t102
-        _t106 = _T_6 * _t83
-        _t107 = _T_7 * _t89
-        _t108 = _T_8 * _t85
-        _t109 = _t108 + _t106
-        _t110 = _t107 + _t109
-        _t111 = -_t87
-        _t112 = -_t63
-        _t113 = -_t110
-        out[0, _i] = _t111
-        out[1, _i] = _t88
-        out[2, _i] = _t89
-        out[3, _i] = _t92
-        out[4, _i] = _t112
-        out[5, _i] = _t85
-        out[6, _i] = _t100
-        out[7, _i] = _t105
-        out[8, _i] = _t113
+        _ht_inverse_normalized_scaled(_column(T, _i), _column(out, _i))
 
 
 @_jit
@@ -8369,138 +5304,7 @@ def __soa_ht_inverse_normalized_scaled_f32(T, out):
     ht_inverse_normalized_scaled_soa in float32 (float32 operands).
     """
     for _i in range(T.shape[1]):
-        _T_0 = T[0, _i]
-        _T_1 = T[1, _i]
-        _T_2 = T[2, _i]
-        _T_3 = T[3, _i]
-        _T_4 = T[4, _i]
-        _T_5 = T[5, _i]
-        _T_6 = T[6, _i]
-        _T_7 = T[7, _i]
-        _T_8 = T[8, _i]
-        _t0 = abs(_T_0)
-        _t1 = abs(_T_1)
-        _t2 = abs(_T_2)
-        _t3 = abs(_T_3)
-        _t4 = abs(_T_4)
-        _t5 = abs(_T_5)
-        _t6 = max(_t0, _t1)
-        _t7 = max(_t2, _t6)
-        _t8 = max(_t3, _t7)
-        _t9 = max(_t4, _t8)
-        _t10 = max(_t5, _t9)
-        _t11 = _T_0 / _t10
-        _t12 = _T_5 / _t10
-        _t13 = _t11 * _t12
-        _t14 = _T_2 / _t10
-        _t15 = _T_3 / _t10
-        _t16 = _t14 * _t15
-        _t17 = _t13 - _t16
-        _t18 = _T_4 / _t10
-        _t19 = _t11 * _t18
-        _t20 = _T_1 / _t10
-        _t21 = _t15 * _t20
-        _t22 = _t19 - _t21
-        _t23 = _t20 * _t22
-        _t24 = _t14 * _t17
-        _t25 = _t15 - _t23
-        _t26 = _t25 - _t24
-        _t27 = _t17 * _t26
-        _t28 = _t12 * _t20
-        _t29 = _t14 * _t18
-        _t30 = _t28 - _t29
-        _t31 = _t11 * _t22
-        _t32 = _t14 * _t30
-        _t33 = _t18 + _t31
-        _t34 = _t33 - _t32
-        _t35 = _t30 * _t34
-        _t36 = _t27 + _t35
-        _t37 = _t20 * _t30
-        _t38 = _t11 * _t17
-        _t39 = _t12 + _t38
-        _t40 = _t37 + _t39
-        _t41 = _t30 * _t40
-        _t42 = _t22 * _t26
-        _t43 = _t41 - _t42
-        _t44 = abs(_t43)
-        _t45 = abs(_t36)
-        _t46 = _t22 * _t34
-        _t47 = _t17 * _t40
-        _t48 = _t46 + _t47
-        _t49 = abs(_t48)
-        _t50 = max(_t44, _t45)
-        _t51 = max(_t49, _t50)
-        _t52 = _t51 > _F(0.0001220703125)
-        _t53 = _t51 if _t52 else _F(0.0)
-        _t54 = _t36 / _t53
-        _t55 = _t43 / _t53
-        _t56 = _t55 * _t55
-        _t57 = _t54 * _t54
-        _t58 = _t48 / _t53
-        _t59 = _t58 * _t58
-        _t60 = _t59 + _t56
-        _t61 = _t57 + _t60
-        _t62 = np.sqrt(_t61)
-        _t63 = _t54 / _t62
-        _t64 = abs(_t34)
-        _t65 = abs(_t40)
-        _t66 = _t24 - _t15
-        _t67 = _t23 + _t66
-        _t68 = abs(_t67)
-        _t69 = max(_t64, _t65)
-        _t70 = max(_t68, _t69)
-        _t71 = _t26 / _t70
-        _t72 = _t58 / _t62
-        _t73 = _t72 >= _F(-2.0)
-        _t74 = _t71 * _t71
-        _t75 = _t34 / _t70
-        _t76 = _t75 * _t75
-        _t77 = _t40 / _t70
-        _t78 = _t77 * _t77
-        _t79 = _t78 + _t74
-        _t80 = _t76 + _t79
-        _t81 = np.sqrt(_t80)
-        _t82 = _t81 if _t73 else _t72
-        _t83 = _t71 / _t82
-        _t84 = _t63 * _t83
-        _t85 = _t77 / _t82
-        _t86 = _t72 * _t85
-        _t87 = _t84 + _t86
-        _t88 = _t55 / _t62
-        _t89 = _t75 / _t82
-        _t90 = _t72 * _t89
-        _t91 = _t88 * _t83
-        _t92 = _t90 - _t91
-        _t93 = _T_7 * _t87
-        _t94 = _T_8 * _t92
-        _t95 = _t88 * _t85
-        _t96 = _t63 * _t89
-        _t97 = _t95 + _t96
-        _t98 = _T_6 * _t97
-        _t99 = _t93 - _t94
-        _t100 = _t99 - _t98
-        _t101 = _T_6 * _t72
-        _t102 = _T_7 * _t88
-        _t103 = _T_8 * _t63
-        _t104 = _t103 - _t101
-        _t105 = _t104 - _t102
-        _t106 = _T_6 * _t83
-        _t107 = _T_7 * _t89
-        _t108 = _T_8 * _t85
-        _t109 = _t108 + _t106
-        _t110 = _t107 + _t109
-        _t111 = -_t87
-        _t112 = -_t63
-        _t113 = -_t110
-        out[0, _i] = _t111
-        out[1, _i] = _t88
-        out[2, _i] = _t89
-        out[3, _i] = _t92
-        out[4, _i] = _t112
-        out[5, _i] = _t85
-        out[6, _i] = _t100
-        out[7, _i] = _t105
-        out[8, _i] = _t113
+        _ht_inverse_normalized_scaled_f32(_column(T, _i), _column(out, _i))
 
 
 @_jit
@@ -8591,37 +5395,7 @@ def __soa_quat_normalize_scaled(q, out):
     Cost per element (paper convention): 12 mul, 3 add, 1 sqrt, 7 cmp.
     """
     for _i in range(q.shape[1]):
-        _q_0 = q[0, _i]
-        _q_1 = q[1, _i]
-        _q_2 = q[2, _i]
-        _q_3 = q[3, _i]
-        _t0 = abs(_q_0)
-        _t1 = abs(_q_1)
-        _t2 = abs(_q_2)
-        _t3 = abs(_q_3)
-        _t4 = max(_t0, _t1)
-        _t5 = max(_t2, _t4)
-        _t6 = max(_t3, _t5)
-        _t7 = _q_0 / _t6
-        _t8 = _t7 * _t7
-        _t9 = _q_1 / _t6
-        _t10 = _t9 * _t9
-        _t11 = _q_2 / _t6
-        _t12 = _t11 * _t11
-        _t13 = _q_3 / _t6
-        _t14 = _t13 * _t13
-        _t15 = _t14 + _t12
-        _t16 = _t8 + _t10
-        _t17 = _t15 + _t16
-        _t18 = math.sqrt(_t17)
-        _t19 = _t7 / _t18
-        _t20 = _t9 / _t18
-        _t21 = _t11 / _t18
-        _t22 = _t13 / _t18
-        out[0, _i] = _t19
-        out[1, _i] = _t20
-        out[2, _i] = _t21
-        out[3, _i] = _t22
+        _quat_normalize_scaled(_column(q, _i), _column(out, _i))
 
 
 @_jit
@@ -8688,37 +5462,7 @@ def __soa_quat_normalize_scaled_f32(q, out):
     quat_normalize_scaled_soa in float32 (float32 operands).
     """
     for _i in range(q.shape[1]):
-        _q_0 = q[0, _i]
-        _q_1 = q[1, _i]
-        _q_2 = q[2, _i]
-        _q_3 = q[3, _i]
-        _t0 = abs(_q_0)
-        _t1 = abs(_q_1)
-        _t2 = abs(_q_2)
-        _t3 = abs(_q_3)
-        _t4 = max(_t0, _t1)
-        _t5 = max(_t2, _t4)
-        _t6 = max(_t3, _t5)
-        _t7 = _q_0 / _t6
-        _t8 = _t7 * _t7
-        _t9 = _q_1 / _t6
-        _t10 = _t9 * _t9
-        _t11 = _q_2 / _t6
-        _t12 = _t11 * _t11
-        _t13 = _q_3 / _t6
-        _t14 = _t13 * _t13
-        _t15 = _t14 + _t12
-        _t16 = _t8 + _t10
-        _t17 = _t15 + _t16
-        _t18 = np.sqrt(_t17)
-        _t19 = _t7 / _t18
-        _t20 = _t9 / _t18
-        _t21 = _t11 / _t18
-        _t22 = _t13 / _t18
-        out[0, _i] = _t19
-        out[1, _i] = _t20
-        out[2, _i] = _t21
-        out[3, _i] = _t22
+        _quat_normalize_scaled_f32(_column(q, _i), _column(out, _i))
 
 
 @_jit
@@ -8858,81 +5602,7 @@ def __soa_qv_apply_normalized_scaled(T, v, out):
     Cost per element (paper convention): 27 mul, 18 add, 1 sqrt, 7 cmp.
     """
     for _i in range(T.shape[1]):
-        _T_0 = T[0, _i]
-        _T_1 = T[1, _i]
-        _T_2 = T[2, _i]
-        _T_3 = T[3, _i]
-        _T_4 = T[4, _i]
-        _T_5 = T[5, _i]
-        _T_6 = T[6, _i]
-        _v_0 = v[0, _i]
-        _v_1 = v[1, _i]
-        _v_2 = v[2, _i]
-        _t0 = abs(_T_0)
-        _t1 = abs(_T_1)
-        _t2 = abs(_T_2)
-        _t3 = abs(_T_3)
-        _t4 = max(_t0, _t1)
-        _t5 = max(_t2, _t4)
-        _t6 = max(_t3, _t5)
-        _t7 = _T_3 / _t6
-        _t8 = _T_0 / _t6
-        _t9 = _t8 * _t8
-        _t10 = _T_1 / _t6
-        _t11 = _t10 * _t10
-        _t12 = _T_2 / _t6
-        _t13 = _t12 * _t12
-        _t14 = _t7 * _t7
-        _t15 = _t14 + _t13
-        _t16 = _t9 + _t11
-        _t17 = _t15 + _t16
-        _t18 = math.sqrt(_t17)
-        _t19 = _t7 / _t18
-        _t20 = _v_1 * _t19
-        _t21 = _t12 / _t18
-        _t22 = _v_2 * _t21
-        _t23 = _t22 - _t20
-        _t24 = _t8 / _t18
-        _t25 = _t24 * _t23
-        _t26 = _v_0 * _t21
-        _t27 = _t10 / _t18
-        _t28 = _v_1 * _t27
-        _t29 = _t28 - _t26
-        _t30 = _t21 * _t29
-        _t31 = _v_2 * _t27
-        _t32 = _v_0 * _t19
-        _t33 = _t32 - _t31
-        _t34 = _t19 * _t33
-        _t35 = 2.0 * _t25
-        _t36 = 2.0 * _t30
-        _t37 = 2.0 * _t34
-        _t38 = _T_4 + _v_0
-        _t39 = _t38 + _t35
-        _t40 = _t36 - _t37
-        _t41 = _t39 + _t40
-        _t42 = _t19 * _t23
-        _t43 = _t24 * _t33
-        _t44 = _t27 * _t29
-        _t45 = 2.0 * _t42
-        _t46 = 2.0 * _t43
-        _t47 = 2.0 * _t44
-        _t48 = _T_5 + _v_1
-        _t49 = _t48 + _t45
-        _t50 = _t46 - _t47
-        _t51 = _t49 + _t50
-        _t52 = _t24 * _t29
-        _t53 = _t27 * _t33
-        _t54 = _t21 * _t23
-        _t55 = 2.0 * _t52
-        _t56 = 2.0 * _t53
-        _t57 = 2.0 * _t54
-        _t58 = _T_6 + _v_2
-        _t59 = _t58 + _t55
-        _t60 = _t56 - _t57
-        _t61 = _t59 + _t60
-        out[0, _i] = _t41
-        out[1, _i] = _t51
-        out[2, _i] = _t61
+        _qv_apply_normalized_scaled(_column(T, _i), _column(v, _i), _column(out, _i))
 
 
 @_jit
@@ -9046,81 +5716,7 @@ def __soa_qv_apply_normalized_scaled_f32(T, v, out):
     qv_apply_normalized_scaled_soa in float32 (float32 operands).
     """
     for _i in range(T.shape[1]):
-        _T_0 = T[0, _i]
-        _T_1 = T[1, _i]
-        _T_2 = T[2, _i]
-        _T_3 = T[3, _i]
-        _T_4 = T[4, _i]
-        _T_5 = T[5, _i]
-        _T_6 = T[6, _i]
-        _v_0 = v[0, _i]
-        _v_1 = v[1, _i]
-        _v_2 = v[2, _i]
-        _t0 = abs(_T_0)
-        _t1 = abs(_T_1)
-        _t2 = abs(_T_2)
-        _t3 = abs(_T_3)
-        _t4 = max(_t0, _t1)
-        _t5 = max(_t2, _t4)
-        _t6 = max(_t3, _t5)
-        _t7 = _T_3 / _t6
-        _t8 = _T_0 / _t6
-        _t9 = _t8 * _t8
-        _t10 = _T_1 / _t6
-        _t11 = _t10 * _t10
-        _t12 = _T_2 / _t6
-        _t13 = _t12 * _t12
-        _t14 = _t7 * _t7
-        _t15 = _t14 + _t13
-        _t16 = _t9 + _t11
-        _t17 = _t15 + _t16
-        _t18 = np.sqrt(_t17)
-        _t19 = _t7 / _t18
-        _t20 = _v_1 * _t19
-        _t21 = _t12 / _t18
-        _t22 = _v_2 * _t21
-        _t23 = _t22 - _t20
-        _t24 = _t8 / _t18
-        _t25 = _t24 * _t23
-        _t26 = _v_0 * _t21
-        _t27 = _t10 / _t18
-        _t28 = _v_1 * _t27
-        _t29 = _t28 - _t26
-        _t30 = _t21 * _t29
-        _t31 = _v_2 * _t27
-        _t32 = _v_0 * _t19
-        _t33 = _t32 - _t31
-        _t34 = _t19 * _t33
-        _t35 = _F(2.0) * _t25
-        _t36 = _F(2.0) * _t30
-        _t37 = _F(2.0) * _t34
-        _t38 = _T_4 + _v_0
-        _t39 = _t38 + _t35
-        _t40 = _t36 - _t37
-        _t41 = _t39 + _t40
-        _t42 = _t19 * _t23
-        _t43 = _t24 * _t33
-        _t44 = _t27 * _t29
-        _t45 = _F(2.0) * _t42
-        _t46 = _F(2.0) * _t43
-        _t47 = _F(2.0) * _t44
-        _t48 = _T_5 + _v_1
-        _t49 = _t48 + _t45
-        _t50 = _t46 - _t47
-        _t51 = _t49 + _t50
-        _t52 = _t24 * _t29
-        _t53 = _t27 * _t33
-        _t54 = _t21 * _t23
-        _t55 = _F(2.0) * _t52
-        _t56 = _F(2.0) * _t53
-        _t57 = _F(2.0) * _t54
-        _t58 = _T_6 + _v_2
-        _t59 = _t58 + _t55
-        _t60 = _t56 - _t57
-        _t61 = _t59 + _t60
-        out[0, _i] = _t41
-        out[1, _i] = _t51
-        out[2, _i] = _t61
+        _qv_apply_normalized_scaled_f32(_column(T, _i), _column(v, _i), _column(out, _i))
 
 
 @_jit
@@ -9296,117 +5892,7 @@ def __soa_qv_compose_normalized_scaled(A, B, out):
     Cost per element (paper convention): 43 mul, 30 add, 1 sqrt, 7 cmp.
     """
     for _i in range(A.shape[1]):
-        _A_0 = A[0, _i]
-        _A_1 = A[1, _i]
-        _A_2 = A[2, _i]
-        _A_3 = A[3, _i]
-        _A_4 = A[4, _i]
-        _A_5 = A[5, _i]
-        _A_6 = A[6, _i]
-        _B_0 = B[0, _i]
-        _B_1 = B[1, _i]
-        _B_2 = B[2, _i]
-        _B_3 = B[3, _i]
-        _B_4 = B[4, _i]
-        _B_5 = B[5, _i]
-        _B_6 = B[6, _i]
-        _t0 = _A_0 * _B_0
-        _t1 = _A_1 * _B_1
-        _t2 = _A_2 * _B_2
-        _t3 = _A_3 * _B_3
-        _t4 = _t0 - _t1
-        _t5 = _t2 + _t3
-        _t6 = _t4 - _t5
-        _t7 = abs(_t6)
-        _t8 = _A_0 * _B_1
-        _t9 = _A_1 * _B_0
-        _t10 = _A_2 * _B_3
-        _t11 = _A_3 * _B_2
-        _t12 = _t10 + _t8
-        _t13 = _t9 - _t11
-        _t14 = _t12 + _t13
-        _t15 = abs(_t14)
-        _t16 = _A_0 * _B_2
-        _t17 = _A_2 * _B_0
-        _t18 = _A_3 * _B_1
-        _t19 = _A_1 * _B_3
-        _t20 = _t18 + _t16
-        _t21 = _t17 - _t19
-        _t22 = _t20 + _t21
-        _t23 = abs(_t22)
-        _t24 = _A_0 * _B_3
-        _t25 = _A_1 * _B_2
-        _t26 = _A_3 * _B_0
-        _t27 = _A_2 * _B_1
-        _t28 = _t26 + _t24
-        _t29 = _t25 - _t27
-        _t30 = _t28 + _t29
-        _t31 = abs(_t30)
-        _t32 = max(_t7, _t15)
-        _t33 = max(_t23, _t32)
-        _t34 = max(_t31, _t33)
-        _t35 = _t6 / _t34
-        _t36 = _t35 * _t35
-        _t37 = _t14 / _t34
-        _t38 = _t37 * _t37
-        _t39 = _t22 / _t34
-        _t40 = _t39 * _t39
-        _t41 = _t30 / _t34
-        _t42 = _t41 * _t41
-        _t43 = _t42 + _t40
-        _t44 = _t36 + _t38
-        _t45 = _t43 + _t44
-        _t46 = math.sqrt(_t45)
-        _t47 = _t35 / _t46
-        _t48 = _t37 / _t46
-        _t49 = _t39 / _t46
-        _t50 = _t41 / _t46
-        _t51 = _A_3 * _B_5
-        _t52 = _A_2 * _B_6
-        _t53 = _t52 - _t51
-        _t54 = _A_0 * _t53
-        _t55 = _A_2 * _B_4
-        _t56 = _A_1 * _B_5
-        _t57 = _t56 - _t55
-        _t58 = _A_2 * _t57
-        _t59 = _A_1 * _B_6
-        _t60 = _A_3 * _B_4
-        _t61 = _t60 - _t59
-        _t62 = _A_3 * _t61
-        _t63 = 2.0 * _t54
-        _t64 = 2.0 * _t58
-        _t65 = 2.0 * _t62
-        _t66 = _A_4 + _B_4
-        _t67 = _t66 + _t63
-        _t68 = _t64 - _t65
-        _t69 = _t67 + _t68
-        _t70 = _A_3 * _t53
-        _t71 = _A_0 * _t61
-        _t72 = _A_1 * _t57
-        _t73 = 2.0 * _t70
-        _t74 = 2.0 * _t71
-        _t75 = 2.0 * _t72
-        _t76 = _A_5 + _B_5
-        _t77 = _t76 + _t73
-        _t78 = _t74 - _t75
-        _t79 = _t77 + _t78
-        _t80 = _A_0 * _t57
-        _t81 = _A_1 * _t61
-        _t82 = _A_2 * _t53
-        _t83 = 2.0 * _t80
-        _t84 = 2.0 * _t81
-        _t85 = 2.0 * _t82
-        _t86 = _A_6 + _B_6
-        _t87 = _t86 + _t83
-        _t88 = _t84 - _t85
-        _t89 = _t87 + _t88
-        out[0, _i] = _t47
-        out[1, _i] = _t48
-        out[2, _i] = _t49
-        out[3, _i] = _t50
-        out[4, _i] = _t69
-        out[5, _i] = _t79
-        out[6, _i] = _t89
+        _qv_compose_normalized_scaled(_column(A, _i), _column(B, _i), _column(out, _i))
 
 
 @_jit
@@ -9556,117 +6042,7 @@ def __soa_qv_compose_normalized_scaled_f32(A, B, out):
     qv_compose_normalized_scaled_soa in float32 (float32 operands).
     """
     for _i in range(A.shape[1]):
-        _A_0 = A[0, _i]
-        _A_1 = A[1, _i]
-        _A_2 = A[2, _i]
-        _A_3 = A[3, _i]
-        _A_4 = A[4, _i]
-        _A_5 = A[5, _i]
-        _A_6 = A[6, _i]
-        _B_0 = B[0, _i]
-        _B_1 = B[1, _i]
-        _B_2 = B[2, _i]
-        _B_3 = B[3, _i]
-        _B_4 = B[4, _i]
-        _B_5 = B[5, _i]
-        _B_6 = B[6, _i]
-        _t0 = _A_0 * _B_0
-        _t1 = _A_1 * _B_1
-        _t2 = _A_2 * _B_2
-        _t3 = _A_3 * _B_3
-        _t4 = _t0 - _t1
-        _t5 = _t2 + _t3
-        _t6 = _t4 - _t5
-        _t7 = abs(_t6)
-        _t8 = _A_0 * _B_1
-        _t9 = _A_1 * _B_0
-        _t10 = _A_2 * _B_3
-        _t11 = _A_3 * _B_2
-        _t12 = _t10 + _t8
-        _t13 = _t9 - _t11
-        _t14 = _t12 + _t13
-        _t15 = abs(_t14)
-        _t16 = _A_0 * _B_2
-        _t17 = _A_2 * _B_0
-        _t18 = _A_3 * _B_1
-        _t19 = _A_1 * _B_3
-        _t20 = _t18 + _t16
-        _t21 = _t17 - _t19
-        _t22 = _t20 + _t21
-        _t23 = abs(_t22)
-        _t24 = _A_0 * _B_3
-        _t25 = _A_1 * _B_2
-        _t26 = _A_3 * _B_0
-        _t27 = _A_2 * _B_1
-        _t28 = _t26 + _t24
-        _t29 = _t25 - _t27
-        _t30 = _t28 + _t29
-        _t31 = abs(_t30)
-        _t32 = max(_t7, _t15)
-        _t33 = max(_t23, _t32)
-        _t34 = max(_t31, _t33)
-        _t35 = _t6 / _t34
-        _t36 = _t35 * _t35
-        _t37 = _t14 / _t34
-        _t38 = _t37 * _t37
-        _t39 = _t22 / _t34
-        _t40 = _t39 * _t39
-        _t41 = _t30 / _t34
-        _t42 = _t41 * _t41
-        _t43 = _t42 + _t40
-        _t44 = _t36 + _t38
-        _t45 = _t43 + _t44
-        _t46 = np.sqrt(_t45)
-        _t47 = _t35 / _t46
-        _t48 = _t37 / _t46
-        _t49 = _t39 / _t46
-        _t50 = _t41 / _t46
-        _t51 = _A_3 * _B_5
-        _t52 = _A_2 * _B_6
-        _t53 = _t52 - _t51
-        _t54 = _A_0 * _t53
-        _t55 = _A_2 * _B_4
-        _t56 = _A_1 * _B_5
-        _t57 = _t56 - _t55
-        _t58 = _A_2 * _t57
-        _t59 = _A_1 * _B_6
-        _t60 = _A_3 * _B_4
-        _t61 = _t60 - _t59
-        _t62 = _A_3 * _t61
-        _t63 = _F(2.0) * _t54
-        _t64 = _F(2.0) * _t58
-        _t65 = _F(2.0) * _t62
-        _t66 = _A_4 + _B_4
-        _t67 = _t66 + _t63
-        _t68 = _t64 - _t65
-        _t69 = _t67 + _t68
-        _t70 = _A_3 * _t53
-        _t71 = _A_0 * _t61
-        _t72 = _A_1 * _t57
-        _t73 = _F(2.0) * _t70
-        _t74 = _F(2.0) * _t71
-        _t75 = _F(2.0) * _t72
-        _t76 = _A_5 + _B_5
-        _t77 = _t76 + _t73
-        _t78 = _t74 - _t75
-        _t79 = _t77 + _t78
-        _t80 = _A_0 * _t57
-        _t81 = _A_1 * _t61
-        _t82 = _A_2 * _t53
-        _t83 = _F(2.0) * _t80
-        _t84 = _F(2.0) * _t81
-        _t85 = _F(2.0) * _t82
-        _t86 = _A_6 + _B_6
-        _t87 = _t86 + _t83
-        _t88 = _t84 - _t85
-        _t89 = _t87 + _t88
-        out[0, _i] = _t47
-        out[1, _i] = _t48
-        out[2, _i] = _t49
-        out[3, _i] = _t50
-        out[4, _i] = _t69
-        out[5, _i] = _t79
-        out[6, _i] = _t89
+        _qv_compose_normalized_scaled_f32(_column(A, _i), _column(B, _i), _column(out, _i))
 
 
 @_jit
@@ -9802,82 +6178,7 @@ def __soa_qv_inverse_normalized_scaled(A, out):
     Cost per element (paper convention): 27 mul, 15 add, 1 sqrt, 7 cmp.
     """
     for _i in range(A.shape[1]):
-        _A_0 = A[0, _i]
-        _A_1 = A[1, _i]
-        _A_2 = A[2, _i]
-        _A_3 = A[3, _i]
-        _A_4 = A[4, _i]
-        _A_5 = A[5, _i]
-        _A_6 = A[6, _i]
-        _t0 = abs(_A_0)
-        _t1 = abs(_A_1)
-        _t2 = abs(_A_2)
-        _t3 = abs(_A_3)
-        _t4 = max(_t0, _t1)
-        _t5 = max(_t2, _t4)
-        _t6 = max(_t3, _t5)
-        _t7 = _A_0 / _t6
-        _t8 = _t7 * _t7
-        _t9 = _A_1 / _t6
-        _t10 = _t9 * _t9
-        _t11 = _A_2 / _t6
-        _t12 = _t11 * _t11
-        _t13 = _A_3 / _t6
-        _t14 = _t13 * _t13
-        _t15 = _t14 + _t12
-        _t16 = _t8 + _t10
-        _t17 = _t15 + _t16
-        _t18 = math.sqrt(_t17)
-        _t19 = _t7 / _t18
-        _t20 = _t9 / _t18
-        _t21 = _t11 / _t18
-        _t22 = _t13 / _t18
-        _t23 = _A_5 * _t22
-        _t24 = _A_6 * _t21
-        _t25 = _t23 - _t24
-        _t26 = _t19 * _t25
-        _t27 = _A_6 * _t20
-        _t28 = _A_4 * _t22
-        _t29 = _t27 - _t28
-        _t30 = _t22 * _t29
-        _t31 = _A_4 * _t21
-        _t32 = _A_5 * _t20
-        _t33 = _t31 - _t32
-        _t34 = _t21 * _t33
-        _t35 = 2.0 * _t26
-        _t36 = 2.0 * _t30
-        _t37 = 2.0 * _t34
-        _t38 = _t37 - _A_4
-        _t39 = _t35 + _t36
-        _t40 = _t38 - _t39
-        _t41 = _t19 * _t29
-        _t42 = _t20 * _t33
-        _t43 = _t22 * _t25
-        _t44 = 2.0 * _t41
-        _t45 = 2.0 * _t42
-        _t46 = 2.0 * _t43
-        _t47 = _t46 - _A_5
-        _t48 = _t44 + _t45
-        _t49 = _t47 - _t48
-        _t50 = _t19 * _t33
-        _t51 = _t21 * _t25
-        _t52 = _t20 * _t29
-        _t53 = 2.0 * _t50
-        _t54 = 2.0 * _t51
-        _t55 = 2.0 * _t52
-        _t56 = _t55 - _A_6
-        _t57 = _t53 + _t54
-        _t58 = _t56 - _t57
-        _t59 = -_t20
-        _t60 = -_t21
-        _t61 = -_t22
-        out[0, _i] = _t19
-        out[1, _i] = _t59
-        out[2, _i] = _t60
-        out[3, _i] = _t61
-        out[4, _i] = _t40
-        out[5, _i] = _t49
-        out[6, _i] = _t58
+        _qv_inverse_normalized_scaled(_column(A, _i), _column(out, _i))
 
 
 @_jit
@@ -9989,82 +6290,7 @@ def __soa_qv_inverse_normalized_scaled_f32(A, out):
     qv_inverse_normalized_scaled_soa in float32 (float32 operands).
     """
     for _i in range(A.shape[1]):
-        _A_0 = A[0, _i]
-        _A_1 = A[1, _i]
-        _A_2 = A[2, _i]
-        _A_3 = A[3, _i]
-        _A_4 = A[4, _i]
-        _A_5 = A[5, _i]
-        _A_6 = A[6, _i]
-        _t0 = abs(_A_0)
-        _t1 = abs(_A_1)
-        _t2 = abs(_A_2)
-        _t3 = abs(_A_3)
-        _t4 = max(_t0, _t1)
-        _t5 = max(_t2, _t4)
-        _t6 = max(_t3, _t5)
-        _t7 = _A_0 / _t6
-        _t8 = _t7 * _t7
-        _t9 = _A_1 / _t6
-        _t10 = _t9 * _t9
-        _t11 = _A_2 / _t6
-        _t12 = _t11 * _t11
-        _t13 = _A_3 / _t6
-        _t14 = _t13 * _t13
-        _t15 = _t14 + _t12
-        _t16 = _t8 + _t10
-        _t17 = _t15 + _t16
-        _t18 = np.sqrt(_t17)
-        _t19 = _t7 / _t18
-        _t20 = _t9 / _t18
-        _t21 = _t11 / _t18
-        _t22 = _t13 / _t18
-        _t23 = _A_5 * _t22
-        _t24 = _A_6 * _t21
-        _t25 = _t23 - _t24
-        _t26 = _t19 * _t25
-        _t27 = _A_6 * _t20
-        _t28 = _A_4 * _t22
-        _t29 = _t27 - _t28
-        _t30 = _t22 * _t29
-        _t31 = _A_4 * _t21
-        _t32 = _A_5 * _t20
-        _t33 = _t31 - _t32
-        _t34 = _t21 * _t33
-        _t35 = _F(2.0) * _t26
-        _t36 = _F(2.0) * _t30
-        _t37 = _F(2.0) * _t34
-        _t38 = _t37 - _A_4
-        _t39 = _t35 + _t36
-        _t40 = _t38 - _t39
-        _t41 = _t19 * _t29
-        _t42 = _t20 * _t33
-        _t43 = _t22 * _t25
-        _t44 = _F(2.0) * _t41
-        _t45 = _F(2.0) * _t42
-        _t46 = _F(2.0) * _t43
-        _t47 = _t46 - _A_5
-        _t48 = _t44 + _t45
-        _t49 = _t47 - _t48
-        _t50 = _t19 * _t33
-        _t51 = _t21 * _t25
-        _t52 = _t20 * _t29
-        _t53 = _F(2.0) * _t50
-        _t54 = _F(2.0) * _t51
-        _t55 = _F(2.0) * _t52
-        _t56 = _t55 - _A_6
-        _t57 = _t53 + _t54
-        _t58 = _t56 - _t57
-        _t59 = -_t20
-        _t60 = -_t21
-        _t61 = -_t22
-        out[0, _i] = _t19
-        out[1, _i] = _t59
-        out[2, _i] = _t60
-        out[3, _i] = _t61
-        out[4, _i] = _t40
-        out[5, _i] = _t49
-        out[6, _i] = _t58
+        _qv_inverse_normalized_scaled_f32(_column(A, _i), _column(out, _i))
 
 
 @_jit
@@ -10163,40 +6389,7 @@ def __soa_ht_from_axis_angle(k, theta, out):
     Cost per element (paper convention): 12 mul, 7 add, 2 trig.
     """
     for _i in range(k.shape[1]):
-        _k_0 = k[0, _i]
-        _k_1 = k[1, _i]
-        _k_2 = k[2, _i]
-        _theta_0 = theta[0, _i]
-        _t0 = math.cos(_theta_0)
-        _t1 = 1.0 - _t0
-        _t2 = _k_1 * _t1
-        _t3 = _k_0 * _t2
-        _t4 = math.sin(_theta_0)
-        _t5 = _k_2 * _t4
-        _t6 = _t3 - _t5
-        _t7 = _k_1 * _k_1
-        _t8 = _t7 * _t1
-        _t9 = _t0 + _t8
-        _t10 = _k_0 * _t4
-        _t11 = _k_2 * _t2
-        _t12 = _t10 + _t11
-        _t13 = _k_1 * _t4
-        _t14 = _k_2 * _k_0
-        _t15 = _t14 * _t1
-        _t16 = _t13 + _t15
-        _t17 = _t11 - _t10
-        _t18 = _k_2 * _k_2
-        _t19 = _t18 * _t1
-        _t20 = _t0 + _t19
-        out[0, _i] = _t6
-        out[1, _i] = _t9
-        out[2, _i] = _t12
-        out[3, _i] = _t16
-        out[4, _i] = _t17
-        out[5, _i] = _t20
-        out[6, _i] = 0.0
-        out[7, _i] = 0.0
-        out[8, _i] = 0.0
+        _ht_from_axis_angle(_column(k, _i), _column(theta, _i), _column(out, _i))
 
 
 @_jit
@@ -10269,40 +6462,7 @@ def __soa_ht_from_axis_angle_f32(k, theta, out):
     ht_from_axis_angle_soa in float32 (float32 operands).
     """
     for _i in range(k.shape[1]):
-        _k_0 = k[0, _i]
-        _k_1 = k[1, _i]
-        _k_2 = k[2, _i]
-        _theta_0 = theta[0, _i]
-        _t0 = np.cos(_theta_0)
-        _t1 = _F(1.0) - _t0
-        _t2 = _k_1 * _t1
-        _t3 = _k_0 * _t2
-        _t4 = np.sin(_theta_0)
-        _t5 = _k_2 * _t4
-        _t6 = _t3 - _t5
-        _t7 = _k_1 * _k_1
-        _t8 = _t7 * _t1
-        _t9 = _t0 + _t8
-        _t10 = _k_0 * _t4
-        _t11 = _k_2 * _t2
-        _t12 = _t10 + _t11
-        _t13 = _k_1 * _t4
-        _t14 = _k_2 * _k_0
-        _t15 = _t14 * _t1
-        _t16 = _t13 + _t15
-        _t17 = _t11 - _t10
-        _t18 = _k_2 * _k_2
-        _t19 = _t18 * _t1
-        _t20 = _t0 + _t19
-        out[0, _i] = _t6
-        out[1, _i] = _t9
-        out[2, _i] = _t12
-        out[3, _i] = _t16
-        out[4, _i] = _t17
-        out[5, _i] = _t20
-        out[6, _i] = _F(0.0)
-        out[7, _i] = _F(0.0)
-        out[8, _i] = _F(0.0)
+        _ht_from_axis_angle_f32(_column(k, _i), _column(theta, _i), _column(out, _i))
 
 
 @_jit
@@ -10381,20 +6541,7 @@ def __soa_quat_from_axis_angle(k, theta, out):
     Cost per element (paper convention): 3 mul, 2 trig.
     """
     for _i in range(k.shape[1]):
-        _k_0 = k[0, _i]
-        _k_1 = k[1, _i]
-        _k_2 = k[2, _i]
-        _theta_0 = theta[0, _i]
-        _t0 = 0.5 * _theta_0
-        _t1 = math.cos(_t0)
-        _t2 = math.sin(_t0)
-        _t3 = _k_0 * _t2
-        _t4 = _k_1 * _t2
-        _t5 = _k_2 * _t2
-        out[0, _i] = _t1
-        out[1, _i] = _t3
-        out[2, _i] = _t4
-        out[3, _i] = _t5
+        _quat_from_axis_angle(_column(k, _i), _column(theta, _i), _column(out, _i))
 
 
 @_jit
@@ -10447,20 +6594,7 @@ def __soa_quat_from_axis_angle_f32(k, theta, out):
     quat_from_axis_angle_soa in float32 (float32 operands).
     """
     for _i in range(k.shape[1]):
-        _k_0 = k[0, _i]
-        _k_1 = k[1, _i]
-        _k_2 = k[2, _i]
-        _theta_0 = theta[0, _i]
-        _t0 = _F(0.5) * _theta_0
-        _t1 = np.cos(_t0)
-        _t2 = np.sin(_t0)
-        _t3 = _k_0 * _t2
-        _t4 = _k_1 * _t2
-        _t5 = _k_2 * _t2
-        out[0, _i] = _t1
-        out[1, _i] = _t3
-        out[2, _i] = _t4
-        out[3, _i] = _t5
+        _quat_from_axis_angle_f32(_column(k, _i), _column(theta, _i), _column(out, _i))
 
 
 @_jit
@@ -10561,47 +6695,7 @@ def __soa_ht_from_qv(T, out):
     Cost per element (paper convention): 9 mul, 7 add.
     """
     for _i in range(T.shape[1]):
-        _T_0 = T[0, _i]
-        _T_1 = T[1, _i]
-        _T_2 = T[2, _i]
-        _T_3 = T[3, _i]
-        _T_4 = T[4, _i]
-        _T_5 = T[5, _i]
-        _T_6 = T[6, _i]
-        _t0 = _T_0 * _T_3
-        _t1 = _T_1 * _T_2
-        _t2 = _t1 - _t0
-        _t3 = _T_1 * _T_1
-        _t4 = 2.0 * _t3
-        _t5 = _t4 - 1.0
-        _t6 = _T_3 * _T_3
-        _t7 = 2.0 * _t6
-        _t8 = _t7 + _t5
-        _t9 = _T_0 * _T_1
-        _t10 = _T_2 * _T_3
-        _t11 = _t9 + _t10
-        _t12 = _T_0 * _T_2
-        _t13 = _T_1 * _T_3
-        _t14 = _t12 + _t13
-        _t15 = _t10 - _t9
-        _t16 = _T_2 * _T_2
-        _t17 = 2.0 * _t16
-        _t18 = _t17 + _t5
-        _t19 = 2.0 * _t2
-        _t20 = -_t8
-        _t21 = 2.0 * _t11
-        _t22 = 2.0 * _t14
-        _t23 = 2.0 * _t15
-        _t24 = -_t18
-        out[0, _i] = _t19
-        out[1, _i] = _t20
-        out[2, _i] = _t21
-        out[3, _i] = _t22
-        out[4, _i] = _t23
-        out[5, _i] = _t24
-        out[6, _i] = _T_4
-        out[7, _i] = _T_5
-        out[8, _i] = _T_6
+        _ht_from_qv(_column(T, _i), _column(out, _i))
 
 
 @_jit
@@ -10678,47 +6772,7 @@ def __soa_ht_from_qv_f32(T, out):
     ht_from_qv_soa in float32 (float32 operands).
     """
     for _i in range(T.shape[1]):
-        _T_0 = T[0, _i]
-        _T_1 = T[1, _i]
-        _T_2 = T[2, _i]
-        _T_3 = T[3, _i]
-        _T_4 = T[4, _i]
-        _T_5 = T[5, _i]
-        _T_6 = T[6, _i]
-        _t0 = _T_0 * _T_3
-        _t1 = _T_1 * _T_2
-        _t2 = _t1 - _t0
-        _t3 = _T_1 * _T_1
-        _t4 = _F(2.0) * _t3
-        _t5 = _t4 - _F(1.0)
-        _t6 = _T_3 * _T_3
-        _t7 = _F(2.0) * _t6
-        _t8 = _t7 + _t5
-        _t9 = _T_0 * _T_1
-        _t10 = _T_2 * _T_3
-        _t11 = _t9 + _t10
-        _t12 = _T_0 * _T_2
-        _t13 = _T_1 * _T_3
-        _t14 = _t12 + _t13
-        _t15 = _t10 - _t9
-        _t16 = _T_2 * _T_2
-        _t17 = _F(2.0) * _t16
-        _t18 = _t17 + _t5
-        _t19 = _F(2.0) * _t2
-        _t20 = -_t8
-        _t21 = _F(2.0) * _t11
-        _t22 = _F(2.0) * _t14
-        _t23 = _F(2.0) * _t15
-        _t24 = -_t18
-        out[0, _i] = _t19
-        out[1, _i] = _t20
-        out[2, _i] = _t21
-        out[3, _i] = _t22
-        out[4, _i] = _t23
-        out[5, _i] = _t24
-        out[6, _i] = _T_4
-        out[7, _i] = _T_5
-        out[8, _i] = _T_6
+        _ht_from_qv_f32(_column(T, _i), _column(out, _i))
 
 
 @_jit
@@ -10866,94 +6920,7 @@ def __soa_qv_from_ht(T, out):
     Cost per element (paper convention): 13 mul, 24 add, 1 sqrt, 24 cmp.
     """
     for _i in range(T.shape[1]):
-        _T_0 = T[0, _i]
-        _T_1 = T[1, _i]
-        _T_2 = T[2, _i]
-        _T_3 = T[3, _i]
-        _T_4 = T[4, _i]
-        _T_5 = T[5, _i]
-        _T_6 = T[6, _i]
-        _T_7 = T[7, _i]
-        _T_8 = T[8, _i]
-        _t0 = _T_2 * _T_4
-        _t1 = _T_1 * _T_5
-        _t2 = _t0 - _t1
-        _t3 = 1.0 + _t2
-        _t4 = _T_5 - _T_1
-        _t5 = _t4 + _t3
-        _t6 = _t1 - _t0
-        _t7 = _T_1 - _T_5
-        _t8 = _t7 + _t6
-        _t9 = _t4 + _t6
-        _t10 = _t8 >= _t9
-        _t11 = _t7 + _t3
-        _t12 = _t11 if _t10 else _t5
-        _t13 = _T_1 + _T_5
-        _t14 = _t13 + _t2
-        _t15 = _t8 >= _t14
-        _t16 = _t9 >= _t14
-        _t17 = _t15 and _t16
-        _t18 = 1.0 - _t14
-        _t19 = _t18 if _t17 else _t12
-        _t20 = _t13 + _t6
-        _t21 = -_t20
-        _t22 = _t14 >= _t21
-        _t23 = -_t8
-        _t24 = _t20 >= _t23
-        _t25 = -_t9
-        _t26 = _t20 >= _t25
-        _t27 = _t22 and _t24
-        _t28 = _t26 and _t27
-        _t29 = 1.0 + _t20
-        _t30 = _t29 if _t28 else _t19
-        _t31 = math.sqrt(_t30)
-        _t32 = 1.0 / _t31
-        _t33 = _T_0 * _T_5
-        _t34 = _T_2 * _T_3
-        _t35 = _t34 - _T_0
-        _t36 = _t35 - _t33
-        _t37 = _t36 * _t32
-        _t38 = _T_1 * _T_3
-        _t39 = _T_0 * _T_4
-        _t40 = _T_3 + _t38
-        _t41 = _t40 - _t39
-        _t42 = _t41 * _t32
-        _t43 = 0.5 * _t42
-        _t44 = 0.5 * _t37
-        _t45 = _t43 if _t10 else _t44
-        _t46 = _T_2 - _T_4
-        _t47 = _t46 * _t32
-        _t48 = 0.5 * _t47
-        _t49 = _t48 if _t17 else _t45
-        _t50 = 0.5 * _t31
-        _t51 = _t50 if _t28 else _t49
-        _t52 = _T_3 + _t39
-        _t53 = _t52 - _t38
-        _t54 = _t53 * _t32
-        _t55 = _T_0 + _t34
-        _t56 = _t55 - _t33
-        _t57 = _t56 * _t32
-        _t58 = 0.5 * _t57
-        _t59 = 0.5 * _t54
-        _t60 = _t58 if _t10 else _t59
-        _t61 = _t50 if _t17 else _t60
-        _t62 = _t48 if _t28 else _t61
-        _t63 = _T_2 + _T_4
-        _t64 = _t63 * _t32
-        _t65 = 0.5 * _t64
-        _t66 = _t50 if _t10 else _t65
-        _t67 = _t58 if _t17 else _t66
-        _t68 = _t43 if _t28 else _t67
-        _t69 = _t65 if _t10 else _t50
-        _t70 = _t59 if _t17 else _t69
-        _t71 = _t44 if _t28 else _t70
-        out[0, _i] = _t51
-        out[1, _i] = _t62
-        out[2, _i] = _t68
-        out[3, _i] = _t71
-        out[4, _i] = _T_6
-        out[5, _i] = _T_7
-        out[6, _i] = _T_8
+        _qv_from_ht(_column(T, _i), _column(out, _i))
 
 
 @_jit
@@ -11077,94 +7044,7 @@ def __soa_qv_from_ht_f32(T, out):
     qv_from_ht_soa in float32 (float32 operands).
     """
     for _i in range(T.shape[1]):
-        _T_0 = T[0, _i]
-        _T_1 = T[1, _i]
-        _T_2 = T[2, _i]
-        _T_3 = T[3, _i]
-        _T_4 = T[4, _i]
-        _T_5 = T[5, _i]
-        _T_6 = T[6, _i]
-        _T_7 = T[7, _i]
-        _T_8 = T[8, _i]
-        _t0 = _T_2 * _T_4
-        _t1 = _T_1 * _T_5
-        _t2 = _t0 - _t1
-        _t3 = _F(1.0) + _t2
-        _t4 = _T_5 - _T_1
-        _t5 = _t4 + _t3
-        _t6 = _t1 - _t0
-        _t7 = _T_1 - _T_5
-        _t8 = _t7 + _t6
-        _t9 = _t4 + _t6
-        _t10 = _t8 >= _t9
-        _t11 = _t7 + _t3
-        _t12 = _t11 if _t10 else _t5
-        _t13 = _T_1 + _T_5
-        _t14 = _t13 + _t2
-        _t15 = _t8 >= _t14
-        _t16 = _t9 >= _t14
-        _t17 = _t15 and _t16
-        _t18 = _F(1.0) - _t14
-        _t19 = _t18 if _t17 else _t12
-        _t20 = _t13 + _t6
-        _t21 = -_t20
-        _t22 = _t14 >= _t21
-        _t23 = -_t8
-        _t24 = _t20 >= _t23
-        _t25 = -_t9
-        _t26 = _t20 >= _t25
-        _t27 = _t22 and _t24
-        _t28 = _t26 and _t27
-        _t29 = _F(1.0) + _t20
-        _t30 = _t29 if _t28 else _t19
-        _t31 = np.sqrt(_t30)
-        _t32 = _F(1.0) / _t31
-        _t33 = _T_0 * _T_5
-        _t34 = _T_2 * _T_3
-        _t35 = _t34 - _T_0
-        _t36 = _t35 - _t33
-        _t37 = _t36 * _t32
-        _t38 = _T_1 * _T_3
-        _t39 = _T_0 * _T_4
-        _t40 = _T_3 + _t38
-        _t41 = _t40 - _t39
-        _t42 = _t41 * _t32
-        _t43 = _F(0.5) * _t42
-        _t44 = _F(0.5) * _t37
-        _t45 = _t43 if _t10 else _t44
-        _t46 = _T_2 - _T_4
-        _t47 = _t46 * _t32
-        _t48 = _F(0.5) * _t47
-        _t49 = _t48 if _t17 else _t45
-        _t50 = _F(0.5) * _t31
-        _t51 = _t50 if _t28 else _t49
-        _t52 = _T_3 + _t39
-        _t53 = _t52 - _t38
-        _t54 = _t53 * _t32
-        _t55 = _T_0 + _t34
-        _t56 = _t55 - _t33
-        _t57 = _t56 * _t32
-        _t58 = _F(0.5) * _t57
-        _t59 = _F(0.5) * _t54
-        _t60 = _t58 if _t10 else _t59
-        _t61 = _t50 if _t17 else _t60
-        _t62 = _t48 if _t28 else _t61
-        _t63 = _T_2 + _T_4
-        _t64 = _t63 * _t32
-        _t65 = _F(0.5) * _t64
-        _t66 = _t50 if _t10 else _t65
-        _t67 = _t58 if _t17 else _t66
-        _t68 = _t43 if _t28 else _t67
-        _t69 = _t65 if _t10 else _t50
-        _t70 = _t59 if _t17 else _t69
-        _t71 = _t44 if _t28 else _t70
-        out[0, _i] = _t51
-        out[1, _i] = _t62
-        out[2, _i] = _t68
-        out[3, _i] = _t71
-        out[4, _i] = _T_6
-        out[5, _i] = _T_7
-        out[6, _i] = _T_8
+        _qv_from_ht_f32(_column(T, _i), _column(out, _i))
 
 
 @_jit
@@ -11254,36 +7134,7 @@ def __soa_ht_to_mat34(T, out):
     Cost per element (paper convention): 6 mul, 3 add.
     """
     for _i in range(T.shape[1]):
-        _T_0 = T[0, _i]
-        _T_1 = T[1, _i]
-        _T_2 = T[2, _i]
-        _T_3 = T[3, _i]
-        _T_4 = T[4, _i]
-        _T_5 = T[5, _i]
-        _T_6 = T[6, _i]
-        _T_7 = T[7, _i]
-        _T_8 = T[8, _i]
-        _t0 = _T_1 * _T_5
-        _t1 = _T_2 * _T_4
-        _t2 = _t0 - _t1
-        _t3 = _T_2 * _T_3
-        _t4 = _T_0 * _T_5
-        _t5 = _t3 - _t4
-        _t6 = _T_0 * _T_4
-        _t7 = _T_1 * _T_3
-        _t8 = _t6 - _t7
-        out[0, _i] = _t2
-        out[1, _i] = _T_0
-        out[2, _i] = _T_3
-        out[3, _i] = _T_6
-        out[4, _i] = _t5
-        out[5, _i] = _T_1
-        out[6, _i] = _T_4
-        out[7, _i] = _T_7
-        out[8, _i] = _t8
-        out[9, _i] = _T_2
-        out[10, _i] = _T_5
-        out[11, _i] = _T_8
+        _ht_to_mat34(_column(T, _i), _column(out, _i))
 
 
 @_jit
@@ -11349,36 +7200,7 @@ def __soa_ht_to_mat34_f32(T, out):
     ht_to_mat34_soa in float32 (float32 operands).
     """
     for _i in range(T.shape[1]):
-        _T_0 = T[0, _i]
-        _T_1 = T[1, _i]
-        _T_2 = T[2, _i]
-        _T_3 = T[3, _i]
-        _T_4 = T[4, _i]
-        _T_5 = T[5, _i]
-        _T_6 = T[6, _i]
-        _T_7 = T[7, _i]
-        _T_8 = T[8, _i]
-        _t0 = _T_1 * _T_5
-        _t1 = _T_2 * _T_4
-        _t2 = _t0 - _t1
-        _t3 = _T_2 * _T_3
-        _t4 = _T_0 * _T_5
-        _t5 = _t3 - _t4
-        _t6 = _T_0 * _T_4
-        _t7 = _T_1 * _T_3
-        _t8 = _t6 - _t7
-        out[0, _i] = _t2
-        out[1, _i] = _T_0
-        out[2, _i] = _T_3
-        out[3, _i] = _T_6
-        out[4, _i] = _t5
-        out[5, _i] = _T_1
-        out[6, _i] = _T_4
-        out[7, _i] = _T_7
-        out[8, _i] = _t8
-        out[9, _i] = _T_2
-        out[10, _i] = _T_5
-        out[11, _i] = _T_8
+        _ht_to_mat34_f32(_column(T, _i), _column(out, _i))
 
 
 @_jit
@@ -11456,24 +7278,7 @@ def __soa_ht_from_mat34(M, out):
     Cost per element (paper convention): 0 ops.
     """
     for _i in range(M.shape[1]):
-        _M_1 = M[1, _i]
-        _M_2 = M[2, _i]
-        _M_3 = M[3, _i]
-        _M_5 = M[5, _i]
-        _M_6 = M[6, _i]
-        _M_7 = M[7, _i]
-        _M_9 = M[9, _i]
-        _M_10 = M[10, _i]
-        _M_11 = M[11, _i]
-        out[0, _i] = _M_1
-        out[1, _i] = _M_5
-        out[2, _i] = _M_9
-        out[3, _i] = _M_2
-        out[4, _i] = _M_6
-        out[5, _i] = _M_10
-        out[6, _i] = _M_3
-        out[7, _i] = _M_7
-        out[8, _i] = _M_11
+        _ht_from_mat34(_column(M, _i), _column(out, _i))
 
 
 @_jit
@@ -11527,24 +7332,7 @@ def __soa_ht_from_mat34_f32(M, out):
     ht_from_mat34_soa in float32 (float32 operands).
     """
     for _i in range(M.shape[1]):
-        _M_1 = M[1, _i]
-        _M_2 = M[2, _i]
-        _M_3 = M[3, _i]
-        _M_5 = M[5, _i]
-        _M_6 = M[6, _i]
-        _M_7 = M[7, _i]
-        _M_9 = M[9, _i]
-        _M_10 = M[10, _i]
-        _M_11 = M[11, _i]
-        out[0, _i] = _M_1
-        out[1, _i] = _M_5
-        out[2, _i] = _M_9
-        out[3, _i] = _M_2
-        out[4, _i] = _M_6
-        out[5, _i] = _M_10
-        out[6, _i] = _M_3
-        out[7, _i] = _M_7
-        out[8, _i] = _M_11
+        _ht_from_mat34_f32(_column(M, _i), _column(out, _i))
 
 
 @_jit
@@ -11654,56 +7442,7 @@ def __soa_qv_to_mat34(T, out):
     Cost per element (paper convention): 9 mul, 11 add.
     """
     for _i in range(T.shape[1]):
-        _T_0 = T[0, _i]
-        _T_1 = T[1, _i]
-        _T_2 = T[2, _i]
-        _T_3 = T[3, _i]
-        _T_4 = T[4, _i]
-        _T_5 = T[5, _i]
-        _T_6 = T[6, _i]
-        _t0 = _T_2 * _T_2
-        _t1 = _T_3 * _T_3
-        _t2 = 2.0 * _t1
-        _t3 = _t2 - 1.0
-        _t4 = 2.0 * _t0
-        _t5 = _t4 + _t3
-        _t6 = _T_0 * _T_3
-        _t7 = _T_1 * _T_2
-        _t8 = _t7 - _t6
-        _t9 = _T_0 * _T_2
-        _t10 = _T_1 * _T_3
-        _t11 = _t9 + _t10
-        _t12 = _t6 + _t7
-        _t13 = _T_1 * _T_1
-        _t14 = 2.0 * _t13
-        _t15 = _t14 + _t3
-        _t16 = _T_0 * _T_1
-        _t17 = _T_2 * _T_3
-        _t18 = _t17 - _t16
-        _t19 = _t10 - _t9
-        _t20 = _t16 + _t17
-        _t21 = 1.0 - _t4
-        _t22 = _t21 - _t14
-        _t23 = -_t5
-        _t24 = 2.0 * _t8
-        _t25 = 2.0 * _t11
-        _t26 = 2.0 * _t12
-        _t27 = -_t15
-        _t28 = 2.0 * _t18
-        _t29 = 2.0 * _t19
-        _t30 = 2.0 * _t20
-        out[0, _i] = _t23
-        out[1, _i] = _t24
-        out[2, _i] = _t25
-        out[3, _i] = _T_4
-        out[4, _i] = _t26
-        out[5, _i] = _t27
-        out[6, _i] = _t28
-        out[7, _i] = _T_5
-        out[8, _i] = _t29
-        out[9, _i] = _t30
-        out[10, _i] = _t22
-        out[11, _i] = _T_6
+        _qv_to_mat34(_column(T, _i), _column(out, _i))
 
 
 @_jit
@@ -11789,56 +7528,7 @@ def __soa_qv_to_mat34_f32(T, out):
     qv_to_mat34_soa in float32 (float32 operands).
     """
     for _i in range(T.shape[1]):
-        _T_0 = T[0, _i]
-        _T_1 = T[1, _i]
-        _T_2 = T[2, _i]
-        _T_3 = T[3, _i]
-        _T_4 = T[4, _i]
-        _T_5 = T[5, _i]
-        _T_6 = T[6, _i]
-        _t0 = _T_2 * _T_2
-        _t1 = _T_3 * _T_3
-        _t2 = _F(2.0) * _t1
-        _t3 = _t2 - _F(1.0)
-        _t4 = _F(2.0) * _t0
-        _t5 = _t4 + _t3
-        _t6 = _T_0 * _T_3
-        _t7 = _T_1 * _T_2
-        _t8 = _t7 - _t6
-        _t9 = _T_0 * _T_2
-        _t10 = _T_1 * _T_3
-        _t11 = _t9 + _t10
-        _t12 = _t6 + _t7
-        _t13 = _T_1 * _T_1
-        _t14 = _F(2.0) * _t13
-        _t15 = _t14 + _t3
-        _t16 = _T_0 * _T_1
-        _t17 = _T_2 * _T_3
-        _t18 = _t17 - _t16
-        _t19 = _t10 - _t9
-        _t20 = _t16 + _t17
-        _t21 = _F(1.0) - _t4
-        _t22 = _t21 - _t14
-        _t23 = -_t5
-        _t24 = _F(2.0) * _t8
-        _t25 = _F(2.0) * _t11
-        _t26 = _F(2.0) * _t12
-        _t27 = -_t15
-        _t28 = _F(2.0) * _t18
-        _t29 = _F(2.0) * _t19
-        _t30 = _F(2.0) * _t20
-        out[0, _i] = _t23
-        out[1, _i] = _t24
-        out[2, _i] = _t25
-        out[3, _i] = _T_4
-        out[4, _i] = _t26
-        out[5, _i] = _t27
-        out[6, _i] = _t28
-        out[7, _i] = _T_5
-        out[8, _i] = _t29
-        out[9, _i] = _t30
-        out[10, _i] = _t22
-        out[11, _i] = _T_6
+        _qv_to_mat34_f32(_column(T, _i), _column(out, _i))
 
 
 @_jit
@@ -11977,85 +7667,7 @@ def __soa_qv_from_mat34(M, out):
     Cost per element (paper convention): 7 mul, 18 add, 1 sqrt, 24 cmp.
     """
     for _i in range(M.shape[1]):
-        _M_0 = M[0, _i]
-        _M_1 = M[1, _i]
-        _M_2 = M[2, _i]
-        _M_3 = M[3, _i]
-        _M_4 = M[4, _i]
-        _M_5 = M[5, _i]
-        _M_6 = M[6, _i]
-        _M_7 = M[7, _i]
-        _M_8 = M[8, _i]
-        _M_9 = M[9, _i]
-        _M_10 = M[10, _i]
-        _M_11 = M[11, _i]
-        _t0 = _M_0 - _M_10
-        _t1 = _M_5 + _t0
-        _t2 = 1.0 - _t1
-        _t3 = _M_0 + _M_10
-        _t4 = _t3 - _M_5
-        _t5 = _t1 >= _t4
-        _t6 = 1.0 - _t4
-        _t7 = _t6 if _t5 else _t2
-        _t8 = _M_5 + _M_10
-        _t9 = _t8 - _M_0
-        _t10 = _t4 >= _t9
-        _t11 = _t1 >= _t9
-        _t12 = _t10 and _t11
-        _t13 = 1.0 - _M_5
-        _t14 = _t0 + _t13
-        _t15 = _t14 if _t12 else _t7
-        _t16 = _M_5 + _t3
-        _t17 = -_t4
-        _t18 = _t16 >= _t17
-        _t19 = -_t1
-        _t20 = _t16 >= _t19
-        _t21 = -_t9
-        _t22 = _t16 >= _t21
-        _t23 = _t18 and _t20
-        _t24 = _t22 and _t23
-        _t25 = 1.0 + _t16
-        _t26 = _t25 if _t24 else _t15
-        _t27 = math.sqrt(_t26)
-        _t28 = 1.0 / _t27
-        _t29 = _M_4 - _M_1
-        _t30 = _t29 * _t28
-        _t31 = _M_2 - _M_8
-        _t32 = _t31 * _t28
-        _t33 = 0.5 * _t32
-        _t34 = 0.5 * _t30
-        _t35 = _t33 if _t5 else _t34
-        _t36 = _M_9 - _M_6
-        _t37 = _t36 * _t28
-        _t38 = 0.5 * _t37
-        _t39 = _t38 if _t12 else _t35
-        _t40 = 0.5 * _t27
-        _t41 = _t40 if _t24 else _t39
-        _t42 = _M_2 + _M_8
-        _t43 = _t42 * _t28
-        _t44 = _M_1 + _M_4
-        _t45 = _t44 * _t28
-        _t46 = 0.5 * _t45
-        _t47 = 0.5 * _t43
-        _t48 = _t46 if _t5 else _t47
-        _t49 = _t40 if _t12 else _t48
-        _t50 = _t38 if _t24 else _t49
-        _t51 = _M_6 + _M_9
-        _t52 = _t51 * _t28
-        _t53 = 0.5 * _t52
-        _t54 = _t40 if _t5 else _t53
-        _t55 = _t46 if _t12 else _t54
-        _t56 = _t33 if _t24 else _t55
-        _t57 = _t53 if _t5 else _t40
-        _t58 = _t47 if _t12 else _t57
-        _t59 = _t34 if _t24 else _t58
-        out[0, _i] = _t41
-        out[1, _i] = _t50
-        out[2, _i] = _t56
-        out[3, _i] = _t59
-        out[4, _i] = _M_3
-        out[5, _i] = _M_7
-        out[6, _i] = _M_11
+        _qv_from_mat34(_column(M, _i), _column(out, _i))
 
 
 @_jit
@@ -12170,85 +7782,7 @@ def __soa_qv_from_mat34_f32(M, out):
     qv_from_mat34_soa in float32 (float32 operands).
     """
     for _i in range(M.shape[1]):
-        _M_0 = M[0, _i]
-        _M_1 = M[1, _i]
-        _M_2 = M[2, _i]
-        _M_3 = M[3, _i]
-        _M_4 = M[4, _i]
-        _M_5 = M[5, _i]
-        _M_6 = M[6, _i]
-        _M_7 = M[7, _i]
-        _M_8 = M[8, _i]
-        _M_9 = M[9, _i]
-        _M_10 = M[10, _i]
-        _M_11 = M[11, _i]
-        _t0 = _M_0 - _M_10
-        _t1 = _M_5 + _t0
-        _t2 = _F(1.0) - _t1
-        _t3 = _M_0 + _M_10
-        _t4 = _t3 - _M_5
-        _t5 = _t1 >= _t4
-        _t6 = _F(1.0) - _t4
-        _t7 = _t6 if _t5 else _t2
-        _t8 = _M_5 + _M_10
-        _t9 = _t8 - _M_0
-        _t10 = _t4 >= _t9
-        _t11 = _t1 >= _t9
-        _t12 = _t10 and _t11
-        _t13 = _F(1.0) - _M_5
-        _t14 = _t0 + _t13
-        _t15 = _t14 if _t12 else _t7
-        _t16 = _M_5 + _t3
-        _t17 = -_t4
-        _t18 = _t16 >= _t17
-        _t19 = -_t1
-        _t20 = _t16 >= _t19
-        _t21 = -_t9
-        _t22 = _t16 >= _t21
-        _t23 = _t18 and _t20
-        _t24 = _t22 and _t23
-        _t25 = _F(1.0) + _t16
-        _t26 = _t25 if _t24 else _t15
-        _t27 = np.sqrt(_t26)
-        _t28 = _F(1.0) / _t27
-        _t29 = _M_4 - _M_1
-        _t30 = _t29 * _t28
-        _t31 = _M_2 - _M_8
-        _t32 = _t31 * _t28
-        _t33 = _F(0.5) * _t32
-        _t34 = _F(0.5) * _t30
-        _t35 = _t33 if _t5 else _t34
-        _t36 = _M_9 - _M_6
-        _t37 = _t36 * _t28
-        _t38 = _F(0.5) * _t37
-        _t39 = _t38 if _t12 else _t35
-        _t40 = _F(0.5) * _t27
-        _t41 = _t40 if _t24 else _t39
-        _t42 = _M_2 + _M_8
-        _t43 = _t42 * _t28
-        _t44 = _M_1 + _M_4
-        _t45 = _t44 * _t28
-        _t46 = _F(0.5) * _t45
-        _t47 = _F(0.5) * _t43
-        _t48 = _t46 if _t5 else _t47
-        _t49 = _t40 if _t12 else _t48
-        _t50 = _t38 if _t24 else _t49
-        _t51 = _M_6 + _M_9
-        _t52 = _t51 * _t28
-        _t53 = _F(0.5) * _t52
-        _t54 = _t40 if _t5 else _t53
-        _t55 = _t46 if _t12 else _t54
-        _t56 = _t33 if _t24 else _t55
-        _t57 = _t53 if _t5 else _t40
-        _t58 = _t47 if _t12 else _t57
-        _t59 = _t34 if _t24 else _t58
-        out[0, _i] = _t41
-        out[1, _i] = _t50
-        out[2, _i] = _t56
-        out[3, _i] = _t59
-        out[4, _i] = _M_3
-        out[5, _i] = _M_7
-        out[6, _i] = _M_11
+        _qv_from_mat34_f32(_column(M, _i), _column(out, _i))
 
 
 @_jit
@@ -12332,30 +7866,7 @@ def __soa_quat_normalize_first_order(q, out):
     Cost per element (paper convention): 8 mul, 4 add.
     """
     for _i in range(q.shape[1]):
-        _q_0 = q[0, _i]
-        _q_1 = q[1, _i]
-        _q_2 = q[2, _i]
-        _q_3 = q[3, _i]
-        _t0 = _q_0 * _q_0
-        _t1 = _q_1 * _q_1
-        _t2 = _q_2 * _q_2
-        _t3 = _q_3 * _q_3
-        _t4 = 0.5 * _t0
-        _t5 = 0.5 * _t1
-        _t6 = 0.5 * _t2
-        _t7 = 0.5 * _t3
-        _t8 = 1.5 - _t4
-        _t9 = _t5 + _t6
-        _t10 = _t8 - _t7
-        _t11 = _t10 - _t9
-        _t12 = _q_0 * _t11
-        _t13 = _q_1 * _t11
-        _t14 = _q_2 * _t11
-        _t15 = _q_3 * _t11
-        out[0, _i] = _t12
-        out[1, _i] = _t13
-        out[2, _i] = _t14
-        out[3, _i] = _t15
+        _quat_normalize_first_order(_column(q, _i), _column(out, _i))
 
 
 @_jit
@@ -12415,30 +7926,7 @@ def __soa_quat_normalize_first_order_f32(q, out):
     quat_normalize_first_order_soa in float32 (float32 operands).
     """
     for _i in range(q.shape[1]):
-        _q_0 = q[0, _i]
-        _q_1 = q[1, _i]
-        _q_2 = q[2, _i]
-        _q_3 = q[3, _i]
-        _t0 = _q_0 * _q_0
-        _t1 = _q_1 * _q_1
-        _t2 = _q_2 * _q_2
-        _t3 = _q_3 * _q_3
-        _t4 = _F(0.5) * _t0
-        _t5 = _F(0.5) * _t1
-        _t6 = _F(0.5) * _t2
-        _t7 = _F(0.5) * _t3
-        _t8 = _F(1.5) - _t4
-        _t9 = _t5 + _t6
-        _t10 = _t8 - _t7
-        _t11 = _t10 - _t9
-        _t12 = _q_0 * _t11
-        _t13 = _q_1 * _t11
-        _t14 = _q_2 * _t11
-        _t15 = _q_3 * _t11
-        out[0, _i] = _t12
-        out[1, _i] = _t13
-        out[2, _i] = _t14
-        out[3, _i] = _t15
+        _quat_normalize_first_order_f32(_column(q, _i), _column(out, _i))
 
 
 @_jit
@@ -12563,71 +8051,7 @@ def __soa_ht_normalize_first_order(T, out):
     Cost per element (paper convention): 21 mul, 14 add.
     """
     for _i in range(T.shape[1]):
-        _T_0 = T[0, _i]
-        _T_1 = T[1, _i]
-        _T_2 = T[2, _i]
-        _T_3 = T[3, _i]
-        _T_4 = T[4, _i]
-        _T_5 = T[5, _i]
-        _T_6 = T[6, _i]
-        _T_7 = T[7, _i]
-        _T_8 = T[8, _i]
-        _t0 = _T_0 * _T_0
-        _t1 = _T_1 * _T_1
-        _t2 = _T_2 * _T_2
-        _t3 = 0.5 * _t0
-        _t4 = 0.5 * _t1
-        _t5 = 0.5 * _t2
-        _t6 = 1.5 - _t3
-        _t7 = _t4 + _t5
-        _t8 = _t6 - _t7
-        _t9 = _T_0 * _t8
-        _t10 = _T_0 * _T_3
-        _t11 = _T_1 * _T_4
-        _t12 = _T_2 * _T_5
-        _t13 = _t12 + _t10
-        _t14 = _t11 + _t13
-        _t15 = _T_3 * _t14
-        _t16 = 0.5 * _t15
-        _t17 = _t9 - _t16
-        _t18 = _T_1 * _t8
-        _t19 = _T_4 * _t14
-        _t20 = 0.5 * _t19
-        _t21 = _t18 - _t20
-        _t22 = _T_2 * _t8
-        _t23 = _T_5 * _t14
-        _t24 = 0.5 * _t23
-        _t25 = _t22 - _t24
-        _t26 = _T_3 * _T_3
-        _t27 = _T_4 * _T_4
-        _t28 = _T_5 * _T_5
-        _t29 = 0.5 * _t26
-        _t30 = 0.5 * _t27
-        _t31 = 0.5 * _t28
-        _t32 = 1.5 - _t29
-        _t33 = _t30 + _t31
-        _t34 = _t32 - _t33
-        _t35 = _T_3 * _t34
-        _t36 = _T_0 * _t14
-        _t37 = 0.5 * _t36
-        _t38 = _t35 - _t37
-        _t39 = _T_4 * _t34
-        _t40 = _T_1 * _t14
-        _t41 = 0.5 * _t40
-        _t42 = _t39 - _t41
-        _t43 = _T_5 * _t34
-        _t44 = _T_2 * _t14
-        _t45 = 0.5 * _t44
-        _t46 = _t43 - _t45
-        out[0, _i] = _t17
-        out[1, _i] = _t21
-        out[2, _i] = _t25
-        out[3, _i] = _t38
-        out[4, _i] = _t42
-        out[5, _i] = _t46
-        out[6, _i] = _T_6
-        out[7, _i] = _T_7
-        out[8, _i] = _T_8
+        _ht_normalize_first_order(_column(T, _i), _column(out, _i))
 
 
 @_jit
@@ -12728,71 +8152,7 @@ def __soa_ht_normalize_first_order_f32(T, out):
     ht_normalize_first_order_soa in float32 (float32 operands).
     """
     for _i in range(T.shape[1]):
-        _T_0 = T[0, _i]
-        _T_1 = T[1, _i]
-        _T_2 = T[2, _i]
-        _T_3 = T[3, _i]
-        _T_4 = T[4, _i]
-        _T_5 = T[5, _i]
-        _T_6 = T[6, _i]
-        _T_7 = T[7, _i]
-        _T_8 = T[8, _i]
-        _t0 = _T_0 * _T_0
-        _t1 = _T_1 * _T_1
-        _t2 = _T_2 * _T_2
-        _t3 = _F(0.5) * _t0
-        _t4 = _F(0.5) * _t1
-        _t5 = _F(0.5) * _t2
-        _t6 = _F(1.5) - _t3
-        _t7 = _t4 + _t5
-        _t8 = _t6 - _t7
-        _t9 = _T_0 * _t8
-        _t10 = _T_0 * _T_3
-        _t11 = _T_1 * _T_4
-        _t12 = _T_2 * _T_5
-        _t13 = _t12 + _t10
-        _t14 = _t11 + _t13
-        _t15 = _T_3 * _t14
-        _t16 = _F(0.5) * _t15
-        _t17 = _t9 - _t16
-        _t18 = _T_1 * _t8
-        _t19 = _T_4 * _t14
-        _t20 = _F(0.5) * _t19
-        _t21 = _t18 - _t20
-        _t22 = _T_2 * _t8
-        _t23 = _T_5 * _t14
-        _t24 = _F(0.5) * _t23
-        _t25 = _t22 - _t24
-        _t26 = _T_3 * _T_3
-        _t27 = _T_4 * _T_4
-        _t28 = _T_5 * _T_5
-        _t29 = _F(0.5) * _t26
-        _t30 = _F(0.5) * _t27
-        _t31 = _F(0.5) * _t28
-        _t32 = _F(1.5) - _t29
-        _t33 = _t30 + _t31
-        _t34 = _t32 - _t33
-        _t35 = _T_3 * _t34
-        _t36 = _T_0 * _t14
-        _t37 = _F(0.5) * _t36
-        _t38 = _t35 - _t37
-        _t39 = _T_4 * _t34
-        _t40 = _T_1 * _t14
-        _t41 = _F(0.5) * _t40
-        _t42 = _t39 - _t41
-        _t43 = _T_5 * _t34
-        _t44 = _T_2 * _t14
-        _t45 = _F(0.5) * _t44
-        _t46 = _t43 - _t45
-        out[0, _i] = _t17
-        out[1, _i] = _t21
-        out[2, _i] = _t25
-        out[3, _i] = _t38
-        out[4, _i] = _t42
-        out[5, _i] = _t46
-        out[6, _i] = _T_6
-        out[7, _i] = _T_7
-        out[8, _i] = _T_8
+        _ht_normalize_first_order_f32(_column(T, _i), _column(out, _i))
 
 
 @_jit
@@ -12942,96 +8302,7 @@ def __soa_puma_fk_ht(theta, out):
     Cost per element (paper convention): 43 mul, 20 add, 12 trig.
     """
     for _i in range(theta.shape[1]):
-        _theta_0 = theta[0, _i]
-        _theta_1 = theta[1, _i]
-        _theta_2 = theta[2, _i]
-        _theta_3 = theta[3, _i]
-        _theta_4 = theta[4, _i]
-        _theta_5 = theta[5, _i]
-        _t0 = math.cos(_theta_2)
-        _t1 = math.cos(_theta_3)
-        _t2 = math.cos(_theta_4)
-        _t3 = math.sin(_theta_5)
-        _t4 = _t2 * _t3
-        _t5 = _t1 * _t4
-        _t6 = math.cos(_theta_5)
-        _t7 = math.sin(_theta_3)
-        _t8 = _t6 * _t7
-        _t9 = _t8 + _t5
-        _t10 = _t0 * _t9
-        _t11 = math.sin(_theta_2)
-        _t12 = math.sin(_theta_4)
-        _t13 = _t3 * _t11
-        _t14 = _t12 * _t13
-        _t15 = _t14 - _t10
-        _t16 = math.cos(_theta_1)
-        _t17 = _t16 * _t15
-        _t18 = math.sin(_theta_1)
-        _t19 = _t11 * _t9
-        _t20 = _t3 * _t0
-        _t21 = _t12 * _t20
-        _t22 = _t21 + _t19
-        _t23 = _t18 * _t22
-        _t24 = _t17 + _t23
-        _t25 = math.cos(_theta_0)
-        _t26 = _t25 * _t24
-        _t27 = math.sin(_theta_0)
-        _t28 = _t1 * _t6
-        _t29 = _t7 * _t4
-        _t30 = _t28 - _t29
-        _t31 = _t27 * _t30
-        _t32 = _t26 - _t31
-        _t33 = _t27 * _t24
-        _t34 = _t25 * _t30
-        _t35 = _t34 + _t33
-        _t36 = _t16 * _t22
-        _t37 = _t18 * _t15
-        _t38 = _t36 - _t37
-        _t39 = _t0 * _t2
-        _t40 = _t1 * _t12
-        _t41 = _t11 * _t40
-        _t42 = _t39 - _t41
-        _t43 = _t18 * _t42
-        _t44 = _t2 * _t11
-        _t45 = _t0 * _t40
-        _t46 = _t44 + _t45
-        _t47 = _t16 * _t46
-        _t48 = _t43 + _t47
-        _t49 = _t25 * _t48
-        _t50 = _t7 * _t12
-        _t51 = _t27 * _t50
-        _t52 = _t49 - _t51
-        _t53 = _t27 * _t48
-        _t54 = _t25 * _t50
-        _t55 = _t54 + _t53
-        _t56 = _t16 * _t42
-        _t57 = _t18 * _t46
-        _t58 = _t56 - _t57
-        _t59 = 0.14909 * _t27
-        _t60 = 0.43307 * _t0
-        _t61 = 0.4318 + _t60
-        _t62 = _t18 * _t61
-        _t63 = 0.43307 * _t11
-        _t64 = _t16 * _t63
-        _t65 = _t64 + _t62
-        _t66 = _t25 * _t65
-        _t67 = _t66 - _t59
-        _t68 = 0.14909 * _t25
-        _t69 = _t27 * _t65
-        _t70 = _t68 + _t69
-        _t71 = _t16 * _t61
-        _t72 = _t18 * _t63
-        _t73 = 0.672 - _t72
-        _t74 = _t71 + _t73
-        out[0, _i] = _t32
-        out[1, _i] = _t35
-        out[2, _i] = _t38
-        out[3, _i] = _t52
-        out[4, _i] = _t55
-        out[5, _i] = _t58
-        out[6, _i] = _t67
-        out[7, _i] = _t70
-        out[8, _i] = _t74
+        _puma_fk_ht(_column(theta, _i), _column(out, _i))
 
 
 @_jit
@@ -13157,96 +8428,7 @@ def __soa_puma_fk_ht_f32(theta, out):
     puma_fk_ht_soa in float32 (float32 operands).
     """
     for _i in range(theta.shape[1]):
-        _theta_0 = theta[0, _i]
-        _theta_1 = theta[1, _i]
-        _theta_2 = theta[2, _i]
-        _theta_3 = theta[3, _i]
-        _theta_4 = theta[4, _i]
-        _theta_5 = theta[5, _i]
-        _t0 = np.cos(_theta_2)
-        _t1 = np.cos(_theta_3)
-        _t2 = np.cos(_theta_4)
-        _t3 = np.sin(_theta_5)
-        _t4 = _t2 * _t3
-        _t5 = _t1 * _t4
-        _t6 = np.cos(_theta_5)
-        _t7 = np.sin(_theta_3)
-        _t8 = _t6 * _t7
-        _t9 = _t8 + _t5
-        _t10 = _t0 * _t9
-        _t11 = np.sin(_theta_2)
-        _t12 = np.sin(_theta_4)
-        _t13 = _t3 * _t11
-        _t14 = _t12 * _t13
-        _t15 = _t14 - _t10
-        _t16 = np.cos(_theta_1)
-        _t17 = _t16 * _t15
-        _t18 = np.sin(_theta_1)
-        _t19 = _t11 * _t9
-        _t20 = _t3 * _t0
-        _t21 = _t12 * _t20
-        _t22 = _t21 + _t19
-        _t23 = _t18 * _t22
-        _t24 = _t17 + _t23
-        _t25 = np.cos(_theta_0)
-        _t26 = _t25 * _t24
-        _t27 = np.sin(_theta_0)
-        _t28 = _t1 * _t6
-        _t29 = _t7 * _t4
-        _t30 = _t28 - _t29
-        _t31 = _t27 * _t30
-        _t32 = _t26 - _t31
-        _t33 = _t27 * _t24
-        _t34 = _t25 * _t30
-        _t35 = _t34 + _t33
-        _t36 = _t16 * _t22
-        _t37 = _t18 * _t15
-        _t38 = _t36 - _t37
-        _t39 = _t0 * _t2
-        _t40 = _t1 * _t12
-        _t41 = _t11 * _t40
-        _t42 = _t39 - _t41
-        _t43 = _t18 * _t42
-        _t44 = _t2 * _t11
-        _t45 = _t0 * _t40
-        _t46 = _t44 + _t45
-        _t47 = _t16 * _t46
-        _t48 = _t43 + _t47
-        _t49 = _t25 * _t48
-        _t50 = _t7 * _t12
-        _t51 = _t27 * _t50
-        _t52 = _t49 - _t51
-        _t53 = _t27 * _t48
-        _t54 = _t25 * _t50
-        _t55 = _t54 + _t53
-        _t56 = _t16 * _t42
-        _t57 = _t18 * _t46
-        _t58 = _t56 - _t57
-        _t59 = _F(0.14909) * _t27
-        _t60 = _F(0.43307) * _t0
-        _t61 = _F(0.4318) + _t60
-        _t62 = _t18 * _t61
-        _t63 = _F(0.43307) * _t11
-        _t64 = _t16 * _t63
-        _t65 = _t64 + _t62
-        _t66 = _t25 * _t65
-        _t67 = _t66 - _t59
-        _t68 = _F(0.14909) * _t25
-        _t69 = _t27 * _t65
-        _t70 = _t68 + _t69
-        _t71 = _t16 * _t61
-        _t72 = _t18 * _t63
-        _t73 = _F(0.672) - _t72
-        _t74 = _t71 + _t73
-        out[0, _i] = _t32
-        out[1, _i] = _t35
-        out[2, _i] = _t38
-        out[3, _i] = _t52
-        out[4, _i] = _t55
-        out[5, _i] = _t58
-        out[6, _i] = _t67
-        out[7, _i] = _t70
-        out[8, _i] = _t74
+        _puma_fk_ht_f32(_column(theta, _i), _column(out, _i))
 
 
 @_jit
@@ -13423,123 +8605,7 @@ def __soa_puma_fk_qv(theta, out):
     Cost per element (paper convention): 54 mul, 28 add, 12 trig.
     """
     for _i in range(theta.shape[1]):
-        _theta_0 = theta[0, _i]
-        _theta_1 = theta[1, _i]
-        _theta_2 = theta[2, _i]
-        _theta_3 = theta[3, _i]
-        _theta_4 = theta[4, _i]
-        _theta_5 = theta[5, _i]
-        _t0 = 0.5 * _theta_0
-        _t1 = math.cos(_t0)
-        _t2 = 0.5 * _theta_1
-        _t3 = math.cos(_t2)
-        _t4 = 0.5 * _theta_2
-        _t5 = math.cos(_t4)
-        _t6 = 0.5 * _theta_3
-        _t7 = math.cos(_t6)
-        _t8 = 0.5 * _theta_4
-        _t9 = math.cos(_t8)
-        _t10 = 0.5 * _theta_5
-        _t11 = math.cos(_t10)
-        _t12 = _t9 * _t11
-        _t13 = _t7 * _t12
-        _t14 = math.sin(_t6)
-        _t15 = math.sin(_t10)
-        _t16 = _t9 * _t15
-        _t17 = _t14 * _t16
-        _t18 = _t13 - _t17
-        _t19 = _t5 * _t18
-        _t20 = math.sin(_t4)
-        _t21 = math.sin(_t8)
-        _t22 = _t11 * _t21
-        _t23 = _t7 * _t22
-        _t24 = _t15 * _t21
-        _t25 = _t14 * _t24
-        _t26 = _t23 + _t25
-        _t27 = _t20 * _t26
-        _t28 = _t19 - _t27
-        _t29 = _t3 * _t28
-        _t30 = math.sin(_t2)
-        _t31 = _t5 * _t26
-        _t32 = _t20 * _t18
-        _t33 = _t31 + _t32
-        _t34 = _t30 * _t33
-        _t35 = _t29 - _t34
-        _t36 = _t1 * _t35
-        _t37 = math.sin(_t0)
-        _t38 = _t7 * _t16
-        _t39 = _t14 * _t12
-        _t40 = _t38 + _t39
-        _t41 = _t5 * _t40
-        _t42 = _t7 * _t24
-        _t43 = _t14 * _t22
-        _t44 = _t42 - _t43
-        _t45 = _t20 * _t44
-        _t46 = _t41 - _t45
-        _t47 = _t3 * _t46
-        _t48 = _t5 * _t44
-        _t49 = _t20 * _t40
-        _t50 = _t48 + _t49
-        _t51 = _t30 * _t50
-        _t52 = _t47 - _t51
-        _t53 = _t37 * _t52
-        _t54 = _t36 - _t53
-        _t55 = _t30 * _t46
-        _t56 = _t3 * _t50
-        _t57 = _t55 + _t56
-        _t58 = _t1 * _t57
-        _t59 = _t30 * _t28
-        _t60 = _t3 * _t33
-        _t61 = _t59 + _t60
-        _t62 = _t37 * _t61
-        _t63 = _t58 - _t62
-        _t64 = _t1 * _t61
-        _t65 = _t37 * _t57
-        _t66 = _t64 + _t65
-        _t67 = _t1 * _t52
-        _t68 = _t37 * _t35
-        _t69 = _t67 + _t68
-        _t70 = _t30 * _t30
-        _t71 = 1.73228 * _t5
-        _t72 = _t20 * _t71
-        _t73 = _t70 * _t72
-        _t74 = _t1 * _t37
-        _t75 = 0.29818 * _t74
-        _t76 = _t37 * _t37
-        _t77 = 0.86614 * _t20
-        _t78 = _t20 * _t77
-        _t79 = 0.86487 - _t78
-        _t80 = _t3 * _t30
-        _t81 = _t80 * _t79
-        _t82 = 2.0 * _t73
-        _t83 = 4.0 * _t81
-        _t84 = _t72 - _t82
-        _t85 = _t83 + _t84
-        _t86 = _t76 * _t85
-        _t87 = 0.86614 * _t20
-        _t88 = _t5 * _t87
-        _t89 = 2.0 * _t81
-        _t90 = _t88 - _t75
-        _t91 = _t90 - _t73
-        _t92 = _t89 + _t91
-        _t93 = _t92 - _t86
-        _t94 = 0.29818 * _t76
-        _t95 = _t74 * _t85
-        _t96 = 0.14909 - _t94
-        _t97 = _t96 + _t95
-        _t98 = _t70 * _t79
-        _t99 = _t80 * _t72
-        _t100 = 2.0 * _t98
-        _t101 = 1.53687 - _t78
-        _t102 = _t101 - _t99
-        _t103 = _t102 - _t100
-        out[0, _i] = _t54
-        out[1, _i] = _t63
-        out[2, _i] = _t66
-        out[3, _i] = _t69
-        out[4, _i] = _t93
-        out[5, _i] = _t97
-        out[6, _i] = _t103
+        _puma_fk_qv(_column(theta, _i), _column(out, _i))
 
 
 @_jit
@@ -13692,123 +8758,7 @@ def __soa_puma_fk_qv_f32(theta, out):
     puma_fk_qv_soa in float32 (float32 operands).
     """
     for _i in range(theta.shape[1]):
-        _theta_0 = theta[0, _i]
-        _theta_1 = theta[1, _i]
-        _theta_2 = theta[2, _i]
-        _theta_3 = theta[3, _i]
-        _theta_4 = theta[4, _i]
-        _theta_5 = theta[5, _i]
-        _t0 = _F(0.5) * _theta_0
-        _t1 = np.cos(_t0)
-        _t2 = _F(0.5) * _theta_1
-        _t3 = np.cos(_t2)
-        _t4 = _F(0.5) * _theta_2
-        _t5 = np.cos(_t4)
-        _t6 = _F(0.5) * _theta_3
-        _t7 = np.cos(_t6)
-        _t8 = _F(0.5) * _theta_4
-        _t9 = np.cos(_t8)
-        _t10 = _F(0.5) * _theta_5
-        _t11 = np.cos(_t10)
-        _t12 = _t9 * _t11
-        _t13 = _t7 * _t12
-        _t14 = np.sin(_t6)
-        _t15 = np.sin(_t10)
-        _t16 = _t9 * _t15
-        _t17 = _t14 * _t16
-        _t18 = _t13 - _t17
-        _t19 = _t5 * _t18
-        _t20 = np.sin(_t4)
-        _t21 = np.sin(_t8)
-        _t22 = _t11 * _t21
-        _t23 = _t7 * _t22
-        _t24 = _t15 * _t21
-        _t25 = _t14 * _t24
-        _t26 = _t23 + _t25
-        _t27 = _t20 * _t26
-        _t28 = _t19 - _t27
-        _t29 = _t3 * _t28
-        _t30 = np.sin(_t2)
-        _t31 = _t5 * _t26
-        _t32 = _t20 * _t18
-        _t33 = _t31 + _t32
-        _t34 = _t30 * _t33
-        _t35 = _t29 - _t34
-        _t36 = _t1 * _t35
-        _t37 = np.sin(_t0)
-        _t38 = _t7 * _t16
-        _t39 = _t14 * _t12
-        _t40 = _t38 + _t39
-        _t41 = _t5 * _t40
-        _t42 = _t7 * _t24
-        _t43 = _t14 * _t22
-        _t44 = _t42 - _t43
-        _t45 = _t20 * _t44
-        _t46 = _t41 - _t45
-        _t47 = _t3 * _t46
-        _t48 = _t5 * _t44
-        _t49 = _t20 * _t40
-        _t50 = _t48 + _t49
-        _t51 = _t30 * _t50
-        _t52 = _t47 - _t51
-        _t53 = _t37 * _t52
-        _t54 = _t36 - _t53
-        _t55 = _t30 * _t46
-        _t56 = _t3 * _t50
-        _t57 = _t55 + _t56
-        _t58 = _t1 * _t57
-        _t59 = _t30 * _t28
-        _t60 = _t3 * _t33
-        _t61 = _t59 + _t60
-        _t62 = _t37 * _t61
-        _t63 = _t58 - _t62
-        _t64 = _t1 * _t61
-        _t65 = _t37 * _t57
-        _t66 = _t64 + _t65
-        _t67 = _t1 * _t52
-        _t68 = _t37 * _t35
-        _t69 = _t67 + _t68
-        _t70 = _t30 * _t30
-        _t71 = _F(1.73228) * _t5
-        _t72 = _t20 * _t71
-        _t73 = _t70 * _t72
-        _t74 = _t1 * _t37
-        _t75 = _F(0.29818) * _t74
-        _t76 = _t37 * _t37
-        _t77 = _F(0.86614) * _t20
-        _t78 = _t20 * _t77
-        _t79 = _F(0.86487) - _t78
-        _t80 = _t3 * _t30
-        _t81 = _t80 * _t79
-        _t82 = _F(2.0) * _t73
-        _t83 = _F(4.0) * _t81
-        _t84 = _t72 - _t82
-        _t85 = _t83 + _t84
-        _t86 = _t76 * _t85
-        _t87 = _F(0.86614) * _t20
-        _t88 = _t5 * _t87
-        _t89 = _F(2.0) * _t81
-        _t90 = _t88 - _t75
-        _t91 = _t90 - _t73
-        _t92 = _t89 + _t91
-        _t93 = _t92 - _t86
-        _t94 = _F(0.29818) * _t76
-        _t95 = _t74 * _t85
-        _t96 = _F(0.14909) - _t94
-        _t97 = _t96 + _t95
-        _t98 = _t70 * _t79
-        _t99 = _t80 * _t72
-        _t100 = _F(2.0) * _t98
-        _t101 = _F(1.53687) - _t78
-        _t102 = _t101 - _t99
-        _t103 = _t102 - _t100
-        out[0, _i] = _t54
-        out[1, _i] = _t63
-        out[2, _i] = _t66
-        out[3, _i] = _t69
-        out[4, _i] = _t93
-        out[5, _i] = _t97
-        out[6, _i] = _t103
+        _puma_fk_qv_f32(_column(theta, _i), _column(out, _i))
 
 
 @_jit
@@ -14014,134 +8964,7 @@ def __soa_puma_ik(pose, config, theta, flags):
     for _i in range(pose.shape[1]):
         if not (_sign(config[0, _i]) and _sign(config[1, _i]) and _sign(config[2, _i])):
             raise ValueError('puma_ik_soa: each element of config must be +1.0 or -1.0')
-        _pose_0 = pose[0, _i]
-        _pose_1 = pose[1, _i]
-        _pose_2 = pose[2, _i]
-        _pose_3 = pose[3, _i]
-        _pose_4 = pose[4, _i]
-        _pose_5 = pose[5, _i]
-        _pose_6 = pose[6, _i]
-        _config_0 = config[0, _i]
-        _config_1 = config[1, _i]
-        _config_2 = config[2, _i]
-        _t0 = _pose_4 * _pose_4
-        _t1 = _pose_5 * _pose_5
-        _t2 = _t1 - 0.0222278281
-        _t3 = _t0 + _t2
-        _t4 = max(0.0, _t3)
-        _t5 = math.sqrt(_t4)
-        _t6 = _config_0 >= 0.0
-        _t7 = -_t5
-        _t8 = _t5 if _t6 else _t7
-        _t9 = math.atan2(0.14909, _t8)
-        _t10 = math.atan2(_pose_5, _pose_4)
-        _t11 = _t10 - _t9
-        _t12 = _pose_6 - 0.672
-        _t13 = _t12 * _t12
-        _t14 = _t13 - 0.37400086490000006
-        _t15 = _t3 + _t14
-        _t16 = _t15 * _t15
-        _t17 = 0.1398754404965595 - _t16
-        _t18 = max(0.0, _t17)
-        _t19 = math.sqrt(_t18)
-        _t20 = _config_1 >= 0.0
-        _t21 = -_t19
-        _t22 = _t19 if _t20 else _t21
-        _t23 = 0.37290248000000004 + _t15
-        _t24 = math.atan2(_t22, _t23)
-        _t25 = math.atan2(_t8, _t12)
-        _t26 = _t25 - _t24
-        _t27 = math.atan2(_t22, _t15)
-        _t28 = _t27 + _t26
-        _t29 = 0.5 * _t28
-        _t30 = math.cos(_t29)
-        _t31 = 0.5 * _t11
-        _t32 = math.cos(_t31)
-        _t33 = _pose_3 * _t32
-        _t34 = math.sin(_t31)
-        _t35 = _pose_0 * _t34
-        _t36 = _t33 - _t35
-        _t37 = _t36 * _t30
-        _t38 = math.sin(_t29)
-        _t39 = _pose_1 * _t32
-        _t40 = _pose_2 * _t34
-        _t41 = _t39 + _t40
-        _t42 = _t41 * _t38
-        _t43 = _t37 + _t42
-        _t44 = _pose_0 * _t32
-        _t45 = _pose_3 * _t34
-        _t46 = _t44 + _t45
-        _t47 = _t46 * _t30
-        _t48 = _pose_2 * _t32
-        _t49 = _pose_1 * _t34
-        _t50 = _t48 - _t49
-        _t51 = _t50 * _t38
-        _t52 = _t47 + _t51
-        _t53 = math.atan2(_t43, _t52)
-        _t54 = _t41 * _t30
-        _t55 = _t36 * _t38
-        _t56 = _t54 - _t55
-        _t57 = _t50 * _t30
-        _t58 = _t46 * _t38
-        _t59 = _t57 - _t58
-        _t60 = _t52 * _t59
-        _t61 = _t43 * _t56
-        _t62 = -_t61
-        _t63 = _t60 >= _t62
-        _t64 = -_t56
-        _t65 = _t56 if _t63 else _t64
-        _t66 = _t56 * _t56
-        _t67 = _t59 * _t59
-        _t68 = _t66 + _t67
-        _t69 = _t52 * _t52
-        _t70 = _t43 * _t43
-        _t71 = _t69 + _t70
-        _t72 = min(_t68, _t71)
-        _t73 = _t72 > 1.4210854715202004e-14
-        _t74 = _config_2 >= 0.0
-        _t75 = _t56 if _t74 else _t64
-        _t76 = _t75 if _t73 else _t65
-        _t77 = -_t59
-        _t78 = _t59 if _t63 else _t77
-        _t79 = _t59 if _t74 else _t77
-        _t80 = _t79 if _t73 else _t78
-        _t81 = math.atan2(_t76, _t80)
-        _t82 = _t53 - _t81
-        _t83 = 1.4210854715202004e-14 >= _t72
-        _t84 = _t52 * _t56
-        _t85 = _t43 * _t59
-        _t86 = _t84 - _t85
-        _t87 = abs(_t86)
-        _t88 = 4.547473508864641e-13 >= _t87
-        _t89 = _t83 and _t88
-        _t90 = 0.0 if _t89 else _t82
-        _t91 = math.sqrt(_t68)
-        _t92 = -_t91
-        _t93 = _t91 if _t63 else _t92
-        _t94 = _t91 if _t74 else _t92
-        _t95 = _t94 if _t73 else _t93
-        _t96 = math.sqrt(_t71)
-        _t97 = math.atan2(_t95, _t96)
-        _t98 = _t53 + _t81
-        _t99 = _t71 >= _t68
-        _t100 = 2.0 * _t53
-        _t101 = 2.0 * _t81
-        _t102 = _t100 if _t99 else _t101
-        _t103 = _t102 if _t89 else _t98
-        _t104 = _t3 >= (-9.094947017729282e-13)
-        _t105 = _t17 >= (-9.094947017729282e-13)
-        _t106 = _t104 and _t105
-        _t107 = 1.0 if _t106 else 0.0
-        _t108 = 0.0 if _t73 else 1.0
-        _t109 = 2.0 * _t97
-        theta[0, _i] = _t11
-        theta[1, _i] = _t26
-        theta[2, _i] = _t27
-        theta[3, _i] = _t90
-        theta[4, _i] = _t109
-        theta[5, _i] = _t103
-        flags[0, _i] = _t107
-        flags[1, _i] = _t108
+        _puma_ik(_column(pose, _i), _column(config, _i), _column(theta, _i), _column(flags, _i))
 
 
 @_jit
@@ -14319,134 +9142,7 @@ def __soa_puma_ik_f32(pose, config, theta, flags):
     for _i in range(pose.shape[1]):
         if not (_sign(config[0, _i]) and _sign(config[1, _i]) and _sign(config[2, _i])):
             raise ValueError('puma_ik_soa: each element of config must be +1.0 or -1.0')
-        _pose_0 = pose[0, _i]
-        _pose_1 = pose[1, _i]
-        _pose_2 = pose[2, _i]
-        _pose_3 = pose[3, _i]
-        _pose_4 = pose[4, _i]
-        _pose_5 = pose[5, _i]
-        _pose_6 = pose[6, _i]
-        _config_0 = config[0, _i]
-        _config_1 = config[1, _i]
-        _config_2 = config[2, _i]
-        _t0 = _pose_4 * _pose_4
-        _t1 = _pose_5 * _pose_5
-        _t2 = _t1 - _F(0.0222278281)
-        _t3 = _t0 + _t2
-        _t4 = max(_F(0.0), _t3)
-        _t5 = np.sqrt(_t4)
-        _t6 = _config_0 >= _F(0.0)
-        _t7 = -_t5
-        _t8 = _t5 if _t6 else _t7
-        _t9 = np.arctan2(_F(0.14909), _t8)
-        _t10 = np.arctan2(_pose_5, _pose_4)
-        _t11 = _t10 - _t9
-        _t12 = _pose_6 - _F(0.672)
-        _t13 = _t12 * _t12
-        _t14 = _t13 - _F(0.37400086490000006)
-        _t15 = _t3 + _t14
-        _t16 = _t15 * _t15
-        _t17 = _F(0.1398754404965595) - _t16
-        _t18 = max(_F(0.0), _t17)
-        _t19 = np.sqrt(_t18)
-        _t20 = _config_1 >= _F(0.0)
-        _t21 = -_t19
-        _t22 = _t19 if _t20 else _t21
-        _t23 = _F(0.37290248000000004) + _t15
-        _t24 = np.arctan2(_t22, _t23)
-        _t25 = np.arctan2(_t8, _t12)
-        _t26 = _t25 - _t24
-        _t27 = np.arctan2(_t22, _t15)
-        _t28 = _t27 + _t26
-        _t29 = _F(0.5) * _t28
-        _t30 = np.cos(_t29)
-        _t31 = _F(0.5) * _t11
-        _t32 = np.cos(_t31)
-        _t33 = _pose_3 * _t32
-        _t34 = np.sin(_t31)
-        _t35 = _pose_0 * _t34
-        _t36 = _t33 - _t35
-        _t37 = _t36 * _t30
-        _t38 = np.sin(_t29)
-        _t39 = _pose_1 * _t32
-        _t40 = _pose_2 * _t34
-        _t41 = _t39 + _t40
-        _t42 = _t41 * _t38
-        _t43 = _t37 + _t42
-        _t44 = _pose_0 * _t32
-        _t45 = _pose_3 * _t34
-        _t46 = _t44 + _t45
-        _t47 = _t46 * _t30
-        _t48 = _pose_2 * _t32
-        _t49 = _pose_1 * _t34
-        _t50 = _t48 - _t49
-        _t51 = _t50 * _t38
-        _t52 = _t47 + _t51
-        _t53 = np.arctan2(_t43, _t52)
-        _t54 = _t41 * _t30
-        _t55 = _t36 * _t38
-        _t56 = _t54 - _t55
-        _t57 = _t50 * _t30
-        _t58 = _t46 * _t38
-        _t59 = _t57 - _t58
-        _t60 = _t52 * _t59
-        _t61 = _t43 * _t56
-        _t62 = -_t61
-        _t63 = _t60 >= _t62
-        _t64 = -_t56
-        _t65 = _t56 if _t63 else _t64
-        _t66 = _t56 * _t56
-        _t67 = _t59 * _t59
-        _t68 = _t66 + _t67
-        _t69 = _t52 * _t52
-        _t70 = _t43 * _t43
-        _t71 = _t69 + _t70
-        _t72 = min(_t68, _t71)
-        _t73 = _t72 > _F(7.62939453125e-06)
-        _t74 = _config_2 >= _F(0.0)
-        _t75 = _t56 if _t74 else _t64
-        _t76 = _t75 if _t73 else _t65
-        _t77 = -_t59
-        _t78 = _t59 if _t63 else _t77
-        _t79 = _t59 if _t74 else _t77
-        _t80 = _t79 if _t73 else _t78
-        _t81 = np.arctan2(_t76, _t80)
-        _t82 = _t53 - _t81
-        _t83 = _F(7.62939453125e-06) >= _t72
-        _t84 = _t52 * _t56
-        _t85 = _t43 * _t59
-        _t86 = _t84 - _t85
-        _t87 = abs(_t86)
-        _t88 = _F(1.6038826279711046e-06) >= _t87
-        _t89 = _t83 and _t88
-        _t90 = _F(0.0) if _t89 else _t82
-        _t91 = np.sqrt(_t68)
-        _t92 = -_t91
-        _t93 = _t91 if _t63 else _t92
-        _t94 = _t91 if _t74 else _t92
-        _t95 = _t94 if _t73 else _t93
-        _t96 = np.sqrt(_t71)
-        _t97 = np.arctan2(_t95, _t96)
-        _t98 = _t53 + _t81
-        _t99 = _t71 >= _t68
-        _t100 = _F(2.0) * _t53
-        _t101 = _F(2.0) * _t81
-        _t102 = _t100 if _t99 else _t101
-        _t103 = _t102 if _t89 else _t98
-        _t104 = _t3 >= _F(-0.00048828125)
-        _t105 = _t17 >= _F(-0.00048828125)
-        _t106 = _t104 and _t105
-        _t107 = _F(1.0) if _t106 else _F(0.0)
-        _t108 = _F(0.0) if _t73 else _F(1.0)
-        _t109 = _F(2.0) * _t97
-        theta[0, _i] = _t11
-        theta[1, _i] = _t26
-        theta[2, _i] = _t27
-        theta[3, _i] = _t90
-        theta[4, _i] = _t109
-        theta[5, _i] = _t103
-        flags[0, _i] = _t107
-        flags[1, _i] = _t108
+        _puma_ik_f32(_column(pose, _i), _column(config, _i), _column(theta, _i), _column(flags, _i))
 
 
 # name -> (gufunc layout, public signature, float64 and float32 gufunc loops,
