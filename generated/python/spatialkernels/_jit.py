@@ -362,22 +362,23 @@ def _splitter(nargs: int, ndims: int) -> int:
     if key not in _SPLITTERS:
         _launch_threads()  # registers numba_parallel_for and get_num_threads
         context = cpu_target.target_context
-        library = context.codegen().create_library("spatialkernels_splitter")
+        library = context.codegen().create_library("splitter")
         module = library.create_ir_module("splitter")
         byte_ptr = llvm.IntType(8).as_pointer()
         intp = context.get_value_type(types.intp)
         loop = llvm.FunctionType(llvm.VoidType(), [byte_ptr.as_pointer(), intp.as_pointer(),
                                                     intp.as_pointer(), byte_ptr])  # fmt: skip
-        function = llvm.Function(module, loop, name=f"spatialkernels_split_{nargs}_{ndims}")
+        # one JIT holds every package's symbols: a name no other copy of this module has
+        name = f".splitter.{id(_SPLITTERS)}.{nargs}.{ndims}"
+        function = llvm.Function(module, loop, name=name)
         builder = llvm.IRBuilder(function.append_basic_block())
         args, dims, steps, data = function.args
         parallel_for = cgutils.get_or_insert_function(
             module, llvm.FunctionType(llvm.VoidType(), [byte_ptr] * 5 + [intp] * 3),
             "numba_parallel_for",
         )  # fmt: skip
-        threads = cgutils.get_or_insert_function(
-            module, llvm.FunctionType(llvm.IntType(types.intp.bitwidth), []), "get_num_threads"
-        )
+        threads = cgutils.get_or_insert_function(module, llvm.FunctionType(intp, []),
+                                                 "get_num_threads")  # fmt: skip
         python = context.get_python_api(builder)
         gil = python.gil_ensure()  # numpy may call with the GIL or without it
         state = python.save_thread()
@@ -403,7 +404,9 @@ def _ufunc(name: str, doc: str | None, layout: str, loops: tuple[Any, Any], ntem
     """
     nin, nout = _arity(layout)
     ndims = len({d.strip() for d in layout.replace("->", ",").strip("()").split("),(")})
-    ptrs, data, dtypes, keep = [], [], [], []
+    ptrs: list[int | None] = []
+    data: list[int | None] = []
+    dtypes, keep = [], []
     for fn, real in zip(loops, (np.float32, np.float64), strict=True):
         compiled = numba.cfunc(LOOP, cache=True, error_model="numpy")(fn)
         if parallel:  # the splitter, given the loop as its data
