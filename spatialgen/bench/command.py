@@ -20,11 +20,18 @@ from spatialgen.bench.measure import (
     BROADCAST,
     Row,
     measure_broadcast,
+    measure_forms,
     measure_kernel,
     measure_pair,
 )
 from spatialgen.bench.predict import PredictionError, Predictions, predict
-from spatialgen.bench.tables import PAIRS, broadcast_table_markdown, htqv_markdown, table_markdown
+from spatialgen.bench.tables import (
+    PAIRS,
+    broadcast_table_markdown,
+    forms_table_markdown,
+    htqv_markdown,
+    table_markdown,
+)
 from spatialgen.errors import UserError
 from spatialgen.pipeline import default_operations
 from spatialgen.progress import Progress, stage
@@ -74,7 +81,8 @@ def run(
     by_name = {op.name: op for op in ops}
     pairs = [(by_name[ht], by_name[qv]) for _, ht, qv, _ in PAIRS if {ht, qv} <= set(by_name)]
     pair_rows: list[Row] = []
-    with Progress(len(ns) * (len(ops) + len(broadcast)) + len(pairs), "bench") as bar:
+    form_rows: list[Row] = []
+    with Progress(len(ns) * (2 * len(ops) + len(broadcast)) + len(pairs), "bench") as bar:
         for n in ns:
             for op in ops:
                 bar.start(f"{op.name} N={n:,}")
@@ -84,6 +92,14 @@ def run(
                 echo(f"  {op.name:24s} N={n:<9,} C {row.figures['C'].text():>7} ns  numba "
                      f"{row.figures['numba'].text():>7} ns  floor "
                      f"{row.figures['floor'].text():>7} ns")  # fmt: skip
+            for op in ops:
+                bar.start(f"{op.name}'s batched forms, float64 and float32, N={n:,}")
+                row = measure_forms(harness, op, n, repeats, sample_seconds)
+                form_rows.append(row)
+                bar.clear()
+                echo(f"  {op.name:24s} N={n:<9,} C f64/f32 {row.ratio('C', 'C f32'):.2f}  "
+                     f"C batch/soa {row.ratio('C', 'C soa'):.2f}  "
+                     f"numba f64/f32 {row.ratio('numba', 'numba f32'):.2f}")  # fmt: skip
             for op in broadcast:
                 bar.start(f"{op.name}, T broadcast, N={n:,}")
                 row = measure_broadcast(harness, op, n, repeats, sample_seconds)
@@ -99,11 +115,13 @@ def run(
     text = ["# spatialgen benchmark", "",
             f"Machine: {os.cpu_count()} cores; C flags `{' '.join(cbatch.FLAGS)}`; "
             f"numpy {np.__version__}; {harness.eigen_note}; {repeats} samples per figure "
-            "(median). Nanoseconds per element, float64, one thread.", ""]  # fmt: skip
+            "(median). Nanoseconds per element, one thread, float64 where no column says "
+            "f32.", ""]  # fmt: skip
     for n in ns:
         text.append(table_markdown([r for r in rows if r.n == n], f"N = {n:,}"))
     if broadcast_rows:
         text.append(broadcast_table_markdown(broadcast_rows))
+    text.append(forms_table_markdown(form_rows))
     text.append(htqv_markdown(rows, _predictions(ops, min(ns), c_dir), pair_rows))
     report = "\n".join(text)
     (out / "bench.md").write_text(report)

@@ -45,6 +45,26 @@ double sg_time_batch(sg_fn fn, int nin, int nout, sg_i n, void **p, const sg_i *
     return sg_now() - t0;
 }
 
+typedef void (*sg_s2)(size_t, void *, void *);
+typedef void (*sg_s3)(size_t, void *, void *, void *);
+typedef void (*sg_s4)(size_t, void *, void *, void *, void *);
+
+/* Seconds for `calls` calls of a structure-of-arrays function: n, then one base per
+   operand (inputs, then outputs; each its components' rows, back to back). */
+double sg_time_soa(sg_fn fn, int ports, size_t n, void **p, long calls)
+{
+    double t0 = sg_now();
+    for (long c = 0; c < calls; ++c) {
+        switch (ports) {
+        case 2: ((sg_s2)fn)(n, p[0], p[1]); break;
+        case 3: ((sg_s3)fn)(n, p[0], p[1], p[2]); break;
+        case 4: ((sg_s4)fn)(n, p[0], p[1], p[2], p[3]); break;
+        default: return -1.0;
+        }
+    }
+    return sg_now() - t0;
+}
+
 /* The same bytes copied by a plain loop of ordinary stores, as a kernel stores its
    outputs: glibc's memcpy switches to non-temporal stores for large copies, which
    skip reading the destination into the cache first; a kernel's stores do not. */

@@ -116,6 +116,11 @@ class Harness:
             ctypes.c_void_p, ctypes.c_int, ctypes.c_int, ctypes.c_ssize_t,
             ctypes.POINTER(ctypes.c_void_p), ctypes.POINTER(ctypes.c_ssize_t), ctypes.c_long,
         ]  # fmt: skip
+        self.lib.sg_time_soa.restype = ctypes.c_double
+        self.lib.sg_time_soa.argtypes = [
+            ctypes.c_void_p, ctypes.c_int, ctypes.c_size_t, ctypes.POINTER(ctypes.c_void_p),
+            ctypes.c_long,
+        ]  # fmt: skip
         self.lib.sg_time_floor.restype = ctypes.c_double
         self.lib.sg_time_floor.argtypes = [
             ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_long,
@@ -147,6 +152,21 @@ class Harness:
             t = self.lib.sg_time_batch(fn, nin, nout, count, ptrs, steps, calls)
             if t < 0:
                 raise ValueError(f"{symbol}: {nin} inputs, {nout} outputs not timed")
+            return t
+
+        return timer
+
+    def soa_timer(self, symbol: str, arrays: Sequence[np.ndarray]) -> Callable[[int], float]:
+        """A timer of ``calls`` calls from C of the structure-of-arrays function
+        ``symbol`` on ``arrays`` (inputs, then outputs; each C-contiguous ``(size, n)``)."""
+        fn = ctypes.cast(getattr(self.lib, symbol), ctypes.c_void_p)
+        count = arrays[-1].shape[1]
+        ptrs = (ctypes.c_void_p * len(arrays))(*[a.ctypes.data for a in arrays])
+
+        def timer(calls: int, _held: tuple[np.ndarray, ...] = tuple(arrays)) -> float:
+            t = self.lib.sg_time_soa(fn, len(arrays), count, ptrs, calls)
+            if t < 0:
+                raise ValueError(f"{symbol}: {len(arrays)} operands not timed")
             return t
 
         return timer

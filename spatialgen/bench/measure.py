@@ -6,6 +6,8 @@ interleaved so that they share the machine's state, and their medians.
         one transform (T broadcast) applied to n points: ht_apply and qv_apply
     measure_pair(harness, ht, qv, n, repeats, sample_seconds)      -> Row
         an HT kernel and its QV counterpart in C, interleaved: columns "HT", "QV"
+    measure_forms(harness, op, n, repeats, sample_seconds)         -> Row
+        the kernel's batched forms, float64 and float32, interleaved: FORM_COLUMNS
 """
 
 from __future__ import annotations
@@ -36,6 +38,11 @@ COLUMNS = ("C", "numba", "hand C", "Eigen", "numpy", "scipy", "floor", "store fl
 # ht_apply_batch with the HT broadcast), the hand-written loop and Eigen's, both
 # turning T into a 3x3 matrix once, and numba, numpy and the floor.
 BROADCAST_COLUMNS = ("C", "C via HT", "hand C", "Eigen", "numba", "numpy", "floor")
+# The batched forms of one kernel timed in the same rounds, float64 and float32: C's
+# array-of-structures `_batch` and structure-of-arrays `_soa`, and Numba's gufunc and
+# `_soa`, so that what a layout or a precision buys is a ratio of one run.
+FORM_COLUMNS = ("C", "C f32", "C soa", "C soa f32",
+                "numba", "numba f32", "numba soa", "numba soa f32")  # fmt: skip
 # The kernels measured with T broadcast, and the C functions of the other columns.
 BROADCAST = {
     "ht_apply": {"hand C": "hand_ht_apply_matrix", "Eigen": "eigen_ht_apply_broadcast"},
@@ -230,3 +237,33 @@ def measure_broadcast(
     figures = _sample(timers, n, repeats, sample_seconds)
     labels = {"numpy": "R once, einsum + p"}
     return Row(f"{op.name} (T broadcast)", n, (v.nbytes + out.nbytes) // n, figures, labels)
+
+
+def measure_forms(
+    harness: Harness, op: Operation, n: int, repeats: int, sample_seconds: float
+) -> Row:
+    """Every column of :data:`FORM_COLUMNS` for one kernel at one N, samples
+    interleaved: the same values in each form, in ``(n, size)`` arrays for ``_batch``
+    and the gufunc, their component-major transposes ``(size, n)`` for ``_soa``."""
+    import spatialkernels.batch as nb
+
+    timers: dict[str, Callable[[int], float]] = {}
+    soa = getattr(nb, op.name + "_soa")
+    gufunc = getattr(nb, op.name)  # numpy picks its float32 loop for float32 arrays
+    for dtype, suffix in ((np.float64, ""), (np.float32, "_f32")):
+        inputs = sample_inputs(op, n, dtype=dtype)
+        ins = [np.ascontiguousarray(inputs[p.name]) for p in op.inputs]
+        outs = [np.empty((n, p.layout.size), dtype) for p in op.outputs]
+        soa_ins = [np.ascontiguousarray(a.T) for a in ins]
+        soa_outs = [np.empty((p.layout.size, n), dtype) for p in op.outputs]
+        column = " f32" if suffix else ""
+        prefix = f"{cbatch.PACKAGE}_{op.name}"
+        timers["C" + column] = harness.batch_timer(f"{prefix}_batch{suffix}", [*ins, *outs],
+                                                   len(ins))  # fmt: skip
+        timers["C soa" + column] = harness.soa_timer(f"{prefix}_soa{suffix}", [*soa_ins, *soa_outs])
+        out_arg = outs[0] if len(outs) == 1 else tuple(outs)
+        soa_out = soa_outs[0] if len(soa_outs) == 1 else tuple(soa_outs)
+        timers["numba" + column] = _python_timer(functools.partial(gufunc, *ins, out=out_arg))
+        timers["numba soa" + column] = _python_timer(functools.partial(soa, *soa_ins, out=soa_out))
+    bpe = 8 * sum(p.layout.size for p in (*op.inputs, *op.outputs))  # float64's
+    return Row(op.name, n, bpe, _sample(timers, n, repeats, sample_seconds), {})

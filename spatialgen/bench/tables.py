@@ -1,6 +1,7 @@
 """The benchmark's report in markdown: a table per N, "one transform, N points",
-and the HT/QV time ratios beside the predicted ones (the paper's operation-count
-ratios, and the emitted program's cycles under llvm-mca and a port model)."""
+the batched forms in float64 and float32, and the HT/QV time ratios beside the
+predicted ones (the paper's operation-count ratios, and the emitted program's
+cycles under llvm-mca and a port model)."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import statistics
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from spatialgen.bench.measure import BROADCAST_COLUMNS, COLUMNS, NOISY, Row
+from spatialgen.bench.measure import BROADCAST_COLUMNS, COLUMNS, FORM_COLUMNS, NOISY, Row
 from spatialgen.bench.predict import Predictions
 
 # The operations of the paper's comparison: (label, HT kernel, QV kernel, summary key)
@@ -80,6 +81,28 @@ def broadcast_table_markdown(rows: Sequence[Row]) -> str:
               "`R v + p` per point; numpy: the same with `einsum` (one thread). A ratio (the "
               "median of one round's ratios) at or below 1 meets the hand-written matrix "
               "loop."]  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
+def forms_table_markdown(rows: Sequence[Row]) -> str:
+    """The table of each kernel's batched forms, float64 and float32, timed in the
+    same rounds: what float32 and the structure-of-arrays layout buy, in C and Numba."""
+    head = ["kernel", "N", *(f"{c} ns" for c in FORM_COLUMNS), "C f64/f32", "C soa f64/f32",
+            "C batch/soa", "numba f64/f32", "numba/C", "numba soa/C soa"]  # fmt: skip
+    lines = ["### Batched forms, float64 and float32", "",
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]  # fmt: skip
+    for r in rows:
+        cells = [f"`{r.kernel}`", f"{r.n:,}"]
+        cells += [r.figures[c].text() if c in r.figures else "-" for c in FORM_COLUMNS]
+        cells += [_fmt(r.ratio("C", "C f32")), _fmt(r.ratio("C soa", "C soa f32")),
+                  _fmt(r.ratio("C", "C soa")), _fmt(r.ratio("numba", "numba f32")),
+                  _fmt(r.ratio("numba", "C")), _fmt(r.ratio("numba soa", "C soa"))]  # fmt: skip
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "C: `k_batch` (`_f32`) on `(N, size)` arrays; C soa: `k_soa` (`_f32`) on "
+              "their component-major transposes `(size, N)`; numba: the gufunc `k` with "
+              "`out=` on the same arrays (float32 arrays take its float32 loop); numba soa: "
+              "`k_soa`. The same values in every form. f64/f32 above 1: float32 is that many "
+              "times faster; batch/soa above 1: the structure-of-arrays form is."]  # fmt: skip
     return "\n".join(lines) + "\n"
 
 
