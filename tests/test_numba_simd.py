@@ -146,6 +146,20 @@ def test_soa_rejects_bad_arrays_naming_the_layout(batch: ModuleType) -> None:
         batch.puma_ik_soa(pose, config)
 
 
+def test_soa_loop_refuses_a_wrong_shape_untouched(batch: ModuleType) -> None:
+    """The compiled loop checks every operand's shape itself (so that the common call
+    runs few Python checks): 1 and nothing written when one is wrong, else 0."""
+    T, v = _soa(_inputs("qv_apply", 8, np.float64))
+    loop = batch.qv_apply_soa._loop(np.dtype(np.float64))
+    out = np.full((3, 8), 7.0)
+    for args in ((T[:6], v), (T, np.ascontiguousarray(v[:, :5])), (T, v[:2])):
+        assert loop(*args, out) == 1
+        assert np.all(out == 7.0)
+    short = np.full((3, 5), 7.0)
+    assert loop(T, v, short) == 1 and np.all(short == 7.0)
+    assert loop(T, v, out) == 0 and np.array_equal(out, batch.qv_apply_soa(T, v))
+
+
 @pytest.mark.parametrize("dtype", DTYPES)
 def test_gufunc_loops_check_sizes_signs_and_strides(batch: ModuleType, dtype: type) -> None:
     """The loops compiled as C callbacks: a core dimension of the wrong size and a

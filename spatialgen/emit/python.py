@@ -329,12 +329,23 @@ def _gufunc_loop(k: Kernel, name: str, element: str, missing: Sequence[Port], re
 def _soa_loop(k: Kernel, name: str, element: str) -> list[str]:
     """The loop over the elements of component-major operands: the element function on
     the columns ``X[:, _i]``, inlined by LLVM, which vectorizes the loop across
-    elements where the body allows."""
-    ports = [p.name for p in (*k.inputs, *k.outputs)]
-    lines = [f"for _i in range({ports[0]}.shape[1]):"]
+    elements where the body allows. It returns, touching nothing, 1 when an operand's
+    shape is not ``(size, N)`` and 2 when an output overlaps another operand (the
+    caller then says which, or computes into a buffer), else 0 when it is done."""
+    ports = [*k.inputs, *k.outputs]
+    first = ports[0].name
+    wrong = [f"{p.name}.shape[0] != {p.layout.size}" for p in ports]
+    wrong += [f"{p.name}.shape[1] != _n" for p in ports[1:]]
+    shared = [f"_overlap({o.name}, {p.name})" for j, o in enumerate(k.outputs)
+              for p in (*k.inputs, *k.outputs[:j])]  # fmt: skip
+    lines = [f"_n = {first}.shape[1]", f"if {' or '.join(wrong)}:", "    return 1"]
+    if shared:
+        lines += [f"if {' or '.join(shared)}:", "    return 2"]
+    lines.append("for _i in range(_n):")
     for test, text in _sign_test(name, k, lambda port, i: f"{port}[{i}, _i]"):
         lines += [f"    if not ({test}):", f"        raise ValueError({text!r})"]
-    return lines + [f"    {element}({', '.join(f'_column({p}, _i)' for p in ports)})"]
+    call = f"    {element}({', '.join(f'_column({p.name}, _i)' for p in ports)})"
+    return [*lines, call, "return 0"]
 
 
 def _gufunc_view(u: Unit, ctx: EmitContext) -> GufuncView:

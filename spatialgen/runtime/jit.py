@@ -100,12 +100,31 @@ def view(typingctx, base, offset, size, stride, dtype):  # type: ignore[no-untyp
     return array(base, offset, size, stride, dtype), codegen
 
 
-@intrinsic
-def column(typingctx, matrix, index):  # type: ignore[no-untyped-def] # numba
+@jit
+def overlap(a: Any, b: Any) -> bool:
+    """Whether two C-contiguous arrays share a byte (their ranges of memory overlap)."""
+    a0, b0 = a.ctypes.data, b.ctypes.data
+    return a0 < b0 + b.nbytes and b0 < a0 + a.nbytes
+
+
+def column(matrix: Any, index: int) -> Any:
     """Column ``index`` of a two-dimensional array, as a one-dimensional array: the
-    values of element ``index`` of a structure-of-arrays operand, passed to the
-    element function as the same type as a gufunc loop's :func:`view` s (so that
-    the function is compiled once for both). Nothing is checked."""
+    values of element ``index`` of a structure-of-arrays operand. (Under Numba, of
+    the same type as a gufunc loop's :func:`view` s, so that the element function
+    is compiled once for both.)"""
+    return matrix[:, index]
+
+
+@overload(column, inline="always")  # a call left to LLVM to inline stops vectorization
+def _column(matrix, index):  # type: ignore[no-untyped-def] # numba
+    if isinstance(matrix, types.Array) and matrix.ndim == 2:
+        return lambda matrix, index: _column_view(matrix, index)
+    return None
+
+
+@intrinsic
+def _column_view(typingctx, matrix, index):  # type: ignore[no-untyped-def] # numba
+    """:func:`column` under Numba: a view of the column, nothing checked."""
     if not (isinstance(matrix, types.Array) and matrix.ndim == 2):
         return None
     array = types.Array(matrix.dtype, 1, "A")
@@ -219,6 +238,7 @@ class Soa(_Named):
                                    strict=True))  # fmt: skip
         self._compiled: dict[np.dtype, Any] = {}
         self._inputs, self._outputs = tuple(inputs), tuple(outputs)
+        self._out_sizes = tuple(size for _, size, _ in outputs)
 
     def __repr__(self) -> str:
         ports = ", ".join(f"{p}: ({size}, N)" for p, size, _ in (*self._inputs, *self._outputs))
@@ -252,7 +272,8 @@ class Soa(_Named):
             real = numba.from_dtype(dtype)
             ins = [types.Array(real, 2, "C", readonly=True)] * len(self._inputs)
             outs = [types.Array(real, 2, "C")] * len(self._outputs)
-            signature = types.void(*ins, *outs)
+            # 0; 1: an operand's shape is wrong; 2: an output overlaps another operand
+            signature = types.intp(*ins, *outs)
             self._compiled[dtype] = numba.njit(
                 signature, cache=True, error_model="numpy", pipeline_class=_NoAlias
             )(self._functions[dtype])
@@ -260,40 +281,30 @@ class Soa(_Named):
 
     def __call__(self, *inputs: Any, out: Any = None) -> Any:
         # The common case with as few Python operations as it takes (at 1,000 elements
-        # the checks cost more than the loop): arrays of the right shapes and dtype,
-        # outputs that overlap nothing; the compiled loop's signature (C-contiguous,
-        # aligned, writable outputs) refuses any other layout with a TypeError before
-        # it starts, and the checked path then says what is wrong.
-        shape: tuple[int, ...] = getattr(inputs[0], "shape", ()) if inputs else ()
-        if len(inputs) == len(self._inputs) and len(shape) == 2:
-            dtype, n = inputs[0].dtype, shape[1]
-            fast = dtype in self._functions
-            for a, (_, size, _) in zip(inputs, self._inputs, strict=True):
-                fast = fast and type(a) is np.ndarray and a.dtype == dtype and a.shape == (size, n)
-            outs = self._fresh(out, dtype, n, inputs) if fast else None
-            if outs is not None:
-                with contextlib.suppress(TypeError):
-                    self._loop(dtype)(*inputs, *outs)
+        # the checks cost more than the loop): the compiled loop's signature (one
+        # dtype, C-contiguous, aligned, writable outputs) refuses any other type or
+        # layout with a TypeError before it starts, and the loop itself any other
+        # shape (it returns 1) or an output that overlaps another operand (2); the
+        # checked path then says what is wrong, or computes into a buffer.
+        first: Any = inputs[0] if inputs else None
+        fast = type(first) is np.ndarray and first.ndim == 2 and len(inputs) == len(self._inputs)
+        if fast and first.dtype in self._functions:
+            dtype, n = first.dtype, first.shape[1]
+            outs: list[np.ndarray] | None
+            if out is None:
+                outs = [np.empty((size, n), dtype) for size in self._out_sizes]
+            else:
+                outs = list(out) if type(out) is tuple else [out]
+            if len(outs) == len(self._outputs):
+                try:
+                    status = self._loop(dtype)(*inputs, *outs)
+                except TypeError:
+                    status = 1
+                if status == 0:
                     if out is not None:
                         return out
                     return outs[0] if len(outs) == 1 else tuple(outs)
         return self._checked(inputs, out)
-
-    def _fresh(self, out: Any, dtype: np.dtype, n: int, inputs: Sequence[np.ndarray]
-               ) -> list[np.ndarray] | None:  # fmt: skip
-        """The outputs when none overlaps an input or another output (allocated, or
-        out= of the right shapes and dtype); else None."""
-        if out is None:
-            return [np.empty((size, n), dtype) for _, size, _ in self._outputs]
-        outs = list(out) if type(out) is tuple else [out]
-        if len(outs) != len(self._outputs):
-            return None
-        for i, (o, (_, size, _)) in enumerate(zip(outs, self._outputs, strict=True)):
-            if not (type(o) is np.ndarray and o.dtype == dtype and o.shape == (size, n)) or any(
-                np.may_share_memory(o, x) for x in (*inputs, *outs[:i])
-            ):
-                return None
-        return outs
 
     def _checked(self, inputs: Sequence[Any], out: Any) -> Any:
         """Every argument checked, with an error naming the operand and its layout;

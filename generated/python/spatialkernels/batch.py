@@ -47,6 +47,7 @@ from ._jit import column as _column
 from ._jit import fail as _fail
 from ._jit import jit as _jit
 from ._jit import lazy_namespace
+from ._jit import overlap as _overlap
 from ._jit import sign as _sign
 from ._jit import view as _view
 
@@ -156,8 +157,14 @@ def __soa_ht_apply(T, v, out):
 
     Cost per element (paper convention): 15 mul, 12 add.
     """
-    for _i in range(T.shape[1]):
+    _n = T.shape[1]
+    if T.shape[0] != 9 or v.shape[0] != 3 or out.shape[0] != 3 or v.shape[1] != _n or out.shape[1] != _n:
+        return 1
+    if _overlap(out, T) or _overlap(out, v):
+        return 2
+    for _i in range(_n):
         _ht_apply(_column(T, _i), _column(v, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -237,8 +244,14 @@ def __soa_ht_apply_f32(T, v, out):
     """
     ht_apply_soa in float32 (float32 operands).
     """
-    for _i in range(T.shape[1]):
+    _n = T.shape[1]
+    if T.shape[0] != 9 or v.shape[0] != 3 or out.shape[0] != 3 or v.shape[1] != _n or out.shape[1] != _n:
+        return 1
+    if _overlap(out, T) or _overlap(out, v):
+        return 2
+    for _i in range(_n):
         _ht_apply_f32(_column(T, _i), _column(v, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -386,8 +399,14 @@ def __soa_ht_compose(T, U, out):
 
     Cost per element (paper convention): 33 mul, 24 add.
     """
-    for _i in range(T.shape[1]):
+    _n = T.shape[1]
+    if T.shape[0] != 9 or U.shape[0] != 9 or out.shape[0] != 9 or U.shape[1] != _n or out.shape[1] != _n:
+        return 1
+    if _overlap(out, T) or _overlap(out, U):
+        return 2
+    for _i in range(_n):
         _ht_compose(_column(T, _i), _column(U, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -509,8 +528,14 @@ def __soa_ht_compose_f32(T, U, out):
     """
     ht_compose_soa in float32 (float32 operands).
     """
-    for _i in range(T.shape[1]):
+    _n = T.shape[1]
+    if T.shape[0] != 9 or U.shape[0] != 9 or out.shape[0] != 9 or U.shape[1] != _n or out.shape[1] != _n:
+        return 1
+    if _overlap(out, T) or _overlap(out, U):
+        return 2
+    for _i in range(_n):
         _ht_compose_f32(_column(T, _i), _column(U, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -614,8 +639,14 @@ def __soa_ht_inverse(T, out):
 
     Cost per element (paper convention): 15 mul, 9 add.
     """
-    for _i in range(T.shape[1]):
+    _n = T.shape[1]
+    if T.shape[0] != 9 or out.shape[0] != 9 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, T):
+        return 2
+    for _i in range(_n):
         _ht_inverse(_column(T, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -695,8 +726,14 @@ def __soa_ht_inverse_f32(T, out):
     """
     ht_inverse_soa in float32 (float32 operands).
     """
-    for _i in range(T.shape[1]):
+    _n = T.shape[1]
+    if T.shape[0] != 9 or out.shape[0] != 9 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, T):
+        return 2
+    for _i in range(_n):
         _ht_inverse_f32(_column(T, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -821,8 +858,14 @@ def __soa_ht_normalize(T, out):
 
     Cost per element (paper convention): 30 mul, 16 add, 2 sqrt.
     """
-    for _i in range(T.shape[1]):
+    _n = T.shape[1]
+    if T.shape[0] != 9 or out.shape[0] != 9 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, T):
+        return 2
+    for _i in range(_n):
         _ht_normalize(_column(T, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -923,8 +966,14 @@ def __soa_ht_normalize_f32(T, out):
     """
     ht_normalize_soa in float32 (float32 operands).
     """
-    for _i in range(T.shape[1]):
+    _n = T.shape[1]
+    if T.shape[0] != 9 or out.shape[0] != 9 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, T):
+        return 2
+    for _i in range(_n):
         _ht_normalize_f32(_column(T, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -1078,8 +1127,14 @@ def __soa_ht_apply_normalized(T, v, out):
 
     Cost per element (paper convention): 45 mul, 28 add, 2 sqrt.
     """
-    for _i in range(T.shape[1]):
+    _n = T.shape[1]
+    if T.shape[0] != 9 or v.shape[0] != 3 or out.shape[0] != 3 or v.shape[1] != _n or out.shape[1] != _n:
+        return 1
+    if _overlap(out, T) or _overlap(out, v):
+        return 2
+    for _i in range(_n):
         _ht_apply_normalized(_column(T, _i), _column(v, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -1207,8 +1262,14 @@ def __soa_ht_apply_normalized_f32(T, v, out):
     """
     ht_apply_normalized_soa in float32 (float32 operands).
     """
-    for _i in range(T.shape[1]):
+    _n = T.shape[1]
+    if T.shape[0] != 9 or v.shape[0] != 3 or out.shape[0] != 3 or v.shape[1] != _n or out.shape[1] != _n:
+        return 1
+    if _overlap(out, T) or _overlap(out, v):
+        return 2
+    for _i in range(_n):
         _ht_apply_normalized_f32(_column(T, _i), _column(v, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -1404,8 +1465,14 @@ def __soa_ht_compose_normalized(T, U, out):
 
     Cost per element (paper convention): 63 mul, 40 add, 2 sqrt.
     """
-    for _i in range(T.shape[1]):
+    _n = T.shape[1]
+    if T.shape[0] != 9 or U.shape[0] != 9 or out.shape[0] != 9 or U.shape[1] != _n or out.shape[1] != _n:
+        return 1
+    if _overlap(out, T) or _overlap(out, U):
+        return 2
+    for _i in range(_n):
         _ht_compose_normalized(_column(T, _i), _column(U, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -1575,8 +1642,14 @@ def __soa_ht_compose_normalized_f32(T, U, out):
     """
     ht_compose_normalized_soa in float32 (float32 operands).
     """
-    for _i in range(T.shape[1]):
+    _n = T.shape[1]
+    if T.shape[0] != 9 or U.shape[0] != 9 or out.shape[0] != 9 or U.shape[1] != _n or out.shape[1] != _n:
+        return 1
+    if _overlap(out, T) or _overlap(out, U):
+        return 2
+    for _i in range(_n):
         _ht_compose_normalized_f32(_column(T, _i), _column(U, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -1728,8 +1801,14 @@ def __soa_ht_inverse_normalized(T, out):
 
     Cost per element (paper convention): 45 mul, 25 add, 2 sqrt.
     """
-    for _i in range(T.shape[1]):
+    _n = T.shape[1]
+    if T.shape[0] != 9 or out.shape[0] != 9 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, T):
+        return 2
+    for _i in range(_n):
         _ht_inverse_normalized(_column(T, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -1857,8 +1936,14 @@ def __soa_ht_inverse_normalized_f32(T, out):
     """
     ht_inverse_normalized_soa in float32 (float32 operands).
     """
-    for _i in range(T.shape[1]):
+    _n = T.shape[1]
+    if T.shape[0] != 9 or out.shape[0] != 9 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, T):
+        return 2
+    for _i in range(_n):
         _ht_inverse_normalized_f32(_column(T, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -1968,8 +2053,14 @@ def __soa_quat_rotate(q, v, out):
 
     Cost per element (paper convention): 15 mul, 12 add.
     """
-    for _i in range(q.shape[1]):
+    _n = q.shape[1]
+    if q.shape[0] != 4 or v.shape[0] != 3 or out.shape[0] != 3 or v.shape[1] != _n or out.shape[1] != _n:
+        return 1
+    if _overlap(out, q) or _overlap(out, v):
+        return 2
+    for _i in range(_n):
         _quat_rotate(_column(q, _i), _column(v, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -2053,8 +2144,14 @@ def __soa_quat_rotate_f32(q, v, out):
     """
     quat_rotate_soa in float32 (float32 operands).
     """
-    for _i in range(q.shape[1]):
+    _n = q.shape[1]
+    if q.shape[0] != 4 or v.shape[0] != 3 or out.shape[0] != 3 or v.shape[1] != _n or out.shape[1] != _n:
+        return 1
+    if _overlap(out, q) or _overlap(out, v):
+        return 2
+    for _i in range(_n):
         _quat_rotate_f32(_column(q, _i), _column(v, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -2158,8 +2255,14 @@ def __soa_quat_mul(q, r, out):
 
     Cost per element (paper convention): 16 mul, 12 add.
     """
-    for _i in range(q.shape[1]):
+    _n = q.shape[1]
+    if q.shape[0] != 4 or r.shape[0] != 4 or out.shape[0] != 4 or r.shape[1] != _n or out.shape[1] != _n:
+        return 1
+    if _overlap(out, q) or _overlap(out, r):
+        return 2
+    for _i in range(_n):
         _quat_mul(_column(q, _i), _column(r, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -2237,8 +2340,14 @@ def __soa_quat_mul_f32(q, r, out):
     """
     quat_mul_soa in float32 (float32 operands).
     """
-    for _i in range(q.shape[1]):
+    _n = q.shape[1]
+    if q.shape[0] != 4 or r.shape[0] != 4 or out.shape[0] != 4 or r.shape[1] != _n or out.shape[1] != _n:
+        return 1
+    if _overlap(out, q) or _overlap(out, r):
+        return 2
+    for _i in range(_n):
         _quat_mul_f32(_column(q, _i), _column(r, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -2317,8 +2426,14 @@ def __soa_quat_normalize(q, out):
 
     Cost per element (paper convention): 8 mul, 3 add, 1 sqrt.
     """
-    for _i in range(q.shape[1]):
+    _n = q.shape[1]
+    if q.shape[0] != 4 or out.shape[0] != 4 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, q):
+        return 2
+    for _i in range(_n):
         _quat_normalize(_column(q, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -2373,8 +2488,14 @@ def __soa_quat_normalize_f32(q, out):
     """
     quat_normalize_soa in float32 (float32 operands).
     """
-    for _i in range(q.shape[1]):
+    _n = q.shape[1]
+    if q.shape[0] != 4 or out.shape[0] != 4 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, q):
+        return 2
+    for _i in range(_n):
         _quat_normalize_f32(_column(q, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -2490,8 +2611,14 @@ def __soa_qv_apply(T, v, out):
 
     Cost per element (paper convention): 15 mul, 15 add.
     """
-    for _i in range(T.shape[1]):
+    _n = T.shape[1]
+    if T.shape[0] != 7 or v.shape[0] != 3 or out.shape[0] != 3 or v.shape[1] != _n or out.shape[1] != _n:
+        return 1
+    if _overlap(out, T) or _overlap(out, v):
+        return 2
+    for _i in range(_n):
         _qv_apply(_column(T, _i), _column(v, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -2581,8 +2708,14 @@ def __soa_qv_apply_f32(T, v, out):
     """
     qv_apply_soa in float32 (float32 operands).
     """
-    for _i in range(T.shape[1]):
+    _n = T.shape[1]
+    if T.shape[0] != 7 or v.shape[0] != 3 or out.shape[0] != 3 or v.shape[1] != _n or out.shape[1] != _n:
+        return 1
+    if _overlap(out, T) or _overlap(out, v):
+        return 2
+    for _i in range(_n):
         _qv_apply_f32(_column(T, _i), _column(v, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -2734,8 +2867,14 @@ def __soa_qv_compose(A, B, out):
 
     Cost per element (paper convention): 31 mul, 27 add.
     """
-    for _i in range(A.shape[1]):
+    _n = A.shape[1]
+    if A.shape[0] != 7 or B.shape[0] != 7 or out.shape[0] != 7 or B.shape[1] != _n or out.shape[1] != _n:
+        return 1
+    if _overlap(out, A) or _overlap(out, B):
+        return 2
+    for _i in range(_n):
         _qv_compose(_column(A, _i), _column(B, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -2861,8 +3000,14 @@ def __soa_qv_compose_f32(A, B, out):
     """
     qv_compose_soa in float32 (float32 operands).
     """
-    for _i in range(A.shape[1]):
+    _n = A.shape[1]
+    if A.shape[0] != 7 or B.shape[0] != 7 or out.shape[0] != 7 or B.shape[1] != _n or out.shape[1] != _n:
+        return 1
+    if _overlap(out, A) or _overlap(out, B):
+        return 2
+    for _i in range(_n):
         _qv_compose_f32(_column(A, _i), _column(B, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -2974,8 +3119,14 @@ def __soa_qv_inverse(A, out):
 
     Cost per element (paper convention): 15 mul, 12 add.
     """
-    for _i in range(A.shape[1]):
+    _n = A.shape[1]
+    if A.shape[0] != 7 or out.shape[0] != 7 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, A):
+        return 2
+    for _i in range(_n):
         _qv_inverse(_column(A, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -3063,8 +3214,14 @@ def __soa_qv_inverse_f32(A, out):
     """
     qv_inverse_soa in float32 (float32 operands).
     """
-    for _i in range(A.shape[1]):
+    _n = A.shape[1]
+    if A.shape[0] != 7 or out.shape[0] != 7 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, A):
+        return 2
+    for _i in range(_n):
         _qv_inverse_f32(_column(A, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -3192,8 +3349,14 @@ def __soa_qv_apply_normalized(T, v, out):
 
     Cost per element (paper convention): 23 mul, 18 add, 1 sqrt.
     """
-    for _i in range(T.shape[1]):
+    _n = T.shape[1]
+    if T.shape[0] != 7 or v.shape[0] != 3 or out.shape[0] != 3 or v.shape[1] != _n or out.shape[1] != _n:
+        return 1
+    if _overlap(out, T) or _overlap(out, v):
+        return 2
+    for _i in range(_n):
         _qv_apply_normalized(_column(T, _i), _column(v, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -3295,8 +3458,14 @@ def __soa_qv_apply_normalized_f32(T, v, out):
     """
     qv_apply_normalized_soa in float32 (float32 operands).
     """
-    for _i in range(T.shape[1]):
+    _n = T.shape[1]
+    if T.shape[0] != 7 or v.shape[0] != 3 or out.shape[0] != 3 or v.shape[1] != _n or out.shape[1] != _n:
+        return 1
+    if _overlap(out, T) or _overlap(out, v):
+        return 2
+    for _i in range(_n):
         _qv_apply_normalized_f32(_column(T, _i), _column(v, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -3460,8 +3629,14 @@ def __soa_qv_compose_normalized(A, B, out):
 
     Cost per element (paper convention): 39 mul, 30 add, 1 sqrt.
     """
-    for _i in range(A.shape[1]):
+    _n = A.shape[1]
+    if A.shape[0] != 7 or B.shape[0] != 7 or out.shape[0] != 7 or B.shape[1] != _n or out.shape[1] != _n:
+        return 1
+    if _overlap(out, A) or _overlap(out, B):
+        return 2
+    for _i in range(_n):
         _qv_compose_normalized(_column(A, _i), _column(B, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -3599,8 +3774,14 @@ def __soa_qv_compose_normalized_f32(A, B, out):
     """
     qv_compose_normalized_soa in float32 (float32 operands).
     """
-    for _i in range(A.shape[1]):
+    _n = A.shape[1]
+    if A.shape[0] != 7 or B.shape[0] != 7 or out.shape[0] != 7 or B.shape[1] != _n or out.shape[1] != _n:
+        return 1
+    if _overlap(out, A) or _overlap(out, B):
+        return 2
+    for _i in range(_n):
         _qv_compose_normalized_f32(_column(A, _i), _column(B, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -3724,8 +3905,14 @@ def __soa_qv_inverse_normalized(A, out):
 
     Cost per element (paper convention): 23 mul, 15 add, 1 sqrt.
     """
-    for _i in range(A.shape[1]):
+    _n = A.shape[1]
+    if A.shape[0] != 7 or out.shape[0] != 7 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, A):
+        return 2
+    for _i in range(_n):
         _qv_inverse_normalized(_column(A, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -3825,8 +4012,14 @@ def __soa_qv_inverse_normalized_f32(A, out):
     """
     qv_inverse_normalized_soa in float32 (float32 operands).
     """
-    for _i in range(A.shape[1]):
+    _n = A.shape[1]
+    if A.shape[0] != 7 or out.shape[0] != 7 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, A):
+        return 2
+    for _i in range(_n):
         _qv_inverse_normalized_f32(_column(A, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -3991,8 +4184,14 @@ def __soa_ht_normalize_scaled(T, out):
 
     Cost per element (paper convention): 42 mul, 18 add, 2 sqrt, 25 cmp.
     """
-    for _i in range(T.shape[1]):
+    _n = T.shape[1]
+    if T.shape[0] != 9 or out.shape[0] != 9 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, T):
+        return 2
+    for _i in range(_n):
         _ht_normalize_scaled(_column(T, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -4133,8 +4332,14 @@ def __soa_ht_normalize_scaled_f32(T, out):
     """
     ht_normalize_scaled_soa in float32 (float32 operands).
     """
-    for _i in range(T.shape[1]):
+    _n = T.shape[1]
+    if T.shape[0] != 9 or out.shape[0] != 9 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, T):
+        return 2
+    for _i in range(_n):
         _ht_normalize_scaled_f32(_column(T, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -4327,8 +4532,14 @@ def __soa_ht_apply_normalized_scaled(T, v, out):
 
     Cost per element (paper convention): 57 mul, 30 add, 2 sqrt, 25 cmp.
     """
-    for _i in range(T.shape[1]):
+    _n = T.shape[1]
+    if T.shape[0] != 9 or v.shape[0] != 3 or out.shape[0] != 3 or v.shape[1] != _n or out.shape[1] != _n:
+        return 1
+    if _overlap(out, T) or _overlap(out, v):
+        return 2
+    for _i in range(_n):
         _ht_apply_normalized_scaled(_column(T, _i), _column(v, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -4495,8 +4706,14 @@ def __soa_ht_apply_normalized_scaled_f32(T, v, out):
     """
     ht_apply_normalized_scaled_soa in float32 (float32 operands).
     """
-    for _i in range(T.shape[1]):
+    _n = T.shape[1]
+    if T.shape[0] != 9 or v.shape[0] != 3 or out.shape[0] != 3 or v.shape[1] != _n or out.shape[1] != _n:
+        return 1
+    if _overlap(out, T) or _overlap(out, v):
+        return 2
+    for _i in range(_n):
         _ht_apply_normalized_scaled_f32(_column(T, _i), _column(v, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -4732,8 +4949,14 @@ def __soa_ht_compose_normalized_scaled(T, U, out):
 
     Cost per element (paper convention): 75 mul, 42 add, 2 sqrt, 25 cmp.
     """
-    for _i in range(T.shape[1]):
+    _n = T.shape[1]
+    if T.shape[0] != 9 or U.shape[0] != 9 or out.shape[0] != 9 or U.shape[1] != _n or out.shape[1] != _n:
+        return 1
+    if _overlap(out, T) or _overlap(out, U):
+        return 2
+    for _i in range(_n):
         _ht_compose_normalized_scaled(_column(T, _i), _column(U, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -4943,8 +5166,14 @@ def __soa_ht_compose_normalized_scaled_f32(T, U, out):
     """
     ht_compose_normalized_scaled_soa in float32 (float32 operands).
     """
-    for _i in range(T.shape[1]):
+    _n = T.shape[1]
+    if T.shape[0] != 9 or U.shape[0] != 9 or out.shape[0] != 9 or U.shape[1] != _n or out.shape[1] != _n:
+        return 1
+    if _overlap(out, T) or _overlap(out, U):
+        return 2
+    for _i in range(_n):
         _ht_compose_normalized_scaled_f32(_column(T, _i), _column(U, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -5135,8 +5364,14 @@ def __soa_ht_inverse_normalized_scaled(T, out):
 
     Cost per element (paper convention): 57 mul, 27 add, 2 sqrt, 25 cmp.
     """
-    for _i in range(T.shape[1]):
+    _n = T.shape[1]
+    if T.shape[0] != 9 or out.shape[0] != 9 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, T):
+        return 2
+    for _i in range(_n):
         _ht_inverse_normalized_scaled(_column(T, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -5303,8 +5538,14 @@ def __soa_ht_inverse_normalized_scaled_f32(T, out):
     """
     ht_inverse_normalized_scaled_soa in float32 (float32 operands).
     """
-    for _i in range(T.shape[1]):
+    _n = T.shape[1]
+    if T.shape[0] != 9 or out.shape[0] != 9 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, T):
+        return 2
+    for _i in range(_n):
         _ht_inverse_normalized_scaled_f32(_column(T, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -5394,8 +5635,14 @@ def __soa_quat_normalize_scaled(q, out):
 
     Cost per element (paper convention): 12 mul, 3 add, 1 sqrt, 7 cmp.
     """
-    for _i in range(q.shape[1]):
+    _n = q.shape[1]
+    if q.shape[0] != 4 or out.shape[0] != 4 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, q):
+        return 2
+    for _i in range(_n):
         _quat_normalize_scaled(_column(q, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -5461,8 +5708,14 @@ def __soa_quat_normalize_scaled_f32(q, out):
     """
     quat_normalize_scaled_soa in float32 (float32 operands).
     """
-    for _i in range(q.shape[1]):
+    _n = q.shape[1]
+    if q.shape[0] != 4 or out.shape[0] != 4 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, q):
+        return 2
+    for _i in range(_n):
         _quat_normalize_scaled_f32(_column(q, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -5601,8 +5854,14 @@ def __soa_qv_apply_normalized_scaled(T, v, out):
 
     Cost per element (paper convention): 27 mul, 18 add, 1 sqrt, 7 cmp.
     """
-    for _i in range(T.shape[1]):
+    _n = T.shape[1]
+    if T.shape[0] != 7 or v.shape[0] != 3 or out.shape[0] != 3 or v.shape[1] != _n or out.shape[1] != _n:
+        return 1
+    if _overlap(out, T) or _overlap(out, v):
+        return 2
+    for _i in range(_n):
         _qv_apply_normalized_scaled(_column(T, _i), _column(v, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -5715,8 +5974,14 @@ def __soa_qv_apply_normalized_scaled_f32(T, v, out):
     """
     qv_apply_normalized_scaled_soa in float32 (float32 operands).
     """
-    for _i in range(T.shape[1]):
+    _n = T.shape[1]
+    if T.shape[0] != 7 or v.shape[0] != 3 or out.shape[0] != 3 or v.shape[1] != _n or out.shape[1] != _n:
+        return 1
+    if _overlap(out, T) or _overlap(out, v):
+        return 2
+    for _i in range(_n):
         _qv_apply_normalized_scaled_f32(_column(T, _i), _column(v, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -5891,8 +6156,14 @@ def __soa_qv_compose_normalized_scaled(A, B, out):
 
     Cost per element (paper convention): 43 mul, 30 add, 1 sqrt, 7 cmp.
     """
-    for _i in range(A.shape[1]):
+    _n = A.shape[1]
+    if A.shape[0] != 7 or B.shape[0] != 7 or out.shape[0] != 7 or B.shape[1] != _n or out.shape[1] != _n:
+        return 1
+    if _overlap(out, A) or _overlap(out, B):
+        return 2
+    for _i in range(_n):
         _qv_compose_normalized_scaled(_column(A, _i), _column(B, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -6041,8 +6312,14 @@ def __soa_qv_compose_normalized_scaled_f32(A, B, out):
     """
     qv_compose_normalized_scaled_soa in float32 (float32 operands).
     """
-    for _i in range(A.shape[1]):
+    _n = A.shape[1]
+    if A.shape[0] != 7 or B.shape[0] != 7 or out.shape[0] != 7 or B.shape[1] != _n or out.shape[1] != _n:
+        return 1
+    if _overlap(out, A) or _overlap(out, B):
+        return 2
+    for _i in range(_n):
         _qv_compose_normalized_scaled_f32(_column(A, _i), _column(B, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -6177,8 +6454,14 @@ def __soa_qv_inverse_normalized_scaled(A, out):
 
     Cost per element (paper convention): 27 mul, 15 add, 1 sqrt, 7 cmp.
     """
-    for _i in range(A.shape[1]):
+    _n = A.shape[1]
+    if A.shape[0] != 7 or out.shape[0] != 7 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, A):
+        return 2
+    for _i in range(_n):
         _qv_inverse_normalized_scaled(_column(A, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -6289,8 +6572,14 @@ def __soa_qv_inverse_normalized_scaled_f32(A, out):
     """
     qv_inverse_normalized_scaled_soa in float32 (float32 operands).
     """
-    for _i in range(A.shape[1]):
+    _n = A.shape[1]
+    if A.shape[0] != 7 or out.shape[0] != 7 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, A):
+        return 2
+    for _i in range(_n):
         _qv_inverse_normalized_scaled_f32(_column(A, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -6388,8 +6677,14 @@ def __soa_ht_from_axis_angle(k, theta, out):
 
     Cost per element (paper convention): 12 mul, 7 add, 2 trig.
     """
-    for _i in range(k.shape[1]):
+    _n = k.shape[1]
+    if k.shape[0] != 3 or theta.shape[0] != 1 or out.shape[0] != 9 or theta.shape[1] != _n or out.shape[1] != _n:
+        return 1
+    if _overlap(out, k) or _overlap(out, theta):
+        return 2
+    for _i in range(_n):
         _ht_from_axis_angle(_column(k, _i), _column(theta, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -6461,8 +6756,14 @@ def __soa_ht_from_axis_angle_f32(k, theta, out):
     """
     ht_from_axis_angle_soa in float32 (float32 operands).
     """
-    for _i in range(k.shape[1]):
+    _n = k.shape[1]
+    if k.shape[0] != 3 or theta.shape[0] != 1 or out.shape[0] != 9 or theta.shape[1] != _n or out.shape[1] != _n:
+        return 1
+    if _overlap(out, k) or _overlap(out, theta):
+        return 2
+    for _i in range(_n):
         _ht_from_axis_angle_f32(_column(k, _i), _column(theta, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -6540,8 +6841,14 @@ def __soa_quat_from_axis_angle(k, theta, out):
 
     Cost per element (paper convention): 3 mul, 2 trig.
     """
-    for _i in range(k.shape[1]):
+    _n = k.shape[1]
+    if k.shape[0] != 3 or theta.shape[0] != 1 or out.shape[0] != 4 or theta.shape[1] != _n or out.shape[1] != _n:
+        return 1
+    if _overlap(out, k) or _overlap(out, theta):
+        return 2
+    for _i in range(_n):
         _quat_from_axis_angle(_column(k, _i), _column(theta, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -6593,8 +6900,14 @@ def __soa_quat_from_axis_angle_f32(k, theta, out):
     """
     quat_from_axis_angle_soa in float32 (float32 operands).
     """
-    for _i in range(k.shape[1]):
+    _n = k.shape[1]
+    if k.shape[0] != 3 or theta.shape[0] != 1 or out.shape[0] != 4 or theta.shape[1] != _n or out.shape[1] != _n:
+        return 1
+    if _overlap(out, k) or _overlap(out, theta):
+        return 2
+    for _i in range(_n):
         _quat_from_axis_angle_f32(_column(k, _i), _column(theta, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -6694,8 +7007,14 @@ def __soa_ht_from_qv(T, out):
 
     Cost per element (paper convention): 9 mul, 7 add.
     """
-    for _i in range(T.shape[1]):
+    _n = T.shape[1]
+    if T.shape[0] != 7 or out.shape[0] != 9 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, T):
+        return 2
+    for _i in range(_n):
         _ht_from_qv(_column(T, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -6771,8 +7090,14 @@ def __soa_ht_from_qv_f32(T, out):
     """
     ht_from_qv_soa in float32 (float32 operands).
     """
-    for _i in range(T.shape[1]):
+    _n = T.shape[1]
+    if T.shape[0] != 7 or out.shape[0] != 9 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, T):
+        return 2
+    for _i in range(_n):
         _ht_from_qv_f32(_column(T, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -6919,8 +7244,14 @@ def __soa_qv_from_ht(T, out):
 
     Cost per element (paper convention): 13 mul, 24 add, 1 sqrt, 24 cmp.
     """
-    for _i in range(T.shape[1]):
+    _n = T.shape[1]
+    if T.shape[0] != 9 or out.shape[0] != 7 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, T):
+        return 2
+    for _i in range(_n):
         _qv_from_ht(_column(T, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -7043,8 +7374,14 @@ def __soa_qv_from_ht_f32(T, out):
     """
     qv_from_ht_soa in float32 (float32 operands).
     """
-    for _i in range(T.shape[1]):
+    _n = T.shape[1]
+    if T.shape[0] != 9 or out.shape[0] != 7 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, T):
+        return 2
+    for _i in range(_n):
         _qv_from_ht_f32(_column(T, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -7133,8 +7470,14 @@ def __soa_ht_to_mat34(T, out):
 
     Cost per element (paper convention): 6 mul, 3 add.
     """
-    for _i in range(T.shape[1]):
+    _n = T.shape[1]
+    if T.shape[0] != 9 or out.shape[0] != 12 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, T):
+        return 2
+    for _i in range(_n):
         _ht_to_mat34(_column(T, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -7199,8 +7542,14 @@ def __soa_ht_to_mat34_f32(T, out):
     """
     ht_to_mat34_soa in float32 (float32 operands).
     """
-    for _i in range(T.shape[1]):
+    _n = T.shape[1]
+    if T.shape[0] != 9 or out.shape[0] != 12 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, T):
+        return 2
+    for _i in range(_n):
         _ht_to_mat34_f32(_column(T, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -7277,8 +7626,14 @@ def __soa_ht_from_mat34(M, out):
 
     Cost per element (paper convention): 0 ops.
     """
-    for _i in range(M.shape[1]):
+    _n = M.shape[1]
+    if M.shape[0] != 12 or out.shape[0] != 9 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, M):
+        return 2
+    for _i in range(_n):
         _ht_from_mat34(_column(M, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -7331,8 +7686,14 @@ def __soa_ht_from_mat34_f32(M, out):
     """
     ht_from_mat34_soa in float32 (float32 operands).
     """
-    for _i in range(M.shape[1]):
+    _n = M.shape[1]
+    if M.shape[0] != 12 or out.shape[0] != 9 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, M):
+        return 2
+    for _i in range(_n):
         _ht_from_mat34_f32(_column(M, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -7441,8 +7802,14 @@ def __soa_qv_to_mat34(T, out):
 
     Cost per element (paper convention): 9 mul, 11 add.
     """
-    for _i in range(T.shape[1]):
+    _n = T.shape[1]
+    if T.shape[0] != 7 or out.shape[0] != 12 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, T):
+        return 2
+    for _i in range(_n):
         _qv_to_mat34(_column(T, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -7527,8 +7894,14 @@ def __soa_qv_to_mat34_f32(T, out):
     """
     qv_to_mat34_soa in float32 (float32 operands).
     """
-    for _i in range(T.shape[1]):
+    _n = T.shape[1]
+    if T.shape[0] != 7 or out.shape[0] != 12 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, T):
+        return 2
+    for _i in range(_n):
         _qv_to_mat34_f32(_column(T, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -7666,8 +8039,14 @@ def __soa_qv_from_mat34(M, out):
 
     Cost per element (paper convention): 7 mul, 18 add, 1 sqrt, 24 cmp.
     """
-    for _i in range(M.shape[1]):
+    _n = M.shape[1]
+    if M.shape[0] != 12 or out.shape[0] != 7 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, M):
+        return 2
+    for _i in range(_n):
         _qv_from_mat34(_column(M, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -7781,8 +8160,14 @@ def __soa_qv_from_mat34_f32(M, out):
     """
     qv_from_mat34_soa in float32 (float32 operands).
     """
-    for _i in range(M.shape[1]):
+    _n = M.shape[1]
+    if M.shape[0] != 12 or out.shape[0] != 7 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, M):
+        return 2
+    for _i in range(_n):
         _qv_from_mat34_f32(_column(M, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -7865,8 +8250,14 @@ def __soa_quat_normalize_first_order(q, out):
 
     Cost per element (paper convention): 8 mul, 4 add.
     """
-    for _i in range(q.shape[1]):
+    _n = q.shape[1]
+    if q.shape[0] != 4 or out.shape[0] != 4 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, q):
+        return 2
+    for _i in range(_n):
         _quat_normalize_first_order(_column(q, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -7925,8 +8316,14 @@ def __soa_quat_normalize_first_order_f32(q, out):
     """
     quat_normalize_first_order_soa in float32 (float32 operands).
     """
-    for _i in range(q.shape[1]):
+    _n = q.shape[1]
+    if q.shape[0] != 4 or out.shape[0] != 4 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, q):
+        return 2
+    for _i in range(_n):
         _quat_normalize_first_order_f32(_column(q, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -8050,8 +8447,14 @@ def __soa_ht_normalize_first_order(T, out):
 
     Cost per element (paper convention): 21 mul, 14 add.
     """
-    for _i in range(T.shape[1]):
+    _n = T.shape[1]
+    if T.shape[0] != 9 or out.shape[0] != 9 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, T):
+        return 2
+    for _i in range(_n):
         _ht_normalize_first_order(_column(T, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -8151,8 +8554,14 @@ def __soa_ht_normalize_first_order_f32(T, out):
     """
     ht_normalize_first_order_soa in float32 (float32 operands).
     """
-    for _i in range(T.shape[1]):
+    _n = T.shape[1]
+    if T.shape[0] != 9 or out.shape[0] != 9 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, T):
+        return 2
+    for _i in range(_n):
         _ht_normalize_first_order_f32(_column(T, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -8301,8 +8710,14 @@ def __soa_puma_fk_ht(theta, out):
 
     Cost per element (paper convention): 43 mul, 20 add, 12 trig.
     """
-    for _i in range(theta.shape[1]):
+    _n = theta.shape[1]
+    if theta.shape[0] != 6 or out.shape[0] != 9 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, theta):
+        return 2
+    for _i in range(_n):
         _puma_fk_ht(_column(theta, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -8427,8 +8842,14 @@ def __soa_puma_fk_ht_f32(theta, out):
     """
     puma_fk_ht_soa in float32 (float32 operands).
     """
-    for _i in range(theta.shape[1]):
+    _n = theta.shape[1]
+    if theta.shape[0] != 6 or out.shape[0] != 9 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, theta):
+        return 2
+    for _i in range(_n):
         _puma_fk_ht_f32(_column(theta, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -8604,8 +9025,14 @@ def __soa_puma_fk_qv(theta, out):
 
     Cost per element (paper convention): 54 mul, 28 add, 12 trig.
     """
-    for _i in range(theta.shape[1]):
+    _n = theta.shape[1]
+    if theta.shape[0] != 6 or out.shape[0] != 7 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, theta):
+        return 2
+    for _i in range(_n):
         _puma_fk_qv(_column(theta, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -8757,8 +9184,14 @@ def __soa_puma_fk_qv_f32(theta, out):
     """
     puma_fk_qv_soa in float32 (float32 operands).
     """
-    for _i in range(theta.shape[1]):
+    _n = theta.shape[1]
+    if theta.shape[0] != 6 or out.shape[0] != 7 or out.shape[1] != _n:
+        return 1
+    if _overlap(out, theta):
+        return 2
+    for _i in range(_n):
         _puma_fk_qv_f32(_column(theta, _i), _column(out, _i))
+    return 0
 
 
 @_jit
@@ -8961,10 +9394,16 @@ def __soa_puma_ik(pose, config, theta, flags):
 
     Cost per element (paper convention): 28 mul, 23 add, 4 sqrt, 12 trig, 32 cmp.
     """
-    for _i in range(pose.shape[1]):
+    _n = pose.shape[1]
+    if pose.shape[0] != 7 or config.shape[0] != 3 or theta.shape[0] != 6 or flags.shape[0] != 2 or config.shape[1] != _n or theta.shape[1] != _n or flags.shape[1] != _n:
+        return 1
+    if _overlap(theta, pose) or _overlap(theta, config) or _overlap(flags, pose) or _overlap(flags, config) or _overlap(flags, theta):
+        return 2
+    for _i in range(_n):
         if not (_sign(config[0, _i]) and _sign(config[1, _i]) and _sign(config[2, _i])):
             raise ValueError('puma_ik_soa: each element of config must be +1.0 or -1.0')
         _puma_ik(_column(pose, _i), _column(config, _i), _column(theta, _i), _column(flags, _i))
+    return 0
 
 
 @_jit
@@ -9139,10 +9578,16 @@ def __soa_puma_ik_f32(pose, config, theta, flags):
     """
     puma_ik_soa in float32 (float32 operands).
     """
-    for _i in range(pose.shape[1]):
+    _n = pose.shape[1]
+    if pose.shape[0] != 7 or config.shape[0] != 3 or theta.shape[0] != 6 or flags.shape[0] != 2 or config.shape[1] != _n or theta.shape[1] != _n or flags.shape[1] != _n:
+        return 1
+    if _overlap(theta, pose) or _overlap(theta, config) or _overlap(flags, pose) or _overlap(flags, config) or _overlap(flags, theta):
+        return 2
+    for _i in range(_n):
         if not (_sign(config[0, _i]) and _sign(config[1, _i]) and _sign(config[2, _i])):
             raise ValueError('puma_ik_soa: each element of config must be +1.0 or -1.0')
         _puma_ik_f32(_column(pose, _i), _column(config, _i), _column(theta, _i), _column(flags, _i))
+    return 0
 
 
 # name -> (gufunc layout, public signature, float64 and float32 gufunc loops,
