@@ -102,6 +102,25 @@ def test_soa_is_the_gufunc_bit_for_bit(batch: ModuleType, name: str, dtype: type
         assert np.array_equal(g.T, w, equal_nan=True)
 
 
+@pytest.mark.parametrize("name", ["qv_compose", "puma_ik"])  # one output, two outputs
+def test_soa_read_only_inputs_give_the_same_bits(batch: ModuleType, name: str) -> None:
+    """The fast loop takes writable inputs (an exact match for Numba's dispatcher); a
+    read-only input goes to the loop compiled for read-only inputs, same results."""
+    ins = _soa(_inputs(name, 37, np.float64))
+    k = getattr(batch, f"{name}_soa")
+    want = _tuple(k(*ins))
+    for frozen in (ins[:1], ins):  # one of the inputs read-only, then all of them
+        for a in frozen:
+            a.flags.writeable = False
+        got = _tuple(k(*ins))
+        assert all(np.array_equal(g, w, equal_nan=True) for g, w in zip(got, want, strict=True))
+        outs = tuple(np.empty_like(w) for w in want)
+        given = outs if len(outs) > 1 else outs[0]
+        assert k(*ins, out=given) is given
+        assert all(np.array_equal(o, w, equal_nan=True) for o, w in zip(outs, want, strict=True))
+    assert (np.dtype(np.float64), True) in k._compiled  # the read-only loop ran
+
+
 def test_soa_out_in_place_and_pickle(batch: ModuleType) -> None:
     """out= is written and returned; an out= that is an input is computed into a
     buffer first; the form pickles as a reference to its module's attribute."""

@@ -238,9 +238,12 @@ class Soa(_Named):
         self.__doc__ = loops[0].__doc__
         self._functions = dict(zip((np.dtype(np.float64), np.dtype(np.float32)), loops,
                                    strict=True))  # fmt: skip
-        self._compiled: dict[np.dtype, Any] = {}
+        self._compiled: dict[tuple[np.dtype, bool], Any] = {}
         self._inputs, self._outputs = tuple(inputs), tuple(outputs)
         self._out_sizes = tuple(size for _, size, _ in outputs)
+        self._arity, self._one = len(self._inputs), len(self._outputs) == 1
+        # the loops with writable inputs compiled so far, by dtype: the fast path's
+        self._writable: dict[np.dtype, Any] = {}
 
     def __repr__(self) -> str:
         ports = ", ".join(f"{p}: ({size}, N)" for p, size, _ in (*self._inputs, *self._outputs))
@@ -268,44 +271,53 @@ class Soa(_Named):
                               "(X.T of an (N, size) array is not: np.ascontiguousarray(X.T))",
                               dtype)  # fmt: skip
 
-    def _loop(self, dtype: np.dtype) -> Any:
-        """The compiled loop of ``dtype``: inputs read-only (a writable array converts)."""
-        if dtype not in self._compiled:
+    def _loop(self, dtype: np.dtype, readonly: bool = False) -> Any:
+        """The compiled loop of ``dtype``. Its inputs are writable arrays, the common
+        case, which Numba's dispatcher then matches exactly (a read-only array would
+        convert, at a third of a microsecond a call); ``readonly`` gives the loop
+        for read-only inputs (a writable array converts), compiled when first asked."""
+        key = (dtype, readonly)
+        if key not in self._compiled:
             real = numba.from_dtype(dtype)
-            ins = [types.Array(real, 2, "C", readonly=True)] * len(self._inputs)
+            ins = [types.Array(real, 2, "C", readonly=readonly)] * len(self._inputs)
             outs = [types.Array(real, 2, "C")] * len(self._outputs)
             # 0; 1: an operand's shape is wrong; 2: an output overlaps another operand
             signature = types.intp(*ins, *outs)
-            self._compiled[dtype] = numba.njit(
+            self._compiled[key] = numba.njit(
                 signature, cache=True, error_model="numpy", pipeline_class=_NoAlias
             )(self._functions[dtype])
-        return self._compiled[dtype]
+            if not readonly:
+                self._writable[dtype] = self._compiled[key]
+        return self._compiled[key]
 
     def __call__(self, *inputs: Any, out: Any = None) -> Any:
         # The common case with as few Python operations as it takes (at 1,000 elements
-        # the checks cost more than the loop): the compiled loop's signature (one
-        # dtype, C-contiguous, aligned, writable outputs) refuses any other type or
-        # layout with a TypeError before it starts, and the loop itself any other
-        # shape (it returns 1) or an output that overlaps another operand (2); the
-        # checked path then says what is wrong, or computes into a buffer.
+        # the checks cost more than the loop; a list comprehension alone costs 0.3 us):
+        # the compiled loop's signature (one dtype, C-contiguous, aligned, writable)
+        # refuses any other type or layout with a TypeError before it starts, and the
+        # loop itself any other shape (it returns 1) or an output that overlaps another
+        # operand (2); the checked path then says what is wrong, or computes into a
+        # buffer.
         first: Any = inputs[0] if inputs else None
-        fast = type(first) is np.ndarray and first.ndim == 2 and len(inputs) == len(self._inputs)
-        if fast and first.dtype in self._functions:
-            dtype, n = first.dtype, first.shape[1]
-            outs: list[np.ndarray] | None
-            if out is None:
-                outs = [np.empty((size, n), dtype) for size in self._out_sizes]
-            else:
-                outs = list(out) if type(out) is tuple else [out]
-            if len(outs) == len(self._outputs):
-                try:
-                    status = self._loop(dtype)(*inputs, *outs)
-                except TypeError:
-                    status = 1
-                if status == 0:
-                    if out is not None:
-                        return out
-                    return outs[0] if len(outs) == 1 else tuple(outs)
+        if type(first) is np.ndarray and first.ndim == 2 and len(inputs) == self._arity:
+            loop = self._writable.get(first.dtype)
+            if loop is not None:
+                if out is not None:
+                    outs = out if type(out) is tuple else (out,)
+                elif self._one:
+                    outs = (np.empty((self._out_sizes[0], first.shape[1]), first.dtype),)
+                else:
+                    outs = tuple(np.empty((size, first.shape[1]), first.dtype)
+                                 for size in self._out_sizes)  # fmt: skip
+                if len(outs) == len(self._out_sizes):
+                    try:
+                        status = loop(*inputs, *outs)
+                    except TypeError:
+                        status = 1
+                    if status == 0:
+                        return out if out is not None else outs[0] if self._one else outs
+            elif first.dtype in self._functions:
+                self._loop(first.dtype)  # compiled now; the next call takes the fast path
         return self._checked(inputs, out)
 
     def _checked(self, inputs: Sequence[Any], out: Any) -> Any:
@@ -328,7 +340,8 @@ class Soa(_Named):
         # an output overlapping an input is computed into a buffer, as numpy's ufuncs do
         targets = [np.empty_like(o) if any(np.may_share_memory(o, a) for a in inputs) else o
                    for o in outs]  # fmt: skip
-        self._loop(dtype)(*inputs, *targets)
+        readonly = not all(a.flags.writeable for a in inputs)
+        self._loop(dtype, readonly)(*inputs, *targets)
         for o, t in zip(outs, targets, strict=True):
             if t is not o:
                 o[...] = t
