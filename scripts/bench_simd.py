@@ -4,7 +4,9 @@ its flags, and with the new flags) against the new blocked ``_batch`` and the
 ``_soa`` forms, float64 and float32, at N = 1e3 (in cache) and 1e6, every
 contender of a kernel timed in turn, round by round,
 printed as median ratios (the median over rounds of a contender's time over old
-``_batch``'s in the same round).
+``_batch``'s in the same round). Beside them, the copy floor (memcpy of the kernel's
+bytes, :meth:`spatialgen.bench.harness.Harness.floor_timer`) over old ``_batch``: no
+form that reads its inputs and writes its outputs is much faster than that.
 
     python scripts/bench_simd.py [--new DIR/c] [--old REV] [--n 1000,1000000] [--rounds 15]
 
@@ -36,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from spatialgen import cbatch, toolchain
+from spatialgen.bench.harness import Harness
 from spatialgen.pipeline import default_operations
 from spatialgen.samples import sample_inputs
 
@@ -122,6 +125,18 @@ class Contender:
         return float(t) / (reps * self.n)
 
 
+class Floor:
+    """The copy floor of ``n`` elements of ``nread`` input and ``nwrite`` output bytes
+    each, timed like a :class:`Contender`."""
+
+    def __init__(self, bench: Harness, nread: int, nwrite: int, n: int) -> None:
+        self.timer, self.n, self.reps = bench.floor_timer(nread * n, nwrite * n), n, 1
+
+    def time(self, reps: int) -> float:
+        """Seconds per element over ``reps`` copies."""
+        return self.timer(reps) / (reps * self.n)
+
+
 def _harness(folder: Path) -> ctypes.CDLL:
     source = folder / "harness.c"
     source.write_text(HARNESS)
@@ -133,8 +148,8 @@ def _harness(folder: Path) -> ctypes.CDLL:
     return h
 
 
-def _contenders(harness: ctypes.CDLL, libs: dict[str, ctypes.CDLL], name: str, n: int,
-                f32: bool) -> dict[str, Contender]:  # fmt: skip
+def _contenders(harness: ctypes.CDLL, libs: dict[str, ctypes.CDLL], bench: Harness,
+                name: str, n: int, f32: bool) -> dict[str, Contender | Floor]:  # fmt: skip
     op = default_operations()[name]
     dtype = np.float32 if f32 else np.float64
     x = sample_inputs(op, n, seed=n)
@@ -151,15 +166,17 @@ def _contenders(harness: ctypes.CDLL, libs: dict[str, ctypes.CDLL], name: str, n
         "new _batch": Contender(harness, libs["new"], f"{PREFIX}{name}_batch{tail}", False,
                                 [a.copy() for a in aos], n),
         "_soa": Contender(harness, libs["new"], f"{PREFIX}{name}_soa{tail}", True, soa, n),
+        "copy floor": Floor(bench, sum(a.nbytes for a in ins) // n,
+                            sum(a.nbytes for a in aos[len(ins):]) // n, n),
     }  # fmt: skip
 
 
-def measure(harness: ctypes.CDLL, libs: dict[str, ctypes.CDLL], name: str, n: int,
-            f32: bool, rounds: int) -> dict[str, float]:  # fmt: skip
+def measure(harness: ctypes.CDLL, libs: dict[str, ctypes.CDLL], bench: Harness, name: str,
+            n: int, f32: bool, rounds: int) -> dict[str, float]:  # fmt: skip
     """Each contender's median seconds per element, and (keys ``/ old``) the median
     over rounds of its time over old ``_batch``'s in the same round: the machine's
     load drifts between rounds, less within one."""
-    cs = _contenders(harness, libs, name, n, f32)
+    cs = _contenders(harness, libs, bench, name, n, f32)
     for c in cs.values():  # calibrate: reps for about SAMPLE_SECONDS, after a warm-up
         c.time(1)
         per = c.time(max(1, int(1e5 // n)))
@@ -200,16 +217,17 @@ def main() -> None:
             "new": ctypes.CDLL(str(cbatch.compile_library(root / "new-lib", new_dir))),
         }
         harness = _harness(root)
+        bench = Harness(source_dir=new_dir, eigen=False)  # for its copy floor
         print(f"new flags: {' '.join(cbatch.FLAGS)}\n{args.old}'s flags: {' '.join(head)}")
         print(
             "| kernel | N | precision | old _batch ns/element | old, new flags / old "
-            "| new _batch / old | _soa / old | f32 speed-up over f64 (old _batch, new _batch, "
-            "_soa) |"
+            "| new _batch / old | _soa / old | copy floor / old | f32 speed-up over f64 (old "
+            "_batch, new _batch, _soa) |"
         )
-        print("|---|---|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|---|---|")
         for n in (int(float(v)) for v in args.n.split(",")):
             for name in args.kernels.split(","):
-                got = {f32: measure(harness, libs, name, n, f32, args.rounds)
+                got = {f32: measure(harness, libs, bench, name, n, f32, args.rounds)
                        for f32 in (False, True)}  # fmt: skip
                 for f32, t in got.items():
                     over = ""
@@ -220,7 +238,8 @@ def main() -> None:
                           f"| {t['old _batch'] * 1e9:.2f} | {t['old, new flags / old']:.2f} "
                           f"| {t['new _batch / old']:.2f} "
                           f"({1 / t['new _batch / old']:.2f}x) | {t['_soa / old']:.2f} "
-                          f"({1 / t['_soa / old']:.2f}x) | {over} |", flush=True)  # fmt: skip
+                          f"({1 / t['_soa / old']:.2f}x) | {t['copy floor / old']:.2f} "
+                          f"({1 / t['copy floor / old']:.2f}x) | {over} |", flush=True)  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -459,6 +459,7 @@ def test_bench_smoke_run(tmp_path: Path) -> None:
     text = (tmp_path / "bench.md").read_text()
     assert "C/floor" in text and "HT/QV" in text and "| apply | 0.90 |" in text
     forms = text[text.index("### Batched forms, float64 and float32"):]
+    assert "| C soa/floor | C soa f32/floor f32 |" in forms
     for name in ("ht_apply", "qv_apply", "ht_inverse", "qv_inverse"):
         cells = next(line for line in forms.splitlines() if line.startswith(f"| `{name}` |"))
         assert "| - |" not in cells, cells  # every form timed, every ratio taken

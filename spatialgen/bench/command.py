@@ -99,7 +99,8 @@ def run(
                 bar.clear()
                 echo(f"  {op.name:24s} N={n:<9,} C f64/f32 {row.ratio('C', 'C f32'):.2f}  "
                      f"C batch/soa {row.ratio('C', 'C soa'):.2f}  "
-                     f"numba f64/f32 {row.ratio('numba', 'numba f32'):.2f}")  # fmt: skip
+                     f"numba f64/f32 {row.ratio('numba', 'numba f32'):.2f}  "
+                     f"C soa/floor {row.ratio('C soa', 'floor'):.2f}")  # fmt: skip
             for op in broadcast:
                 bar.start(f"{op.name}, T broadcast, N={n:,}")
                 row = measure_broadcast(harness, op, n, repeats, sample_seconds)

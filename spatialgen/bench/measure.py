@@ -39,10 +39,11 @@ COLUMNS = ("C", "numba", "hand C", "Eigen", "numpy", "scipy", "floor", "store fl
 # turning T into a 3x3 matrix once, and numba, numpy and the floor.
 BROADCAST_COLUMNS = ("C", "C via HT", "hand C", "Eigen", "numba", "numpy", "floor")
 # The batched forms of one kernel timed in the same rounds, float64 and float32: C's
-# array-of-structures `_batch` and structure-of-arrays `_soa`, and Numba's gufunc and
-# `_soa`, so that what a layout or a precision buys is a ratio of one run.
-FORM_COLUMNS = ("C", "C f32", "C soa", "C soa f32",
-                "numba", "numba f32", "numba soa", "numba soa f32")  # fmt: skip
+# array-of-structures `_batch` and structure-of-arrays `_soa`, Numba's gufunc and
+# `_soa`, and the copy floor of the same bytes, so that what a layout or a precision
+# buys, and how far from the memory's limit each is, is a ratio of one run.
+FORM_COLUMNS = ("C", "C f32", "C soa", "C soa f32", "numba", "numba f32", "numba soa",
+                "numba soa f32", "floor", "floor f32")  # fmt: skip
 # The kernels measured with T broadcast, and the C functions of the other columns.
 BROADCAST = {
     "ht_apply": {"hand C": "hand_ht_apply_matrix", "Eigen": "eigen_ht_apply_broadcast"},
@@ -265,5 +266,7 @@ def measure_forms(
         soa_out = soa_outs[0] if len(soa_outs) == 1 else tuple(soa_outs)
         timers["numba" + column] = _python_timer(functools.partial(gufunc, *ins, out=out_arg))
         timers["numba soa" + column] = _python_timer(functools.partial(soa, *soa_ins, out=soa_out))
+        timers["floor" + column] = harness.floor_timer(sum(a.nbytes for a in ins),
+                                                       sum(a.nbytes for a in outs))  # fmt: skip
     bpe = 8 * sum(p.layout.size for p in (*op.inputs, *op.outputs))  # float64's
     return Row(op.name, n, bpe, _sample(timers, n, repeats, sample_seconds), {})

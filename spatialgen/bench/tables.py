@@ -88,7 +88,8 @@ def forms_table_markdown(rows: Sequence[Row]) -> str:
     """The table of each kernel's batched forms, float64 and float32, timed in the
     same rounds: what float32 and the structure-of-arrays layout buy, in C and Numba."""
     head = ["kernel", "N", *(f"{c} ns" for c in FORM_COLUMNS), "C f64/f32", "C soa f64/f32",
-            "C batch/soa", "numba f64/f32", "numba/C", "numba soa/C soa"]  # fmt: skip
+            "C batch/soa", "numba f64/f32", "numba/C", "numba soa/C soa", "C soa/floor",
+            "C soa f32/floor f32"]  # fmt: skip
     lines = ["### Batched forms, float64 and float32", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]  # fmt: skip
     for r in rows:
@@ -96,13 +97,17 @@ def forms_table_markdown(rows: Sequence[Row]) -> str:
         cells += [r.figures[c].text() if c in r.figures else "-" for c in FORM_COLUMNS]
         cells += [_fmt(r.ratio("C", "C f32")), _fmt(r.ratio("C soa", "C soa f32")),
                   _fmt(r.ratio("C", "C soa")), _fmt(r.ratio("numba", "numba f32")),
-                  _fmt(r.ratio("numba", "C")), _fmt(r.ratio("numba soa", "C soa"))]  # fmt: skip
+                  _fmt(r.ratio("numba", "C")), _fmt(r.ratio("numba soa", "C soa")),
+                  _fmt(r.ratio("C soa", "floor")),
+                  _fmt(r.ratio("C soa f32", "floor f32"))]  # fmt: skip
         lines.append("| " + " | ".join(cells) + " |")
     lines += ["", "C: `k_batch` (`_f32`) on `(N, size)` arrays; C soa: `k_soa` (`_f32`) on "
               "their component-major transposes `(size, N)`; numba: the gufunc `k` with "
               "`out=` on the same arrays (float32 arrays take its float32 loop); numba soa: "
               "`k_soa`. The same values in every form. f64/f32 above 1: float32 is that many "
-              "times faster; batch/soa above 1: the structure-of-arrays form is."]  # fmt: skip
+              "times faster; batch/soa above 1: the structure-of-arrays form is. floor: memcpy "
+              "of the same bytes (float64's, float32's), the main table's floor: a form near "
+              "1.0x of it moves its bytes about as fast as memcpy does."]  # fmt: skip
     return "\n".join(lines) + "\n"
 
 
