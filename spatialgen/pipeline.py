@@ -12,8 +12,9 @@
                  its operation's independent reference
 7. ``report``    ops.md, and the paper diff (catalogue builds), from the build's
                  kernels and schedules, with the naive catalogue through the rewrite
-                 stage (each kernel checked against its reference), and the published
-                 drift study and its plot
+                 stage (each kernel checked against its reference; computed in a
+                 second process from stage 3 on), and the published drift study and
+                 its plot
 8. ``write``     the folder replaced whole, atomically; or ``check``: compared with it
 
 Every stage is a function from the previous stage's frozen result to the next;
@@ -22,10 +23,11 @@ nothing is written before stage 8, so a failing build leaves the folder as it wa
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from spatialgen.aside import aside
 from spatialgen.catalogue import CATALOGUE
 from spatialgen.corrections import CORRECTIONS
 from spatialgen.cost import CONVENTIONS, PAPER, CostedKernel, costed
@@ -41,7 +43,7 @@ from spatialgen.geometry import Geometry, load_geometry
 from spatialgen.ik_costs import arm_ik, ik_component_counts
 from spatialgen.ir import Kernel
 from spatialgen.lower import lower
-from spatialgen.naive import natural_rows, natural_section
+from spatialgen.naive import NaturalRow, natural_rows, natural_section
 from spatialgen.names import check_names
 from spatialgen.optimize import optimize
 from spatialgen.output import MARKER, stale, write_folder
@@ -105,6 +107,16 @@ def build(config: BuildConfig) -> Build:
     check_config(config)
     ops = select_operations(config)  # 1
     check_names(ops, config.package, config.c_prefix)  # 2
+    if config.spec is None and config.ops is None:  # a catalogue build: the full report
+        # the naive catalogue is rewritten in a second process while stages 3-6 run
+        with aside(natural_rows) as naive_rows:
+            return _build(config, ops, naive_rows)
+    return _build(config, ops, None)
+
+
+def _build(config: BuildConfig, ops: list[Operation],
+           naive_rows: Callable[[], list[NaturalRow]] | None) -> Build:  # fmt: skip
+    """Stages 3-7 of :func:`build`; the report's too where ``naive_rows`` is given."""
     with stage(f"compile {len(ops)} operations"):  # 3
         ops = [search(op) for op in ops]
         kernels = [compile_operation(op, config.convention) for op in ops]
@@ -118,13 +130,13 @@ def build(config: BuildConfig) -> Build:
     files = dict(emission.files)
     files["ops.md"] = catalogue_listing(kernels, config.convention)  # 7
     cells: list[Cell] = []
-    if config.spec is None and config.ops is None:
+    if naive_rows is not None:
         paper = {ck.kernel.name: ck for ck in kernels} if config.convention == "paper" else (
             compile_catalogue())  # fmt: skip
         # the schedules are simulated on other inputs than verification's
         diff = paper_diff(paper, [s for u in units for s in u.schedules], config.seed + 7)
         with stage("rewrite the naive catalogue"):
-            natural = natural_section(natural_rows())
+            natural = natural_section(naive_rows())
         drift = published_drift()  # the full study is too long to run in a build
         broadcast = ONE_TO_MANY_HEADING + broadcast_markdown({ck.kernel.name: ck.kernel
                                                               for ck in kernels})  # fmt: skip
