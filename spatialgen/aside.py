@@ -1,26 +1,32 @@
 """A function run in a second process while the build goes on, for a step whose result
 the build needs only at its end (the naive catalogue through the rewrite stage):
 the build's first stages use one core, and this uses the other (a warm catalogue
-build: 11.6 s -> 7.5 s on two cores).
+build: 10.6 s -> 8.3 s on two cores, median of 5 paired runs).
 
     with aside(natural_rows) as rows:   # started now
         ...                             # the build's stages
         section = natural_section(rows())
 
 ``rows()`` is the function's value, or its exception raised again. Where no second
-process can run (one core, a frozen application, a daemonic process, no process
-could start, or it died) the function runs in this process when the value is asked
+process can run (one core, a frozen application, no process could start, or it
+ended without a value) the function runs in this process when the value is asked
 for: the result is the same either way, as the function is deterministic.
+
+The second process is ``python -m spatialgen.aside``: this process's ``sys.path``
+and the function (pickled: a module-level function, sent by name) on its standard
+input, the pickled ``(True, value)`` or ``(False, exception)`` on its standard
+output. No ``multiprocessing``: it would leave its resource tracker running after
+the build, and re-import the build's main module.
 """
 
 from __future__ import annotations
 
 import contextlib
-import multiprocessing
 import os
+import pickle
+import subprocess
 import sys
 from collections.abc import Callable, Iterator
-from multiprocessing.connection import Connection
 from typing import TypeVar
 
 T = TypeVar("T")
@@ -34,41 +40,33 @@ def cores() -> int:
         return os.cpu_count() or 1
 
 
-def _run(fn: Callable[[], object], pipe: Connection) -> None:
-    """The second process: ``fn``'s value, or the exception it raised, sent back."""
-    try:
-        pipe.send((True, fn()))
-    except BaseException as e:  # noqa: BLE001 - raised again in the build's process
-        pipe.send((False, e))
-
-
 @contextlib.contextmanager
 def aside(fn: Callable[[], T]) -> Iterator[Callable[[], T]]:
-    """Start ``fn()`` (a module-level function, sent to the process by name) in a
-    second process; yield the function that returns its value. The process is
-    stopped when the block ends, done or not."""
-    # a daemonic process (a pool's worker) may not start one of its own
-    if cores() < 2 or getattr(sys, "frozen", False) or multiprocessing.current_process().daemon:
+    """Start ``fn()`` (a module-level function) in a second process; yield the function
+    that returns its value. The process is stopped when the block ends, done or not."""
+    # frozen: sys.executable is the application, not an interpreter to run us with
+    if cores() < 2 or getattr(sys, "frozen", False):
         yield fn
         return
-    # spawn, not fork: the build's process may hold threads (a progress line, Numba's)
-    context = multiprocessing.get_context("spawn")
     try:
-        reader, writer = context.Pipe(duplex=False)
-        process = context.Process(target=_run, args=(fn, writer), daemon=True)
-        process.start()
-        writer.close()
-    except OSError:  # no process could start here: the value is computed when asked
+        proc = subprocess.Popen([sys.executable, "-m", "spatialgen.aside"],
+                                stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                stderr=subprocess.DEVNULL)  # fmt: skip
+        assert proc.stdin is not None and proc.stdout is not None
+        proc.stdin.write(pickle.dumps(sys.path) + pickle.dumps(fn))
+        proc.stdin.close()
+    except OSError:  # no process to be had: the value is computed when asked for
         yield fn
         return
-
     received: list[tuple[bool, object]] = []
 
     def value() -> T:
         if not received:
+            data = proc.stdout.read()  # type: ignore[union-attr] # all of it, at its exit
+            proc.wait()
             try:
-                received.append(reader.recv())
-            except (EOFError, OSError):  # the process died without a value: compute it here
+                received.append(pickle.loads(data))
+            except Exception:  # noqa: BLE001 - ended without a value: compute it here
                 received.append((True, fn()))
         ok, got = received[0]
         if not ok:
@@ -78,7 +76,26 @@ def aside(fn: Callable[[], T]) -> Iterator[Callable[[], T]]:
     try:
         yield value
     finally:
-        if process.is_alive():
-            process.terminate()
-        process.join()
-        reader.close()
+        if proc.poll() is None:
+            proc.kill()  # it writes nothing but its standard output: nothing half-done
+        proc.wait()
+        proc.stdout.close()
+
+
+def main() -> None:
+    """The second process: the path and the function on standard input, its result
+    on standard output (whatever the function prints goes to standard error)."""
+    result = os.fdopen(os.dup(1), "wb")
+    os.dup2(2, 1)
+    sys.path[:] = pickle.load(sys.stdin.buffer)
+    fn = pickle.load(sys.stdin.buffer)
+    try:
+        answer: tuple[bool, object] = (True, fn())
+    except BaseException as e:  # noqa: BLE001 - raised again in the build's process
+        answer = (False, e)
+    pickle.dump(answer, result)
+    result.close()
+
+
+if __name__ == "__main__":
+    main()
