@@ -141,6 +141,8 @@ def test_soa_rejects_bad_arrays_naming_the_layout(batch: ModuleType) -> None:
         k(T[:6], v)
     with pytest.raises(ValueError, match=re.escape("v has shape (3, 5) (N = 8)")):
         k(T, v[:, :5])
+    with pytest.raises(ValueError, match=re.escape("T has shape (1, 7, 8) (the first input is")):
+        k(T[None], v)
     with pytest.raises(ValueError, match="T has shape \\(8, 7\\)"):  # (N, 7), not (7, N)
         k(np.ascontiguousarray(T.T), v)
     with pytest.raises(ValueError, match="not C-contiguous"):  # X.T of an (N, size) array

@@ -263,7 +263,8 @@ class Soa(_Named):
         if a.dtype != dtype:
             raise self._error(TypeError, port, f"has dtype {a.dtype}", dtype)
         if a.ndim != 2 or a.shape[0] != port[1] or a.shape[1] != n:
-            raise self._error(ValueError, port, f"has shape {a.shape} (N = {n})", dtype)
+            given = f" (N = {n})" if n >= 0 else " (the first input is not 2-D: no N)"
+            raise self._error(ValueError, port, f"has shape {a.shape}{given}", dtype)
         if not (a.flags.c_contiguous and a.flags.aligned):
             raise self._error(ValueError, port, "is not C-contiguous and aligned "
                               "(X.T of an (N, size) array is not: np.ascontiguousarray(X.T))",
