@@ -12,11 +12,12 @@ process can run (one core, a frozen application, no process could start, or it
 ended without a value) the function runs in this process when the value is asked
 for: the result is the same either way, as the function is deterministic.
 
-The second process is ``python -m spatialgen.aside``: this process's ``sys.path``
-and the function (pickled: a module-level function, sent by name) on its standard
-input, the pickled ``(True, value)`` or ``(False, exception)`` on its standard
-output. No ``multiprocessing``: it would leave its resource tracker running after
-the build, and re-import the build's main module.
+The second process is a fresh interpreter that takes this process's ``sys.path``
+before it imports anything of ours, checks that it found the same spatialgen, then
+reads the function (pickled: a module-level function, sent by name) on its standard
+input and writes the pickled ``(True, value)`` or ``(False, exception)`` on its
+standard output. No ``multiprocessing``: it would leave its resource tracker running
+after the build, and re-import the build's main module.
 """
 
 from __future__ import annotations
@@ -30,6 +31,17 @@ from collections.abc import Callable, Iterator
 from typing import TypeVar
 
 T = TypeVar("T")
+
+# The second process's first lines: this process's sys.path, then our module from it.
+_START = ("import pickle, sys; sys.path[:] = pickle.load(sys.stdin.buffer); "
+          "from spatialgen.aside import main; main()")  # fmt: skip
+
+
+def _package() -> str:
+    """The file spatialgen was imported from, here."""
+    import spatialgen
+
+    return os.path.realpath(spatialgen.__file__)
 
 
 def cores() -> int:
@@ -49,11 +61,10 @@ def aside(fn: Callable[[], T]) -> Iterator[Callable[[], T]]:
         yield fn
         return
     try:
-        proc = subprocess.Popen([sys.executable, "-m", "spatialgen.aside"],
-                                stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                stderr=subprocess.DEVNULL)  # fmt: skip
+        proc = subprocess.Popen([sys.executable, "-c", _START], stdin=subprocess.PIPE,
+                                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)  # fmt: skip
         assert proc.stdin is not None and proc.stdout is not None
-        proc.stdin.write(pickle.dumps(sys.path) + pickle.dumps(fn))
+        proc.stdin.write(pickle.dumps(sys.path) + pickle.dumps(_package()) + pickle.dumps(fn))
         proc.stdin.close()
     except OSError:  # no process to be had: the value is computed when asked for
         yield fn
@@ -83,11 +94,14 @@ def aside(fn: Callable[[], T]) -> Iterator[Callable[[], T]]:
 
 
 def main() -> None:
-    """The second process: the path and the function on standard input, its result
-    on standard output (whatever the function prints goes to standard error)."""
+    """The second process (after :data:`_START` took the path): the package the build
+    uses and the function on standard input, its result on standard output (whatever
+    the function prints goes to standard error). Another spatialgen than the build's
+    sends nothing, and the build computes the value itself."""
     result = os.fdopen(os.dup(1), "wb")
     os.dup2(2, 1)
-    sys.path[:] = pickle.load(sys.stdin.buffer)
+    if pickle.load(sys.stdin.buffer) != _package():
+        return
     fn = pickle.load(sys.stdin.buffer)
     try:
         answer: tuple[bool, object] = (True, fn())
@@ -95,7 +109,3 @@ def main() -> None:
         answer = (False, e)
     pickle.dump(answer, result)
     result.close()
-
-
-if __name__ == "__main__":
-    main()

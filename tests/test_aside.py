@@ -64,3 +64,12 @@ def test_a_block_that_ends_first_stops_the_process() -> None:
     with pytest.raises(KeyError), aside(_sleeps):
         raise KeyError("the build failed before it asked")
     assert time.perf_counter() - started < 30  # stopped, not waited for
+
+
+def test_another_spatialgen_in_the_second_process_is_not_used(monkeypatch: pytest.MonkeyPatch
+                                                               ) -> None:  # fmt: skip
+    """A second process that imports spatialgen from elsewhere than this one (it would
+    compute with other code) sends nothing: the value is computed here."""
+    monkeypatch.setattr(aside_module, "_package", lambda: "/elsewhere/spatialgen/__init__.py")
+    with aside(_where) as value:
+        assert value()[0] == os.getpid()
