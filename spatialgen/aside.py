@@ -7,17 +7,18 @@ build: 10.6 s -> 8.3 s on two cores, median of 5 paired runs).
         ...                             # the build's stages
         section = natural_section(rows())
 
-``rows()`` is the function's value, or its exception raised again. Where no second
-process can run (one core, a frozen application, no process could start, or it
-ended without a value) the function runs in this process when the value is asked
-for: the result is the same either way, as the function is deterministic.
+``rows()`` is the function's value. Where no second process can run (one core, a
+frozen application, no process could start) or it ended without a value (the
+function raised, or the process died) the function runs in this process when the
+value is asked for: the result is the same either way, as the function is
+deterministic, and an error is raised here with its own traceback.
 
 The second process is a fresh interpreter that takes this process's ``sys.path``
 before it imports anything of ours, checks that it found the same spatialgen, then
 reads the function (pickled: a module-level function, sent by name) on its standard
-input and writes the pickled ``(True, value)`` or ``(False, exception)`` on its
-standard output. No ``multiprocessing``: it would leave its resource tracker running
-after the build, and re-import the build's main module.
+input and writes its pickled value on its standard output. No ``multiprocessing``:
+it would leave its resource tracker running after the build, and re-import the
+build's main module.
 """
 
 from __future__ import annotations
@@ -69,7 +70,7 @@ def aside(fn: Callable[[], T]) -> Iterator[Callable[[], T]]:
     except OSError:  # no process to be had: the value is computed when asked for
         yield fn
         return
-    received: list[tuple[bool, object]] = []
+    received: list[T] = []
 
     def value() -> T:
         if not received:
@@ -77,12 +78,9 @@ def aside(fn: Callable[[], T]) -> Iterator[Callable[[], T]]:
             proc.wait()
             try:
                 received.append(pickle.loads(data))
-            except Exception:  # noqa: BLE001 - ended without a value: compute it here
-                received.append((True, fn()))
-        ok, got = received[0]
-        if not ok:
-            raise got  # type: ignore[misc]
-        return got  # type: ignore[return-value]
+            except Exception:  # noqa: BLE001 - ended without a value: computed here
+                received.append(fn())
+        return received[0]
 
     try:
         yield value
@@ -95,17 +93,13 @@ def aside(fn: Callable[[], T]) -> Iterator[Callable[[], T]]:
 
 def main() -> None:
     """The second process (after :data:`_START` took the path): the package the build
-    uses and the function on standard input, its result on standard output (whatever
-    the function prints goes to standard error). Another spatialgen than the build's
-    sends nothing, and the build computes the value itself."""
+    uses and the function on standard input, its value on standard output (whatever
+    the function prints goes to standard error). Another spatialgen than the build's,
+    or a function that raises, sends nothing: the build computes the value itself."""
     result = os.fdopen(os.dup(1), "wb")
     os.dup2(2, 1)
     if pickle.load(sys.stdin.buffer) != _package():
         return
     fn = pickle.load(sys.stdin.buffer)
-    try:
-        answer: tuple[bool, object] = (True, fn())
-    except BaseException as e:  # noqa: BLE001 - raised again in the build's process
-        answer = (False, e)
-    pickle.dump(answer, result)
+    pickle.dump(fn(), result)
     result.close()

@@ -1,5 +1,5 @@
-"""spatialgen.aside: a function run in a second process, its value or its exception
-brought back, and computed in the build's own process where no second one can help."""
+"""spatialgen.aside: a function run in a second process, its value brought back, and
+computed in the build's own process where no second one can help."""
 
 from __future__ import annotations
 
@@ -41,9 +41,11 @@ def test_the_value_comes_from_a_second_process() -> None:
     assert pid != os.getpid() and parent == os.getpid()
 
 
-def test_an_exception_is_raised_again_here() -> None:
-    with aside(_fails) as value, pytest.raises(ValueError, match="disagrees"):
+def test_an_error_is_raised_here_with_its_own_traceback() -> None:
+    """The second process sends nothing; the function runs here and raises here."""
+    with aside(_fails) as value, pytest.raises(ValueError, match="disagrees") as error:
         value()
+    assert error.traceback[-1].name == "_fails"
 
 
 def test_a_process_that_dies_leaves_the_work_to_this_one(monkeypatch: pytest.MonkeyPatch
