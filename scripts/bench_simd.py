@@ -17,9 +17,10 @@ Without ``--new`` the new C is built first (``spatialgen build --out`` a
 temporary folder, 20-60 s). The new C is compiled with :data:`spatialgen.cbatch.FLAGS`,
 the old one with its revision's ``FLAGS`` (what it shipped) and with the new ones (which let
 GCC vectorize some of its loops too: -fno-math-errno).
-Each timing is a loop in C (a small harness calls the kernel ``reps`` times,
-so ctypes' overhead is not measured) over contiguous operands: ``(n, size)``
-arrays for ``_batch``, their component-major transposes for ``_soa``.
+Each timing is a loop in C (the bench's harness, ``spatialgen/bench/harness.c``,
+calls the kernel ``reps`` times, so ctypes' overhead is not measured) over
+contiguous operands: ``(n, size)`` arrays for ``_batch``, their component-major
+transposes for ``_soa``.
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from spatialgen import cbatch, toolchain
+from spatialgen import cbatch
 from spatialgen.bench.harness import Harness
 from spatialgen.pipeline import default_operations
 from spatialgen.samples import sample_inputs
@@ -49,33 +50,6 @@ STEMS = ("spatialkernels.c", "spatialkernels.h", "spatialkernels_batch.c",
          "spatialkernels_batch.h")  # fmt: skip
 PREFIX = "spatialkernels_"
 SAMPLE_SECONDS = 0.002  # the time one measurement aims at
-
-# Calls a batch (AoS: n, then base and stride per port) or SoA (n, then a base
-# per port) function reps times; returns the seconds taken.
-HARNESS = r"""
-#define _POSIX_C_SOURCE 200809L
-#include <stddef.h>
-#include <time.h>
-typedef void (*b2)(ptrdiff_t, void *, ptrdiff_t, void *, ptrdiff_t);
-typedef void (*b3)(ptrdiff_t, void *, ptrdiff_t, void *, ptrdiff_t, void *, ptrdiff_t);
-typedef void (*s2)(size_t, void *, void *);
-typedef void (*s3)(size_t, void *, void *, void *);
-double sg_repeat(void (*fn)(void), int soa, int ports, long reps, ptrdiff_t n,
-                 void **p, ptrdiff_t *s)
-{
-    struct timespec a, b;
-    clock_gettime(CLOCK_MONOTONIC, &a);
-    for (long r = 0; r < reps; ++r) {
-        if (soa && ports == 2) ((s2)fn)((size_t)n, p[0], p[1]);
-        else if (soa) ((s3)fn)((size_t)n, p[0], p[1], p[2]);
-        else if (ports == 2) ((b2)fn)(n, p[0], s[0], p[1], s[1]);
-        else ((b3)fn)(n, p[0], s[0], p[1], s[1], p[2], s[2]);
-    }
-    clock_gettime(CLOCK_MONOTONIC, &b);
-    return (double)(b.tv_sec - a.tv_sec) + 1e-9 * (double)(b.tv_nsec - a.tv_nsec);
-}
-"""
-
 
 def _old_sources(folder: Path, rev: str) -> Path:
     """Revision ``rev``'s generated/c, written to ``folder``."""
@@ -106,22 +80,28 @@ def _build_new(folder: Path) -> Path:
 
 
 class Contender:
-    """One function on one layout of the same operands."""
+    """One function of any of the libraries on one layout of the same operands, called
+    from C by the bench's harness (``sg_time_batch``, ``sg_time_soa``)."""
 
-    def __init__(self, harness: ctypes.CDLL, lib: ctypes.CDLL, symbol: str, soa: bool,
-                 arrays: list[np.ndarray], n: int) -> None:  # fmt: skip
-        self.harness, self.soa, self.n = harness, soa, n
+    def __init__(self, bench: Harness, lib: ctypes.CDLL, symbol: str, soa: bool,
+                 arrays: list[np.ndarray], nin: int, n: int) -> None:  # fmt: skip
+        self.bench, self.soa, self.nin, self.n = bench, soa, nin, n
         self.fn = ctypes.cast(getattr(lib, symbol), ctypes.c_void_p)
         self.arrays = arrays  # kept alive: the harness reads their addresses
         self.ptrs = (ctypes.c_void_p * len(arrays))(*(a.ctypes.data for a in arrays))
-        strides = [0 if soa else a.shape[1] for a in arrays]
-        self.strides = (ctypes.c_ssize_t * len(arrays))(*strides)
+        self.strides = (ctypes.c_ssize_t * len(arrays))(*(a.shape[1] for a in arrays))
         self.reps = 1
 
     def time(self, reps: int) -> float:
         """Seconds per element over ``reps`` calls."""
-        t = self.harness.sg_repeat(self.fn, int(self.soa), len(self.arrays), reps, self.n,
-                                   self.ptrs, self.strides)  # fmt: skip
+        lib = self.bench.lib
+        if self.soa:
+            t = lib.sg_time_soa(self.fn, len(self.arrays), self.n, self.ptrs, reps)
+        else:
+            t = lib.sg_time_batch(self.fn, self.nin, len(self.arrays) - self.nin, self.n,
+                                  self.ptrs, self.strides, reps)  # fmt: skip
+        if t < 0:
+            raise ValueError(f"{len(self.arrays)} operands: not timed by the harness")
         return float(t) / (reps * self.n)
 
 
@@ -137,46 +117,34 @@ class Floor:
         return self.timer(reps) / (reps * self.n)
 
 
-def _harness(folder: Path) -> ctypes.CDLL:
-    source = folder / "harness.c"
-    source.write_text(HARNESS)
-    lib = toolchain.compile_shared([source], folder, "harness", ["-O2", "-shared", "-fPIC"])
-    h = ctypes.CDLL(str(lib))
-    h.sg_repeat.restype = ctypes.c_double
-    h.sg_repeat.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_int, ctypes.c_long,
-                            ctypes.c_ssize_t, ctypes.c_void_p, ctypes.c_void_p]  # fmt: skip
-    return h
-
-
-def _contenders(harness: ctypes.CDLL, libs: dict[str, ctypes.CDLL], bench: Harness,
-                name: str, n: int, f32: bool) -> dict[str, Contender | Floor]:  # fmt: skip
+def _contenders(bench: Harness, libs: dict[str, ctypes.CDLL], name: str, n: int,
+                f32: bool) -> dict[str, Contender | Floor]:  # fmt: skip
     op = default_operations()[name]
     dtype = np.float32 if f32 else np.float64
     x = sample_inputs(op, n, seed=n)
     ins = [x[p.name].astype(dtype) for p in op.inputs]
     aos = [*ins, *(np.zeros((n, p.layout.size), dtype) for p in op.outputs)]
     soa = [np.ascontiguousarray(a.T) for a in aos]
-    tail = "_f32" if f32 else ""
+    batch, nin = f"{PREFIX}{name}_batch{'_f32' if f32 else ''}", len(ins)
     return {
-        "old _batch": Contender(harness, libs["old"], f"{PREFIX}{name}_batch{tail}", False,
-                                aos, n),
-        "old, new flags": Contender(harness, libs["old, new flags"],
-                                    f"{PREFIX}{name}_batch{tail}", False,
-                                    [a.copy() for a in aos], n),
-        "new _batch": Contender(harness, libs["new"], f"{PREFIX}{name}_batch{tail}", False,
-                                [a.copy() for a in aos], n),
-        "_soa": Contender(harness, libs["new"], f"{PREFIX}{name}_soa{tail}", True, soa, n),
+        "old _batch": Contender(bench, libs["old"], batch, False, aos, nin, n),
+        "old, new flags": Contender(bench, libs["old, new flags"], batch, False,
+                                    [a.copy() for a in aos], nin, n),
+        "new _batch": Contender(bench, bench.lib, batch, False, [a.copy() for a in aos],
+                                nin, n),
+        "_soa": Contender(bench, bench.lib, batch.replace("_batch", "_soa"), True, soa, nin,
+                          n),
         "copy floor": Floor(bench, sum(a.nbytes for a in ins) // n,
-                            sum(a.nbytes for a in aos[len(ins):]) // n, n),
+                            sum(a.nbytes for a in aos[nin:]) // n, n),
     }  # fmt: skip
 
 
-def measure(harness: ctypes.CDLL, libs: dict[str, ctypes.CDLL], bench: Harness, name: str,
-            n: int, f32: bool, rounds: int) -> dict[str, float]:  # fmt: skip
+def measure(bench: Harness, libs: dict[str, ctypes.CDLL], name: str, n: int, f32: bool,
+            rounds: int) -> dict[str, float]:  # fmt: skip
     """Each contender's median seconds per element, and (keys ``/ old``) the median
     over rounds of its time over old ``_batch``'s in the same round: the machine's
     load drifts between rounds, less within one."""
-    cs = _contenders(harness, libs, bench, name, n, f32)
+    cs = _contenders(bench, libs, name, n, f32)
     for c in cs.values():  # calibrate: reps for about SAMPLE_SECONDS, after a warm-up
         c.time(1)
         per = c.time(max(1, int(1e5 // n)))
@@ -214,10 +182,9 @@ def main() -> None:
         libs = {
             "old": ctypes.CDLL(str(cbatch.compile_library(root / "old", old_dir, flags=head))),
             "old, new flags": ctypes.CDLL(str(cbatch.compile_library(root / "old+", old_dir))),
-            "new": ctypes.CDLL(str(cbatch.compile_library(root / "new-lib", new_dir))),
         }
-        harness = _harness(root)
-        bench = Harness(source_dir=new_dir, eigen=False)  # for its copy floor
+        # the new C, compiled with the bench's harness: its timers call every library's
+        bench = Harness(source_dir=new_dir, eigen=False)
         print(f"new flags: {' '.join(cbatch.FLAGS)}\n{args.old}'s flags: {' '.join(head)}")
         print(
             "| kernel | N | precision | old _batch ns/element | old, new flags / old "
@@ -227,7 +194,7 @@ def main() -> None:
         print("|---|---|---|---|---|---|---|---|---|")
         for n in (int(float(v)) for v in args.n.split(",")):
             for name in args.kernels.split(","):
-                got = {f32: measure(harness, libs, bench, name, n, f32, args.rounds)
+                got = {f32: measure(bench, libs, name, n, f32, args.rounds)
                        for f32 in (False, True)}  # fmt: skip
                 for f32, t in got.items():
                     over = ""
