@@ -17,6 +17,7 @@ host (each has 128-bit SIMD at least); a scalar-only loop fails it anywhere.
 from __future__ import annotations
 
 import importlib
+import inspect
 import pickle
 import re
 import tempfile
@@ -81,7 +82,7 @@ def _tuple(result: object) -> tuple[np.ndarray, ...]:
 @pytest.mark.parametrize("name", VECTORIZED)
 def test_soa_loop_is_vectorized(batch: ModuleType, name: str, dtype: type) -> None:
     """The optimized IR of the loop holds vectors of the loop's real type."""
-    loop = getattr(batch, f"{name}_soa")._loop(np.dtype(dtype))
+    loop = getattr(batch, f"{name}_soa").loop(np.dtype(dtype))
     ir = loop.inspect_llvm(loop.signatures[0])
     widths = {int(w) for w in re.findall(rf"<(\d+) x {REAL[dtype]}>", ir)}
     assert widths and max(widths) >= 2, f"{name}_soa ({dtype.__name__}) is not vectorized"
@@ -105,7 +106,8 @@ def test_soa_is_the_gufunc_bit_for_bit(batch: ModuleType, name: str, dtype: type
 @pytest.mark.parametrize("name", ["qv_compose", "puma_ik"])  # one output, two outputs
 def test_soa_read_only_inputs_give_the_same_bits(batch: ModuleType, name: str) -> None:
     """The fast loop takes writable inputs (an exact match for Numba's dispatcher); a
-    read-only input goes to the loop compiled for read-only inputs, same results."""
+    read-only input adds the loop's read-only signature, same results, after which the
+    compiled loop takes read-only inputs itself (the fast path, not a TypeError)."""
     ins = _soa(_inputs(name, 37, np.float64))
     k = getattr(batch, f"{name}_soa")
     want = _tuple(k(*ins))
@@ -118,7 +120,11 @@ def test_soa_read_only_inputs_give_the_same_bits(batch: ModuleType, name: str) -
         given = outs if len(outs) > 1 else outs[0]
         assert k(*ins, out=given) is given
         assert all(np.array_equal(o, w, equal_nan=True) for o, w in zip(outs, want, strict=True))
-    assert (np.dtype(np.float64), True) in k._compiled  # the read-only loop ran
+    loop = k.loop(np.dtype(np.float64))
+    assert len(loop.signatures) == 2
+    outs = tuple(np.empty_like(w) for w in want)
+    assert loop(*ins, *outs) == 0
+    assert all(np.array_equal(o, w, equal_nan=True) for o, w in zip(outs, want, strict=True))
 
 
 def test_soa_out_in_place_and_pickle(batch: ModuleType) -> None:
@@ -131,6 +137,7 @@ def test_soa_out_in_place_and_pickle(batch: ModuleType) -> None:
     assert batch.qv_compose_soa(A, B, out=A) is A and np.array_equal(A, want)
     assert pickle.loads(pickle.dumps(batch.qv_apply_soa)) is batch.qv_apply_soa
     assert "qv_apply_soa" in dir(batch) and "(7, N)" in (batch.qv_apply_soa.__doc__ or "")
+    assert str(inspect.signature(batch.qv_apply_soa)) == "(T, v, /, *, out=None)"
 
 
 def test_soa_rejects_bad_arrays_naming_the_layout(batch: ModuleType) -> None:
@@ -171,7 +178,7 @@ def test_soa_loop_refuses_a_wrong_shape_untouched(batch: ModuleType) -> None:
     """The compiled loop checks every operand's shape itself (so that the common call
     runs few Python checks): 1 and nothing written when one is wrong, else 0."""
     T, v = _soa(_inputs("qv_apply", 8, np.float64))
-    loop = batch.qv_apply_soa._loop(np.dtype(np.float64))
+    loop = batch.qv_apply_soa.loop(np.dtype(np.float64))
     out = np.full((3, 8), 7.0)
     for args in ((T[:6], v), (T, np.ascontiguousarray(v[:, :5])), (T, v[:2])):
         assert loop(*args, out) == 1

@@ -18,6 +18,7 @@ The float32 body is not the float64 body: its literals and functions are float32
 """
 
 import contextlib
+import inspect
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -226,28 +227,21 @@ class _NoAlias(Compiler):
         return super().define_pipelines()
 
 
-class Soa(_Named):
-    """``k_soa``: kernel ``k`` on structure-of-arrays operands, one array per kernel
-    dtype (float64, float32), compiled the first time each is called."""
+class Soa:
+    """Kernel ``k`` on structure-of-arrays operands, one array per kernel component:
+    its compiled loops by dtype (float64, float32, each compiled when first called)
+    and its checked path. :meth:`function` makes the module's ``k_soa`` of it."""
 
     def __init__(self, name: str, module: str, loops: Sequence[Any],
                  inputs: Sequence[tuple[str, int, str]],
                  outputs: Sequence[tuple[str, int, str]]) -> None:  # fmt: skip
-        self.__name__ = self.__qualname__ = name
-        self.__module__ = module
-        self.__doc__ = loops[0].__doc__
+        self.name, self.module, self.doc = name, module, loops[0].__doc__
         self._functions = dict(zip((np.dtype(np.float64), np.dtype(np.float32)), loops,
                                    strict=True))  # fmt: skip
-        self._compiled: dict[tuple[np.dtype, bool], Any] = {}
+        # dtype -> the compiled loop (a Numba dispatcher); the fast path's lookup
+        self._loops: dict[np.dtype, Any] = {}
+        self._readonly: set[np.dtype] = set()  # the loops that take read-only inputs too
         self._inputs, self._outputs = tuple(inputs), tuple(outputs)
-        self._out_sizes = tuple(size for _, size, _ in outputs)
-        self._arity, self._one = len(self._inputs), len(self._outputs) == 1
-        # the loops with writable inputs compiled so far, by dtype: the fast path's
-        self._writable: dict[np.dtype, Any] = {}
-
-    def __repr__(self) -> str:
-        ports = ", ".join(f"{p}: ({size}, N)" for p, size, _ in (*self._inputs, *self._outputs))
-        return f"<batch kernel {self.__name__} {ports}>"
 
     def _expected(self, port: tuple[str, int, str], dtype: Any) -> str:
         name, size, layout = port
@@ -257,7 +251,7 @@ class Soa(_Named):
 
     def _error(self, kind: type[Exception], port: tuple[str, int, str], what: str,
                dtype: Any) -> Exception:  # fmt: skip
-        return kind(f"{self.__name__}: {port[0]} {what}; expected {self._expected(port, dtype)}")
+        return kind(f"{self.name}: {port[0]} {what}; expected {self._expected(port, dtype)}")
 
     def _check(self, a: Any, port: tuple[str, int, str], dtype: Any, n: int) -> None:
         if not isinstance(a, np.ndarray):
@@ -272,61 +266,78 @@ class Soa(_Named):
                               "(X.T of an (N, size) array is not: np.ascontiguousarray(X.T))",
                               dtype)  # fmt: skip
 
-    def _loop(self, dtype: np.dtype, readonly: bool = False) -> Any:
-        """The compiled loop of ``dtype``. Its inputs are writable arrays, the common
-        case, which Numba's dispatcher then matches exactly (a read-only array would
-        convert, at a third of a microsecond a call); ``readonly`` gives the loop
-        for read-only inputs (a writable array converts), compiled when first asked."""
-        key = (dtype, readonly)
-        if key not in self._compiled:
+    def loop(self, dtype: np.dtype, readonly: bool = False) -> Any:
+        """The compiled loop of ``dtype`` (a Numba dispatcher): it returns 0, or 1
+        (touching nothing) when an operand's shape is wrong, or 2 when an output
+        overlaps another operand. It takes writable C-contiguous inputs, which
+        Numba's dispatcher then matches exactly (a read-only array would convert, at
+        a third of a microsecond a call); ``readonly`` adds the signature for
+        read-only inputs, compiled when first asked (its writable one comes from
+        Numba's cache), so that they too are an exact match, not a TypeError."""
+        if dtype not in self._loops or (readonly and dtype not in self._readonly):
             real = numba.from_dtype(dtype)
-            ins = [types.Array(real, 2, "C", readonly=readonly)] * len(self._inputs)
             outs = [types.Array(real, 2, "C")] * len(self._outputs)
-            # 0; 1: an operand's shape is wrong; 2: an output overlaps another operand
-            signature = types.intp(*ins, *outs)
-            self._compiled[key] = numba.njit(
-                signature, cache=True, error_model="numpy", pipeline_class=_NoAlias
+            signatures = [
+                types.intp(*[types.Array(real, 2, "C", readonly=r)] * len(self._inputs), *outs)
+                for r in ((False, True) if readonly else (False,))
+            ]  # fmt: skip
+            self._loops[dtype] = numba.njit(
+                signatures, cache=True, error_model="numpy", pipeline_class=_NoAlias
             )(self._functions[dtype])
-            if not readonly:
-                self._writable[dtype] = self._compiled[key]
-        return self._compiled[key]
+            if readonly:
+                self._readonly.add(dtype)
+        return self._loops[dtype]
 
-    def __call__(self, *inputs: Any, out: Any = None) -> Any:
-        # The common case with as few Python operations as it takes (at 1,000 elements
-        # the checks cost more than the loop; a list comprehension alone costs 0.3 us):
-        # the compiled loop's signature (one dtype, C-contiguous, aligned, writable)
-        # refuses any other type or layout with a TypeError before it starts, and the
-        # loop itself any other shape (it returns 1) or an output that overlaps another
-        # operand (2); the checked path then says what is wrong, or computes into a
-        # buffer.
-        first: Any = inputs[0] if inputs else None
-        if type(first) is np.ndarray and first.ndim == 2 and len(inputs) == self._arity:
-            loop = self._writable.get(first.dtype)
-            if loop is not None:
+    def function(self) -> Callable[..., Any]:
+        """The module's ``k_soa``: a plain function (calling a class instance costs a
+        third of a microsecond more, a sixth of the loop at 1,000 elements), which
+        pickles as a reference to its module's attribute.
+
+        Its common case takes as few Python operations as it can (at 1,000 elements
+        the checks would cost more than the loop): the compiled loop's signature
+        refuses any other type, dtype, number or layout of arrays with a TypeError
+        before it starts, and the loop itself any other shape (1) or an output that
+        overlaps another operand (2); the checked path then says what is wrong, or
+        computes into a buffer."""
+        loops, checked, empty = self._loops, self._checked, np.empty
+        sizes = tuple(size for _, size, _ in self._outputs)
+        one = len(sizes) == 1
+
+        def soa(*inputs: Any, out: Any = None) -> Any:
+            try:
+                first = inputs[0]
+                loop = loops[first.dtype]
                 if out is not None:
-                    outs = out if type(out) is tuple else (out,)
-                elif self._one:
-                    outs = (np.empty((self._out_sizes[0], first.shape[1]), first.dtype),)
+                    if loop(*inputs, *(out if type(out) is tuple else (out,))) == 0:
+                        return out
+                elif one:
+                    result = empty((sizes[0], first.shape[1]), first.dtype)
+                    if loop(*inputs, result) == 0:
+                        return result
                 else:
-                    outs = tuple(np.empty((size, first.shape[1]), first.dtype)
-                                 for size in self._out_sizes)  # fmt: skip
-                if len(outs) == len(self._out_sizes):
-                    try:
-                        status = loop(*inputs, *outs)
-                    except TypeError:
-                        status = 1
-                    if status == 0:
-                        return out if out is not None else outs[0] if self._one else outs
-            elif first.dtype in self._functions:
-                self._loop(first.dtype)  # compiled now; the next call takes the fast path
-        return self._checked(inputs, out)
+                    results = tuple(empty((size, first.shape[1]), first.dtype) for size in sizes)
+                    if loop(*inputs, *results) == 0:
+                        return results
+            except (LookupError, AttributeError, TypeError):  # not the fast path's arguments
+                pass
+            return checked(inputs, out)
+
+        soa.__name__ = soa.__qualname__ = self.name
+        soa.__module__, soa.__doc__ = self.module, self.doc
+        # what help() and an editor show: the operands by name, not *inputs
+        soa.__signature__ = inspect.Signature(  # type: ignore[attr-defined]
+            [inspect.Parameter(p, inspect.Parameter.POSITIONAL_ONLY) for p, _, _ in self._inputs]
+            + [inspect.Parameter("out", inspect.Parameter.KEYWORD_ONLY, default=None)]
+        )
+        soa.loop = self.loop  # type: ignore[attr-defined] # the compiled loops, to inspect
+        return soa
 
     def _checked(self, inputs: Sequence[Any], out: Any) -> Any:
         """Every argument checked, with an error naming the operand and its layout;
         an output that overlaps an input is computed into a buffer."""
         if len(inputs) != len(self._inputs):
             names = ", ".join(p for p, _, _ in self._inputs)
-            raise TypeError(f"{self.__name__} takes {len(self._inputs)} inputs ({names}), "
+            raise TypeError(f"{self.name} takes {len(self._inputs)} inputs ({names}), "
                             f"{len(inputs)} given")  # fmt: skip
         first = inputs[0]
         if not isinstance(first, np.ndarray) or first.dtype not in self._functions:
@@ -342,7 +353,7 @@ class Soa(_Named):
         targets = [np.empty_like(o) if any(np.may_share_memory(o, a) for a in inputs) else o
                    for o in outs]  # fmt: skip
         readonly = not all(a.flags.writeable for a in inputs)
-        self._loop(dtype, readonly)(*inputs, *targets)
+        self.loop(dtype, readonly)(*inputs, *targets)
         for o, t in zip(outs, targets, strict=True):
             if t is not o:
                 o[...] = t
@@ -355,7 +366,7 @@ class Soa(_Named):
             return [np.empty((size, n), dtype) for _, size, _ in self._outputs]
         outs = list(out) if isinstance(out, tuple) else [out]
         if len(outs) != len(self._outputs):
-            raise TypeError(f"{self.__name__}: out= takes {len(self._outputs)} arrays, "
+            raise TypeError(f"{self.name}: out= takes {len(self._outputs)} arrays, "
                             f"{len(outs)} given")  # fmt: skip
         for i, (o, port) in enumerate(zip(outs, self._outputs, strict=True)):
             self._check(o, port, dtype, n)
@@ -491,7 +502,7 @@ def lazy_namespace(
         name = attr[: -len(SOA_SUFFIX)]
         if attr.endswith(SOA_SUFFIX) and name in soa:
             f64, f32, inputs, outputs = soa[name]
-            module_globals[attr] = Soa(attr, module, (f64, f32), inputs, outputs)
+            module_globals[attr] = Soa(attr, module, (f64, f32), inputs, outputs).function()
             return module_globals[attr]
         for suffix in sorted(VARIANTS, key=len, reverse=True):
             name = attr[: len(attr) - len(suffix)] if suffix else attr

@@ -12,7 +12,8 @@ mixed, float64) or from ``dtype=``, and float32 computes in float32 throughout.
 * ``k_f32``, ``k_f32_parallel``: ``k(..., dtype=np.float32)``, for any float input;
 * ``k_soa``: structure-of-arrays operands, one C-contiguous ``(size, N)`` array per
   operand (``X[k, i]`` is value k of element i), float64 or float32; its loop over
-  the elements is vectorized (SIMD across elements) where the body allows.
+  the elements is vectorized (SIMD across elements) where the body allows;
+  ``k_soa.loop(np.dtype(np.float64))`` is that compiled Numba loop, to inspect.
 
 They broadcast like numpy ufuncs (one transform against N points, N against N,
 any leading dimensions, any strides and order), take ``out=``, pickle by name
