@@ -164,53 +164,39 @@ def fail(typingctx, message):  # type: ignore[no-untyped-def] # numba
     return types.none(message), codegen
 
 
-class _Named:
-    """A callable of ``batch`` that pickles as a reference to its module's attribute."""
+def _public(fn: Callable[..., Any], name: str, module: str, doc: str | None) -> Any:
+    """``fn`` named as the module's attribute ``name``, where pickle finds it (dask's
+    process schedulers send it so). The forms of ``batch`` that are not numpy ufuncs
+    are plain functions: calling a class instance costs a quarter to a third of a
+    microsecond more, a tenth of the whole call at 1,000 elements."""
+    fn.__name__ = fn.__qualname__ = name
+    fn.__module__, fn.__doc__ = module, doc
+    return fn
 
-    __name__: str
-    __module__: str
 
-    def __reduce__(self) -> str:
-        return self.__name__
-
-
-class BatchKernel(_Named):
+def batch_kernel(name: str, module: str, signature: str, gufunc: Any,
+                 templates: tuple[Any, ...]) -> Any:  # fmt: skip
     """A gufunc whose output layouts no input has, called as if it had none: the
     shape templates Numba needs are supplied here (float32 ones, which every loop
-    takes, so that they do not change which loop numpy picks)."""
+    takes, so that they do not change which loop numpy picks). ``.signature`` is
+    the public one (no templates), ``.gufunc`` the gufunc itself."""
 
-    def __init__(
-        self, name: str, module: str, signature: str, gufunc: Any, templates: tuple[Any, ...]
-    ) -> None:
-        self.__name__ = self.__qualname__ = name
-        self.__module__ = module
-        self.__doc__ = gufunc.__doc__
-        self.signature = signature
-        self.gufunc = gufunc
-        self._templates = templates
+    def kernel(*args: Any, **kwargs: Any) -> Any:
+        return gufunc(*args, *templates, **kwargs)
 
-    def __call__(self, *args: Any, **kwargs: Any) -> Any:
-        return self.gufunc(*args, *self._templates, **kwargs)
-
-    def __repr__(self) -> str:
-        return f"<batch kernel {self.__name__} {self.signature}>"
+    kernel.signature, kernel.gufunc = signature, gufunc  # type: ignore[attr-defined]
+    return _public(kernel, name, module, gufunc.__doc__)
 
 
-class Float32(_Named):
+def float32_form(name: str, module: str, kernel: Any) -> Any:
     """``k_f32``: kernel ``k`` computing in float32 whatever float dtype it is given."""
 
-    def __init__(self, name: str, module: str, kernel: Any) -> None:
-        self.__name__ = self.__qualname__ = name
-        self.__module__ = module
-        self.__doc__ = f"{kernel.__name__} in float32 arithmetic (its dtype=np.float32 form)."
-        self.signature = kernel.signature
-        self.kernel = kernel
+    def k_f32(*args: Any, **kwargs: Any) -> Any:
+        return kernel(*args, dtype=np.float32, **kwargs)
 
-    def __call__(self, *args: Any, **kwargs: Any) -> Any:
-        return self.kernel(*args, dtype=np.float32, **kwargs)
-
-    def __repr__(self) -> str:
-        return f"<batch kernel {self.__name__} {self.signature}>"
+    k_f32.signature, k_f32.kernel = kernel.signature, kernel  # type: ignore[attr-defined]
+    doc = f"{kernel.__name__} in float32 arithmetic (its dtype=np.float32 form)."
+    return _public(k_f32, name, module, doc)
 
 
 class _NoAlias(Compiler):
@@ -287,9 +273,7 @@ class Soa:
         return self._loops[dtype]
 
     def function(self) -> Callable[..., Any]:
-        """The module's ``k_soa``: a plain function (calling a class instance costs a
-        third of a microsecond more, a sixth of the loop at 1,000 elements), which
-        pickles as a reference to its module's attribute.
+        """The module's ``k_soa``, a plain function (see :func:`_public`).
 
         Its common case takes as few Python operations as it can (at 1,000 elements
         the checks would cost more than the loop): the compiled loop's signature
@@ -320,15 +304,13 @@ class Soa:
                 pass
             return checked(inputs, out)
 
-        soa.__name__ = soa.__qualname__ = self.name
-        soa.__module__, soa.__doc__ = self.module, self.doc
         # what help() and an editor show: the operands by name, not *inputs
         soa.__signature__ = inspect.Signature(  # type: ignore[attr-defined]
             [inspect.Parameter(p, inspect.Parameter.POSITIONAL_ONLY) for p, _, _ in self._inputs]
             + [inspect.Parameter("out", inspect.Parameter.KEYWORD_ONLY, default=None)]
         )
         soa.loop = self.loop  # type: ignore[attr-defined] # the compiled loops, to inspect
-        return soa
+        return _public(soa, self.name, self.module, self.doc)
 
     def _checked(self, inputs: Sequence[Any], out: Any) -> Any:
         """Every argument checked, with an error naming the operand and its layout;
@@ -477,7 +459,7 @@ def build(kernels: Mapping[str, Any], module: str, name: str, parallel: bool) ->
     if not templates:
         return gufunc
     shapes = tuple(np.zeros(size, dtype=np.float32) for size in templates)
-    return BatchKernel(public_name, module, public, gufunc, shapes)
+    return batch_kernel(public_name, module, public, gufunc, shapes)
 
 
 def lazy_namespace(
@@ -510,7 +492,7 @@ def lazy_namespace(
                 if base not in module_globals:
                     module_globals[base] = build(kernels, module, name, parallel)
                 if float32:
-                    module_globals[attr] = Float32(attr, module, module_globals[base])
+                    module_globals[attr] = float32_form(attr, module, module_globals[base])
                 return module_globals[attr]
         raise AttributeError(f"module {module!r} has no attribute {attr!r}")
 

@@ -34,7 +34,7 @@ for bit. Each element function is compiled once per dtype and inlined by LLVM in
 the loops that call it.
 
 A kernel whose output layout is none of its inputs' (``ht_from_qv``: QV in,
-HT out) is a ``BatchKernel``, a thin wrapper over a gufunc that takes one shape
+HT out) is a thin function over a gufunc (``.gufunc``) that takes one shape
 template per such output (Numba requires every output dimension to be named by
 an input); it allocates, broadcasts and takes ``out=`` the same way (dask needs
 its new dimension: ``output_sizes={"ht": 9}``).
