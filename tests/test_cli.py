@@ -274,3 +274,43 @@ def test_bench_is_reachable_from_the_command(tmp_path: Path) -> None:
                env={**os.environ, "CC": "no-such-compiler-here"})  # fmt: skip
     assert done.returncode == 2 and done.stderr.count("\n") == 1, done.stderr
     assert "$CC is 'no-such-compiler-here'" in done.stderr
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--n", "0"], "--n takes element counts of at least 1"),
+    (["--repeats", "0"], "--repeats 0: take at least 1 sample"),
+    (["--sample-seconds", "nan"], "--sample-seconds nan: give a duration"),
+    (["--sample-seconds", "-1"], "--sample-seconds -1.0: give a duration"),
+    (["--out", "{file}"], "is a file, not a folder"),
+    (["--out", "{file}/sub"], "is not a writable folder"),
+    (["--ops", "qv_apply,nope"], "unknown kernel nope; the kernels: ht_apply,"),
+])  # fmt: skip
+def test_bench_refuses_bad_arguments_before_timing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch,
+    args: list[str], message: str,
+) -> None:  # fmt: skip
+    """One line and exit 2, and nothing timed (``run`` is never reached)."""
+    from spatialgen.bench import command
+
+    monkeypatch.setattr(command, "run", lambda *a, **k: pytest.fail("ran the bench"))
+    (tmp_path / "file").write_text("")
+    argv = [a.format(file=tmp_path / "file") for a in args]
+    assert command.main(["--out", str(tmp_path / "b"), *argv]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err, err
+
+
+@pytest.mark.parametrize("error", [MemoryError(), PermissionError(13, "Permission denied")])
+def test_bench_failure_while_timing_or_writing_is_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch,
+    error: Exception,
+) -> None:  # fmt: skip
+    from spatialgen.bench import command
+
+    def fail(*args: object, **kwargs: object) -> None:
+        raise error
+
+    monkeypatch.setattr(command, "run", fail)
+    assert command.main(["--n", "10", "--out", str(tmp_path / "b")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and ("not enough memory" in err or "Permission denied" in err)

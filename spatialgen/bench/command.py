@@ -6,6 +6,7 @@ main(argv) -> exit status        run(ops, ns, repeats, out) -> [Row]
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from collections.abc import Callable, Sequence
@@ -174,10 +175,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     available = default_operations()
     names = args.ops.split(",") if args.ops else list(available)
-    unknown = [x for x in names if x not in available]
-    if unknown or not ns or min(ns) < 1 or args.repeats < 1:
-        what = f"unknown kernel {', '.join(unknown)}" if unknown else "bad --n or --repeats"
-        print(f"spatialgen bench: {what}", file=sys.stderr)
+    problem = _bad_arguments(ns, args.repeats, args.sample_seconds, args.out,
+                             [x for x in names if x not in available], list(available))  # fmt: skip
+    if problem:
+        print(f"spatialgen bench: {problem}", file=sys.stderr)
         return 2
     try:
         run(
@@ -191,4 +192,36 @@ def main(argv: Sequence[str] | None = None) -> int:
     except UserError as exc:
         print(f"spatialgen bench: {exc}", file=sys.stderr)
         return exc.exit_status
+    except MemoryError:
+        print(f"spatialgen bench: not enough memory for the operands at N = {max(ns):,}; "
+              "give a smaller --n", file=sys.stderr)  # fmt: skip
+        return 2
+    except OSError as exc:  # the report's folder went away or became read-only meanwhile
+        print(f"spatialgen bench: cannot write the report in --out {args.out}: "
+              f"{exc.strerror or exc}", file=sys.stderr)  # fmt: skip
+        return 2
     return 0
+
+
+def _bad_arguments(ns: Sequence[int], repeats: int, sample_seconds: float, out: Path,
+                   unknown: Sequence[str], available: Sequence[str]) -> str | None:  # fmt: skip
+    """What is wrong with the bench's arguments, checked before anything is timed
+    (a report that cannot be written would be found after minutes of timing)."""
+    if unknown:
+        return f"unknown kernel {', '.join(unknown)}; the kernels: {', '.join(available)}"
+    if not ns or min(ns) < 1:
+        return "--n takes element counts of at least 1, e.g. --n 1000,1000000"
+    if repeats < 1:
+        return f"--repeats {repeats}: take at least 1 sample per figure"
+    if not math.isfinite(sample_seconds) or not 0 <= sample_seconds <= 60:
+        return f"--sample-seconds {sample_seconds}: give a duration from 0 to 60 seconds"
+    if os.path.lexists(out) and not out.is_dir():
+        return f"--out {out} is a file, not a folder; give a folder for the report"
+    ancestor = out.absolute()
+    while not os.path.lexists(ancestor):
+        ancestor = ancestor.parent
+    if not out.is_dir() and not (ancestor.is_dir() and os.access(ancestor, os.W_OK | os.X_OK)):
+        return f"cannot make --out {out}: {ancestor} is not a writable folder"
+    if out.is_dir() and not os.access(out, os.W_OK | os.X_OK):
+        return f"cannot write in --out {out}: not a writable folder"
+    return None
