@@ -346,8 +346,8 @@ def test_docstrings_are_escaped_for_every_target(tmp_path: Path, doc: str) -> No
 
 @pytest.mark.parametrize("module", ["numba", "python"])
 def test_scalar_kernels_refuse_bad_arrays(module: str) -> None:
-    """A short, long, integer or two-dimensional argument is a ValueError (or, for a
-    2-D array under Numba, a typing error) before any memory is touched."""
+    """A short, long, integer, two-dimensional or (an output) read-only argument is a
+    ValueError before any memory is touched (under Numba too, not a typing error)."""
     script = textwrap.dedent(f"""
         import numpy as np
         from spatialkernels.{module} import ht_compose, puma_ik
@@ -365,6 +365,17 @@ def test_scalar_kernels_refuse_bad_arrays(module: str) -> None:
             pass
         else:
             raise SystemExit("read past a short input")
+        frozen = np.zeros(9)
+        frozen.flags.writeable = False
+        for args in ((T.reshape(3, 3), T, np.zeros(9)), (T, T, np.zeros((3, 3))),
+                     (T, T, frozen), (T, [T], np.zeros(9))):
+            try:
+                ht_compose(*args)
+            except ValueError as e:
+                assert "ht_compose: expected T: 9" in str(e) or "read-only" in str(e), e
+            else:
+                raise SystemExit(f"accepted {{args}}")
+            assert not frozen.any()
         pose = np.array([1.0, 0, 0, 0, 0.5, 0.1, 0.4])
         for config in ([1.0, 0.0, 1.0], [1.0, 1.0, 2.0]):
             try:
@@ -373,6 +384,12 @@ def test_scalar_kernels_refuse_bad_arrays(module: str) -> None:
                 assert "must be +1.0 or -1.0" in str(e), e
             else:
                 raise SystemExit(f"accepted config {{config}}")
+        try:
+            puma_ik(pose, np.ones((3, 1)), np.zeros(6), np.zeros(2))
+        except ValueError as e:
+            assert "puma_ik: expected" in str(e), e
+        else:
+            raise SystemExit("accepted a 2-D config")
         print("ok")
     """)
     env = dict(os.environ, PYTHONPATH=str(REPO / "generated" / "python"))

@@ -125,15 +125,27 @@ def _loads(k: Kernel, element: Callable[[str, int], str]) -> list[str]:
     return [f"{_local(a.port, a.index)} = {element(a.port, a.index)}" for a in ordered]
 
 
-def _check(name: str, k: Kernel, what: str) -> list[str]:
+def _check(name: str, k: Kernel, what: str, numba: bool) -> list[str]:
     """The test of every argument of function ``name``, before any element is read or
-    written, and the error that names every argument's layout."""
+    written, and the error that names every argument's layout.
+
+    Under Numba the test's types are constants of the arguments' types, but Numba
+    types the whole body whatever they are, and a body on a 2-D array or into a
+    read-only one does not type: so each argument is then rebound to itself where
+    the test passes and to an empty array where it fails (``_operand``,
+    ``_output``), and a bad argument is this ValueError, not Numba's TypingError."""
     args = [*k.inputs, *k.outputs]
-    typed = " and ".join(f"_vector({p.name})" for p in args)
+    outputs = {p.name for p in k.outputs} if numba else set()
+    typed = " and ".join(f"_writable_vector({p.name})" if p.name in outputs
+                         else f"_vector({p.name})" for p in args)  # fmt: skip
     sized = " or ".join(f"len({p.name}) != {p.layout.size}" for p in args)
-    sizes = "; ".join(f"{p.name}: {p.layout.size} {what} ({p.layout.name})" for p in args)
+    sizes = "; ".join(f"{p.name}: {p.layout.size} {'writable ' * (p.name in outputs)}{what} "
+                      f"({p.layout.name})" for p in args)  # fmt: skip
     message = repr(f"{name}: expected {sizes}")
-    return [f"if not ({typed}) or {sized}:", f"    raise ValueError({message})", *_signs(name, k)]
+    rebound = [f"{p.name} = {'_output' if p.name in outputs else '_operand'}({p.name})"
+               for p in args if numba]  # fmt: skip
+    return [f"if not ({typed}) or {sized}:", f"    raise ValueError({message})", *rebound,
+            *_signs(name, k)]  # fmt: skip
 
 
 def _signs(name: str, k: Kernel) -> list[str]:
@@ -190,7 +202,7 @@ class PythonTarget:
 
     def _function(self, body: Body, doc: list[str], printer: Printer, what: str) -> FunctionView:
         loads = _loads(body.kernel, lambda port, i: f"{port}[{i}]")
-        lines = [*_check(body.name, body.kernel, what), *loads,
+        lines = [*_check(body.name, body.kernel, what, self.numba), *loads,
                  *statements(body, printer, PYTHON_SYNTAX)]  # fmt: skip
         return FunctionView(body.name, _params(body.kernel), [_escape_doc(x) for x in doc], lines)
 

@@ -70,6 +70,42 @@ def _vector(x):  # type: ignore[no-untyped-def] # numba: the typing and the lamb
     return (lambda x: True) if ok else (lambda x: False)
 
 
+def writable_vector(x: Any) -> bool:
+    """Whether ``x`` is a writable one-dimensional float64 array (see :func:`vector`)."""
+    return True
+
+
+@overload(writable_vector)
+def _writable_vector(x):  # type: ignore[no-untyped-def] # numba
+    ok = isinstance(x, types.Array) and x.ndim == 1 and x.dtype == types.float64 and x.mutable
+    return (lambda x: True) if ok else (lambda x: False)
+
+
+def operand(x: Any) -> Any:
+    """``x`` where :func:`vector` holds, else an empty float64 array: what a kernel
+    reads once its check has refused any other argument (so that Numba can type the
+    body whatever the argument's type; the empty array is never read)."""
+    return x
+
+
+@overload(operand)
+def _operand(x):  # type: ignore[no-untyped-def] # numba
+    ok = isinstance(x, types.Array) and x.ndim == 1 and x.dtype == types.float64
+    return (lambda x: x) if ok else (lambda x: np.empty(0))
+
+
+def output(x: Any) -> Any:
+    """``x`` where :func:`writable_vector` holds, else an empty float64 array (see
+    :func:`operand`)."""
+    return x
+
+
+@overload(output)
+def _output(x):  # type: ignore[no-untyped-def] # numba
+    ok = isinstance(x, types.Array) and x.ndim == 1 and x.dtype == types.float64 and x.mutable
+    return (lambda x: x) if ok else (lambda x: np.empty(0))
+
+
 @jit
 def sign(x: float) -> bool:
     """Whether ``x`` is exactly +1 or -1 (the arrays are float, so no boolean)."""

@@ -13,8 +13,11 @@ in C. Set NUMBA_DISABLE_JIT=1 to run them as Python.
 import math
 
 from ._jit import jit as _jit
+from ._jit import operand as _operand
+from ._jit import output as _output
 from ._jit import sign as _sign
 from ._jit import vector as _vector
+from ._jit import writable_vector as _writable_vector
 
 
 @_jit
@@ -32,8 +35,11 @@ def ht_apply(T, v, out):
         v: Vec3, 3 values [x, y, z]
         out: Vec3, 3 values [x, y, z] (written)
     """
-    if not (_vector(T) and _vector(v) and _vector(out)) or len(T) != 9 or len(v) != 3 or len(out) != 3:
-        raise ValueError('ht_apply: expected T: 9 float64 values (HT); v: 3 float64 values (Vec3); out: 3 float64 values (Vec3)')
+    if not (_vector(T) and _vector(v) and _writable_vector(out)) or len(T) != 9 or len(v) != 3 or len(out) != 3:
+        raise ValueError('ht_apply: expected T: 9 float64 values (HT); v: 3 float64 values (Vec3); out: 3 writable float64 values (Vec3)')
+    T = _operand(T)
+    v = _operand(v)
+    out = _output(out)
     _T_0 = T[0]
     _T_1 = T[1]
     _T_2 = T[2]
@@ -93,8 +99,11 @@ def ht_compose(T, U, out):
         U: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _vector(U) and _vector(out)) or len(T) != 9 or len(U) != 9 or len(out) != 9:
-        raise ValueError('ht_compose: expected T: 9 float64 values (HT); U: 9 float64 values (HT); out: 9 float64 values (HT)')
+    if not (_vector(T) and _vector(U) and _writable_vector(out)) or len(T) != 9 or len(U) != 9 or len(out) != 9:
+        raise ValueError('ht_compose: expected T: 9 float64 values (HT); U: 9 float64 values (HT); out: 9 writable float64 values (HT)')
+    T = _operand(T)
+    U = _operand(U)
+    out = _output(out)
     _T_0 = T[0]
     _T_1 = T[1]
     _T_2 = T[2]
@@ -195,8 +204,10 @@ def ht_inverse(T, out):
         T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _vector(out)) or len(T) != 9 or len(out) != 9:
-        raise ValueError('ht_inverse: expected T: 9 float64 values (HT); out: 9 float64 values (HT)')
+    if not (_vector(T) and _writable_vector(out)) or len(T) != 9 or len(out) != 9:
+        raise ValueError('ht_inverse: expected T: 9 float64 values (HT); out: 9 writable float64 values (HT)')
+    T = _operand(T)
+    out = _output(out)
     _T_0 = T[0]
     _T_1 = T[1]
     _T_2 = T[2]
@@ -258,8 +269,10 @@ def ht_normalize(T, out):
         T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _vector(out)) or len(T) != 9 or len(out) != 9:
-        raise ValueError('ht_normalize: expected T: 9 float64 values (HT); out: 9 float64 values (HT)')
+    if not (_vector(T) and _writable_vector(out)) or len(T) != 9 or len(out) != 9:
+        raise ValueError('ht_normalize: expected T: 9 float64 values (HT); out: 9 writable float64 values (HT)')
+    T = _operand(T)
+    out = _output(out)
     _T_0 = T[0]
     _T_1 = T[1]
     _T_2 = T[2]
@@ -341,8 +354,11 @@ def ht_apply_normalized(T, v, out):
         v: Vec3, 3 values [x, y, z]
         out: Vec3, 3 values [x, y, z] (written)
     """
-    if not (_vector(T) and _vector(v) and _vector(out)) or len(T) != 9 or len(v) != 3 or len(out) != 3:
-        raise ValueError('ht_apply_normalized: expected T: 9 float64 values (HT); v: 3 float64 values (Vec3); out: 3 float64 values (Vec3)')
+    if not (_vector(T) and _vector(v) and _writable_vector(out)) or len(T) != 9 or len(v) != 3 or len(out) != 3:
+        raise ValueError('ht_apply_normalized: expected T: 9 float64 values (HT); v: 3 float64 values (Vec3); out: 3 writable float64 values (Vec3)')
+    T = _operand(T)
+    v = _operand(v)
+    out = _output(out)
     _T_0 = T[0]
     _T_1 = T[1]
     _T_2 = T[2]
@@ -451,8 +467,11 @@ def ht_compose_normalized(T, U, out):
         U: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _vector(U) and _vector(out)) or len(T) != 9 or len(U) != 9 or len(out) != 9:
-        raise ValueError('ht_compose_normalized: expected T: 9 float64 values (HT); U: 9 float64 values (HT); out: 9 float64 values (HT)')
+    if not (_vector(T) and _vector(U) and _writable_vector(out)) or len(T) != 9 or len(U) != 9 or len(out) != 9:
+        raise ValueError('ht_compose_normalized: expected T: 9 float64 values (HT); U: 9 float64 values (HT); out: 9 writable float64 values (HT)')
+    T = _operand(T)
+    U = _operand(U)
+    out = _output(out)
     _T_0 = T[0]
     _T_1 = T[1]
     _T_2 = T[2]
@@ -599,8 +618,10 @@ def ht_inverse_normalized(T, out):
         T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _vector(out)) or len(T) != 9 or len(out) != 9:
-        raise ValueError('ht_inverse_normalized: expected T: 9 float64 values (HT); out: 9 float64 values (HT)')
+    if not (_vector(T) and _writable_vector(out)) or len(T) != 9 or len(out) != 9:
+        raise ValueError('ht_inverse_normalized: expected T: 9 float64 values (HT); out: 9 writable float64 values (HT)')
+    T = _operand(T)
+    out = _output(out)
     _T_0 = T[0]
     _T_1 = T[1]
     _T_2 = T[2]
@@ -711,8 +732,11 @@ def quat_rotate(q, v, out):
         v: Vec3, 3 values [x, y, z]
         out: Vec3, 3 values [x, y, z] (written)
     """
-    if not (_vector(q) and _vector(v) and _vector(out)) or len(q) != 4 or len(v) != 3 or len(out) != 3:
-        raise ValueError('quat_rotate: expected q: 4 float64 values (Quat); v: 3 float64 values (Vec3); out: 3 float64 values (Vec3)')
+    if not (_vector(q) and _vector(v) and _writable_vector(out)) or len(q) != 4 or len(v) != 3 or len(out) != 3:
+        raise ValueError('quat_rotate: expected q: 4 float64 values (Quat); v: 3 float64 values (Vec3); out: 3 writable float64 values (Vec3)')
+    q = _operand(q)
+    v = _operand(v)
+    out = _output(out)
     _q_0 = q[0]
     _q_1 = q[1]
     _q_2 = q[2]
@@ -774,8 +798,11 @@ def quat_mul(q, r, out):
         r: Quat, 4 values [s, x, y, z]
         out: Quat, 4 values [s, x, y, z] (written)
     """
-    if not (_vector(q) and _vector(r) and _vector(out)) or len(q) != 4 or len(r) != 4 or len(out) != 4:
-        raise ValueError('quat_mul: expected q: 4 float64 values (Quat); r: 4 float64 values (Quat); out: 4 float64 values (Quat)')
+    if not (_vector(q) and _vector(r) and _writable_vector(out)) or len(q) != 4 or len(r) != 4 or len(out) != 4:
+        raise ValueError('quat_mul: expected q: 4 float64 values (Quat); r: 4 float64 values (Quat); out: 4 writable float64 values (Quat)')
+    q = _operand(q)
+    r = _operand(r)
+    out = _output(out)
     _q_0 = q[0]
     _q_1 = q[1]
     _q_2 = q[2]
@@ -830,8 +857,10 @@ def quat_normalize(q, out):
         q: Quat, 4 values [s, x, y, z]
         out: Quat, 4 values [s, x, y, z] (written)
     """
-    if not (_vector(q) and _vector(out)) or len(q) != 4 or len(out) != 4:
-        raise ValueError('quat_normalize: expected q: 4 float64 values (Quat); out: 4 float64 values (Quat)')
+    if not (_vector(q) and _writable_vector(out)) or len(q) != 4 or len(out) != 4:
+        raise ValueError('quat_normalize: expected q: 4 float64 values (Quat); out: 4 writable float64 values (Quat)')
+    q = _operand(q)
+    out = _output(out)
     _q_0 = q[0]
     _q_1 = q[1]
     _q_2 = q[2]
@@ -869,8 +898,11 @@ def qv_apply(T, v, out):
         v: Vec3, 3 values [x, y, z]
         out: Vec3, 3 values [x, y, z] (written)
     """
-    if not (_vector(T) and _vector(v) and _vector(out)) or len(T) != 7 or len(v) != 3 or len(out) != 3:
-        raise ValueError('qv_apply: expected T: 7 float64 values (QV); v: 3 float64 values (Vec3); out: 3 float64 values (Vec3)')
+    if not (_vector(T) and _vector(v) and _writable_vector(out)) or len(T) != 7 or len(v) != 3 or len(out) != 3:
+        raise ValueError('qv_apply: expected T: 7 float64 values (QV); v: 3 float64 values (Vec3); out: 3 writable float64 values (Vec3)')
+    T = _operand(T)
+    v = _operand(v)
+    out = _output(out)
     _T_0 = T[0]
     _T_1 = T[1]
     _T_2 = T[2]
@@ -940,8 +972,11 @@ def qv_compose(A, B, out):
         B: QV, 7 values [s, x, y, z, px, py, pz]
         out: QV, 7 values [s, x, y, z, px, py, pz] (written)
     """
-    if not (_vector(A) and _vector(B) and _vector(out)) or len(A) != 7 or len(B) != 7 or len(out) != 7:
-        raise ValueError('qv_compose: expected A: 7 float64 values (QV); B: 7 float64 values (QV); out: 7 float64 values (QV)')
+    if not (_vector(A) and _vector(B) and _writable_vector(out)) or len(A) != 7 or len(B) != 7 or len(out) != 7:
+        raise ValueError('qv_compose: expected A: 7 float64 values (QV); B: 7 float64 values (QV); out: 7 writable float64 values (QV)')
+    A = _operand(A)
+    B = _operand(B)
+    out = _output(out)
     _A_0 = A[0]
     _A_1 = A[1]
     _A_2 = A[2]
@@ -1046,8 +1081,10 @@ def qv_inverse(A, out):
         A: QV, 7 values [s, x, y, z, px, py, pz]
         out: QV, 7 values [s, x, y, z, px, py, pz] (written)
     """
-    if not (_vector(A) and _vector(out)) or len(A) != 7 or len(out) != 7:
-        raise ValueError('qv_inverse: expected A: 7 float64 values (QV); out: 7 float64 values (QV)')
+    if not (_vector(A) and _writable_vector(out)) or len(A) != 7 or len(out) != 7:
+        raise ValueError('qv_inverse: expected A: 7 float64 values (QV); out: 7 writable float64 values (QV)')
+    A = _operand(A)
+    out = _output(out)
     _A_0 = A[0]
     _A_1 = A[1]
     _A_2 = A[2]
@@ -1116,8 +1153,11 @@ def qv_apply_normalized(T, v, out):
         v: Vec3, 3 values [x, y, z]
         out: Vec3, 3 values [x, y, z] (written)
     """
-    if not (_vector(T) and _vector(v) and _vector(out)) or len(T) != 7 or len(v) != 3 or len(out) != 3:
-        raise ValueError('qv_apply_normalized: expected T: 7 float64 values (QV); v: 3 float64 values (Vec3); out: 3 float64 values (Vec3)')
+    if not (_vector(T) and _vector(v) and _writable_vector(out)) or len(T) != 7 or len(v) != 3 or len(out) != 3:
+        raise ValueError('qv_apply_normalized: expected T: 7 float64 values (QV); v: 3 float64 values (Vec3); out: 3 writable float64 values (Vec3)')
+    T = _operand(T)
+    v = _operand(v)
+    out = _output(out)
     _T_0 = T[0]
     _T_1 = T[1]
     _T_2 = T[2]
@@ -1200,8 +1240,11 @@ def qv_compose_normalized(A, B, out):
         B: QV, 7 values [s, x, y, z, px, py, pz]
         out: QV, 7 values [s, x, y, z, px, py, pz] (written)
     """
-    if not (_vector(A) and _vector(B) and _vector(out)) or len(A) != 7 or len(B) != 7 or len(out) != 7:
-        raise ValueError('qv_compose_normalized: expected A: 7 float64 values (QV); B: 7 float64 values (QV); out: 7 float64 values (QV)')
+    if not (_vector(A) and _vector(B) and _writable_vector(out)) or len(A) != 7 or len(B) != 7 or len(out) != 7:
+        raise ValueError('qv_compose_normalized: expected A: 7 float64 values (QV); B: 7 float64 values (QV); out: 7 writable float64 values (QV)')
+    A = _operand(A)
+    B = _operand(B)
+    out = _output(out)
     _A_0 = A[0]
     _A_1 = A[1]
     _A_2 = A[2]
@@ -1316,8 +1359,10 @@ def qv_inverse_normalized(A, out):
         A: QV, 7 values [s, x, y, z, px, py, pz]
         out: QV, 7 values [s, x, y, z, px, py, pz] (written)
     """
-    if not (_vector(A) and _vector(out)) or len(A) != 7 or len(out) != 7:
-        raise ValueError('qv_inverse_normalized: expected A: 7 float64 values (QV); out: 7 float64 values (QV)')
+    if not (_vector(A) and _writable_vector(out)) or len(A) != 7 or len(out) != 7:
+        raise ValueError('qv_inverse_normalized: expected A: 7 float64 values (QV); out: 7 writable float64 values (QV)')
+    A = _operand(A)
+    out = _output(out)
     _A_0 = A[0]
     _A_1 = A[1]
     _A_2 = A[2]
@@ -1412,8 +1457,10 @@ def ht_normalize_scaled(T, out):
         T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _vector(out)) or len(T) != 9 or len(out) != 9:
-        raise ValueError('ht_normalize_scaled: expected T: 9 float64 values (HT); out: 9 float64 values (HT)')
+    if not (_vector(T) and _writable_vector(out)) or len(T) != 9 or len(out) != 9:
+        raise ValueError('ht_normalize_scaled: expected T: 9 float64 values (HT); out: 9 writable float64 values (HT)')
+    T = _operand(T)
+    out = _output(out)
     _T_0 = T[0]
     _T_1 = T[1]
     _T_2 = T[2]
@@ -1548,8 +1595,11 @@ def ht_apply_normalized_scaled(T, v, out):
         v: Vec3, 3 values [x, y, z]
         out: Vec3, 3 values [x, y, z] (written)
     """
-    if not (_vector(T) and _vector(v) and _vector(out)) or len(T) != 9 or len(v) != 3 or len(out) != 3:
-        raise ValueError('ht_apply_normalized_scaled: expected T: 9 float64 values (HT); v: 3 float64 values (Vec3); out: 3 float64 values (Vec3)')
+    if not (_vector(T) and _vector(v) and _writable_vector(out)) or len(T) != 9 or len(v) != 3 or len(out) != 3:
+        raise ValueError('ht_apply_normalized_scaled: expected T: 9 float64 values (HT); v: 3 float64 values (Vec3); out: 3 writable float64 values (Vec3)')
+    T = _operand(T)
+    v = _operand(v)
+    out = _output(out)
     _T_0 = T[0]
     _T_1 = T[1]
     _T_2 = T[2]
@@ -1710,8 +1760,11 @@ def ht_compose_normalized_scaled(T, U, out):
         U: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _vector(U) and _vector(out)) or len(T) != 9 or len(U) != 9 or len(out) != 9:
-        raise ValueError('ht_compose_normalized_scaled: expected T: 9 float64 values (HT); U: 9 float64 values (HT); out: 9 float64 values (HT)')
+    if not (_vector(T) and _vector(U) and _writable_vector(out)) or len(T) != 9 or len(U) != 9 or len(out) != 9:
+        raise ValueError('ht_compose_normalized_scaled: expected T: 9 float64 values (HT); U: 9 float64 values (HT); out: 9 writable float64 values (HT)')
+    T = _operand(T)
+    U = _operand(U)
+    out = _output(out)
     _T_0 = T[0]
     _T_1 = T[1]
     _T_2 = T[2]
@@ -1911,8 +1964,10 @@ def ht_inverse_normalized_scaled(T, out):
         T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _vector(out)) or len(T) != 9 or len(out) != 9:
-        raise ValueError('ht_inverse_normalized_scaled: expected T: 9 float64 values (HT); out: 9 float64 values (HT)')
+    if not (_vector(T) and _writable_vector(out)) or len(T) != 9 or len(out) != 9:
+        raise ValueError('ht_inverse_normalized_scaled: expected T: 9 float64 values (HT); out: 9 writable float64 values (HT)')
+    T = _operand(T)
+    out = _output(out)
     _T_0 = T[0]
     _T_1 = T[1]
     _T_2 = T[2]
@@ -2065,8 +2120,10 @@ def quat_normalize_scaled(q, out):
         q: Quat, 4 values [s, x, y, z]
         out: Quat, 4 values [s, x, y, z] (written)
     """
-    if not (_vector(q) and _vector(out)) or len(q) != 4 or len(out) != 4:
-        raise ValueError('quat_normalize_scaled: expected q: 4 float64 values (Quat); out: 4 float64 values (Quat)')
+    if not (_vector(q) and _writable_vector(out)) or len(q) != 4 or len(out) != 4:
+        raise ValueError('quat_normalize_scaled: expected q: 4 float64 values (Quat); out: 4 writable float64 values (Quat)')
+    q = _operand(q)
+    out = _output(out)
     _q_0 = q[0]
     _q_1 = q[1]
     _q_2 = q[2]
@@ -2119,8 +2176,11 @@ def qv_apply_normalized_scaled(T, v, out):
         v: Vec3, 3 values [x, y, z]
         out: Vec3, 3 values [x, y, z] (written)
     """
-    if not (_vector(T) and _vector(v) and _vector(out)) or len(T) != 7 or len(v) != 3 or len(out) != 3:
-        raise ValueError('qv_apply_normalized_scaled: expected T: 7 float64 values (QV); v: 3 float64 values (Vec3); out: 3 float64 values (Vec3)')
+    if not (_vector(T) and _vector(v) and _writable_vector(out)) or len(T) != 7 or len(v) != 3 or len(out) != 3:
+        raise ValueError('qv_apply_normalized_scaled: expected T: 7 float64 values (QV); v: 3 float64 values (Vec3); out: 3 writable float64 values (Vec3)')
+    T = _operand(T)
+    v = _operand(v)
+    out = _output(out)
     _T_0 = T[0]
     _T_1 = T[1]
     _T_2 = T[2]
@@ -2220,8 +2280,11 @@ def qv_compose_normalized_scaled(A, B, out):
         B: QV, 7 values [s, x, y, z, px, py, pz]
         out: QV, 7 values [s, x, y, z, px, py, pz] (written)
     """
-    if not (_vector(A) and _vector(B) and _vector(out)) or len(A) != 7 or len(B) != 7 or len(out) != 7:
-        raise ValueError('qv_compose_normalized_scaled: expected A: 7 float64 values (QV); B: 7 float64 values (QV); out: 7 float64 values (QV)')
+    if not (_vector(A) and _vector(B) and _writable_vector(out)) or len(A) != 7 or len(B) != 7 or len(out) != 7:
+        raise ValueError('qv_compose_normalized_scaled: expected A: 7 float64 values (QV); B: 7 float64 values (QV); out: 7 writable float64 values (QV)')
+    A = _operand(A)
+    B = _operand(B)
+    out = _output(out)
     _A_0 = A[0]
     _A_1 = A[1]
     _A_2 = A[2]
@@ -2353,8 +2416,10 @@ def qv_inverse_normalized_scaled(A, out):
         A: QV, 7 values [s, x, y, z, px, py, pz]
         out: QV, 7 values [s, x, y, z, px, py, pz] (written)
     """
-    if not (_vector(A) and _vector(out)) or len(A) != 7 or len(out) != 7:
-        raise ValueError('qv_inverse_normalized_scaled: expected A: 7 float64 values (QV); out: 7 float64 values (QV)')
+    if not (_vector(A) and _writable_vector(out)) or len(A) != 7 or len(out) != 7:
+        raise ValueError('qv_inverse_normalized_scaled: expected A: 7 float64 values (QV); out: 7 writable float64 values (QV)')
+    A = _operand(A)
+    out = _output(out)
     _A_0 = A[0]
     _A_1 = A[1]
     _A_2 = A[2]
@@ -2449,8 +2514,11 @@ def ht_from_axis_angle(k, theta, out):
         theta: Scalar, 1 values [value]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(k) and _vector(theta) and _vector(out)) or len(k) != 3 or len(theta) != 1 or len(out) != 9:
-        raise ValueError('ht_from_axis_angle: expected k: 3 float64 values (Vec3); theta: 1 float64 values (Scalar); out: 9 float64 values (HT)')
+    if not (_vector(k) and _vector(theta) and _writable_vector(out)) or len(k) != 3 or len(theta) != 1 or len(out) != 9:
+        raise ValueError('ht_from_axis_angle: expected k: 3 float64 values (Vec3); theta: 1 float64 values (Scalar); out: 9 writable float64 values (HT)')
+    k = _operand(k)
+    theta = _operand(theta)
+    out = _output(out)
     _k_0 = k[0]
     _k_1 = k[1]
     _k_2 = k[2]
@@ -2502,8 +2570,11 @@ def quat_from_axis_angle(k, theta, out):
         theta: Scalar, 1 values [value]
         out: Quat, 4 values [s, x, y, z] (written)
     """
-    if not (_vector(k) and _vector(theta) and _vector(out)) or len(k) != 3 or len(theta) != 1 or len(out) != 4:
-        raise ValueError('quat_from_axis_angle: expected k: 3 float64 values (Vec3); theta: 1 float64 values (Scalar); out: 4 float64 values (Quat)')
+    if not (_vector(k) and _vector(theta) and _writable_vector(out)) or len(k) != 3 or len(theta) != 1 or len(out) != 4:
+        raise ValueError('quat_from_axis_angle: expected k: 3 float64 values (Vec3); theta: 1 float64 values (Scalar); out: 4 writable float64 values (Quat)')
+    k = _operand(k)
+    theta = _operand(theta)
+    out = _output(out)
     _k_0 = k[0]
     _k_1 = k[1]
     _k_2 = k[2]
@@ -2535,8 +2606,10 @@ def ht_from_qv(T, out):
         T: QV, 7 values [s, x, y, z, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _vector(out)) or len(T) != 7 or len(out) != 9:
-        raise ValueError('ht_from_qv: expected T: 7 float64 values (QV); out: 9 float64 values (HT)')
+    if not (_vector(T) and _writable_vector(out)) or len(T) != 7 or len(out) != 9:
+        raise ValueError('ht_from_qv: expected T: 7 float64 values (QV); out: 9 writable float64 values (HT)')
+    T = _operand(T)
+    out = _output(out)
     _T_0 = T[0]
     _T_1 = T[1]
     _T_2 = T[2]
@@ -2596,8 +2669,10 @@ def qv_from_ht(T, out):
         T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: QV, 7 values [s, x, y, z, px, py, pz] (written)
     """
-    if not (_vector(T) and _vector(out)) or len(T) != 9 or len(out) != 7:
-        raise ValueError('qv_from_ht: expected T: 9 float64 values (HT); out: 7 float64 values (QV)')
+    if not (_vector(T) and _writable_vector(out)) or len(T) != 9 or len(out) != 7:
+        raise ValueError('qv_from_ht: expected T: 9 float64 values (HT); out: 7 writable float64 values (QV)')
+    T = _operand(T)
+    out = _output(out)
     _T_0 = T[0]
     _T_1 = T[1]
     _T_2 = T[2]
@@ -2702,8 +2777,10 @@ def ht_to_mat34(T, out):
         T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: Mat34, 12 values [R00, R01, R02, px, R10, R11, R12, py, R20, R21, R22, pz] (written)
     """
-    if not (_vector(T) and _vector(out)) or len(T) != 9 or len(out) != 12:
-        raise ValueError('ht_to_mat34: expected T: 9 float64 values (HT); out: 12 float64 values (Mat34)')
+    if not (_vector(T) and _writable_vector(out)) or len(T) != 9 or len(out) != 12:
+        raise ValueError('ht_to_mat34: expected T: 9 float64 values (HT); out: 12 writable float64 values (Mat34)')
+    T = _operand(T)
+    out = _output(out)
     _T_0 = T[0]
     _T_1 = T[1]
     _T_2 = T[2]
@@ -2748,8 +2825,10 @@ def ht_from_mat34(M, out):
         M: Mat34, 12 values [R00, R01, R02, px, R10, R11, R12, py, R20, R21, R22, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(M) and _vector(out)) or len(M) != 12 or len(out) != 9:
-        raise ValueError('ht_from_mat34: expected M: 12 float64 values (Mat34); out: 9 float64 values (HT)')
+    if not (_vector(M) and _writable_vector(out)) or len(M) != 12 or len(out) != 9:
+        raise ValueError('ht_from_mat34: expected M: 12 float64 values (Mat34); out: 9 writable float64 values (HT)')
+    M = _operand(M)
+    out = _output(out)
     _M_1 = M[1]
     _M_2 = M[2]
     _M_3 = M[3]
@@ -2784,8 +2863,10 @@ def qv_to_mat34(T, out):
         T: QV, 7 values [s, x, y, z, px, py, pz]
         out: Mat34, 12 values [R00, R01, R02, px, R10, R11, R12, py, R20, R21, R22, pz] (written)
     """
-    if not (_vector(T) and _vector(out)) or len(T) != 7 or len(out) != 12:
-        raise ValueError('qv_to_mat34: expected T: 7 float64 values (QV); out: 12 float64 values (Mat34)')
+    if not (_vector(T) and _writable_vector(out)) or len(T) != 7 or len(out) != 12:
+        raise ValueError('qv_to_mat34: expected T: 7 float64 values (QV); out: 12 writable float64 values (Mat34)')
+    T = _operand(T)
+    out = _output(out)
     _T_0 = T[0]
     _T_1 = T[1]
     _T_2 = T[2]
@@ -2851,8 +2932,10 @@ def qv_from_mat34(M, out):
         M: Mat34, 12 values [R00, R01, R02, px, R10, R11, R12, py, R20, R21, R22, pz]
         out: QV, 7 values [s, x, y, z, px, py, pz] (written)
     """
-    if not (_vector(M) and _vector(out)) or len(M) != 12 or len(out) != 7:
-        raise ValueError('qv_from_mat34: expected M: 12 float64 values (Mat34); out: 7 float64 values (QV)')
+    if not (_vector(M) and _writable_vector(out)) or len(M) != 12 or len(out) != 7:
+        raise ValueError('qv_from_mat34: expected M: 12 float64 values (Mat34); out: 7 writable float64 values (QV)')
+    M = _operand(M)
+    out = _output(out)
     _M_0 = M[0]
     _M_1 = M[1]
     _M_2 = M[2]
@@ -2946,8 +3029,10 @@ def quat_normalize_first_order(q, out):
         q: Quat, 4 values [s, x, y, z]
         out: Quat, 4 values [s, x, y, z] (written)
     """
-    if not (_vector(q) and _vector(out)) or len(q) != 4 or len(out) != 4:
-        raise ValueError('quat_normalize_first_order: expected q: 4 float64 values (Quat); out: 4 float64 values (Quat)')
+    if not (_vector(q) and _writable_vector(out)) or len(q) != 4 or len(out) != 4:
+        raise ValueError('quat_normalize_first_order: expected q: 4 float64 values (Quat); out: 4 writable float64 values (Quat)')
+    q = _operand(q)
+    out = _output(out)
     _q_0 = q[0]
     _q_1 = q[1]
     _q_2 = q[2]
@@ -2988,8 +3073,10 @@ def ht_normalize_first_order(T, out):
         T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _vector(out)) or len(T) != 9 or len(out) != 9:
-        raise ValueError('ht_normalize_first_order: expected T: 9 float64 values (HT); out: 9 float64 values (HT)')
+    if not (_vector(T) and _writable_vector(out)) or len(T) != 9 or len(out) != 9:
+        raise ValueError('ht_normalize_first_order: expected T: 9 float64 values (HT); out: 9 writable float64 values (HT)')
+    T = _operand(T)
+    out = _output(out)
     _T_0 = T[0]
     _T_1 = T[1]
     _T_2 = T[2]
@@ -3071,8 +3158,10 @@ def puma_fk_ht(theta, out):
         theta: Vec6, 6 values [v0 .. v5]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(theta) and _vector(out)) or len(theta) != 6 or len(out) != 9:
-        raise ValueError('puma_fk_ht: expected theta: 6 float64 values (Vec6); out: 9 float64 values (HT)')
+    if not (_vector(theta) and _writable_vector(out)) or len(theta) != 6 or len(out) != 9:
+        raise ValueError('puma_fk_ht: expected theta: 6 float64 values (Vec6); out: 9 writable float64 values (HT)')
+    theta = _operand(theta)
+    out = _output(out)
     _theta_0 = theta[0]
     _theta_1 = theta[1]
     _theta_2 = theta[2]
@@ -3179,8 +3268,10 @@ def puma_fk_qv(theta, out):
         theta: Vec6, 6 values [v0 .. v5]
         out: QV, 7 values [s, x, y, z, px, py, pz] (written)
     """
-    if not (_vector(theta) and _vector(out)) or len(theta) != 6 or len(out) != 7:
-        raise ValueError('puma_fk_qv: expected theta: 6 float64 values (Vec6); out: 7 float64 values (QV)')
+    if not (_vector(theta) and _writable_vector(out)) or len(theta) != 6 or len(out) != 7:
+        raise ValueError('puma_fk_qv: expected theta: 6 float64 values (Vec6); out: 7 writable float64 values (QV)')
+    theta = _operand(theta)
+    out = _output(out)
     _theta_0 = theta[0]
     _theta_1 = theta[1]
     _theta_2 = theta[2]
@@ -3351,8 +3442,12 @@ def puma_ik(pose, config, theta, flags):
         theta: Vec6, 6 values [v0 .. v5] (written)
         flags: Vec2, 2 values [v0 .. v1] (written)
     """
-    if not (_vector(pose) and _vector(config) and _vector(theta) and _vector(flags)) or len(pose) != 7 or len(config) != 3 or len(theta) != 6 or len(flags) != 2:
-        raise ValueError('puma_ik: expected pose: 7 float64 values (QV); config: 3 float64 values (Signs3); theta: 6 float64 values (Vec6); flags: 2 float64 values (Vec2)')
+    if not (_vector(pose) and _vector(config) and _writable_vector(theta) and _writable_vector(flags)) or len(pose) != 7 or len(config) != 3 or len(theta) != 6 or len(flags) != 2:
+        raise ValueError('puma_ik: expected pose: 7 float64 values (QV); config: 3 float64 values (Signs3); theta: 6 writable float64 values (Vec6); flags: 2 writable float64 values (Vec2)')
+    pose = _operand(pose)
+    config = _operand(config)
+    theta = _output(theta)
+    flags = _output(flags)
     if not (_sign(config[0]) and _sign(config[1]) and _sign(config[2])):
         raise ValueError('puma_ik: each element of config must be +1.0 or -1.0')
     _pose_0 = pose[0]

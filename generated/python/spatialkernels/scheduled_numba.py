@@ -12,8 +12,11 @@ NUMBA_DISABLE_JIT=1 to run them as Python.
 import math
 
 from ._jit import jit as _jit
+from ._jit import operand as _operand
+from ._jit import output as _output
 from ._jit import sign as _sign
 from ._jit import vector as _vector
+from ._jit import writable_vector as _writable_vector
 
 
 @_jit
@@ -37,8 +40,11 @@ def ht_apply_p9(T, v, out):
         v: Vec3, 3 values [x, y, z]
         out: Vec3, 3 values [x, y, z] (written)
     """
-    if not (_vector(T) and _vector(v) and _vector(out)) or len(T) != 9 or len(v) != 3 or len(out) != 3:
-        raise ValueError('ht_apply_p9: expected T: 9 float64 values (HT); v: 3 float64 values (Vec3); out: 3 float64 values (Vec3)')
+    if not (_vector(T) and _vector(v) and _writable_vector(out)) or len(T) != 9 or len(v) != 3 or len(out) != 3:
+        raise ValueError('ht_apply_p9: expected T: 9 float64 values (HT); v: 3 float64 values (Vec3); out: 3 writable float64 values (Vec3)')
+    T = _operand(T)
+    v = _operand(v)
+    out = _output(out)
     _T_0 = T[0]
     _T_1 = T[1]
     _T_2 = T[2]
@@ -109,8 +115,11 @@ def ht_compose_p24(T, U, out):
         U: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _vector(U) and _vector(out)) or len(T) != 9 or len(U) != 9 or len(out) != 9:
-        raise ValueError('ht_compose_p24: expected T: 9 float64 values (HT); U: 9 float64 values (HT); out: 9 float64 values (HT)')
+    if not (_vector(T) and _vector(U) and _writable_vector(out)) or len(T) != 9 or len(U) != 9 or len(out) != 9:
+        raise ValueError('ht_compose_p24: expected T: 9 float64 values (HT); U: 9 float64 values (HT); out: 9 writable float64 values (HT)')
+    T = _operand(T)
+    U = _operand(U)
+    out = _output(out)
     _T_0 = T[0]
     _T_1 = T[1]
     _T_2 = T[2]
@@ -222,8 +231,10 @@ def ht_inverse_p6(T, out):
         T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _vector(out)) or len(T) != 9 or len(out) != 9:
-        raise ValueError('ht_inverse_p6: expected T: 9 float64 values (HT); out: 9 float64 values (HT)')
+    if not (_vector(T) and _writable_vector(out)) or len(T) != 9 or len(out) != 9:
+        raise ValueError('ht_inverse_p6: expected T: 9 float64 values (HT); out: 9 writable float64 values (HT)')
+    T = _operand(T)
+    out = _output(out)
     _T_0 = T[0]
     _T_1 = T[1]
     _T_2 = T[2]
@@ -297,8 +308,10 @@ def ht_normalize_p6(T, out):
         T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _vector(out)) or len(T) != 9 or len(out) != 9:
-        raise ValueError('ht_normalize_p6: expected T: 9 float64 values (HT); out: 9 float64 values (HT)')
+    if not (_vector(T) and _writable_vector(out)) or len(T) != 9 or len(out) != 9:
+        raise ValueError('ht_normalize_p6: expected T: 9 float64 values (HT); out: 9 writable float64 values (HT)')
+    T = _operand(T)
+    out = _output(out)
     _T_0 = T[0]
     _T_1 = T[1]
     _T_2 = T[2]
@@ -399,8 +412,11 @@ def ht_apply_normalized_p9(T, v, out):
         v: Vec3, 3 values [x, y, z]
         out: Vec3, 3 values [x, y, z] (written)
     """
-    if not (_vector(T) and _vector(v) and _vector(out)) or len(T) != 9 or len(v) != 3 or len(out) != 3:
-        raise ValueError('ht_apply_normalized_p9: expected T: 9 float64 values (HT); v: 3 float64 values (Vec3); out: 3 float64 values (Vec3)')
+    if not (_vector(T) and _vector(v) and _writable_vector(out)) or len(T) != 9 or len(v) != 3 or len(out) != 3:
+        raise ValueError('ht_apply_normalized_p9: expected T: 9 float64 values (HT); v: 3 float64 values (Vec3); out: 3 writable float64 values (Vec3)')
+    T = _operand(T)
+    v = _operand(v)
+    out = _output(out)
     _T_0 = T[0]
     _T_1 = T[1]
     _T_2 = T[2]
@@ -532,8 +548,11 @@ def ht_compose_normalized_p24(T, U, out):
         U: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _vector(U) and _vector(out)) or len(T) != 9 or len(U) != 9 or len(out) != 9:
-        raise ValueError('ht_compose_normalized_p24: expected T: 9 float64 values (HT); U: 9 float64 values (HT); out: 9 float64 values (HT)')
+    if not (_vector(T) and _vector(U) and _writable_vector(out)) or len(T) != 9 or len(U) != 9 or len(out) != 9:
+        raise ValueError('ht_compose_normalized_p24: expected T: 9 float64 values (HT); U: 9 float64 values (HT); out: 9 writable float64 values (HT)')
+    T = _operand(T)
+    U = _operand(U)
+    out = _output(out)
     _T_0 = T[0]
     _T_1 = T[1]
     _T_2 = T[2]
@@ -703,8 +722,10 @@ def ht_inverse_normalized_p6(T, out):
         T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _vector(out)) or len(T) != 9 or len(out) != 9:
-        raise ValueError('ht_inverse_normalized_p6: expected T: 9 float64 values (HT); out: 9 float64 values (HT)')
+    if not (_vector(T) and _writable_vector(out)) or len(T) != 9 or len(out) != 9:
+        raise ValueError('ht_inverse_normalized_p6: expected T: 9 float64 values (HT); out: 9 writable float64 values (HT)')
+    T = _operand(T)
+    out = _output(out)
     _T_0 = T[0]
     _T_1 = T[1]
     _T_2 = T[2]
@@ -837,8 +858,11 @@ def quat_mul_p16(q, r, out):
         r: Quat, 4 values [s, x, y, z]
         out: Quat, 4 values [s, x, y, z] (written)
     """
-    if not (_vector(q) and _vector(r) and _vector(out)) or len(q) != 4 or len(r) != 4 or len(out) != 4:
-        raise ValueError('quat_mul_p16: expected q: 4 float64 values (Quat); r: 4 float64 values (Quat); out: 4 float64 values (Quat)')
+    if not (_vector(q) and _vector(r) and _writable_vector(out)) or len(q) != 4 or len(r) != 4 or len(out) != 4:
+        raise ValueError('quat_mul_p16: expected q: 4 float64 values (Quat); r: 4 float64 values (Quat); out: 4 writable float64 values (Quat)')
+    q = _operand(q)
+    r = _operand(r)
+    out = _output(out)
     _q_0 = q[0]
     _q_1 = q[1]
     _q_2 = q[2]
@@ -903,8 +927,10 @@ def quat_normalize_p4(q, out):
         q: Quat, 4 values [s, x, y, z]
         out: Quat, 4 values [s, x, y, z] (written)
     """
-    if not (_vector(q) and _vector(out)) or len(q) != 4 or len(out) != 4:
-        raise ValueError('quat_normalize_p4: expected q: 4 float64 values (Quat); out: 4 float64 values (Quat)')
+    if not (_vector(q) and _writable_vector(out)) or len(q) != 4 or len(out) != 4:
+        raise ValueError('quat_normalize_p4: expected q: 4 float64 values (Quat); out: 4 writable float64 values (Quat)')
+    q = _operand(q)
+    out = _output(out)
     _q_0 = q[0]
     _q_1 = q[1]
     _q_2 = q[2]
@@ -954,8 +980,11 @@ def qv_apply_p9(T, v, out):
         v: Vec3, 3 values [x, y, z]
         out: Vec3, 3 values [x, y, z] (written)
     """
-    if not (_vector(T) and _vector(v) and _vector(out)) or len(T) != 7 or len(v) != 3 or len(out) != 3:
-        raise ValueError('qv_apply_p9: expected T: 7 float64 values (QV); v: 3 float64 values (Vec3); out: 3 float64 values (Vec3)')
+    if not (_vector(T) and _vector(v) and _writable_vector(out)) or len(T) != 7 or len(v) != 3 or len(out) != 3:
+        raise ValueError('qv_apply_p9: expected T: 7 float64 values (QV); v: 3 float64 values (Vec3); out: 3 writable float64 values (Vec3)')
+    T = _operand(T)
+    v = _operand(v)
+    out = _output(out)
     _T_0 = T[0]
     _T_1 = T[1]
     _T_2 = T[2]
@@ -1037,8 +1066,11 @@ def qv_compose_p22(A, B, out):
         B: QV, 7 values [s, x, y, z, px, py, pz]
         out: QV, 7 values [s, x, y, z, px, py, pz] (written)
     """
-    if not (_vector(A) and _vector(B) and _vector(out)) or len(A) != 7 or len(B) != 7 or len(out) != 7:
-        raise ValueError('qv_compose_p22: expected A: 7 float64 values (QV); B: 7 float64 values (QV); out: 7 float64 values (QV)')
+    if not (_vector(A) and _vector(B) and _writable_vector(out)) or len(A) != 7 or len(B) != 7 or len(out) != 7:
+        raise ValueError('qv_compose_p22: expected A: 7 float64 values (QV); B: 7 float64 values (QV); out: 7 writable float64 values (QV)')
+    A = _operand(A)
+    B = _operand(B)
+    out = _output(out)
     _A_0 = A[0]
     _A_1 = A[1]
     _A_2 = A[2]
@@ -1155,8 +1187,10 @@ def qv_inverse_p9(A, out):
         A: QV, 7 values [s, x, y, z, px, py, pz]
         out: QV, 7 values [s, x, y, z, px, py, pz] (written)
     """
-    if not (_vector(A) and _vector(out)) or len(A) != 7 or len(out) != 7:
-        raise ValueError('qv_inverse_p9: expected A: 7 float64 values (QV); out: 7 float64 values (QV)')
+    if not (_vector(A) and _writable_vector(out)) or len(A) != 7 or len(out) != 7:
+        raise ValueError('qv_inverse_p9: expected A: 7 float64 values (QV); out: 7 writable float64 values (QV)')
+    A = _operand(A)
+    out = _output(out)
     _A_0 = A[0]
     _A_1 = A[1]
     _A_2 = A[2]
@@ -1238,8 +1272,11 @@ def qv_apply_normalized_p9(T, v, out):
         v: Vec3, 3 values [x, y, z]
         out: Vec3, 3 values [x, y, z] (written)
     """
-    if not (_vector(T) and _vector(v) and _vector(out)) or len(T) != 7 or len(v) != 3 or len(out) != 3:
-        raise ValueError('qv_apply_normalized_p9: expected T: 7 float64 values (QV); v: 3 float64 values (Vec3); out: 3 float64 values (Vec3)')
+    if not (_vector(T) and _vector(v) and _writable_vector(out)) or len(T) != 7 or len(v) != 3 or len(out) != 3:
+        raise ValueError('qv_apply_normalized_p9: expected T: 7 float64 values (QV); v: 3 float64 values (Vec3); out: 3 writable float64 values (Vec3)')
+    T = _operand(T)
+    v = _operand(v)
+    out = _output(out)
     _T_0 = T[0]
     _T_1 = T[1]
     _T_2 = T[2]
@@ -1339,8 +1376,11 @@ def qv_compose_normalized_p22(A, B, out):
         B: QV, 7 values [s, x, y, z, px, py, pz]
         out: QV, 7 values [s, x, y, z, px, py, pz] (written)
     """
-    if not (_vector(A) and _vector(B) and _vector(out)) or len(A) != 7 or len(B) != 7 or len(out) != 7:
-        raise ValueError('qv_compose_normalized_p22: expected A: 7 float64 values (QV); B: 7 float64 values (QV); out: 7 float64 values (QV)')
+    if not (_vector(A) and _vector(B) and _writable_vector(out)) or len(A) != 7 or len(B) != 7 or len(out) != 7:
+        raise ValueError('qv_compose_normalized_p22: expected A: 7 float64 values (QV); B: 7 float64 values (QV); out: 7 writable float64 values (QV)')
+    A = _operand(A)
+    B = _operand(B)
+    out = _output(out)
     _A_0 = A[0]
     _A_1 = A[1]
     _A_2 = A[2]
@@ -1470,8 +1510,10 @@ def qv_inverse_normalized_p9(A, out):
         A: QV, 7 values [s, x, y, z, px, py, pz]
         out: QV, 7 values [s, x, y, z, px, py, pz] (written)
     """
-    if not (_vector(A) and _vector(out)) or len(A) != 7 or len(out) != 7:
-        raise ValueError('qv_inverse_normalized_p9: expected A: 7 float64 values (QV); out: 7 float64 values (QV)')
+    if not (_vector(A) and _writable_vector(out)) or len(A) != 7 or len(out) != 7:
+        raise ValueError('qv_inverse_normalized_p9: expected A: 7 float64 values (QV); out: 7 writable float64 values (QV)')
+    A = _operand(A)
+    out = _output(out)
     _A_0 = A[0]
     _A_1 = A[1]
     _A_2 = A[2]
