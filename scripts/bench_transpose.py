@@ -1,18 +1,22 @@
 #!/usr/bin/env python3
 """How fast the C batch's in-register transposes can run (issue 12: what bounds the
 array-of-structures ``_batch`` in cache): 4x4 tiles of float64 loaded from ``(n, 8)``
-rows and transposed, then a dozen multiply-adds per group of 4 elements, two ways
+rows and transposed, then a dozen multiply-adds per group of 4 elements, three ways
 timed in turn in one process:
 
 - ``permute``: four 256-bit loads, 4 unpacks and 4 ``vperm2f128`` per tile (the
   emitter's ``spatialkernels_transpose_pd``);
 - ``insert``: 128-bit halves put side by side as they are loaded (``vinsertf128``
-  from memory, as the emitter's half chunk does), then 4 unpacks.
+  from memory, as the emitter's half chunk does), then 4 unpacks;
+- ``blend``: each 128-bit half loaded into both lanes (``vbroadcastf128``, a load)
+  and two such joined by ``vblendpd``, then 4 unpacks: half the shuffles of
+  ``permute``, if the broadcasts and blends take no shuffle slot.
 
     python scripts/bench_transpose.py [--n 1000] [--rounds 7]
 
-Prints ns per element for each and their ratio per round. Needs AVX and a C compiler.
-Both ways compute the same sums (checked before timing).
+Prints ns per element for each and each one's ratio to ``permute`` (the median of the
+rounds' ratios). Needs AVX and a C compiler. Every way computes the same sums
+(checked before timing).
 """
 
 from __future__ import annotations
@@ -57,6 +61,20 @@ static inline void insert(__m256d *r, const double *p)
     r[2] = _mm256_unpacklo_pd(b0, b1);
     r[3] = _mm256_unpackhi_pd(b0, b1);
 }
+static inline __m256d halves(const double *lo, const double *hi)
+{
+    return _mm256_blend_pd(_mm256_broadcast_pd((const __m128d *)lo),
+                           _mm256_broadcast_pd((const __m128d *)hi), 0xC);
+}
+static inline void blend(__m256d *r, const double *p)
+{
+    const __m256d a0 = halves(p, p + 2 * S), a1 = halves(p + S, p + 3 * S);
+    const __m256d b0 = halves(p + 2, p + 2 * S + 2), b1 = halves(p + S + 2, p + 3 * S + 2);
+    r[0] = _mm256_unpacklo_pd(a0, a1);
+    r[1] = _mm256_unpackhi_pd(a0, a1);
+    r[2] = _mm256_unpacklo_pd(b0, b1);
+    r[3] = _mm256_unpackhi_pd(b0, b1);
+}
 #define BODY(tile)                                                                   \
     __m256d acc = _mm256_setzero_pd(), acc2 = _mm256_setzero_pd();                   \
     for (long i = 0; i + 4 <= n; i += 4) {                                           \
@@ -73,13 +91,14 @@ static inline void insert(__m256d *r, const double *p)
     return lanes[0] + lanes[1] + lanes[2] + lanes[3];
 __attribute__((noinline)) static double run_permute(long n, const double *x) { BODY(permute) }
 __attribute__((noinline)) static double run_insert(long n, const double *x) { BODY(insert) }
+__attribute__((noinline)) static double run_blend(long n, const double *x) { BODY(blend) }
 /* seconds for `calls` calls of one way (0 permute, 1 insert); its sum in *sum */
 double sg_time(int way, long calls, long n, const double *x, double *sum)
 {
     double t0 = now(), s = 0.0;
     for (long c = 0; c < calls; ++c) {
         __asm__ volatile("" ::: "memory"); /* x may have changed: each call is made */
-        s += way ? run_insert(n, x) : run_permute(n, x);
+        s += way == 2 ? run_blend(n, x) : way ? run_insert(n, x) : run_permute(n, x);
     }
     *sum = s;
     return now() - t0;
@@ -103,21 +122,26 @@ def main() -> None:
     lib.sg_time.argtypes = [ctypes.c_int, ctypes.c_long, ctypes.c_long, real_ptr, real_ptr]
     n = args.n - args.n % 4
     x = (ctypes.c_double * (n * 8))(*[(i % 17) * 0.25 for i in range(n * 8)])
-    sums = [ctypes.c_double(), ctypes.c_double()]
-    for way in (0, 1):
+    ways = ("permute", "insert", "blend")
+    sums = [ctypes.c_double() for _ in ways]
+    for way in range(len(ways)):
         lib.sg_time(way, 1, n, x, ctypes.byref(sums[way]))
-    if sums[0].value != sums[1].value:
-        raise SystemExit(f"the two ways differ: {sums[0].value} != {sums[1].value}")
+    if len({s.value for s in sums}) != 1:
+        raise SystemExit(f"the ways differ: {[s.value for s in sums]}")
     calls = max(1, int(2e7 // n))
-    times: list[list[float]] = [[], []]
+    times: list[list[float]] = [[] for _ in ways]
     for r in range(args.rounds):
-        for way in (r % 2, 1 - r % 2):  # each goes first in turn
+        for j in range(len(ways)):  # each goes first in turn
+            way = (r + j) % len(ways)
             times[way].append(lib.sg_time(way, calls, n, x, ctypes.byref(sums[way])) / (calls * n))
-    permute, insert = (statistics.median(t) * 1e9 for t in times)
-    ratio = statistics.median(b / a for a, b in zip(*times, strict=True))
-    print(f"n = {n}: permute {permute:.3f} ns/element, insert {insert:.3f} ns/element, "
-          f"insert/permute {ratio:.2f} (median of {args.rounds} rounds)")
-
+    figures = ", ".join(
+        f"{w} {statistics.median(t) * 1e9:.3f}" for w, t in zip(ways, times, strict=True)
+    )
+    ratios = ", ".join(
+        f"{w}/permute {statistics.median(b / a for a, b in zip(times[0], t, strict=True)):.2f}"
+        for w, t in zip(ways[1:], times[1:], strict=True)
+    )
+    print(f"n = {n}: ns per element: {figures}; {ratios} (median of {args.rounds} rounds)")
 
 if __name__ == "__main__":
     main()
