@@ -51,6 +51,17 @@ def _processors(text: str) -> int:
     return value
 
 
+def seed(text: str) -> int:
+    """A seed of numpy's random generator: a whole number >= 0."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0 or str(value) != text.strip():
+        raise argparse.ArgumentTypeError(f"takes a whole number >= 0, not {text!r}")
+    return value
+
+
 def add_plot_option(parser: argparse.ArgumentParser, flag: str, what: str) -> None:
     """The optional ``flag FILE`` to draw ``what`` to (checked by check_plot_path)."""
     parser.add_argument(flag, type=Path, default=None,
@@ -106,7 +117,7 @@ def _parser() -> argparse.ArgumentParser:
         default=2000,
         help="random cases per operation in verification (default 2000)",
     )
-    b.add_argument("--seed", type=int, default=0,
+    b.add_argument("--seed", type=seed, default=0,
                    help="seed of the random inputs of verification (default 0); the files "
                    "written do not depend on it")  # fmt: skip
     b.add_argument("--procs", type=_processors, default=None,

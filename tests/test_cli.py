@@ -314,3 +314,13 @@ def test_bench_failure_while_timing_or_writing_is_one_line(
     assert command.main(["--n", "10", "--out", str(tmp_path / "b")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and ("not enough memory" in err or "Permission denied" in err)
+
+
+@pytest.mark.parametrize("command", [["build", "--out", "{tmp}/o"], ["drift", "--quick"]])
+@pytest.mark.parametrize("value", ["-1", "x", "1.5"])
+def test_a_bad_seed_is_a_usage_error(tmp_path: Path, command: list[str], value: str) -> None:
+    """numpy refuses a negative seed with a traceback; the parser says what it takes."""
+    done = run(*[c.format(tmp=tmp_path) for c in command], "--seed", value)
+    assert done.returncode == 2 and "Traceback" not in done.stderr, done.stderr
+    assert f"--seed: takes a whole number >= 0, not '{value}'" in done.stderr
+    assert not (tmp_path / "o").exists()

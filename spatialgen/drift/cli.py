@@ -9,7 +9,7 @@ from collections.abc import Sequence
 from dataclasses import replace
 from typing import TYPE_CHECKING
 
-from spatialgen.cli import add_plot_option
+from spatialgen.cli import add_plot_option, seed
 from spatialgen.errors import UserError
 from spatialgen.gantt import check_plot_path
 from spatialgen.progress import stage
@@ -32,7 +32,7 @@ def _parser() -> argparse.ArgumentParser:
         help="steps per chain (default 1000000; 100000 with --quick)",
     )
     p.add_argument("--quick", action="store_true", help="the reduced study (100000 steps)")
-    p.add_argument("--seed", type=int, default=13, help="seed of the random steps")
+    p.add_argument("--seed", type=seed, default=13, help="seed of the random steps")
     add_plot_option(p, "--out", "the defect against steps")
     published = p.add_mutually_exclusive_group()
     published.add_argument(
