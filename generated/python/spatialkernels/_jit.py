@@ -18,7 +18,9 @@ The float32 body is not the float64 body: its literals and functions are float32
 """
 
 import contextlib
+import functools
 import inspect
+import warnings
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -35,13 +37,46 @@ from numba.np.ufunc import _internal  # type: ignore[attr-defined] # numpy's ufu
 from numba.np.ufunc.parallel import _launch_threads
 from numba.np.ufunc.ufuncbuilder import parse_identity
 
+
+def cached(decorator: Callable[..., Any], fn: Any, **options: Any) -> Any:
+    """``decorator(cache=True, **options)(fn)``; where Numba finds no folder to write
+    ``fn``'s cache in (a read-only install and no writable user cache folder: it
+    raises), the same uncached, compiled again in each process, with one warning
+    per file that says how to keep it."""
+    try:
+        return decorator(cache=True, **options)(fn)
+    except RuntimeError as exc:
+        if "no locator available" not in str(exc):
+            raise
+    source = getattr(getattr(fn, "__code__", None), "co_filename", "?")
+    if source not in _UNCACHED:
+        _UNCACHED.add(source)
+        warnings.warn(
+            f"Numba cannot write its cache for {source} (its folder and the user cache "
+            "folder are read-only): the kernels are compiled again in each process; set "
+            "NUMBA_CACHE_DIR to a writable folder to keep them",
+            NumbaCacheWarning, stacklevel=3,
+        )  # fmt: skip
+    return decorator(cache=False, **options)(fn)
+
+
+class NumbaCacheWarning(UserWarning):
+    """Numba's compiled kernels cannot be cached (see :func:`cached`)."""
+
+
+_UNCACHED: set[str] = set()  # the files warned of
+
+
 # error_model="numpy": a division by zero gives inf or NaN, as in C. forceinline:
 # LLVM inlines a kernel into each caller (a user's @njit loop, a gufunc or soa loop)
 # whatever its size; left to its own judgement, it did not inline a kernel that
 # raises on bad arguments (3x slower in a loop). Inlined by LLVM, not by Numba
 # (inline="always"), a body is typed and lowered once per signature, not once per
 # call site: the verified forms of a build compile in about half the time.
-jit = numba.njit(cache=True, error_model="numpy", forceinline=True)
+def jit(fn: Any) -> Any:
+    """The decorator of every kernel: ``numba.njit`` cached (see :func:`cached`)."""
+    return cached(numba.njit, fn, error_model="numpy", forceinline=True)
+
 
 F32_SUFFIX = "_f32"
 PARALLEL_SUFFIX = "_parallel"
@@ -303,9 +338,10 @@ class Soa:
                 types.intp(*[types.Array(real, 2, "C", readonly=r)] * len(self._inputs), *outs)
                 for r in ((False, True) if readonly else (False,))
             ]  # fmt: skip
-            self._loops[dtype] = numba.njit(
-                signatures, cache=True, error_model="numpy", pipeline_class=_NoAlias
-            )(self._functions[dtype])
+            self._loops[dtype] = cached(
+                functools.partial(numba.njit, signatures), self._functions[dtype],
+                error_model="numpy", pipeline_class=_NoAlias,
+            )  # fmt: skip
             if readonly:
                 self._readonly.add(dtype)
         return self._loops[dtype]
@@ -462,7 +498,7 @@ def _ufunc(name: str, doc: str | None, layout: str, loops: tuple[Any, Any], ntem
     data: list[int | None] = []
     dtypes, keep = [], []
     for fn, real in zip(loops, (np.float32, np.float64), strict=True):
-        compiled = numba.cfunc(LOOP, cache=True, error_model="numpy")(fn)
+        compiled = cached(functools.partial(numba.cfunc, LOOP), fn, error_model="numpy")
         if parallel:  # the splitter, given the loop as its data
             ptrs.append(_splitter(nin + nout, ndims))
             data.append(compiled.address)
