@@ -346,8 +346,8 @@ def test_docstrings_are_escaped_for_every_target(tmp_path: Path, doc: str) -> No
 
 @pytest.mark.parametrize("module", ["numba", "python"])
 def test_scalar_kernels_refuse_bad_arrays(module: str) -> None:
-    """A short, long, integer, two-dimensional or (an output) read-only argument is a
-    ValueError before any memory is touched (under Numba too, not a typing error)."""
+    """A short, long, integer, two-dimensional, scalar or (an output) read-only argument
+    is a ValueError before any memory is touched (under Numba too, not a typing error)."""
     script = textwrap.dedent(f"""
         import numpy as np
         from spatialkernels.{module} import ht_compose, puma_ik
@@ -368,7 +368,8 @@ def test_scalar_kernels_refuse_bad_arrays(module: str) -> None:
         frozen = np.zeros(9)
         frozen.flags.writeable = False
         for args in ((T.reshape(3, 3), T, np.zeros(9)), (T, T, np.zeros((3, 3))),
-                     (T, T, frozen), (T, [T], np.zeros(9))):
+                     (T, T, frozen), (T, [T], np.zeros(9)), (1.0, T, np.zeros(9)),
+                     (T, None, np.zeros(9))):
             try:
                 ht_compose(*args)
             except ValueError as e:

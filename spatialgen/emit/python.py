@@ -136,15 +136,14 @@ def _check(name: str, k: Kernel, what: str, numba: bool) -> list[str]:
     ``_output``), and a bad argument is this ValueError, not Numba's TypingError."""
     args = [*k.inputs, *k.outputs]
     outputs = {p.name for p in k.outputs} if numba else set()
-    typed = " and ".join(f"_writable_vector({p.name})" if p.name in outputs
-                         else f"_vector({p.name})" for p in args)  # fmt: skip
-    sized = " or ".join(f"len({p.name}) != {p.layout.size}" for p in args)
+    typed = " and ".join(f"_writable_vector({p.name}, {p.layout.size})" if p.name in outputs
+                         else f"_vector({p.name}, {p.layout.size})" for p in args)  # fmt: skip
     sizes = "; ".join(f"{p.name}: {p.layout.size} {'writable ' * (p.name in outputs)}{what} "
                       f"({p.layout.name})" for p in args)  # fmt: skip
     message = repr(f"{name}: expected {sizes}")
     rebound = [f"{p.name} = {'_output' if p.name in outputs else '_operand'}({p.name})"
                for p in args if numba]  # fmt: skip
-    return [f"if not ({typed}) or {sized}:", f"    raise ValueError({message})", *rebound,
+    return [f"if not ({typed}):", f"    raise ValueError({message})", *rebound,
             *_signs(name, k)]  # fmt: skip
 
 

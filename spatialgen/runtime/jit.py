@@ -93,27 +93,29 @@ LOOP = types.void(
 )
 
 
-def vector(x: Any) -> bool:
-    """Whether ``x`` is a one-dimensional float64 array (in Python: always; under
-    Numba the answer is a constant of the argument's type)."""
+def vector(x: Any, size: int) -> bool:
+    """Whether ``x`` is a one-dimensional float64 array of ``size`` values (in Python:
+    always; under Numba, whether it is such an array is a constant of its type, and
+    anything else, a scalar included, is False without a ``len`` to type)."""
     return True
 
 
 @overload(vector)
-def _vector(x):  # type: ignore[no-untyped-def] # numba: the typing and the lambdas' names must agree
+def _vector(x, size):  # type: ignore[no-untyped-def] # numba: the typing and the lambdas' names must agree
     ok = isinstance(x, types.Array) and x.ndim == 1 and x.dtype == types.float64
-    return (lambda x: True) if ok else (lambda x: False)
+    return (lambda x, size: len(x) == size) if ok else (lambda x, size: False)
 
 
-def writable_vector(x: Any) -> bool:
-    """Whether ``x`` is a writable one-dimensional float64 array (see :func:`vector`)."""
+def writable_vector(x: Any, size: int) -> bool:
+    """Whether ``x`` is a writable one-dimensional float64 array of ``size`` values
+    (see :func:`vector`)."""
     return True
 
 
 @overload(writable_vector)
-def _writable_vector(x):  # type: ignore[no-untyped-def] # numba
+def _writable_vector(x, size):  # type: ignore[no-untyped-def] # numba
     ok = isinstance(x, types.Array) and x.ndim == 1 and x.dtype == types.float64 and x.mutable
-    return (lambda x: True) if ok else (lambda x: False)
+    return (lambda x, size: len(x) == size) if ok else (lambda x, size: False)
 
 
 def operand(x: Any) -> Any:
@@ -238,8 +240,8 @@ def fail(typingctx, message):  # type: ignore[no-untyped-def] # numba
 def _public(fn: Callable[..., Any], name: str, module: str, doc: str | None) -> Any:
     """``fn`` named as the module's attribute ``name``, where pickle finds it (dask's
     process schedulers send it so). The forms of ``batch`` that are not numpy ufuncs
-    are plain functions: calling a class instance costs a quarter to a third of a
-    microsecond more, a tenth of the whole call at 1,000 elements."""
+    are plain functions: calling a class instance cost 0.25-0.45 us more, a tenth to
+    a sixth of a whole call at 1,000 elements."""
     fn.__name__ = fn.__qualname__ = name
     fn.__module__, fn.__doc__ = module, doc
     return fn

@@ -20,13 +20,17 @@ def sqrt(a: float) -> float:
     return math.sqrt(a) if a >= 0.0 else math.nan
 
 
-def vector(x: Any) -> bool:
-    """Whether ``x`` can hold a kernel's values: a sequence, or a one-dimensional
-    array of floating-point values (an integer array would truncate what is written)."""
+def vector(x: Any, size: int) -> bool:
+    """Whether ``x`` can hold a kernel's ``size`` values: a sequence of that length,
+    or a one-dimensional array of floating-point values (an integer array would
+    truncate what is written)."""
     dtype = getattr(x, "dtype", None)
-    if dtype is None:
-        return True
-    return dtype.kind == "f" and getattr(x, "ndim", 1) == 1
+    if dtype is not None and (dtype.kind != "f" or getattr(x, "ndim", 1) != 1):
+        return False
+    try:
+        return len(x) == size
+    except TypeError:  # a scalar, None: no length
+        return False
 
 
 def sign(x: Any) -> bool:

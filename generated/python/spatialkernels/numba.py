@@ -35,7 +35,7 @@ def ht_apply(T, v, out):
         v: Vec3, 3 values [x, y, z]
         out: Vec3, 3 values [x, y, z] (written)
     """
-    if not (_vector(T) and _vector(v) and _writable_vector(out)) or len(T) != 9 or len(v) != 3 or len(out) != 3:
+    if not (_vector(T, 9) and _vector(v, 3) and _writable_vector(out, 3)):
         raise ValueError('ht_apply: expected T: 9 float64 values (HT); v: 3 float64 values (Vec3); out: 3 writable float64 values (Vec3)')
     T = _operand(T)
     v = _operand(v)
@@ -99,7 +99,7 @@ def ht_compose(T, U, out):
         U: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _vector(U) and _writable_vector(out)) or len(T) != 9 or len(U) != 9 or len(out) != 9:
+    if not (_vector(T, 9) and _vector(U, 9) and _writable_vector(out, 9)):
         raise ValueError('ht_compose: expected T: 9 float64 values (HT); U: 9 float64 values (HT); out: 9 writable float64 values (HT)')
     T = _operand(T)
     U = _operand(U)
@@ -204,7 +204,7 @@ def ht_inverse(T, out):
         T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _writable_vector(out)) or len(T) != 9 or len(out) != 9:
+    if not (_vector(T, 9) and _writable_vector(out, 9)):
         raise ValueError('ht_inverse: expected T: 9 float64 values (HT); out: 9 writable float64 values (HT)')
     T = _operand(T)
     out = _output(out)
@@ -269,7 +269,7 @@ def ht_normalize(T, out):
         T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _writable_vector(out)) or len(T) != 9 or len(out) != 9:
+    if not (_vector(T, 9) and _writable_vector(out, 9)):
         raise ValueError('ht_normalize: expected T: 9 float64 values (HT); out: 9 writable float64 values (HT)')
     T = _operand(T)
     out = _output(out)
@@ -354,7 +354,7 @@ def ht_apply_normalized(T, v, out):
         v: Vec3, 3 values [x, y, z]
         out: Vec3, 3 values [x, y, z] (written)
     """
-    if not (_vector(T) and _vector(v) and _writable_vector(out)) or len(T) != 9 or len(v) != 3 or len(out) != 3:
+    if not (_vector(T, 9) and _vector(v, 3) and _writable_vector(out, 3)):
         raise ValueError('ht_apply_normalized: expected T: 9 float64 values (HT); v: 3 float64 values (Vec3); out: 3 writable float64 values (Vec3)')
     T = _operand(T)
     v = _operand(v)
@@ -467,7 +467,7 @@ def ht_compose_normalized(T, U, out):
         U: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _vector(U) and _writable_vector(out)) or len(T) != 9 or len(U) != 9 or len(out) != 9:
+    if not (_vector(T, 9) and _vector(U, 9) and _writable_vector(out, 9)):
         raise ValueError('ht_compose_normalized: expected T: 9 float64 values (HT); U: 9 float64 values (HT); out: 9 writable float64 values (HT)')
     T = _operand(T)
     U = _operand(U)
@@ -618,7 +618,7 @@ def ht_inverse_normalized(T, out):
         T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _writable_vector(out)) or len(T) != 9 or len(out) != 9:
+    if not (_vector(T, 9) and _writable_vector(out, 9)):
         raise ValueError('ht_inverse_normalized: expected T: 9 float64 values (HT); out: 9 writable float64 values (HT)')
     T = _operand(T)
     out = _output(out)
@@ -732,7 +732,7 @@ def quat_rotate(q, v, out):
         v: Vec3, 3 values [x, y, z]
         out: Vec3, 3 values [x, y, z] (written)
     """
-    if not (_vector(q) and _vector(v) and _writable_vector(out)) or len(q) != 4 or len(v) != 3 or len(out) != 3:
+    if not (_vector(q, 4) and _vector(v, 3) and _writable_vector(out, 3)):
         raise ValueError('quat_rotate: expected q: 4 float64 values (Quat); v: 3 float64 values (Vec3); out: 3 writable float64 values (Vec3)')
     q = _operand(q)
     v = _operand(v)
@@ -798,7 +798,7 @@ def quat_mul(q, r, out):
         r: Quat, 4 values [s, x, y, z]
         out: Quat, 4 values [s, x, y, z] (written)
     """
-    if not (_vector(q) and _vector(r) and _writable_vector(out)) or len(q) != 4 or len(r) != 4 or len(out) != 4:
+    if not (_vector(q, 4) and _vector(r, 4) and _writable_vector(out, 4)):
         raise ValueError('quat_mul: expected q: 4 float64 values (Quat); r: 4 float64 values (Quat); out: 4 writable float64 values (Quat)')
     q = _operand(q)
     r = _operand(r)
@@ -857,7 +857,7 @@ def quat_normalize(q, out):
         q: Quat, 4 values [s, x, y, z]
         out: Quat, 4 values [s, x, y, z] (written)
     """
-    if not (_vector(q) and _writable_vector(out)) or len(q) != 4 or len(out) != 4:
+    if not (_vector(q, 4) and _writable_vector(out, 4)):
         raise ValueError('quat_normalize: expected q: 4 float64 values (Quat); out: 4 writable float64 values (Quat)')
     q = _operand(q)
     out = _output(out)
@@ -898,7 +898,7 @@ def qv_apply(T, v, out):
         v: Vec3, 3 values [x, y, z]
         out: Vec3, 3 values [x, y, z] (written)
     """
-    if not (_vector(T) and _vector(v) and _writable_vector(out)) or len(T) != 7 or len(v) != 3 or len(out) != 3:
+    if not (_vector(T, 7) and _vector(v, 3) and _writable_vector(out, 3)):
         raise ValueError('qv_apply: expected T: 7 float64 values (QV); v: 3 float64 values (Vec3); out: 3 writable float64 values (Vec3)')
     T = _operand(T)
     v = _operand(v)
@@ -972,7 +972,7 @@ def qv_compose(A, B, out):
         B: QV, 7 values [s, x, y, z, px, py, pz]
         out: QV, 7 values [s, x, y, z, px, py, pz] (written)
     """
-    if not (_vector(A) and _vector(B) and _writable_vector(out)) or len(A) != 7 or len(B) != 7 or len(out) != 7:
+    if not (_vector(A, 7) and _vector(B, 7) and _writable_vector(out, 7)):
         raise ValueError('qv_compose: expected A: 7 float64 values (QV); B: 7 float64 values (QV); out: 7 writable float64 values (QV)')
     A = _operand(A)
     B = _operand(B)
@@ -1081,7 +1081,7 @@ def qv_inverse(A, out):
         A: QV, 7 values [s, x, y, z, px, py, pz]
         out: QV, 7 values [s, x, y, z, px, py, pz] (written)
     """
-    if not (_vector(A) and _writable_vector(out)) or len(A) != 7 or len(out) != 7:
+    if not (_vector(A, 7) and _writable_vector(out, 7)):
         raise ValueError('qv_inverse: expected A: 7 float64 values (QV); out: 7 writable float64 values (QV)')
     A = _operand(A)
     out = _output(out)
@@ -1153,7 +1153,7 @@ def qv_apply_normalized(T, v, out):
         v: Vec3, 3 values [x, y, z]
         out: Vec3, 3 values [x, y, z] (written)
     """
-    if not (_vector(T) and _vector(v) and _writable_vector(out)) or len(T) != 7 or len(v) != 3 or len(out) != 3:
+    if not (_vector(T, 7) and _vector(v, 3) and _writable_vector(out, 3)):
         raise ValueError('qv_apply_normalized: expected T: 7 float64 values (QV); v: 3 float64 values (Vec3); out: 3 writable float64 values (Vec3)')
     T = _operand(T)
     v = _operand(v)
@@ -1240,7 +1240,7 @@ def qv_compose_normalized(A, B, out):
         B: QV, 7 values [s, x, y, z, px, py, pz]
         out: QV, 7 values [s, x, y, z, px, py, pz] (written)
     """
-    if not (_vector(A) and _vector(B) and _writable_vector(out)) or len(A) != 7 or len(B) != 7 or len(out) != 7:
+    if not (_vector(A, 7) and _vector(B, 7) and _writable_vector(out, 7)):
         raise ValueError('qv_compose_normalized: expected A: 7 float64 values (QV); B: 7 float64 values (QV); out: 7 writable float64 values (QV)')
     A = _operand(A)
     B = _operand(B)
@@ -1359,7 +1359,7 @@ def qv_inverse_normalized(A, out):
         A: QV, 7 values [s, x, y, z, px, py, pz]
         out: QV, 7 values [s, x, y, z, px, py, pz] (written)
     """
-    if not (_vector(A) and _writable_vector(out)) or len(A) != 7 or len(out) != 7:
+    if not (_vector(A, 7) and _writable_vector(out, 7)):
         raise ValueError('qv_inverse_normalized: expected A: 7 float64 values (QV); out: 7 writable float64 values (QV)')
     A = _operand(A)
     out = _output(out)
@@ -1457,7 +1457,7 @@ def ht_normalize_scaled(T, out):
         T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _writable_vector(out)) or len(T) != 9 or len(out) != 9:
+    if not (_vector(T, 9) and _writable_vector(out, 9)):
         raise ValueError('ht_normalize_scaled: expected T: 9 float64 values (HT); out: 9 writable float64 values (HT)')
     T = _operand(T)
     out = _output(out)
@@ -1595,7 +1595,7 @@ def ht_apply_normalized_scaled(T, v, out):
         v: Vec3, 3 values [x, y, z]
         out: Vec3, 3 values [x, y, z] (written)
     """
-    if not (_vector(T) and _vector(v) and _writable_vector(out)) or len(T) != 9 or len(v) != 3 or len(out) != 3:
+    if not (_vector(T, 9) and _vector(v, 3) and _writable_vector(out, 3)):
         raise ValueError('ht_apply_normalized_scaled: expected T: 9 float64 values (HT); v: 3 float64 values (Vec3); out: 3 writable float64 values (Vec3)')
     T = _operand(T)
     v = _operand(v)
@@ -1760,7 +1760,7 @@ def ht_compose_normalized_scaled(T, U, out):
         U: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _vector(U) and _writable_vector(out)) or len(T) != 9 or len(U) != 9 or len(out) != 9:
+    if not (_vector(T, 9) and _vector(U, 9) and _writable_vector(out, 9)):
         raise ValueError('ht_compose_normalized_scaled: expected T: 9 float64 values (HT); U: 9 float64 values (HT); out: 9 writable float64 values (HT)')
     T = _operand(T)
     U = _operand(U)
@@ -1964,7 +1964,7 @@ def ht_inverse_normalized_scaled(T, out):
         T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _writable_vector(out)) or len(T) != 9 or len(out) != 9:
+    if not (_vector(T, 9) and _writable_vector(out, 9)):
         raise ValueError('ht_inverse_normalized_scaled: expected T: 9 float64 values (HT); out: 9 writable float64 values (HT)')
     T = _operand(T)
     out = _output(out)
@@ -2120,7 +2120,7 @@ def quat_normalize_scaled(q, out):
         q: Quat, 4 values [s, x, y, z]
         out: Quat, 4 values [s, x, y, z] (written)
     """
-    if not (_vector(q) and _writable_vector(out)) or len(q) != 4 or len(out) != 4:
+    if not (_vector(q, 4) and _writable_vector(out, 4)):
         raise ValueError('quat_normalize_scaled: expected q: 4 float64 values (Quat); out: 4 writable float64 values (Quat)')
     q = _operand(q)
     out = _output(out)
@@ -2176,7 +2176,7 @@ def qv_apply_normalized_scaled(T, v, out):
         v: Vec3, 3 values [x, y, z]
         out: Vec3, 3 values [x, y, z] (written)
     """
-    if not (_vector(T) and _vector(v) and _writable_vector(out)) or len(T) != 7 or len(v) != 3 or len(out) != 3:
+    if not (_vector(T, 7) and _vector(v, 3) and _writable_vector(out, 3)):
         raise ValueError('qv_apply_normalized_scaled: expected T: 7 float64 values (QV); v: 3 float64 values (Vec3); out: 3 writable float64 values (Vec3)')
     T = _operand(T)
     v = _operand(v)
@@ -2280,7 +2280,7 @@ def qv_compose_normalized_scaled(A, B, out):
         B: QV, 7 values [s, x, y, z, px, py, pz]
         out: QV, 7 values [s, x, y, z, px, py, pz] (written)
     """
-    if not (_vector(A) and _vector(B) and _writable_vector(out)) or len(A) != 7 or len(B) != 7 or len(out) != 7:
+    if not (_vector(A, 7) and _vector(B, 7) and _writable_vector(out, 7)):
         raise ValueError('qv_compose_normalized_scaled: expected A: 7 float64 values (QV); B: 7 float64 values (QV); out: 7 writable float64 values (QV)')
     A = _operand(A)
     B = _operand(B)
@@ -2416,7 +2416,7 @@ def qv_inverse_normalized_scaled(A, out):
         A: QV, 7 values [s, x, y, z, px, py, pz]
         out: QV, 7 values [s, x, y, z, px, py, pz] (written)
     """
-    if not (_vector(A) and _writable_vector(out)) or len(A) != 7 or len(out) != 7:
+    if not (_vector(A, 7) and _writable_vector(out, 7)):
         raise ValueError('qv_inverse_normalized_scaled: expected A: 7 float64 values (QV); out: 7 writable float64 values (QV)')
     A = _operand(A)
     out = _output(out)
@@ -2514,7 +2514,7 @@ def ht_from_axis_angle(k, theta, out):
         theta: Scalar, 1 values [value]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(k) and _vector(theta) and _writable_vector(out)) or len(k) != 3 or len(theta) != 1 or len(out) != 9:
+    if not (_vector(k, 3) and _vector(theta, 1) and _writable_vector(out, 9)):
         raise ValueError('ht_from_axis_angle: expected k: 3 float64 values (Vec3); theta: 1 float64 values (Scalar); out: 9 writable float64 values (HT)')
     k = _operand(k)
     theta = _operand(theta)
@@ -2570,7 +2570,7 @@ def quat_from_axis_angle(k, theta, out):
         theta: Scalar, 1 values [value]
         out: Quat, 4 values [s, x, y, z] (written)
     """
-    if not (_vector(k) and _vector(theta) and _writable_vector(out)) or len(k) != 3 or len(theta) != 1 or len(out) != 4:
+    if not (_vector(k, 3) and _vector(theta, 1) and _writable_vector(out, 4)):
         raise ValueError('quat_from_axis_angle: expected k: 3 float64 values (Vec3); theta: 1 float64 values (Scalar); out: 4 writable float64 values (Quat)')
     k = _operand(k)
     theta = _operand(theta)
@@ -2606,7 +2606,7 @@ def ht_from_qv(T, out):
         T: QV, 7 values [s, x, y, z, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _writable_vector(out)) or len(T) != 7 or len(out) != 9:
+    if not (_vector(T, 7) and _writable_vector(out, 9)):
         raise ValueError('ht_from_qv: expected T: 7 float64 values (QV); out: 9 writable float64 values (HT)')
     T = _operand(T)
     out = _output(out)
@@ -2669,7 +2669,7 @@ def qv_from_ht(T, out):
         T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: QV, 7 values [s, x, y, z, px, py, pz] (written)
     """
-    if not (_vector(T) and _writable_vector(out)) or len(T) != 9 or len(out) != 7:
+    if not (_vector(T, 9) and _writable_vector(out, 7)):
         raise ValueError('qv_from_ht: expected T: 9 float64 values (HT); out: 7 writable float64 values (QV)')
     T = _operand(T)
     out = _output(out)
@@ -2777,7 +2777,7 @@ def ht_to_mat34(T, out):
         T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: Mat34, 12 values [R00, R01, R02, px, R10, R11, R12, py, R20, R21, R22, pz] (written)
     """
-    if not (_vector(T) and _writable_vector(out)) or len(T) != 9 or len(out) != 12:
+    if not (_vector(T, 9) and _writable_vector(out, 12)):
         raise ValueError('ht_to_mat34: expected T: 9 float64 values (HT); out: 12 writable float64 values (Mat34)')
     T = _operand(T)
     out = _output(out)
@@ -2825,7 +2825,7 @@ def ht_from_mat34(M, out):
         M: Mat34, 12 values [R00, R01, R02, px, R10, R11, R12, py, R20, R21, R22, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(M) and _writable_vector(out)) or len(M) != 12 or len(out) != 9:
+    if not (_vector(M, 12) and _writable_vector(out, 9)):
         raise ValueError('ht_from_mat34: expected M: 12 float64 values (Mat34); out: 9 writable float64 values (HT)')
     M = _operand(M)
     out = _output(out)
@@ -2863,7 +2863,7 @@ def qv_to_mat34(T, out):
         T: QV, 7 values [s, x, y, z, px, py, pz]
         out: Mat34, 12 values [R00, R01, R02, px, R10, R11, R12, py, R20, R21, R22, pz] (written)
     """
-    if not (_vector(T) and _writable_vector(out)) or len(T) != 7 or len(out) != 12:
+    if not (_vector(T, 7) and _writable_vector(out, 12)):
         raise ValueError('qv_to_mat34: expected T: 7 float64 values (QV); out: 12 writable float64 values (Mat34)')
     T = _operand(T)
     out = _output(out)
@@ -2932,7 +2932,7 @@ def qv_from_mat34(M, out):
         M: Mat34, 12 values [R00, R01, R02, px, R10, R11, R12, py, R20, R21, R22, pz]
         out: QV, 7 values [s, x, y, z, px, py, pz] (written)
     """
-    if not (_vector(M) and _writable_vector(out)) or len(M) != 12 or len(out) != 7:
+    if not (_vector(M, 12) and _writable_vector(out, 7)):
         raise ValueError('qv_from_mat34: expected M: 12 float64 values (Mat34); out: 7 writable float64 values (QV)')
     M = _operand(M)
     out = _output(out)
@@ -3029,7 +3029,7 @@ def quat_normalize_first_order(q, out):
         q: Quat, 4 values [s, x, y, z]
         out: Quat, 4 values [s, x, y, z] (written)
     """
-    if not (_vector(q) and _writable_vector(out)) or len(q) != 4 or len(out) != 4:
+    if not (_vector(q, 4) and _writable_vector(out, 4)):
         raise ValueError('quat_normalize_first_order: expected q: 4 float64 values (Quat); out: 4 writable float64 values (Quat)')
     q = _operand(q)
     out = _output(out)
@@ -3073,7 +3073,7 @@ def ht_normalize_first_order(T, out):
         T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _writable_vector(out)) or len(T) != 9 or len(out) != 9:
+    if not (_vector(T, 9) and _writable_vector(out, 9)):
         raise ValueError('ht_normalize_first_order: expected T: 9 float64 values (HT); out: 9 writable float64 values (HT)')
     T = _operand(T)
     out = _output(out)
@@ -3158,7 +3158,7 @@ def puma_fk_ht(theta, out):
         theta: Vec6, 6 values [v0 .. v5]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(theta) and _writable_vector(out)) or len(theta) != 6 or len(out) != 9:
+    if not (_vector(theta, 6) and _writable_vector(out, 9)):
         raise ValueError('puma_fk_ht: expected theta: 6 float64 values (Vec6); out: 9 writable float64 values (HT)')
     theta = _operand(theta)
     out = _output(out)
@@ -3268,7 +3268,7 @@ def puma_fk_qv(theta, out):
         theta: Vec6, 6 values [v0 .. v5]
         out: QV, 7 values [s, x, y, z, px, py, pz] (written)
     """
-    if not (_vector(theta) and _writable_vector(out)) or len(theta) != 6 or len(out) != 7:
+    if not (_vector(theta, 6) and _writable_vector(out, 7)):
         raise ValueError('puma_fk_qv: expected theta: 6 float64 values (Vec6); out: 7 writable float64 values (QV)')
     theta = _operand(theta)
     out = _output(out)
@@ -3442,7 +3442,7 @@ def puma_ik(pose, config, theta, flags):
         theta: Vec6, 6 values [v0 .. v5] (written)
         flags: Vec2, 2 values [v0 .. v1] (written)
     """
-    if not (_vector(pose) and _vector(config) and _writable_vector(theta) and _writable_vector(flags)) or len(pose) != 7 or len(config) != 3 or len(theta) != 6 or len(flags) != 2:
+    if not (_vector(pose, 7) and _vector(config, 3) and _writable_vector(theta, 6) and _writable_vector(flags, 2)):
         raise ValueError('puma_ik: expected pose: 7 float64 values (QV); config: 3 float64 values (Signs3); theta: 6 writable float64 values (Vec6); flags: 2 writable float64 values (Vec2)')
     pose = _operand(pose)
     config = _operand(config)

@@ -31,7 +31,7 @@ def ht_apply(T, v, out):
         v: Vec3, 3 values [x, y, z]
         out: Vec3, 3 values [x, y, z] (written)
     """
-    if not (_vector(T) and _vector(v) and _vector(out)) or len(T) != 9 or len(v) != 3 or len(out) != 3:
+    if not (_vector(T, 9) and _vector(v, 3) and _vector(out, 3)):
         raise ValueError('ht_apply: expected T: 9 values (HT); v: 3 values (Vec3); out: 3 values (Vec3)')
     _T_0 = T[0]
     _T_1 = T[1]
@@ -91,7 +91,7 @@ def ht_compose(T, U, out):
         U: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _vector(U) and _vector(out)) or len(T) != 9 or len(U) != 9 or len(out) != 9:
+    if not (_vector(T, 9) and _vector(U, 9) and _vector(out, 9)):
         raise ValueError('ht_compose: expected T: 9 values (HT); U: 9 values (HT); out: 9 values (HT)')
     _T_0 = T[0]
     _T_1 = T[1]
@@ -192,7 +192,7 @@ def ht_inverse(T, out):
         T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _vector(out)) or len(T) != 9 or len(out) != 9:
+    if not (_vector(T, 9) and _vector(out, 9)):
         raise ValueError('ht_inverse: expected T: 9 values (HT); out: 9 values (HT)')
     _T_0 = T[0]
     _T_1 = T[1]
@@ -254,7 +254,7 @@ def ht_normalize(T, out):
         T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _vector(out)) or len(T) != 9 or len(out) != 9:
+    if not (_vector(T, 9) and _vector(out, 9)):
         raise ValueError('ht_normalize: expected T: 9 values (HT); out: 9 values (HT)')
     _T_0 = T[0]
     _T_1 = T[1]
@@ -336,7 +336,7 @@ def ht_apply_normalized(T, v, out):
         v: Vec3, 3 values [x, y, z]
         out: Vec3, 3 values [x, y, z] (written)
     """
-    if not (_vector(T) and _vector(v) and _vector(out)) or len(T) != 9 or len(v) != 3 or len(out) != 3:
+    if not (_vector(T, 9) and _vector(v, 3) and _vector(out, 3)):
         raise ValueError('ht_apply_normalized: expected T: 9 values (HT); v: 3 values (Vec3); out: 3 values (Vec3)')
     _T_0 = T[0]
     _T_1 = T[1]
@@ -445,7 +445,7 @@ def ht_compose_normalized(T, U, out):
         U: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _vector(U) and _vector(out)) or len(T) != 9 or len(U) != 9 or len(out) != 9:
+    if not (_vector(T, 9) and _vector(U, 9) and _vector(out, 9)):
         raise ValueError('ht_compose_normalized: expected T: 9 values (HT); U: 9 values (HT); out: 9 values (HT)')
     _T_0 = T[0]
     _T_1 = T[1]
@@ -592,7 +592,7 @@ def ht_inverse_normalized(T, out):
         T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _vector(out)) or len(T) != 9 or len(out) != 9:
+    if not (_vector(T, 9) and _vector(out, 9)):
         raise ValueError('ht_inverse_normalized: expected T: 9 values (HT); out: 9 values (HT)')
     _T_0 = T[0]
     _T_1 = T[1]
@@ -703,7 +703,7 @@ def quat_rotate(q, v, out):
         v: Vec3, 3 values [x, y, z]
         out: Vec3, 3 values [x, y, z] (written)
     """
-    if not (_vector(q) and _vector(v) and _vector(out)) or len(q) != 4 or len(v) != 3 or len(out) != 3:
+    if not (_vector(q, 4) and _vector(v, 3) and _vector(out, 3)):
         raise ValueError('quat_rotate: expected q: 4 values (Quat); v: 3 values (Vec3); out: 3 values (Vec3)')
     _q_0 = q[0]
     _q_1 = q[1]
@@ -765,7 +765,7 @@ def quat_mul(q, r, out):
         r: Quat, 4 values [s, x, y, z]
         out: Quat, 4 values [s, x, y, z] (written)
     """
-    if not (_vector(q) and _vector(r) and _vector(out)) or len(q) != 4 or len(r) != 4 or len(out) != 4:
+    if not (_vector(q, 4) and _vector(r, 4) and _vector(out, 4)):
         raise ValueError('quat_mul: expected q: 4 values (Quat); r: 4 values (Quat); out: 4 values (Quat)')
     _q_0 = q[0]
     _q_1 = q[1]
@@ -820,7 +820,7 @@ def quat_normalize(q, out):
         q: Quat, 4 values [s, x, y, z]
         out: Quat, 4 values [s, x, y, z] (written)
     """
-    if not (_vector(q) and _vector(out)) or len(q) != 4 or len(out) != 4:
+    if not (_vector(q, 4) and _vector(out, 4)):
         raise ValueError('quat_normalize: expected q: 4 values (Quat); out: 4 values (Quat)')
     _q_0 = q[0]
     _q_1 = q[1]
@@ -858,7 +858,7 @@ def qv_apply(T, v, out):
         v: Vec3, 3 values [x, y, z]
         out: Vec3, 3 values [x, y, z] (written)
     """
-    if not (_vector(T) and _vector(v) and _vector(out)) or len(T) != 7 or len(v) != 3 or len(out) != 3:
+    if not (_vector(T, 7) and _vector(v, 3) and _vector(out, 3)):
         raise ValueError('qv_apply: expected T: 7 values (QV); v: 3 values (Vec3); out: 3 values (Vec3)')
     _T_0 = T[0]
     _T_1 = T[1]
@@ -928,7 +928,7 @@ def qv_compose(A, B, out):
         B: QV, 7 values [s, x, y, z, px, py, pz]
         out: QV, 7 values [s, x, y, z, px, py, pz] (written)
     """
-    if not (_vector(A) and _vector(B) and _vector(out)) or len(A) != 7 or len(B) != 7 or len(out) != 7:
+    if not (_vector(A, 7) and _vector(B, 7) and _vector(out, 7)):
         raise ValueError('qv_compose: expected A: 7 values (QV); B: 7 values (QV); out: 7 values (QV)')
     _A_0 = A[0]
     _A_1 = A[1]
@@ -1033,7 +1033,7 @@ def qv_inverse(A, out):
         A: QV, 7 values [s, x, y, z, px, py, pz]
         out: QV, 7 values [s, x, y, z, px, py, pz] (written)
     """
-    if not (_vector(A) and _vector(out)) or len(A) != 7 or len(out) != 7:
+    if not (_vector(A, 7) and _vector(out, 7)):
         raise ValueError('qv_inverse: expected A: 7 values (QV); out: 7 values (QV)')
     _A_0 = A[0]
     _A_1 = A[1]
@@ -1102,7 +1102,7 @@ def qv_apply_normalized(T, v, out):
         v: Vec3, 3 values [x, y, z]
         out: Vec3, 3 values [x, y, z] (written)
     """
-    if not (_vector(T) and _vector(v) and _vector(out)) or len(T) != 7 or len(v) != 3 or len(out) != 3:
+    if not (_vector(T, 7) and _vector(v, 3) and _vector(out, 3)):
         raise ValueError('qv_apply_normalized: expected T: 7 values (QV); v: 3 values (Vec3); out: 3 values (Vec3)')
     _T_0 = T[0]
     _T_1 = T[1]
@@ -1185,7 +1185,7 @@ def qv_compose_normalized(A, B, out):
         B: QV, 7 values [s, x, y, z, px, py, pz]
         out: QV, 7 values [s, x, y, z, px, py, pz] (written)
     """
-    if not (_vector(A) and _vector(B) and _vector(out)) or len(A) != 7 or len(B) != 7 or len(out) != 7:
+    if not (_vector(A, 7) and _vector(B, 7) and _vector(out, 7)):
         raise ValueError('qv_compose_normalized: expected A: 7 values (QV); B: 7 values (QV); out: 7 values (QV)')
     _A_0 = A[0]
     _A_1 = A[1]
@@ -1300,7 +1300,7 @@ def qv_inverse_normalized(A, out):
         A: QV, 7 values [s, x, y, z, px, py, pz]
         out: QV, 7 values [s, x, y, z, px, py, pz] (written)
     """
-    if not (_vector(A) and _vector(out)) or len(A) != 7 or len(out) != 7:
+    if not (_vector(A, 7) and _vector(out, 7)):
         raise ValueError('qv_inverse_normalized: expected A: 7 values (QV); out: 7 values (QV)')
     _A_0 = A[0]
     _A_1 = A[1]
@@ -1395,7 +1395,7 @@ def ht_normalize_scaled(T, out):
         T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _vector(out)) or len(T) != 9 or len(out) != 9:
+    if not (_vector(T, 9) and _vector(out, 9)):
         raise ValueError('ht_normalize_scaled: expected T: 9 values (HT); out: 9 values (HT)')
     _T_0 = T[0]
     _T_1 = T[1]
@@ -1530,7 +1530,7 @@ def ht_apply_normalized_scaled(T, v, out):
         v: Vec3, 3 values [x, y, z]
         out: Vec3, 3 values [x, y, z] (written)
     """
-    if not (_vector(T) and _vector(v) and _vector(out)) or len(T) != 9 or len(v) != 3 or len(out) != 3:
+    if not (_vector(T, 9) and _vector(v, 3) and _vector(out, 3)):
         raise ValueError('ht_apply_normalized_scaled: expected T: 9 values (HT); v: 3 values (Vec3); out: 3 values (Vec3)')
     _T_0 = T[0]
     _T_1 = T[1]
@@ -1691,7 +1691,7 @@ def ht_compose_normalized_scaled(T, U, out):
         U: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _vector(U) and _vector(out)) or len(T) != 9 or len(U) != 9 or len(out) != 9:
+    if not (_vector(T, 9) and _vector(U, 9) and _vector(out, 9)):
         raise ValueError('ht_compose_normalized_scaled: expected T: 9 values (HT); U: 9 values (HT); out: 9 values (HT)')
     _T_0 = T[0]
     _T_1 = T[1]
@@ -1891,7 +1891,7 @@ def ht_inverse_normalized_scaled(T, out):
         T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _vector(out)) or len(T) != 9 or len(out) != 9:
+    if not (_vector(T, 9) and _vector(out, 9)):
         raise ValueError('ht_inverse_normalized_scaled: expected T: 9 values (HT); out: 9 values (HT)')
     _T_0 = T[0]
     _T_1 = T[1]
@@ -2044,7 +2044,7 @@ def quat_normalize_scaled(q, out):
         q: Quat, 4 values [s, x, y, z]
         out: Quat, 4 values [s, x, y, z] (written)
     """
-    if not (_vector(q) and _vector(out)) or len(q) != 4 or len(out) != 4:
+    if not (_vector(q, 4) and _vector(out, 4)):
         raise ValueError('quat_normalize_scaled: expected q: 4 values (Quat); out: 4 values (Quat)')
     _q_0 = q[0]
     _q_1 = q[1]
@@ -2097,7 +2097,7 @@ def qv_apply_normalized_scaled(T, v, out):
         v: Vec3, 3 values [x, y, z]
         out: Vec3, 3 values [x, y, z] (written)
     """
-    if not (_vector(T) and _vector(v) and _vector(out)) or len(T) != 7 or len(v) != 3 or len(out) != 3:
+    if not (_vector(T, 7) and _vector(v, 3) and _vector(out, 3)):
         raise ValueError('qv_apply_normalized_scaled: expected T: 7 values (QV); v: 3 values (Vec3); out: 3 values (Vec3)')
     _T_0 = T[0]
     _T_1 = T[1]
@@ -2197,7 +2197,7 @@ def qv_compose_normalized_scaled(A, B, out):
         B: QV, 7 values [s, x, y, z, px, py, pz]
         out: QV, 7 values [s, x, y, z, px, py, pz] (written)
     """
-    if not (_vector(A) and _vector(B) and _vector(out)) or len(A) != 7 or len(B) != 7 or len(out) != 7:
+    if not (_vector(A, 7) and _vector(B, 7) and _vector(out, 7)):
         raise ValueError('qv_compose_normalized_scaled: expected A: 7 values (QV); B: 7 values (QV); out: 7 values (QV)')
     _A_0 = A[0]
     _A_1 = A[1]
@@ -2329,7 +2329,7 @@ def qv_inverse_normalized_scaled(A, out):
         A: QV, 7 values [s, x, y, z, px, py, pz]
         out: QV, 7 values [s, x, y, z, px, py, pz] (written)
     """
-    if not (_vector(A) and _vector(out)) or len(A) != 7 or len(out) != 7:
+    if not (_vector(A, 7) and _vector(out, 7)):
         raise ValueError('qv_inverse_normalized_scaled: expected A: 7 values (QV); out: 7 values (QV)')
     _A_0 = A[0]
     _A_1 = A[1]
@@ -2424,7 +2424,7 @@ def ht_from_axis_angle(k, theta, out):
         theta: Scalar, 1 values [value]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(k) and _vector(theta) and _vector(out)) or len(k) != 3 or len(theta) != 1 or len(out) != 9:
+    if not (_vector(k, 3) and _vector(theta, 1) and _vector(out, 9)):
         raise ValueError('ht_from_axis_angle: expected k: 3 values (Vec3); theta: 1 values (Scalar); out: 9 values (HT)')
     _k_0 = k[0]
     _k_1 = k[1]
@@ -2476,7 +2476,7 @@ def quat_from_axis_angle(k, theta, out):
         theta: Scalar, 1 values [value]
         out: Quat, 4 values [s, x, y, z] (written)
     """
-    if not (_vector(k) and _vector(theta) and _vector(out)) or len(k) != 3 or len(theta) != 1 or len(out) != 4:
+    if not (_vector(k, 3) and _vector(theta, 1) and _vector(out, 4)):
         raise ValueError('quat_from_axis_angle: expected k: 3 values (Vec3); theta: 1 values (Scalar); out: 4 values (Quat)')
     _k_0 = k[0]
     _k_1 = k[1]
@@ -2508,7 +2508,7 @@ def ht_from_qv(T, out):
         T: QV, 7 values [s, x, y, z, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _vector(out)) or len(T) != 7 or len(out) != 9:
+    if not (_vector(T, 7) and _vector(out, 9)):
         raise ValueError('ht_from_qv: expected T: 7 values (QV); out: 9 values (HT)')
     _T_0 = T[0]
     _T_1 = T[1]
@@ -2568,7 +2568,7 @@ def qv_from_ht(T, out):
         T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: QV, 7 values [s, x, y, z, px, py, pz] (written)
     """
-    if not (_vector(T) and _vector(out)) or len(T) != 9 or len(out) != 7:
+    if not (_vector(T, 9) and _vector(out, 7)):
         raise ValueError('qv_from_ht: expected T: 9 values (HT); out: 7 values (QV)')
     _T_0 = T[0]
     _T_1 = T[1]
@@ -2673,7 +2673,7 @@ def ht_to_mat34(T, out):
         T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: Mat34, 12 values [R00, R01, R02, px, R10, R11, R12, py, R20, R21, R22, pz] (written)
     """
-    if not (_vector(T) and _vector(out)) or len(T) != 9 or len(out) != 12:
+    if not (_vector(T, 9) and _vector(out, 12)):
         raise ValueError('ht_to_mat34: expected T: 9 values (HT); out: 12 values (Mat34)')
     _T_0 = T[0]
     _T_1 = T[1]
@@ -2718,7 +2718,7 @@ def ht_from_mat34(M, out):
         M: Mat34, 12 values [R00, R01, R02, px, R10, R11, R12, py, R20, R21, R22, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(M) and _vector(out)) or len(M) != 12 or len(out) != 9:
+    if not (_vector(M, 12) and _vector(out, 9)):
         raise ValueError('ht_from_mat34: expected M: 12 values (Mat34); out: 9 values (HT)')
     _M_1 = M[1]
     _M_2 = M[2]
@@ -2753,7 +2753,7 @@ def qv_to_mat34(T, out):
         T: QV, 7 values [s, x, y, z, px, py, pz]
         out: Mat34, 12 values [R00, R01, R02, px, R10, R11, R12, py, R20, R21, R22, pz] (written)
     """
-    if not (_vector(T) and _vector(out)) or len(T) != 7 or len(out) != 12:
+    if not (_vector(T, 7) and _vector(out, 12)):
         raise ValueError('qv_to_mat34: expected T: 7 values (QV); out: 12 values (Mat34)')
     _T_0 = T[0]
     _T_1 = T[1]
@@ -2819,7 +2819,7 @@ def qv_from_mat34(M, out):
         M: Mat34, 12 values [R00, R01, R02, px, R10, R11, R12, py, R20, R21, R22, pz]
         out: QV, 7 values [s, x, y, z, px, py, pz] (written)
     """
-    if not (_vector(M) and _vector(out)) or len(M) != 12 or len(out) != 7:
+    if not (_vector(M, 12) and _vector(out, 7)):
         raise ValueError('qv_from_mat34: expected M: 12 values (Mat34); out: 7 values (QV)')
     _M_0 = M[0]
     _M_1 = M[1]
@@ -2913,7 +2913,7 @@ def quat_normalize_first_order(q, out):
         q: Quat, 4 values [s, x, y, z]
         out: Quat, 4 values [s, x, y, z] (written)
     """
-    if not (_vector(q) and _vector(out)) or len(q) != 4 or len(out) != 4:
+    if not (_vector(q, 4) and _vector(out, 4)):
         raise ValueError('quat_normalize_first_order: expected q: 4 values (Quat); out: 4 values (Quat)')
     _q_0 = q[0]
     _q_1 = q[1]
@@ -2954,7 +2954,7 @@ def ht_normalize_first_order(T, out):
         T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _vector(out)) or len(T) != 9 or len(out) != 9:
+    if not (_vector(T, 9) and _vector(out, 9)):
         raise ValueError('ht_normalize_first_order: expected T: 9 values (HT); out: 9 values (HT)')
     _T_0 = T[0]
     _T_1 = T[1]
@@ -3036,7 +3036,7 @@ def puma_fk_ht(theta, out):
         theta: Vec6, 6 values [v0 .. v5]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(theta) and _vector(out)) or len(theta) != 6 or len(out) != 9:
+    if not (_vector(theta, 6) and _vector(out, 9)):
         raise ValueError('puma_fk_ht: expected theta: 6 values (Vec6); out: 9 values (HT)')
     _theta_0 = theta[0]
     _theta_1 = theta[1]
@@ -3143,7 +3143,7 @@ def puma_fk_qv(theta, out):
         theta: Vec6, 6 values [v0 .. v5]
         out: QV, 7 values [s, x, y, z, px, py, pz] (written)
     """
-    if not (_vector(theta) and _vector(out)) or len(theta) != 6 or len(out) != 7:
+    if not (_vector(theta, 6) and _vector(out, 7)):
         raise ValueError('puma_fk_qv: expected theta: 6 values (Vec6); out: 7 values (QV)')
     _theta_0 = theta[0]
     _theta_1 = theta[1]
@@ -3314,7 +3314,7 @@ def puma_ik(pose, config, theta, flags):
         theta: Vec6, 6 values [v0 .. v5] (written)
         flags: Vec2, 2 values [v0 .. v1] (written)
     """
-    if not (_vector(pose) and _vector(config) and _vector(theta) and _vector(flags)) or len(pose) != 7 or len(config) != 3 or len(theta) != 6 or len(flags) != 2:
+    if not (_vector(pose, 7) and _vector(config, 3) and _vector(theta, 6) and _vector(flags, 2)):
         raise ValueError('puma_ik: expected pose: 7 values (QV); config: 3 values (Signs3); theta: 6 values (Vec6); flags: 2 values (Vec2)')
     if not (_sign(config[0]) and _sign(config[1]) and _sign(config[2])):
         raise ValueError('puma_ik: each element of config must be +1.0 or -1.0')

@@ -36,7 +36,7 @@ def ht_apply_p9(T, v, out):
         v: Vec3, 3 values [x, y, z]
         out: Vec3, 3 values [x, y, z] (written)
     """
-    if not (_vector(T) and _vector(v) and _vector(out)) or len(T) != 9 or len(v) != 3 or len(out) != 3:
+    if not (_vector(T, 9) and _vector(v, 3) and _vector(out, 3)):
         raise ValueError('ht_apply_p9: expected T: 9 values (HT); v: 3 values (Vec3); out: 3 values (Vec3)')
     _T_0 = T[0]
     _T_1 = T[1]
@@ -107,7 +107,7 @@ def ht_compose_p24(T, U, out):
         U: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _vector(U) and _vector(out)) or len(T) != 9 or len(U) != 9 or len(out) != 9:
+    if not (_vector(T, 9) and _vector(U, 9) and _vector(out, 9)):
         raise ValueError('ht_compose_p24: expected T: 9 values (HT); U: 9 values (HT); out: 9 values (HT)')
     _T_0 = T[0]
     _T_1 = T[1]
@@ -219,7 +219,7 @@ def ht_inverse_p6(T, out):
         T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _vector(out)) or len(T) != 9 or len(out) != 9:
+    if not (_vector(T, 9) and _vector(out, 9)):
         raise ValueError('ht_inverse_p6: expected T: 9 values (HT); out: 9 values (HT)')
     _T_0 = T[0]
     _T_1 = T[1]
@@ -293,7 +293,7 @@ def ht_normalize_p6(T, out):
         T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _vector(out)) or len(T) != 9 or len(out) != 9:
+    if not (_vector(T, 9) and _vector(out, 9)):
         raise ValueError('ht_normalize_p6: expected T: 9 values (HT); out: 9 values (HT)')
     _T_0 = T[0]
     _T_1 = T[1]
@@ -394,7 +394,7 @@ def ht_apply_normalized_p9(T, v, out):
         v: Vec3, 3 values [x, y, z]
         out: Vec3, 3 values [x, y, z] (written)
     """
-    if not (_vector(T) and _vector(v) and _vector(out)) or len(T) != 9 or len(v) != 3 or len(out) != 3:
+    if not (_vector(T, 9) and _vector(v, 3) and _vector(out, 3)):
         raise ValueError('ht_apply_normalized_p9: expected T: 9 values (HT); v: 3 values (Vec3); out: 3 values (Vec3)')
     _T_0 = T[0]
     _T_1 = T[1]
@@ -526,7 +526,7 @@ def ht_compose_normalized_p24(T, U, out):
         U: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _vector(U) and _vector(out)) or len(T) != 9 or len(U) != 9 or len(out) != 9:
+    if not (_vector(T, 9) and _vector(U, 9) and _vector(out, 9)):
         raise ValueError('ht_compose_normalized_p24: expected T: 9 values (HT); U: 9 values (HT); out: 9 values (HT)')
     _T_0 = T[0]
     _T_1 = T[1]
@@ -696,7 +696,7 @@ def ht_inverse_normalized_p6(T, out):
         T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _vector(out)) or len(T) != 9 or len(out) != 9:
+    if not (_vector(T, 9) and _vector(out, 9)):
         raise ValueError('ht_inverse_normalized_p6: expected T: 9 values (HT); out: 9 values (HT)')
     _T_0 = T[0]
     _T_1 = T[1]
@@ -829,7 +829,7 @@ def quat_mul_p16(q, r, out):
         r: Quat, 4 values [s, x, y, z]
         out: Quat, 4 values [s, x, y, z] (written)
     """
-    if not (_vector(q) and _vector(r) and _vector(out)) or len(q) != 4 or len(r) != 4 or len(out) != 4:
+    if not (_vector(q, 4) and _vector(r, 4) and _vector(out, 4)):
         raise ValueError('quat_mul_p16: expected q: 4 values (Quat); r: 4 values (Quat); out: 4 values (Quat)')
     _q_0 = q[0]
     _q_1 = q[1]
@@ -894,7 +894,7 @@ def quat_normalize_p4(q, out):
         q: Quat, 4 values [s, x, y, z]
         out: Quat, 4 values [s, x, y, z] (written)
     """
-    if not (_vector(q) and _vector(out)) or len(q) != 4 or len(out) != 4:
+    if not (_vector(q, 4) and _vector(out, 4)):
         raise ValueError('quat_normalize_p4: expected q: 4 values (Quat); out: 4 values (Quat)')
     _q_0 = q[0]
     _q_1 = q[1]
@@ -944,7 +944,7 @@ def qv_apply_p9(T, v, out):
         v: Vec3, 3 values [x, y, z]
         out: Vec3, 3 values [x, y, z] (written)
     """
-    if not (_vector(T) and _vector(v) and _vector(out)) or len(T) != 7 or len(v) != 3 or len(out) != 3:
+    if not (_vector(T, 7) and _vector(v, 3) and _vector(out, 3)):
         raise ValueError('qv_apply_p9: expected T: 7 values (QV); v: 3 values (Vec3); out: 3 values (Vec3)')
     _T_0 = T[0]
     _T_1 = T[1]
@@ -1026,7 +1026,7 @@ def qv_compose_p22(A, B, out):
         B: QV, 7 values [s, x, y, z, px, py, pz]
         out: QV, 7 values [s, x, y, z, px, py, pz] (written)
     """
-    if not (_vector(A) and _vector(B) and _vector(out)) or len(A) != 7 or len(B) != 7 or len(out) != 7:
+    if not (_vector(A, 7) and _vector(B, 7) and _vector(out, 7)):
         raise ValueError('qv_compose_p22: expected A: 7 values (QV); B: 7 values (QV); out: 7 values (QV)')
     _A_0 = A[0]
     _A_1 = A[1]
@@ -1143,7 +1143,7 @@ def qv_inverse_p9(A, out):
         A: QV, 7 values [s, x, y, z, px, py, pz]
         out: QV, 7 values [s, x, y, z, px, py, pz] (written)
     """
-    if not (_vector(A) and _vector(out)) or len(A) != 7 or len(out) != 7:
+    if not (_vector(A, 7) and _vector(out, 7)):
         raise ValueError('qv_inverse_p9: expected A: 7 values (QV); out: 7 values (QV)')
     _A_0 = A[0]
     _A_1 = A[1]
@@ -1225,7 +1225,7 @@ def qv_apply_normalized_p9(T, v, out):
         v: Vec3, 3 values [x, y, z]
         out: Vec3, 3 values [x, y, z] (written)
     """
-    if not (_vector(T) and _vector(v) and _vector(out)) or len(T) != 7 or len(v) != 3 or len(out) != 3:
+    if not (_vector(T, 7) and _vector(v, 3) and _vector(out, 3)):
         raise ValueError('qv_apply_normalized_p9: expected T: 7 values (QV); v: 3 values (Vec3); out: 3 values (Vec3)')
     _T_0 = T[0]
     _T_1 = T[1]
@@ -1325,7 +1325,7 @@ def qv_compose_normalized_p22(A, B, out):
         B: QV, 7 values [s, x, y, z, px, py, pz]
         out: QV, 7 values [s, x, y, z, px, py, pz] (written)
     """
-    if not (_vector(A) and _vector(B) and _vector(out)) or len(A) != 7 or len(B) != 7 or len(out) != 7:
+    if not (_vector(A, 7) and _vector(B, 7) and _vector(out, 7)):
         raise ValueError('qv_compose_normalized_p22: expected A: 7 values (QV); B: 7 values (QV); out: 7 values (QV)')
     _A_0 = A[0]
     _A_1 = A[1]
@@ -1455,7 +1455,7 @@ def qv_inverse_normalized_p9(A, out):
         A: QV, 7 values [s, x, y, z, px, py, pz]
         out: QV, 7 values [s, x, y, z, px, py, pz] (written)
     """
-    if not (_vector(A) and _vector(out)) or len(A) != 7 or len(out) != 7:
+    if not (_vector(A, 7) and _vector(out, 7)):
         raise ValueError('qv_inverse_normalized_p9: expected A: 7 values (QV); out: 7 values (QV)')
     _A_0 = A[0]
     _A_1 = A[1]

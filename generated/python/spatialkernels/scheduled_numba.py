@@ -40,7 +40,7 @@ def ht_apply_p9(T, v, out):
         v: Vec3, 3 values [x, y, z]
         out: Vec3, 3 values [x, y, z] (written)
     """
-    if not (_vector(T) and _vector(v) and _writable_vector(out)) or len(T) != 9 or len(v) != 3 or len(out) != 3:
+    if not (_vector(T, 9) and _vector(v, 3) and _writable_vector(out, 3)):
         raise ValueError('ht_apply_p9: expected T: 9 float64 values (HT); v: 3 float64 values (Vec3); out: 3 writable float64 values (Vec3)')
     T = _operand(T)
     v = _operand(v)
@@ -115,7 +115,7 @@ def ht_compose_p24(T, U, out):
         U: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _vector(U) and _writable_vector(out)) or len(T) != 9 or len(U) != 9 or len(out) != 9:
+    if not (_vector(T, 9) and _vector(U, 9) and _writable_vector(out, 9)):
         raise ValueError('ht_compose_p24: expected T: 9 float64 values (HT); U: 9 float64 values (HT); out: 9 writable float64 values (HT)')
     T = _operand(T)
     U = _operand(U)
@@ -231,7 +231,7 @@ def ht_inverse_p6(T, out):
         T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _writable_vector(out)) or len(T) != 9 or len(out) != 9:
+    if not (_vector(T, 9) and _writable_vector(out, 9)):
         raise ValueError('ht_inverse_p6: expected T: 9 float64 values (HT); out: 9 writable float64 values (HT)')
     T = _operand(T)
     out = _output(out)
@@ -308,7 +308,7 @@ def ht_normalize_p6(T, out):
         T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _writable_vector(out)) or len(T) != 9 or len(out) != 9:
+    if not (_vector(T, 9) and _writable_vector(out, 9)):
         raise ValueError('ht_normalize_p6: expected T: 9 float64 values (HT); out: 9 writable float64 values (HT)')
     T = _operand(T)
     out = _output(out)
@@ -412,7 +412,7 @@ def ht_apply_normalized_p9(T, v, out):
         v: Vec3, 3 values [x, y, z]
         out: Vec3, 3 values [x, y, z] (written)
     """
-    if not (_vector(T) and _vector(v) and _writable_vector(out)) or len(T) != 9 or len(v) != 3 or len(out) != 3:
+    if not (_vector(T, 9) and _vector(v, 3) and _writable_vector(out, 3)):
         raise ValueError('ht_apply_normalized_p9: expected T: 9 float64 values (HT); v: 3 float64 values (Vec3); out: 3 writable float64 values (Vec3)')
     T = _operand(T)
     v = _operand(v)
@@ -548,7 +548,7 @@ def ht_compose_normalized_p24(T, U, out):
         U: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _vector(U) and _writable_vector(out)) or len(T) != 9 or len(U) != 9 or len(out) != 9:
+    if not (_vector(T, 9) and _vector(U, 9) and _writable_vector(out, 9)):
         raise ValueError('ht_compose_normalized_p24: expected T: 9 float64 values (HT); U: 9 float64 values (HT); out: 9 writable float64 values (HT)')
     T = _operand(T)
     U = _operand(U)
@@ -722,7 +722,7 @@ def ht_inverse_normalized_p6(T, out):
         T: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz]
         out: HT, 9 values [ox, oy, oz, ax, ay, az, px, py, pz] (written)
     """
-    if not (_vector(T) and _writable_vector(out)) or len(T) != 9 or len(out) != 9:
+    if not (_vector(T, 9) and _writable_vector(out, 9)):
         raise ValueError('ht_inverse_normalized_p6: expected T: 9 float64 values (HT); out: 9 writable float64 values (HT)')
     T = _operand(T)
     out = _output(out)
@@ -858,7 +858,7 @@ def quat_mul_p16(q, r, out):
         r: Quat, 4 values [s, x, y, z]
         out: Quat, 4 values [s, x, y, z] (written)
     """
-    if not (_vector(q) and _vector(r) and _writable_vector(out)) or len(q) != 4 or len(r) != 4 or len(out) != 4:
+    if not (_vector(q, 4) and _vector(r, 4) and _writable_vector(out, 4)):
         raise ValueError('quat_mul_p16: expected q: 4 float64 values (Quat); r: 4 float64 values (Quat); out: 4 writable float64 values (Quat)')
     q = _operand(q)
     r = _operand(r)
@@ -927,7 +927,7 @@ def quat_normalize_p4(q, out):
         q: Quat, 4 values [s, x, y, z]
         out: Quat, 4 values [s, x, y, z] (written)
     """
-    if not (_vector(q) and _writable_vector(out)) or len(q) != 4 or len(out) != 4:
+    if not (_vector(q, 4) and _writable_vector(out, 4)):
         raise ValueError('quat_normalize_p4: expected q: 4 float64 values (Quat); out: 4 writable float64 values (Quat)')
     q = _operand(q)
     out = _output(out)
@@ -980,7 +980,7 @@ def qv_apply_p9(T, v, out):
         v: Vec3, 3 values [x, y, z]
         out: Vec3, 3 values [x, y, z] (written)
     """
-    if not (_vector(T) and _vector(v) and _writable_vector(out)) or len(T) != 7 or len(v) != 3 or len(out) != 3:
+    if not (_vector(T, 7) and _vector(v, 3) and _writable_vector(out, 3)):
         raise ValueError('qv_apply_p9: expected T: 7 float64 values (QV); v: 3 float64 values (Vec3); out: 3 writable float64 values (Vec3)')
     T = _operand(T)
     v = _operand(v)
@@ -1066,7 +1066,7 @@ def qv_compose_p22(A, B, out):
         B: QV, 7 values [s, x, y, z, px, py, pz]
         out: QV, 7 values [s, x, y, z, px, py, pz] (written)
     """
-    if not (_vector(A) and _vector(B) and _writable_vector(out)) or len(A) != 7 or len(B) != 7 or len(out) != 7:
+    if not (_vector(A, 7) and _vector(B, 7) and _writable_vector(out, 7)):
         raise ValueError('qv_compose_p22: expected A: 7 float64 values (QV); B: 7 float64 values (QV); out: 7 writable float64 values (QV)')
     A = _operand(A)
     B = _operand(B)
@@ -1187,7 +1187,7 @@ def qv_inverse_p9(A, out):
         A: QV, 7 values [s, x, y, z, px, py, pz]
         out: QV, 7 values [s, x, y, z, px, py, pz] (written)
     """
-    if not (_vector(A) and _writable_vector(out)) or len(A) != 7 or len(out) != 7:
+    if not (_vector(A, 7) and _writable_vector(out, 7)):
         raise ValueError('qv_inverse_p9: expected A: 7 float64 values (QV); out: 7 writable float64 values (QV)')
     A = _operand(A)
     out = _output(out)
@@ -1272,7 +1272,7 @@ def qv_apply_normalized_p9(T, v, out):
         v: Vec3, 3 values [x, y, z]
         out: Vec3, 3 values [x, y, z] (written)
     """
-    if not (_vector(T) and _vector(v) and _writable_vector(out)) or len(T) != 7 or len(v) != 3 or len(out) != 3:
+    if not (_vector(T, 7) and _vector(v, 3) and _writable_vector(out, 3)):
         raise ValueError('qv_apply_normalized_p9: expected T: 7 float64 values (QV); v: 3 float64 values (Vec3); out: 3 writable float64 values (Vec3)')
     T = _operand(T)
     v = _operand(v)
@@ -1376,7 +1376,7 @@ def qv_compose_normalized_p22(A, B, out):
         B: QV, 7 values [s, x, y, z, px, py, pz]
         out: QV, 7 values [s, x, y, z, px, py, pz] (written)
     """
-    if not (_vector(A) and _vector(B) and _writable_vector(out)) or len(A) != 7 or len(B) != 7 or len(out) != 7:
+    if not (_vector(A, 7) and _vector(B, 7) and _writable_vector(out, 7)):
         raise ValueError('qv_compose_normalized_p22: expected A: 7 float64 values (QV); B: 7 float64 values (QV); out: 7 writable float64 values (QV)')
     A = _operand(A)
     B = _operand(B)
@@ -1510,7 +1510,7 @@ def qv_inverse_normalized_p9(A, out):
         A: QV, 7 values [s, x, y, z, px, py, pz]
         out: QV, 7 values [s, x, y, z, px, py, pz] (written)
     """
-    if not (_vector(A) and _writable_vector(out)) or len(A) != 7 or len(out) != 7:
+    if not (_vector(A, 7) and _writable_vector(out, 7)):
         raise ValueError('qv_inverse_normalized_p9: expected A: 7 float64 values (QV); out: 7 writable float64 values (QV)')
     A = _operand(A)
     out = _output(out)
