@@ -300,7 +300,9 @@ def test_bench_refuses_bad_arguments_before_timing(
     assert err.count("\n") == 1 and message in err, err
 
 
-@pytest.mark.parametrize("error", [MemoryError(), PermissionError(13, "Permission denied")])
+@pytest.mark.parametrize(
+    "error", [MemoryError(), PermissionError(13, "Permission denied", "/r/bench.md")]
+)
 def test_bench_failure_while_timing_or_writing_is_one_line(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch,
     error: Exception,
@@ -313,7 +315,8 @@ def test_bench_failure_while_timing_or_writing_is_one_line(
     monkeypatch.setattr(command, "run", fail)
     assert command.main(["--n", "10", "--out", str(tmp_path / "b")]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and ("not enough memory" in err or "Permission denied" in err)
+    assert err.count("\n") == 1 and ("not enough memory" in err
+                                      or "Permission denied: /r/bench.md" in err), err
 
 
 @pytest.mark.parametrize("command", [["build", "--out", "{tmp}/o"], ["drift", "--quick"]])

@@ -196,9 +196,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"spatialgen bench: not enough memory for the operands at N = {max(ns):,}; "
               "give a smaller --n", file=sys.stderr)  # fmt: skip
         return 2
-    except OSError as exc:  # the report's folder went away or became read-only meanwhile
-        print(f"spatialgen bench: cannot write the report in --out {args.out}: "
-              f"{exc.strerror or exc}", file=sys.stderr)  # fmt: skip
+    except OSError as exc:  # e.g. the report's folder went away or became read-only meanwhile
+        where = f": {exc.filename}" if exc.filename else ""
+        print(f"spatialgen bench: {exc.strerror or exc}{where}", file=sys.stderr)
         return 2
     return 0
 
