@@ -26,7 +26,7 @@ import subprocess
 import sys
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
-from types import SimpleNamespace
+from types import FrameType, SimpleNamespace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -73,7 +73,7 @@ def ahead(folder: Path, package: str, entries: Sequence[Emitted],
     try:
         yield
     finally:
-        proc.terminate()  # it exits between two statements, leaving no half-written file
+        proc.terminate()  # it exits at once, or after a cache file it is writing (_Stop)
         try:
             proc.wait(timeout=60)
         except subprocess.TimeoutExpired:
@@ -89,9 +89,31 @@ def _ports(spec: list[list[tuple[str, int]]]) -> SimpleNamespace:
     return SimpleNamespace(inputs=ports(spec[0]), outputs=ports(spec[1]))
 
 
+# The module that writes Numba's cache files: a file it is writing is named
+# `<file>.tmp.<id>` until renamed, and it removes one left half-written on an
+# Exception, not on the SystemExit of a stop.
+_CACHE_WRITER = os.path.join("numba", "core", "caching.py")
+
+
+class _Stop:
+    """SIGTERM's handler: exit at once, unless the signal came while Numba's cache
+    code was running; then ``asked`` is set, and the warmer exits at the next form."""
+
+    asked = False
+
+    def __call__(self, signum: int, frame: FrameType | None) -> None:
+        while frame is not None:
+            if frame.f_code.co_filename.endswith(_CACHE_WRITER):
+                self.asked = True
+                return
+            frame = frame.f_back
+        sys.exit(0)
+
+
 def main() -> None:
     """The warmer: the job (JSON, one line) on standard input."""
-    signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
+    stop = _Stop()
+    signal.signal(signal.SIGTERM, stop)
     from spatialgen.verify import _Loaded, _run, package_alias  # after the handler: slow
 
     job = json.loads(sys.stdin.readline())
@@ -100,7 +122,8 @@ def main() -> None:
     with package_alias(folder, package) as alias:
         loaded = _Loaded(folder, package, alias, None)
         for e in entries:
-            if os.getppid() != job["parent"]:  # verification ended without stopping us
+            # stopped while writing a cache file, or verification ended without stopping us
+            if stop.asked or os.getppid() != job["parent"]:
                 return
             op = _ports(job["ports"][e.kernel])
             dtype = np.float32 if e.precision == FLOAT32 else np.float64

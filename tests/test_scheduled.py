@@ -270,7 +270,7 @@ def test_docs_state_schedule_and_paper_counts(files: dict[str, str]) -> None:
     assert "Schedule: P = 9, 5 cycles (paper latencies)" in text
     assert "Cost (paper convention): 15 mul, 15 add." in text
     assert "from ._jit import jit as _jit" in files[f"python/{PACKAGE}/scheduled_numba.py"]
-    assert 'numba.njit(cache=True, error_model="numpy", forceinline=True)' in files[
+    assert 'cached(numba.njit, fn, error_model="numpy", forceinline=True)' in files[
         f"python/{PACKAGE}/_jit.py"
     ]
 

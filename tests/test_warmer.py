@@ -90,6 +90,23 @@ def test_a_stopped_warmer_leaves_no_half_written_file(tmp_path: Path) -> None:
     assert len(_cached(folder)) < 10
 
 
+def test_a_stop_waits_for_a_cache_file_being_written() -> None:
+    """SIGTERM while Numba's cache code runs (a file half-written, which Numba removes
+    on an Exception but not on SystemExit) is deferred to the next form; elsewhere it
+    exits at once. test_a_stopped_warmer_leaves_no_half_written_file meets that
+    window only by chance."""
+    stop = warmer._Stop()
+    namespace: dict[str, object] = {"sys": sys, "stop": stop}
+    exec(compile("def writing():\n    stop(15, sys._getframe())\n",
+                 str(Path("site-packages", warmer._CACHE_WRITER)), "exec"), namespace)  # fmt: skip
+    writing = namespace["writing"]
+    assert callable(writing)
+    writing()
+    assert stop.asked
+    with pytest.raises(SystemExit):
+        warmer._Stop()(15, sys._getframe())
+
+
 def test_nothing_is_started_on_one_core(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     folder, entries, ops = _emitted(tmp_path)
     monkeypatch.setattr(warmer, "_cores", lambda: 1)
