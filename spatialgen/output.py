@@ -196,13 +196,20 @@ def check_destination(out: Path, *, keep: Sequence[Path] = ()) -> None:
                 f"--out {given} holds files that spatialgen did not write (no {MARKER}); "
                 "give an empty or new folder (a build replaces its folder whole)"
             )
-    ancestor = out.parent
-    while not os.path.lexists(ancestor):
-        ancestor = ancestor.parent
-    if not ancestor.is_dir() or not os.access(ancestor, os.W_OK | os.X_OK):
+    ancestor, writable = writable_ancestor(out.parent)
+    if not writable:
         raise UserError(
             f"cannot write --out {given}: {ancestor} is not a writable folder; choose another --out"
         )
+
+
+def writable_ancestor(path: Path) -> tuple[Path, bool]:
+    """The nearest existing path at or above ``path``, and whether it is a folder this
+    process can make, rename and delete entries in."""
+    ancestor = path
+    while not os.path.lexists(ancestor):
+        ancestor = ancestor.parent
+    return ancestor, ancestor.is_dir() and os.access(ancestor, os.W_OK | os.X_OK)
 
 
 def _complete(files: Mapping[str, str]) -> dict[str, str]:

@@ -34,6 +34,7 @@ from spatialgen.bench.tables import (
     table_markdown,
 )
 from spatialgen.errors import UserError
+from spatialgen.output import writable_ancestor
 from spatialgen.pipeline import default_operations
 from spatialgen.progress import Progress, stage
 from spatialgen.spec import Operation
@@ -217,11 +218,7 @@ def _bad_arguments(ns: Sequence[int], repeats: int, sample_seconds: float, out: 
         return f"--sample-seconds {sample_seconds}: give a duration from 0 to 60 seconds"
     if os.path.lexists(out) and not out.is_dir():
         return f"--out {out} is a file, not a folder; give a folder for the report"
-    ancestor = out.absolute()
-    while not os.path.lexists(ancestor):
-        ancestor = ancestor.parent
-    if not out.is_dir() and not (ancestor.is_dir() and os.access(ancestor, os.W_OK | os.X_OK)):
-        return f"cannot make --out {out}: {ancestor} is not a writable folder"
-    if out.is_dir() and not os.access(out, os.W_OK | os.X_OK):
-        return f"cannot write in --out {out}: not a writable folder"
+    ancestor, writable = writable_ancestor(out.absolute())  # out itself, if it exists
+    if not writable:
+        return f"cannot write --out {out}: {ancestor} is not a writable folder"
     return None

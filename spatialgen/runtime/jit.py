@@ -100,9 +100,15 @@ def vector(x: Any, size: int) -> bool:
     return True
 
 
+def _float64_vector(x: Any, writable: bool = False) -> bool:
+    """Whether Numba type ``x`` is a one-dimensional float64 array (and writable)."""
+    return (isinstance(x, types.Array) and x.ndim == 1 and x.dtype == types.float64
+            and (x.mutable or not writable))  # fmt: skip
+
+
 @overload(vector)
 def _vector(x, size):  # type: ignore[no-untyped-def] # numba: the typing and the lambdas' names must agree
-    ok = isinstance(x, types.Array) and x.ndim == 1 and x.dtype == types.float64
+    ok = _float64_vector(x)
     return (lambda x, size: len(x) == size) if ok else (lambda x, size: False)
 
 
@@ -114,7 +120,7 @@ def writable_vector(x: Any, size: int) -> bool:
 
 @overload(writable_vector)
 def _writable_vector(x, size):  # type: ignore[no-untyped-def] # numba
-    ok = isinstance(x, types.Array) and x.ndim == 1 and x.dtype == types.float64 and x.mutable
+    ok = _float64_vector(x, writable=True)
     return (lambda x, size: len(x) == size) if ok else (lambda x, size: False)
 
 
@@ -127,8 +133,7 @@ def operand(x: Any) -> Any:
 
 @overload(operand)
 def _operand(x):  # type: ignore[no-untyped-def] # numba
-    ok = isinstance(x, types.Array) and x.ndim == 1 and x.dtype == types.float64
-    return (lambda x: x) if ok else (lambda x: np.empty(0))
+    return (lambda x: x) if _float64_vector(x) else (lambda x: np.empty(0))
 
 
 def output(x: Any) -> Any:
@@ -139,8 +144,7 @@ def output(x: Any) -> Any:
 
 @overload(output)
 def _output(x):  # type: ignore[no-untyped-def] # numba
-    ok = isinstance(x, types.Array) and x.ndim == 1 and x.dtype == types.float64 and x.mutable
-    return (lambda x: x) if ok else (lambda x: np.empty(0))
+    return (lambda x: x) if _float64_vector(x, writable=True) else (lambda x: np.empty(0))
 
 
 @jit
@@ -297,7 +301,6 @@ class Soa:
                                    strict=True))  # fmt: skip
         # dtype -> the compiled loop (a Numba dispatcher); the fast path's lookup
         self._loops: dict[np.dtype, Any] = {}
-        self._readonly: set[np.dtype] = set()  # the loops that take read-only inputs too
         self._inputs, self._outputs = tuple(inputs), tuple(outputs)
 
     def _expected(self, port: tuple[str, int, str], dtype: Any) -> str:
@@ -331,7 +334,8 @@ class Soa:
         a third of a microsecond a call); ``readonly`` adds the signature for
         read-only inputs, compiled when first asked (its writable one comes from
         Numba's cache), so that they too are an exact match, not a TypeError."""
-        if dtype not in self._loops or (readonly and dtype not in self._readonly):
+        # a loop that takes read-only inputs too has two signatures
+        if dtype not in self._loops or (readonly and len(self._loops[dtype].signatures) < 2):
             real = numba.from_dtype(dtype)
             outs = [types.Array(real, 2, "C")] * len(self._outputs)
             signatures = [
@@ -342,8 +346,6 @@ class Soa:
                 functools.partial(numba.njit, signatures), self._functions[dtype],
                 error_model="numpy", pipeline_class=_NoAlias,
             )  # fmt: skip
-            if readonly:
-                self._readonly.add(dtype)
         return self._loops[dtype]
 
     def function(self) -> Callable[..., Any]:
