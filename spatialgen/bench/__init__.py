@@ -38,9 +38,15 @@ round of samples takes every implementation once, in an order of its own; a
 ratio of two columns is the median of their ratios within a round.
 
     spatialgen bench [--n 1000,1000000] [--repeats 9] [--out DIR] [--ops a,b] [--c-dir DIR]
+    spatialgen bench --spec my_ops.py [...]   # a spec's operations, built and verified first
+
+With ``--spec`` the kernels timed are a spec file's (``subject``): C, numba, the
+floors and the batched forms, with the spec's reference as the numpy column; the
+hand C, Eigen, scipy, broadcast and HT/QV columns are the catalogue's only.
 
 The package by job: ``harness.c`` (the C timers and hand loops), ``eigen.cpp``
 (the Eigen contenders) and ``harness`` (compiling and calling them),
+``subject`` (what is timed: the catalogue, or a spec built for the run),
 ``baselines`` (numpy, scipy, hand C), ``measure`` (timers, medians), ``predict``
 (cycles predicted from the compiled loops), ``tables``
 (the markdown report), ``charts``, and ``command`` (``main(argv)``, the

@@ -3,6 +3,7 @@ codes a user would write, ``scipy.spatial.transform.Rotation`` where installed,
 and the names of the hand-written C loops of ``harness.c``.
 
     baselines(name) -> {column: [Baseline]}   ("numpy", "scipy")
+    reference_baseline(reference) -> [Baseline]   (a spec's reference as its numpy)
 """
 
 from __future__ import annotations
@@ -231,13 +232,17 @@ def scipy_baselines(name: str) -> list[Baseline]:
 
 
 def baselines(name: str) -> dict[str, list[Baseline]]:
-    """The numpy and scipy codes for kernel ``name``; where numpy has none, the
-    independent reference of :mod:`spatialgen.references` stands for it."""
-    numpy_codes = numpy_baselines(name)
-    if not numpy_codes:
-        from spatialgen.references import REFERENCES
+    """The numpy and scipy codes for the catalogue's kernel ``name``; where numpy has
+    none, the independent reference of :mod:`spatialgen.references` stands for it."""
+    from spatialgen.references import REFERENCES
 
-        if name in REFERENCES:
-            ref = REFERENCES[name]
-            numpy_codes = [Baseline("reference", _values, functools.partial(_star, ref))]
+    numpy_codes = numpy_baselines(name) or reference_baseline(REFERENCES.get(name))
     return {"numpy": numpy_codes, "scipy": scipy_baselines(name)}
+
+
+def reference_baseline(reference: object) -> list[Baseline]:
+    """A numpy reference over ``(N, size)`` arrays as the numpy baseline (none for
+    what is not a function of the inputs, e.g. the Puma's properties)."""
+    if not callable(reference):
+        return []
+    return [Baseline("reference", _values, functools.partial(_star, reference))]

@@ -1,6 +1,6 @@
 """The ``spatialgen bench`` command: measure, write the report and the chart.
 
-main(argv) -> exit status        run(ops, ns, repeats, out) -> [Row]
+main(argv) -> exit status        run(subject, ns, repeats, out) -> [Row]
 """
 
 from __future__ import annotations
@@ -10,6 +10,7 @@ import math
 import os
 import sys
 from collections.abc import Callable, Sequence
+from contextlib import AbstractContextManager, nullcontext
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +27,7 @@ from spatialgen.bench.measure import (
     measure_pair,
 )
 from spatialgen.bench.predict import PredictionError, Predictions, predict
+from spatialgen.bench.subject import Subject, catalogue, from_spec
 from spatialgen.bench.tables import (
     PAIRS,
     broadcast_table_markdown,
@@ -33,7 +35,7 @@ from spatialgen.bench.tables import (
     htqv_markdown,
     table_markdown,
 )
-from spatialgen.errors import UserError
+from spatialgen.errors import EXIT_VERIFICATION, SpatialgenError
 from spatialgen.output import writable_ancestor
 from spatialgen.pipeline import default_operations
 from spatialgen.progress import Progress, stage
@@ -47,25 +49,24 @@ DESCRIPTION = (
 
 
 def run(
-    ops: Sequence[Operation], ns: Sequence[int], repeats: int, out: Path,
+    subject: Subject, ns: Sequence[int], repeats: int, out: Path,
     sample_seconds: float = 0.02, echo: Callable[[str], None] = print,
-    c_dir: Path | None = None,
 ) -> list[Row]:  # fmt: skip
-    """Measure ``ops`` at every N and write ``bench.md`` and the chart into ``out``;
-    where ``ht_apply`` or ``qv_apply`` is among them, also "one transform, N points"
-    (its T broadcast, against loops that turn T into a matrix once); where both
-    kernels of an HT/QV pair are, the two timed interleaved at the smallest N and
-    their cycles predicted from the assembly (:mod:`spatialgen.bench.predict`).
+    """Measure the kernels of ``subject`` at every N and write ``bench.md`` and the
+    chart into ``out``; for the catalogue's kernels, where ``ht_apply`` or
+    ``qv_apply`` is among them, also "one transform, N points" (its T broadcast,
+    against loops that turn T into a matrix once), and where both kernels of an
+    HT/QV pair are, the two timed interleaved at the smallest N and their cycles
+    predicted from the assembly (:mod:`spatialgen.bench.predict`).
 
     Args:
-        ops: the operations whose kernels are timed.
+        subject: the kernels timed (:mod:`spatialgen.bench.subject`).
         ns: the element counts.
         repeats: samples per figure (the figure is their median).
         out: the folder of the report (made if absent).
         sample_seconds: the minimum duration of one sample.
         echo: where the figures and the report are printed (a terminal's stderr also
             shows which kernel is being measured; see :mod:`spatialgen.progress`).
-        c_dir: the generated C to measure (default: :func:`spatialgen.cbatch.generated_c_dir`).
 
     Returns:
         The rows of the kernels (the broadcast rows are in the report only).
@@ -73,14 +74,19 @@ def run(
     Raises:
         UserError: the C sources are missing, there is no C compiler, or the C does not compile.
     """
+    ops = subject.ops
     with stage("compiling the benchmark's C"):
-        harness = Harness(source_dir=c_dir)
+        if subject.catalogue:
+            harness = Harness(source_dir=subject.c_dir)
+        else:
+            assert subject.c_dir is not None  # a spec's build has its folder
+            harness = Harness(eigen=False, spec_c=(subject.c_dir, subject.package))
     echo(harness.eigen_note)
     out.mkdir(parents=True, exist_ok=True)
     rows: list[Row] = []
-    broadcast = [op for op in ops if op.name in BROADCAST]
+    broadcast = [op for op in ops if op.name in BROADCAST] if subject.catalogue else []
     broadcast_rows: list[Row] = []
-    by_name = {op.name: op for op in ops}
+    by_name = {op.name: op for op in ops} if subject.catalogue else {}
     pairs = [(by_name[ht], by_name[qv]) for _, ht, qv, _ in PAIRS if {ht, qv} <= set(by_name)]
     pair_rows: list[Row] = []
     form_rows: list[Row] = []
@@ -88,7 +94,7 @@ def run(
         for n in ns:
             for op in ops:
                 bar.start(f"{op.name} N={n:,}")
-                row = measure_kernel(harness, op, n, repeats, sample_seconds)
+                row = measure_kernel(harness, subject, op, n, repeats, sample_seconds)
                 rows.append(row)
                 bar.clear()  # the figures' line replaces it
                 echo(f"  {op.name:24s} N={n:<9,} C {row.figures['C'].text():>7} ns  numba "
@@ -96,7 +102,7 @@ def run(
                      f"{row.figures['floor'].text():>7} ns")  # fmt: skip
             for op in ops:
                 bar.start(f"{op.name}'s batched forms, float64 and float32, N={n:,}")
-                row = measure_forms(harness, op, n, repeats, sample_seconds)
+                row = measure_forms(harness, subject, op, n, repeats, sample_seconds)
                 form_rows.append(row)
                 bar.clear()
                 echo(f"  {op.name:24s} N={n:<9,} C f64/f32 {row.ratio('C', 'C f32'):.2f}  "
@@ -120,12 +126,14 @@ def run(
             f"numpy {np.__version__}; {harness.eigen_note}; {repeats} samples per figure "
             "(median). Nanoseconds per element, one thread, float64 where no column says "
             "f32.", ""]  # fmt: skip
+    text += [subject.description, ""]
     for n in ns:
-        text.append(table_markdown([r for r in rows if r.n == n], f"N = {n:,}"))
+        text.append(table_markdown([r for r in rows if r.n == n], f"N = {n:,}", subject.counts))
     if broadcast_rows:
         text.append(broadcast_table_markdown(broadcast_rows))
     text.append(forms_table_markdown(form_rows))
-    text.append(htqv_markdown(rows, _predictions(ops, min(ns), c_dir), pair_rows))
+    if subject.catalogue:  # the pairs of the paper's comparison
+        text.append(htqv_markdown(rows, _predictions(ops, min(ns), subject.c_dir), pair_rows))
     report = "\n".join(text)
     (out / "bench.md").write_text(report)
     with stage("drawing the chart"):
@@ -163,6 +171,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--sample-seconds", type=float, default=0.02,
                         help="minimum duration of one sample")  # fmt: skip
     parser.add_argument("--ops", default=None, help="comma-separated kernels (default: all)")
+    parser.add_argument("--spec", type=Path, default=None, metavar="FILE",
+                        help="time the operations of this spec file instead (see README: they "
+                             "are built and verified into a temporary folder first)")  # fmt: skip
     parser.add_argument("--out", type=Path, default=Path("bench"), help="folder for the report")
     parser.add_argument("--c-dir", type=Path, default=None,
                         help="the generated C to measure, e.g. DIR/c of `spatialgen build "
@@ -174,24 +185,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError:
         print(f"spatialgen bench: --n {args.n!r} is not a list of integers", file=sys.stderr)
         return 2
-    available = default_operations()
-    names = args.ops.split(",") if args.ops else list(available)
-    problem = _bad_arguments(ns, args.repeats, args.sample_seconds, args.out,
-                             [x for x in names if x not in available], list(available))  # fmt: skip
+    names = [x for x in args.ops.split(",") if x] if args.ops is not None else None
+    problem = _bad_arguments(ns, args.repeats, args.sample_seconds, args.out, names)
+    if problem is None and args.spec is not None and args.c_dir is not None:
+        problem = "--c-dir times a catalogue build's C, --spec builds its own; give one of them"
     if problem:
         print(f"spatialgen bench: {problem}", file=sys.stderr)
         return 2
     try:
-        run(
-            [available[x] for x in names],
-            ns,
-            args.repeats,
-            args.out,
-            args.sample_seconds,
-            c_dir=args.c_dir,
-        )
-    except UserError as exc:
-        print(f"spatialgen bench: {exc}", file=sys.stderr)
+        with _subject(args.spec, names, args.c_dir) as subject:
+            run(subject, ns, args.repeats, args.out, args.sample_seconds)
+    except SpatialgenError as exc:  # bad input, or a spec's kernel failing verification
+        kind = "verification failed: " if exc.exit_status == EXIT_VERIFICATION else ""
+        print(f"spatialgen bench: {kind}{exc}", file=sys.stderr)
         return exc.exit_status
     except MemoryError:
         print(f"spatialgen bench: not enough memory for the operands at N = {max(ns):,}; "
@@ -204,12 +210,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
+def _subject(spec: Path | None, names: Sequence[str] | None,
+             c_dir: Path | None) -> AbstractContextManager[Subject]:  # fmt: skip
+    """The kernels to time: the spec's, built for the run, or the catalogue's."""
+    if spec is not None:
+        return from_spec(spec, names)
+    return nullcontext(catalogue(names if names is not None else list(default_operations()),
+                                 c_dir))  # fmt: skip
+
+
 def _bad_arguments(ns: Sequence[int], repeats: int, sample_seconds: float, out: Path,
-                   unknown: Sequence[str], available: Sequence[str]) -> str | None:  # fmt: skip
-    """What is wrong with the bench's arguments, checked before anything is timed
-    (a report that cannot be written would be found after minutes of timing)."""
-    if unknown:
-        return f"unknown kernel {', '.join(unknown)}; the kernels: {', '.join(available)}"
+                   names: Sequence[str] | None) -> str | None:  # fmt: skip
+    """What is wrong with the bench's arguments, checked before anything is built or
+    timed (a report that cannot be written would be found after minutes of timing)."""
+    if names is not None and not names:
+        return "--ops names no kernel; name one or more, or leave --ops out"
     if not ns or min(ns) < 1:
         return "--n takes element counts of at least 1, e.g. --n 1000,1000000"
     if repeats < 1:

@@ -2,7 +2,8 @@
 Eigen's headers and a C++ compiler are present, ``eigen.cpp``, compiled together;
 and the timers over it (a batch kernel called from C, the copy floor).
 
-    Harness(flags, source_dir)  .batch_timer(symbol, arrays, nin, strides)  .floor_timer(...)
+    Harness(flags, source_dir, eigen, spec_c)
+      .batch_timer(symbol, arrays, nin, strides)  .soa_timer(symbol, arrays)  .floor_timer(...)
       .eigen: whether the Eigen contenders were compiled in; .eigen_note: why not
 """
 
@@ -92,13 +93,16 @@ class Harness:
 
     Args:
         flags: the C compiler's flags.
-        source_dir: the generated C (default: :func:`spatialgen.cbatch.generated_c_dir`).
+        source_dir: the catalogue's generated C (default:
+            :func:`spatialgen.cbatch.generated_c_dir`), which the harness's loops call.
         eigen: compile the Eigen contenders in, where Eigen and a C++ compiler are present.
+        spec_c: the C folder and package of a spec's build, linked in beside (its
+            symbols must not be the catalogue's: another package than ``spatialkernels``).
     """
 
     def __init__(
         self, flags: Sequence[str] = cbatch.FLAGS, source_dir: Path | None = None,
-        eigen: bool = True,
+        eigen: bool = True, spec_c: tuple[Path, str] | None = None,
     ) -> None:  # fmt: skip
         harness_c = importlib.resources.files("spatialgen.bench") / "harness.c"
         # A loaded library stays mapped once its file is gone: the folder need not outlive dlopen.
@@ -106,8 +110,12 @@ class Harness:
             importlib.resources.as_file(harness_c) as source,
             tempfile.TemporaryDirectory(prefix="spatialgen-bench-") as tmp,
         ):
-            obj, self.eigen_note = compile_eigen(Path(tmp)) if eigen else (None, "Eigen not asked")
+            obj, self.eigen_note = (compile_eigen(Path(tmp)) if eigen else
+                                    (None, "Eigen not compiled in"))  # fmt: skip
             extra = [source, *([obj] if obj else [])]
+            if spec_c is not None:  # its files include their own headers, found beside them
+                folder, package = spec_c
+                extra += [folder / f"{package}.c", folder / f"{package}_batch.c"]
             path = cbatch.compile_library(Path(tmp), source_dir, flags=flags, extra_sources=extra)
             self.lib = ctypes.CDLL(str(path))
         self.eigen = obj is not None

@@ -1,13 +1,15 @@
 """Measuring one kernel at one N: every implementation's timer, samples
 interleaved so that they share the machine's state, and their medians.
 
-    measure_kernel(harness, op, n, repeats, sample_seconds, dtype) -> Row
-    measure_broadcast(harness, op, n, repeats, sample_seconds)     -> Row
-        one transform (T broadcast) applied to n points: ht_apply and qv_apply
-    measure_pair(harness, ht, qv, n, repeats, sample_seconds)      -> Row
-        an HT kernel and its QV counterpart in C, interleaved: columns "HT", "QV"
-    measure_forms(harness, op, n, repeats, sample_seconds)         -> Row
+    measure_kernel(harness, subject, op, n, repeats, sample_seconds, dtype) -> Row
+    measure_forms(harness, subject, op, n, repeats, sample_seconds)         -> Row
         the kernel's batched forms, float64 and float32, interleaved: FORM_COLUMNS
+    measure_broadcast(harness, op, n, repeats, sample_seconds)              -> Row
+        one transform (T broadcast) applied to n points: ht_apply and qv_apply
+    measure_pair(harness, ht, qv, n, repeats, sample_seconds)               -> Row
+        an HT kernel and its QV counterpart in C, interleaved: columns "HT", "QV"
+
+The last two time the catalogue's kernels (``subject`` says whose the others are).
 """
 
 from __future__ import annotations
@@ -24,8 +26,10 @@ from typing import Any
 import numpy as np
 
 from spatialgen import cbatch
-from spatialgen.bench.baselines import HAND, baselines
+from spatialgen.bench.baselines import HAND, Baseline, baselines, reference_baseline
 from spatialgen.bench.harness import Harness
+from spatialgen.bench.subject import Subject
+from spatialgen.errors import UserError
 from spatialgen.samples import sample_inputs
 from spatialgen.spec import Operation
 
@@ -114,12 +118,11 @@ def _calls_for(timer: Callable[[int], float], target: float) -> int:
 
 
 def measure_kernel(
-    harness: Harness, op: Operation, n: int, repeats: int, sample_seconds: float,
-    dtype: type = np.float64,
+    harness: Harness, subject: Subject, op: Operation, n: int, repeats: int,
+    sample_seconds: float, dtype: type = np.float64,
 ) -> Row:  # fmt: skip
-    """Every implementation of one kernel at one N, samples interleaved."""
-    import spatialkernels.batch as nb
-
+    """Every implementation of one kernel of ``subject`` at one N, samples interleaved
+    (hand C, Eigen and scipy for the catalogue's; a spec's numpy is its reference)."""
     # values do not matter to branch-free kernels' timing: the unit axes of `k` are not needed
     inputs = sample_inputs(op, n, dtype=dtype)
     ins = [inputs[p.name] for p in op.inputs]
@@ -127,28 +130,38 @@ def measure_kernel(
     suffix = "_f32" if dtype == np.float32 else ""
     nread = sum(a.nbytes for a in ins)
     nwrite = sum(a.nbytes for a in outs)
-    symbol = f"{cbatch.PACKAGE}_{op.name}_batch{suffix}"
     timers: dict[str, Callable[[int], float]] = {
-        "C": harness.batch_timer(symbol, [*ins, *outs], len(ins)),
+        "C": harness.batch_timer(subject.symbol(op, "batch" + suffix), [*ins, *outs], len(ins)),
         "floor": harness.floor_timer(nread, nwrite),
         "store floor": harness.floor_timer(nread, nwrite, stores=True),
     }
-    gufunc = getattr(nb, op.name + suffix)
+    gufunc = getattr(subject.batch, op.name + suffix)
     out_arg = outs[0] if len(outs) == 1 else tuple(outs)
     timers["numba"] = _python_timer(lambda: gufunc(*ins, out=out_arg))
     labels: dict[str, str] = {}
     if dtype == np.float64:
-        if op.name in HAND:
+        if subject.catalogue and op.name in HAND:
             timers["hand C"] = harness.batch_timer(f"hand_{op.name}", [*ins, *outs], len(ins))
             if harness.eigen:
                 timers["Eigen"] = harness.batch_timer(f"eigen_{op.name}", [*ins, *outs], len(ins))
-        for column, codes in baselines(op.name).items():
+        contenders: dict[str, list[Baseline]] = (
+            baselines(op.name) if subject.catalogue else
+            {"numpy": reference_baseline(subject.references.get(op.name))})  # fmt: skip
+        for column, codes in contenders.items():
             # the fastest variant, chosen on a short trial, is the one measured
             best, best_t = None, math.inf
             for bl in codes:
                 data = bl.setup(dict(inputs))
                 t = _python_timer(functools.partial(bl.run, data))
-                trial = min(t(1), t(1))
+                try:
+                    trial = min(t(1), t(1))
+                except MemoryError:
+                    raise
+                except Exception as exc:  # a spec's reference: the user's code, in one line
+                    if subject.catalogue:
+                        raise
+                    raise UserError(f"the reference of {op.name!r} raised {type(exc).__name__} "
+                                    f"at N = {n:,}: {exc}") from exc  # fmt: skip
                 if trial < best_t:
                     best, best_t = (bl, t), trial
             if best is not None:
@@ -241,16 +254,15 @@ def measure_broadcast(
 
 
 def measure_forms(
-    harness: Harness, op: Operation, n: int, repeats: int, sample_seconds: float
-) -> Row:
-    """Every column of :data:`FORM_COLUMNS` for one kernel at one N, samples
-    interleaved: the same values in each form, in ``(n, size)`` arrays for ``_batch``
-    and the gufunc, their component-major transposes ``(size, n)`` for ``_soa``."""
-    import spatialkernels.batch as nb
-
+    harness: Harness, subject: Subject, op: Operation, n: int, repeats: int,
+    sample_seconds: float,
+) -> Row:  # fmt: skip
+    """Every column of :data:`FORM_COLUMNS` for one kernel of ``subject`` at one N,
+    samples interleaved: the same values in each form, in ``(n, size)`` arrays for
+    ``_batch`` and the gufunc, their component-major transposes ``(size, n)`` for ``_soa``."""
     timers: dict[str, Callable[[int], float]] = {}
-    soa = getattr(nb, op.name + "_soa")
-    gufunc = getattr(nb, op.name)  # numpy picks its float32 loop for float32 arrays
+    soa = getattr(subject.batch, op.name + "_soa")
+    gufunc = getattr(subject.batch, op.name)  # numpy picks its float32 loop for float32 arrays
     for dtype, suffix in ((np.float64, ""), (np.float32, "_f32")):
         inputs = sample_inputs(op, n, dtype=dtype)
         ins = [np.ascontiguousarray(inputs[p.name]) for p in op.inputs]
@@ -258,10 +270,10 @@ def measure_forms(
         soa_ins = [np.ascontiguousarray(a.T) for a in ins]
         soa_outs = [np.empty((p.layout.size, n), dtype) for p in op.outputs]
         column = " f32" if suffix else ""
-        prefix = f"{cbatch.PACKAGE}_{op.name}"
-        timers["C" + column] = harness.batch_timer(f"{prefix}_batch{suffix}", [*ins, *outs],
-                                                   len(ins))  # fmt: skip
-        timers["C soa" + column] = harness.soa_timer(f"{prefix}_soa{suffix}", [*soa_ins, *soa_outs])
+        timers["C" + column] = harness.batch_timer(subject.symbol(op, "batch" + suffix),
+                                                   [*ins, *outs], len(ins))  # fmt: skip
+        timers["C soa" + column] = harness.soa_timer(subject.symbol(op, "soa" + suffix),
+                                                     [*soa_ins, *soa_outs])  # fmt: skip
         out_arg = outs[0] if len(outs) == 1 else tuple(outs)
         soa_out = soa_outs[0] if len(soa_outs) == 1 else tuple(soa_outs)
         timers["numba" + column] = _python_timer(functools.partial(gufunc, *ins, out=out_arg))

@@ -8,7 +8,7 @@ from __future__ import annotations
 import itertools
 import math
 import statistics
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 from spatialgen.bench.measure import BROADCAST_COLUMNS, COLUMNS, FORM_COLUMNS, NOISY, Row
@@ -32,14 +32,17 @@ def _fmt(x: float) -> str:
     return "-" if not math.isfinite(x) else f"{x:.2f}"
 
 
-def table_markdown(rows: Sequence[Row], title: str) -> str:
-    head = ["kernel", "N", "B/elem", *(f"{c} ns" for c in COLUMNS),
+def table_markdown(rows: Sequence[Row], title: str, counts: Mapping[str, str] | None = None) -> str:
+    """The main table at one N: every implementation's time, and their ratios; each
+    kernel's operation count (paper convention) beside them, where ``counts`` has it."""
+    counts = counts or {}
+    head = ["kernel", "ops", "N", "B/elem", *(f"{c} ns" for c in COLUMNS),
             "C/floor", "numba/floor", "C/store floor", "numba/store floor", "C/hand", "C/Eigen",
             "numba/C", "numpy/C", "numpy/numba"]  # fmt: skip
     lines = [f"### {title}", "", "| " + " | ".join(head) + " |",
              "|" + "---|" * len(head)]  # fmt: skip
     for r in rows:
-        cells = [f"`{r.kernel}`", f"{r.n:,}", str(r.bytes_per_element)]
+        cells = [f"`{r.kernel}`", counts.get(r.kernel, "-"), f"{r.n:,}", str(r.bytes_per_element)]
         cells += [r.figures[c].text() if c in r.figures else "-" for c in COLUMNS]
         cells += [_fmt(r.ratio("C", "floor")), _fmt(r.ratio("numba", "floor")),
                   _fmt(r.ratio("C", "store floor")), _fmt(r.ratio("numba", "store floor")),
