@@ -23,6 +23,7 @@ import pytest
 
 from spatialgen import bench, cbatch, toolchain
 from spatialgen.bench.charts import chart_svg
+from spatialgen.bench.subject import catalogue
 from spatialgen.errors import UserError
 from spatialgen.pipeline import default_operations
 from spatialgen.samples import sample_inputs
@@ -449,8 +450,8 @@ def test_gufuncs_work_with_dask(nb) -> None:  # noqa: ANN001
 
 
 def test_bench_smoke_run(tmp_path: Path) -> None:
-    rows = bench.run([OPS["ht_apply"], OPS["qv_apply"], OPS["ht_inverse"], OPS["qv_inverse"]],
-                     [64], repeats=3, out=tmp_path, sample_seconds=1e-4,
+    subject = catalogue(["ht_apply", "qv_apply", "ht_inverse", "qv_inverse"])
+    rows = bench.run(subject, [64], repeats=3, out=tmp_path, sample_seconds=1e-4,
                      echo=lambda _: None)  # fmt: skip
     assert {r.kernel for r in rows} == {"ht_apply", "qv_apply", "ht_inverse", "qv_inverse"}
     for r in rows:
@@ -458,6 +459,7 @@ def test_bench_smoke_run(tmp_path: Path) -> None:
             assert r.figures[column].median > 0, (r.kernel, column)
     text = (tmp_path / "bench.md").read_text()
     assert "C/floor" in text and "HT/QV" in text and "| apply | 0.90 |" in text
+    assert "| `ht_apply` | 15 mul, 12 add | 64 |" in text  # the count beside the times
     forms = text[text.index("### Batched forms, float64 and float32"):]
     assert "| C soa/floor | C soa f32/floor f32 |" in forms
     for name in ("ht_apply", "qv_apply", "ht_inverse", "qv_inverse"):
