@@ -2,15 +2,28 @@
 package when it is built (a wheel, ``pip install .``), so that
 ``spatialgen.cbatch.load()`` needs no compiler at run time and writes nothing.
 
-A plain shared library loaded with ctypes (no Python C API: one binary per
-platform, not per Python). An editable install builds none: a checkout compiles
-its generated/c at run time, as it changes with every ``spatialgen build``.
+Plain shared libraries loaded with ctypes (no Python C API: one binary per
+platform, not per Python): ``_cbatch`` for any CPU of the platform and, on x86-64,
+``_cbatch_avx2`` for CPUs with AVX2 and FMA (1.3-1.7x faster at N = 1,000 on a
+Zen 3: ``scripts/bench_wheel.py``), which ``spatialgen.cbatch`` loads where the CPU
+runs it. An editable install builds none: a checkout compiles its generated/c at
+run time, as it changes with every ``spatialgen build``.
 """
+
+import platform
 
 from setuptools import Extension, setup
 from setuptools.command.build_ext import build_ext
 
 C = "generated/c"
+SOURCES = [f"{C}/spatialkernels.c", f"{C}/spatialkernels_batch.c"]
+# Portable: no -march=native in a wheel; errno and traps off let the loops with a
+# sqrt or a select vectorize (they change no value).
+PORTABLE = ["-std=c99", "-O3", "-fno-math-errno", "-fno-trapping-math"]
+# AVX2 and FMA, for the loops' 256-bit vectors and transposes; contraction stays off
+# (-std=c99) and GCC's basic-block vectorizer is off, which else fuses a multiply
+# with an add/sub pair (vfmaddsub): the values are the portable library's, bit for bit.
+AVX2 = [*PORTABLE, "-mavx2", "-mfma", "-fno-tree-slp-vectorize"]
 
 
 class BuildLibrary(build_ext):
@@ -24,17 +37,13 @@ class BuildLibrary(build_ext):
         return []  # every symbol of the C is exported; there is no module init
 
 
-setup(
-    ext_modules=[
-        Extension(
-            "spatialkernels._cbatch",
-            sources=[f"{C}/spatialkernels.c", f"{C}/spatialkernels_batch.c"],
-            include_dirs=[C],
-            # portable: no -march=native in a wheel; errno and traps off let the loops
-            # with a sqrt or a select vectorize (they change no value)
-            extra_compile_args=["-std=c99", "-O3", "-fno-math-errno", "-fno-trapping-math"],
-            libraries=["m"],
-        )
-    ],
-    cmdclass={"build_ext": BuildLibrary},
-)
+def _library(name: str, sources: list[str], flags: list[str]) -> Extension:
+    return Extension(f"spatialkernels.{name}", sources=sources, include_dirs=[C],
+                     extra_compile_args=flags, libraries=["m"])  # fmt: skip
+
+
+libraries = [_library("_cbatch", [*SOURCES, "spatialgen/cpu_probe.c"], PORTABLE)]
+if platform.machine().lower() in ("x86_64", "amd64"):
+    libraries.append(_library("_cbatch_avx2", SOURCES, AVX2))
+
+setup(ext_modules=libraries, cmdclass={"build_ext": BuildLibrary})

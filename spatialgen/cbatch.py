@@ -29,6 +29,7 @@ import functools
 import importlib.machinery
 import importlib.resources
 import math
+import os
 import tempfile
 from collections.abc import Iterable, Sequence
 from pathlib import Path
@@ -84,14 +85,27 @@ def generated_c_dir(package: str = PACKAGE) -> Path:
 
 
 def installed_library() -> Path | None:
-    """The batch library a plain install (a wheel) compiled into ``spatialkernels``;
-    None in a checkout or an editable install, which compile their C at run time."""
+    """The batch library a plain install (a wheel) compiled into ``spatialkernels``:
+    the one compiled for AVX2 and FMA where it was built (x86-64) and this CPU runs
+    it, else the portable one (also with ``SPATIALKERNELS_PORTABLE=1``); None in a
+    checkout or an editable install, which compile their C at run time."""
+    portable = _extension("_cbatch")
+    if portable is None or os.environ.get("SPATIALKERNELS_PORTABLE", "") not in ("", "0"):
+        return portable
+    avx2 = _extension("_cbatch_avx2")
+    if avx2 is not None and _installed(portable).spatialkernels_cpu_avx2_fma() == 1:
+        return avx2
+    return portable
+
+
+def _extension(stem: str) -> Path | None:
+    """``spatialkernels/<stem><extension suffix>``, if installed."""
     try:
         root = importlib.resources.files(PACKAGE)
     except ModuleNotFoundError:
         return None
     for suffix in importlib.machinery.EXTENSION_SUFFIXES:
-        path = root / f"_cbatch{suffix}"
+        path = root / f"{stem}{suffix}"
         if isinstance(path, Path) and path.is_file():
             return path
     return None

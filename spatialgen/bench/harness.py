@@ -143,11 +143,13 @@ class Harness:
     def batch_timer(
         self, symbol: str, arrays: Sequence[np.ndarray], nin: int,
         strides: Sequence[int] | None = None, n: int | None = None,
+        library: ctypes.CDLL | None = None,
     ) -> Callable[[int], float]:  # fmt: skip
         """A timer of ``calls`` calls from C of ``symbol`` on ``arrays`` (inputs, then
         outputs), each operand's stride its row length unless ``strides`` are given
-        (0 broadcasts an input), on ``n`` elements (default: the last array's rows)."""
-        fn = ctypes.cast(getattr(self.lib, symbol), ctypes.c_void_p)
+        (0 broadcasts an input), on ``n`` elements (default: the last array's rows);
+        ``symbol`` is the harness's unless another loaded ``library`` is given."""
+        fn = ctypes.cast(getattr(library or self.lib, symbol), ctypes.c_void_p)
         count = len(arrays[-1]) if n is None else n
         ptrs = (ctypes.c_void_p * len(arrays))(*[a.ctypes.data for a in arrays])
         given = [a.shape[-1] for a in arrays] if strides is None else list(strides)
