@@ -173,8 +173,9 @@ def test_plot_and_command(quick: tuple[Study, float], tmp_path: Path) -> None:
     with pytest.raises(SystemExit) as done:
         main(["--help"])
     assert done.value.code == 0
-    with pytest.raises(UserError):
-        main(["--steps", "5"])
+    for steps in ("5", "1000000001", "100000000000000"):
+        with pytest.raises(UserError, match="give from 10 to 1,000,000,000 steps"):
+            main(["--steps", steps])
     with pytest.raises(UserError):
         main(["--out", str(tmp_path / "x.bmp")])
     with pytest.raises(UserError):

@@ -18,6 +18,11 @@ if TYPE_CHECKING:
     from spatialgen.drift.study import Study
 
 
+# A bound on a typing slip: the time is linear in the steps (1e8 took 194 s on a 2-core
+# Zen 3), so 1e9 is about half an hour and 1e14 would be years.
+MAX_STEPS = 10**9
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="spatialgen drift",
@@ -29,7 +34,7 @@ def _parser() -> argparse.ArgumentParser:
         "--steps",
         type=int,
         default=None,
-        help="steps per chain (default 1000000; 100000 with --quick)",
+        help="steps per chain, 10 to 10^9 (default 1000000; 100000 with --quick)",
     )
     p.add_argument("--quick", action="store_true", help="the reduced study (100000 steps)")
     p.add_argument("--seed", type=seed, default=13, help="seed of the random steps")
@@ -83,8 +88,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             "--check and --update run the published study: no --quick, --steps or --seed"
         )
     base = QUICK if args.quick else StudyConfig()
-    if args.steps is not None and args.steps < 10:
-        raise UserError(f"--steps {args.steps}: a study needs at least 10 steps")
+    if args.steps is not None and not 10 <= args.steps <= MAX_STEPS:
+        raise UserError(f"--steps {args.steps}: give from 10 to {MAX_STEPS:,} steps per chain "
+                        "(10^8 took about 3 minutes on a 2-core Zen 3)")  # fmt: skip
     config = replace(base, steps=args.steps or base.steps, seed=args.seed)
     started = time.perf_counter()
     with stage(f"drift study, {config.steps:,} steps per chain"):
