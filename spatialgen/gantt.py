@@ -25,6 +25,7 @@ from __future__ import annotations
 import importlib.util
 import itertools
 import math
+import os
 import textwrap
 from dataclasses import dataclass
 from pathlib import Path
@@ -431,8 +432,17 @@ def check_plot_path(path: Path) -> None:
     """Can a chart be written to ``path``'s format here? Checked before any work.
 
     Raises:
-        PlotError: the suffix is neither .svg nor .png, or .png without matplotlib.
+        PlotError: the suffix is neither .svg nor .png, .png without matplotlib, or
+            the file cannot be written there (no such folder, a folder or a file
+            that is not writable).
     """
+    if path.is_dir():
+        raise PlotError(f"cannot write a plot to {path}: it is a folder; give a file")
+    if not path.parent.is_dir():
+        raise PlotError(f"cannot write a plot to {path}: there is no folder {path.parent}")
+    if not os.access(path if path.exists() else path.parent, os.W_OK):
+        what = "the file" if path.exists() else f"the folder {path.parent}"
+        raise PlotError(f"cannot write a plot to {path}: {what} is not writable")
     suffix = path.suffix.lower()
     if suffix not in SUFFIXES:
         raise PlotError(

@@ -16,6 +16,7 @@ import json
 import re
 import shutil
 import subprocess
+import sys
 import xml.etree.ElementTree as ET
 from collections.abc import Callable
 from pathlib import Path
@@ -333,3 +334,18 @@ def test_write_plot(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     with pytest.raises(PlotError, match="matplotlib"):
         write_plot(s, k, tmp_path / "none.png")
     assert not (tmp_path / "none.png").exists()
+
+
+@pytest.mark.parametrize("where", ["{tmp}/no/such/folder/chart.svg", "{tmp}"])
+def test_a_plot_that_cannot_be_written_is_refused_before_any_work(
+    tmp_path: Path, where: str
+) -> None:  # fmt: skip
+    """`schedule --plot` printed the listing and `drift --out` ran its study before
+    finding that the chart could not be written; both now refuse at once."""
+    path = where.format(tmp=tmp_path)
+    for command in (["schedule", "qv_apply", "--procs", "3", "--plot", path],
+                    ["drift", "--quick", "--out", path]):  # fmt: skip
+        done = subprocess.run([sys.executable, "-m", "spatialgen.cli", *command],
+                              capture_output=True, text=True, check=False)  # fmt: skip
+        assert done.returncode == 2 and done.stdout == "", (command, done.stdout)
+        assert done.stderr.count("\n") == 1 and f"cannot write a plot to {path}:" in done.stderr
