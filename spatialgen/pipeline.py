@@ -93,10 +93,12 @@ class BuildConfig:
 
 @dataclass(frozen=True)
 class Build:
-    """A build in memory: its files, its kernels, what verification said, and the
-    paper diff (catalogue builds)."""
+    """A build in memory: its files, its operations (as compiled: after the rewrite
+    stage) and their kernels, what verification said, and the paper diff (catalogue
+    builds)."""
 
     files: dict[str, str]
+    operations: list[Operation]
     kernels: list[CostedKernel]
     verified: list[str]
     cells: list[Cell]
@@ -145,7 +147,7 @@ def _build(config: BuildConfig, ops: list[Operation],
         files[DRIFT_PLOT] = drift[DRIFT_PLOT]
         cells = diff.cells()
     files[MARKER] = "This folder is written by `spatialgen build`; it replaces the folder whole.\n"
-    return Build(dict(sorted(files.items())), kernels, verified, cells)
+    return Build(dict(sorted(files.items())), ops, kernels, verified, cells)
 
 
 def write(result: Build, config: BuildConfig) -> None:

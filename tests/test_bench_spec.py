@@ -15,12 +15,13 @@ from spatialgen.bench.harness import Harness
 from spatialgen.bench.subject import Subject, from_spec
 from spatialgen.samples import sample_inputs
 
-# A point in T's frame, R^T (v - p), under a catalogue kernel's name: the bench must
-# time the spec's kernel, not the catalogue's qv_apply (R v + p).
+# A point in T's frame, R^T (v - p), for a QV and an HT under the names of catalogue
+# kernels: the bench must time the spec's kernels, not the catalogue's (R v + p),
+# and compare the two as a pair of the spec's.
 SPEC = '''
 import numpy as np
 
-from spatialgen.spec import QV, Vec3, operation
+from spatialgen.spec import HT, QV, Vec3, operation
 
 
 def to_frame(T, v):
@@ -39,6 +40,17 @@ def to_frame(T, v):
 def qv_apply(T: QV, v: Vec3) -> Vec3:
     """R^T (v - p)."""
     return T.q.conj().rotate(v - T.p)
+
+
+def ht_to_frame(T, v):
+    o, a, d = T[:, 0:3], T[:, 3:6], v - T[:, 6:9]
+    return np.stack([(np.cross(o, a) * d).sum(1), (o * d).sum(1), (a * d).sum(1)], 1)
+
+
+@operation(reference=ht_to_frame)
+def ht_apply(T: HT, v: Vec3) -> Vec3:
+    """R^T (v - p)."""
+    return T.R.T * (v - T.p)
 '''
 
 
@@ -67,8 +79,10 @@ def subject(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Subject]:
 def test_the_specs_kernels_are_the_ones_timed(subject: Subject) -> None:
     """The C the harness links and the Numba module are the spec's: they compute
     the point in T's frame, not the catalogue's qv_apply."""
-    assert not subject.catalogue and subject.counts == {"qv_apply": "15 mul, 15 add"}
-    (op,) = subject.ops
+    assert not subject.catalogue
+    assert {k: c.summary() for k, c in subject.counts.items()} == {
+        "qv_apply": "15 mul, 15 add", "ht_apply": "15 mul, 12 add"}  # n = o x a, d = v - p, 3 dots
+    op = next(op for op in subject.ops if op.name == "qv_apply")
     inputs = sample_inputs(op, 37)
     T, v = inputs["T"], inputs["v"]
     want = _to_frame(T, v)
@@ -87,6 +101,8 @@ def _temporary_builds() -> set[Path]:
 
 def test_bench_of_a_spec_writes_its_report(tmp_path: Path) -> None:
     spec = _spec(tmp_path)
+    runs = tmp_path / "runs"  # a spec is the user's code: the bench runs it once
+    spec.write_text(spec.read_text() + f"\nopen({str(runs)!r}, 'a').write('ran\\n')\n")
     before = _temporary_builds()
     out = tmp_path / "bench"
     assert command.main(["--spec", str(spec), "--n", "32", "--repeats", "1",
@@ -97,8 +113,14 @@ def test_bench_of_a_spec_writes_its_report(tmp_path: Path) -> None:
     cells = [c.strip() for c in row.strip("|").split("|")]
     assert cells[6:8] == ["-", "-"], row  # no hand C or Eigen for a spec's kernel
     assert "`qv_apply` numpy: reference" in text
-    assert "HT/QV" not in text and "T broadcast" not in text  # the catalogue's tables
+    # the catalogue's tables are not the spec's; its own pair is compared
+    assert "beside the predicted ones" not in text and "T broadcast" not in text
+    pair = next(line for line in text.splitlines() if line.startswith("| `ht_apply` / `qv_"))
+    cells = [c.strip() for c in pair.strip("|").split("|")]
+    assert cells[1:4] == ["15 mul, 12 add", "15 mul, 15 add", f"{27 / 30:.2f}"], pair
+    assert all(float(c) > 0 for c in cells[4:]), pair  # every time ratio measured
     assert _temporary_builds() <= before  # the build's folder is gone
+    assert runs.read_text() == "ran\n"
 
 
 def test_a_reference_that_fails_when_timed_is_one_line(
@@ -127,7 +149,7 @@ def test_a_spec_that_fails_verification_is_exit_1(
 
 @pytest.mark.parametrize(("args", "message"), [
     (["--spec", "{dir}/none.py"], "spec file {dir}/none.py does not exist"),
-    (["--spec", "{spec}", "--ops", "ht_apply"], "unknown operation ht_apply in {spec}"),
+    (["--spec", "{spec}", "--ops", "ht_compose"], "unknown operation ht_compose in {spec}"),
     (["--spec", "{spec}", "--c-dir", "{dir}"], "--c-dir times a catalogue build's C"),
     (["--ops", ","], "--ops names no kernel"),
 ])  # fmt: skip

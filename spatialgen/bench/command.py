@@ -33,6 +33,7 @@ from spatialgen.bench.tables import (
     broadcast_table_markdown,
     forms_table_markdown,
     htqv_markdown,
+    spec_pairs_markdown,
     table_markdown,
 )
 from spatialgen.errors import EXIT_VERIFICATION, SpatialgenError
@@ -86,8 +87,7 @@ def run(
     rows: list[Row] = []
     broadcast = [op for op in ops if op.name in BROADCAST] if subject.catalogue else []
     broadcast_rows: list[Row] = []
-    by_name = {op.name: op for op in ops} if subject.catalogue else {}
-    pairs = [(by_name[ht], by_name[qv]) for _, ht, qv, _ in PAIRS if {ht, qv} <= set(by_name)]
+    pairs = _pairs(subject)
     pair_rows: list[Row] = []
     form_rows: list[Row] = []
     with Progress(len(ns) * (2 * len(ops) + len(broadcast)) + len(pairs), "bench") as bar:
@@ -119,7 +119,8 @@ def run(
                      f"{row.ratio('C', 'hand C'):.2f}")  # fmt: skip
         for ht, qv in pairs:  # in cache, where the predictions apply
             bar.start(f"{ht.name} and {qv.name} interleaved, N={min(ns):,}")
-            pair_rows.append(measure_pair(harness, ht, qv, min(ns), repeats, sample_seconds))
+            pair_rows.append(measure_pair(harness, subject, ht, qv, min(ns), repeats,
+                                          sample_seconds))  # fmt: skip
             bar.clear()
     text = ["# spatialgen benchmark", "",
             f"Machine: {os.cpu_count()} cores; C flags `{' '.join(cbatch.FLAGS)}`; "
@@ -134,6 +135,8 @@ def run(
     text.append(forms_table_markdown(form_rows))
     if subject.catalogue:  # the pairs of the paper's comparison
         text.append(htqv_markdown(rows, _predictions(ops, min(ns), subject.c_dir), pair_rows))
+    else:
+        text.append(spec_pairs_markdown(rows, pair_rows, subject.counts))
     report = "\n".join(text)
     (out / "bench.md").write_text(report)
     with stage("drawing the chart"):
@@ -141,6 +144,17 @@ def run(
     echo(report)
     echo(f"written: {out / 'bench.md'}, {chart}")
     return rows
+
+
+def _pairs(subject: Subject) -> list[tuple[Operation, Operation]]:
+    """The HT/QV pairs timed interleaved: the paper's comparison for the catalogue
+    (both kernels of a pair measured), for a spec each ``ht_<x>`` beside a ``qv_<x>``."""
+    by_name = {op.name: op for op in subject.ops}
+    if subject.catalogue:
+        names = [(ht, qv) for _, ht, qv, _ in PAIRS]
+    else:
+        names = [(ht, "qv_" + ht[3:]) for ht in by_name if ht.startswith("ht_")]
+    return [(by_name[ht], by_name[qv]) for ht, qv in names if {ht, qv} <= set(by_name)]
 
 
 def _predictions(ops: Sequence[Operation], n: int, c_dir: Path | None) -> Predictions | None:

@@ -6,10 +6,11 @@ interleaved so that they share the machine's state, and their medians.
         the kernel's batched forms, float64 and float32, interleaved: FORM_COLUMNS
     measure_broadcast(harness, op, n, repeats, sample_seconds)              -> Row
         one transform (T broadcast) applied to n points: ht_apply and qv_apply
-    measure_pair(harness, ht, qv, n, repeats, sample_seconds)               -> Row
+    measure_pair(harness, subject, ht, qv, n, repeats, sample_seconds)      -> Row
         an HT kernel and its QV counterpart in C, interleaved: columns "HT", "QV"
 
-The last two time the catalogue's kernels (``subject`` says whose the others are).
+``measure_broadcast`` times the catalogue's kernels (``subject`` says whose the
+others are).
 """
 
 from __future__ import annotations
@@ -192,19 +193,19 @@ def _sample(
 
 
 def measure_pair(
-    harness: Harness, ht: Operation, qv: Operation, n: int, repeats: int, sample_seconds: float
-) -> Row:
-    """The C batch kernels ``ht`` and ``qv`` timed in the same rounds, so that their
-    ratio (``row.ratio("HT", "QV")``) is not the drift of the machine between two
-    rows measured apart (up to 1.5x between runs at N = 1000 on a shared machine);
-    the row's kernel reads ``<ht>/<qv>``."""
+    harness: Harness, subject: Subject, ht: Operation, qv: Operation, n: int, repeats: int,
+    sample_seconds: float,
+) -> Row:  # fmt: skip
+    """The C batch kernels ``ht`` and ``qv`` of ``subject`` timed in the same rounds,
+    so that their ratio (``row.ratio("HT", "QV")``) is not the drift of the machine
+    between two rows measured apart (up to 1.5x between runs at N = 1000 on a shared
+    machine); the row's kernel reads ``<ht>/<qv>``."""
     timers = {}
     for column, op in (("HT", ht), ("QV", qv)):
         inputs = sample_inputs(op, n)
         arrays = [inputs[p.name] for p in op.inputs]
         arrays += [np.empty((n, p.layout.size)) for p in op.outputs]
-        symbol = f"{cbatch.PACKAGE}_{op.name}_batch"
-        timers[column] = harness.batch_timer(symbol, arrays, len(op.inputs))
+        timers[column] = harness.batch_timer(subject.symbol(op, "batch"), arrays, len(op.inputs))
     return Row(f"{ht.name}/{qv.name}", n, 0, _sample(timers, n, repeats, sample_seconds), {})
 
 

@@ -17,6 +17,7 @@ from types import ModuleType
 from typing import Any
 
 from spatialgen import cbatch, pipeline
+from spatialgen.cost import Counts
 from spatialgen.errors import UserError
 from spatialgen.rewrite import search
 from spatialgen.spec import Operation
@@ -34,7 +35,7 @@ class Subject:
 
     Attributes:
         ops: the operations, in the report's order.
-        counts: each kernel's operation counts (paper convention), e.g. ``15 mul, 12 add``.
+        counts: each kernel's operation counts (paper convention).
         c_dir: the folder of their C (None: the installed or checkout's generated/c).
         package: the stem of the C files (``<package>_batch.c``).
         batch: the Numba batch module (``k``, ``k_soa`` of each kernel).
@@ -44,7 +45,7 @@ class Subject:
     """
 
     ops: tuple[Operation, ...]
-    counts: dict[str, str]
+    counts: dict[str, Counts]
     c_dir: Path | None
     package: str
     batch: ModuleType
@@ -74,7 +75,7 @@ def catalogue(names: Sequence[str], c_dir: Path | None = None) -> Subject:
         raise UserError(f"unknown kernel {', '.join(unknown)}; the kernels: "
                         f"{', '.join(available)}")  # fmt: skip
     ops = tuple(available[x] for x in dict.fromkeys(names))
-    counts = {op.name: pipeline.compile_operation(search(op)).paper.summary() for op in ops}
+    counts = {op.name: pipeline.compile_operation(search(op)).paper for op in ops}
     where = f"`{c_dir}`" if c_dir is not None else "the installed (or checkout's) generated/c"
     return Subject(ops, counts, c_dir, cbatch.PACKAGE,
                    importlib.import_module("spatialkernels.batch"), {},
@@ -99,8 +100,8 @@ def from_spec(path: Path, names: Sequence[str] | None = None) -> Iterator[Subjec
         )  # fmt: skip
         built = pipeline.build(config)
         pipeline.write(built, config)
-        ops = tuple(pipeline.select_operations(config))
-        counts = {k.kernel.name: k.paper.summary() for k in built.kernels}
+        ops = tuple(built.operations)  # the spec is run once: it is the user's code
+        counts = {k.kernel.name: k.paper for k in built.kernels}
         with package_alias(folder, SPEC_PACKAGE) as alias:
             batch = importlib.import_module(f"{alias}.batch")
             yield Subject(ops, counts, folder / "c", SPEC_PACKAGE, batch,

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 from spatialgen.bench.measure import BROADCAST_COLUMNS, COLUMNS, FORM_COLUMNS, NOISY, Row
 from spatialgen.bench.predict import Predictions
+from spatialgen.cost import Counts
 
 # The operations of the paper's comparison: (label, HT kernel, QV kernel, summary key)
 PAIRS = (
@@ -32,7 +33,8 @@ def _fmt(x: float) -> str:
     return "-" if not math.isfinite(x) else f"{x:.2f}"
 
 
-def table_markdown(rows: Sequence[Row], title: str, counts: Mapping[str, str] | None = None) -> str:
+def table_markdown(rows: Sequence[Row], title: str, counts: Mapping[str, Counts] | None = None
+                   ) -> str:  # fmt: skip
     """The main table at one N: every implementation's time, and their ratios; each
     kernel's operation count (paper convention) beside them, where ``counts`` has it."""
     counts = counts or {}
@@ -42,7 +44,8 @@ def table_markdown(rows: Sequence[Row], title: str, counts: Mapping[str, str] | 
     lines = [f"### {title}", "", "| " + " | ".join(head) + " |",
              "|" + "---|" * len(head)]  # fmt: skip
     for r in rows:
-        cells = [f"`{r.kernel}`", counts.get(r.kernel, "-"), f"{r.n:,}", str(r.bytes_per_element)]
+        count = counts[r.kernel].summary() if r.kernel in counts else "-"
+        cells = [f"`{r.kernel}`", count, f"{r.n:,}", str(r.bytes_per_element)]
         cells += [r.figures[c].text() if c in r.figures else "-" for c in COLUMNS]
         cells += [_fmt(r.ratio("C", "floor")), _fmt(r.ratio("numba", "floor")),
                   _fmt(r.ratio("C", "store floor")), _fmt(r.ratio("numba", "store floor")),
@@ -222,6 +225,34 @@ def htqv_markdown(
         lines.append(f"Prediction: {predictions.note}; made in {predictions.seconds:.1f} s.")
         if predictions.kernels:
             lines += ["", _predicted_markdown(predictions, by)]
+    return "\n".join(lines) + "\n"
+
+
+def spec_pairs_markdown(rows: Sequence[Row], pairs: Sequence[Row],
+                        counts: Mapping[str, Counts]) -> str:  # fmt: skip
+    """A spec's HT/QV pairs (``ht_<x>`` beside ``qv_<x>``): their counts and the
+    ratio of the counts' totals beside the measured time ratios (the two C kernels
+    interleaved, and each N's medians); a line saying how to get one where there is
+    no pair."""
+    if not pairs:
+        return ("### HT/QV\n\nNo pair to compare: name an HT operation `ht_<x>` and its "
+                "QV counterpart `qv_<x>` in the spec to have them timed side by side.\n")
+    by = {(r.kernel, r.n): r for r in rows}
+    ns = sorted({r.n for r in rows})
+    head = ["pair", "HT ops", "QV ops", "HT/QV ops", f"C interleaved N={pairs[0].n:,}",
+            *(f"{impl} N={n:,}" for n in ns for impl in ("C", "numba"))]  # fmt: skip
+    lines = ["### HT/QV: the spec's pairs, measured time ratio beside the counts'", "",
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]  # fmt: skip
+    for pair in pairs:
+        ht, qv = pair.kernel.split("/")
+        cells = [f"`{ht}` / `{qv}`", counts[ht].summary(), counts[qv].summary(),
+                 _fmt(counts[ht].total / counts[qv].total if counts[qv].total else math.nan),
+                 _fmt(pair.ratio("HT", "QV"))]  # fmt: skip
+        cells += [_fmt(_measured(by, ht, qv, n, impl)) for n in ns for impl in ("C", "numba")]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "HT/QV ops: the ratio of all operations counted (paper convention); above 1 "
+              "favours QV. C interleaved: the two C kernels timed in the same rounds, the "
+              "median of the rounds' ratios; the N= columns divide medians measured apart."]
     return "\n".join(lines) + "\n"
 
 
