@@ -162,3 +162,53 @@ def test_bad_spec_arguments_are_one_line(
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and message.format(dir=tmp_path, spec=spec) in err, err
     assert not (tmp_path / "b").exists()
+
+
+# Five operands (a Scalar among them, two outputs), and one of nine, more than the
+# harness's C calls.
+WIDE = '''
+import numpy as np
+
+from spatialgen.spec import Quat4, Scalar, Vec3, operation
+
+
+def _scaled(q, v, t):
+    u, s = q[:, 1:4], q[:, :1]
+    c = np.cross(u, v)
+    return (v + 2.0 * (s * c + np.cross(u, c))) * t, 2.0 * t
+
+
+@operation(unit=("q",), reference=_scaled, outputs={"rv": Vec3, "twice": Scalar})
+def scaled_rotate(q: Quat4, v: Vec3, t: Scalar):
+    """q v q* scaled by t, and 2 t."""
+    return q.rotate(v) * t, 2 * t
+
+
+@operation(reference=lambda a, b, c, d, e, f, g, h: a + b + c + d + e + f + g + h)
+def sum8(a: Vec3, b: Vec3, c: Vec3, d: Vec3, e: Vec3, f: Vec3, g: Vec3, h: Vec3) -> Vec3:
+    """The sum of eight vectors."""
+    return a + b + c + d + e + f + g + h
+'''
+
+
+def test_a_kernel_of_five_operands_is_timed_in_every_form(tmp_path: Path) -> None:
+    spec = tmp_path / "wide.py"
+    spec.write_text(WIDE)
+    out = tmp_path / "bench"
+    assert command.main(["--spec", str(spec), "--ops", "scaled_rotate", "--n", "16",
+                         "--repeats", "1", "--sample-seconds", "0.0001", "--out", str(out)]) == 0
+    forms = (out / "bench.md").read_text().split("### Batched forms")[1]
+    row = next(line for line in forms.splitlines() if line.startswith("| `scaled_rotate` |"))
+    assert "| - |" not in row, row  # C and Numba, _batch and _soa, float64 and float32
+
+
+def test_a_kernel_of_more_operands_than_the_harness_calls_is_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:  # fmt: skip
+    spec = tmp_path / "wide.py"
+    spec.write_text(WIDE)
+    assert command.main(["--spec", str(spec), "--ops", "sum8", "--n", "16",
+                         "--out", str(tmp_path / "b")]) == 2  # fmt: skip
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "sum8 has 9 operands; the bench times kernels of at most 8" \
+        in err, err

@@ -17,7 +17,7 @@ import numpy as np
 
 from spatialgen import cbatch
 from spatialgen.bench.charts import write_chart
-from spatialgen.bench.harness import Harness
+from spatialgen.bench.harness import MAX_OPERANDS, Harness
 from spatialgen.bench.measure import (
     BROADCAST,
     Row,
@@ -36,7 +36,7 @@ from spatialgen.bench.tables import (
     spec_pairs_markdown,
     table_markdown,
 )
-from spatialgen.errors import EXIT_VERIFICATION, SpatialgenError
+from spatialgen.errors import EXIT_VERIFICATION, SpatialgenError, UserError
 from spatialgen.output import writable_ancestor
 from spatialgen.pipeline import default_operations
 from spatialgen.progress import Progress, stage
@@ -73,9 +73,15 @@ def run(
         The rows of the kernels (the broadcast rows are in the report only).
 
     Raises:
-        UserError: the C sources are missing, there is no C compiler, or the C does not compile.
+        UserError: the C sources are missing, there is no C compiler, the C does not
+            compile, or a kernel has more operands than the harness calls.
     """
     ops = subject.ops
+    for op in ops:
+        if len(op.inputs) + len(op.outputs) > MAX_OPERANDS:
+            raise UserError(f"{op.name} has {len(op.inputs) + len(op.outputs)} operands; the "
+                            f"bench times kernels of at most {MAX_OPERANDS} (inputs and "
+                            "outputs)")  # fmt: skip
     with stage("compiling the benchmark's C"):
         if subject.catalogue:
             harness = Harness(source_dir=subject.c_dir)

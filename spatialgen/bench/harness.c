@@ -14,12 +14,17 @@
 
 typedef ptrdiff_t sg_i;
 typedef void (*sg_fn)(void); /* any function; cast back to its type to call it */
-typedef void (*sg_b11)(sg_i, const void *, sg_i, void *, sg_i);
-typedef void (*sg_b21)(sg_i, const void *, sg_i, const void *, sg_i, void *, sg_i);
-typedef void (*sg_b31)(sg_i, const void *, sg_i, const void *, sg_i, const void *, sg_i,
-                       void *, sg_i);
-typedef void (*sg_b12)(sg_i, const void *, sg_i, void *, sg_i, void *, sg_i);
-typedef void (*sg_b22)(sg_i, const void *, sg_i, const void *, sg_i, void *, sg_i, void *, sg_i);
+/* A batch function's type by its number of operands (the ABI does not tell a const
+   pointer from another): n, then a base and a stride per operand. */
+#define SG_P void *, sg_i
+typedef void (*sg_b2)(sg_i, SG_P, SG_P);
+typedef void (*sg_b3)(sg_i, SG_P, SG_P, SG_P);
+typedef void (*sg_b4)(sg_i, SG_P, SG_P, SG_P, SG_P);
+typedef void (*sg_b5)(sg_i, SG_P, SG_P, SG_P, SG_P, SG_P);
+typedef void (*sg_b6)(sg_i, SG_P, SG_P, SG_P, SG_P, SG_P, SG_P);
+typedef void (*sg_b7)(sg_i, SG_P, SG_P, SG_P, SG_P, SG_P, SG_P, SG_P);
+typedef void (*sg_b8)(sg_i, SG_P, SG_P, SG_P, SG_P, SG_P, SG_P, SG_P, SG_P);
+#define SG_X(k) p[k], s[k]
 
 static double sg_now(void)
 {
@@ -28,17 +33,25 @@ static double sg_now(void)
     return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
 }
 
-/* Seconds for `calls` calls of a batch function with `nin` inputs and `nout` outputs. */
+/* Seconds for `calls` calls of a batch function with `nin` inputs and `nout` outputs
+   (at most 8 operands in all: -1 for more). */
 double sg_time_batch(sg_fn fn, int nin, int nout, sg_i n, void **p, const sg_i *s, long calls)
 {
     double t0 = sg_now();
     for (long c = 0; c < calls; ++c) {
-        switch (nin * 10 + nout) {
-        case 11: ((sg_b11)fn)(n, p[0], s[0], p[1], s[1]); break;
-        case 21: ((sg_b21)fn)(n, p[0], s[0], p[1], s[1], p[2], s[2]); break;
-        case 31: ((sg_b31)fn)(n, p[0], s[0], p[1], s[1], p[2], s[2], p[3], s[3]); break;
-        case 12: ((sg_b12)fn)(n, p[0], s[0], p[1], s[1], p[2], s[2]); break;
-        case 22: ((sg_b22)fn)(n, p[0], s[0], p[1], s[1], p[2], s[2], p[3], s[3]); break;
+        switch (nin + nout) {
+        case 2: ((sg_b2)fn)(n, SG_X(0), SG_X(1)); break;
+        case 3: ((sg_b3)fn)(n, SG_X(0), SG_X(1), SG_X(2)); break;
+        case 4: ((sg_b4)fn)(n, SG_X(0), SG_X(1), SG_X(2), SG_X(3)); break;
+        case 5: ((sg_b5)fn)(n, SG_X(0), SG_X(1), SG_X(2), SG_X(3), SG_X(4)); break;
+        case 6: ((sg_b6)fn)(n, SG_X(0), SG_X(1), SG_X(2), SG_X(3), SG_X(4), SG_X(5)); break;
+        case 7:
+            ((sg_b7)fn)(n, SG_X(0), SG_X(1), SG_X(2), SG_X(3), SG_X(4), SG_X(5), SG_X(6));
+            break;
+        case 8:
+            ((sg_b8)fn)(n, SG_X(0), SG_X(1), SG_X(2), SG_X(3), SG_X(4), SG_X(5), SG_X(6),
+                        SG_X(7));
+            break;
         default: return -1.0;
         }
     }
@@ -48,9 +61,14 @@ double sg_time_batch(sg_fn fn, int nin, int nout, sg_i n, void **p, const sg_i *
 typedef void (*sg_s2)(size_t, void *, void *);
 typedef void (*sg_s3)(size_t, void *, void *, void *);
 typedef void (*sg_s4)(size_t, void *, void *, void *, void *);
+typedef void (*sg_s5)(size_t, void *, void *, void *, void *, void *);
+typedef void (*sg_s6)(size_t, void *, void *, void *, void *, void *, void *);
+typedef void (*sg_s7)(size_t, void *, void *, void *, void *, void *, void *, void *);
+typedef void (*sg_s8)(size_t, void *, void *, void *, void *, void *, void *, void *, void *);
 
 /* Seconds for `calls` calls of a structure-of-arrays function: n, then one base per
-   operand (inputs, then outputs; each its components' rows, back to back). */
+   operand (inputs, then outputs; each its components' rows, back to back); at most 8
+   operands (-1 for more). */
 double sg_time_soa(sg_fn fn, int ports, size_t n, void **p, long calls)
 {
     double t0 = sg_now();
@@ -59,6 +77,10 @@ double sg_time_soa(sg_fn fn, int ports, size_t n, void **p, long calls)
         case 2: ((sg_s2)fn)(n, p[0], p[1]); break;
         case 3: ((sg_s3)fn)(n, p[0], p[1], p[2]); break;
         case 4: ((sg_s4)fn)(n, p[0], p[1], p[2], p[3]); break;
+        case 5: ((sg_s5)fn)(n, p[0], p[1], p[2], p[3], p[4]); break;
+        case 6: ((sg_s6)fn)(n, p[0], p[1], p[2], p[3], p[4], p[5]); break;
+        case 7: ((sg_s7)fn)(n, p[0], p[1], p[2], p[3], p[4], p[5], p[6]); break;
+        case 8: ((sg_s8)fn)(n, p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7]); break;
         default: return -1.0;
         }
     }

@@ -27,6 +27,8 @@ from spatialgen import cbatch
 # as system headers (their own warnings are not this project's).
 EIGEN_FLAGS = ("-std=c++14", "-O3", "-march=native", "-DNDEBUG", "-fno-exceptions", "-fPIC",
                "-Wall", "-Wextra", "-Werror")  # fmt: skip
+# The most operands (inputs and outputs) a kernel timed from harness.c may have.
+MAX_OPERANDS = 8
 EIGEN_DIRS = (Path("/usr/include/eigen3"), Path("/usr/local/include/eigen3"))
 
 
