@@ -41,8 +41,9 @@ ratio of two columns is the median of their ratios within a round.
     spatialgen bench --spec my_ops.py [...]   # a spec's operations, built and verified first
 
 With ``--spec`` the kernels timed are a spec file's (``subject``): C, numba, the
-floors and the batched forms, with the spec's reference as the numpy column; the
-hand C, Eigen, scipy, broadcast and HT/QV columns are the catalogue's only.
+floors and the batched forms, with the spec's reference as the numpy column, and
+each pair ``ht_<x>``, ``qv_<x>`` timed interleaved beside the ratio of its counts; the
+hand C, Eigen, scipy and broadcast columns, and the predictions, are the catalogue's.
 
 The package by job: ``harness.c`` (the C timers and hand loops), ``eigen.cpp``
 (the Eigen contenders) and ``harness`` (compiling and calling them),

@@ -58,7 +58,8 @@ def run(
     ``qv_apply`` is among them, also "one transform, N points" (its T broadcast,
     against loops that turn T into a matrix once), and where both kernels of an
     HT/QV pair are, the two timed interleaved at the smallest N and their cycles
-    predicted from the assembly (:mod:`spatialgen.bench.predict`).
+    predicted from the assembly (:mod:`spatialgen.bench.predict`); for a spec's,
+    each ``ht_<x>`` and ``qv_<x>`` timed interleaved, beside the ratio of their counts.
 
     Args:
         subject: the kernels timed (:mod:`spatialgen.bench.subject`).
