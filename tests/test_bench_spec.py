@@ -118,7 +118,9 @@ def test_bench_of_a_spec_writes_its_report(tmp_path: Path) -> None:
     pair = next(line for line in text.splitlines() if line.startswith("| `ht_apply` / `qv_"))
     cells = [c.strip() for c in pair.strip("|").split("|")]
     assert cells[1:4] == ["15 mul, 12 add", "15 mul, 15 add", f"{27 / 30:.2f}"], pair
-    assert all(float(c) > 0 for c in cells[4:]), pair  # every time ratio measured
+    # the port model's prediction (llvm-mca's where installed), and every time ratio
+    assert all(float(c) > 0 for c in cells[5:]), pair
+    assert cells[4] == "-" or float(cells[4]) > 0, pair
     assert _temporary_builds() <= before  # the build's folder is gone
     assert runs.read_text() == "ran\n"
 

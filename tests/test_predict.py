@@ -17,6 +17,7 @@ import pytest
 from spatialgen import toolchain
 from spatialgen.bench import command, predict
 from spatialgen.bench.measure import Figure, Row
+from spatialgen.bench.subject import catalogue
 from spatialgen.bench.tables import PAIRS, fit, htqv_markdown, paper_ratio
 from spatialgen.pipeline import default_operations
 
@@ -219,7 +220,9 @@ def test_a_failed_prediction_is_a_note(monkeypatch: pytest.MonkeyPatch) -> None:
         raise predict.PredictionError("the assembly did not build")
 
     monkeypatch.setattr(command, "predict", fail)
-    got = command._predictions([OPS["ht_apply"], OPS["qv_apply"]], 10, None)
+    subject = catalogue(["ht_apply", "qv_apply"])
+    got = command._predictions(subject, command._pairs(subject), 10)
     assert got is not None and got.note == "none made: the assembly did not build"
     assert "| apply | 0.90 | - | - |" in htqv_markdown(_rows(10), got)
-    assert command._predictions([OPS["ht_apply"]], 10, None) is None
+    alone = catalogue(["ht_apply"])
+    assert command._predictions(alone, command._pairs(alone), 10) is None

@@ -140,10 +140,11 @@ def run(
     if broadcast_rows:
         text.append(broadcast_table_markdown(broadcast_rows))
     text.append(forms_table_markdown(form_rows))
+    predictions = _predictions(subject, pairs, min(ns))
     if subject.catalogue:  # the pairs of the paper's comparison
-        text.append(htqv_markdown(rows, _predictions(ops, min(ns), subject.c_dir), pair_rows))
+        text.append(htqv_markdown(rows, predictions, pair_rows))
     else:
-        text.append(spec_pairs_markdown(rows, pair_rows, subject.counts))
+        text.append(spec_pairs_markdown(rows, pair_rows, subject.counts, predictions))
     report = "\n".join(text)
     (out / "bench.md").write_text(report)
     with stage("drawing the chart"):
@@ -164,16 +165,17 @@ def _pairs(subject: Subject) -> list[tuple[Operation, Operation]]:
     return [(by_name[ht], by_name[qv]) for ht, qv in names if {ht, qv} <= set(by_name)]
 
 
-def _predictions(ops: Sequence[Operation], n: int, c_dir: Path | None) -> Predictions | None:
+def _predictions(subject: Subject, pairs: Sequence[tuple[Operation, Operation]],
+                 n: int) -> Predictions | None:  # fmt: skip
     """The predicted cycles of the kernels of every HT/QV pair measured (None if there
     is none); a prediction that fails is a note in the report, not a failed bench."""
-    names = {op.name for op in ops}
-    paired = {k for _, ht, qv, _ in PAIRS if {ht, qv} <= names for k in (ht, qv)}
-    if not paired:
+    if not pairs:
         return None
     with stage("predicting from the assembly"):
         try:
-            return predict([op for op in ops if op.name in paired], n, c_dir)
+            paired = {op.name for pair in pairs for op in pair}
+            return predict([op for op in subject.ops if op.name in paired], n, subject.c_dir,
+                           subject.package)  # fmt: skip
         except PredictionError as exc:
             return Predictions(n, note=f"none made: {exc}")
 

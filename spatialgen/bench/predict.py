@@ -434,18 +434,19 @@ def _kernel(
     )  # fmt: skip
 
 
-def predict(ops: Sequence[Operation], n: int, source_dir: Path | None = None) -> Predictions:
-    """The predicted cycles per element of each ``<kernel>_batch`` of ``ops`` on
-    ``n`` elements (see the module doc); ``mca`` is nan for all where llvm-mca is
-    absent, the note saying so.
+def predict(ops: Sequence[Operation], n: int, source_dir: Path | None = None,
+            package: str = cbatch.PACKAGE) -> Predictions:  # fmt: skip
+    """The predicted cycles per element of each ``<package>_<kernel>_batch`` of
+    ``ops`` on ``n`` elements, from the C of ``source_dir`` (default: the catalogue's;
+    see the module doc); ``mca`` is nan for all where llvm-mca is absent, the note
+    saying so.
 
     Raises:
         PredictionError: the assembly did not compile, assemble or run.
         UserError: no C compiler, or the generated C is missing.
     """
     t0 = time.perf_counter()
-    folder = cbatch.generated_c_dir() if source_dir is None else source_dir
-    package = cbatch.PACKAGE
+    folder = cbatch.generated_c_dir(package) if source_dir is None else source_dir
     mca, model = llvm_mca(), host_port_model()
     with tempfile.TemporaryDirectory(prefix="spatialgen-predict-") as tmp:
         work = Path(tmp)

@@ -228,10 +228,11 @@ def htqv_markdown(
     return "\n".join(lines) + "\n"
 
 
-def spec_pairs_markdown(rows: Sequence[Row], pairs: Sequence[Row],
-                        counts: Mapping[str, Counts]) -> str:  # fmt: skip
-    """A spec's HT/QV pairs (``ht_<x>`` beside ``qv_<x>``): their counts and the
-    ratio of the counts' totals beside the measured time ratios (the two C kernels
+def spec_pairs_markdown(rows: Sequence[Row], pairs: Sequence[Row], counts: Mapping[str, Counts],
+                        predictions: Predictions | None = None) -> str:  # fmt: skip
+    """A spec's HT/QV pairs (``ht_<x>`` beside ``qv_<x>``): their counts, the ratio
+    of the counts' totals and the ratios llvm-mca and the port model predict from
+    the compiled loops, beside the measured time ratios (the two C kernels
     interleaved, and each N's medians); a line saying how to get one where there is
     no pair."""
     if not pairs:
@@ -239,7 +240,8 @@ def spec_pairs_markdown(rows: Sequence[Row], pairs: Sequence[Row],
                 "QV counterpart `qv_<x>` in the spec to have them timed side by side.\n")
     by = {(r.kernel, r.n): r for r in rows}
     ns = sorted({r.n for r in rows})
-    head = ["pair", "HT ops", "QV ops", "HT/QV ops", f"C interleaved N={pairs[0].n:,}",
+    head = ["pair", "HT ops", "QV ops", "HT/QV ops", "llvm-mca HT/QV", "port model HT/QV",
+            f"C interleaved N={pairs[0].n:,}",
             *(f"{impl} N={n:,}" for n in ns for impl in ("C", "numba"))]  # fmt: skip
     lines = ["### HT/QV: the spec's pairs, measured time ratio beside the counts'", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]  # fmt: skip
@@ -247,12 +249,18 @@ def spec_pairs_markdown(rows: Sequence[Row], pairs: Sequence[Row],
         ht, qv = pair.kernel.split("/")
         cells = [f"`{ht}` / `{qv}`", counts[ht].summary(), counts[qv].summary(),
                  _fmt(counts[ht].total / counts[qv].total if counts[qv].total else math.nan),
+                 *(_fmt(predictions.ratio(model, ht, qv) if predictions else math.nan)
+                   for model in ("mca", "ports")),
                  _fmt(pair.ratio("HT", "QV"))]  # fmt: skip
         cells += [_fmt(_measured(by, ht, qv, n, impl)) for n in ns for impl in ("C", "numba")]
         lines.append("| " + " | ".join(cells) + " |")
     lines += ["", "HT/QV ops: the ratio of all operations counted (paper convention); above 1 "
-              "favours QV. C interleaved: the two C kernels timed in the same rounds, the "
-              "median of the rounds' ratios; the N= columns divide medians measured apart."]
+              "favours QV. llvm-mca and the port model: the predicted cycles per element of "
+              "each `_batch` call's loops, as in the catalogue's HT/QV table. C interleaved: "
+              "the two C kernels timed in the same rounds, the median of the rounds' ratios; "
+              "the N= columns divide medians measured apart."]
+    if predictions is not None:
+        lines += ["", f"Prediction: {predictions.note}."]
     return "\n".join(lines) + "\n"
 
 
