@@ -208,7 +208,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError:
         print(f"spatialgen bench: --n {args.n!r} is not a list of integers", file=sys.stderr)
         return 2
-    names = [x for x in args.ops.split(",") if x] if args.ops is not None else None
+    names = [x.strip() for x in args.ops.split(",") if x.strip()] if args.ops is not None else None
     problem = _bad_arguments(ns, args.repeats, args.sample_seconds, args.out, names)
     if problem is None and args.spec is not None and args.c_dir is not None:
         problem = "--c-dir times a catalogue build's C, --spec builds its own; give one of them"
