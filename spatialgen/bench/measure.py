@@ -30,7 +30,6 @@ from spatialgen import cbatch
 from spatialgen.bench.baselines import HAND, Baseline, baselines, reference_baseline
 from spatialgen.bench.harness import Harness
 from spatialgen.bench.subject import Subject
-from spatialgen.errors import UserError
 from spatialgen.samples import sample_inputs
 from spatialgen.spec import Operation
 
@@ -154,15 +153,7 @@ def measure_kernel(
             for bl in codes:
                 data = bl.setup(dict(inputs))
                 t = _python_timer(functools.partial(bl.run, data))
-                try:
-                    trial = min(t(1), t(1))
-                except MemoryError:
-                    raise
-                except Exception as exc:  # a spec's reference: the user's code, in one line
-                    if subject.catalogue:
-                        raise
-                    raise UserError(f"the reference of {op.name!r} raised {type(exc).__name__} "
-                                    f"at N = {n:,}: {exc}") from exc  # fmt: skip
+                trial = min(t(1), t(1))
                 if trial < best_t:
                     best, best_t = (bl, t), trial
             if best is not None:

@@ -104,8 +104,27 @@ def from_spec(path: Path, names: Sequence[str] | None = None) -> Iterator[Subjec
         counts = {k.kernel.name: k.paper for k in built.kernels}
         with package_alias(folder, SPEC_PACKAGE) as alias:
             batch = importlib.import_module(f"{alias}.batch")
-            yield Subject(ops, counts, folder / "c", SPEC_PACKAGE, batch,
-                          dict(pipeline.references_of(ops)),
+            references = {name: _reported(name, ref)
+                          for name, ref in pipeline.references_of(ops).items()}  # fmt: skip
+            yield Subject(ops, counts, folder / "c", SPEC_PACKAGE, batch, references,
                           f"Kernels: the operations of `{path}`, built for this run with "
                           "`spatialgen build`'s stages, every form verified before it was "
                           "timed; numpy: each operation's reference.")  # fmt: skip
+
+
+def _reported(name: str, reference: Any) -> Any:
+    """A spec's reference whose failure while timed is the user's, in one line (a
+    UserError; MemoryError stays itself, the bench says how to give less)."""
+    if not callable(reference):
+        return reference
+
+    def timed(*args: Any) -> Any:
+        try:
+            return reference(*args)
+        except MemoryError:
+            raise
+        except Exception as exc:  # the user's code
+            raise UserError(f"the reference of {name!r} raised {type(exc).__name__} at N = "
+                            f"{len(args[0]):,}: {exc}") from exc  # fmt: skip
+
+    return timed
